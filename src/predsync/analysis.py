@@ -1,0 +1,372 @@
+"""Graph numbers of a delayed communication DAG (Definition 1, Lemma 1, Table 1).
+
+All functions take the edge delays as a mapping ``{(j, i): tau_{j,i}}`` (an edge
+``(j, i)`` means *i receives from j*), node 0 being the exosystem. They work on
+any DAG (design.md F1): the extended horizon of node ``i`` is
+
+    w_i = max over directed paths pi starting at i of (w(pi) - L(pi)),
+
+with ``w(pi)`` the sum of delays and ``L(pi)`` the number of edges, and
+``w_i = 0`` for a sink. Every edge into ``i`` carries the window ``{0..w_i}``.
+When every path can be extended to agent N (the paper's ``a_{i,i-1} > 0``),
+``w_i`` equals Definition 1's ``w_{i,N}``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import networkx as nx
+
+from predsync.errors import ScenarioError
+
+__all__ = [
+    "Delays",
+    "delay_graph",
+    "topological_order",
+    "layers",
+    "horizons",
+    "exact_from",
+    "windows",
+    "prediction_lengths",
+    "longest_path_edges",
+    "comm_load",
+    "find_cycle",
+    "acyclic_subgraph",
+    "NetworkAnalysis",
+    "analyze_network",
+]
+
+Delays = Mapping[tuple[int, int], int]
+
+
+def delay_graph(delays: Delays, nodes: Iterable[int] | None = None) -> nx.DiGraph:
+    """A networkx ``DiGraph`` with edge attribute ``delay``.
+
+    Examples
+    --------
+    >>> g = delay_graph({(0, 1): 2, (1, 2): 3})
+    >>> sorted(g.edges(data="delay"))
+    [(0, 1, 2), (1, 2, 3)]
+    """
+    g = nx.DiGraph()
+    if nodes is not None:
+        g.add_nodes_from(nodes)
+    for (j, i), tau in delays.items():
+        g.add_edge(int(j), int(i), delay=int(tau))
+    return g
+
+
+def _order(delays: Delays, nodes: Iterable[int] | None = None) -> list[int]:
+    g = delay_graph(delays, nodes)
+    try:
+        return list(nx.lexicographical_topological_sort(g))
+    except nx.NetworkXUnfeasible:
+        cyc = find_cycle(delays)
+        raise ScenarioError(_cycle_message(cyc)) from None
+
+
+def _cycle_message(cycle: list[int]) -> str:
+    path = " -> ".join(str(n) for n in cycle + cycle[:1])
+    return (
+        f"edges: expected a directed acyclic graph (Assumption 1), found the cycle {path}; "
+        "use `predsync analyze --make-acyclic` (API: predsync.make_acyclic) to keep an "
+        "acyclic subgraph"
+    )
+
+
+def find_cycle(delays: Delays) -> list[int] | None:
+    """One directed cycle as a node list, or ``None`` for a DAG.
+
+    Examples
+    --------
+    >>> find_cycle({(0, 1): 1, (1, 2): 1, (2, 1): 1})
+    [1, 2]
+    >>> find_cycle({(0, 1): 1}) is None
+    True
+    """
+    g = delay_graph(delays)
+    try:
+        edges = nx.find_cycle(g, orientation="original")
+    except nx.NetworkXNoCycle:
+        return None
+    return [int(u) for u, _v, *_ in edges]
+
+
+def topological_order(delays: Delays, nodes: Iterable[int] | None = None) -> list[int]:
+    """Topological order (smallest index first among ties), node 0 first.
+
+    Raises :class:`ScenarioError` naming a cycle if the graph is not a DAG.
+
+    Examples
+    --------
+    >>> topological_order({(0, 2): 1, (2, 1): 1})
+    [0, 2, 1]
+    """
+    return _order(delays, nodes)
+
+
+def layers(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
+    """Layer of every node: length in edges of the longest path from a source (Fig. 1).
+
+    Node 0 is in layer 0; information flows from upper to lower layers.
+
+    Examples
+    --------
+    >>> layers({(0, 1): 4, (0, 2): 5, (1, 2): 6})
+    {0: 0, 1: 1, 2: 2}
+    """
+    order = _order(delays, nodes)
+    layer = {n: 0 for n in order}
+    for n in order:
+        for (j, i) in delays:
+            if j == n:
+                layer[i] = max(layer[i], layer[n] + 1)
+    return layer
+
+
+def horizons(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
+    """Extended prediction horizons ``w_i`` (Definition 1, general DAG form, design.md F1).
+
+    ``w_i = max_{(i,r)} (tau_{i,r} - 1 + w_r)``, and ``0`` for a sink. This is the
+    maximum over paths starting at ``i`` of ``w(pi) - L(pi)``.
+
+    Examples
+    --------
+    The paper's numerical example (Section 6.1):
+
+    >>> tau = {(0, 1): 4, (0, 2): 5, (1, 2): 6, (1, 3): 11, (1, 4): 3, (2, 4): 10, (3, 4): 12}
+    >>> horizons(tau)
+    {0: 24, 1: 21, 2: 9, 3: 11, 4: 0}
+    """
+    order = _order(delays, nodes)
+    out: dict[int, list[tuple[int, int]]] = {n: [] for n in order}
+    for (j, i), tau in delays.items():
+        out[j].append((i, int(tau)))
+    w: dict[int, int] = {}
+    for n in reversed(order):
+        w[n] = max((tau - 1 + w[r] for r, tau in out[n]), default=0)
+    return dict(sorted(w.items()))
+
+
+def exact_from(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
+    """Exactness times ``T_i = max_{pi in Pi_{0,i}} w(pi)`` (Lemma 1), ``T_0 = 0``.
+
+    Nodes not reachable from 0 are left out.
+
+    Examples
+    --------
+    >>> tau = {(0, 1): 4, (0, 2): 5, (1, 2): 6, (1, 3): 11, (1, 4): 3, (2, 4): 10, (3, 4): 12}
+    >>> exact_from(tau)
+    {0: 0, 1: 4, 2: 10, 3: 15, 4: 27}
+    """
+    order = _order(delays, nodes)
+    T: dict[int, int] = {0: 0}
+    for n in order:
+        if n not in T:
+            continue
+        for (j, i), tau in delays.items():
+            if j == n:
+                T[i] = max(T.get(i, -1), T[n] + int(tau))
+    return dict(sorted(T.items()))
+
+
+def windows(delays: Delays, nodes: Iterable[int] | None = None) -> dict[tuple[int, int], int]:
+    """Largest window index on every edge: ``P_{j,i} = {0..w_i}`` (eq. (15)).
+
+    Examples
+    --------
+    >>> windows({(0, 1): 4, (1, 2): 3})
+    {(0, 1): 2, (1, 2): 0}
+    """
+    w = horizons(delays, nodes)
+    return {(j, i): w[i] for (j, i) in sorted(delays)}
+
+
+def prediction_lengths(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
+    """``H_i = max_{(i,r)} (tau_{i,r} + w_r)`` (design.md F2), 0 for a sink.
+
+    The one prediction trajectory ``Z_i(k, 0..H_i)`` of node ``i`` serves every
+    out-edge; ``H_i = w_i + 1`` for a node with out-edges.
+
+    Examples
+    --------
+    >>> prediction_lengths({(0, 1): 4, (1, 2): 3})
+    {0: 6, 1: 3, 2: 0}
+    """
+    w = horizons(delays, nodes)
+    H = {n: 0 for n in w}
+    for (j, i), tau in delays.items():
+        H[j] = max(H[j], int(tau) + w[i])
+    return H
+
+
+def longest_path_edges(delays: Delays, nodes: Iterable[int] | None = None) -> int:
+    """``L_max``: the largest number of edges on a directed path.
+
+    Examples
+    --------
+    >>> longest_path_edges({(0, 1): 1, (1, 2): 1, (0, 2): 1})
+    2
+    """
+    lay = layers(delays, nodes)
+    return max(lay.values(), default=0)
+
+
+def comm_load(delays: Delays, q: int, nodes: Iterable[int] | None = None) -> dict:
+    """Communication load under full-window transmission (Table 1 and Section 3).
+
+    Returns a dict with per-node ``received``/``sent`` numbers of ``q``-dimensional
+    arrays and the totals:
+
+    * ``full_window_arrays`` = ``sum_i d_i^- (w_i + 1)`` arrays per step,
+    * ``C_max`` = ``q * full_window_arrays`` (scalars per step),
+    * ``C_bound`` = ``q |E| (1 + (tau_max - 1) L_max)``,
+    * ``shift_register`` = ``q |E|`` (load after exact compensation, the Remark).
+
+    Examples
+    --------
+    >>> tau = {(0, 1): 4, (0, 2): 5, (1, 2): 6, (1, 3): 11, (1, 4): 3, (2, 4): 10, (3, 4): 12}
+    >>> load = comm_load(tau, q=2)
+    >>> load["full_window_arrays"], load["C_max"], load["C_bound"], load["shift_register"]
+    (57, 114, 476, 14)
+    """
+    w = horizons(delays, nodes)
+    received = {n: 0 for n in w}
+    sent = {n: 0 for n in w}
+    for (j, i) in delays:
+        received[i] += w[i] + 1
+        sent[j] += w[i] + 1
+    total = sum(received.values())
+    n_edges = len(delays)
+    tau_max = max((int(t) for t in delays.values()), default=0)
+    l_max = longest_path_edges(delays, nodes)
+    return {
+        "received": received,
+        "sent": sent,
+        "full_window_arrays": total,
+        "C_max": q * total,
+        "C_bound": q * n_edges * (1 + (tau_max - 1) * l_max) if n_edges else 0,
+        "shift_register": q * n_edges,
+    }
+
+
+def acyclic_subgraph(
+    delays: Delays, nodes: Iterable[int] | None = None
+) -> tuple[dict[tuple[int, int], int], list[tuple[tuple[int, int], str]]]:
+    """Keep an acyclic subgraph in which every node reachable from 0 stays reachable.
+
+    Implements the Remark after the one on directed cycles: nodes are ranked by
+    their delay-weighted shortest distance from node 0 (ties by index) and an edge
+    ``(j, i)`` is kept iff ``rank(j) < rank(i)``. The shortest-path tree only
+    climbs in rank (every delay is >= 1), so it is kept whole: every agent stays
+    reachable from node 0. A DAG is returned unchanged.
+
+    Returns
+    -------
+    kept : dict
+        ``{(j, i): tau}`` of the kept edges.
+    dropped : list of ((j, i), reason)
+
+    Examples
+    --------
+    >>> kept, dropped = acyclic_subgraph({(0, 1): 1, (1, 2): 1, (2, 1): 1})
+    >>> sorted(kept)
+    [(0, 1), (1, 2)]
+    >>> dropped[0][0]
+    (2, 1)
+    """
+    if find_cycle(delays) is None:
+        return dict(delays), []
+    g = delay_graph(delays, nodes)
+    if 0 not in g:
+        raise ScenarioError("edges: node 0 (the exosystem) sends to no one")
+    dist = nx.single_source_dijkstra_path_length(g, 0, weight="delay")
+    far = max(dist.values(), default=0) + 1
+    rank_key = {n: (dist.get(n, far + n), n) for n in g.nodes}
+    kept: dict[tuple[int, int], int] = {}
+    dropped: list[tuple[tuple[int, int], str]] = []
+    for (j, i), tau in sorted(delays.items()):
+        if rank_key[j] < rank_key[i]:
+            kept[(j, i)] = tau
+        else:
+            dj = dist.get(j, float("inf"))
+            di = dist.get(i, float("inf"))
+            dropped.append(
+                (
+                    (j, i),
+                    f"closes a cycle: node {j} is not upstream of node {i} in the "
+                    f"delay-distance order from node 0 (distance {dj} >= {di})",
+                )
+            )
+    return kept, dropped
+
+
+@dataclass(frozen=True)
+class NetworkAnalysis:
+    """All graph numbers of a scenario (Definition 1, Lemma 1, Table 1).
+
+    Attributes
+    ----------
+    order : list of int
+        Topological order, node 0 first.
+    layer : dict
+        Layer of every node.
+    w : dict
+        Extended horizon ``w_i`` of every node (node 0 included).
+    T : dict
+        Exactness time ``T_i`` of every node (``T_0 = 0``).
+    windows : dict
+        ``{(j, i): w_i}``: largest index ``s`` sent on edge ``(j, i)``.
+    H : dict
+        Prediction length ``H_i`` of every node (design.md F2).
+    in_degree : dict
+        ``d_i^-``: number of in-neighbours.
+    load : dict
+        :func:`comm_load` output.
+    """
+
+    order: list[int]
+    layer: dict[int, int]
+    w: dict[int, int]
+    T: dict[int, int]
+    windows: dict[tuple[int, int], int]
+    H: dict[int, int]
+    in_degree: dict[int, int]
+    load: dict = field(default_factory=dict)
+
+    @property
+    def T_max(self) -> int:
+        """``max_i T_i``: from then on every prediction is exact."""
+        return max(self.T.values())
+
+
+def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnalysis:
+    """Compute every graph number for the delays ``{(j, i): tau}`` (nodes ``0..N``).
+
+    Examples
+    --------
+    >>> tau = {(0, 1): 4, (0, 2): 5, (1, 2): 6, (1, 3): 11, (1, 4): 3, (2, 4): 10, (3, 4): 12}
+    >>> net = analyze_network(tau, q=2)
+    >>> net.T[4], net.w[1], net.windows[(1, 3)], net.H[1]
+    (27, 21, 11, 22)
+    """
+    nodes = range(N + 1) if N is not None else None
+    indeg: dict[int, int] = {}
+    order = topological_order(delays, nodes)
+    for n in order:
+        indeg[n] = 0
+    for (_j, i) in delays:
+        indeg[i] += 1
+    return NetworkAnalysis(
+        order=order,
+        layer=layers(delays, nodes),
+        w=horizons(delays, nodes),
+        T=exact_from(delays, nodes),
+        windows=windows(delays, nodes),
+        H=prediction_lengths(delays, nodes),
+        in_degree=dict(sorted(indeg.items())),
+        load=comm_load(delays, q, nodes),
+    )
+

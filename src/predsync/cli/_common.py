@@ -1,0 +1,78 @@
+"""Small helpers shared by the sub-commands (argument types, safe file output)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from predsync.errors import PredsyncError
+
+
+def positive_int(name: str):
+    """An argparse ``type=`` that accepts integers >= 1 and names the option otherwise."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 1, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 1, got {value}")
+        return value
+
+    return parse
+
+
+def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
+    """Write a file so that a reader never sees it half written (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mode = "wb" if isinstance(data, bytes) else "w"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def print_json(obj: Any) -> None:
+    """Print ``obj`` as indented JSON (numpy scalars and arrays converted)."""
+    print(json.dumps(to_jsonable(obj), indent=2, sort_keys=False))
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert numpy values, tuples and paths to plain JSON types, recursively."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def require_out_dir(path: str | None, option: str = "--out") -> Path:
+    """Validate an output directory argument (must not be an existing file)."""
+    if path is None:
+        raise PredsyncError(f"{option}: expected a directory path")
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise PredsyncError(f"{option}: expected a directory, but {p} is a file")
+    return p

@@ -1,0 +1,198 @@
+"""Scenario data: agents, exosystem, delayed communication graph, protocol.
+
+Conventions (design.md section 1, binding):
+
+* Node 0 is the exosystem (leader); agents are ``1..N`` in file order.
+* An edge ``(j, i)`` means *agent i receives from j*; it carries a weight
+  ``a_{i,j} > 0`` and an integer delay ``tau_{j,i} >= 1`` (time steps).
+* The regulated output is ``e_i(k) = C_i x_i(k) + F v(k)``.
+* Controllers ``u_i = K_i x_i + K_xi_i xi_i`` (or ``xhat_i`` for output feedback).
+
+The dataclasses here only hold data. Construction from files, arrays,
+python-control ``StateSpace`` objects and networkx graphs, and all validation,
+live in :mod:`predsync.scenario_io`; every public constructor there validates at
+the boundary and raises :class:`predsync.errors.ScenarioError` naming the field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+__all__ = ["Agent", "Exosystem", "Edge", "Protocol", "Scenario"]
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Exosystem:
+    """Leader ``v(k+1) = S v(k)`` with reference output ``-F v`` (eq. (2), Assumption 3).
+
+    Attributes
+    ----------
+    S : (q, q) array
+    F : (p, q) array
+    v0 : (q,) array
+    """
+
+    S: Array
+    F: Array
+    v0: Array
+
+    @property
+    def q(self) -> int:
+        """Exosystem dimension."""
+        return int(self.S.shape[0])
+
+    @property
+    def p(self) -> int:
+        """Number of regulated outputs."""
+        return int(self.F.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Agent:
+    """Agent ``x(k+1) = A x + B u``, ``y = C x`` (eq. (1)), with optional gains.
+
+    ``K`` and ``L`` are ``None`` when they are to be designed
+    (:func:`predsync.design.design`). ``x0``, ``xi0`` and ``xhat0`` default to zeros.
+    """
+
+    A: Array
+    B: Array
+    C: Array
+    K: Array | None = None
+    L: Array | None = None
+    x0: Array | None = None
+    xi0: Array | None = None
+    xhat0: Array | None = None
+    name: str | None = None
+
+    @property
+    def n(self) -> int:
+        """State dimension ``n_i``."""
+        return int(self.A.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Input dimension ``m_i``."""
+        return int(self.B.shape[1])
+
+    @property
+    def p(self) -> int:
+        """Output dimension ``p``."""
+        return int(self.C.shape[0])
+
+
+@dataclass(frozen=True)
+class Edge:
+    """Directed edge ``j -> i`` (agent ``i`` receives from ``j``), ``a_{i,j}``, ``tau_{j,i}``."""
+
+    source: int
+    target: int
+    delay: int
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Protocol settings: coupling gain ``beta`` (``None``: chosen), controller type,
+    and the LQR weights used when gains are designed (``Q = q_weight I``, ``R = r_weight I``).
+    ``gain_method`` is ``"lqr"`` or ``"place"`` (poles at ``poles`` radius, see design).
+    """
+
+    beta: float | None = None
+    controller: str = "state"
+    q_weight: float = 1.0
+    r_weight: float = 1.0
+    gain_method: str = "lqr"
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A complete scenario: exosystem, agents ``1..N``, edges, protocol, horizon ``K``.
+
+    Attributes
+    ----------
+    name : str
+    steps : int
+        ``K``: states are simulated at ``k = 0..K``.
+    exosystem : Exosystem
+    agents : tuple of Agent
+        ``agents[i-1]`` is agent ``i``.
+    edges : tuple of Edge
+    protocol : Protocol
+    """
+
+    name: str
+    steps: int
+    exosystem: Exosystem
+    agents: tuple[Agent, ...]
+    edges: tuple[Edge, ...]
+    protocol: Protocol = field(default_factory=Protocol)
+
+    @property
+    def N(self) -> int:
+        """Number of agents."""
+        return len(self.agents)
+
+    @property
+    def q(self) -> int:
+        """Exosystem dimension."""
+        return self.exosystem.q
+
+    @property
+    def p(self) -> int:
+        """Regulated output dimension."""
+        return self.exosystem.p
+
+    def agent(self, i: int) -> Agent:
+        """Agent ``i`` (1-based, as in the paper)."""
+        if not 1 <= i <= self.N:
+            raise IndexError(f"agent index {i} not in 1..{self.N}")
+        return self.agents[i - 1]
+
+    def edge_dict(self) -> dict[tuple[int, int], Edge]:
+        """Edges keyed by ``(j, i)``."""
+        return {(e.source, e.target): e for e in self.edges}
+
+    def delays(self) -> dict[tuple[int, int], int]:
+        """``{(j, i): tau_{j,i}}``."""
+        return {(e.source, e.target): e.delay for e in self.edges}
+
+    def weights(self) -> dict[tuple[int, int], float]:
+        """``{(j, i): a_{i,j}}``."""
+        return {(e.source, e.target): e.weight for e in self.edges}
+
+    def in_edges(self, i: int) -> list[Edge]:
+        """Edges into node ``i``, ordered by source."""
+        return sorted((e for e in self.edges if e.target == i), key=lambda e: e.source)
+
+    def out_edges(self, i: int) -> list[Edge]:
+        """Edges out of node ``i``, ordered by target."""
+        return sorted((e for e in self.edges if e.source == i), key=lambda e: e.target)
+
+    def adjacency(self) -> Array:
+        """Weighted adjacency ``A`` in R^{(N+1)x(N+1)}, ``A[i, j] = a_{i,j}`` (Section 2)."""
+        a = np.zeros((self.N + 1, self.N + 1))
+        for e in self.edges:
+            a[e.target, e.source] = e.weight
+        return a
+
+    def laplacian(self) -> Array:
+        """Laplacian ``L = D - A`` with node 0 first; its lower-right block is ``H + D_0``."""
+        a = self.adjacency()
+        return np.diag(a.sum(axis=1)) - a
+
+    def with_protocol(self, **changes) -> Scenario:
+        """A copy with protocol fields changed (e.g. ``beta=0.3``)."""
+        return replace(self, protocol=replace(self.protocol, **changes))
+
+    def with_edges(self, edges) -> Scenario:
+        """A copy with another edge list."""
+        return replace(self, edges=tuple(edges))
+
+    def with_steps(self, steps: int) -> Scenario:
+        """A copy with another horizon ``K``."""
+        return replace(self, steps=int(steps))
