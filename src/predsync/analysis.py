@@ -67,6 +67,13 @@ def _order(delays: Delays, nodes: Iterable[int] | None = None) -> list[int]:
         raise ScenarioError(_cycle_message(cyc)) from None
 
 
+def _successors(delays: Delays, order: list[int]) -> dict[int, list[tuple[int, int]]]:
+    out: dict[int, list[tuple[int, int]]] = {n: [] for n in order}
+    for (j, i), tau in delays.items():
+        out[j].append((i, int(tau)))
+    return out
+
+
 def _cycle_message(cycle: list[int]) -> str:
     path = " -> ".join(str(n) for n in cycle + cycle[:1])
     return (
@@ -118,11 +125,11 @@ def layers(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]
     {0: 0, 1: 1, 2: 2}
     """
     order = _order(delays, nodes)
+    out = _successors(delays, order)
     layer = {n: 0 for n in order}
     for n in order:
-        for (j, i) in delays:
-            if j == n:
-                layer[i] = max(layer[i], layer[n] + 1)
+        for i, _tau in out[n]:
+            layer[i] = max(layer[i], layer[n] + 1)
     return layer
 
 
@@ -141,9 +148,7 @@ def horizons(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, in
     {0: 24, 1: 21, 2: 9, 3: 11, 4: 0}
     """
     order = _order(delays, nodes)
-    out: dict[int, list[tuple[int, int]]] = {n: [] for n in order}
-    for (j, i), tau in delays.items():
-        out[j].append((i, int(tau)))
+    out = _successors(delays, order)
     w: dict[int, int] = {}
     for n in reversed(order):
         w[n] = max((tau - 1 + w[r] for r, tau in out[n]), default=0)
@@ -162,13 +167,13 @@ def exact_from(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, 
     {0: 0, 1: 4, 2: 10, 3: 15, 4: 27}
     """
     order = _order(delays, nodes)
+    out = _successors(delays, order)
     T: dict[int, int] = {0: 0}
     for n in order:
         if n not in T:
             continue
-        for (j, i), tau in delays.items():
-            if j == n:
-                T[i] = max(T.get(i, -1), T[n] + int(tau))
+        for i, tau in out[n]:
+            T[i] = max(T.get(i, -1), T[n] + tau)
     return dict(sorted(T.items()))
 
 

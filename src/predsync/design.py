@@ -341,7 +341,14 @@ def design(scenario: Scenario) -> Design:
     >>> np.round(d.agent(1).K_xi, 3)  # the paper prints [1.3898, 0.2363]
     array([[1.39 , 0.236]])
     """
-    agents = tuple(_design_agent(i, ag, scenario) for i, ag in enumerate(scenario.agents, 1))
+    # Agents that share one model object (generated fleets) are designed once.
+    cache: dict[int, AgentDesign] = {}
+    agents = []
+    for i, ag in enumerate(scenario.agents, 1):
+        if id(ag) not in cache:
+            cache[id(ag)] = _design_agent(i, ag, scenario)
+        agents.append(cache[id(ag)])
+    agents = tuple(agents)
     d = weighted_in_degrees(scenario)
     rho_S = spectral_radius(scenario.exosystem.S)
     rng = beta_range(d, rho_S)
