@@ -26,7 +26,7 @@ lint: venv
 	$(BIN)/ruff format --check src tests
 
 reproduce: venv
-	$(BIN)/predsync analyze scenarios/paper_example.toml
+	$(BIN)/predsync reproduce all --out $(OUT)
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

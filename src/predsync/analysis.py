@@ -78,8 +78,8 @@ def _cycle_message(cycle: list[int]) -> str:
     path = " -> ".join(str(n) for n in cycle + cycle[:1])
     return (
         f"edges: expected a directed acyclic graph (Assumption 1), found the cycle {path}; "
-        "use `predsync analyze --make-acyclic` (API: predsync.make_acyclic) to keep an "
-        "acyclic subgraph"
+        "use `predsync analyze --make-acyclic` (API: predsync.scenario_io.make_acyclic) to keep "
+        "an acyclic subgraph"
     )
 
 
@@ -240,7 +240,7 @@ def comm_load(delays: Delays, q: int, nodes: Iterable[int] | None = None) -> dic
     w = horizons(delays, nodes)
     received = {n: 0 for n in w}
     sent = {n: 0 for n in w}
-    for (j, i) in delays:
+    for j, i in delays:
         received[i] += w[i] + 1
         sent[j] += w[i] + 1
     total = sum(received.values())
@@ -262,49 +262,67 @@ def acyclic_subgraph(
 ) -> tuple[dict[tuple[int, int], int], list[tuple[tuple[int, int], str]]]:
     """Keep an acyclic subgraph in which every node reachable from 0 stays reachable.
 
-    Implements the Remark after the one on directed cycles: nodes are ranked by
-    their delay-weighted shortest distance from node 0 (ties by index) and an edge
-    ``(j, i)`` is kept iff ``rank(j) < rank(i)``. The shortest-path tree only
-    climbs in rank (every delay is >= 1), so it is kept whole: every agent stays
-    reachable from node 0. A DAG is returned unchanged.
+    Implements the Remark after the one on directed cycles ("select an acyclic
+    subgraph that preserves the required information flow"). A depth-first search
+    from node 0 (then from any node it did not reach), visiting successors in
+    increasing index, classifies the edges; only its *back edges* (to a node on the
+    current search path) are dropped. A digraph is acyclic iff a depth-first search
+    finds no back edge, and the search tree is kept whole, so the result is a DAG in
+    which every node reachable from node 0 stays reachable. Tree, forward and cross
+    edges are all kept, so an edge that lies on no cycle is never dropped. A DAG is
+    returned unchanged.
 
     Returns
     -------
     kept : dict
         ``{(j, i): tau}`` of the kept edges.
     dropped : list of ((j, i), reason)
+        Sorted by edge; the reason names a cycle of the input that the edge closes.
 
     Examples
     --------
     >>> kept, dropped = acyclic_subgraph({(0, 1): 1, (1, 2): 1, (2, 1): 1})
     >>> sorted(kept)
     [(0, 1), (1, 2)]
-    >>> dropped[0][0]
-    (2, 1)
+    >>> dropped
+    [((2, 1), 'closes the cycle 1 -> 2 -> 1 (a back edge of the depth-first search from node 0)')]
     """
     if find_cycle(delays) is None:
         return dict(delays), []
     g = delay_graph(delays, nodes)
     if 0 not in g:
         raise ScenarioError("edges: node 0 (the exosystem) sends to no one")
-    dist = nx.single_source_dijkstra_path_length(g, 0, weight="delay")
-    far = max(dist.values(), default=0) + 1
-    rank_key = {n: (dist.get(n, far + n), n) for n in g.nodes}
-    kept: dict[tuple[int, int], int] = {}
-    dropped: list[tuple[tuple[int, int], str]] = []
-    for (j, i), tau in sorted(delays.items()):
-        if rank_key[j] < rank_key[i]:
-            kept[(j, i)] = tau
-        else:
-            dj = dist.get(j, float("inf"))
-            di = dist.get(i, float("inf"))
-            dropped.append(
-                (
-                    (j, i),
-                    f"closes a cycle: node {j} is not upstream of node {i} in the "
-                    f"delay-distance order from node 0 (distance {dj} >= {di})",
+    succ = {n: sorted(g.successors(n)) for n in g.nodes}
+    state = dict.fromkeys(g.nodes, 0)  # 0 new, 1 on the search path, 2 finished
+    back: dict[tuple[int, int], str] = {}
+    for root in [0, *sorted(n for n in g.nodes if n != 0)]:
+        if state[root]:
+            continue
+        path = [root]
+        pos = {root: 0}
+        state[root] = 1
+        stack = [(root, iter(succ[root]))]
+        while stack:
+            node, it = stack[-1]
+            nxt = next(it, None)
+            if nxt is None:
+                state[node] = 2
+                stack.pop()
+                path.pop()
+                del pos[node]
+            elif state[nxt] == 1:
+                cycle = " -> ".join(str(n) for n in [*path[pos[nxt] :], nxt])
+                back[(node, nxt)] = (
+                    f"closes the cycle {cycle} (a back edge of the depth-first search from "
+                    f"node {root})"
                 )
-            )
+            elif state[nxt] == 0:
+                state[nxt] = 1
+                pos[nxt] = len(path)
+                path.append(nxt)
+                stack.append((nxt, iter(succ[nxt])))
+    kept = {e: tau for e, tau in delays.items() if e not in back}
+    dropped = sorted(back.items())
     return kept, dropped
 
 
@@ -362,7 +380,7 @@ def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnal
     order = topological_order(delays, nodes)
     for n in order:
         indeg[n] = 0
-    for (_j, i) in delays:
+    for _j, i in delays:
         indeg[i] += 1
     return NetworkAnalysis(
         order=order,
@@ -374,4 +392,3 @@ def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnal
         in_degree=dict(sorted(indeg.items())),
         load=comm_load(delays, q, nodes),
     )
-

@@ -295,9 +295,17 @@ def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
     reg = solve_regulator(ag.A, ag.B, ag.C, S, F, where=where)
     Q, R = proto.q_weight * np.eye(ag.n), proto.r_weight * np.eye(ag.m)
     try:
-        K = ag.K if ag.K is not None else feedback_gain(ag.A, ag.B, Q=Q, R=R, method=proto.gain_method)
+        K = (
+            ag.K
+            if ag.K is not None
+            else feedback_gain(ag.A, ag.B, Q=Q, R=R, method=proto.gain_method)
+        )
         Qo, Ro = proto.q_weight * np.eye(ag.n), proto.r_weight * np.eye(ag.p)
-        L = ag.L if ag.L is not None else observer_gain(ag.C, ag.A, Q=Qo, R=Ro, method=proto.gain_method)
+        L = (
+            ag.L
+            if ag.L is not None
+            else observer_gain(ag.C, ag.A, Q=Qo, R=Ro, method=proto.gain_method)
+        )
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
         raise DesignError(f"{where}: gain design failed ({exc})") from None
     rho_cl = spectral_radius(ag.A + ag.B @ K)
@@ -366,9 +374,7 @@ def design(scenario: Scenario) -> Design:
     rc = coupling_rho(d, beta)
     rho = rho_S * rc
     if rho >= 1.0:
-        hint = (
-            f"admissible range ({rng[0]:.4g}, {rng[1]:.4g})" if rng else "no beta is admissible"
-        )
+        hint = f"admissible range ({rng[0]:.4g}, {rng[1]:.4g})" if rng else "no beta is admissible"
         raise DesignError(
             f"protocol.beta: expected rho(S) * rho(I - beta (H + D_0)) < 1 (Lemma 2), "
             f"got {rho_S:.4g} * {rc:.4g} = {rho:.4g} for beta = {beta:.4g}; {hint}"

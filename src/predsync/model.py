@@ -196,3 +196,12 @@ class Scenario:
     def with_steps(self, steps: int) -> Scenario:
         """A copy with another horizon ``K``."""
         return replace(self, steps=int(steps))
+
+    def to_toml(self) -> str:
+        """The scenario as TOML text (format version 1): :func:`predsync.scenario_io.dump_scenario`.
+
+        ``loads_scenario(sc.to_toml())`` gives the same scenario back exactly.
+        """
+        from predsync.scenario_io import dump_scenario
+
+        return dump_scenario(self)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -29,10 +30,12 @@ def build_parser() -> argparse.ArgumentParser:
     """Build the top-level parser with every sub-command that is installed."""
     parser = argparse.ArgumentParser(
         prog="predsync",
-        description="Exact compensation of communication delays in heterogeneous multi-agent systems.",
+        description=(
+            "Exact compensation of communication delays in heterogeneous multi-agent systems."
+        ),
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, module in COMMANDS.items():
+    for module in COMMANDS.values():
         try:
             mod = importlib.import_module(f"predsync.cli.{module}")
         except ModuleNotFoundError as exc:  # a sub-command not written yet
@@ -56,6 +59,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("predsync: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `predsync analyze ... | head`
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -19,7 +19,9 @@ def positive_int(name: str):
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 1, got {text!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"{name}: expected an integer >= 1, got {text!r}"
+            ) from None
         if value < 1:
             raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 1, got {value}")
         return value

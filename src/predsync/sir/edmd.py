@@ -24,7 +24,8 @@ exact: the quadratic observables evolve into quartic ones, outside the span.
 
 Matrices (paper notation): ``A_r = K_r`` (9x9), ``C_r = [I_2 | 0]`` (2x9);
 ``K_u = [[A_u, B_u], [0, 0]]`` with ``A_u`` 10x10, ``B_u`` 10x1, ``C_u = [I_2 | 0]`` (2x10),
-eqs. (46)-(49) (labels ``equ:Koopman_r`` .. ``equ:Koopman_u_o``).
+eqs. (42)-(45) (labels ``equ:Koopman_r`` .. ``equ:Koopman_u_o``; numbering assumes
+(36)-(39) for ``equ:SIR_ir`` .. ``equ:SIR_ru`` and (40)-(41) for the compact form).
 """
 
 from __future__ import annotations
@@ -176,7 +177,7 @@ def edmd(
     Y: Array,
     Yp: Array,
     rank: int | None = None,
-    rtol: float = 1e-10,
+    rtol: float = 1e-8,
     observables: tuple[str, ...] = (),
     field: str = "rank",
 ) -> EDMDFit:
@@ -203,8 +204,9 @@ def edmd(
     Examples
     --------
     >>> from predsync.sir.model import simulate
-    >>> fit = edmd(*snapshot_matrices([simulate(SIRParams(T=5.0))], "rural"))
-    >>> fit.rank, fit.singular_values.shape
+    >>> runs = training_trajectories(SIRParams(T=5.0), "multi", n_traj=3)
+    >>> fit = edmd(*snapshot_matrices(runs, "rural"))
+    >>> fit.rank, fit.singular_values.shape  # 9 observables span 6 functions
     (6, (9,))
     """
     Y = np.asarray(Y, float)
@@ -246,8 +248,8 @@ class SIRKoopman:
     Propagation (``method``):
 
     * ``"relift"`` (the Remark): ``x(k+1) = C K psi(x(k))``, then re-evaluate ``psi``.
-    * ``"linear"``: ``X(k+1) = A X(k)`` (rural, eq. (46)) and
-      ``X(k+1) = A_u X(k) + B_u ubar(k)`` (urban, eq. (48)) without re-lifting. For the
+    * ``"linear"``: ``X(k+1) = A X(k)`` (rural, eq. (42)) and
+      ``X(k+1) = A_u X(k) + B_u ubar(k)`` (urban, eq. (44)) without re-lifting. For the
       urban region the *input* observables are supplied, not predicted (the KIC operator
       maps the input to ``ubar_0 = 0``, so the ``s ubar`` row of ``K_u`` is zero): after
       each step the entry ``s ubar`` of ``X`` is set to (propagated ``s``) x ``ubar(k+1)``.
@@ -260,12 +262,12 @@ class SIRKoopman:
 
     @property
     def A_r(self) -> Array:
-        """``A_r = K_r`` (9x9), eq. (46)."""
+        """``A_r = K_r`` (9x9), eq. (42)."""
         return self.rural.K
 
     @property
     def C_r(self) -> Array:
-        """``C_r = [I_2 | 0_{2x7}]``, eq. (47)."""
+        """``C_r = [I_2 | 0_{2x7}]``, eq. (43)."""
         return np.eye(2, len(RURAL_OBSERVABLES))
 
     @property
@@ -280,7 +282,7 @@ class SIRKoopman:
 
     @property
     def C_u(self) -> Array:
-        """``C_u = [I_2 | 0_{2x8}]``, eq. (49)."""
+        """``C_u = [I_2 | 0_{2x8}]``, eq. (45)."""
         return np.eye(2, len(URBAN_OBSERVABLES) - 1)
 
     def predict_rural(
@@ -332,7 +334,7 @@ class SIRKoopman:
     def rollout_rural(
         self, i0: float, r0: float, n_steps: int, method: str = "relift"
     ) -> tuple[Array, Array]:
-        """Rural trajectory of the Koopman model from ``x_r(0)``, eqs. (46)-(47).
+        """Rural trajectory of the Koopman model from ``x_r(0)``, eqs. (42)-(43).
 
         Returns
         -------
@@ -365,7 +367,7 @@ class SIRKoopman:
     def rollout_urban(
         self, u: Array, i0: float, r0: float, method: str = "relift"
     ) -> tuple[Array, Array]:
-        """Urban trajectory of the Koopman model driven by ``u``, eqs. (48)-(49).
+        """Urban trajectory of the Koopman model driven by ``u``, eqs. (44)-(45).
 
         Parameters
         ----------
@@ -409,7 +411,7 @@ def fit_sir_koopman(
     trajectories: Sequence[SIRTrajectory],
     rank_rural: int | None = None,
     rank_urban: int | None = None,
-    rtol: float = 1e-10,
+    rtol: float = 1e-8,
 ) -> SIRKoopman:
     """Fit both regions' Koopman models by EDMD on one or several trajectories.
 
@@ -418,8 +420,9 @@ def fit_sir_koopman(
     trajectories : sequence of SIRTrajectory
         Training runs; their snapshot pairs are concatenated (the Remark).
     rank_rural, rank_urban : int, optional
-        Explicit SVD truncation ranks; default automatic (``rtol``), which gives 6 and 8
-        for the paper's dictionaries (see the module docstring).
+        Explicit SVD truncation ranks; default automatic (``rtol``). The dictionaries span
+        at most 6 (rural) and 8 (urban) functions (module docstring); a single
+        trajectory can be closer to degenerate still and give a lower automatic rank.
     rtol : float
 
     Returns
@@ -431,7 +434,7 @@ def fit_sir_koopman(
     >>> from predsync.sir.model import simulate
     >>> km = fit_sir_koopman([simulate(SIRParams(T=20.0))])
     >>> km.A_r.shape, km.A_u.shape, km.B_u.shape, km.C_u.shape, km.rural.rank, km.urban.rank
-    ((9, 9), (10, 10), (10, 1), (2, 10), 6, 8)
+    ((9, 9), (10, 10), (10, 1), (2, 10), 4, 8)
     """
     rural = edmd(
         *snapshot_matrices(trajectories, "rural"),
@@ -498,6 +501,8 @@ def training_trajectories(
         t = p.h * np.arange(p.n_steps + 1)
         for n in range(n_traj):
             runs.append(
-                SIRTrajectory(t=t, i_r=i_r[:, n], r_r=r_r[:, n], i_u=i_u[:, n], r_u=r_u[:, n], u=u[:, n])
+                SIRTrajectory(
+                    t=t, i_r=i_r[:, n], r_r=r_r[:, n], i_u=i_u[:, n], r_u=r_u[:, n], u=u[:, n]
+                )
             )
     return runs

@@ -81,10 +81,10 @@ class SIRParams:
     >>> p = SIRParams()
     >>> p.tau, p.n_steps
     (1000, 5000)
-    >>> SIRParams(D=10.005)
+    >>> SIRParams(D=10.005)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
         ...
-    predsync.errors.PredsyncError: sir.D: expected D / h to be an integer, got 10.005 / 0.01 = 1000.5
+    predsync.errors.PredsyncError: sir.D: expected D / h to be an integer, got ... = 1000.5
     """
 
     h: float = 0.01
@@ -300,9 +300,11 @@ def delayed_input(i_r: Array, tau: int, before: Array | float = 0.0) -> Array:
     [0.0, 0.0, 5.0, 4.0]
     """
     i_r = np.asarray(i_r, float)
+    n = i_r.shape[0]
+    tau = min(int(tau), n)
     u = np.empty_like(i_r)
     u[:tau] = before
-    u[tau:] = i_r[: i_r.shape[0] - tau]
+    u[tau:] = i_r[: n - tau]
     return u
 
 

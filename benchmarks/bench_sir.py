@@ -1,0 +1,66 @@
+"""Time the SIR reproduction (Section 6.2) and its bulk tau-step predictions.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_sir.py [--repeats 5] [--out DIR]
+
+Prints the median (and min / max) wall time of
+
+* ``reproduce_sir`` end to end with the paper's defaults (tau = 1000, K = 5000): 3 EDMD
+  fits, 72 Delta-table combinations, Figs. 7-8, CSV / JSON / HTML;
+* the bulk ``tau``-step rural predictions for all K - tau + 1 start times, per predictor.
+
+Timings live here, never in tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import statistics
+import tempfile
+import time
+
+from predsync.sir.edmd import PREDICTORS, fit_sir_koopman, training_trajectories
+from predsync.sir.model import SIRParams, simulate_rural
+from predsync.sir.study import reproduce_sir
+
+
+def _time(fn, repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def _report(name: str, times: list[float]) -> None:
+    print(
+        f"{name:<44} median {statistics.median(times):8.3f} s   "
+        f"min {min(times):7.3f}   max {max(times):7.3f}   (n={len(times)})"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default=None, help="output directory (default: a temp dir)")
+    args = ap.parse_args()
+
+    p = SIRParams()
+    i_r, r_r = simulate_rural(p)
+    m = p.n_steps - p.tau + 1
+    km = fit_sir_koopman(training_trajectories(p, "single"))
+    for method in PREDICTORS:
+        times = _time(lambda mt=method: km.predict_rural(i_r[:m], r_r[:m], p.tau, mt), args.repeats)
+        _report(f"bulk {p.tau}-step predictions x {m} starts, {method}", times)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = pathlib.Path(args.out or tmp)
+        times = _time(lambda: reproduce_sir(out, quiet=True), args.repeats)
+    _report("reproduce_sir (paper defaults, all outputs)", times)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,135 @@
+"""Per-case cost of running a study on Dask (issue 6 item 5).
+
+A 1,000-case sweep of the paper example (cases differ only in their random
+initial states, so each costs the same) is run
+
+1. in one plain Python loop over :func:`predsync.studies.run_case` (no Dask, no files);
+2. as ``run_study`` on a ``LocalCluster`` with one worker process (Dask scheduling,
+   serialisation, part files, consolidation, figure): the difference to the loop,
+   divided by the number of cases, is the per-case overhead;
+3. the same on a cluster with one worker per core (what ``predsync sweep`` does).
+
+Each is repeated ``--repeats`` times; medians are printed. Cluster start-up is
+timed separately (it is paid once per sweep, not per case).
+
+Run::
+
+    .venv/bin/python benchmarks/bench_sweep_overhead.py            # 1,000 cases, 3 repeats
+    .venv/bin/python benchmarks/bench_sweep_overhead.py --cases 200 --repeats 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import statistics
+import tempfile
+import time
+
+from distributed import Client, LocalCluster
+
+from predsync.studies import case_tasks, expand_cases, loads_study, run_case, run_study
+
+STUDY = """
+[study]
+name = "overhead"
+methods = {methods}
+steps = {steps}
+engine = "reference"
+[base]
+scenario = "paper"
+[random]
+draws = {cases}
+[random.params]
+ic_seed = {{ int = [1, 1000000000] }}
+"""
+
+
+def _loop(tasks) -> tuple[float, list[float]]:
+    per_case = []
+    t0 = time.perf_counter()
+    for task in tasks:
+        t = time.perf_counter()
+        run_case(task)
+        per_case.append(time.perf_counter() - t)
+    return time.perf_counter() - t0, per_case
+
+
+def _sweep(study, workers: int) -> tuple[float, float]:
+    t0 = time.perf_counter()
+    with (
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        client.run(lambda: __import__("predsync.simulate"))  # warm imports on the workers
+        startup = time.perf_counter() - t0
+        with tempfile.TemporaryDirectory() as out:
+            t1 = time.perf_counter()
+            res = run_study(study, out, scheduler=client, progress=False)
+            wall = time.perf_counter() - t1
+        assert res.executed == study.n_cases and not res.failed
+    return startup, wall
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cases", type=int, default=1000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=100, help="horizon K of every case")
+    ap.add_argument("--methods", default="exact", help="comma-separated methods per case")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    args = ap.parse_args()
+    methods = [m.strip() for m in args.methods.split(",")]
+    study = loads_study(
+        STUDY.format(methods=methods, steps=args.steps, cases=args.cases).replace("'", '"')
+    )
+    tasks = case_tasks(study, expand_cases(study), "reference")
+    n = len(tasks)
+    run_case(tasks[0])  # warm imports in this process
+
+    loops, medians = [], []
+    for _ in range(args.repeats):
+        wall, per = _loop(tasks)
+        loops.append(wall)
+        medians.append(statistics.median(per))
+    one = [_sweep(study, 1) for _ in range(args.repeats)]
+    many = [_sweep(study, args.workers) for _ in range(args.repeats)] if args.workers > 1 else []
+
+    loop_wall = statistics.median(loops)
+    one_wall = statistics.median(w for _, w in one)
+    print(
+        f"paper example, {n} cases, methods {','.join(methods)}, K = {args.steps} steps, "
+        f"{args.repeats} repeats (medians), {os.cpu_count()} cores"
+    )
+    print(
+        f"  plain loop              : {loop_wall:8.2f} s   ({1e3 * loop_wall / n:.2f} ms/case; "
+        f"median case {1e3 * statistics.median(medians):.2f} ms)"
+    )
+    print(
+        f"  Dask, 1 worker          : {one_wall:8.2f} s   ({1e3 * one_wall / n:.2f} ms/case), "
+        f"cluster start-up {statistics.median(s for s, _ in one):.2f} s"
+    )
+    if many:
+        many_wall = statistics.median(w for _, w in many)
+        print(
+            f"  Dask, {args.workers} workers         : {many_wall:8.2f} s   "
+            f"({1e3 * many_wall / n:.2f} ms/case), speed-up over the loop "
+            f"{loop_wall / many_wall:.2f}x, cluster start-up "
+            f"{statistics.median(s for s, _ in many):.2f} s"
+        )
+    overhead = (one_wall - loop_wall) / n
+    print(
+        f"  per-case overhead (Dask 1 worker - loop) / cases: {1e3 * overhead:.2f} ms "
+        f"({100 * overhead / (loop_wall / n):.0f}% of a case of this size)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,330 @@
+"""``predsync analyze SCENARIO [--json] [--make-acyclic [--out FILE]]``: everything before k = 0.
+
+Reads a scenario file, checks Assumptions 1-3 and Lemma 2, designs the gains
+that are not given, and reports the graph numbers of Definition 1, Lemma 1 and
+Table 1. ``--make-acyclic`` keeps an acyclic subgraph of a cyclic scenario
+(every agent still reachable from node 0), says which edges it dropped and why,
+writes the new scenario file and analyzes it; without it a cyclic graph is
+refused. Nothing is written unless the whole analysis succeeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from predsync.cli._common import print_json, write_atomic
+from predsync.errors import PredsyncError
+
+__all__ = ["add_parser", "run", "analyze_scenario", "format_report"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "analyze",
+        help="check a scenario and report horizons, T_i, windows, loads, beta, rho and gains",
+        description=(
+            "Check a scenario (Assumptions 1-3, Lemma 2), design the gains that are not "
+            "given, and report the network numbers of Definition 1, Lemma 1 and Table 1."
+        ),
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML, version 1)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.add_argument(
+        "--make-acyclic",
+        action="store_true",
+        help="keep an acyclic subgraph (every agent still reachable from node 0), "
+        "write it as a new scenario file and analyze that",
+    )
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help="with --make-acyclic: where to write the new scenario "
+        "(default: <stem>.acyclic.toml next to SCENARIO)",
+    )
+    p.set_defaults(handler=run)
+
+
+def _check_agents(sc) -> list[dict]:
+    """Per-agent Assumption 2 results (PBH), recorded before the design may refuse."""
+    from predsync.design import is_detectable, is_stabilizable
+
+    return [
+        {
+            "agent": i,
+            "stabilizable": bool(is_stabilizable(ag.A, ag.B)),
+            "detectable": bool(is_detectable(ag.C, ag.A)),
+        }
+        for i, ag in enumerate(sc.agents, 1)
+    ]
+
+
+def _paths_reach_last_agent(delays: dict, N: int) -> bool:
+    """Whether every node's every path extends to agent N (Definition 1 applies as written)."""
+    out: dict[int, set[int]] = {}
+    for j, i in delays:
+        out.setdefault(j, set()).add(i)
+    # every sink must be agent N: then every maximal path ends at N
+    return all(n == N or out.get(n) for n in range(N + 1))
+
+
+def _clean(x: float) -> float:
+    return 0.0 if abs(x) < 1e-12 else float(x)
+
+
+def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
+    """Everything ``predsync analyze`` reports, as plain JSON-able data.
+
+    Raises :class:`~predsync.errors.ScenarioError` for a cyclic graph and
+    :class:`~predsync.errors.DesignError` when an assumption fails.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> rep = analyze_scenario(paper_example())
+    >>> rep["w"], rep["T"]
+    ({'1': 21, '2': 9, '3': 11, '4': 0}, {'1': 4, '2': 10, '3': 15, '4': 27})
+    >>> rep["comm_load"]["C_max"], rep["beta"], round(rep["rho"], 12)
+    (114, 0.25, 0.75)
+    """
+    from predsync.analysis import analyze_network, longest_path_edges
+    from predsync.design import choose_beta, design
+    from predsync.scenario_io import validate
+
+    sc = validate(sc)
+    delays = sc.delays()
+    net = analyze_network(delays, sc.q, sc.N)
+    checks = _check_agents(sc)
+    des = design(sc)
+    agents = [str(i) for i in range(1, sc.N + 1)]
+    load = net.load
+    tau_max = max(delays.values())
+    rng = des.beta_range
+    return {
+        "scenario": sc.name,
+        "source": source,
+        "N": sc.N,
+        "q": sc.q,
+        "p": sc.p,
+        "steps": sc.steps,
+        "edges": [f"{e.source}->{e.target}" for e in sc.edges],
+        "delays": {f"{j}->{i}": tau for (j, i), tau in sorted(delays.items())},
+        "weights": {f"{j}->{i}": a for (j, i), a in sorted(sc.weights().items())},
+        "order": net.order,
+        "layers": {str(n): lay for n, lay in net.layer.items()},
+        "w": {a: net.w[int(a)] for a in agents},
+        "T": {a: net.T[int(a)] for a in agents},
+        "H": {str(n): h for n, h in net.H.items()},
+        "windows": {f"{j}->{i}": s for (j, i), s in net.windows.items()},
+        "in_degree": {a: net.in_degree[int(a)] for a in agents},
+        "weighted_in_degree": {a: float(d) for a, d in zip(agents, des.in_degree, strict=True)},
+        "comm_load": {
+            "full_window_arrays": load["full_window_arrays"],
+            "C_max": load["C_max"],
+            "C_bound": load["C_bound"],
+            "shift_register": load["shift_register"],
+            "tau_max": tau_max,
+            "L_max": longest_path_edges(delays),
+            "received": {str(n): v for n, v in load["received"].items()},
+            "sent": {str(n): v for n, v in load["sent"].items()},
+        },
+        "beta": des.beta,
+        "beta_given": des.beta_given,
+        "beta_best": choose_beta(des.in_degree),
+        # rho(S) = 1 up to rounding puts the lower end at about -1e-17: show it as 0
+        "beta_range": None if rng is None else [_clean(rng[0]), _clean(rng[1])],
+        "rho_S": des.rho_S,
+        "rho_coupling": des.rho_coupling,
+        "rho": des.rho,
+        "controller": sc.protocol.controller,
+        "gain_method": sc.protocol.gain_method,
+        "gains": {
+            a: {
+                "K": ad.K.tolist(),
+                "K_xi": ad.K_xi.tolist(),
+                "L": ad.L.tolist(),
+                "K_given": ad.K_given,
+                "L_given": ad.L_given,
+            }
+            for a, ad in zip(agents, des.agents, strict=True)
+        },
+        "checks": {
+            "dag": True,
+            "every_path_reaches_agent_N": _paths_reach_last_agent(delays, sc.N),
+            "agents": {
+                str(c["agent"]): {
+                    "stabilizable": c["stabilizable"],
+                    "detectable": c["detectable"],
+                    "regulator_residual": ad.regulator_residual,
+                    "rho_A_plus_BK": ad.rho_closed_loop,
+                    "rho_A_minus_LC": ad.rho_observer,
+                }
+                for c, ad in zip(checks, des.agents, strict=True)
+            },
+            "lemma2": des.rho < 1.0,
+        },
+    }
+
+
+def _num(x: float) -> str:
+    if x == 0:
+        return "0"
+    if abs(x) >= 1e4 or abs(x) < 1e-4:
+        return f"{x:.4e}"
+    return f"{x:.4f}"
+
+
+def _mat(M) -> str:
+    M = np.atleast_2d(np.asarray(M, dtype=float))
+    rows = ["[" + ", ".join(_num(x) for x in r) + "]" for r in M]
+    return rows[0] if len(rows) == 1 else "[" + ", ".join(rows) + "]"
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    """The text report of :func:`analyze_scenario` output."""
+    out: list[str] = []
+    add = out.append
+    N = rep["N"]
+    src = f" ({rep['source']})" if rep.get("source") else ""
+    add(f"scenario {rep['scenario']!r}{src}")
+    add(
+        f"  N = {N} agents, q = {rep['q']}, p = {rep['p']}, |E| = {len(rep['edges'])} edges, "
+        f"K = {rep['steps']} steps; node 0 is the exosystem, agents are 1..{N}"
+    )
+    add("")
+    add("Graph (Assumption 1: a DAG)")
+    add("  topological order: " + " ".join(str(n) for n in rep["order"]))
+    by_layer: dict[int, list[str]] = {}
+    for n, lay in rep["layers"].items():
+        by_layer.setdefault(lay, []).append(n)
+    add("  layers: " + "; ".join(f"{k}: {' '.join(v)}" for k, v in sorted(by_layer.items())))
+    add("")
+    add("Horizons and exactness (Definition 1 on a general DAG, Lemma 1)")
+    add("  w_i = max over paths from i of (sum of delays - number of edges); T_i = max over")
+    add("  paths 0 -> i of the sum of delays; H_i = w_i + 1 = prediction length sent by i")
+    add("  node  layer  d_i^-  d_i(weighted)   w_i   T_i   H_i")
+    for n in [str(n) for n in range(N + 1)]:
+        if n == "0":
+            lay, h = rep["layers"][n], rep["H"][n]
+            add(f"  {n:>4}  {lay:>5}  {0:>5}  {'-':>13}  {'-':>4}  {0:>4}  {h:>4}")
+            continue
+        add(
+            f"  {n:>4}  {rep['layers'][n]:>5}  {rep['in_degree'][n]:>5}  "
+            f"{rep['weighted_in_degree'][n]:>13g}  {rep['w'][n]:>4}  {rep['T'][n]:>4}  "
+            f"{rep['H'][n]:>4}"
+        )
+    t_max = max(rep["T"].values())
+    add(f"  every prediction is exact from k = max T_i = {t_max}")
+    add("")
+    add("Windows per edge: P_{j,i} = {0..w_i} (eq. (15))")
+    add("  edge       tau  weight  window")
+    for e, s in rep["windows"].items():
+        j, i = e.split("->")
+        lbl = f"{j} -> {i}"
+        tau, a = rep["delays"][e], rep["weights"][e]
+        arrays = f"{s + 1} array{'s' if s else ''}"
+        add(f"  {lbl:<9}  {tau:>3}  {a:>6g}  {{0..{s}}}  ({arrays})")
+    add("")
+    cl = rep["comm_load"]
+    add(f"Communication load (Table 1): q-dimensional arrays per step (q = {rep['q']})")
+    add("  node  received  sent")
+    for n in [str(n) for n in range(N + 1)]:
+        add(f"  {n:>4}  {cl['received'][n]:>8}  {cl['sent'][n]:>4}")
+    add(f"  full-window arrays per step:          {cl['full_window_arrays']}")
+    add(f"  C_max = q sum_i d_i^- (w_i + 1):      {cl['C_max']} scalars per step")
+    add(
+        f"  C_bound = q |E| (1 + (tau_max - 1) L_max): {cl['C_bound']} "
+        f"(tau_max = {cl['tau_max']}, L_max = {cl['L_max']})"
+    )
+    add(f"  shift register after T_i (q |E|):     {cl['shift_register']} scalars per step")
+    add("")
+    add("Distributed observer (Lemma 2)")
+    wid = ", ".join(f"{a}: {d:g}" for a, d in rep["weighted_in_degree"].items())
+    add(f"  weighted in-degrees d_i = sum_j a_ij: {wid}")
+    given = "given" if rep["beta_given"] else "chosen: 2 / (d_min + d_max)"
+    add(f"  beta = {rep['beta']:g} ({given})")
+    rng = rep["beta_range"]
+    rng_txt = "empty" if rng is None else f"({rng[0]:.6g}, {rng[1]:.6g})"
+    add(f"  admissible beta: {rng_txt}; best beta = 2 / (d_min + d_max) = {rep['beta_best']:.6g}")
+    add(
+        f"  rho = rho(S) * rho(I - beta (H + D_0)) = {rep['rho_S']:.6g} * "
+        f"{rep['rho_coupling']:.6g} = {rep['rho']:.6g} < 1"
+    )
+    add("")
+    add(f"Gains (u_i = K_i x_i + K_xi_i xi_i; controller = {rep['controller']!r})")
+    for a, g in rep["gains"].items():
+        ck = rep["checks"]["agents"][a]
+        kg = "given" if g["K_given"] else f"designed ({rep['gain_method']})"
+        lg = "given" if g["L_given"] else f"designed ({rep['gain_method']}, dual)"
+        add(f"  agent {a}: K    = {_mat(g['K'])}  ({kg}; rho(A + B K) = {ck['rho_A_plus_BK']:.4f})")
+        add(f"           K_xi = {_mat(g['K_xi'])}  (U - K X)")
+        add(f"           L    = {_mat(g['L'])}  ({lg}; rho(A - L C) = {ck['rho_A_minus_LC']:.4f})")
+    add("")
+    add("Assumption checks")
+    add("  Assumption 1 (DAG): ok")
+    ags = rep["checks"]["agents"]
+    ok2 = all(c["stabilizable"] and c["detectable"] for c in ags.values())
+    add(f"  Assumption 2 ((A_i, B_i) stabilizable, (C_i, A_i) detectable; PBH): "
+        f"{'ok' if ok2 else 'FAILED'} for agents 1..{N}")  # fmt: skip
+    res = max(c["regulator_residual"] for c in ags.values())
+    add(f"  Assumption 3 (regulator equations X S = A X + B U, 0 = C X + F): ok, unique "
+        f"solutions, max residual {res:.2e}")  # fmt: skip
+    add(f"  Lemma 2 (rho < 1): ok, rho = {rep['rho']:.6g}")
+    reach = rep["checks"]["every_path_reaches_agent_N"]
+    add(
+        "  Definition 1 as written (every path extends to agent N): "
+        + ("yes, w_i = w_{i,N}" if reach else "no; w_i uses the general-DAG form (design.md F1)")
+    )
+    return "\n".join(out)
+
+
+def _default_out(path: Path) -> Path:
+    return path.with_name(f"{path.stem}.acyclic.toml")
+
+
+def run(args: argparse.Namespace) -> int:
+    from predsync.scenario_io import dump_scenario, load_scenario, make_acyclic
+
+    if args.out is not None and not args.make_acyclic:
+        raise PredsyncError("--out: only used with --make-acyclic")
+    src = Path(args.scenario)
+    sc = load_scenario(src, allow_cycles=args.make_acyclic)
+    acyclic: dict[str, Any] | None = None
+    if args.make_acyclic:
+        out = Path(args.out) if args.out is not None else _default_out(src)
+        if out.exists() and out.is_dir():
+            raise PredsyncError(f"--out: expected a file path, but {out} is a directory")
+        if out.exists() and src.exists() and out.resolve() == src.resolve():
+            raise PredsyncError(f"--out: refusing to overwrite the input file {src}")
+        sc, dropped = make_acyclic(sc)
+        acyclic = {
+            "written": str(out),
+            "dropped": [{"edge": f"{j}->{i}", "reason": why} for (j, i), why in dropped],
+        }
+        note = f"acyclic subgraph of {src} (predsync analyze --make-acyclic); dropped edges:\n" + (
+            "\n".join(f"  {d['edge']}: {d['reason']}" for d in acyclic["dropped"]) or "  none"
+        )
+        text = dump_scenario(sc, comment=note)
+        source = str(out)
+    else:
+        source = str(src)
+    rep = analyze_scenario(sc, source=source)  # raises before anything is written
+    if acyclic is not None:
+        write_atomic(out, text)
+        rep["make_acyclic"] = acyclic
+    if args.json:
+        print_json(rep)
+        return 0
+    if acyclic is not None:
+        n = len(acyclic["dropped"])
+        print(f"--make-acyclic: dropped {n} edge{'s' if n != 1 else ''} of {src}")
+        for d in acyclic["dropped"]:
+            j, i = d["edge"].split("->")
+            print(f"  {j} -> {i}: {d['reason']}")
+        print(f"wrote {out}")
+        print("")
+    print(format_report(rep))
+    return 0

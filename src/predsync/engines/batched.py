@@ -1,0 +1,665 @@
+"""Batched engine: numpy arrays over agents and edges (scale), equal to the reference engine.
+
+Same signature and :class:`~predsync.results.SimulationResult` as
+:func:`predsync.engines.reference.run_reference`; on every scenario it agrees with it to
+round-off (tested to ``1e-10`` relative).
+
+How the exact method is organised (design.md F2, F3)
+----------------------------------------------------
+Every agent keeps one prediction trajectory (F2)::
+
+    Z_i(k, 0) = xi_i(k)
+    Z_i(k, h) = S (c_i Z_i(k, h-1) + beta U_i(k, h-1)),      h = 1..H'_i,  c_i = 1 - beta d_i
+    U_i(k, s) = a_{i,0} Upsilon_{i,s}(k - tau_{0,i}) + sum_j a_{i,j} Xi_{j,i,s}(k - tau_{j,i})
+
+(``S_hat_i = c_i S``, design.md F4; ``H'_i = max(1, H_i)``), it sends
+``Xi_{i,r,s}(k) = Z_i(k, tau_{i,r} + s)`` (eqs. (20)-(21)), and ``xi_i(k+1) = Z_i(k, 1)``
+(eq. (19)). Messages sent before ``k = 0`` are zeros (eq. (22)).
+
+* **Full phase** (``k <= T_i``, or every step with ``recompute="always"``): the whole
+  trajectory is recomputed. The inputs ``U`` of all full-phase agents are gathered at once
+  from a flat buffer over *(receiver, window index s, in-edge)* pairs and summed with
+  ``np.add.reduceat``; the recursion in ``h`` runs over all those agents together (agents
+  sorted by trajectory length, so step ``h`` is a prefix). Trajectories are kept for the
+  last ``tau_max + 1`` steps (the receivers read ``Z_j(k - tau_{j,i}, .)``).
+* **Steady phase** (``k > T_i``, Lemma 1: ``Z_i(k, h) = xi_i(k + h) = Z_i(k-1, h+1)``): the
+  trajectory only shifts; the engine keeps, per agent, the *history of last entries*
+  ``X_i(t) = xi_i(t)`` for ``t <= k + H'_i`` in a ring buffer, and computes only the new last
+  entry::
+
+      X_i(k + w_i + 1) = S (c_i X_i(k + w_i) + beta [a_{i,0} v(k + w_i) + sum_j a_{i,j} X_j(k + w_i)])
+
+  which is the delay-free observer with a per-agent time shift ``w_i``: one sparse
+  matrix product over a contiguous view of the (mirrored) ring, like the delay-free
+  step. Once every agent is steady (after ``T_max``), the trajectory buffer is freed:
+  :meth:`BatchedEngine.memory_report` shows it.
+
+Plants and controllers are padded to ``n_max`` (zero rows and columns add exact zeros) and
+stepped with batched matrix products over all agents.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from predsync.analysis import NetworkAnalysis, analyze_network
+from predsync.design import Design
+from predsync.errors import PredsyncError
+from predsync.model import Scenario
+from predsync.nodes import check_controller, check_method
+from predsync.results import SimulationResult
+
+__all__ = ["BatchedEngine", "run_batched", "graph_numbers"]
+
+Array = np.ndarray
+RECOMPUTE = ("auto", "always")
+
+
+def graph_numbers(N: int, src: Array, dst: Array, tau: Array) -> tuple[Array, Array, Array]:
+    """Topological order, horizons ``w`` and exactness times ``T`` with arrays (Lemma 1, F1).
+
+    Kahn's algorithm on nodes ``0..N``; ``w_i = max_{(i,r)} (tau_{i,r} - 1 + w_r)``,
+    ``T_i = max_{(j,i)} (T_j + tau_{j,i})`` (``-1`` for a node not reachable from 0).
+
+    Examples
+    --------
+    >>> tau = {(0, 1): 4, (0, 2): 5, (1, 2): 6, (1, 3): 11, (1, 4): 3, (2, 4): 10, (3, 4): 12}
+    >>> s, d, t = (np.array(a) for a in zip(*[(j, i, v) for (j, i), v in tau.items()]))
+    >>> order, w, T = graph_numbers(4, s, d, t)
+    >>> w.tolist(), T.tolist()
+    ([24, 21, 9, 11, 0], [0, 4, 10, 15, 27])
+    """
+    n = N + 1
+    indeg = np.bincount(dst, minlength=n)
+    order_e = np.argsort(src, kind="stable")
+    starts = np.searchsorted(src[order_e], np.arange(n + 1))
+    succ = dst[order_e].tolist()
+    st = starts.tolist()
+    deg = indeg.tolist()
+    stack = [v for v in range(n - 1, -1, -1) if deg[v] == 0]
+    order: list[int] = []
+    while stack:
+        v = stack.pop()
+        order.append(v)
+        for e in range(st[v], st[v + 1]):
+            r = succ[e]
+            deg[r] -= 1
+            if deg[r] == 0:
+                stack.append(r)
+    if len(order) != n:
+        raise PredsyncError("edges: expected a directed acyclic graph (Assumption 1)")
+    order_a = np.array(order)
+    # layer-synchronous relaxation in topological order (pure python, O(V + E))
+    tl = tau[order_e].tolist()
+    w = [0] * n
+    for v in reversed(order):
+        best = 0
+        for e in range(st[v], st[v + 1]):
+            cand = tl[e] - 1 + w[succ[e]]
+            if cand > best:
+                best = cand
+        w[v] = best
+    T = [-1] * n
+    T[0] = 0
+    for v in order:
+        if T[v] < 0:
+            continue
+        for e in range(st[v], st[v + 1]):
+            r = succ[e]
+            cand = T[v] + tl[e]
+            if cand > T[r]:
+                T[r] = cand
+    return order_a, np.array(w), np.array(T)
+
+
+def _pad_stack(mats: list[Array], rows: int, cols: int) -> Array:
+    out = np.zeros((len(mats), rows, cols))
+    cache: dict[int, Array] = {}
+    for i, M in enumerate(mats):
+        key = id(M)
+        if key not in cache:
+            P = np.zeros((rows, cols))
+            M = np.atleast_2d(np.asarray(M, dtype=float))
+            P[: M.shape[0], : M.shape[1]] = M
+            cache[key] = P
+        out[i] = cache[key]
+    return out
+
+
+def _bmv(M: Array, x: Array) -> Array:
+    """Batched matrix-vector product ``M[a] @ x[a]`` for every agent ``a``."""
+    return np.einsum("aij,aj->ai", M, x)
+
+
+class BatchedEngine:
+    """The whole network as arrays; :meth:`run` produces a :class:`SimulationResult`.
+
+    Parameters
+    ----------
+    scenario, design, method, controller
+        As for :func:`run_batched`.
+    windows : mapping, optional
+        Window-size overrides ``{(j, i): w}``; with overrides the steady-phase shortcut
+        is off (predictions need not be exact then).
+    recompute : {"auto", "always"}
+        ``"always"`` recomputes every trajectory in full at every step (the paper).
+    analysis : NetworkAnalysis, optional
+        Reused if given.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> from predsync.design import design
+    >>> sc = paper_example()
+    >>> eng = BatchedEngine(sc, design(sc), "exact", "state")
+    >>> res = eng.run(60)
+    >>> res.xi.shape, eng.memory_report()["window_bytes_steady"]
+    ((61, 4, 2), 0)
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        design: Design,
+        method: str,
+        controller: str,
+        windows: Mapping[tuple[int, int], int] | None = None,
+        recompute: str = "auto",
+        analysis: NetworkAnalysis | None = None,
+    ) -> None:
+        self.scenario = sc = scenario
+        self.design = design
+        self.method = check_method(method)
+        self.controller = check_controller(controller)
+        if recompute not in RECOMPUTE:
+            raise PredsyncError(f"recompute: expected one of auto, always, got {recompute!r}")
+        self.recompute = recompute
+        self._analysis = analysis
+        N, q = sc.N, sc.q
+        self.N, self.q = N, q
+        self.S = np.asarray(sc.exosystem.S, dtype=float)
+        self.beta = float(design.beta)
+        edges = sc.edges
+        self.src = np.fromiter((e.source for e in edges), dtype=np.int64, count=len(edges))
+        self.dst = np.fromiter((e.target for e in edges), dtype=np.int64, count=len(edges))
+        self.tau = np.fromiter((e.delay for e in edges), dtype=np.int64, count=len(edges))
+        self.a = np.fromiter((e.weight for e in edges), dtype=float, count=len(edges))
+        self.order, self.w_graph, self.T = graph_numbers(N, self.src, self.dst, self.tau)
+        # per-edge windows: w_i of the receiver (F1), or the overrides
+        win = self.w_graph[self.dst].copy()
+        self.overridden = False
+        if windows:
+            pos = {
+                (int(j), int(i)): n for n, (j, i) in enumerate(zip(self.src, self.dst, strict=True))
+            }
+            for key, wv in windows.items():
+                key = (int(key[0]), int(key[1]))
+                if key not in pos:
+                    raise PredsyncError(
+                        f"windows: {key[0]}->{key[1]} is not an edge of the scenario"
+                    )
+                if int(wv) < 0 or int(wv) != wv:
+                    raise PredsyncError(
+                        f"windows[{key[0]}->{key[1]}]: expected an integer >= 0, got {wv!r}"
+                    )
+                if int(wv) != win[pos[key]]:
+                    self.overridden = True
+                win[pos[key]] = int(wv)
+        self.win = win
+        # H_i = max_r (tau_{i,r} + w_r) over out-edges; H'_i = max(1, H_i) (nodes 0..N)
+        H = np.zeros(N + 1, dtype=np.int64)
+        np.maximum.at(H, self.src, self.tau + win)
+        self.H = H
+        self.Hp = np.maximum(H[1:], 1)  # agents 1..N, index i-1
+        self.Hmax = int(self.Hp.max(initial=1))
+        self.tau_max = int(self.tau.max(initial=1))
+        d = np.zeros(N)
+        np.add.at(d, self.dst - 1, self.a)
+        self.c = 1.0 - self.beta * d
+        self._setup_plants()
+
+    # -- plants ------------------------------------------------------------------------
+    def _setup_plants(self) -> None:
+        sc, des = self.scenario, self.design
+        ags = sc.agents
+        self.n_i = np.array([ag.n for ag in ags], dtype=np.int64)
+        self.m_i = np.array([ag.m for ag in ags], dtype=np.int64)
+        nmax, mmax, p, q = int(self.n_i.max()), int(self.m_i.max()), sc.p, sc.q
+        self.nmax, self.mmax, self.p = nmax, mmax, p
+        self.Ab = _pad_stack([ag.A for ag in ags], nmax, nmax)
+        self.Bb = _pad_stack([ag.B for ag in ags], nmax, mmax)
+        self.Cb = _pad_stack([ag.C for ag in ags], p, nmax)
+        self.Kb = _pad_stack([ad.K for ad in des.agents], mmax, nmax)
+        self.Kxb = _pad_stack([ad.K_xi for ad in des.agents], mmax, q)
+        self.Lb = _pad_stack([ad.L for ad in des.agents], nmax, p)
+        self.x0 = np.zeros((self.N, nmax))
+        self.xi0 = np.zeros((self.N, q))
+        self.xh0 = np.zeros((self.N, nmax))
+        for i, ag in enumerate(ags):
+            if ag.x0 is not None:
+                self.x0[i, : ag.n] = np.asarray(ag.x0, dtype=float).reshape(-1)
+            if ag.xi0 is not None:
+                self.xi0[i] = np.asarray(ag.xi0, dtype=float).reshape(q)
+            if ag.xhat0 is not None:
+                self.xh0[i, : ag.n] = np.asarray(ag.xhat0, dtype=float).reshape(-1)
+
+    @property
+    def analysis(self) -> NetworkAnalysis:
+        """The scenario's :class:`NetworkAnalysis` (computed on first use)."""
+        if self._analysis is None:
+            sc = self.scenario
+            self._analysis = analyze_network(sc.delays(), sc.q, sc.N)
+        return self._analysis
+
+    # -- exact: static structures ------------------------------------------------------
+    def _setup_exact(self, K: int) -> None:
+        N, q = self.N, self.q
+        always = self.recompute == "always" or self.overridden
+        self.always = always
+        # full phase of agent i: k <= Tfull_i
+        T = self.T[1:].copy()
+        T[T < 0] = K + 1  # unreachable: never exact
+        self.Tfull = np.full(N, K + 1) if always else T
+        R = 1
+        while R < self.Hmax + 2:
+            R *= 2
+        self.R, self.mask = R, R - 1
+        W = N + 1
+        self.W = W
+        Rz = self.tau_max + 1
+        self.Rz = Rz
+        Hp = self.Hp
+        offZ = np.concatenate([[0], np.cumsum(Hp)[:-1]])
+        Ltot = int(Hp.sum())
+        self.Ltot = Ltot
+        # flat buffer (rows of q):
+        #   history ring, node-major and mirrored: X_v(t) at v*2R + (t & mask) and + R
+        #   trajectories, mirrored ring of 2 Rz slots: Z_j(k', h) at
+        #       baseZ + slot*Ltot + offZ_j + h - 1, slot = k' % Rz and k' % Rz + Rz
+        #   one zero row (messages sent before k = 0, eq. (22))
+        R2 = 2 * R
+        self.R2 = R2
+        nX = R2 * W
+        self.baseZ = nX
+        self.zero_row = nX + 2 * Rz * Ltot
+        self.buf = np.zeros((self.zero_row + 1, q))
+        self.window_bytes_peak = 2 * Rz * Ltot * q * 8
+        idt = np.int64 if self.zero_row >= 2**31 - 1 else np.int32
+        self.idt = idt
+        # --- pairs (receiver in full-phase order, source edge, s): one CSR row per (i, s) ---
+        ordF = np.argsort(-self.Tfull, kind="stable")  # full-phase agents are a prefix
+        self.ordF = ordF
+        self.TfullF = self.Tfull[ordF]
+        posF = np.empty(N, dtype=np.int64)
+        posF[ordF] = np.arange(N)
+        agent_e = self.src > 0
+        a0 = np.zeros(N)
+        w0 = np.full(N, -1)
+        t0 = np.zeros(N, dtype=np.int64)
+        ex = np.nonzero(~agent_e)[0]
+        a0[self.dst[ex] - 1] = self.a[ex]
+        w0[self.dst[ex] - 1] = self.win[ex]
+        t0[self.dst[ex] - 1] = self.tau[ex]
+        HpF = Hp[ordF]
+        goff = np.concatenate([[0], np.cumsum(HpF)])
+        self.goffF = goff  # first group (i, s = 0) of the receiver at position p
+        G = int(goff[-1])
+        g_recv = np.repeat(np.arange(N), HpF)
+        g_s = np.arange(G) - goff[g_recv]
+        gi = ordF[g_recv]  # agent index (0-based) of every group
+        ae = agent_e.nonzero()[0]
+        e_pos = posF[self.dst[ae] - 1]
+        e_cnt = np.minimum(self.win[ae], Hp[self.dst[ae] - 1] - 1) + 1  # s = 0..min(win, Hp-1)
+        rep_e = np.repeat(ae, e_cnt)
+        rep_s = np.arange(rep_e.size) - np.repeat(np.cumsum(e_cnt) - e_cnt, e_cnt)
+        rep_g = goff[np.repeat(e_pos, e_cnt)] + rep_s
+        ex_w = np.where(g_s <= w0[gi], a0[gi], 0.0)  # exo pair of every group (maybe weight 0)
+        P_g = np.concatenate([np.arange(G), rep_g])
+        P_s = np.concatenate([g_s, rep_s])
+        P_j = np.concatenate([np.zeros(G, dtype=np.int64), self.src[rep_e]])
+        P_tau = np.concatenate([t0[gi], self.tau[rep_e]])
+        P_a = np.concatenate([ex_w, self.a[rep_e]])
+        is_exo = np.concatenate([np.ones(G, bool), np.zeros(rep_e.size, bool)])
+        srt = np.argsort(P_g, kind="stable")
+        P_g, P_s, P_j, P_tau, P_a, is_exo = (
+            arr[srt] for arr in (P_g, P_s, P_j, P_tau, P_a, is_exo)
+        )
+        self.indptr = np.searchsorted(P_g, np.arange(G + 1)).astype(idt)
+        jz = np.maximum(P_j - 1, 0)
+        # read Z_j(k - tau, tau + s) while the sender was in its full phase, else X_j(k + s)
+        z_until = np.where(is_exo, -(10**9), self.Tfull[jz] + P_tau)
+        self.P = {
+            "a": P_a * self.beta,
+            "zst": (self.baseZ + (Rz - P_tau) * Ltot + offZ[jz] + P_tau + P_s - 1).astype(idt),
+            "xst": (P_j * R2 + P_s).astype(idt),
+            "z_until": np.minimum(z_until, 2**30).astype(idt),
+            "t_exo": np.where(is_exo, P_tau, 0).astype(idt),
+        }
+        self.offZ = offZ
+        # --- steady phase: one sparse product over a view of the ring starting at k & mask ---
+        wS = Hp - 1  # s of the new last entry
+        self.wS = wS
+        self.wmax = int(wS.max(initial=0))
+        rows = [np.arange(N), np.arange(N)]
+        cols = [np.arange(1, N + 1) * R2 + wS, wS]
+        vals = [self.c.copy(), self.beta * a0 * (wS <= w0)]
+        rows.append(self.dst[ae] - 1)
+        cols.append(self.src[ae] * R2 + wS[self.dst[ae] - 1])
+        vals.append(self.beta * self.a[ae] * (wS[self.dst[ae] - 1] <= self.win[ae]))
+        self.view_len = N * R2 + self.wmax + 1
+        self.MS = sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(N, self.view_len),
+        )
+        self.ordS = np.argsort(self.Tfull, kind="stable")  # steady agents (Tfull < k): prefix
+        self.TfullS = self.Tfull[self.ordS]
+        self.agent_rows = np.arange(1, N + 1) * R2
+        # predictions: Xi_{i,r}(k) = X_i(k + tau_{i,r}) after step k
+        self.pred_edges = ae[np.lexsort((self.dst[ae], self.src[ae]))]
+
+    def _full_step(self, k: int, nF: int) -> None:
+        """Full recomputation of the trajectories of the first ``nF`` agents of ``ordF``."""
+        buf, S_T, R, mask, R2 = self.buf, self.S.T, self.R, self.mask, self.R2
+        G = int(self.goffF[nF])
+        nnz = int(self.indptr[G])
+        P = self.P
+        zk, xk = (k % self.Rz) * self.Ltot, k & mask
+        row = np.where(P["z_until"][:nnz] >= k, P["zst"][:nnz] + zk, P["xst"][:nnz] + xk)
+        np.putmask(row, P["t_exo"][:nnz] > k, self.zero_row)
+        M = sp.csr_matrix((P["a"][:nnz], row, self.indptr[: G + 1]), shape=(G, buf.shape[0]))
+        U = M @ buf  # beta * U_i(k, s) for the (i, s) of the first nF receivers
+        agF = self.ordF[:nF]
+        HpF = self.Hp[agF]
+        perm = np.argsort(-HpF, kind="stable")
+        Hs = HpF[perm]
+        ag = agF[perm]
+        uo = self.goffF[:nF][perm]
+        cp = self.c[ag][:, None]
+        slot = k % self.Rz
+        zo = self.baseZ + slot * self.Ltot + self.offZ[ag]
+        zmir = self.Rz * self.Ltot
+        xr = (ag + 1) * R2
+        Z = buf[xr + xk]
+        negH = -Hs
+        for h in range(1, int(Hs[0]) + 1):
+            n = int(np.searchsorted(negH, -h, side="right"))
+            Z = (cp[:n] * Z[:n] + U[uo[:n] + (h - 1)]) @ S_T
+            zr = zo[:n] + (h - 1)
+            buf[zr] = Z
+            buf[zr + zmir] = Z
+            th = (k + h) & mask
+            xrh = xr[:n] + th
+            buf[xrh] = Z
+            buf[xrh + R] = Z
+
+    def _steady_step(self, k: int, nS: int) -> None:
+        """New last entries ``X_i(k + w_i + 1)`` of the first ``nS`` agents of ``ordS``."""
+        R, mask, buf = self.R, self.mask, self.buf
+        start = k & mask
+        view = buf[start : start + self.view_len]
+        new = (self.MS @ view) @ self.S.T
+        dest = self.agent_rows + ((k + self.wS + 1) & mask)
+        if nS < self.N:
+            sel = self.ordS[:nS]
+            new, dest = new[sel], dest[sel]
+        buf[dest] = new
+        buf[dest + R] = new
+
+    # -- the run -----------------------------------------------------------------------
+    def run(
+        self, steps: int, *, record_predictions: bool = True, progress: bool = False
+    ) -> SimulationResult:
+        """Simulate ``steps`` steps (states at ``k = 0..K``).
+
+        ``self.step_times[k]`` is the wall time (``perf_counter``) at the end of step ``k``.
+        """
+        K = int(steps)
+        if K < 0:
+            raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+        sc = self.scenario
+        N, q, p = self.N, self.q, self.p
+        F = np.asarray(sc.exosystem.F, dtype=float)
+        v_rec = np.empty((K + 1, q))
+        xi_rec = np.empty((K + 1, N, q))
+        x_rec = np.empty((K + 1, N, self.nmax))
+        u_rec = np.empty((K + 1, N, self.mmax))
+        xh_rec = np.empty((K + 1, N, self.nmax)) if self.controller == "output" else None
+        y_rec = np.empty((K + 1, N, p))
+        exact = self.method == "exact"
+        record = record_predictions and exact
+        self.step_times = np.empty(K + 1)
+        x = self.x0.copy()
+        xh = self.xh0.copy()
+        v = np.asarray(sc.exosystem.v0, dtype=float).copy()
+
+        if exact:
+            self._setup_exact(K)
+            buf, R, mask = self.buf, self.R, self.mask
+            # v(t), t = 0..Hmax, into column 0 of the history ring (and its mirror)
+            V = v.copy()
+            for t in range(self.Hmax + 1):
+                buf[t & mask] = V
+                buf[(t & mask) + R] = V
+                V = self.S @ V
+            self._V_next = V  # v(Hmax + 1)
+            buf[self.agent_rows] = self.xi0
+            buf[self.agent_rows + R] = self.xi0
+            pe = self.pred_edges
+            n_pred = pe.size
+            preds = np.empty((K + 1, n_pred, q)) if record else None
+            p_row = self.src[pe] * self.R2
+            p_tau = self.tau[pe]
+            TF, TS = self.TfullF, self.TfullS
+            self.window_bytes_steady = None
+            freed_at = None
+        else:
+            delays = np.zeros_like(self.tau) if self.method == "delay-free" else self.tau
+            self._setup_plain(delays)
+            Rh = self.Rh
+            hist = np.zeros((Rh * (N + 1) + 1, q))  # ring of [v, xi_1..xi_N]; last row: zeros
+            hist[0] = v
+            hist[1 : N + 1] = self.xi0
+            xi = self.xi0.copy()
+            preds = None
+
+        it = range(K + 1)
+        if progress:
+            from tqdm.auto import tqdm
+
+            it = tqdm(it, desc=f"{sc.name} {self.method} batched", unit="step", delay=2.0)
+        for k in it:
+            # --- record time k, controller, plant ---
+            if exact:
+                v = buf[k & mask].copy()
+                xi = buf[self.agent_rows + (k & mask)]
+            v_rec[k] = v
+            xi_rec[k] = xi
+            x_rec[k] = x
+            y = _bmv(self.Cb, x)
+            y_rec[k] = y
+            if self.controller == "state":
+                u = _bmv(self.Kb, x) + _bmv(self.Kxb, xi)
+            else:
+                xh_rec[k] = xh
+                u = _bmv(self.Kb, xh) + _bmv(self.Kxb, xi)
+                xh = _bmv(self.Ab, xh) + _bmv(self.Bb, u) + _bmv(self.Lb, y - _bmv(self.Cb, xh))
+            u_rec[k] = u
+            x = _bmv(self.Ab, x) + _bmv(self.Bb, u)
+            # --- observers ---
+            if exact:
+                nF = int(np.searchsorted(-TF, -k, side="right"))  # Tfull >= k
+                nS = int(np.searchsorted(TS, k, side="left"))  # Tfull < k
+                if nS:
+                    self._steady_step(k, nS)
+                if nF:
+                    self._full_step(k, nF)
+                elif freed_at is None and not self.always:
+                    # every agent is steady: no full step reads a trajectory any more,
+                    # keep only the history of last entries (design.md F3)
+                    self.buf = buf = buf[: self.baseZ].copy()
+                    self.window_bytes_steady = 0
+                    freed_at = k
+                if record:
+                    preds[k] = buf[p_row + ((k + p_tau) & mask)]
+                # v(k + Hmax + 1)
+                t = k + self.Hmax + 1
+                buf[t & mask] = self._V_next
+                buf[(t & mask) + R] = self._V_next
+                self._V_next = self.S @ self._V_next
+            else:
+                xi = self._plain_step(k, hist, xi, v)
+                v = self.S @ v
+                slot = ((k + 1) % Rh) * (N + 1)
+                hist[slot] = v
+                hist[slot + 1 : slot + N + 1] = xi
+            self.step_times[k] = time.perf_counter()
+        if exact and self.window_bytes_steady is None:
+            self.window_bytes_steady = 0 if freed_at is not None else self.window_bytes_peak
+        self.freed_at = freed_at if exact else None
+        e_rec = y_rec + (v_rec @ F.T)[:, None, :]
+        xs = [x_rec[:, i, : self.n_i[i]] for i in range(N)]
+        us = [u_rec[:, i, : self.m_i[i]] for i in range(N)]
+        xhs = [xh_rec[:, i, : self.n_i[i]] for i in range(N)] if xh_rec is not None else None
+        predictions: dict[tuple[int, int], Array] = {}
+        if record:
+            for n, e in enumerate(self.pred_edges):
+                predictions[(int(self.src[e]), int(self.dst[e]))] = preds[:, n]
+        return SimulationResult(
+            scenario=sc,
+            design=self.design,
+            analysis=self.analysis,
+            method=self.method,
+            controller=self.controller,
+            steps=K,
+            v=v_rec,
+            xi=xi_rec,
+            x=xs,
+            xhat=xhs,
+            u=us,
+            y=y_rec,
+            e=e_rec,
+            predictions=predictions,
+        )
+
+    # -- delay-free, uncompensated, propagated -----------------------------------------
+    def _setup_plain(self, delays: Array) -> None:
+        N, W = self.N, self.N + 1
+        self.Rh = Rh = int(delays.max(initial=0)) + 1
+        self.zero_h = Rh * W
+        rows = np.concatenate([np.arange(N), self.dst - 1])
+        self.edge_tau = delays
+        self.edge_col = self.src
+        ne = self.src.size
+        if self.method == "delay-free":
+            # one sparse product over [v, xi_1..xi_N] (the floor)
+            cols = np.concatenate([np.arange(1, N + 1), self.src])
+            vals = np.concatenate([self.c, self.beta * self.a])
+            self.MD = sp.csr_matrix((vals, (rows, cols)), shape=(N, W))
+        else:
+            self.ME = sp.csr_matrix(
+                (self.beta * self.a, (self.dst - 1, np.arange(ne))), shape=(N, ne)
+            )
+            self.tau_groups = {
+                int(t): (np.nonzero(delays == t)[0], np.linalg.matrix_power(self.S, int(t)).T)
+                for t in np.unique(delays)
+            }
+
+    def _plain_step(self, k: int, hist: Array, xi: Array, v: Array) -> Array:
+        W, Rh = self.N + 1, self.Rh
+        if self.method == "delay-free":
+            base = (k % Rh) * W
+            return (self.MD @ hist[base : base + W]) @ self.S.T
+        ts = k - self.edge_tau
+        rows = np.where(ts >= 0, (ts % Rh) * W + self.edge_col, self.zero_h)
+        msg = hist[rows]
+        if self.method == "propagated":
+            for idx, PT in self.tau_groups.values():
+                msg[idx] = msg[idx] @ PT
+        return (self.c[:, None] * xi + self.ME @ msg) @ self.S.T
+
+    # -- memory ------------------------------------------------------------------------
+    def memory_report(self) -> dict[str, Any]:
+        """What the exact method holds (design.md F3), after :meth:`run`.
+
+        Returns
+        -------
+        dict
+            ``history_slots`` (ring length of last entries ``X_i(t)`` per agent),
+            ``history_bytes``, ``window_bytes_peak`` (trajectories ``Z_i(k, .)`` kept for
+            ``tau_max + 1`` steps during the full phase), ``window_bytes_steady`` (what is
+            still held in the steady phase: 0 with ``recompute="auto"`` once every agent
+            is steady), ``freed_at`` (step at which the trajectories were dropped),
+            ``trajectory_entries`` (``sum_i H'_i``).
+        """
+        if not hasattr(self, "R"):
+            return {"method": self.method, "history_slots": None}
+        return {
+            "method": self.method,
+            "recompute": "always" if self.always else "auto",
+            "history_slots": self.R,
+            "history_bytes": 2 * self.R * self.W * self.q * 8,
+            "window_bytes_peak": self.window_bytes_peak,
+            "window_bytes_steady": self.window_bytes_steady,
+            "freed_at": self.freed_at,
+            "trajectory_entries": self.Ltot,
+            "buffer_rows_now": int(self.buf.shape[0]),
+        }
+
+
+def run_batched(
+    scenario: Scenario,
+    design: Design,
+    method: str,
+    controller: str,
+    steps: int,
+    *,
+    windows: Mapping[tuple[int, int], int] | None = None,
+    record_predictions: bool = True,
+    progress: bool = False,
+    recompute: str = "auto",
+) -> SimulationResult:
+    """Simulate with arrays over agents; same result as the reference engine.
+
+    Parameters
+    ----------
+    scenario, design
+        The scenario and its :func:`predsync.design.design`.
+    method : str
+        ``exact`` (eqs. (17)-(22)), ``delay-free``, ``uncompensated`` or ``propagated``.
+    controller : str
+        ``state`` (Theorem 1) or ``output`` (Theorem 2).
+    steps : int
+        ``K``.
+    windows : mapping, optional
+        Window-size overrides ``{(j, i): w}`` (``exact``).
+    record_predictions : bool
+        Record ``Xi_{i,r}(k)`` on agent edges (``exact`` only).
+    progress : bool
+        tqdm progress bar (shown after two seconds).
+    recompute : {"auto", "always"}
+        ``auto``: shift in the steady phase ``k > T_i`` (design.md F3); ``always``:
+        recompute every trajectory in full at every step.
+
+    Returns
+    -------
+    SimulationResult
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> from predsync.design import design
+    >>> sc = paper_example()
+    >>> a = run_batched(sc, design(sc), "exact", "state", 50)
+    >>> b = run_batched(sc, design(sc), "exact", "state", 50, recompute="always")
+    >>> bool(np.allclose(a.xi, b.xi, rtol=0, atol=1e-12))
+    True
+    """
+    if controller is None:
+        controller = scenario.protocol.controller
+    eng = BatchedEngine(scenario, design, method, controller, windows, recompute)
+    return eng.run(steps, record_predictions=record_predictions, progress=progress)

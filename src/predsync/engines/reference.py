@@ -1,0 +1,282 @@
+"""Reference engine: the nodes of :mod:`predsync.nodes` wired by delay channels.
+
+Clear and strictly causal, meant as the definition the faster engines are tested
+against. Every edge ``(j, i)`` is a channel that delivers a message sent at ``k`` at
+exactly ``k + tau_{j,i}`` (``delay-free``: at ``k``, within the step, nodes being stepped
+in topological order). No node reads another node's state; the engine owns the plants
+``x_i(k+1) = A_i x_i(k) + B_i u_i(k)`` (eq. (1)) and only *records* node states.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from predsync.analysis import NetworkAnalysis, analyze_network
+from predsync.design import Design
+from predsync.errors import PredsyncError
+from predsync.model import Scenario
+from predsync.nodes import (
+    AgentNode,
+    ExosystemNode,
+    InEdge,
+    OutEdge,
+    check_controller,
+    check_method,
+)
+from predsync.results import SimulationResult
+
+__all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
+
+Array = np.ndarray
+
+
+def resolve_windows(
+    scenario: Scenario,
+    analysis: NetworkAnalysis,
+    windows: Mapping[tuple[int, int], int] | None = None,
+) -> dict[tuple[int, int], int]:
+    """Window sizes ``{(j, i): w}`` per edge: ``analysis.windows`` with ``windows`` overriding.
+
+    Raises :class:`PredsyncError` for an override on a non-edge or a negative size.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> sc = paper_example()
+    >>> an = analyze_network(sc.delays(), sc.q, sc.N)
+    >>> resolve_windows(sc, an, {(0, 1): 14})[(0, 1)], resolve_windows(sc, an)[(0, 1)]
+    (14, 21)
+    """
+    out = dict(analysis.windows)
+    for key, w in (windows or {}).items():
+        key = (int(key[0]), int(key[1]))
+        if key not in out:
+            raise PredsyncError(f"windows: {key[0]}->{key[1]} is not an edge of the scenario")
+        if int(w) < 0 or int(w) != w:
+            raise PredsyncError(f"windows[{key[0]}->{key[1]}]: expected an integer >= 0, got {w!r}")
+        out[key] = int(w)
+    return out
+
+
+class ReferenceNetwork:
+    """The exosystem node, the agent nodes and the delay channels of one scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    design : Design
+    method : str
+        ``exact``, ``delay-free``, ``uncompensated`` or ``propagated``.
+    controller : str
+        ``state`` or ``output``.
+    windows : mapping, optional
+        Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``, design.md F1).
+
+    Attributes
+    ----------
+    exosystem : ExosystemNode
+    agents : dict ``{i: AgentNode}``
+    x : dict ``{i: (n_i,) array}``
+        Plant states (owned by the engine).
+    order : list of int
+        Agents in topological order (the stepping order).
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> from predsync.design import design
+    >>> sc = paper_example()
+    >>> net = ReferenceNetwork(sc, design(sc), "exact", "state")
+    >>> rec = net.step(0)
+    >>> {r: m.shape for r, m in net.agents[1].last_outbox.items()}
+    {2: (10, 2), 3: (12, 2), 4: (1, 2)}
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        design: Design,
+        method: str,
+        controller: str,
+        windows: Mapping[tuple[int, int], int] | None = None,
+        analysis: NetworkAnalysis | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.method = check_method(method)
+        self.controller = check_controller(controller)
+        self.analysis = analysis or analyze_network(scenario.delays(), scenario.q, scenario.N)
+        self.windows = resolve_windows(scenario, self.analysis, windows)
+        S = scenario.exosystem.S
+        self.delay = {
+            (e.source, e.target): (0 if self.method == "delay-free" else e.delay)
+            for e in scenario.edges
+        }
+        self.exosystem = ExosystemNode(
+            S,
+            scenario.exosystem.v0,
+            {
+                e.target: OutEdge(e.delay, self.windows[(0, e.target)])
+                for e in scenario.out_edges(0)
+            },
+            method,
+        )
+        self.agents: dict[int, AgentNode] = {}
+        self.x: dict[int, Array] = {}
+        for i in range(1, scenario.N + 1):
+            ag, ad = scenario.agent(i), design.agent(i)
+            self.agents[i] = AgentNode(
+                A=ag.A,
+                B=ag.B,
+                C=ag.C,
+                K=ad.K,
+                K_xi=ad.K_xi,
+                S=S,
+                beta=design.beta,
+                in_edges={e.source: InEdge(e.weight, e.delay) for e in scenario.in_edges(i)},
+                out_edges={
+                    e.target: OutEdge(e.delay, self.windows[(i, e.target)])
+                    for e in scenario.out_edges(i)
+                },
+                method=method,
+                controller=controller,
+                L=ad.L,
+                xi0=ag.xi0,
+                xhat0=ag.xhat0,
+            )
+            self.x[i] = np.zeros(ag.n) if ag.x0 is None else np.array(ag.x0, dtype=float)
+        self.order = [n for n in self.analysis.order if n != 0]
+        # channel (j, i): {arrival step: message}
+        self._channels: dict[tuple[int, int], dict[int, Array]] = {key: {} for key in self.delay}
+        self._in = {i: [e.source for e in scenario.in_edges(i)] for i in self.agents}
+
+    def _send(self, j: int, k: int, outbox: Mapping[int, Array]) -> None:
+        for i, msg in outbox.items():
+            self._channels[(j, i)][k + self.delay[(j, i)]] = msg
+
+    def step(self, k: int) -> dict:
+        """Advance every node and plant by one step; return what was at time ``k``.
+
+        Returns
+        -------
+        dict
+            ``v``, and per agent ``x``, ``xi``, ``xhat`` (or ``None``), ``u``,
+            ``outbox``: the values at time ``k`` before the update.
+        """
+        rec: dict = {"v": self.exosystem.v.copy(), "agents": {}}
+        self._send(0, k, self.exosystem.step(k))
+        for i in self.order:
+            node = self.agents[i]
+            ag = self.scenario.agent(i)
+            inbox = {j: self._channels[(j, i)].pop(k, None) for j in self._in[i]}
+            x = self.x[i]
+            meas = x if self.controller == "state" else ag.C @ x
+            xi = node.xi.copy()
+            xhat = None if node.xhat is None else node.xhat.copy()
+            u, outbox = node.step(k, inbox, meas)
+            self._send(i, k, outbox)
+            rec["agents"][i] = {"x": x, "xi": xi, "xhat": xhat, "u": u, "outbox": outbox}
+            self.x[i] = ag.A @ x + ag.B @ u
+        return rec
+
+
+def run_reference(
+    scenario: Scenario,
+    design: Design,
+    method: str,
+    controller: str,
+    steps: int,
+    *,
+    windows: Mapping[tuple[int, int], int] | None = None,
+    record_predictions: bool = True,
+    progress: bool = False,
+) -> SimulationResult:
+    """Simulate ``steps`` steps (states at ``k = 0..K``) with nodes and delay channels.
+
+    Parameters
+    ----------
+    scenario, design
+        The scenario and its :func:`predsync.design.design`.
+    method : str
+        ``exact`` (eqs. (17)-(22)), ``delay-free``, ``uncompensated`` or ``propagated``.
+    controller : str
+        ``state`` (Theorem 1) or ``output`` (Theorem 2).
+    steps : int
+        ``K``.
+    windows : mapping, optional
+        Window-size overrides ``{(j, i): w}`` (``exact``).
+    record_predictions : bool
+        Record ``Xi_{i,r}(k)`` on agent edges (``exact`` only).
+    progress : bool
+        Show a tqdm progress bar (appears only after two seconds).
+
+    Returns
+    -------
+    SimulationResult
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> from predsync.design import design
+    >>> sc = paper_example()
+    >>> res = run_reference(sc, design(sc), "exact", "state", 40)
+    >>> res.xi.shape, res.x[0].shape, sorted(res.predictions)[:2]
+    ((41, 4, 2), (41, 3), [(1, 2), (1, 3)])
+    """
+    K = int(steps)
+    if K < 0:
+        raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+    net = ReferenceNetwork(scenario, design, method, controller, windows)
+    sc = scenario
+    N, q, p = sc.N, sc.q, sc.p
+    F = np.asarray(sc.exosystem.F, dtype=float)
+    v = np.empty((K + 1, q))
+    xi = np.empty((K + 1, N, q))
+    xs = [np.empty((K + 1, sc.agent(i).n)) for i in range(1, N + 1)]
+    us = [np.empty((K + 1, sc.agent(i).m)) for i in range(1, N + 1)]
+    xhats = (
+        [np.empty((K + 1, sc.agent(i).n)) for i in range(1, N + 1)]
+        if net.controller == "output"
+        else None
+    )
+    y = np.empty((K + 1, N, p))
+    agent_edges = [(e.source, e.target) for e in sc.edges if e.source != 0]
+    record = record_predictions and net.method == "exact"
+    preds = {key: np.empty((K + 1, q)) for key in sorted(agent_edges)} if record else {}
+
+    steps_iter = range(K + 1)
+    if progress:
+        from tqdm.auto import tqdm
+
+        steps_iter = tqdm(steps_iter, desc=f"{sc.name} {method}", unit="step", delay=2.0)
+    for k in steps_iter:
+        rec = net.step(k)
+        v[k] = rec["v"]
+        for i, ra in rec["agents"].items():
+            xs[i - 1][k] = ra["x"]
+            us[i - 1][k] = ra["u"]
+            xi[k, i - 1] = ra["xi"]
+            y[k, i - 1] = sc.agent(i).C @ ra["x"]
+            if xhats is not None:
+                xhats[i - 1][k] = ra["xhat"]
+            if record:
+                for r, msg in ra["outbox"].items():
+                    preds[(i, r)][k] = msg[0]
+    e = y + (v @ F.T)[:, None, :]
+    return SimulationResult(
+        scenario=sc,
+        design=design,
+        analysis=net.analysis,
+        method=net.method,
+        controller=net.controller,
+        steps=K,
+        v=v,
+        xi=xi,
+        x=xs,
+        xhat=xhats,
+        u=us,
+        y=y,
+        e=e,
+        predictions=preds,
+    )

@@ -1,0 +1,388 @@
+"""Figures of the paper's numerical example (Section 6.1, Figs. 2-3) and of the exactness.
+
+Every function takes :class:`predsync.results.SimulationResult` objects and returns a
+:class:`matplotlib.figure.Figure`. The figures are built on the object-oriented API
+(``matplotlib.figure.Figure`` with the Agg canvas), so nothing here touches pyplot's
+global state or the user's interactive backend; :func:`save_figure` writes a PNG.
+
+Signals are discrete-time (``k = 0..K``); they are drawn as lines through the samples.
+Agents keep one colour across all figures (``C0..C9`` of the default cycle).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = [
+    "AGENT_COLORS",
+    "exosystem_figure",
+    "comparison_figure",
+    "prediction_error_figure",
+    "observer_error_figure",
+    "save_figure",
+]
+
+#: one colour per agent, agent ``i`` uses ``AGENT_COLORS[(i - 1) % 10]``
+AGENT_COLORS = tuple(f"C{c}" for c in range(10))
+#: the reference output ``-F v`` is drawn in this style in every figure
+REFERENCE_STYLE: dict[str, Any] = {"color": "black", "ls": "--", "lw": 1.6, "zorder": 1}
+#: errors that are exactly zero are drawn at this floor on log axes
+LOG_FLOOR = 1e-17
+
+_RC = {
+    "font.size": 10,
+    "axes.titlesize": 11,
+    "axes.labelsize": 10,
+    "legend.fontsize": 9,
+    "xtick.labelsize": 9,
+    "ytick.labelsize": 9,
+}
+
+
+def _new_figure(figsize: tuple[float, float], dpi: int = 110) -> Figure:
+    """A Figure on the Agg canvas with the report's font sizes.
+
+    The rc parameters are applied by :func:`matplotlib.rc_context` around the plotting
+    code in each function; the figure itself is not registered with pyplot.
+    """
+    fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _color(i: int) -> str:
+    return AGENT_COLORS[(i - 1) % len(AGENT_COLORS)]
+
+
+def _krange(steps: int, k_max: int | None) -> int:
+    """Last sample index shown."""
+    return steps if k_max is None else min(int(k_max), steps)
+
+
+def _stack(arrs: Sequence[np.ndarray]) -> list[np.ndarray]:
+    return [np.asarray(a, float) for a in arrs]
+
+
+def save_figure(fig: Figure, path: str | Path, dpi: int | None = None) -> Path:
+    """Write ``fig`` as a PNG to ``path`` (parent directories are created).
+
+    Parameters
+    ----------
+    fig : Figure
+    path : str or Path
+    dpi : int, optional
+        Resolution; the figure's own dpi by default.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi or fig.dpi, format="png")
+    return path
+
+
+def exosystem_figure(result: Any, k_max: int | None = 50) -> Figure:
+    """Fig. 2: the exosystem states ``v(k)`` (top) and the reference output ``-F v(k)`` (bottom).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Any run of the scenario (``v`` does not depend on the method).
+    k_max : int, optional
+        Last step shown (the paper shows 50 steps); ``None`` for the whole run.
+
+    Returns
+    -------
+    Figure
+    """
+    import matplotlib as mpl
+
+    v = np.asarray(result.v, float)
+    F = np.asarray(result.scenario.exosystem.F, float)
+    kk = _krange(result.steps, k_max)
+    k = np.arange(kk + 1)
+    ref = -(v @ F.T)
+    with mpl.rc_context(_RC):
+        fig = _new_figure((8.0, 5.6))
+        ax_v, ax_r = fig.subplots(2, 1, sharex=True)
+        for c in range(v.shape[1]):
+            ax_v.plot(k, v[: kk + 1, c], marker="o", ms=3, lw=1.2, label=f"$v_{{{c + 1}}}(k)$")
+        ax_v.set_ylabel("exosystem state $v(k)$")
+        ax_v.set_title("Exosystem $v(k+1) = S\\,v(k)$")
+        ax_v.legend(loc="upper right", ncols=v.shape[1], framealpha=0.9)
+        for c in range(ref.shape[1]):
+            lab = "$-F\\,v(k)$" if ref.shape[1] == 1 else f"$(-F\\,v(k))_{{{c + 1}}}$"
+            ax_r.plot(k, ref[: kk + 1, c], marker="o", ms=3, lw=1.2, color="black", label=lab)
+        ax_r.set_ylabel("reference output $-F\\,v(k)$")
+        ax_r.set_title("Reference output the agents' outputs $y_i$ must track")
+        ax_r.set_xlabel("time step $k$")
+        ax_r.legend(loc="upper right", framealpha=0.9)
+        for ax in (ax_v, ax_r):
+            ax.grid(alpha=0.3)
+            ax.set_xlim(0, kk)
+            lo, hi = ax.get_ylim()
+            ax.set_ylim(lo, hi + 0.25 * (hi - lo))  # room for the legend
+        fig.suptitle("Fig. 2: evolution of the exosystem", fontsize=12)
+    return fig
+
+
+def comparison_figure(
+    results: Sequence[Any],
+    titles: Sequence[str],
+    suptitle: str = "",
+    k_max: int | None = None,
+    observer_row: bool = False,
+    figsize: tuple[float, float] = (14.0, 9.0),
+) -> Figure:
+    """Fig. 3: one column per run; rows outputs ``y_i``, regulated outputs ``e_i``, inputs ``u_i``.
+
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+        One per column, same scenario (the paper: delay-free, uncompensated, exact,
+        propagated).
+    titles : sequence of str
+        Column titles.
+    suptitle : str
+        Figure title.
+    k_max : int, optional
+        Last step shown; ``None`` for the whole run.
+    observer_row : bool
+        Add a fourth row with the Luenberger observer errors ``|x_i(k) - xhat_i(k)|``
+        on a log scale (output feedback only).
+    figsize : tuple of float
+        Inches.
+
+    Returns
+    -------
+    Figure
+        Y-limits are shared within each row so the columns compare directly. The
+        reference ``-F v`` is dashed black in the output row; the legend (agents and
+        reference) sits below the figure so it covers no data.
+    """
+    import matplotlib as mpl
+
+    if len(results) != len(titles):
+        raise ValueError(f"titles: expected {len(results)} titles, got {len(titles)}")
+    n_rows = 4 if observer_row else 3
+    N = results[0].scenario.N
+    with mpl.rc_context(_RC):
+        fig = _new_figure((figsize[0], figsize[1] + (2.3 if observer_row else 0.0)))
+        axes = fig.subplots(n_rows, len(results), sharex=True, sharey="row", squeeze=False)
+        handles: dict[str, Any] = {}
+        for col, (res, title) in enumerate(zip(results, titles, strict=True)):
+            kk = _krange(res.steps, k_max)
+            k = np.arange(kk + 1)
+            v = np.asarray(res.v, float)
+            F = np.asarray(res.scenario.exosystem.F, float)
+            ref = -(v @ F.T)
+            y = np.asarray(res.y, float)
+            e = np.asarray(res.e, float)
+            u = _stack(res.u)
+            ax_y, ax_e, ax_u = axes[0, col], axes[1, col], axes[2, col]
+            for i in range(1, N + 1):
+                c = _color(i)
+                for p in range(y.shape[2]):
+                    h = ax_y.plot(k, y[: kk + 1, i - 1, p], color=c, lw=1.0, zorder=2)[0]
+                    ax_e.plot(k, e[: kk + 1, i - 1, p], color=c, lw=1.0)
+                    handles.setdefault(f"agent {i}", h)
+                for m in range(u[i - 1].shape[1]):
+                    ax_u.plot(k, u[i - 1][: kk + 1, m], color=c, lw=1.0)
+            for p in range(ref.shape[1]):
+                h = ax_y.plot(k, ref[: kk + 1, p], **REFERENCE_STYLE)[0]
+                handles.setdefault("reference $-F\\,v$", h)
+            ax_e.axhline(0.0, color="0.5", lw=0.6)
+            ax_y.set_title(title)
+            if observer_row:
+                ax_o = axes[3, col]
+                if res.xhat is not None:
+                    for i in range(1, N + 1):
+                        err = np.linalg.norm(
+                            np.asarray(res.x[i - 1])[: kk + 1]
+                            - np.asarray(res.xhat[i - 1])[: kk + 1],
+                            axis=1,
+                        )
+                        ax_o.semilogy(k, np.maximum(err, LOG_FLOOR), color=_color(i), lw=1.0)
+                ax_o.set_ylim(1e-17, 10.0)
+            for ax in axes[:, col]:
+                ax.grid(alpha=0.3)
+                ax.set_xlim(0, kk)
+            axes[-1, col].set_xlabel("time step $k$")
+        axes[0, 0].set_ylabel("outputs $y_i(k)$")
+        axes[1, 0].set_ylabel("regulated outputs $e_i(k)$")
+        axes[2, 0].set_ylabel("inputs $u_i(k)$")
+        if observer_row:
+            axes[3, 0].set_ylabel("observer error $|x_i - \\hat{x}_i|$")
+        fig.legend(
+            list(handles.values()),
+            list(handles.keys()),
+            loc="outside lower center",
+            ncols=len(handles),
+            frameon=False,
+        )
+        if suptitle:
+            fig.suptitle(suptitle, fontsize=12)
+    return fig
+
+
+def _edge_error(res: Any, i: int, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``k``, ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})|`` and the tolerance, ``k <= K - tau``."""
+    tau = int(res.scenario.delays()[(i, r)])
+    K = int(res.steps)
+    P = np.asarray(res.predictions[(i, r)], float)[: K + 1 - tau]
+    target = np.asarray(res.xi, float)[tau:, i - 1]
+    err = np.linalg.norm(P - target, axis=1)
+    tol = 1e-9 * (1.0 + np.linalg.norm(target, axis=1))
+    return np.arange(K + 1 - tau), err, tol
+
+
+def prediction_error_figure(result: Any, k_max: int | None = 80) -> Figure:
+    """Prediction errors ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})|`` per agent edge, log scale.
+
+    Each panel marks ``T_i`` of the sender (Lemma 1: exact from then on) and the measured
+    ``prediction_exact_from``; the grey dotted line is the tolerance
+    ``1e-9 (1 + |xi_i(k + tau)|)`` of the exactness report. Exact zeros are drawn at
+    ``LOG_FLOOR``.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of the ``exact`` method (with recorded predictions).
+    k_max : int, optional
+        Last step shown.
+
+    Returns
+    -------
+    Figure
+    """
+    import matplotlib as mpl
+
+    edges = sorted(result.predictions)
+    if not edges:
+        raise ValueError("result: no recorded predictions (run the 'exact' method)")
+    exact_from = result.exactness()
+    T = result.analysis.T
+    delays = result.scenario.delays()
+    n = len(edges)
+    ncols = min(3, n)
+    nrows = -(-n // ncols)
+    with mpl.rc_context(_RC):
+        fig = _new_figure((4.2 * ncols, 3.0 * nrows + 0.6))
+        axes = np.atleast_1d(fig.subplots(nrows, ncols, sharey=True, squeeze=False)).ravel()
+        for ax, (i, r) in zip(axes, edges, strict=False):
+            k, err, tol = _edge_error(result, i, r)
+            kk = len(k) - 1 if k_max is None else min(int(k_max), len(k) - 1)
+            sl = slice(0, kk + 1)
+            ax.semilogy(
+                k[sl],
+                np.maximum(err[sl], LOG_FLOOR),
+                color=_color(i),
+                lw=1.2,
+                marker=".",
+                ms=3,
+                label="prediction error",
+            )
+            ax.semilogy(k[sl], tol[sl], color="0.45", ls=":", lw=1.0, label="tolerance")
+            ax.axvline(T[i], color="crimson", ls="--", lw=1.2, label=f"$T_{{{i}}}$ (Lemma 1)")
+            k0 = exact_from.get((i, r))
+            if k0 is not None:
+                # a marker at the bottom edge, so it stays visible when k0 == T_i
+                ax.plot(
+                    [k0],
+                    [0.0],
+                    marker="^",
+                    ms=9,
+                    color="black",
+                    ls="none",
+                    transform=ax.get_xaxis_transform(),
+                    clip_on=False,
+                    label="measured exact from",
+                )
+            ax.set_title(
+                f"edge {i}$\\to${r} ($\\tau_{{{i},{r}}}={delays[(i, r)]}$): "
+                f"$T_{{{i}}}={T[i]}$, exact from {k0}"
+            )
+            ax.set_xlim(0, kk)
+            ax.set_ylim(LOG_FLOOR / 3, 1e2)
+            ax.grid(alpha=0.3, which="major")
+            ax.set_xlabel("send time $k$")
+        for ax in axes[n:]:
+            ax.set_visible(False)
+        for row in range(nrows):
+            axes[row * ncols].set_ylabel("$|\\Xi_{i,r}(k) - \\xi_i(k+\\tau_{i,r})|$")
+        h, lab = axes[0].get_legend_handles_labels()
+        lab = [
+            "prediction error",
+            "tolerance $10^{-9}(1+|\\xi_i|)$",
+            "$T_i$ of the sender (Lemma 1)",
+            "measured prediction_exact_from (marker)",
+        ][: len(lab)]
+        fig.legend(h, lab, loc="outside lower center", ncols=len(h), frameon=False)
+        fig.suptitle(
+            "Exactness of the outflow predictions (exact method): error per agent edge, log scale",
+            fontsize=12,
+        )
+    return fig
+
+
+def observer_error_figure(
+    results: Sequence[Any], titles: Sequence[str], k_max: int | None = 150
+) -> Figure:
+    """Distributed observer errors ``|xi_i(k) - v(k)|`` per method, log scale, shared y.
+
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+        One per panel.
+    titles : sequence of str
+        Panel titles.
+    k_max : int, optional
+        Last step shown.
+
+    Returns
+    -------
+    Figure
+    """
+    import matplotlib as mpl
+
+    N = results[0].scenario.N
+    with mpl.rc_context(_RC):
+        fig = _new_figure((14.0, 3.9))
+        axes = fig.subplots(1, len(results), sharey=True, squeeze=False)[0]
+        handles = []
+        for ax, res, title in zip(axes, results, titles, strict=True):
+            kk = _krange(res.steps, k_max)
+            k = np.arange(kk + 1)
+            err = np.linalg.norm(
+                np.asarray(res.xi, float)[: kk + 1] - np.asarray(res.v, float)[: kk + 1, None, :],
+                axis=2,
+            )
+            handles = []
+            for i in range(1, N + 1):
+                handles.append(
+                    ax.semilogy(k, np.maximum(err[:, i - 1], LOG_FLOOR), color=_color(i), lw=1.0)[0]
+                )
+            ax.set_title(title)
+            ax.set_xlim(0, kk)
+            ax.set_ylim(LOG_FLOOR / 3, 1e2)
+            ax.grid(alpha=0.3)
+            ax.set_xlabel("time step $k$")
+        axes[0].set_ylabel("observer error $|\\xi_i(k) - v(k)|$")
+        fig.legend(
+            handles,
+            [f"agent {i}" for i in range(1, N + 1)],
+            loc="outside lower center",
+            ncols=N,
+            frameon=False,
+        )
+        fig.suptitle("Distributed observer errors per method (log scale)", fontsize=12)
+    return fig

@@ -1,0 +1,1072 @@
+"""Scenario files (TOML, format version 1), constructors and validation.
+
+A scenario file has these keys (node 0 is the exosystem, agents are numbered
+``1..N`` by their order in the file; see ``docs/scenario-format.md``)::
+
+    version = 1                      # optional, the only version is 1
+    name = "paper-example"           # optional (default: the file's stem)
+    steps = 300                      # optional (default 300): states at k = 0..K
+    [exosystem]                      # required: S (q x q), F (p x q), v0 (q)
+    [[agents]]                       # required, one table per agent
+                                     #   A, B, C required; K, L, x0, xi0, xhat0, name optional
+    [[edges]]                        # required: from, to, delay (integer >= 1), weight (default 1)
+    [protocol]                       # optional: beta, controller, q_weight, r_weight, gain_method
+
+Every public constructor here validates at the boundary: bad input raises
+:class:`~predsync.errors.ScenarioError` with one line that names the field and
+says what was expected, e.g. ``agents[2].B: expected 3 rows to match A (3x3),
+got 2``. Agents are named 1-based as in the paper (``agents[1]`` is agent 1);
+edges by their 0-based position in the file (``edges[0]`` is the first
+``[[edges]]`` table), with ``(j -> i)`` shown.
+
+Delays must be integers: a TOML float such as ``4.0`` is refused (write ``4``),
+and so is a Python ``float`` in the API, so a delay is never rounded silently.
+Unknown keys are refused, naming the key and the closest valid one, so that a
+typo cannot pass silently.
+
+Examples
+--------
+>>> sc = loads_scenario('''
+... name = "two"
+... [exosystem]
+... S = [[1.0]]
+... F = [[-1.0]]
+... v0 = [1.0]
+... [[agents]]
+... A = [[0.5]]
+... B = [[1.0]]
+... C = [[1.0]]
+... [[edges]]
+... from = 0
+... to = 1
+... delay = 2
+... ''')
+>>> sc.N, sc.delays(), sc.steps
+(1, {(0, 1): 2}, 300)
+>>> loads_scenario(sc.to_toml()).delays() == sc.delays()
+True
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from predsync.errors import ScenarioError
+from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
+
+__all__ = [
+    "FORMAT_VERSION",
+    "DEFAULT_STEPS",
+    "CONTROLLERS",
+    "GAIN_METHODS",
+    "load_scenario",
+    "loads_scenario",
+    "dump_scenario",
+    "scenario_from_arrays",
+    "scenario_from_statespace",
+    "scenario_from_digraph",
+    "validate",
+    "make_acyclic",
+    "scenario_diff",
+]
+
+#: the only scenario file format version
+FORMAT_VERSION = 1
+#: ``steps`` when a file or constructor does not give it
+DEFAULT_STEPS = 300
+#: admissible ``protocol.controller`` values
+CONTROLLERS = ("state", "output")
+#: admissible ``protocol.gain_method`` values
+GAIN_METHODS = ("lqr", "place")
+
+_TOP_KEYS = ("version", "name", "steps", "exosystem", "agents", "edges", "protocol")
+_EXO_KEYS = ("S", "F", "v0")
+_AGENT_KEYS = ("name", "A", "B", "C", "K", "L", "x0", "xi0", "xhat0")
+_EDGE_KEYS = ("from", "to", "delay", "weight")
+_PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _fail(msg: str) -> ScenarioError:
+    return ScenarioError(msg)
+
+
+def _shape(a: np.ndarray) -> str:
+    return "x".join(str(s) for s in a.shape)
+
+
+def _plural(n: int, word: str) -> str:
+    if n == 1:
+        return f"{n} {word}"
+    return f"{n} {word[:-1]}ies" if word.endswith("y") else f"{n} {word}s"
+
+
+def _describe(x: Any) -> str:
+    if isinstance(x, str):
+        return repr(x)
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, Mapping):
+        return "a table"
+    if isinstance(x, list | tuple):
+        return "an array"
+    return repr(x) if isinstance(x, int | float) else type(x).__name__
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float | np.integer | np.floating) and not isinstance(
+        x, bool | np.bool_
+    )
+
+
+def _is_integer(x: Any) -> bool:
+    return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
+
+
+def _check_keys(table: Mapping, allowed: Sequence[str], where: str) -> None:
+    for key in table:
+        if key not in allowed:
+            same_case = [a for a in allowed if a.lower() == str(key).lower()]
+            close = same_case or difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise _fail(f"{where}: unknown key {key!r}{hint}; expected keys: {', '.join(allowed)}")
+
+
+def _as_matrix(value: Any, where: str) -> np.ndarray:
+    """A finite 2-D float array, or a ScenarioError naming ``where``."""
+    if value is None:
+        raise _fail(f"{where}: required key is missing")
+    if isinstance(value, list | tuple):
+        if len(value) == 0:
+            raise _fail(f"{where}: expected a non-empty matrix (a list of rows), got []")
+        if not all(isinstance(r, list | tuple | np.ndarray) for r in value):
+            raise _fail(
+                f"{where}: expected a matrix (a list of rows, e.g. [[1.0, 2.0]] for one row), "
+                "got a list of numbers"
+                if all(_is_number(r) for r in value)
+                else f"{where}: expected a matrix (a list of rows of numbers)"
+            )
+        lens = [len(r) for r in value]
+        for r, n in enumerate(lens):
+            if n != lens[0]:
+                raise _fail(
+                    f"{where}: expected rows of equal length, row 1 has "
+                    f"{_plural(lens[0], 'entry')}, "
+                    f"row {r + 1} has {n}"
+                )
+        if lens[0] == 0:
+            raise _fail(f"{where}: expected a non-empty matrix, got rows with no entries")
+        for r, row in enumerate(value):
+            for c, x in enumerate(row):
+                if not _is_number(x):
+                    raise _fail(
+                        f"{where}: row {r + 1}, column {c + 1}: expected a number, "
+                        f"got {_describe(x)}"
+                    )
+        arr = np.array([[float(x) for x in row] for row in value], dtype=float)
+    else:
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf":
+            raise _fail(f"{where}: expected a numeric matrix, got dtype {arr.dtype}")
+        if arr.ndim != 2:
+            raise _fail(f"{where}: expected a 2-D matrix, got an array of shape {arr.shape}")
+        if arr.size == 0:
+            raise _fail(f"{where}: expected a non-empty matrix, got shape {arr.shape}")
+        arr = np.array(arr, dtype=float)
+    bad = np.argwhere(~np.isfinite(arr))
+    if len(bad):
+        r, c = (int(v) for v in bad[0])
+        raise _fail(
+            f"{where}: row {r + 1}, column {c + 1}: expected a finite number, got {arr[r, c]}"
+        )
+    return arr
+
+
+def _as_vector(value: Any, where: str) -> np.ndarray:
+    """A finite 1-D float array, or a ScenarioError naming ``where``."""
+    if value is None:
+        raise _fail(f"{where}: required key is missing")
+    if isinstance(value, list | tuple):
+        for k, x in enumerate(value):
+            if not _is_number(x):
+                raise _fail(
+                    f"{where}: entry {k + 1}: expected a number, got {_describe(x)}"
+                    + (" (a vector is a flat list of numbers)" if isinstance(x, list) else "")
+                )
+        arr = np.array([float(x) for x in value], dtype=float)
+    else:
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf":
+            raise _fail(f"{where}: expected a numeric vector, got dtype {arr.dtype}")
+        if arr.ndim != 1:
+            raise _fail(f"{where}: expected a 1-D vector, got an array of shape {arr.shape}")
+        arr = np.array(arr, dtype=float)
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if len(bad):
+        k = int(bad[0])
+        raise _fail(f"{where}: entry {k + 1}: expected a finite number, got {arr[k]}")
+    return arr
+
+
+def _finite(value: Any, where: str, *, positive: bool = False, context: str = "") -> float:
+    what = "a finite number > 0" if positive else "a finite number"
+    ctx = f" ({context})" if context else ""
+    if not _is_number(value):
+        raise _fail(f"{where}: expected {what}, got {_describe(value)}{ctx}")
+    x = float(value)
+    if not math.isfinite(x) or (positive and not x > 0):
+        raise _fail(f"{where}: expected {what}, got {x}{ctx}")
+    return x
+
+
+def _integer(value: Any, where: str, *, minimum: int, what: str = "", context: str = "") -> int:
+    expected = f"an integer >= {minimum}{what}"
+    ctx = f" ({context})" if context else ""
+    if _is_integer(value):
+        if int(value) < minimum:
+            raise _fail(f"{where}: expected {expected}, got {int(value)}{ctx}")
+        return int(value)
+    if _is_number(value):
+        x = float(value)
+        hint = f"; write {int(x)}, not {x}" if math.isfinite(x) and x == int(x) else ""
+        raise _fail(f"{where}: expected {expected}, got the non-integer {x}{hint}{ctx}")
+    raise _fail(f"{where}: expected {expected}, got {_describe(value)}{ctx}")
+
+
+def _choice(value: Any, choices: Sequence[str], where: str) -> str:
+    if value not in choices:
+        opts = " or ".join(f'"{c}"' for c in choices)
+        raise _fail(f"{where}: expected {opts}, got {_describe(value)}")
+    return str(value)
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _validate_agent(i: int, ag: Agent, q: int, p: int) -> Agent:
+    where = f"agents[{i}]"
+    if not isinstance(ag, Agent):
+        raise _fail(f"{where}: expected a predsync.model.Agent, got {type(ag).__name__}")
+    if ag.name is not None and not isinstance(ag.name, str):
+        raise _fail(f"{where}.name: expected a string, got {_describe(ag.name)}")
+    A = _as_matrix(ag.A, f"{where}.A")
+    if A.shape[0] != A.shape[1]:
+        raise _fail(f"{where}.A: expected a square matrix, got {_shape(A)}")
+    n = A.shape[0]
+    B = _as_matrix(ag.B, f"{where}.B")
+    if B.shape[0] != n:
+        raise _fail(
+            f"{where}.B: expected {_plural(n, 'row')} to match A ({_shape(A)}), got {B.shape[0]}"
+        )
+    m = B.shape[1]
+    C = _as_matrix(ag.C, f"{where}.C")
+    if C.shape[1] != n:
+        raise _fail(
+            f"{where}.C: expected {_plural(n, 'column')} to match A ({_shape(A)}), got {C.shape[1]}"
+        )
+    if C.shape[0] != p:
+        raise _fail(
+            f"{where}.C: expected {_plural(p, 'row')} to match F ({p}x{q}: p = {p} regulated "
+            f"outputs), got {C.shape[0]}"
+        )
+    K = None
+    if ag.K is not None:
+        K = _as_matrix(ag.K, f"{where}.K")
+        if K.shape != (m, n):
+            raise _fail(
+                f"{where}.K: expected shape {m}x{n} (m x n: B is {_shape(B)}, A is {_shape(A)}), "
+                f"got {_shape(K)}"
+            )
+    L = None
+    if ag.L is not None:
+        L = _as_matrix(ag.L, f"{where}.L")
+        if L.shape != (n, p):
+            raise _fail(
+                f"{where}.L: expected shape {n}x{p} (n x p: A is {_shape(A)}, C is {_shape(C)}), "
+                f"got {_shape(L)}"
+            )
+    vecs = {}
+    for key, size, why in (
+        ("x0", n, f"n = {n}: A is {_shape(A)}"),
+        ("xi0", q, f"q = {q}: S is {q}x{q}"),
+        ("xhat0", n, f"n = {n}: A is {_shape(A)}"),
+    ):
+        val = getattr(ag, key)
+        if val is None:
+            vecs[key] = None
+            continue
+        v = _as_vector(val, f"{where}.{key}")
+        if v.shape[0] != size:
+            raise _fail(
+                f"{where}.{key}: expected {_plural(size, 'entry')} ({why}), got {v.shape[0]}"
+            )
+        vecs[key] = v
+    return Agent(A=A, B=B, C=C, K=K, L=L, name=ag.name, **vecs)
+
+
+def _edge_label(e: Edge) -> str:
+    return f"{e.source} -> {e.target}"
+
+
+def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
+    out: list[Edge] = []
+    seen: dict[tuple[int, int], int] = {}
+    for k, e in enumerate(edges):
+        where = f"edges[{k}]"
+        if not isinstance(e, Edge):
+            raise _fail(f"{where}: expected a predsync.model.Edge, got {type(e).__name__}")
+        for attr, key in (("source", "from"), ("target", "to")):
+            val = getattr(e, attr)
+            if not _is_integer(val):
+                raise _fail(f"{where}.{key}: expected an integer node index, got {_describe(val)}")
+        j, i = int(e.source), int(e.target)
+        label = f"{where} ({j} -> {i})"
+        for node, key in ((j, "from"), (i, "to")):
+            if not 0 <= node <= N:
+                raise _fail(
+                    f"{label}: {key} = {node} is not a node; expected 0 (the exosystem) or an "
+                    f"agent 1..{N}"
+                )
+        if i == 0:
+            raise _fail(
+                f"{label}: edges into node 0 are not allowed (the exosystem receives from no "
+                f"one); expected to = 1..{N}"
+            )
+        if i == j:
+            raise _fail(f"{label}: self-loop; expected from != to")
+        if (j, i) in seen:
+            raise _fail(f"{label}: duplicate of edges[{seen[(j, i)]}] ({j} -> {i})")
+        seen[(j, i)] = k
+        delay = _integer(
+            e.delay, f"{where}.delay", minimum=1, what=" (time steps)", context=f"edge {j} -> {i}"
+        )
+        weight = _finite(e.weight, f"{where}.weight", positive=True, context=f"edge {j} -> {i}")
+        out.append(Edge(j, i, delay, weight))
+    return tuple(out)
+
+
+def _validate_protocol(pr: Protocol) -> Protocol:
+    if not isinstance(pr, Protocol):
+        raise _fail(f"protocol: expected a predsync.model.Protocol, got {type(pr).__name__}")
+    beta = None if pr.beta is None else _finite(pr.beta, "protocol.beta")
+    return Protocol(
+        beta=beta,
+        controller=_choice(pr.controller, CONTROLLERS, "protocol.controller"),
+        q_weight=_finite(pr.q_weight, "protocol.q_weight", positive=True),
+        r_weight=_finite(pr.r_weight, "protocol.r_weight", positive=True),
+        gain_method=_choice(pr.gain_method, GAIN_METHODS, "protocol.gain_method"),
+    )
+
+
+def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
+    """Check a scenario and return it with every value normalised.
+
+    Arrays become finite ``float64`` ndarrays, delays ``int`` and weights
+    ``float``. Checks, in this order: the exosystem's shapes; every agent's
+    shapes (``A`` square, ``B`` with ``n`` rows, ``C`` ``p x n``, ``K`` ``m x n``,
+    ``L`` ``n x p``, ``x0``/``xhat0`` of length ``n``, ``xi0`` of length ``q``);
+    ``steps``; the protocol; every edge (integer nodes that exist, not into node
+    0, no self-loop, no duplicate, integer delay ``>= 1``, weight ``> 0``); every
+    agent receives from someone and is reachable from node 0; and, unless
+    ``allow_cycles``, the graph is acyclic (Assumption 1).
+
+    Parameters
+    ----------
+    sc : Scenario
+    allow_cycles : bool, default False
+        Skip the acyclicity check (for :func:`make_acyclic`).
+
+    Returns
+    -------
+    Scenario
+        A normalised copy.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the first field that is wrong and what was expected.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> validate(paper_example()).N
+    4
+    >>> from dataclasses import replace
+    >>> bad = replace(paper_example(), steps=0)
+    >>> validate(bad)
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: steps: expected an integer >= 1, got 0
+    """
+    if not isinstance(sc, Scenario):
+        raise _fail(f"scenario: expected a predsync.model.Scenario, got {type(sc).__name__}")
+    if not isinstance(sc.name, str):
+        raise _fail(f"name: expected a string, got {_describe(sc.name)}")
+    exo = sc.exosystem
+    if not isinstance(exo, Exosystem):
+        raise _fail(f"exosystem: expected a predsync.model.Exosystem, got {type(exo).__name__}")
+    S = _as_matrix(exo.S, "exosystem.S")
+    if S.shape[0] != S.shape[1]:
+        raise _fail(f"exosystem.S: expected a square matrix, got {_shape(S)}")
+    q = S.shape[0]
+    F = _as_matrix(exo.F, "exosystem.F")
+    if F.shape[1] != q:
+        raise _fail(
+            f"exosystem.F: expected {_plural(q, 'column')} to match S ({_shape(S)}), "
+            f"got {F.shape[1]}"
+        )
+    p = F.shape[0]
+    v0 = _as_vector(exo.v0, "exosystem.v0")
+    if v0.shape[0] != q:
+        raise _fail(
+            f"exosystem.v0: expected {_plural(q, 'entry')} to match "
+            f"S ({_shape(S)}), got {v0.shape[0]}"
+        )
+    if not isinstance(sc.agents, tuple | list) or len(sc.agents) == 0:
+        raise _fail("agents: expected at least one agent ([[agents]] table)")
+    agents = tuple(_validate_agent(i, ag, q, p) for i, ag in enumerate(sc.agents, 1))
+    steps = _integer(sc.steps, "steps", minimum=1)
+    protocol = _validate_protocol(sc.protocol)
+    if not isinstance(sc.edges, tuple | list) or len(sc.edges) == 0:
+        raise _fail("edges: expected at least one edge ([[edges]] table)")
+    N = len(agents)
+    edges = _validate_edges(sc.edges, N)
+    receivers = {e.target for e in edges}
+    for i in range(1, N + 1):
+        if i not in receivers:
+            raise _fail(
+                f"agents[{i}]: receives from no one; expected at least one edge with to = {i} "
+                "(every agent needs a directed path from node 0, the exosystem)"
+            )
+    reached = {0}
+    frontier = [0]
+    out: dict[int, list[int]] = {}
+    for e in edges:
+        out.setdefault(e.source, []).append(e.target)
+    while frontier:
+        n = frontier.pop()
+        for r in out.get(n, []):
+            if r not in reached:
+                reached.add(r)
+                frontier.append(r)
+    for i in range(1, N + 1):
+        if i not in reached:
+            raise _fail(
+                f"agents[{i}]: not reachable from node 0 (the exosystem); expected a directed "
+                f"path 0 -> ... -> {i}"
+            )
+    if not allow_cycles:
+        from predsync.analysis import _cycle_message, find_cycle
+
+        cyc = find_cycle({(e.source, e.target): e.delay for e in edges})
+        if cyc is not None:
+            raise _fail(_cycle_message(cyc))
+    return Scenario(
+        name=sc.name,
+        steps=steps,
+        exosystem=Exosystem(S=S, F=F, v0=v0),
+        agents=agents,
+        edges=edges,
+        protocol=protocol,
+    )
+
+
+# --------------------------------------------------------------------------- TOML reading
+
+
+def _table(value: Any, where: str, header: str) -> Mapping:
+    if not isinstance(value, Mapping):
+        raise _fail(f"{where}: expected a table ({header}), got {_describe(value)}")
+    return value
+
+
+def _array_of_tables(value: Any, where: str) -> list:
+    if not isinstance(value, list) or not all(isinstance(t, Mapping) for t in value):
+        raise _fail(
+            f"{where}: expected an array of tables ([[{where}]] sections), got {_describe(value)}"
+        )
+    return value
+
+
+def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool) -> Scenario:
+    _check_keys(data, _TOP_KEYS, "top level")
+    if "version" in data:
+        v = data["version"]
+        if not _is_integer(v) or v != FORMAT_VERSION:
+            raise _fail(f"version: expected {FORMAT_VERSION}, got {_describe(v)}")
+    name = data.get("name", default_name)
+    steps = data.get("steps", DEFAULT_STEPS)
+    if "exosystem" not in data:
+        raise _fail("exosystem: required table is missing ([exosystem] with S, F, v0)")
+    exo_t = _table(data["exosystem"], "exosystem", "[exosystem]")
+    _check_keys(exo_t, _EXO_KEYS, "exosystem")
+    for key in _EXO_KEYS:
+        if key not in exo_t:
+            raise _fail(f"exosystem.{key}: required key is missing")
+    exo = Exosystem(S=exo_t["S"], F=exo_t["F"], v0=exo_t["v0"])
+    if "agents" not in data:
+        raise _fail("agents: expected at least one agent ([[agents]] table with A, B, C)")
+    agents = []
+    for i, t in enumerate(_array_of_tables(data["agents"], "agents"), 1):
+        where = f"agents[{i}]"
+        _check_keys(t, _AGENT_KEYS, where)
+        for key in ("A", "B", "C"):
+            if key not in t:
+                raise _fail(f"{where}.{key}: required key is missing")
+        agents.append(Agent(**{k: t.get(k) for k in _AGENT_KEYS}))
+    if "edges" not in data:
+        raise _fail("edges: expected at least one edge ([[edges]] table with from, to, delay)")
+    edges = []
+    for k, t in enumerate(_array_of_tables(data["edges"], "edges")):
+        where = f"edges[{k}]"
+        _check_keys(t, _EDGE_KEYS, where)
+        for key in ("from", "to", "delay"):
+            if key not in t:
+                raise _fail(f"{where}.{key}: required key is missing")
+        edges.append(Edge(t["from"], t["to"], t["delay"], t.get("weight", 1.0)))
+    proto_t = _table(data.get("protocol", {}), "protocol", "[protocol]")
+    _check_keys(proto_t, _PROTOCOL_KEYS, "protocol")
+    protocol = Protocol(**proto_t)
+    sc = Scenario(
+        name=name,
+        steps=steps,
+        exosystem=exo,
+        agents=tuple(agents),
+        edges=tuple(edges),
+        protocol=protocol,
+    )
+    return validate(sc, allow_cycles=allow_cycles)
+
+
+def loads_scenario(
+    text: str, source: str = "<string>", *, allow_cycles: bool = False, name: str | None = None
+) -> Scenario:
+    """Parse and validate a scenario from TOML text.
+
+    Parameters
+    ----------
+    text : str
+        TOML, format version 1.
+    source : str
+        Shown at the start of every error message.
+    allow_cycles : bool, default False
+        Accept a cyclic graph (to be passed to :func:`make_acyclic`).
+    name : str, optional
+        Scenario name when the text has no ``name`` key (default ``"scenario"``).
+
+    Raises
+    ------
+    ScenarioError
+        ``"<source>: <field>: expected ..., got ..."``; malformed TOML gives
+        ``"<source>: malformed TOML: ... (at line L, column C)"``.
+
+    Examples
+    --------
+    >>> loads_scenario("steps = \\n", source="x.toml")
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: x.toml: malformed TOML: Invalid value (at line 1, column 9)
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
+    try:
+        return _scenario_from_dict(data, default_name=name or "scenario", allow_cycles=allow_cycles)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def load_scenario(path: str | Path, *, allow_cycles: bool = False) -> Scenario:
+    """Read and validate a scenario file (TOML, format version 1).
+
+    The scenario's name defaults to the file's stem.
+
+    Examples
+    --------
+    >>> load_scenario("no/such/file.toml")
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: no/such/file.toml: no such file
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{path}: expected a scenario file, got a directory") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: expected UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
+    return loads_scenario(text, source=str(path), allow_cycles=allow_cycles, name=p.stem)
+
+
+# --------------------------------------------------------------------------- TOML writing
+
+
+def _fmt_float(x: float) -> str:
+    return repr(float(x))  # shortest repr: round-trips exactly; always has '.' or 'e'
+
+
+def _fmt_vector(v: np.ndarray) -> str:
+    return "[" + ", ".join(_fmt_float(x) for x in v) + "]"
+
+
+def _fmt_matrix(key: str, M: np.ndarray) -> str:
+    rows = [_fmt_vector(r) for r in M]
+    one_line = f"{key} = [" + ", ".join(rows) + "]"
+    if len(one_line) <= 100:
+        return one_line
+    return f"{key} = [\n" + "".join(f"    {r},\n" for r in rows) + "]"
+
+
+def _fmt_value(key: str, value: Any) -> str:
+    return tomli_w.dumps({key: value}).rstrip("\n")
+
+
+def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
+    """The scenario as TOML text (format version 1) that :func:`loads_scenario` reads back.
+
+    Floats are written with ``repr`` precision, so the round trip is exact.
+    ``None`` fields (``K``, ``L``, initial states, ``beta``, names) are left out.
+
+    Parameters
+    ----------
+    sc : Scenario
+    comment : str, optional
+        Written as ``#`` comment lines at the top.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> text = dump_scenario(paper_example())
+    >>> print(text.splitlines()[1])
+    version = 1
+    >>> back = loads_scenario(text)
+    >>> scenario_diff(back, paper_example())
+    []
+    """
+    sc = validate(sc, allow_cycles=True)
+    out: list[str] = []
+    out.append("# predsync scenario (TOML, format version 1; docs/scenario-format.md)")
+    if comment:
+        out.extend(f"# {line}".rstrip() for line in comment.splitlines())
+    out.append(f"version = {FORMAT_VERSION}")
+    out.append(_fmt_value("name", sc.name))
+    out.append(f"steps = {sc.steps}")
+    out.append("")
+    out.append("[exosystem]")
+    out.append(_fmt_matrix("S", sc.exosystem.S))
+    out.append(_fmt_matrix("F", sc.exosystem.F))
+    out.append("v0 = " + _fmt_vector(sc.exosystem.v0))
+    for i, ag in enumerate(sc.agents, 1):
+        out.append("")
+        out.append(f"[[agents]]  # agent {i}")
+        if ag.name is not None:
+            out.append(_fmt_value("name", ag.name))
+        for key in ("A", "B", "C", "K", "L"):
+            M = getattr(ag, key)
+            if M is not None:
+                out.append(_fmt_matrix(key, M))
+        for key in ("x0", "xi0", "xhat0"):
+            v = getattr(ag, key)
+            if v is not None:
+                out.append(f"{key} = " + _fmt_vector(v))
+    for k, e in enumerate(sc.edges):
+        out.append("")
+        out.append(f"[[edges]]  # edges[{k}]: {e.source} -> {e.target}")
+        out.append(f"from = {e.source}")
+        out.append(f"to = {e.target}")
+        out.append(f"delay = {e.delay}")
+        out.append(f"weight = {_fmt_float(e.weight)}")
+    pr = sc.protocol
+    out.append("")
+    out.append("[protocol]")
+    if pr.beta is not None:
+        out.append(f"beta = {_fmt_float(pr.beta)}")
+    out.append(_fmt_value("controller", pr.controller))
+    out.append(f"q_weight = {_fmt_float(pr.q_weight)}")
+    out.append(f"r_weight = {_fmt_float(pr.r_weight)}")
+    out.append(_fmt_value("gain_method", pr.gain_method))
+    return "\n".join(out) + "\n"
+
+
+# --------------------------------------------------------------------------- constructors
+
+
+def _agent_from_any(obj: Any, i: int) -> Agent:
+    where = f"agents[{i}]"
+    if isinstance(obj, Agent):
+        return obj
+    if _is_statespace(obj):
+        return _agent_from_statespace(obj, i, {})
+    if isinstance(obj, Mapping):
+        _check_keys(obj, _AGENT_KEYS, where)
+        for key in ("A", "B", "C"):
+            if obj.get(key) is None:
+                raise _fail(f"{where}.{key}: required key is missing")
+        return Agent(**{k: obj.get(k) for k in _AGENT_KEYS})
+    raise _fail(
+        f"{where}: expected a dict with A, B, C (and optional K, L, x0, xi0, xhat0, name), an "
+        f"Agent or a control.StateSpace, got {type(obj).__name__}"
+    )
+
+
+def _edge_from_any(obj: Any, k: int) -> Edge:
+    where = f"edges[{k}]"
+    if isinstance(obj, Edge):
+        return obj
+    if isinstance(obj, Mapping):
+        _check_keys(obj, _EDGE_KEYS, where)
+        for key in ("from", "to", "delay"):
+            if key not in obj:
+                raise _fail(f"{where}.{key}: required key is missing")
+        return Edge(obj["from"], obj["to"], obj["delay"], obj.get("weight", 1.0))
+    if isinstance(obj, list | tuple) and len(obj) in (3, 4):
+        return Edge(*obj) if len(obj) == 4 else Edge(obj[0], obj[1], obj[2], 1.0)
+    raise _fail(
+        f"{where}: expected a tuple (from, to, delay) or (from, to, delay, weight), an Edge or a "
+        f"dict, got {_describe(obj)}"
+    )
+
+
+def _build(
+    S, F, v0, agents: Sequence[Agent], edges: Sequence[Edge], *, steps, beta, controller,
+    q_weight, r_weight, gain_method, name, allow_cycles,
+) -> Scenario:  # fmt: skip
+    sc = Scenario(
+        name=name,
+        steps=steps,
+        exosystem=Exosystem(S=S, F=F, v0=v0),
+        agents=tuple(agents),
+        edges=tuple(edges),
+        protocol=Protocol(
+            beta=beta,
+            controller=controller,
+            q_weight=q_weight,
+            r_weight=r_weight,
+            gain_method=gain_method,
+        ),
+    )
+    return validate(sc, allow_cycles=allow_cycles)
+
+
+def scenario_from_arrays(
+    S,
+    F,
+    v0,
+    agents: Sequence[Mapping | Agent],
+    edges: Iterable[tuple | Edge | Mapping],
+    *,
+    steps: int = DEFAULT_STEPS,
+    beta: float | None = None,
+    controller: str = "state",
+    q_weight: float = 1.0,
+    r_weight: float = 1.0,
+    gain_method: str = "lqr",
+    name: str = "scenario",
+    allow_cycles: bool = False,
+) -> Scenario:
+    """Build and validate a scenario from arrays.
+
+    Parameters
+    ----------
+    S, F, v0 : array_like
+        Exosystem ``v(k+1) = S v(k)``, ``e_i = C_i x_i + F v``, ``v(0) = v0``.
+    agents : sequence of dict
+        Agent ``i`` is ``agents[i-1]``: ``dict(A=..., B=..., C=...)`` with optional
+        ``K``, ``L``, ``x0``, ``xi0``, ``xhat0``, ``name`` (an :class:`Agent` or a
+        discrete-time ``control.StateSpace`` is accepted too).
+    edges : iterable of tuple
+        ``(j, i, delay)`` or ``(j, i, delay, weight)``: agent ``i`` receives from
+        ``j`` with delay ``tau_{j,i}`` (integer >= 1) and weight ``a_{i,j}`` (default 1).
+    steps, beta, controller, q_weight, r_weight, gain_method, name
+        As in the file format (``beta=None``: chosen by the design).
+    allow_cycles : bool, default False
+
+    Examples
+    --------
+    >>> sc = scenario_from_arrays(
+    ...     S=[[1.0]], F=[[-1.0]], v0=[1.0],
+    ...     agents=[dict(A=[[0.5]], B=[[1.0]], C=[[1.0]])] * 2,
+    ...     edges=[(0, 1, 2), (1, 2, 3, 0.5)],
+    ... )
+    >>> sc.delays(), sc.weights()
+    ({(0, 1): 2, (1, 2): 3}, {(0, 1): 1.0, (1, 2): 0.5})
+    """
+    ags = [_agent_from_any(a, i) for i, a in enumerate(agents, 1)]
+    eds = [_edge_from_any(e, k) for k, e in enumerate(edges)]
+    return _build(
+        S, F, v0, ags, eds, steps=steps, beta=beta, controller=controller, q_weight=q_weight,
+        r_weight=r_weight, gain_method=gain_method, name=name, allow_cycles=allow_cycles,
+    )  # fmt: skip
+
+
+def _is_statespace(obj: Any) -> bool:
+    try:
+        import control
+    except ImportError:  # pragma: no cover
+        return False
+    return isinstance(obj, control.StateSpace)
+
+
+def _agent_from_statespace(sys: Any, i: int, extra: Mapping) -> Agent:
+    where = f"systems[{i}]"
+    if not _is_statespace(sys):
+        raise _fail(f"{where}: expected a control.StateSpace, got {type(sys).__name__}")
+    if not sys.isdtime(strict=True):
+        tb = (
+            "continuous time (dt = 0)"
+            if sys.dt == 0
+            else f"an unspecified timebase (dt = {sys.dt})"
+        )
+        raise _fail(
+            f"{where}: expected a discrete-time StateSpace (dt > 0 or dt = True), got {tb}; "
+            "discretise first, e.g. control.c2d(sys, Ts)"
+        )
+    D = np.asarray(sys.D, dtype=float)
+    if D.size and np.max(np.abs(D)) != 0.0:
+        raise _fail(
+            f"{where}.D: expected zero feedthrough (y = C x, eq. (1)), got max |D| = "
+            f"{np.max(np.abs(D)):.3g}"
+        )
+    _check_keys(extra, tuple(k for k in _AGENT_KEYS if k not in ("A", "B", "C")), f"agents[{i}]")
+    return Agent(
+        A=np.asarray(sys.A, float),
+        B=np.asarray(sys.B, float),
+        C=np.asarray(sys.C, float),
+        **{k: extra.get(k) for k in ("K", "L", "x0", "xi0", "xhat0", "name")},
+    )
+
+
+def scenario_from_statespace(
+    S,
+    F,
+    v0,
+    systems: Sequence[Any],
+    edges: Iterable[tuple | Edge | Mapping],
+    *,
+    agent_options: Sequence[Mapping | None] | None = None,
+    steps: int = DEFAULT_STEPS,
+    beta: float | None = None,
+    controller: str = "state",
+    q_weight: float = 1.0,
+    r_weight: float = 1.0,
+    gain_method: str = "lqr",
+    name: str = "scenario",
+    allow_cycles: bool = False,
+) -> Scenario:
+    """Build and validate a scenario from python-control ``StateSpace`` agents.
+
+    Every system must be discrete time (``dt > 0`` or ``dt = True``; a
+    continuous-time system is refused with a hint to ``control.c2d``) and have
+    ``D = 0`` (eq. (1) has no feedthrough).
+
+    Parameters
+    ----------
+    systems : sequence of control.StateSpace
+        Agent ``i`` is ``systems[i-1]``.
+    agent_options : sequence of dict, optional
+        Per agent: optional ``K``, ``L``, ``x0``, ``xi0``, ``xhat0``, ``name``.
+    S, F, v0, edges, ...
+        As in :func:`scenario_from_arrays`.
+
+    Examples
+    --------
+    >>> import control
+    >>> sys = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], True)
+    >>> sc = scenario_from_statespace([[1.0]], [[-1.0]], [1.0], [sys], [(0, 1, 3)])
+    >>> sc.agent(1).A
+    array([[0.5]])
+    >>> cont = control.ss(-1.0, 1.0, 1.0, 0.0)  # continuous time
+    >>> try:
+    ...     scenario_from_statespace([[1.0]], [[-1.0]], [1.0], [cont], [(0, 1, 3)])
+    ... except ScenarioError as exc:
+    ...     print(str(exc)[:63])
+    systems[1]: expected a discrete-time StateSpace (dt > 0 or dt =
+    """
+    systems = list(systems)
+    opts = list(agent_options) if agent_options is not None else [None] * len(systems)
+    if len(opts) != len(systems):
+        raise _fail(
+            f"agent_options: expected {len(systems)} entries (one per system), got {len(opts)}"
+        )
+    ags = [
+        _agent_from_statespace(s, i, o or {})
+        for i, (s, o) in enumerate(zip(systems, opts, strict=True), 1)
+    ]
+    eds = [_edge_from_any(e, k) for k, e in enumerate(edges)]
+    return _build(
+        S, F, v0, ags, eds, steps=steps, beta=beta, controller=controller, q_weight=q_weight,
+        r_weight=r_weight, gain_method=gain_method, name=name, allow_cycles=allow_cycles,
+    )  # fmt: skip
+
+
+def scenario_from_digraph(
+    S,
+    F,
+    v0,
+    agents: Sequence[Mapping | Agent | Any],
+    graph: Any,
+    *,
+    steps: int = DEFAULT_STEPS,
+    beta: float | None = None,
+    controller: str = "state",
+    q_weight: float = 1.0,
+    r_weight: float = 1.0,
+    gain_method: str = "lqr",
+    name: str = "scenario",
+    allow_cycles: bool = False,
+) -> Scenario:
+    """Build and validate a scenario whose graph is a networkx ``DiGraph``.
+
+    Nodes are ``0`` (the exosystem) and ``1..N``; an edge ``(j, i)`` means agent
+    ``i`` receives from ``j`` and carries the attributes ``delay`` (integer >= 1,
+    required) and ``weight`` (> 0, default 1). Edges are taken in sorted order.
+
+    Examples
+    --------
+    >>> import networkx as nx
+    >>> g = nx.DiGraph()
+    >>> g.add_edge(0, 1, delay=2)
+    >>> g.add_edge(1, 2, delay=3, weight=0.5)
+    >>> ag = dict(A=[[0.5]], B=[[1.0]], C=[[1.0]])
+    >>> scenario_from_digraph([[1.0]], [[-1.0]], [1.0], [ag, ag], g).delays()
+    {(0, 1): 2, (1, 2): 3}
+    """
+    import networkx as nx
+
+    if not isinstance(graph, nx.DiGraph) or graph.is_multigraph():
+        raise _fail(f"graph: expected a networkx.DiGraph, got {type(graph).__name__}")
+    ags = [_agent_from_any(a, i) for i, a in enumerate(agents, 1)]
+    N = len(ags)
+    for node in graph.nodes:
+        if not _is_integer(node) or not 0 <= int(node) <= N:
+            raise _fail(
+                f"graph: node {node!r} is not a node; expected 0 (the exosystem) or an agent 1..{N}"
+            )
+    eds = []
+    for j, i, data in sorted(graph.edges(data=True), key=lambda t: (t[0], t[1])):
+        extra = set(data) - {"delay", "weight"}
+        if extra:
+            raise _fail(
+                f"graph: edge {j} -> {i}: unknown attribute {sorted(extra)[0]!r}; expected "
+                "delay, weight"
+            )
+        if "delay" not in data:
+            raise _fail(f"graph: edge {j} -> {i}: attribute 'delay' is missing")
+        eds.append(Edge(j, i, data["delay"], data.get("weight", 1.0)))
+    return _build(
+        S, F, v0, ags, eds, steps=steps, beta=beta, controller=controller, q_weight=q_weight,
+        r_weight=r_weight, gain_method=gain_method, name=name, allow_cycles=allow_cycles,
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------- cycles, equality
+
+
+def make_acyclic(sc: Scenario) -> tuple[Scenario, list[tuple[tuple[int, int], str]]]:
+    """Keep an acyclic subgraph in which every agent stays reachable from node 0.
+
+    Implements the Remark after the one on directed cycles with
+    :func:`predsync.analysis.acyclic_subgraph`: the back edges of a depth-first
+    search from node 0 (successors in increasing index) are dropped, every other
+    edge is kept, so every agent stays reachable from node 0 and an edge on no
+    cycle is never dropped. The scenario's name gets the suffix ``-acyclic``. A
+    DAG is returned unchanged (same edges, empty ``dropped``).
+
+    Returns
+    -------
+    scenario : Scenario
+        Validated (acyclic) scenario with the kept edges, in their original order.
+    dropped : list of ((j, i), reason)
+
+    Examples
+    --------
+    >>> ag = dict(A=[[0.5]], B=[[1.0]], C=[[1.0]])
+    >>> cyc = scenario_from_arrays([[1.0]], [[-1.0]], [1.0], [ag, ag],
+    ...                            [(0, 1, 2), (1, 2, 2), (2, 1, 2)], allow_cycles=True)
+    >>> dag, dropped = make_acyclic(cyc)
+    >>> dag.delays()
+    {(0, 1): 2, (1, 2): 2}
+    >>> dropped[0][0]
+    (2, 1)
+    """
+    from predsync.analysis import acyclic_subgraph
+
+    sc = validate(sc, allow_cycles=True)
+    kept, dropped = acyclic_subgraph(sc.delays(), range(sc.N + 1))
+    if not dropped:
+        return sc, []
+    edges = [e for e in sc.edges if (e.source, e.target) in kept]
+    new = replace(sc, edges=tuple(edges), name=f"{sc.name}-acyclic")
+    return validate(new), dropped
+
+
+def scenario_diff(a: Scenario, b: Scenario, *, atol: float = 0.0) -> list[str]:
+    """Fields in which two scenarios differ (arrays compared to ``atol``); ``[]`` if equal.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> scenario_diff(paper_example(), paper_example().with_steps(10))
+    ['steps: 300 != 10']
+    """
+
+    def arr(x, y, where):
+        if x is None or y is None:
+            if (x is None) != (y is None):
+                diffs.append(f"{where}: {'None' if x is None else 'set'} != "
+                             f"{'None' if y is None else 'set'}")  # fmt: skip
+            return
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if x.shape != y.shape:
+            diffs.append(f"{where}: shape {x.shape} != {y.shape}")
+        elif not np.allclose(x, y, rtol=0.0, atol=atol):
+            diffs.append(f"{where}: max difference {np.max(np.abs(x - y)):.3g}")
+
+    diffs: list[str] = []
+    if a.name != b.name:
+        diffs.append(f"name: {a.name!r} != {b.name!r}")
+    if a.steps != b.steps:
+        diffs.append(f"steps: {a.steps} != {b.steps}")
+    for key in ("S", "F", "v0"):
+        arr(getattr(a.exosystem, key), getattr(b.exosystem, key), f"exosystem.{key}")
+    if a.N != b.N:
+        diffs.append(f"agents: {a.N} != {b.N}")
+    else:
+        for i, (x, y) in enumerate(zip(a.agents, b.agents, strict=True), 1):
+            if x.name != y.name:
+                diffs.append(f"agents[{i}].name: {x.name!r} != {y.name!r}")
+            for key in ("A", "B", "C", "K", "L", "x0", "xi0", "xhat0"):
+                arr(getattr(x, key), getattr(y, key), f"agents[{i}].{key}")
+    ea = [(e.source, e.target, e.delay, float(e.weight)) for e in a.edges]
+    eb = [(e.source, e.target, e.delay, float(e.weight)) for e in b.edges]
+    if len(ea) != len(eb):
+        diffs.append(f"edges: {len(ea)} != {len(eb)}")
+    else:
+        for k, (x, y) in enumerate(zip(ea, eb, strict=True)):
+            if x[:3] != y[:3] or abs(x[3] - y[3]) > atol:
+                diffs.append(f"edges[{k}]: {x} != {y}")
+    pa, pb = a.protocol, b.protocol
+    for key in ("controller", "gain_method"):
+        if getattr(pa, key) != getattr(pb, key):
+            diffs.append(f"protocol.{key}: {getattr(pa, key)!r} != {getattr(pb, key)!r}")
+    for key in ("beta", "q_weight", "r_weight"):
+        x, y = getattr(pa, key), getattr(pb, key)
+        if (x is None) != (y is None) or (x is not None and abs(x - y) > atol):
+            diffs.append(f"protocol.{key}: {x} != {y}")
+    return diffs
