@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 
-.PHONY: venv test test-all lint reproduce bench clean
+.PHONY: venv test test-all lint reproduce studies bench clean
 
 venv: $(STAMP)
 
@@ -27,6 +27,18 @@ lint: venv
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)
+
+# The three shipped studies on an embedded Dask cluster (a few minutes on 2 cores); reruns
+# skip the cases already done. `make reproduce` afterwards links them from out/index.html.
+STUDIES := delay_scale beta_range monte_carlo
+studies: venv
+	for s in $(STUDIES); do \
+	  $(BIN)/predsync sweep studies/$$s.toml --out $(OUT)/studies/$$s --resume || exit 1; \
+	done
+	$(BIN)/python -c "from predsync.report.paper import write_index; write_index('$(OUT)')"
+
+bench: venv
+	$(BIN)/predsync bench --agents 10000 --depth 20 --steps 1000 --q 4
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

@@ -9,7 +9,8 @@ initial states, so each costs the same) is run
    divided by the number of cases, is the per-case overhead;
 3. the same on a cluster with one worker per core (what ``predsync sweep`` does).
 
-Each is repeated ``--repeats`` times; medians are printed. Cluster start-up is
+Each is repeated ``--repeats`` times (interleaved); medians are printed. BLAS and
+OpenMP run single-threaded in the loop, as in Dask's workers. Cluster start-up is
 timed separately (it is paid once per sweep, not per case).
 
 Run::
@@ -20,16 +21,28 @@ Run::
 
 from __future__ import annotations
 
-import argparse
-import logging
 import os
-import statistics
-import tempfile
-import time
 
-from distributed import Client, LocalCluster
+# Dask's nannies start workers with one BLAS/OpenMP thread; do the same for the loop, or
+# small-matrix BLAS threads oversubscribe the cores and the comparison is unfair.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from predsync.studies import case_tasks, expand_cases, loads_study, run_case, run_study
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import statistics  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+from distributed import Client, LocalCluster  # noqa: E402
+
+from predsync.studies import (  # noqa: E402
+    case_tasks,
+    expand_cases,
+    loads_study,
+    run_case,
+    run_study,
+)
 
 STUDY = """
 [study]
@@ -46,17 +59,19 @@ ic_seed = {{ int = [1, 1000000000] }}
 """
 
 
-def _loop(tasks) -> tuple[float, list[float]]:
+def _loop(tasks) -> tuple[float, list[float], float]:
     per_case = []
+    sim = 0.0
     t0 = time.perf_counter()
     for task in tasks:
         t = time.perf_counter()
-        run_case(task)
+        rows = run_case(task)
         per_case.append(time.perf_counter() - t)
-    return time.perf_counter() - t0, per_case
+        sim += sum(r["runtime_s"] for r in rows)
+    return time.perf_counter() - t0, per_case, sim
 
 
-def _sweep(study, workers: int) -> tuple[float, float]:
+def _sweep(study, workers: int) -> tuple[float, float, dict]:
     t0 = time.perf_counter()
     with (
         LocalCluster(
@@ -75,7 +90,8 @@ def _sweep(study, workers: int) -> tuple[float, float]:
             res = run_study(study, out, scheduler=client, progress=False)
             wall = time.perf_counter() - t1
         assert res.executed == study.n_cases and not res.failed
-    return startup, wall
+    parts = {**res.summary["timings"], "sim_s": float(res.table["runtime_s"].sum())}
+    return startup, wall, parts
 
 
 def main() -> None:
@@ -94,16 +110,18 @@ def main() -> None:
     n = len(tasks)
     run_case(tasks[0])  # warm imports in this process
 
-    loops, medians = [], []
-    for _ in range(args.repeats):
-        wall, per = _loop(tasks)
-        loops.append(wall)
+    loops, medians, one, many = [], [], [], []
+    for _ in range(args.repeats):  # interleaved, so that load from elsewhere hits all alike
+        wall, per, sim = _loop(tasks)
+        loops.append((wall, sim))
         medians.append(statistics.median(per))
-    one = [_sweep(study, 1) for _ in range(args.repeats)]
-    many = [_sweep(study, args.workers) for _ in range(args.repeats)] if args.workers > 1 else []
+        one.append(_sweep(study, 1))
+        if args.workers > 1:
+            many.append(_sweep(study, args.workers))
 
-    loop_wall = statistics.median(loops)
-    one_wall = statistics.median(w for _, w in one)
+    loop_wall = statistics.median(w for w, _ in loops)
+    loop_sim = statistics.median(s for _, s in loops)
+    one_wall = statistics.median(w for _, w, _ in one)
     print(
         f"paper example, {n} cases, methods {','.join(methods)}, K = {args.steps} steps, "
         f"{args.repeats} repeats (medians), {os.cpu_count()} cores"
@@ -114,16 +132,23 @@ def main() -> None:
     )
     print(
         f"  Dask, 1 worker          : {one_wall:8.2f} s   ({1e3 * one_wall / n:.2f} ms/case), "
-        f"cluster start-up {statistics.median(s for s, _ in one):.2f} s"
+        f"cluster start-up {statistics.median(s for s, _, _ in one):.2f} s"
     )
     if many:
-        many_wall = statistics.median(w for _, w in many)
+        many_wall = statistics.median(w for _, w, _ in many)
         print(
             f"  Dask, {args.workers} workers         : {many_wall:8.2f} s   "
             f"({1e3 * many_wall / n:.2f} ms/case), speed-up over the loop "
             f"{loop_wall / many_wall:.2f}x, cluster start-up "
-            f"{statistics.median(s for s, _ in many):.2f} s"
+            f"{statistics.median(s for s, _, _ in many):.2f} s"
         )
+    med = {k: statistics.median(p[k] for _, _, p in one) for k in one[0][2]}
+    print(
+        "  Dask, 1 worker, where the time goes (medians, s): "
+        f"submit {med['submit_s']:.2f}, tasks {med['tasks_s']:.2f}, "
+        f"consolidate {med['consolidate_s']:.2f}, figure {med['figure_s']:.2f}; "
+        f"simulate() inside the tasks {med['sim_s']:.2f} vs {loop_sim:.2f} in the loop"
+    )
     overhead = (one_wall - loop_wall) / n
     print(
         f"  per-case overhead (Dask 1 worker - loop) / cases: {1e3 * overhead:.2f} ms "

@@ -92,7 +92,9 @@ def test_paper_example_all_methods():
     sc = paper_example(120)
     d = design(sc)
     for method in METHODS:
-        assert_same(run_batched(sc, d, method, "state", 120), run_reference(sc, d, method, "state", 120))
+        assert_same(
+            run_batched(sc, d, method, "state", 120), run_reference(sc, d, method, "state", 120)
+        )
 
 
 def test_window_overrides_follow_reference():
@@ -113,7 +115,9 @@ def test_window_overrides_follow_reference():
 def test_hypothesis_exact_equals_reference(seed, topology, controller):
     sc = scenario(topology, seed, N=8)
     d = design(sc)
-    assert_same(run_batched(sc, d, "exact", controller, 50), run_reference(sc, d, "exact", controller, 50))
+    assert_same(
+        run_batched(sc, d, "exact", controller, 50), run_reference(sc, d, "exact", controller, 50)
+    )
 
 
 @settings(max_examples=15, deadline=None)
@@ -178,7 +182,9 @@ def literal_observers(sc, d, K):
             for e in sc.out_edges(i):
                 sent[(i, e.target, k)] = [
                     P(Shat[i], e.delay + s) @ xi[i]
-                    + sum(P(Shat[i], e.delay + s - ll) @ g(ll - 1) for ll in range(1, e.delay + s + 1))
+                    + sum(
+                        P(Shat[i], e.delay + s - ll) @ g(ll - 1) for ll in range(1, e.delay + s + 1)
+                    )
                     for s in range(w[e.target] + 1)
                 ]
         xi, v = new, S @ v
@@ -202,3 +208,34 @@ def test_batched_equals_reference_larger():
     for controller in ("state", "output"):
         ref = run_reference(sc, d, "exact", controller, 200)
         assert_same(run_batched(sc, d, "exact", controller, 200), ref)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10_000), topology=st.sampled_from(["layered", "chain", "dense"]))
+def test_history_ring_reads_stay_inside_the_ring(seed, topology):
+    """Time-major skewed ring: every read is 1..R-1 slices behind the slice being written."""
+    sc = scenario(topology, seed, N=15)
+    assert sinks(sc) >= 1
+    eng = BatchedEngine(sc, design(sc), "exact", "state")
+    eng.run(5, record_predictions=False)
+    R, W = eng.R, eng.W
+    lags = eng.ring_lags()
+    for key in ("steady", "full", "controller"):
+        assert lags[key].min() >= 1 and lags[key].max() <= R - 1, key
+    for key in ("predictions", "full_writes"):
+        assert lags[key].min() >= 0 and lags[key].max() <= R - 1, key
+    # steady lags are the per-edge lags d_e = 1 + w_j - w_i >= tau_{j,i} (own term: 1)
+    M = eng.MS.tocoo()
+    col_of = np.argsort(eng.col)  # node at each position of a slice
+    node = col_of[M.col % W]
+    recv = col_of[M.row + 1]  # row r of MS is the agent at position r + 1
+    lag = R - M.col // W
+    skew = eng.skew
+    assert np.array_equal(lag, 1 + skew[node] - skew[recv])
+    # agent edges: d_e >= tau_{j,i} (F1); the exosystem (node 0, v known up to k + Hmax): >= 1
+    tau = {(int(j), int(i)): int(t) for j, i, t in zip(eng.src, eng.dst, eng.tau, strict=True)}
+    for j, i, d in zip(node.tolist(), recv.tolist(), lag.tolist(), strict=True):
+        assert d >= (1 if j in (0, i) else tau[(j, i)])
+    # hist_row is a bijection of (node, t) onto the ring for R consecutive t
+    rows = eng.hist_row(np.repeat(np.arange(W), R), np.tile(np.arange(R), W) + 7)
+    assert np.unique(rows).size == R * W and rows.max() < R * W

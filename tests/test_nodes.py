@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import inspect
 import json
 import subprocess
@@ -194,21 +193,6 @@ def test_bad_values_give_one_line_errors(kwargs, name):
     assert msg.startswith(f"{name}") and "\n" not in msg
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("predsync.engines.batched") is not None,
-    reason="the batched engine exists",
-)
-def test_missing_batched_engine_is_a_clean_error():
-    with pytest.raises(PredsyncError, match="^engine: 'batched' is not available"):
-        simulate(paper_example(steps=5), engine="batched")
-
-
-needs_io = pytest.mark.skipif(
-    importlib.util.find_spec("predsync.scenario_io") is None, reason="scenario_io not written yet"
-)
-
-
-@needs_io
 def test_cli_run_json(tmp_path, capsys):
     from pathlib import Path
 

@@ -279,17 +279,21 @@ def test_resume_skips_done_cases(tmp_path: Path, client) -> None:
 def test_killed_worker_costs_no_case(tmp_path: Path, client) -> None:
     from distributed import Client, LocalCluster
 
-    st = loads_study(paper_grid(steps=400, more=", 2.0, 2.5, 3.0"))  # 30 cases
+    text = paper_grid(steps=400, more=", 2.0, 2.5, 3.0")  # 30 cases
+    st = loads_study(text.replace("[study]\n", '[study]\nengine = "reference"\n'))
     reference = run_study(st, tmp_path / "ref", scheduler=client, progress=False)
     assert reference.executed == 30
 
     killed: list[int] = []
+    in_flight: list[int] = []
 
     def kill_one(n_done: int, cl) -> None:
         if n_done == 3 and not killed:
-            pids = sorted(cl.run(os.getpid).values())
-            os.kill(pids[0], signal.SIGKILL)
-            killed.append(pids[0])
+            busy = cl.processing()
+            addr, pid = max(cl.run(os.getpid).items(), key=lambda kv: len(busy.get(kv[0], ())))
+            in_flight.append(len(busy.get(addr, ())))
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
 
     with (
         LocalCluster(
@@ -301,6 +305,7 @@ def test_killed_worker_costs_no_case(tmp_path: Path, client) -> None:
             st, tmp_path / "killed", scheduler=c2, progress=False, on_case_done=kill_one
         )
         assert killed and killed[0] not in c2.run(os.getpid).values()
+    assert in_flight[0] >= 1  # the killed worker was running a case
     assert res.failed == [] and res.executed == 30
     table = pd.read_parquet(tmp_path / "killed" / "results.parquet")
     assert not table.duplicated(["case_id", "method", "controller"]).any()

@@ -1,6 +1,7 @@
 """Benchmarks of the batched engine (issue 5): the floor, the exact method, the literal paper.
 
-:func:`run_bench` runs, in one process on one generated scenario (:func:`predsync.generate.random_scenario`,
+:func:`run_bench` runs, in one process on one generated scenario
+(:func:`predsync.generate.random_scenario`,
 layered DAG):
 
 * the delay-free observer in the batched engine (the floor: nothing simulates the delayed
@@ -43,7 +44,8 @@ def literal_exact(scenario: Scenario, design, steps: int, progress: bool = False
     extended to ``tau_{i,r} + s`` steps, which is what recursion (21) unrolls to)::
 
         Xi_{i,r,s}(k) = S_hat^{tau+s} xi_i(k) + beta sum_{l=1}^{tau+s} S_hat^{tau+s-l} S
-                        [a_{i,0} Upsilon_{i,l-1}(k - tau_{0,i}) + sum_j a_{i,j} Xi_{j,i,l-1}(k - tau_{j,i})]
+                        [a_{i,0} Upsilon_{i,l-1}(k - tau_{0,i})
+                         + sum_j a_{i,j} Xi_{j,i,l-1}(k - tau_{j,i})]
 
     with ``Upsilon_{i,s}(k) = S^{tau_{0,i}+s} v(k)`` (17)-(18), the observer (19), zero
     prehistory (22) and the plant with state feedback ``u = K x + K_xi xi``. Slow on
@@ -170,10 +172,20 @@ def run_bench(
     seed: int = 0,
     recompute_repeats: int = 1,
     skip_recompute: bool = False,
+    reference: bool = True,
     progress: bool = True,
     log=None,
 ) -> dict[str, Any]:
     """Run the benchmark of issue 5 and return the numbers (see module docstring).
+
+    Parameters
+    ----------
+    skip_recompute : bool
+        Skip the run with full recomputation (slow on large ``agents``).
+    reference : bool
+        Run the small scenario (reference engine, literal evaluation); ``False`` leaves
+        ``seconds["reference"]``, ``seconds["literal"]``, ``small`` and
+        ``ratio_literal_to_exact`` as ``None``.
 
     Returns
     -------
@@ -227,7 +239,8 @@ def run_bench(
             if method == "exact" and rep == 0:
                 res["memory_exact"] = eng.memory_report()
             say(
-                f"repeat {rep + 1}/{repeats} {method}: {secs:.2f}s, {per * 1e3:.3f} ms/step after T_N"
+                f"repeat {rep + 1}/{repeats} {method}: {secs:.2f}s, "
+                f"{per * 1e3:.3f} ms/step after T_N"
             )
             del eng
     ratios = [e / d for e, d in zip(ex_steady, df_steady, strict=True)]
@@ -256,6 +269,13 @@ def run_bench(
     res["steady_ratios"] = ratios
     res["ratio_exact_to_delay_free"] = seconds["exact"] / seconds["delay_free"]
     res["peak_rss_mib_main"] = peak_rss_mib()
+    if not reference:
+        seconds["reference"] = seconds["literal"] = None
+        res["seconds"] = seconds
+        res["small"] = None
+        res["ratio_literal_to_exact"] = res["ratio_reference_to_exact_small"] = None
+        res["peak_rss_mib"] = peak_rss_mib()
+        return res
 
     # --- the small scenario: reference engine and the literal evaluation -----------------
     ldepth = max(1, min(depth, literal_agents // 3))

@@ -10,7 +10,6 @@ Examples
 
 from __future__ import annotations
 
-import importlib
 import operator
 from collections.abc import Mapping
 
@@ -114,13 +113,6 @@ def simulate(
         from predsync.engines.reference import run_reference
 
         return run_reference(scenario, design, method, controller, K, **kwargs)
-    try:
-        mod = importlib.import_module("predsync.engines.batched")
-    except ModuleNotFoundError as exc:
-        if exc.name == "predsync.engines.batched":
-            raise PredsyncError(
-                "engine: 'batched' is not available yet (predsync.engines.batched is not "
-                "installed); use engine='reference'"
-            ) from None
-        raise
-    return mod.run_batched(scenario, design, method, controller, K, recompute=recompute, **kwargs)
+    from predsync.engines.batched import run_batched
+
+    return run_batched(scenario, design, method, controller, K, recompute=recompute, **kwargs)

@@ -1083,8 +1083,8 @@ def headline_lines(summary: dict[str, Any]) -> list[str]:
     if g:
         lines.append(
             "ISE gain of exact over propagated (ISE_propagated / ISE_exact): "
-            f"median {g['median']:.3g}x, "
-            f"5-95% {g['p05']:.3g}x..{g['p95']:.3g}x; exact better in {g['exact_better']}/{g['n']}"
+            f"median {g['median']:.3f}x, "
+            f"5-95% {g['p05']:.3f}x..{g['p95']:.3f}x; exact better in {g['exact_better']}/{g['n']}"
         )
     return lines
 
@@ -1146,8 +1146,8 @@ def write_summary_figure(study: Study, df, path: Path) -> None:
             )
         ax.set_yscale("log")
         ax.set_xlabel(x)
-        ax.set_ylabel("ISE")
-        ax.set_title(study.name)
+        ax.set_ylabel("ISE (median over cases)")
+        ax.set_title(f"{study.name}: ISE vs {x}")
         ax.legend(fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
     else:
@@ -1160,7 +1160,7 @@ def write_summary_figure(study: Study, df, path: Path) -> None:
             ax.boxplot([g for _, g in groups], tick_labels=[n for n, _ in groups])
         ax.set_yscale("log")
         ax.set_ylabel("ISE")
-        ax.set_title(study.name)
+        ax.set_title(f"{study.name}: ISE per method")
     fig.tight_layout()
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".summary.", suffix=".png")
     os.close(fd)
@@ -1363,8 +1363,11 @@ def run_study(
             skipped += 1
         else:
             todo.append(c)
-    parts_dir.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / "study.json", json.dumps(_study_record(study, len(cases)), indent=2))
+
+    def prepare_out() -> None:  # only once the cluster is reachable: no debris otherwise
+        parts_dir.mkdir(parents=True, exist_ok=True)
+        _write_atomic(out / "study.json", json.dumps(_study_record(study, len(cases)), indent=2))
+
     fn = case_fn or run_case
     if case_fn is not None:
         engine, why = (
@@ -1372,7 +1375,7 @@ def run_study(
             "custom case function",
         )
     elif not todo:
-        engine, why = "reference", "no case to run"
+        engine, why = "none", "no case to run"
     else:
         engine, why = resolve_engine(study, case_tasks(study, todo[:1], "reference")[0])
     log(
@@ -1381,19 +1384,41 @@ def run_study(
     )
     failed: list[tuple[str, str]] = []
     executed = 0
+    timings = {"prepare_s": time.perf_counter() - t_start}
     if todo:
         tasks = case_tasks(study, todo, engine)
         executed, failed = _run_tasks(
-            tasks, todo, out, fn, scheduler, workers, progress, log, on_case_done
+            tasks,
+            todo,
+            out,
+            fn,
+            scheduler,
+            workers,
+            progress,
+            log,
+            on_case_done,
+            timings,
+            prepare_out,
         )
+    else:
+        prepare_out()
+    t0 = time.perf_counter()
     df = consolidate(study, cases, out)
     summary = summarize(study, df)
-    wall = time.perf_counter() - t_start
-    summary.update(
-        engine=engine, executed=executed, skipped=skipped, failed=len(failed), wall_s=wall
-    )
+    timings["consolidate_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     if len(df):
         write_summary_figure(study, df, out / "summary.png")
+    timings["figure_s"] = time.perf_counter() - t0
+    wall = time.perf_counter() - t_start
+    summary.update(
+        engine=engine,
+        executed=executed,
+        skipped=skipped,
+        failed=len(failed),
+        wall_s=wall,
+        timings=timings,
+    )
     write_index(study, df, summary, out)
     return StudyResult(df, summary, executed, skipped, failed, engine, wall)
 
@@ -1418,13 +1443,17 @@ def _study_record(study: Study, n_cases: int) -> dict:
     }
 
 
-def _run_tasks(tasks, cases, out, fn, scheduler, workers, progress, log, on_case_done):
+def _run_tasks(
+    tasks, cases, out, fn, scheduler, workers, progress, log, on_case_done, timings, prepare
+):
+    """Submit the tasks, write each finished case; returns ``(executed, failed)``."""
     import contextlib
     import logging
 
     from distributed import Client, LocalCluster, as_completed
     from tqdm import tqdm
 
+    t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
         if scheduler is None:
             n = workers or os.cpu_count() or 1
@@ -1445,6 +1474,8 @@ def _run_tasks(tasks, cases, out, fn, scheduler, workers, progress, log, on_case
                 raise PredsyncError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
         else:
             client = scheduler
+        timings["cluster_s"] = time.perf_counter() - t0
+        prepare()
         if _has_dashboard() or scheduler is not None:
             link = getattr(client, "dashboard_link", None)
             if link:
@@ -1452,22 +1483,28 @@ def _run_tasks(tasks, cases, out, fn, scheduler, workers, progress, log, on_case
         by_key = {}
         futures = []
         for t, c in zip(tasks, cases, strict=True):
-            fut = client.submit(fn, t, key=f"predsync-case-{t.case_id}", pure=True, retries=2)
+            # the key: the case id plus what the task computes for it (a shared cluster may
+            # run two studies with the same case but other methods at the same time)
+            what = json.dumps([t.methods, t.controllers, t.engine, getattr(fn, "__name__", "")])
+            run_hash = hashlib.sha256(what.encode()).hexdigest()[:8]
+            key = f"predsync-case-{t.case_id}-{run_hash}"
+            fut = client.submit(fn, t, key=key, pure=True, retries=2)
             by_key[fut.key] = c
             futures.append(fut)
+        timings["submit_s"] = time.perf_counter() - t0 - timings["cluster_s"]
         executed = 0
         failed: list[tuple[str, str]] = []
         bar = tqdm(
             total=len(futures), unit="case", disable=not progress, file=None, dynamic_ncols=True
         )
         try:
-            ac = as_completed(futures)
+            # with_results: results arrive in batches, not one round trip per future
+            ac = as_completed(futures, with_results=True, raise_errors=False)
             del futures
-            for fut in ac:
+            for fut, rows in ac:
                 case = by_key[fut.key]
-                try:
-                    rows = fut.result()
-                except Exception as exc:  # noqa: BLE001 - reported, the case stays to do
+                if fut.status != "finished" or isinstance(rows, BaseException):
+                    exc = rows if isinstance(rows, BaseException) else fut.exception()
                     failed.append((case.case_id, f"{type(exc).__name__}: {exc}"))
                 else:
                     write_part(out, case, rows)
@@ -1482,4 +1519,7 @@ def _run_tasks(tasks, cases, out, fn, scheduler, workers, progress, log, on_case
             raise
         finally:
             bar.close()
+            timings["tasks_s"] = (
+                time.perf_counter() - t0 - timings["cluster_s"] - timings.get("submit_s", 0.0)
+            )
     return executed, failed

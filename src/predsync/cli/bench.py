@@ -42,6 +42,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="skip the full-recomputation run (slow on large N)",
     )
+    p.add_argument(
+        "--no-reference",
+        action="store_true",
+        help="skip the small scenario (reference node engine, literal evaluation)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -65,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         literal_steps=args.literal_steps,
         seed=args.seed,
         skip_recompute=args.no_recompute,
+        reference=not args.no_reference,
         progress=not quiet,
         log=log,
     )
@@ -72,14 +78,14 @@ def run(args: argparse.Namespace) -> int:
         print_json(res)
         return 0
     s = res["seconds"]
-    sm = res["small"]
     print(
         f"scenario: N = {res['agents']} agents, {res['edges']} edges, depth {res['depth']}, "
         f"q = {res['q']}, {res['steps']} steps, T_N = {res['T_N']}, H_max = {res['H_max']}"
     )
     print(f"  delay-free (floor)      {s['delay_free']:8.2f} s")
     print(
-        f"  exact, batched          {s['exact']:8.2f} s   ({res['ratio_exact_to_delay_free']:.2f}x floor)"
+        f"  exact, batched          {s['exact']:8.2f} s   "
+        f"({res['ratio_exact_to_delay_free']:.2f}x floor)"
     )
     if s["exact_recompute"] is not None:
         print(
@@ -91,11 +97,14 @@ def run(args: argparse.Namespace) -> int:
         f"  per step after T_N: exact {per['exact'] * 1e3:.3f} ms, delay-free "
         f"{per['delay_free'] * 1e3:.3f} ms, steady_ratio {res['steady_ratio']:.2f}"
     )
-    print(f"small scenario: N = {sm['agents']}, {sm['edges']} edges, {sm['steps']} steps")
-    print(f"  exact, batched          {sm['seconds']['exact']:8.3f} s")
-    print(f"  reference node engine   {s['reference']:8.3f} s")
-    print(
-        f"  literal eqs. (20)-(21)  {s['literal']:8.3f} s   ({res['ratio_literal_to_exact']:.0f}x exact)"
-    )
+    sm = res["small"]
+    if sm is not None:
+        print(f"small scenario: N = {sm['agents']}, {sm['edges']} edges, {sm['steps']} steps")
+        print(f"  exact, batched          {sm['seconds']['exact']:8.3f} s")
+        print(f"  reference node engine   {s['reference']:8.3f} s")
+        print(
+            f"  literal eqs. (20)-(21)  {s['literal']:8.3f} s   "
+            f"({res['ratio_literal_to_exact']:.0f}x exact)"
+        )
     print(f"peak memory: {res['peak_rss_mib']:.0f} MiB")
     return 0

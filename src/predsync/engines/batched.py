@@ -23,16 +23,23 @@ Every agent keeps one prediction trajectory (F2)::
   sorted by trajectory length, so step ``h`` is a prefix). Trajectories are kept for the
   last ``tau_max + 1`` steps (the receivers read ``Z_j(k - tau_{j,i}, .)``).
 * **Steady phase** (``k > T_i``, Lemma 1: ``Z_i(k, h) = xi_i(k + h) = Z_i(k-1, h+1)``): the
-  trajectory only shifts; the engine keeps, per agent, the *history of last entries*
-  ``X_i(t) = xi_i(t)`` for ``t <= k + H'_i`` in a ring buffer, and computes only the new last
-  entry::
+  trajectory only shifts; the engine keeps, per node, the *history of last entries*
+  ``X_i(t) = xi_i(t)`` (``X_0(t) = v(t)``) and computes only the new last entry::
 
-      X_i(k + w_i + 1) = S (c_i X_i(k + w_i) + beta [a_{i,0} v(k + w_i) + sum_j a_{i,j} X_j(k + w_i)])
+      X_i(k + w_i + 1) = S (c_i X_i(k + w_i)
+                            + beta [a_{i,0} v(k + w_i) + sum_j a_{i,j} X_j(k + w_i)])
 
-  which is the delay-free observer with a per-agent time shift ``w_i``: one sparse
-  matrix product over a contiguous view of the (mirrored) ring, like the delay-free
-  step. Once every agent is steady (after ``T_max``), the trajectory buffer is freed:
-  :meth:`BatchedEngine.memory_report` shows it.
+  (``w_i = H'_i - 1``). The history is a **time-major ring, skewed per node**: slice ``s``
+  holds ``Y_v(s) = X_v(s + w_v)`` (node 0: skew ``H_max``) at row
+  ``(s & mask) * W + col_v`` and its mirror ``+ R W`` (``W = N + 1``, ``R >= H_max + 2`` a
+  power of two, ``col_v`` the node's position in a slice, by decreasing skew). At step
+  ``k`` every node has slices up to ``k``; the steady step writes slice ``k + 1`` (one
+  contiguous block) and reads each in-edge at the fixed lag ``d_e = 1 + w_j - w_i >=
+  tau_{j,i}`` (own term ``1``, exosystem ``1 + H_max - w_i``): one fixed CSR matrix times
+  the contiguous view of the ``R`` slices before ``k + 1`` (column ``(R - d_e) W + col_j``),
+  the shape of a delay-free step. :meth:`BatchedEngine.ring_lags` lists every lag; all
+  reads lie in ``[1, R - 1]`` (checked at set-up). Once every agent is steady (after
+  ``T_max``), the trajectory buffer is freed: :meth:`BatchedEngine.memory_report` shows it.
 
 Plants and controllers are padded to ``n_max`` (zero rows and columns add exact zeros) and
 stepped with batched matrix products over all agents.
@@ -128,6 +135,18 @@ def _pad_stack(mats: list[Array], rows: int, cols: int) -> Array:
             P[: M.shape[0], : M.shape[1]] = M
             cache[key] = P
         out[i] = cache[key]
+    return out
+
+
+def _touched(shape: tuple[int, ...]) -> Array:
+    """An array of zeros whose pages are already mapped.
+
+    ``np.zeros``/``np.empty`` map memory lazily, so filling the record arrays step by step
+    would take page faults (and, with transparent huge pages, compaction stalls of several
+    ms) inside the simulation loop; this moves them before it.
+    """
+    out = np.empty(shape)
+    out.fill(0.0)
     return out
 
 
@@ -282,9 +301,25 @@ class BatchedEngine:
         #   trajectories, mirrored ring of 2 Rz slots: Z_j(k', h) at
         #       baseZ + slot*Ltot + offZ_j + h - 1, slot = k' % Rz and k' % Rz + Rz
         #   one zero row (messages sent before k = 0, eq. (22))
-        R2 = 2 * R
-        self.R2 = R2
-        nX = R2 * W
+        # flat buffer (rows of q):
+        #   history ring, TIME-MAJOR, skewed per node and mirrored: slice s holds
+        #       Y_v(s) = X_v(s + skew_v) at row (s & mask) * W + col_v, and + R * W
+        #   trajectories, mirrored ring of 2 Rz slots: Z_j(k', h) at
+        #       baseZ + slot*Ltot + offZ_j + h - 1, slot = k' % Rz and k' % Rz + Rz
+        #   one zero row (messages sent before k = 0, eq. (22))
+        wS = Hp - 1  # skew of agent i: s of its new last entry (w_i in auto mode)
+        self.wS = wS
+        self.wmax = int(wS.max(initial=0))
+        skew = np.concatenate([[self.Hmax], wS])  # node 0: v(t) is known up to k + Hmax
+        self.skew = skew
+        # position of node v inside a slice: by decreasing skew (node 0 first), so that
+        # the rows read at one time t (controller, predictions) come in contiguous runs
+        col = np.empty(W, dtype=np.int64)
+        col[np.argsort(-skew, kind="stable")] = np.arange(W)
+        self.col = col
+        self.colA = col[1:]
+        self.RW = R * W
+        nX = 2 * R * W
         self.baseZ = nX
         self.zero_row = nX + 2 * Rz * Ltot
         self.buf = np.zeros((self.zero_row + 1, q))
@@ -336,39 +371,101 @@ class BatchedEngine:
         self.P = {
             "a": P_a * self.beta,
             "zst": (self.baseZ + (Rz - P_tau) * Ltot + offZ[jz] + P_tau + P_s - 1).astype(idt),
-            "xst": (P_j * R2 + P_s).astype(idt),
+            # X_j(k + s) is slice k + s - skew_j: lag 1 + skew_j - s from slice k + 1
+            "xst": ((R - 1 - skew[P_j] + P_s) * W + col[P_j]).astype(idt),
             "z_until": np.minimum(z_until, 2**30).astype(idt),
             "t_exo": np.where(is_exo, P_tau, 0).astype(idt),
         }
         self.offZ = offZ
-        # --- steady phase: one sparse product over a view of the ring starting at k & mask ---
-        wS = Hp - 1  # s of the new last entry
-        self.wS = wS
-        self.wmax = int(wS.max(initial=0))
-        rows = [np.arange(N), np.arange(N)]
-        cols = [np.arange(1, N + 1) * R2 + wS, wS]
-        vals = [self.c.copy(), self.beta * a0 * (wS <= w0)]
-        rows.append(self.dst[ae] - 1)
-        cols.append(self.src[ae] * R2 + wS[self.dst[ae] - 1])
-        vals.append(self.beta * self.a[ae] * (wS[self.dst[ae] - 1] <= self.win[ae]))
-        self.view_len = N * R2 + self.wmax + 1
-        self.MS = sp.csr_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(N, self.view_len),
-        )
         self.ordS = np.argsort(self.Tfull, kind="stable")  # steady agents (Tfull < k): prefix
         self.TfullS = self.Tfull[self.ordS]
-        self.agent_rows = np.arange(1, N + 1) * R2
         # predictions: Xi_{i,r}(k) = X_i(k + tau_{i,r}) after step k
         self.pred_edges = ae[np.lexsort((self.dst[ae], self.src[ae]))]
+        self.MS = None if always else self._steady_matrix(a0, w0)
+        self._check_ring()
+
+    def _steady_matrix(self, a0: Array, w0: Array) -> sp.csr_matrix:
+        """The fixed matrix of the steady phase over the ``R`` slices before ``k + 1``.
+
+        Parameters
+        ----------
+        a0, w0 : ndarray
+            Weight and window of the exosystem edge into every agent (0 and -1 if none).
+        """
+        N, R, W, wS, col = self.N, self.R, self.W, self.wS, self.col
+        ae = np.nonzero(self.src > 0)[0]
+        # Y_i(k+1) = S (c_i Y_i(k) + beta [a_i0 Y_0(k + w_i - Hmax)
+        #                                  + sum_j a_ij Y_j(k + w_i - w_j)]):
+        # lag d = 1 (own), 1 + Hmax - w_i (exosystem), 1 + w_j - w_i >= tau_ji (edges);
+        # column (R - d) * W + col_j of the view starting at slice k + 1. Row r of MS is
+        # the agent at position r + 1 of a slice, so the new entries are one block.
+        ri = self.colA - 1
+        de = self.dst[ae] - 1
+        rows = [ri, ri, ri[de]]
+        lags = [np.ones(N, np.int64), 1 + self.Hmax - wS, 1 + wS[self.src[ae] - 1] - wS[de]]
+        srcs = [np.arange(1, N + 1), np.zeros(N, np.int64), self.src[ae]]
+        vals = [
+            self.c.copy(),
+            self.beta * a0 * (wS <= w0),
+            self.beta * self.a[ae] * (wS[de] <= self.win[ae]),
+        ]
+        lag = np.concatenate(lags)
+        colS = (R - lag) * W + col[np.concatenate(srcs)]
+        MS = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), colS)), shape=(N, self.RW))
+        MS.eliminate_zeros()  # agents without an exosystem edge
+        MS.sort_indices()
+        return MS
+
+    def hist_row(self, v: Array | int, t: Array | int) -> Array:
+        """Row of the history ring holding ``X_v(t)`` (``v(t)`` for ``v = 0``); mirror: ``+ R W``.
+
+        ``X_v(t)`` is ``Y_v(s)``, ``s = t - skew_v``, in slice ``s & mask``.
+        """
+        v = np.asarray(v)
+        return ((np.asarray(t) - self.skew[v]) & self.mask) * self.W + self.col[v]
+
+    def ring_lags(self) -> dict[str, Array]:
+        """Lags (slices back from slice ``k + 1``) of every read of the history ring.
+
+        Returns
+        -------
+        dict
+            ``steady`` (one per nonzero of the steady-phase matrix), ``full`` (one per
+            (receiver, s, in-edge) pair of the full phase, its history-ring reading),
+            ``controller`` (``xi_i(k)``, ``v(k)``), ``predictions`` (``X_i(k + tau)``,
+            read after step ``k``'s writes, so ``0`` is allowed) and ``full_writes``
+            (``Z_i(k, h) = X_i(k + h)``, ``h = 1..H'_i``). Reads must lie in
+            ``[1, R - 1]``: the slot of slice ``k + 1`` is being written, slices older than
+            ``k + 1 - R`` are overwritten.
+        """
+        R, W = self.R, self.W
+        pe = self.pred_edges
+        return {
+            "steady": np.zeros(0, np.int64) if self.MS is None else R - self.MS.indices // W,
+            "full": R - self.P["xst"].astype(np.int64) // W,
+            "controller": 1 + self.skew,
+            "predictions": 1 + self.skew[self.src[pe]] - self.tau[pe],
+            "full_writes": np.concatenate([1 + self.wS - self.Hp, self.wS]),
+        }
+
+    def _check_ring(self) -> None:
+        """Assert that every read of the history ring stays inside it (see :meth:`ring_lags`)."""
+        lags = self.ring_lags()
+        R = self.R
+        for key in ("steady", "full", "controller"):
+            lg = lags[key]
+            assert lg.size == 0 or (lg.min() >= 1 and lg.max() <= R - 1), key
+        for key in ("predictions", "full_writes"):
+            lg = lags[key]
+            assert lg.size == 0 or (lg.min() >= 0 and lg.max() <= R - 1), key
 
     def _full_step(self, k: int, nF: int) -> None:
         """Full recomputation of the trajectories of the first ``nF`` agents of ``ordF``."""
-        buf, S_T, R, mask, R2 = self.buf, self.S.T, self.R, self.mask, self.R2
+        buf, S_T, mask, W, RW = self.buf, self.S.T, self.mask, self.W, self.RW
         G = int(self.goffF[nF])
         nnz = int(self.indptr[G])
         P = self.P
-        zk, xk = (k % self.Rz) * self.Ltot, k & mask
+        zk, xk = (k % self.Rz) * self.Ltot, ((k + 1) & mask) * W
         row = np.where(P["z_until"][:nnz] >= k, P["zst"][:nnz] + zk, P["xst"][:nnz] + xk)
         np.putmask(row, P["t_exo"][:nnz] > k, self.zero_row)
         M = sp.csr_matrix((P["a"][:nnz], row, self.indptr[: G + 1]), shape=(G, buf.shape[0]))
@@ -383,32 +480,34 @@ class BatchedEngine:
         slot = k % self.Rz
         zo = self.baseZ + slot * self.Ltot + self.offZ[ag]
         zmir = self.Rz * self.Ltot
-        xr = (ag + 1) * R2
-        Z = buf[xr + xk]
+        # Z_i(k, h) = X_i(k + h): slice k + h - w_i
+        t0 = k - self.wS[ag]
+        cl = self.colA[ag]
+        Z = np.take(buf, (t0 & mask) * W + cl, axis=0)  # xi_i(k)
         negH = -Hs
         for h in range(1, int(Hs[0]) + 1):
             n = int(np.searchsorted(negH, -h, side="right"))
-            Z = (cp[:n] * Z[:n] + U[uo[:n] + (h - 1)]) @ S_T
+            Z = (cp[:n] * Z[:n] + np.take(U, uo[:n] + (h - 1), axis=0)) @ S_T
             zr = zo[:n] + (h - 1)
             buf[zr] = Z
             buf[zr + zmir] = Z
-            th = (k + h) & mask
-            xrh = xr[:n] + th
+            xrh = ((t0[:n] + h) & mask) * W + cl[:n]
             buf[xrh] = Z
-            buf[xrh + R] = Z
+            buf[xrh + RW] = Z
 
     def _steady_step(self, k: int, nS: int) -> None:
-        """New last entries ``X_i(k + w_i + 1)`` of the first ``nS`` agents of ``ordS``."""
-        R, mask, buf = self.R, self.mask, self.buf
-        start = k & mask
-        view = buf[start : start + self.view_len]
-        new = (self.MS @ view) @ self.S.T
-        dest = self.agent_rows + ((k + self.wS + 1) & mask)
+        """New last entries ``X_i(k + w_i + 1)`` (slice ``k + 1``), first ``nS`` of ``ordS``."""
+        buf, W = self.buf, self.W
+        base = ((k + 1) & self.mask) * W
+        new = (self.MS @ buf[base : base + self.RW]) @ self.S.T
         if nS < self.N:
-            sel = self.ordS[:nS]
-            new, dest = new[sel], dest[sel]
-        buf[dest] = new
-        buf[dest + R] = new
+            dest = self.colA[self.ordS[:nS]]
+            new = np.take(new, dest - 1, axis=0)
+            buf[base + dest] = new
+            buf[base + self.RW + dest] = new
+        else:
+            buf[base + 1 : base + W] = new
+            buf[base + self.RW + 1 : base + self.RW + W] = new
 
     # -- the run -----------------------------------------------------------------------
     def run(
@@ -424,12 +523,12 @@ class BatchedEngine:
         sc = self.scenario
         N, q, p = self.N, self.q, self.p
         F = np.asarray(sc.exosystem.F, dtype=float)
-        v_rec = np.empty((K + 1, q))
-        xi_rec = np.empty((K + 1, N, q))
-        x_rec = np.empty((K + 1, N, self.nmax))
-        u_rec = np.empty((K + 1, N, self.mmax))
-        xh_rec = np.empty((K + 1, N, self.nmax)) if self.controller == "output" else None
-        y_rec = np.empty((K + 1, N, p))
+        v_rec = _touched((K + 1, q))
+        xi_rec = _touched((K + 1, N, q))
+        x_rec = _touched((K + 1, N, self.nmax))
+        u_rec = _touched((K + 1, N, self.mmax))
+        xh_rec = _touched((K + 1, N, self.nmax)) if self.controller == "output" else None
+        y_rec = _touched((K + 1, N, p))
         exact = self.method == "exact"
         record = record_predictions and exact
         self.step_times = np.empty(K + 1)
@@ -439,22 +538,28 @@ class BatchedEngine:
 
         if exact:
             self._setup_exact(K)
-            buf, R, mask = self.buf, self.R, self.mask
-            # v(t), t = 0..Hmax, into column 0 of the history ring (and its mirror)
+            buf, mask, W, RW = self.buf, self.mask, self.W, self.RW
+            # v(t), t = 0..Hmax: slices t - Hmax (node 0's skew is Hmax), and the mirror
             V = v.copy()
             for t in range(self.Hmax + 1):
-                buf[t & mask] = V
-                buf[(t & mask) + R] = V
+                r0 = int(self.hist_row(0, t))
+                buf[r0] = V
+                buf[r0 + RW] = V
                 V = self.S @ V
             self._V_next = V  # v(Hmax + 1)
-            buf[self.agent_rows] = self.xi0
-            buf[self.agent_rows + R] = self.xi0
+            nodesA = np.arange(1, N + 1)
+            r0 = self.hist_row(nodesA, 0)  # xi_i(0): slice -w_i
+            buf[r0] = self.xi0
+            buf[r0 + RW] = self.xi0
             pe = self.pred_edges
             n_pred = pe.size
-            preds = np.empty((K + 1, n_pred, q)) if record else None
-            p_row = self.src[pe] * self.R2
-            p_tau = self.tau[pe]
-            TF, TS = self.TfullF, self.TfullS
+            preds = _touched((K + 1, n_pred, q)) if record else None
+            # Xi_{i,r}(k) = X_i(k + tau_{i,r}): slice k + tau - w_i (col, offset from k)
+            p_off = self.tau[pe] - self.skew[self.src[pe]]
+            p_col = self.col[self.src[pe]]
+            c_off = -self.wS  # xi_i(k): slice k - w_i
+            col0 = int(self.col[0])
+            negTF, TS = -self.TfullF, self.TfullS
             self.window_bytes_steady = None
             freed_at = None
         else:
@@ -475,8 +580,9 @@ class BatchedEngine:
         for k in it:
             # --- record time k, controller, plant ---
             if exact:
-                v = buf[k & mask].copy()
-                xi = buf[self.agent_rows + (k & mask)]
+                v = buf[((k - self.Hmax) & mask) * W + col0].copy()
+                # np.take: a gather of rows, much faster than fancy indexing
+                xi = np.take(buf, ((k + c_off) & mask) * W + self.colA, axis=0)
             v_rec[k] = v
             xi_rec[k] = xi
             x_rec[k] = x
@@ -492,7 +598,7 @@ class BatchedEngine:
             x = _bmv(self.Ab, x) + _bmv(self.Bb, u)
             # --- observers ---
             if exact:
-                nF = int(np.searchsorted(-TF, -k, side="right"))  # Tfull >= k
+                nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
                 nS = int(np.searchsorted(TS, k, side="left"))  # Tfull < k
                 if nS:
                     self._steady_step(k, nS)
@@ -501,15 +607,20 @@ class BatchedEngine:
                 elif freed_at is None and not self.always:
                     # every agent is steady: no full step reads a trajectory any more,
                     # keep only the history of last entries (design.md F3)
-                    self.buf = buf = buf[: self.baseZ].copy()
+                    # (in place: the history ring is the buffer's prefix and no view of
+                    # the buffer outlives a step, so shrinking with realloc is safe and
+                    # costs ~1 ms, where a copy of the ring costs ~0.4 s at N = 10,000)
+                    del buf
+                    self.buf.resize((self.baseZ, q), refcheck=False)
+                    buf = self.buf
                     self.window_bytes_steady = 0
                     freed_at = k
                 if record:
-                    preds[k] = buf[p_row + ((k + p_tau) & mask)]
-                # v(k + Hmax + 1)
-                t = k + self.Hmax + 1
-                buf[t & mask] = self._V_next
-                buf[(t & mask) + R] = self._V_next
+                    preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
+                # v(k + Hmax + 1): slice k + 1
+                r0 = ((k + 1) & mask) * W + col0
+                buf[r0] = self._V_next
+                buf[r0 + RW] = self._V_next
                 self._V_next = self.S @ self._V_next
             else:
                 xi = self._plain_step(k, hist, xi, v)
