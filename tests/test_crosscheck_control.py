@@ -10,14 +10,12 @@ compares ``x, xi, xhat, u, e`` with the reference engine to 1e-9.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import control
 import numpy as np
 import pytest
 
 from predsync.design import design
-from predsync.generate import random_scenario
+from predsync.generate import random_initial_states, random_scenario
 from predsync.scenarios import paper_example
 from predsync.simulate import simulate
 
@@ -152,17 +150,7 @@ def crosscheck(sc, method: str, controller: str, K: int) -> None:
 
 def with_random_initial_states(sc, seed: int):
     """Nonzero ``x0``, ``xi0``, ``xhat0`` so that every block of the loop is exercised."""
-    rng = np.random.default_rng(seed)
-    agents = tuple(
-        replace(
-            ag,
-            x0=rng.standard_normal(ag.n),
-            xi0=rng.standard_normal(sc.q),
-            xhat0=rng.standard_normal(ag.n),
-        )
-        for ag in sc.agents
-    )
-    return replace(sc, agents=agents)
+    return random_initial_states(sc, seed, x_std=1.0, xi_std=1.0, xhat_std=1.0)
 
 
 def n_sinks(sc) -> int:

@@ -18,7 +18,7 @@ from predsync.analysis import analyze_network
 from predsync.design import design
 from predsync.engines.reference import ReferenceNetwork
 from predsync.errors import DesignError
-from predsync.generate import random_scenario
+from predsync.generate import random_initial_states, random_scenario
 from predsync.scenarios import paper_example
 from predsync.simulate import simulate
 
@@ -136,21 +136,8 @@ def check_against_literal(sc, K, controller):
 
 
 def random_ic(sc, seed):
-    from dataclasses import replace
-
-    rng = np.random.default_rng(seed)
-    return replace(
-        sc,
-        agents=tuple(
-            replace(
-                ag,
-                x0=rng.standard_normal(ag.n),
-                xi0=rng.standard_normal(sc.q),
-                xhat0=rng.standard_normal(ag.n),
-            )
-            for ag in sc.agents
-        ),
-    )
+    """Nonzero x0, xi0, xhat0 so that every block of the loop is exercised."""
+    return random_initial_states(sc, seed, x_std=1.0, xi_std=1.0, xhat_std=1.0)
 
 
 @pytest.mark.parametrize("controller", ["state", "output"])

@@ -238,3 +238,38 @@ def random_scenario(
         edges=edges,
         protocol=Protocol(beta=beta, controller=controller),
     )
+
+
+def random_initial_states(
+    scenario: Scenario,
+    seed=None,
+    x_std: float = 1.0,
+    xi_std: float = 0.0,
+    xhat_std: float = 0.0,
+) -> Scenario:
+    """A copy with Gaussian initial states ``x0 ~ N(0, x_std^2 I)`` (likewise ``xi0``, ``xhat0``).
+
+    A component whose standard deviation is 0 is left as it is. Draws are made agent by
+    agent, ``x0`` then ``xi0`` then ``xhat0``, from one generator seeded by ``seed``.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> sc = random_initial_states(paper_example(), seed=0, x_std=0.1, xi_std=1.0)
+    >>> sc.agent(1).x0.shape, sc.agent(1).xi0.shape, sc.agent(1).xhat0 is None
+    ((3,), (2,), True)
+    """
+    from dataclasses import replace
+
+    rng = _rng(seed)
+    agents = []
+    for ag in scenario.agents:
+        changes = {}
+        if x_std:
+            changes["x0"] = x_std * rng.standard_normal(ag.n)
+        if xi_std:
+            changes["xi0"] = xi_std * rng.standard_normal(scenario.q)
+        if xhat_std:
+            changes["xhat0"] = xhat_std * rng.standard_normal(ag.n)
+        agents.append(replace(ag, **changes) if changes else ag)
+    return replace(scenario, agents=tuple(agents))

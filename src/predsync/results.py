@@ -290,7 +290,7 @@ class SimulationResult:
         Heterogeneous ``x_i``, ``u_i`` (``xhat_i``) are separate variables with their own
         dimensions ``n_i``, ``m_i``. Uses netCDF4 if installed, else netCDF3 via scipy.
         """
-        from predsync.cli._common import write_atomic
+        from predsync.fileio import write_atomic
 
         ds = self.to_dataset()
         path = Path(path)
@@ -332,7 +332,7 @@ class SimulationResult:
 
     def to_csv(self, path: str | Path) -> Path:
         """Write :meth:`outputs_frame` as CSV, atomically."""
-        from predsync.cli._common import write_atomic
+        from predsync.fileio import write_atomic
 
         buf = io.StringIO()
         self.outputs_frame().to_csv(buf, index=False, float_format="%.17g")

@@ -34,7 +34,6 @@ import json
 import math
 import os
 import re
-import tempfile
 import time
 import tomllib
 from collections.abc import Callable, Sequence
@@ -45,6 +44,8 @@ from typing import Any
 import numpy as np
 
 from predsync.errors import PredsyncError
+from predsync.fileio import atomic_path, write_atomic
+from predsync.generate import random_initial_states
 from predsync.model import Edge, Scenario
 
 __all__ = [
@@ -704,12 +705,11 @@ def build_case_scenario(
     agents = sc.agents
     if redesign_gains:
         agents = tuple(replace(ag, K=None, L=None) for ag in agents)
-    if "x0_std" in params or "ic_seed" in params:
-        rng = np.random.default_rng(int(params.get("ic_seed", 1)))
-        std = float(params.get("x0_std", 1.0))
-        agents = tuple(replace(ag, x0=std * rng.standard_normal(ag.n)) for ag in agents)
     if agents is not sc.agents:
         sc = replace(sc, agents=agents)
+    if "x0_std" in params or "ic_seed" in params:
+        seed = np.random.default_rng(int(params.get("ic_seed", 1)))
+        sc = random_initial_states(sc, seed, x_std=float(params.get("x0_std", 1.0)))
     if "v0_scale" in params:
         exo = sc.exosystem
         sc = replace(sc, exosystem=replace(exo, v0=float(params["v0_scale"]) * np.asarray(exo.v0)))
@@ -845,21 +845,6 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------------- files
 
 
-def _write_atomic(path: Path, data: str | bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _part_path(out_dir: Path, cid: str) -> Path:
     return out_dir / "parts" / f"{cid}.json"
 
@@ -882,7 +867,7 @@ def write_part(out_dir: Path, case: Case, rows: list[dict]) -> Path:
     """Write one finished case atomically to ``out_dir/parts/<case_id>.json``."""
     path = _part_path(out_dir, case.case_id)
     doc = {"case_id": case.case_id, "params": case.params, "rows": rows}
-    _write_atomic(path, json.dumps(doc, default=_json_default))
+    write_atomic(path, json.dumps(doc, default=_json_default))
     return path
 
 
@@ -950,15 +935,9 @@ def consolidate(study: Study, cases: Sequence[Case], out_dir: str | os.PathLike)
     for name in study.varied:
         if name == "topology":
             df[name] = df[name].astype("string")
-    _write_atomic(out_dir / "results.csv", df.to_csv(index=False))
-    fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=".results.parquet.", suffix=".tmp")
-    os.close(fd)
-    try:
+    write_atomic(out_dir / "results.csv", df.to_csv(index=False))
+    with atomic_path(out_dir / "results.parquet") as tmp:
         df.to_parquet(tmp, index=False)
-        os.replace(tmp, out_dir / "results.parquet")
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return df
 
 
@@ -1162,14 +1141,11 @@ def write_summary_figure(study: Study, df, path: Path) -> None:
         ax.set_ylabel("ISE")
         ax.set_title(f"{study.name}: ISE per method")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".summary.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
 
 
 def write_index(study: Study, df, summary: dict, out_dir: Path) -> None:
@@ -1192,7 +1168,7 @@ pre{{margin:0}}</style></head><body>
 {head}
 </body></html>
 """
-    _write_atomic(out_dir / "index.html", page)
+    write_atomic(out_dir / "index.html", page)
 
 
 # --------------------------------------------------------------------------- running
@@ -1366,7 +1342,7 @@ def run_study(
 
     def prepare_out() -> None:  # only once the cluster is reachable: no debris otherwise
         parts_dir.mkdir(parents=True, exist_ok=True)
-        _write_atomic(out / "study.json", json.dumps(_study_record(study, len(cases)), indent=2))
+        write_atomic(out / "study.json", json.dumps(_study_record(study, len(cases)), indent=2))
 
     fn = case_fn or run_case
     if case_fn is not None:

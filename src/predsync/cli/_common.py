@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from predsync.errors import PredsyncError
+from predsync.fileio import write_atomic
+
+__all__ = ["positive_int", "print_json", "require_out_dir", "to_jsonable", "write_atomic"]
 
 
 def positive_int(name: str):
@@ -27,21 +28,6 @@ def positive_int(name: str):
         return value
 
     return parse
-
-
-def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
-    """Write a file so that a reader never sees it half written (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def print_json(obj: Any) -> None:

@@ -19,6 +19,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from predsync.fileio import atomic_path
+
 __all__ = [
     "AGENT_COLORS",
     "exosystem_figure",
@@ -86,7 +88,8 @@ def save_figure(fig: Figure, path: str | Path, dpi: int | None = None) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi or fig.dpi, format="png")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi or fig.dpi, format="png")
     return path
 
 

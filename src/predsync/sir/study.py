@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from predsync.errors import PredsyncError
+from predsync.fileio import atomic_path, write_atomic
 from predsync.sir.edmd import (
     FIT_DATA,
     PREDICTORS,
@@ -450,7 +451,8 @@ def _fig7(path: pathlib.Path, p: SIRParams, err: dict[str, Any], fit_data: str) 
         f"ranks {err.get('ranks', '')}; D = {p.D:g}, h = {p.h:g})",
         fontsize=11,
     )
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -527,7 +529,8 @@ def _fig8(
     )
     ax.legend(fontsize=9)
     ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -842,10 +845,10 @@ def reproduce_sir(out_dir: pathlib.Path, quiet: bool = False, **options: Any) ->
                 int(abs(r["delta"] - PAPER_DELTA) <= PAPER_TOL),
             ]
         )
-    (out_dir / "sir_delta_table.csv").write_text(buf.getvalue())
+    write_atomic(out_dir / "sir_delta_table.csv", buf.getvalue())
     summary["runtime_s"] = time.perf_counter() - t0
-    (out_dir / "sir_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out_dir / "sir.html").write_text(_html(summary, rows))
+    write_atomic(out_dir / "sir_summary.json", json.dumps(summary, indent=2) + "\n")
+    write_atomic(out_dir / "sir.html", _html(summary, rows))
 
     if not quiet:
         print(_table_text(rows))
