@@ -17,7 +17,7 @@ import pytest
 from predsync.design import design
 from predsync.generate import random_initial_states, random_scenario
 from predsync.scenarios import paper_example
-from predsync.simulate import simulate
+from predsync.simulate import ENGINES, simulate
 
 RTOL = 1e-9
 
@@ -125,14 +125,19 @@ def close(a, b):
 
 
 def crosscheck(sc, method: str, controller: str, K: int) -> None:
+    """Both engines against the augmented LTI system simulated by python-control."""
     des = design(sc)
-    res = simulate(sc, method=method, controller=controller, steps=K, design=des)
     sys, x0, lay = augmented_system(sc, des, method, controller)
     T = np.arange(K + 1)
     resp = control.initial_response(sys, T=T, X0=x0)
     X = np.asarray(resp.states).T  # (K+1, n)
     Y = np.asarray(resp.outputs).reshape(-1, K + 1).T  # (K+1, ny)
-    sl = lay.slots
+    for engine in ENGINES:
+        res = simulate(sc, method=method, controller=controller, steps=K, design=des, engine=engine)
+        compare(res, X, Y, lay.slots, sc, controller)
+
+
+def compare(res, X, Y, sl, sc, controller: str) -> None:
     close(res.v, X[:, sl["v"]])
     off = 0
     for i in range(1, sc.N + 1):

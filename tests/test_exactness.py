@@ -20,7 +20,7 @@ from predsync.engines.reference import ReferenceNetwork
 from predsync.errors import DesignError
 from predsync.generate import random_initial_states, random_scenario
 from predsync.scenarios import paper_example
-from predsync.simulate import simulate
+from predsync.simulate import ENGINES, simulate
 
 mpow = np.linalg.matrix_power
 
@@ -117,14 +117,17 @@ def close(a, b, tol=1e-9):
 def check_against_literal(sc, K, controller):
     des = design(sc)
     lit = literal_exact(sc, des, K, controller)
-    res = simulate(sc, method="exact", controller=controller, steps=K, design=des)
-    close(res.v, lit["v"])
-    close(res.xi, lit["xi"])
-    for i in range(1, sc.N + 1):
-        close(res.x[i - 1], np.array(lit["x"][i]))
-        close(res.u[i - 1], np.array(lit["u"][i]))
-    for (i, r), P in res.predictions.items():
-        close(P, np.array([lit["sent"][(i, r)][k][0] for k in range(K + 1)]))
+    for engine in ENGINES:
+        res = simulate(
+            sc, method="exact", controller=controller, steps=K, design=des, engine=engine
+        )
+        close(res.v, lit["v"])
+        close(res.xi, lit["xi"])
+        for i in range(1, sc.N + 1):
+            close(res.x[i - 1], np.array(lit["x"][i]))
+            close(res.u[i - 1], np.array(lit["u"][i]))
+        for (i, r), P in res.predictions.items():
+            close(P, np.array([lit["sent"][(i, r)][k][0] for k in range(K + 1)]))
     # every window entry of every message, exosystem included, through the node network
     net = ReferenceNetwork(sc, des, "exact", controller)
     for k in range(min(K, 45) + 1):

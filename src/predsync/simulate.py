@@ -34,7 +34,7 @@ def simulate(
     method: str = "exact",
     controller: str | None = None,
     steps: int | None = None,
-    engine: str = "reference",
+    engine: str = "batched",
     design: Design | None = None,
     recompute: str = "auto",
     record_predictions: bool = True,
@@ -55,8 +55,10 @@ def simulate(
     steps : int, optional
         ``K`` (states at ``k = 0..K``); default ``scenario.steps``.
     engine : str
-        ``"reference"`` (:func:`predsync.engines.reference.run_reference`) or ``"batched"``
-        (:func:`predsync.engines.batched.run_batched`).
+        ``"batched"`` (default; :func:`predsync.engines.batched.run_batched`, arrays over
+        agents, proven equal to the reference engine to 1e-10 by the tests) or
+        ``"reference"`` (:func:`predsync.engines.reference.run_reference`, one node object
+        per agent wired by delay channels).
     design : Design, optional
         Default :func:`predsync.design.design` of the scenario.
     recompute : str

@@ -38,7 +38,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--steps", type=positive_int("--steps"), default=None, help="K (default: the scenario's)"
     )
-    p.add_argument("--engine", choices=("reference", "batched"), default="reference")
+    p.add_argument(
+        "--engine",
+        choices=("reference", "batched"),
+        default="batched",
+        help="batched: arrays over agents (default); reference: one node object per agent",
+    )
     p.add_argument(
         "--recompute",
         choices=("auto", "always"),
