@@ -318,3 +318,24 @@ def test_paper_defaults_reproduce_the_papers_delta(tmp_path):
         for m in s["paper_match"]
     )
     assert s["koopman_max_error"]["relift"] < 1e-8
+
+
+def test_literal_urban_koopman_recursion_drops_the_coupling(models):
+    """Paper eq. (44) taken literally, X_u(k+1) = A_u X_u(k) + B_u ubar(k), zeroes the
+    observable s_u ubar after one step (its row of K_u is zero: the KIC successor has
+    ubar = 0), so the bilinear coupling h beta_u m s_u ubar is lost. predsync supplies
+    s_u ubar with each new input instead (docs/paper-notes.md, note 8)."""
+    tr = simulate(P)
+    km = models["multi"]
+    assert np.allclose(km.A_u[-1], 0.0) and abs(km.B_u[-1, 0]) < 1e-12
+    u = tr.u[:-1]
+    X = lift_urban(tr.i_u[0], tr.r_u[0], u[0])[:-1]
+    lit = [X[0]]
+    for k in range(u.size):
+        X = km.A_u @ X + km.B_u[:, 0] * u[k]
+        assert X[-1] == pytest.approx(0.0, abs=1e-12)  # s_u ubar is gone
+        lit.append(X[0])
+    err_literal = np.max(np.abs(np.array(lit) - tr.i_u))
+    i_filled, _ = km.rollout_urban(u, tr.i_u[0], tr.r_u[0], method="linear")
+    err_filled = np.max(np.abs(i_filled - tr.i_u))
+    assert err_filled < 0.05 < err_literal
