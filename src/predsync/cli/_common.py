@@ -10,23 +10,46 @@ from typing import Any
 from predsync.errors import PredsyncError
 from predsync.fileio import write_atomic
 
-__all__ = ["positive_int", "print_json", "require_out_dir", "to_jsonable", "write_atomic"]
+__all__ = [
+    "int_range",
+    "positive_int",
+    "print_json",
+    "require_out_dir",
+    "to_jsonable",
+    "write_atomic",
+]
 
 
 def positive_int(name: str):
-    """An argparse ``type=`` that accepts integers >= 1 and names the option otherwise."""
+    """An argparse ``type=`` for integers >= 1 (argparse names the option ``name`` in errors)."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name}: expected an integer >= 1, got {text!r}"
-            ) from None
+            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
         if value < 1:
-            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 1, got {value}")
+            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
         return value
 
+    parse.__name__ = name
+    return parse
+
+
+def int_range(name: str):
+    """An argparse ``type=`` for ``LO:HI`` integer ranges (``5`` means ``5:5``)."""
+
+    def parse(text: str) -> tuple[int, int]:
+        parts = text.split(":")
+        try:
+            lo, hi = (int(parts[0]), int(parts[-1])) if len(parts) <= 2 else (None, None)
+        except ValueError:
+            lo = hi = None
+        if lo is None or hi is None or lo > hi:
+            raise argparse.ArgumentTypeError(f"expected LO:HI with integers LO <= HI, got {text!r}")
+        return lo, hi
+
+    parse.__name__ = name
     return parse
 
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from predsync.cli._common import positive_int, print_json
-from predsync.cli.generate import int_range
+from predsync.cli._common import int_range, positive_int, print_json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -10,26 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from predsync.cli._common import positive_int, print_json, write_atomic
+from predsync.cli._common import int_range, positive_int, print_json, write_atomic
 from predsync.errors import PredsyncError
-
-
-def int_range(name: str):
-    """An argparse ``type=`` for ``LO:HI`` integer ranges (``5`` means ``5:5``)."""
-
-    def parse(text: str) -> tuple[int, int]:
-        parts = text.split(":")
-        try:
-            lo, hi = (int(parts[0]), int(parts[-1])) if len(parts) <= 2 else (None, None)
-        except ValueError:
-            lo = hi = None
-        if lo is None or hi is None or lo > hi:
-            raise argparse.ArgumentTypeError(
-                f"{name}: expected LO:HI with integers LO <= HI, got {text!r}"
-            )
-        return lo, hi
-
-    return parse
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
