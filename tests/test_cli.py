@@ -1,0 +1,38 @@
+"""The CLI's own contract: usage errors and input errors are one line, exit code 2."""
+
+from __future__ import annotations
+
+import pytest
+
+from predsync.cli import main
+
+BAD_USAGE = [
+    (["run", "scenarios/paper_example.toml", "--steps", "0"], "argument --steps"),
+    (["run", "scenarios/paper_example.toml", "--method", "magic"], "argument --method"),
+    (["bench", "--agents", "x"], "argument --agents"),
+    (["bench", "--delays", "5:2"], "argument --delays"),
+    (["generate", "layered", "--agents", "10", "--n", "3:1", "--out", "x.toml"], "argument --n"),
+    (["nosuch"], "invalid choice"),
+    (["run"], "SCENARIO"),
+]
+
+
+@pytest.mark.parametrize(("argv", "needle"), BAD_USAGE)
+def test_usage_errors_are_one_line_exit_2(argv, needle, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and needle in err and "Traceback" not in err
+
+
+def test_input_errors_are_one_line_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\nsteps = 10\n[exosystem]\nS = [[1.0]]\n")
+    assert main(["analyze", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("predsync: error: ")
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert main(["reproduce", "paper", "--out", str(afile)]) == 2
+    assert "--out: expected a directory" in capsys.readouterr().err
