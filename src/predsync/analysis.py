@@ -67,11 +67,71 @@ def _order(delays: Delays, nodes: Iterable[int] | None = None) -> list[int]:
         raise ScenarioError(_cycle_message(cyc)) from None
 
 
-def _successors(delays: Delays, order: list[int]) -> dict[int, list[tuple[int, int]]]:
-    out: dict[int, list[tuple[int, int]]] = {n: [] for n in order}
+@dataclass(frozen=True)
+class _Graph:
+    """Topological order and successor lists ``{j: [(i, tau_{j,i}), ...]}``, built once."""
+
+    order: list[int]
+    succ: dict[int, list[tuple[int, int]]]
+
+
+def _graph(delays: Delays, nodes: Iterable[int] | None = None) -> _Graph:
+    order = _order(delays, nodes)
+    succ: dict[int, list[tuple[int, int]]] = {n: [] for n in order}
     for (j, i), tau in delays.items():
-        out[j].append((i, int(tau)))
-    return out
+        succ[j].append((i, int(tau)))
+    return _Graph(order, succ)
+
+
+def _layers(g: _Graph) -> dict[int, int]:
+    layer = dict.fromkeys(g.order, 0)
+    for n in g.order:
+        for i, _tau in g.succ[n]:
+            layer[i] = max(layer[i], layer[n] + 1)
+    return layer
+
+
+def _horizons(g: _Graph) -> dict[int, int]:
+    w: dict[int, int] = {}
+    for n in reversed(g.order):
+        w[n] = max((tau - 1 + w[r] for r, tau in g.succ[n]), default=0)
+    return dict(sorted(w.items()))
+
+
+def _exact_from(g: _Graph) -> dict[int, int]:
+    T: dict[int, int] = {0: 0}
+    for n in g.order:
+        if n not in T:
+            continue
+        for i, tau in g.succ[n]:
+            T[i] = max(T.get(i, -1), T[n] + tau)
+    return dict(sorted(T.items()))
+
+
+def _prediction_lengths(delays: Delays, w: dict[int, int]) -> dict[int, int]:
+    H = dict.fromkeys(w, 0)
+    for (j, i), tau in delays.items():
+        H[j] = max(H[j], int(tau) + w[i])
+    return H
+
+
+def _comm_load(delays: Delays, q: int, w: dict[int, int], l_max: int) -> dict:
+    received = dict.fromkeys(w, 0)
+    sent = dict.fromkeys(w, 0)
+    for j, i in delays:
+        received[i] += w[i] + 1
+        sent[j] += w[i] + 1
+    total = sum(received.values())
+    n_edges = len(delays)
+    tau_max = max((int(t) for t in delays.values()), default=0)
+    return {
+        "received": received,
+        "sent": sent,
+        "full_window_arrays": total,
+        "C_max": q * total,
+        "C_bound": q * n_edges * (1 + (tau_max - 1) * l_max) if n_edges else 0,
+        "shift_register": q * n_edges,
+    }
 
 
 def _cycle_message(cycle: list[int]) -> str:
@@ -124,13 +184,7 @@ def layers(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]
     >>> layers({(0, 1): 4, (0, 2): 5, (1, 2): 6})
     {0: 0, 1: 1, 2: 2}
     """
-    order = _order(delays, nodes)
-    out = _successors(delays, order)
-    layer = {n: 0 for n in order}
-    for n in order:
-        for i, _tau in out[n]:
-            layer[i] = max(layer[i], layer[n] + 1)
-    return layer
+    return _layers(_graph(delays, nodes))
 
 
 def horizons(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
@@ -147,12 +201,7 @@ def horizons(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, in
     >>> horizons(tau)
     {0: 24, 1: 21, 2: 9, 3: 11, 4: 0}
     """
-    order = _order(delays, nodes)
-    out = _successors(delays, order)
-    w: dict[int, int] = {}
-    for n in reversed(order):
-        w[n] = max((tau - 1 + w[r] for r, tau in out[n]), default=0)
-    return dict(sorted(w.items()))
+    return _horizons(_graph(delays, nodes))
 
 
 def exact_from(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
@@ -166,15 +215,7 @@ def exact_from(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, 
     >>> exact_from(tau)
     {0: 0, 1: 4, 2: 10, 3: 15, 4: 27}
     """
-    order = _order(delays, nodes)
-    out = _successors(delays, order)
-    T: dict[int, int] = {0: 0}
-    for n in order:
-        if n not in T:
-            continue
-        for i, tau in out[n]:
-            T[i] = max(T.get(i, -1), T[n] + tau)
-    return dict(sorted(T.items()))
+    return _exact_from(_graph(delays, nodes))
 
 
 def windows(delays: Delays, nodes: Iterable[int] | None = None) -> dict[tuple[int, int], int]:
@@ -200,11 +241,7 @@ def prediction_lengths(delays: Delays, nodes: Iterable[int] | None = None) -> di
     >>> prediction_lengths({(0, 1): 4, (1, 2): 3})
     {0: 6, 1: 3, 2: 0}
     """
-    w = horizons(delays, nodes)
-    H = {n: 0 for n in w}
-    for (j, i), tau in delays.items():
-        H[j] = max(H[j], int(tau) + w[i])
-    return H
+    return _prediction_lengths(delays, horizons(delays, nodes))
 
 
 def longest_path_edges(delays: Delays, nodes: Iterable[int] | None = None) -> int:
@@ -237,24 +274,8 @@ def comm_load(delays: Delays, q: int, nodes: Iterable[int] | None = None) -> dic
     >>> load["full_window_arrays"], load["C_max"], load["C_bound"], load["shift_register"]
     (57, 114, 476, 14)
     """
-    w = horizons(delays, nodes)
-    received = {n: 0 for n in w}
-    sent = {n: 0 for n in w}
-    for j, i in delays:
-        received[i] += w[i] + 1
-        sent[j] += w[i] + 1
-    total = sum(received.values())
-    n_edges = len(delays)
-    tau_max = max((int(t) for t in delays.values()), default=0)
-    l_max = longest_path_edges(delays, nodes)
-    return {
-        "received": received,
-        "sent": sent,
-        "full_window_arrays": total,
-        "C_max": q * total,
-        "C_bound": q * n_edges * (1 + (tau_max - 1) * l_max) if n_edges else 0,
-        "shift_register": q * n_edges,
-    }
+    g = _graph(delays, nodes)
+    return _comm_load(delays, q, _horizons(g), max(_layers(g).values(), default=0))
 
 
 def acyclic_subgraph(
@@ -375,20 +396,19 @@ def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnal
     >>> net.T[4], net.w[1], net.windows[(1, 3)], net.H[1]
     (27, 21, 11, 22)
     """
-    nodes = range(N + 1) if N is not None else None
-    indeg: dict[int, int] = {}
-    order = topological_order(delays, nodes)
-    for n in order:
-        indeg[n] = 0
+    g = _graph(delays, range(N + 1) if N is not None else None)
+    indeg = dict.fromkeys(g.order, 0)
     for _j, i in delays:
         indeg[i] += 1
+    layer = _layers(g)
+    w = _horizons(g)
     return NetworkAnalysis(
-        order=order,
-        layer=layers(delays, nodes),
-        w=horizons(delays, nodes),
-        T=exact_from(delays, nodes),
-        windows=windows(delays, nodes),
-        H=prediction_lengths(delays, nodes),
+        order=g.order,
+        layer=layer,
+        w=w,
+        T=_exact_from(g),
+        windows={(j, i): w[i] for (j, i) in sorted(delays)},
+        H=_prediction_lengths(delays, w),
         in_degree=dict(sorted(indeg.items())),
-        load=comm_load(delays, q, nodes),
+        load=_comm_load(delays, q, w, max(layer.values(), default=0)),
     )

@@ -61,67 +61,10 @@ from predsync.model import Scenario
 from predsync.nodes import check_controller, check_method
 from predsync.results import SimulationResult
 
-__all__ = ["BatchedEngine", "run_batched", "graph_numbers"]
+__all__ = ["BatchedEngine", "run_batched"]
 
 Array = np.ndarray
 RECOMPUTE = ("auto", "always")
-
-
-def graph_numbers(N: int, src: Array, dst: Array, tau: Array) -> tuple[Array, Array, Array]:
-    """Topological order, horizons ``w`` and exactness times ``T`` with arrays (Lemma 1, F1).
-
-    Kahn's algorithm on nodes ``0..N``; ``w_i = max_{(i,r)} (tau_{i,r} - 1 + w_r)``,
-    ``T_i = max_{(j,i)} (T_j + tau_{j,i})`` (``-1`` for a node not reachable from 0).
-
-    Examples
-    --------
-    >>> tau = {(0, 1): 4, (0, 2): 5, (1, 2): 6, (1, 3): 11, (1, 4): 3, (2, 4): 10, (3, 4): 12}
-    >>> s, d, t = (np.array(a) for a in zip(*[(j, i, v) for (j, i), v in tau.items()]))
-    >>> order, w, T = graph_numbers(4, s, d, t)
-    >>> w.tolist(), T.tolist()
-    ([24, 21, 9, 11, 0], [0, 4, 10, 15, 27])
-    """
-    n = N + 1
-    indeg = np.bincount(dst, minlength=n)
-    order_e = np.argsort(src, kind="stable")
-    starts = np.searchsorted(src[order_e], np.arange(n + 1))
-    succ = dst[order_e].tolist()
-    st = starts.tolist()
-    deg = indeg.tolist()
-    stack = [v for v in range(n - 1, -1, -1) if deg[v] == 0]
-    order: list[int] = []
-    while stack:
-        v = stack.pop()
-        order.append(v)
-        for e in range(st[v], st[v + 1]):
-            r = succ[e]
-            deg[r] -= 1
-            if deg[r] == 0:
-                stack.append(r)
-    if len(order) != n:
-        raise PredsyncError("edges: expected a directed acyclic graph (Assumption 1)")
-    order_a = np.array(order)
-    # layer-synchronous relaxation in topological order (pure python, O(V + E))
-    tl = tau[order_e].tolist()
-    w = [0] * n
-    for v in reversed(order):
-        best = 0
-        for e in range(st[v], st[v + 1]):
-            cand = tl[e] - 1 + w[succ[e]]
-            if cand > best:
-                best = cand
-        w[v] = best
-    T = [-1] * n
-    T[0] = 0
-    for v in order:
-        if T[v] < 0:
-            continue
-        for e in range(st[v], st[v + 1]):
-            r = succ[e]
-            cand = T[v] + tl[e]
-            if cand > T[r]:
-                T[r] = cand
-    return order_a, np.array(w), np.array(T)
 
 
 def _pad_stack(mats: list[Array], rows: int, cols: int) -> Array:
@@ -208,7 +151,10 @@ class BatchedEngine:
         self.dst = np.fromiter((e.target for e in edges), dtype=np.int64, count=len(edges))
         self.tau = np.fromiter((e.delay for e in edges), dtype=np.int64, count=len(edges))
         self.a = np.fromiter((e.weight for e in edges), dtype=float, count=len(edges))
-        self.order, self.w_graph, self.T = graph_numbers(N, self.src, self.dst, self.tau)
+        # w_i (Definition 1, F1) and T_i (Lemma 1) of nodes 0..N; -1: not reachable from 0
+        net = self.analysis
+        self.w_graph = np.array([net.w[v] for v in range(N + 1)], dtype=np.int64)
+        self.T = np.array([net.T.get(v, -1) for v in range(N + 1)], dtype=np.int64)
         # per-edge windows: w_i of the receiver (F1), or the overrides
         win = self.w_graph[self.dst].copy()
         self.overridden = False
