@@ -36,3 +36,17 @@ def test_input_errors_are_one_line_exit_2(tmp_path, capsys):
     afile.write_text("")
     assert main(["reproduce", "paper", "--out", str(afile)]) == 2
     assert "--out: expected a directory" in capsys.readouterr().err
+
+
+def test_written_files_get_the_usual_permissions(tmp_path):
+    """Atomic writes go through mkstemp (mode 0600); the result must be as open() makes it."""
+    import os
+
+    from predsync.fileio import write_atomic
+
+    old = os.umask(0o022)
+    try:
+        write_atomic(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
