@@ -138,8 +138,8 @@ def _cycle_message(cycle: list[int]) -> str:
     path = " -> ".join(str(n) for n in cycle + cycle[:1])
     return (
         f"edges: expected a directed acyclic graph (Assumption 1), found the cycle {path}; "
-        "use `predsync analyze --make-acyclic` (API: predsync.scenario_io.make_acyclic) to keep "
-        "an acyclic subgraph"
+        "use `predsync analyze --make-acyclic` (API: load or build with allow_cycles=True, then "
+        "predsync.make_acyclic) to keep an acyclic subgraph"
     )
 
 
