@@ -1,7 +1,7 @@
 """Prototype: steady step over a PAIR RING (one row per distinct (node, lag)) vs the node ring.
 
 Runs the exact method to ``K`` (every agent steady), builds the pair ring from the node ring,
-and times, in a loop that also does the plant/records work (as ``profile_steady_step.py``),
+and times, in a loop that also does the plant/records work (as ``predsync bench --profile``),
 the current steady step, the pair-ring steady step and the delay-free step, side by side.
 Also checks that the pair-ring step produces the same slices as the node-ring step.
 
@@ -16,10 +16,9 @@ from collections import defaultdict
 
 import numpy as np
 import scipy.sparse as sp
+from _loop import Plant, steady_setup
 
-from predsync.design import design
-from predsync.engines.batched import BatchedEngine, _bmv
-from predsync.generate import random_scenario
+from predsync.engines.batched import BatchedEngine
 
 
 def build_pairs(e: BatchedEngine):
@@ -64,14 +63,7 @@ def build_pairs(e: BatchedEngine):
 
 
 def main(N: int = 10_000, K: int = 300, extra: int = 300) -> None:
-    sc = random_scenario(
-        N=N, depth=20, mean_in_degree=3, delay_range=(1, 10), q=4, p=1, steps=K, seed=0
-    )
-    d = design(sc)
-    e = BatchedEngine(sc, d, "exact", "state")
-    e.run(K, record_predictions=False)
-    f = BatchedEngine(sc, d, "delay-free", "state")
-    f.run(2, record_predictions=False)
+    _, _, e, f = steady_setup(N, K)
     buf, W, mask, RW = e.buf, e.W, e.mask, e.RW
     pr = build_pairs(e)
     P, L, p_node, M = pr["P"], pr["L"], pr["p_node"], pr["M"]
@@ -95,8 +87,7 @@ def main(N: int = 10_000, K: int = 300, extra: int = 300) -> None:
         f"pair ring {2 * L * P * 32 / 2**20:.0f} MiB (node ring {2 * RW * 32 / 2**20:.0f} MiB), "
         f"M nnz {M.nnz}; write per step {2 * P * 32 / 2**20:.2f} MiB"
     )
-    x = np.random.default_rng(0).random((N, e.nmax))
-    recs = [np.zeros((extra, N, 4)) for _ in range(2)]
+    plant = Plant(e, extra)
     hist = np.zeros((W + 1, 4))
     hist[:W] = buf[((K + 1 - e.skew) & mask) * W + e.col]
     T: dict[str, list[float]] = defaultdict(list)
@@ -115,10 +106,7 @@ def main(N: int = 10_000, K: int = 300, extra: int = 300) -> None:
         t1 = time.perf_counter()
         T["pair ring: gather xi_i(k), v(k)"].append(t1 - t)
         t = t1
-        recs[0][r] = xi
-        recs[1][r] = x
-        u = _bmv(e.Kb, x) + _bmv(e.Kxb, xi)
-        x = _bmv(e.Ab, x) + _bmv(e.Bb, u)
+        plant.step(r, v, xi)
         t1 = time.perf_counter()
         T["both: plant, controller, records"].append(t1 - t)
         t = t1
@@ -176,12 +164,7 @@ def delay_line(N: int = 10_000, K: int = 300, extra: int = 300) -> None:
     Stores only what is read (sum_d d * P_d rows, no mirror); the slot of group d at step
     ``k`` is ``(k + 1) % d``, so the gather index changes every step (computed per step).
     """
-    sc = random_scenario(
-        N=N, depth=20, mean_in_degree=3, delay_range=(1, 10), q=4, p=1, steps=K, seed=0
-    )
-    d = design(sc)
-    e = BatchedEngine(sc, d, "exact", "state")
-    e.run(K, record_predictions=False)
+    _, _, e, _ = steady_setup(N, K)
     buf, W, mask = e.buf, e.W, e.mask
     pr = build_pairs(e)
     P, L, p_node, M = pr["P"], pr["L"], pr["p_node"], pr["M"]
@@ -214,8 +197,7 @@ def delay_line(N: int = 10_000, K: int = 300, extra: int = 300) -> None:
     V = e.S @ buf[(k0 & mask) * W + e.col[0]]
     T: dict[str, list[float]] = defaultdict(list)
     xi_pairs = pr["xi_idx"] % P
-    x = np.random.default_rng(0).random((N, e.nmax))
-    recs = [np.zeros((extra, N, 4)) for _ in range(2)]
+    plant = Plant(e, extra)
     maxdiff = 0.0
     for r, k in enumerate(range(k0, k0 + extra)):
         t = time.perf_counter()
@@ -225,10 +207,7 @@ def delay_line(N: int = 10_000, K: int = 300, extra: int = 300) -> None:
         T["delay line: index + gather"].append(t1 - t)
         t = t1
         xi = np.take(g, xi_pairs, axis=0)
-        recs[0][r] = xi
-        recs[1][r] = x
-        u = _bmv(e.Kb, x) + _bmv(e.Kxb, xi)
-        x = _bmv(e.Ab, x) + _bmv(e.Bb, u)
+        plant.step(r, V, xi)
         t1 = time.perf_counter()
         T["xi, plant, controller, records"].append(t1 - t)
         t = t1

@@ -11,6 +11,7 @@ BAD_USAGE = [
     (["run", "scenarios/paper_example.toml", "--method", "magic"], "argument --method"),
     (["bench", "--agents", "x"], "argument --agents"),
     (["bench", "--delays", "5:2"], "argument --delays"),
+    (["bench", "--profile", "--samples", "0"], "argument --samples"),
     (["generate", "layered", "--agents", "10", "--n", "3:1", "--out", "x.toml"], "argument --n"),
     (["nosuch"], "invalid choice"),
     (["run"], "SCENARIO"),
@@ -50,3 +51,20 @@ def test_written_files_get_the_usual_permissions(tmp_path):
     finally:
         os.umask(old)
     assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
+
+
+def test_bench_profile_json_and_table(capsys):
+    import json
+
+    argv = ["bench", "--profile", "--agents", "30", "--depth", "4", "--q", "2", "--samples", "8"]
+    assert main([*argv, "--json"]) == 0
+    prof = json.loads(capsys.readouterr().out)
+    assert prof["agents"] == 30 and prof["samples"] == 8 and prof["edges"] > 0
+    assert prof["ratio_estimate"] == pytest.approx(
+        (prof["ms"]["plant"] + prof["ms"]["gather_xi"] + prof["ms"]["exact_observer"])
+        / (prof["ms"]["plant"] + prof["ms"]["delay_free_observer"])
+    )
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "delay-free observer" in out and "every lag set to 1" in out
+    assert "whole-step ratio estimate" in out

@@ -23,14 +23,16 @@ import time
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from predsync.analysis import analyze_network
 from predsync.design import design as design_scenario
 from predsync.engines.batched import BatchedEngine
+from predsync.errors import PredsyncError
 from predsync.generate import random_scenario
 from predsync.model import Scenario
 
-__all__ = ["literal_exact", "peak_rss_mib", "run_bench"]
+__all__ = ["literal_exact", "peak_rss_mib", "profile_engines", "profile_steady", "run_bench"]
 
 
 def peak_rss_mib() -> float:
@@ -145,6 +147,165 @@ def literal_exact(scenario: Scenario, design, steps: int, progress: bool = False
     return {"xi": xi_rec, "x": x_rec}
 
 
+def _bench_scenario(
+    agents: int,
+    depth: int,
+    q: int,
+    in_degree: float,
+    delays: tuple[int, int],
+    seed: int,
+    steps: int,
+    name: str = "bench",
+) -> Scenario:
+    """The generated layered DAG of the bench (state feedback, p = 1), named ``name-N<N>``."""
+    return random_scenario(
+        N=agents,
+        depth=depth,
+        mean_in_degree=in_degree,
+        delay_range=delays,
+        q=q,
+        p=1,
+        steps=steps,
+        seed=seed,
+        name=f"{name}-N{agents}",
+    )
+
+
+def profile_engines(exact: BatchedEngine, floor: BatchedEngine, samples: int) -> dict[str, Any]:
+    """Time the pieces of ``samples`` further steady-phase steps (what bounds ``steady_ratio``).
+
+    ``exact`` must have run the exact method past ``T_max`` (every agent steady, design.md
+    F3), ``floor`` is a delay-free engine of the same scenario (run for any number of steps).
+    The loop continues ``exact``'s simulation step by step, with the engine's own pieces and
+    their cache traffic: the gather of ``xi_i(k)`` and ``v(k)`` from the history ring, the
+    plant, controller and records (:meth:`BatchedEngine._plant_step`), the exact steady step
+    (:meth:`BatchedEngine._steady_step`, the new last entries), and the delay-free observer
+    step on ``[v(k), xi(k)]``. On every other step the steady step's matrix with every lag
+    set to 1 (same nonzeros, reading only the slice of the step before) is timed instead of
+    the real step, which then runs untimed: the difference is what the lags
+    ``1 + w_j - w_i`` cost.
+
+    Returns
+    -------
+    dict
+        ``ms`` (medians, milliseconds per step: ``plant``, ``gather_xi``,
+        ``exact_observer``, ``exact_observer_all_lags_1``, ``delay_free_observer``),
+        ``ratio_estimate`` (``(plant + gather_xi + exact_observer) / (plant +
+        delay_free_observer)``), ``lags`` (of the steady product's nonzeros: ``at_1``
+        fraction, ``median``, ``max``), ``distinct_rows_lag_ge_2`` (ring rows read per step
+        besides the slice of the step before), ``ring_live_mib`` (the slices those reads
+        span), ``nnz`` of both products, ``k_end`` (the next step of ``exact``).
+    """
+    e, f = exact, floor
+    if e.method != "exact" or e.MS is None or e.freed_at is None:
+        raise PredsyncError("profile: the exact engine must have run past T_max (recompute=auto)")
+    N, W, R, q = e.N, e.W, e.R, e.q
+    k0 = e.step_times.size  # next step: the engine ran k = 0..K
+    MS = e.MS
+    coo = MS.tocoo()
+    lag = R - coo.col // W
+    MS1 = sp.csr_matrix((coo.data, (coo.row, (R - 1) * W + coo.col % W)), shape=MS.shape)
+    MS1.sort_indices()
+    rec = tuple(
+        np.zeros((samples, N, n)) if n else np.zeros((samples, q))
+        for n in (0, q, e.nmax, e.p, e.mmax)
+    ) + (None,)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((N, e.nmax)) * (np.arange(e.nmax) < e.n_i[:, None])
+    hist = np.zeros((f.Rh * W + 1, q))
+    v, xi = e._ring_v_xi(k0)
+    hist[0], hist[1:W] = v, xi
+    ST = e.S.T
+    T: dict[str, list[float]] = {
+        k: []
+        for k in (
+            "plant",
+            "gather_xi",
+            "exact_observer",
+            "exact_observer_all_lags_1",
+            "delay_free_observer",
+        )
+    }
+    clock = time.perf_counter
+    for r in range(samples):
+        k = k0 + r
+        t = clock()
+        v, xi = e._ring_v_xi(k)
+        t1 = clock()
+        x, _ = e._plant_step(r, v, xi, x, None, rec)
+        t2 = clock()
+        if r % 2:
+            base = ((k + 1) & e.mask) * W
+            (MS1 @ e.buf[base : base + e.RW]) @ ST  # timing only
+            t3 = clock()
+            T["exact_observer_all_lags_1"].append(t3 - t2)
+            e._steady_step(k, N)
+            e._exo_step(k)
+            t3 = clock()
+        else:
+            e._steady_step(k, N)
+            e._exo_step(k)
+            t3 = clock()
+            T["exact_observer"].append(t3 - t2)
+        hist[1:W] = f._plain_step(k, hist, hist[1:W], hist[0])
+        hist[0] = e.S @ hist[0]
+        t4 = clock()
+        T["gather_xi"].append(t1 - t)
+        T["plant"].append(t2 - t1)
+        T["delay_free_observer"].append(t4 - t3)
+    ms = {key: 1e3 * statistics.median(val) if val else float("nan") for key, val in T.items()}
+    rows = np.unique(coo.col[lag >= 2])
+    return {
+        "agents": N,
+        "samples": samples,
+        "ms": ms,
+        "ratio_estimate": (ms["plant"] + ms["gather_xi"] + ms["exact_observer"])
+        / (ms["plant"] + ms["delay_free_observer"]),
+        "lags": {
+            "at_1": float(np.mean(lag == 1)),
+            "median": float(np.median(lag)),
+            "max": int(lag.max()),
+        },
+        "distinct_rows_lag_ge_2": int(rows.size),
+        "ring_live_mib": float(lag.max() * W * q * 8 / 2**20),
+        "nnz": {"exact": int(MS.nnz), "delay_free": int(f.MD.nnz)},
+        "k_end": k0 + samples,
+    }
+
+
+def profile_steady(
+    agents: int = 10_000,
+    depth: int = 20,
+    q: int = 4,
+    in_degree: float = 3.0,
+    delays: tuple[int, int] = (1, 10),
+    seed: int = 0,
+    samples: int = 400,
+) -> dict[str, Any]:
+    """Where a steady-phase step of the bench scenario goes (``predsync bench --profile``).
+
+    Generates the scenario of :func:`run_bench`, runs the exact method to ``T_max + 2``
+    (every agent steady) and hands it to :func:`profile_engines` for ``samples`` steps.
+
+    Examples
+    --------
+    >>> prof = profile_steady(agents=40, depth=4, samples=10)
+    >>> sorted(prof["ms"])[:2], prof["lags"]["max"] >= 1
+    (['delay_free_observer', 'exact_observer'], True)
+    """
+    sc = _bench_scenario(agents, depth, q, in_degree, delays, seed, 1)
+    des = design_scenario(sc)
+    net = analyze_network(sc.delays(), sc.q, sc.N)
+    e = BatchedEngine(sc, des, "exact", "state", analysis=net)
+    T_max = int(e.T.max())
+    e.run(T_max + 2, record_predictions=False)
+    f = BatchedEngine(sc, des, "delay-free", "state", analysis=net)
+    f.run(0, record_predictions=False)
+    out = profile_engines(e, f, samples)
+    out.update(depth=depth, q=q, edges=len(sc.edges), T_N=T_max)
+    return out
+
+
 def _time(fn) -> tuple[float, Any]:
     t0 = time.perf_counter()
     out = fn()
@@ -196,17 +357,7 @@ def run_bench(
     """
     say = log or (lambda *_: None)
     t0 = time.perf_counter()
-    sc = random_scenario(
-        N=agents,
-        depth=depth,
-        mean_in_degree=in_degree,
-        delay_range=delays,
-        q=q,
-        p=1,
-        steps=steps,
-        seed=seed,
-        name=f"bench-N{agents}",
-    )
+    sc = _bench_scenario(agents, depth, q, in_degree, delays, seed, steps)
     des = design_scenario(sc)
     gen_s = time.perf_counter() - t0
     say(f"generated N={agents} depth={depth} edges={len(sc.edges)} in {gen_s:.2f}s")
@@ -283,16 +434,8 @@ def run_bench(
     # --- the small scenario: reference engine and the literal evaluation -----------------
     ldepth = max(1, min(depth, literal_agents // 3))
     lsteps = literal_steps if literal_steps is not None else min(steps, 200)
-    small = random_scenario(
-        N=literal_agents,
-        depth=ldepth,
-        mean_in_degree=in_degree,
-        delay_range=delays,
-        q=q,
-        p=1,
-        steps=lsteps,
-        seed=seed + 1,
-        name=f"bench-small-N{literal_agents}",
+    small = _bench_scenario(
+        literal_agents, ldepth, q, in_degree, delays, seed + 1, lsteps, name="bench-small"
     )
     sdes = design_scenario(small)
     from predsync.engines.reference import run_reference

@@ -47,27 +47,48 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="skip the small scenario (reference node engine, literal evaluation)",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="instead of the runs: time the pieces of a steady-phase step (plant, gather, "
+        "exact and delay-free observer, the exact product with every lag 1)",
+    )
+    p.add_argument(
+        "--samples",
+        type=positive_int("--samples"),
+        default=400,
+        help="steady steps timed by --profile (medians)",
+    )
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(handler=run)
 
 
+def _scenario_args(args: argparse.Namespace) -> dict:
+    """The generated scenario's options, shared by the runs and ``--profile``."""
+    return {
+        "agents": args.agents,
+        "depth": min(args.depth, args.agents),
+        "q": args.q,
+        "in_degree": args.in_degree,
+        "delays": args.delays,
+        "seed": args.seed,
+    }
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.profile:
+        return _profile(args)
     from predsync.bench import run_bench
 
     quiet = args.quiet or args.json
     log = None if quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     res = run_bench(
-        agents=args.agents,
-        depth=min(args.depth, args.agents),
+        **_scenario_args(args),
         steps=args.steps,
-        q=args.q,
-        in_degree=args.in_degree,
-        delays=args.delays,
         repeats=args.repeats,
         literal_agents=args.literal_agents,
         literal_steps=args.literal_steps,
-        seed=args.seed,
         skip_recompute=args.no_recompute,
         reference=not args.no_reference,
         progress=not quiet,
@@ -106,4 +127,34 @@ def run(args: argparse.Namespace) -> int:
             f"({res['ratio_literal_to_exact']:.0f}x exact)"
         )
     print(f"peak memory: {res['peak_rss_mib']:.0f} MiB")
+    return 0
+
+
+def _profile(args: argparse.Namespace) -> int:
+    from predsync.bench import profile_steady
+
+    prof = profile_steady(**_scenario_args(args), samples=args.samples)
+    if args.json:
+        print_json(prof)
+        return 0
+    ms, lg = prof["ms"], prof["lags"]
+    print(
+        f"steady-phase step, N = {prof['agents']} agents, {prof['edges']} edges, q = {prof['q']} "
+        f"(medians of {prof['samples']} steps after T_N = {prof['T_N']}, ms per step)"
+    )
+    rows = [
+        ("plant, controller, records (both methods)", ms["plant"]),
+        ("delay-free observer", ms["delay_free_observer"]),
+        ("exact: gather xi_i(k) from the history ring", ms["gather_xi"]),
+        ("exact: steady observer step (new last entries)", ms["exact_observer"]),
+        ("exact: the same product with every lag set to 1", ms["exact_observer_all_lags_1"]),
+    ]
+    for name, val in rows:
+        print(f"  {name:50s} {val:7.3f}")
+    print(
+        f"  whole-step ratio estimate {prof['ratio_estimate']:.2f}; steady reads: "
+        f"{lg['at_1']:.0%} at lag 1, median lag {lg['median']:.0f}, max {lg['max']}; "
+        f"{prof['distinct_rows_lag_ge_2']} distinct ring rows at lag >= 2 per step over "
+        f"{prof['ring_live_mib']:.3g} MiB"
+    )
     return 0

@@ -455,6 +455,46 @@ class BatchedEngine:
             buf[base + 1 : base + W] = new
             buf[base + self.RW + 1 : base + self.RW + W] = new
 
+    def _ring_v_xi(self, k: int) -> tuple[Array, Array]:
+        """``v(k)`` and ``xi_i(k)`` (all agents) from the history ring (exact method)."""
+        buf, mask, W = self.buf, self.mask, self.W
+        v = buf[((k - self.Hmax) & mask) * W + int(self.col[0])].copy()
+        # xi_i(k): slice k - w_i; np.take: a gather of rows, much faster than fancy indexing
+        xi = np.take(buf, ((k - self.wS) & mask) * W + self.colA, axis=0)
+        return v, xi
+
+    def _exo_step(self, k: int) -> None:
+        """Write ``v(k + Hmax + 1)`` (slice ``k + 1`` of node 0) and its mirror."""
+        r0 = ((k + 1) & self.mask) * self.W + int(self.col[0])
+        self.buf[r0] = self._V_next
+        self.buf[r0 + self.RW] = self._V_next
+        self._V_next = self.S @ self._V_next
+
+    def _plant_step(
+        self, k: int, v: Array, xi: Array, x: Array, xh: Array, rec: tuple
+    ) -> tuple[Array, Array]:
+        """Record time ``k`` in ``rec`` and step plants and controllers; returns ``x, xh``.
+
+        ``u_i = K_i x_i + K_xi,i xi_i`` (Theorem 1, ``controller="state"``) or, with the
+        Luenberger observer ``xhat_i`` (eq. (34)), ``u_i = K_i xhat_i + K_xi,i xi_i``
+        (Theorem 2); ``x_i(k+1) = A_i x_i + B_i u_i``. ``rec`` holds the record arrays
+        ``(v, xi, x, y, u, xhat)`` (``xhat`` ``None`` under state feedback).
+        """
+        v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
+        v_rec[k] = v
+        xi_rec[k] = xi
+        x_rec[k] = x
+        y = _bmv(self.Cb, x)
+        y_rec[k] = y
+        if self.controller == "state":
+            u = _bmv(self.Kb, x) + _bmv(self.Kxb, xi)
+        else:
+            xh_rec[k] = xh
+            u = _bmv(self.Kb, xh) + _bmv(self.Kxb, xi)
+            xh = _bmv(self.Ab, xh) + _bmv(self.Bb, u) + _bmv(self.Lb, y - _bmv(self.Cb, xh))
+        u_rec[k] = u
+        return _bmv(self.Ab, x) + _bmv(self.Bb, u), xh
+
     # -- the run -----------------------------------------------------------------------
     def run(
         self, steps: int, *, record_predictions: bool = True, progress: bool = False
@@ -503,8 +543,6 @@ class BatchedEngine:
             # Xi_{i,r}(k) = X_i(k + tau_{i,r}): slice k + tau - w_i (col, offset from k)
             p_off = self.tau[pe] - self.skew[self.src[pe]]
             p_col = self.col[self.src[pe]]
-            c_off = -self.wS  # xi_i(k): slice k - w_i
-            col0 = int(self.col[0])
             negTF, TS = -self.TfullF, self.TfullS
             self.window_bytes_steady = None
             freed_at = None
@@ -523,25 +561,12 @@ class BatchedEngine:
             from tqdm.auto import tqdm
 
             it = tqdm(it, desc=f"{sc.name} {self.method} batched", unit="step", delay=2.0)
+        rec = (v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec)
         for k in it:
             # --- record time k, controller, plant ---
             if exact:
-                v = buf[((k - self.Hmax) & mask) * W + col0].copy()
-                # np.take: a gather of rows, much faster than fancy indexing
-                xi = np.take(buf, ((k + c_off) & mask) * W + self.colA, axis=0)
-            v_rec[k] = v
-            xi_rec[k] = xi
-            x_rec[k] = x
-            y = _bmv(self.Cb, x)
-            y_rec[k] = y
-            if self.controller == "state":
-                u = _bmv(self.Kb, x) + _bmv(self.Kxb, xi)
-            else:
-                xh_rec[k] = xh
-                u = _bmv(self.Kb, xh) + _bmv(self.Kxb, xi)
-                xh = _bmv(self.Ab, xh) + _bmv(self.Bb, u) + _bmv(self.Lb, y - _bmv(self.Cb, xh))
-            u_rec[k] = u
-            x = _bmv(self.Ab, x) + _bmv(self.Bb, u)
+                v, xi = self._ring_v_xi(k)
+            x, xh = self._plant_step(k, v, xi, x, xh, rec)
             # --- observers ---
             if exact:
                 nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
@@ -563,11 +588,7 @@ class BatchedEngine:
                     freed_at = k
                 if record:
                     preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
-                # v(k + Hmax + 1): slice k + 1
-                r0 = ((k + 1) & mask) * W + col0
-                buf[r0] = self._V_next
-                buf[r0 + RW] = self._V_next
-                self._V_next = self.S @ self._V_next
+                self._exo_step(k)
             else:
                 xi = self._plain_step(k, hist, xi, v)
                 v = self.S @ v
