@@ -234,18 +234,14 @@ def profile_engines(exact: BatchedEngine, floor: BatchedEngine, samples: int) ->
         t1 = clock()
         x, _ = e._plant_step(r, v, xi, x, None, rec)
         t2 = clock()
-        if r % 2:
+        if r % 2:  # timed: the lag-1 product; the real step below runs untimed
             base = ((k + 1) & e.mask) * W
-            (MS1 @ e.buf[base : base + e.RW]) @ ST  # timing only
-            t3 = clock()
-            T["exact_observer_all_lags_1"].append(t3 - t2)
-            e._steady_step(k, N)
-            e._exo_step(k)
-            t3 = clock()
-        else:
-            e._steady_step(k, N)
-            e._exo_step(k)
-            t3 = clock()
+            (MS1 @ e.buf[base : base + e.RW]) @ ST
+            T["exact_observer_all_lags_1"].append(clock() - t2)
+        e._steady_step(k, N)
+        e._exo_step(k)
+        t3 = clock()
+        if not r % 2:
             T["exact_observer"].append(t3 - t2)
         hist[1:W] = f._plain_step(k, hist, hist[1:W], hist[0])
         hist[0] = e.S @ hist[0]
