@@ -323,7 +323,7 @@ def run_bench(
     q: int = 4,
     in_degree: float = 3.0,
     delays: tuple[int, int] = (1, 10),
-    repeats: int = 3,
+    repeats: int = 5,
     literal_agents: int = 30,
     literal_steps: int | None = None,
     seed: int = 0,

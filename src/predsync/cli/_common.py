@@ -12,6 +12,7 @@ from predsync.fileio import write_atomic
 
 __all__ = [
     "int_range",
+    "float_at_least",
     "positive_int",
     "print_json",
     "require_out_dir",
@@ -30,6 +31,22 @@ def positive_int(name: str):
             raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
         if value < 1:
             raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def float_at_least(name: str, lo: float):
+    """An argparse ``type=`` for numbers >= ``lo`` (argparse names the option ``name``)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number >= {lo:g}, got {text!r}") from None
+        if not value >= lo:  # also refuses nan
+            raise argparse.ArgumentTypeError(f"expected a number >= {lo:g}, got {text}")
         return value
 
     parse.__name__ = name

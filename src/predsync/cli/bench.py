@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from predsync.cli._common import int_range, positive_int, print_json
+from predsync.cli._common import float_at_least, int_range, positive_int, print_json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,9 +21,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth", type=positive_int("--depth"), default=20)
     p.add_argument("--steps", type=positive_int("--steps"), default=1000)
     p.add_argument("--q", type=positive_int("--q"), default=4)
-    p.add_argument("--in-degree", type=float, default=3.0)
+    p.add_argument("--in-degree", type=float_at_least("--in-degree", 1.0), default=3.0)
     p.add_argument("--delays", type=int_range("--delays"), default=(1, 10))
-    p.add_argument("--repeats", type=positive_int("--repeats"), default=3)
+    p.add_argument(
+        "--repeats",
+        type=positive_int("--repeats"),
+        default=5,
+        help="paired runs of the delay-free and the exact method (medians; default 5)",
+    )
     p.add_argument(
         "--literal-agents",
         type=positive_int("--literal-agents"),

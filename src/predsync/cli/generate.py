@@ -10,7 +10,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from predsync.cli._common import int_range, positive_int, print_json, write_atomic
+from predsync.cli._common import (
+    float_at_least,
+    int_range,
+    positive_int,
+    print_json,
+    write_atomic,
+)
 from predsync.errors import PredsyncError
 
 
@@ -29,7 +35,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="layers of the layered DAG (default: round(sqrt(N)))",
     )
-    p.add_argument("--in-degree", type=float, default=2.0, help="mean in-degree (default 2)")
+    p.add_argument(
+        "--in-degree",
+        type=float_at_least("--in-degree", 1.0),
+        default=2.0,
+        help="mean in-degree (default 2)",
+    )
     p.add_argument(
         "--delays", type=int_range("--delays"), default=(1, 10), help="LO:HI (default 1:10)"
     )
@@ -60,8 +71,6 @@ def run(args: argparse.Namespace) -> int:
     from predsync.generate import random_scenario
     from predsync.scenario_io import dump_scenario
 
-    if args.in_degree < 1:
-        raise PredsyncError(f"--in-degree: expected a number >= 1, got {args.in_degree}")
     if args.depth is not None and args.depth > args.agents:
         raise PredsyncError(f"--depth: expected at most --agents = {args.agents}, got {args.depth}")
     failures = []
