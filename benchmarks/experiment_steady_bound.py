@@ -82,6 +82,23 @@ def _kernel() -> ctypes.CDLL:
     return lib
 
 
+def _huge_pages(arr: np.ndarray) -> str:
+    """Resident and transparent-huge-page kB of the mappings under ``arr`` (/proc/self/smaps)."""
+    lo, hi = arr.ctypes.data, arr.ctypes.data + arr.nbytes
+    rss = huge = 0
+    inside = False
+    for line in Path("/proc/self/smaps").read_text().splitlines():
+        f = line.split()
+        if "-" in f[0] and ":" not in f[0]:
+            a, b = (int(x, 16) for x in f[0].split("-"))
+            inside = a < hi and b > lo
+        elif inside and f[0] == "Rss:":
+            rss += int(f[1])
+        elif inside and f[0] == "AnonHugePages:":
+            huge += int(f[1])
+    return f"{huge} of {rss} kB resident on huge pages"
+
+
 def main(N: int = 10_000, K: int = 300, extra: int = 600) -> None:
     _, _, e, f = steady_setup(N, K)  # every agent steady, trajectories freed
     buf, W, mask, RW, R = e.buf, e.W, e.mask, e.RW, e.R
@@ -95,6 +112,11 @@ def main(N: int = 10_000, K: int = 300, extra: int = 600) -> None:
         f"{rows.size} distinct ring rows at lags 2..{lags.max()} per step "
         f"({np.unique(rows // 2).size} cache lines of 64 B if the ring is 64-byte aligned)"
     )
+    off = buf.ctypes.data % 64
+    start = rows * 32 + off  # rows of 4 doubles; a row at 16 or 48 mod 64 straddles two lines
+    touched = np.unique(np.concatenate([start // 64, (start + 31) // 64])).size
+    print(f"the ring starts at {off} mod 64: {touched} cache lines touched by those rows")
+    print(f"ring pages: {_huge_pages(buf)}")
     lag1 = sp.csr_matrix((coo.data, (coo.row, (R - 1) * W + coo.col % W)), shape=MS.shape)
     lag1.sort_indices()
     # int32 copies for the kernel
