@@ -42,14 +42,7 @@ class Plant:
         N = e.N
         self.e, self.steps = e, steps
         self.x = np.random.default_rng(seed).random((N, e.nmax))
-        self.rec = (
-            np.zeros((steps, e.q)),
-            np.zeros((steps, N, e.q)),
-            np.zeros((steps, N, e.nmax)),
-            np.zeros((steps, N, e.p)),
-            np.zeros((steps, N, e.mmax)),
-            None,
-        )
+        self.rec = e._record_arrays(steps)
 
     def step(self, r: int, v: np.ndarray, xi: np.ndarray) -> None:
         """Record step ``r`` (modulo ``steps``) and advance ``x`` with ``u = K x + K_xi xi``."""

@@ -206,10 +206,7 @@ def profile_engines(exact: BatchedEngine, floor: BatchedEngine, samples: int) ->
     lag = R - coo.col // W
     MS1 = sp.csr_matrix((coo.data, (coo.row, (R - 1) * W + coo.col % W)), shape=MS.shape)
     MS1.sort_indices()
-    rec = tuple(
-        np.zeros((samples, N, n)) if n else np.zeros((samples, q))
-        for n in (0, q, e.nmax, e.p, e.mmax)
-    ) + (None,)
+    rec = e._record_arrays(samples)
     rng = np.random.default_rng(0)
     x = rng.standard_normal((N, e.nmax)) * (np.arange(e.nmax) < e.n_i[:, None])
     hist = np.zeros((f.Rh * W + 1, q))

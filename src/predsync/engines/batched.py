@@ -470,6 +470,22 @@ class BatchedEngine:
         self.buf[r0 + self.RW] = self._V_next
         self._V_next = self.S @ self._V_next
 
+    def _record_arrays(self, rows: int) -> tuple:
+        """Record arrays ``(v, xi, x, y, u, xhat)`` of :meth:`_plant_step` for ``rows`` steps.
+
+        Pages touched up front (:func:`_touched`); ``xhat`` is ``None`` under state feedback.
+        """
+        N = self.N
+        xh = _touched((rows, N, self.nmax)) if self.controller == "output" else None
+        return (
+            _touched((rows, self.q)),
+            _touched((rows, N, self.q)),
+            _touched((rows, N, self.nmax)),
+            _touched((rows, N, self.p)),
+            _touched((rows, N, self.mmax)),
+            xh,
+        )
+
     def _plant_step(
         self, k: int, v: Array, xi: Array, x: Array, xh: Array, rec: tuple
     ) -> tuple[Array, Array]:
@@ -507,14 +523,10 @@ class BatchedEngine:
         if K < 0:
             raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
         sc = self.scenario
-        N, q, p = self.N, self.q, self.p
+        N, q = self.N, self.q
         F = np.asarray(sc.exosystem.F, dtype=float)
-        v_rec = _touched((K + 1, q))
-        xi_rec = _touched((K + 1, N, q))
-        x_rec = _touched((K + 1, N, self.nmax))
-        u_rec = _touched((K + 1, N, self.mmax))
-        xh_rec = _touched((K + 1, N, self.nmax)) if self.controller == "output" else None
-        y_rec = _touched((K + 1, N, p))
+        rec = self._record_arrays(K + 1)
+        v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         exact = self.method == "exact"
         record = record_predictions and exact
         self.step_times = np.empty(K + 1)
@@ -561,7 +573,6 @@ class BatchedEngine:
             from tqdm.auto import tqdm
 
             it = tqdm(it, desc=f"{sc.name} {self.method} batched", unit="step", delay=2.0)
-        rec = (v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec)
         for k in it:
             # --- record time k, controller, plant ---
             if exact:
