@@ -17,9 +17,9 @@ from predsync.engines.batched import BatchedEngine, run_batched
 from predsync.engines.reference import run_reference
 from predsync.generate import random_scenario
 from predsync.scenarios import paper_example
+from predsync.vocabulary import METHODS
 
 RTOL = 1e-10
-METHODS = ["exact", "delay-free", "uncompensated", "propagated"]
 
 
 def rel(a, b) -> float:

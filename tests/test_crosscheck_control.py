@@ -17,7 +17,8 @@ import pytest
 from predsync.design import design
 from predsync.generate import random_initial_states, random_scenario
 from predsync.scenarios import paper_example
-from predsync.simulate import ENGINES, simulate
+from predsync.simulate import simulate
+from predsync.vocabulary import ENGINES
 
 RTOL = 1e-9
 

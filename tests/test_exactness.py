@@ -20,7 +20,8 @@ from predsync.engines.reference import ReferenceNetwork
 from predsync.errors import DesignError
 from predsync.generate import random_initial_states, random_scenario
 from predsync.scenarios import paper_example
-from predsync.simulate import ENGINES, simulate
+from predsync.simulate import simulate
+from predsync.vocabulary import ENGINES
 
 mpow = np.linalg.matrix_power
 

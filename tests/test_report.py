@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from predsync.report.paper import METHODS, X0_EXTRA, reproduce_paper, write_index
+from predsync.report.paper import X0_EXTRA, reproduce_paper, write_index
 from predsync.scenarios import paper_example
 from predsync.simulate import simulate
+from predsync.vocabulary import FIGURE_ORDER as METHODS
 
 PNGS = {
     # name: minimal (width, height) in pixels

@@ -20,3 +20,7 @@ class ScenarioError(PredsyncError):
 
 class DesignError(PredsyncError):
     """The design step cannot satisfy an assumption (regulator equations, beta, ...)."""
+
+
+class StudyError(PredsyncError):
+    """A study file (sweep or Monte Carlo) is malformed."""

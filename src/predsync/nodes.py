@@ -43,31 +43,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from predsync.errors import PredsyncError
+from predsync.vocabulary import check_controller, check_method
 
-__all__ = ["METHODS", "CONTROLLERS", "InEdge", "OutEdge", "ExosystemNode", "AgentNode"]
-
-#: observer protocols (issue 3 item 2)
-METHODS: tuple[str, ...] = ("exact", "delay-free", "uncompensated", "propagated")
-#: controllers: state feedback (Theorem 1) and dynamic output feedback (Theorem 2)
-CONTROLLERS: tuple[str, ...] = ("state", "output")
+__all__ = ["InEdge", "OutEdge", "ExosystemNode", "AgentNode"]
 
 Array = np.ndarray
-
-
-def check_method(method: str) -> str:
-    """Return ``method`` if it is one of :data:`METHODS`, else raise a one-line error."""
-    if method not in METHODS:
-        raise PredsyncError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
-    return method
-
-
-def check_controller(controller: str) -> str:
-    """Return ``controller`` if it is one of :data:`CONTROLLERS`, else raise."""
-    if controller not in CONTROLLERS:
-        raise PredsyncError(
-            f"controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}"
-        )
-    return controller
 
 
 @dataclass(frozen=True)
@@ -99,7 +79,7 @@ class ExosystemNode:
         ``v(0)``.
     out_edges : mapping ``{i: OutEdge(delay=tau_{0,i}, window=w_i)}``
     method : str
-        One of :data:`METHODS`.
+        One of :data:`predsync.vocabulary.METHODS`.
 
     Notes
     -----
@@ -170,7 +150,7 @@ class AgentNode:
         ``j = 0`` is the exosystem.
     out_edges : mapping ``{r: OutEdge(delay=tau_{i,r}, window=w_r)}``
     method : str
-        One of :data:`METHODS`.
+        One of :data:`predsync.vocabulary.METHODS`.
     controller : str
         ``"state"`` or ``"output"``.
     L : array, optional

@@ -49,25 +49,24 @@ True
 
 from __future__ import annotations
 
-import difflib
-import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import tomli_w
 
+from predsync import validation
 from predsync.errors import ScenarioError
 from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
+from predsync.vocabulary import CONTROLLERS, GAIN_METHODS
 
 __all__ = [
     "FORMAT_VERSION",
     "DEFAULT_STEPS",
-    "CONTROLLERS",
-    "GAIN_METHODS",
     "load_scenario",
     "loads_scenario",
     "dump_scenario",
@@ -83,10 +82,6 @@ __all__ = [
 FORMAT_VERSION = 1
 #: ``steps`` when a file or constructor does not give it
 DEFAULT_STEPS = 300
-#: admissible ``protocol.controller`` values
-CONTROLLERS = ("state", "output")
-#: admissible ``protocol.gain_method`` values
-GAIN_METHODS = ("lqr", "place")
 
 _TOP_KEYS = ("version", "name", "steps", "exosystem", "agents", "edges", "protocol")
 _EXO_KEYS = ("S", "F", "v0")
@@ -96,159 +91,30 @@ _PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method")
 
 
 # --------------------------------------------------------------------------- helpers
+# The checked conversions of :mod:`predsync.validation`, raising ScenarioError.
 
-
-def _fail(msg: str) -> ScenarioError:
-    return ScenarioError(msg)
-
-
-def _shape(a: np.ndarray) -> str:
-    return "x".join(str(s) for s in a.shape)
-
-
-def _plural(n: int, word: str) -> str:
-    if n == 1:
-        return f"{n} {word}"
-    return f"{n} {word[:-1]}ies" if word.endswith("y") else f"{n} {word}s"
-
-
-def _describe(x: Any) -> str:
-    if isinstance(x, str):
-        return repr(x)
-    if isinstance(x, bool):
-        return "true" if x else "false"
-    if isinstance(x, Mapping):
-        return "a table"
-    if isinstance(x, list | tuple):
-        return "an array"
-    return repr(x) if isinstance(x, int | float) else type(x).__name__
-
-
-def _is_number(x: Any) -> bool:
-    return isinstance(x, int | float | np.integer | np.floating) and not isinstance(
-        x, bool | np.bool_
-    )
-
-
-def _is_integer(x: Any) -> bool:
-    return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
-
-
-def _check_keys(table: Mapping, allowed: Sequence[str], where: str) -> None:
-    for key in table:
-        if key not in allowed:
-            same_case = [a for a in allowed if a.lower() == str(key).lower()]
-            close = same_case or difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise _fail(f"{where}: unknown key {key!r}{hint}; expected keys: {', '.join(allowed)}")
-
-
-def _as_matrix(value: Any, where: str) -> np.ndarray:
-    """A finite 2-D float array, or a ScenarioError naming ``where``."""
-    if value is None:
-        raise _fail(f"{where}: required key is missing")
-    if isinstance(value, list | tuple):
-        if len(value) == 0:
-            raise _fail(f"{where}: expected a non-empty matrix (a list of rows), got []")
-        if not all(isinstance(r, list | tuple | np.ndarray) for r in value):
-            raise _fail(
-                f"{where}: expected a matrix (a list of rows, e.g. [[1.0, 2.0]] for one row), "
-                "got a list of numbers"
-                if all(_is_number(r) for r in value)
-                else f"{where}: expected a matrix (a list of rows of numbers)"
-            )
-        lens = [len(r) for r in value]
-        for r, n in enumerate(lens):
-            if n != lens[0]:
-                raise _fail(
-                    f"{where}: expected rows of equal length, row 1 has "
-                    f"{_plural(lens[0], 'entry')}, "
-                    f"row {r + 1} has {n}"
-                )
-        if lens[0] == 0:
-            raise _fail(f"{where}: expected a non-empty matrix, got rows with no entries")
-        for r, row in enumerate(value):
-            for c, x in enumerate(row):
-                if not _is_number(x):
-                    raise _fail(
-                        f"{where}: row {r + 1}, column {c + 1}: expected a number, "
-                        f"got {_describe(x)}"
-                    )
-        arr = np.array([[float(x) for x in row] for row in value], dtype=float)
-    else:
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "iuf":
-            raise _fail(f"{where}: expected a numeric matrix, got dtype {arr.dtype}")
-        if arr.ndim != 2:
-            raise _fail(f"{where}: expected a 2-D matrix, got an array of shape {arr.shape}")
-        if arr.size == 0:
-            raise _fail(f"{where}: expected a non-empty matrix, got shape {arr.shape}")
-        arr = np.array(arr, dtype=float)
-    bad = np.argwhere(~np.isfinite(arr))
-    if len(bad):
-        r, c = (int(v) for v in bad[0])
-        raise _fail(
-            f"{where}: row {r + 1}, column {c + 1}: expected a finite number, got {arr[r, c]}"
-        )
-    return arr
-
-
-def _as_vector(value: Any, where: str) -> np.ndarray:
-    """A finite 1-D float array, or a ScenarioError naming ``where``."""
-    if value is None:
-        raise _fail(f"{where}: required key is missing")
-    if isinstance(value, list | tuple):
-        for k, x in enumerate(value):
-            if not _is_number(x):
-                raise _fail(
-                    f"{where}: entry {k + 1}: expected a number, got {_describe(x)}"
-                    + (" (a vector is a flat list of numbers)" if isinstance(x, list) else "")
-                )
-        arr = np.array([float(x) for x in value], dtype=float)
-    else:
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "iuf":
-            raise _fail(f"{where}: expected a numeric vector, got dtype {arr.dtype}")
-        if arr.ndim != 1:
-            raise _fail(f"{where}: expected a 1-D vector, got an array of shape {arr.shape}")
-        arr = np.array(arr, dtype=float)
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if len(bad):
-        k = int(bad[0])
-        raise _fail(f"{where}: entry {k + 1}: expected a finite number, got {arr[k]}")
-    return arr
+_fail = ScenarioError
+_describe = validation.describe
+_is_number = validation.is_number
+_is_integer = validation.is_integer
+_shape = validation.shape_text
+_plural = validation.plural
+_check_keys = partial(validation.check_keys, error=ScenarioError)
+_as_matrix = partial(validation.as_matrix, error=ScenarioError)
+_as_vector = partial(validation.as_vector, error=ScenarioError)
+_choice = partial(validation.as_choice, error=ScenarioError)
 
 
 def _finite(value: Any, where: str, *, positive: bool = False, context: str = "") -> float:
-    what = "a finite number > 0" if positive else "a finite number"
-    ctx = f" ({context})" if context else ""
-    if not _is_number(value):
-        raise _fail(f"{where}: expected {what}, got {_describe(value)}{ctx}")
-    x = float(value)
-    if not math.isfinite(x) or (positive and not x > 0):
-        raise _fail(f"{where}: expected {what}, got {x}{ctx}")
-    return x
+    return validation.as_float(
+        value, where, positive=positive, context=context, error=ScenarioError
+    )
 
 
 def _integer(value: Any, where: str, *, minimum: int, what: str = "", context: str = "") -> int:
-    expected = f"an integer >= {minimum}{what}"
-    ctx = f" ({context})" if context else ""
-    if _is_integer(value):
-        if int(value) < minimum:
-            raise _fail(f"{where}: expected {expected}, got {int(value)}{ctx}")
-        return int(value)
-    if _is_number(value):
-        x = float(value)
-        hint = f"; write {int(x)}, not {x}" if math.isfinite(x) and x == int(x) else ""
-        raise _fail(f"{where}: expected {expected}, got the non-integer {x}{hint}{ctx}")
-    raise _fail(f"{where}: expected {expected}, got {_describe(value)}{ctx}")
-
-
-def _choice(value: Any, choices: Sequence[str], where: str) -> str:
-    if value not in choices:
-        opts = " or ".join(f'"{c}"' for c in choices)
-        raise _fail(f"{where}: expected {opts}, got {_describe(value)}")
-    return str(value)
+    return validation.as_int(
+        value, where, minimum=minimum, what=what, context=context, error=ScenarioError
+    )
 
 
 # --------------------------------------------------------------------------- validation
@@ -372,42 +238,42 @@ def _validate_protocol(pr: Protocol) -> Protocol:
 def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     """Check a scenario and return it with every value normalised.
 
-    Arrays become finite ``float64`` ndarrays, delays ``int`` and weights
-    ``float``. Checks, in this order: the exosystem's shapes; every agent's
-    shapes (``A`` square, ``B`` with ``n`` rows, ``C`` ``p x n``, ``K`` ``m x n``,
-    ``L`` ``n x p``, ``x0``/``xhat0`` of length ``n``, ``xi0`` of length ``q``);
-    ``steps``; the protocol; every edge (integer nodes that exist, not into node
-    0, no self-loop, no duplicate, integer delay ``>= 1``, weight ``> 0``); every
-    agent receives from someone and is reachable from node 0; and, unless
-    ``allow_cycles``, the graph is acyclic (Assumption 1).
+        Arrays become finite ``float64`` ndarrays, delays ``int`` and weights
+        ``float``. Checks, in this order: the exosystem's shapes; every agent's
+        shapes (``A`` square, ``B`` with ``n`` rows, ``C`` ``p x n``, ``K`` ``m x n``,
+        ``L`` ``n x p``, ``x0``/``xhat0`` of length ``n``, ``xi0`` of length ``q``);
+        ``steps``; the protocol; every edge (integer nodes that exist, not into node
+        0, no self-loop, no duplicate, integer delay ``>= 1``, weight ``> 0``); every
+        agent receives from someone and is reachable from node 0; and, unless
+        ``allow_cycles``, the graph is acyclic (Assumption 1).
 
-    Parameters
-    ----------
-    sc : Scenario
-    allow_cycles : bool, default False
-        Skip the acyclicity check (for :func:`make_acyclic`).
+        Parameters
+        ----------
+        sc : Scenario
+        allow_cycles : bool, default False
+            Skip the acyclicity check (for :func:`make_acyclic`).
 
-    Returns
-    -------
-    Scenario
-        A normalised copy.
+        Returns
+        -------
+        Scenario
+            A normalised copy.
 
-    Raises
-    ------
-    ScenarioError
-        One line naming the first field that is wrong and what was expected.
+        Raises
+        ------
+        ScenarioError
+            One line naming the first field that is wrong and what was expected.
 
-    Examples
-    --------
-    >>> from predsync.scenarios import paper_example
-    >>> validate(paper_example()).N
-    4
-    >>> from dataclasses import replace
-    >>> bad = replace(paper_example(), steps=0)
-    >>> validate(bad)
-    Traceback (most recent call last):
-    ...
-    predsync.errors.ScenarioError: steps: expected an integer >= 1, got 0
+        Examples
+        --------
+        >>> from predsync.scenarios import paper_example
+        >>> validate(paper_example()).N
+        4
+        >>> from dataclasses import replace
+        >>> bad = replace(paper_example(), steps=0)
+        >>> validate(bad)
+        Traceback (most recent call last):
+        ...
+        predsync.errors.ScenarioError: steps: expected an integer >= 1, got 0
     """
     if not isinstance(sc, Scenario):
         raise _fail(f"scenario: expected a predsync.model.Scenario, got {type(sc).__name__}")

@@ -18,15 +18,10 @@ from predsync.design import Design
 from predsync.design import design as make_design
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
-from predsync.nodes import CONTROLLERS, METHODS, check_controller, check_method
 from predsync.results import SimulationResult
+from predsync.vocabulary import ENGINES, RECOMPUTE, check_choice, check_controller, check_method
 
-__all__ = ["CONTROLLERS", "ENGINES", "METHODS", "RECOMPUTE", "simulate"]
-
-#: simulation engines
-ENGINES: tuple[str, ...] = ("reference", "batched")
-#: recomputation policies of the batched engine (design.md F3)
-RECOMPUTE: tuple[str, ...] = ("auto", "always")
+__all__ = ["simulate"]
 
 
 def simulate(
@@ -95,10 +90,8 @@ def simulate(
     check_method(method)
     controller = scenario.protocol.controller if controller is None else controller
     check_controller(controller)
-    if engine not in ENGINES:
-        raise PredsyncError(f"engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
-    if recompute not in RECOMPUTE:
-        raise PredsyncError(f"recompute: expected one of {', '.join(RECOMPUTE)}, got {recompute!r}")
+    check_choice(engine, ENGINES, "engine")
+    check_choice(recompute, RECOMPUTE, "recompute")
     K = scenario.steps if steps is None else steps
     try:
         K = operator.index(K)  # ints and numpy integers, not floats or bools

@@ -47,10 +47,9 @@ from predsync.errors import PredsyncError
 from predsync.fileio import atomic_path, write_atomic
 from predsync.generate import random_initial_states
 from predsync.model import Edge, Scenario
+from predsync.vocabulary import CONTROLLERS, ENGINES, METHODS
 
 __all__ = [
-    "METHODS",
-    "CONTROLLERS",
     "PARAMETERS",
     "Study",
     "Case",
@@ -75,12 +74,8 @@ __all__ = [
     "headline_lines",
 ]
 
-#: observer protocols compared by a study, in the order of the paper
-METHODS = ("exact", "delay-free", "uncompensated", "propagated")
-#: controller types
-CONTROLLERS = ("state", "output")
 #: engines a study may ask for; ``"auto"``: batched when it exists and agrees with reference
-ENGINES = ("auto", "reference", "batched")
+STUDY_ENGINES = ("auto", *ENGINES)
 
 #: parameters that apply to every base: name -> (kind, description)
 SCENARIO_PARAMETERS: dict[str, tuple[str, str]] = {
@@ -455,8 +450,8 @@ def loads_study(text: str, base_dir: str | os.PathLike = ".", path: Path | None 
     if len(set(controllers)) != len(controllers):
         raise _err("study.controllers", "duplicate controller")
     engine = meta.get("engine", "auto")
-    if engine not in ENGINES:
-        raise _err("study.engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine not in STUDY_ENGINES:
+        raise _err("study.engine", f"expected one of {', '.join(STUDY_ENGINES)}, got {engine!r}")
     steps = meta.get("steps")
     if steps is not None:
         steps = _check_value("steps", steps, "study.steps")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from predsync.cli._common import positive_int, print_json
 from predsync.errors import PredsyncError
-from predsync.nodes import CONTROLLERS, METHODS
+from predsync.vocabulary import CONTROLLERS, ENGINES, METHODS, RECOMPUTE
 
 #: built-in scenario names accepted in place of a file
 BUILTIN = ("paper-example",)
@@ -40,13 +40,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--engine",
-        choices=("reference", "batched"),
+        choices=ENGINES,
         default="batched",
         help="batched: arrays over agents (default); reference: one node object per agent",
     )
     p.add_argument(
         "--recompute",
-        choices=("auto", "always"),
+        choices=RECOMPUTE,
         default="auto",
         help="batched engine: shift predictions once exact (auto) or recompute every step",
     )

@@ -58,13 +58,12 @@ from predsync.analysis import NetworkAnalysis, analyze_network
 from predsync.design import Design
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
-from predsync.nodes import check_controller, check_method
 from predsync.results import SimulationResult
+from predsync.vocabulary import RECOMPUTE, check_choice, check_controller, check_method
 
 __all__ = ["BatchedEngine", "run_batched"]
 
 Array = np.ndarray
-RECOMPUTE = ("auto", "always")
 
 
 def _pad_stack(mats: list[Array], rows: int, cols: int) -> Array:
@@ -138,9 +137,7 @@ class BatchedEngine:
         self.design = design
         self.method = check_method(method)
         self.controller = check_controller(controller)
-        if recompute not in RECOMPUTE:
-            raise PredsyncError(f"recompute: expected one of auto, always, got {recompute!r}")
-        self.recompute = recompute
+        self.recompute = check_choice(recompute, RECOMPUTE, "recompute")
         self._analysis = analysis
         N, q = sc.N, sc.q
         self.N, self.q = N, q

@@ -17,15 +17,9 @@ from predsync.analysis import NetworkAnalysis, analyze_network
 from predsync.design import Design
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
-from predsync.nodes import (
-    AgentNode,
-    ExosystemNode,
-    InEdge,
-    OutEdge,
-    check_controller,
-    check_method,
-)
+from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
 from predsync.results import SimulationResult
+from predsync.vocabulary import check_controller, check_method
 
 __all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
 

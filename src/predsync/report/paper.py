@@ -36,9 +36,9 @@ from typing import Any
 import numpy as np
 
 from predsync.fileio import write_atomic
+from predsync.vocabulary import FIGURE_ORDER
 
 __all__ = [
-    "METHODS",
     "COLUMN_TITLES",
     "RUNS",
     "FIGURE_CAPTIONS",
@@ -52,8 +52,6 @@ __all__ = [
     "write_index",
 ]
 
-#: the four observer protocols in the column order of Fig. 3 (a)-(d)
-METHODS = ("delay-free", "uncompensated", "exact", "propagated")
 #: column titles of Fig. 3
 COLUMN_TITLES = {
     "delay-free": "(a) without communication delays",
@@ -153,7 +151,7 @@ def paper_runs(steps: int | None = None, quiet: bool = True) -> dict[str, dict[s
     runs: dict[str, dict[str, Any]] = {}
     for key, (controller, _desc) in RUNS.items():
         runs[key] = {}
-        for method in METHODS:
+        for method in FIGURE_ORDER:
             if not quiet:
                 print(f"  simulating {method:13s} {key}", flush=True)
             runs[key][method] = _simulate(
@@ -352,26 +350,26 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
     sc = exact.scenario
 
     # ---- figures -------------------------------------------------------------------
-    titles = [COLUMN_TITLES[m] for m in METHODS]
+    titles = [COLUMN_TITLES[m] for m in FIGURE_ORDER]
     k_max = min(80, exact.steps)
     fig_specs = {
         "fig2_exosystem.png": lambda: figs.exosystem_figure(exact, k_max=50),
         "fig3_state.png": lambda: figs.comparison_figure(
-            [state[m] for m in METHODS],
+            [state[m] for m in FIGURE_ORDER],
             titles,
             suptitle="Fig. 3: distributed state feedback (paper example, "
             f"first {k_max} of {exact.steps} steps)",
             k_max=k_max,
         ),
         "fig3_output.png": lambda: figs.comparison_figure(
-            [runs["output"][m] for m in METHODS],
+            [runs["output"][m] for m in FIGURE_ORDER],
             titles,
             suptitle="Fig. 3 for dynamic output feedback, shipped initial states "
             "$x_i(0) = \\hat{x}_i(0) = 0$ (identical to state feedback)",
             k_max=k_max,
         ),
         "fig3_output_x0.png": lambda: figs.comparison_figure(
-            [runs["output-x0"][m] for m in METHODS],
+            [runs["output-x0"][m] for m in FIGURE_ORDER],
             titles,
             suptitle=f"Extra run: dynamic output feedback with $x_i(0) = {_X0}$, "
             "$\\hat{x}_i(0) = 0$ (Luenberger observer visible)",
@@ -380,7 +378,7 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
         ),
         "fig_exactness.png": lambda: figs.prediction_error_figure(exact, k_max=80),
         "fig_observer.png": lambda: figs.observer_error_figure(
-            [state[m] for m in METHODS], titles, k_max=k_max
+            [state[m] for m in FIGURE_ORDER], titles, k_max=k_max
         ),
     }
     for name, make in fig_specs.items():
@@ -415,7 +413,7 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
         print(text)
 
     diff = _max_diff(runs["output"]["exact"], state["exact"])
-    diff = max(diff, *(_max_diff(runs["output"][m], state[m]) for m in METHODS))
+    diff = max(diff, *(_max_diff(runs["output"][m], state[m]) for m in FIGURE_ORDER))
     metrics: dict[str, dict[str, Any]] = {}
     for r in mrows:
         metrics.setdefault(r["run"], {})[r["method"]] = {
@@ -426,7 +424,7 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
         "scenario": sc.name,
         "steps": int(exact.steps),
         "beta": float(exact.design.beta),
-        "methods": list(METHODS),
+        "methods": list(FIGURE_ORDER),
         "runs": {k: d for k, (_c, d) in RUNS.items()},
         "delays": {f"{j}->{i}": int(t) for (j, i), t in sorted(sc.delays().items())},
         "T": {str(k): int(v) for k, v in analysis.T.items()},

@@ -1,0 +1,102 @@
+"""The vocabulary of predsync: every named choice a user or a module can make, defined once.
+
+Every other module, command-line option, file format and message takes its names from
+here, so that ``method``, ``controller``, ``engine`` and the other options mean the same
+thing everywhere and a new value is added in one place.
+
+Examples
+--------
+>>> METHODS
+('exact', 'delay-free', 'uncompensated', 'propagated')
+>>> check_choice("batched", ENGINES, "engine")
+'batched'
+>>> check_method("fast")  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+predsync.errors.PredsyncError: method: expected one of exact, ..., propagated, got 'fast'
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from predsync.errors import PredsyncError
+
+__all__ = [
+    "METHODS",
+    "FIGURE_ORDER",
+    "CONTROLLERS",
+    "ENGINES",
+    "RECOMPUTE",
+    "GAIN_METHODS",
+    "check_choice",
+    "check_method",
+    "check_controller",
+]
+
+#: observer protocols: the paper's exact predictor (eqs. (17)-(22)), the delay-free ideal
+#: (Fig. 3a), no compensation (Fig. 3b) and model propagation ``S^tau`` (Xu et al., Fig. 3d)
+METHODS: tuple[str, ...] = ("exact", "delay-free", "uncompensated", "propagated")
+#: the methods in the order of the paper's Fig. 3 columns (a)-(d)
+FIGURE_ORDER: tuple[str, ...] = ("delay-free", "uncompensated", "exact", "propagated")
+#: controllers: state feedback (Theorem 1) and dynamic output feedback (Theorem 2)
+CONTROLLERS: tuple[str, ...] = ("state", "output")
+#: simulation engines: one node object per agent wired by channels, or arrays over agents
+ENGINES: tuple[str, ...] = ("reference", "batched")
+#: recomputation policies of the batched engine: shift once exact, or recompute in full
+RECOMPUTE: tuple[str, ...] = ("auto", "always")
+#: how gains that a scenario does not give are designed
+GAIN_METHODS: tuple[str, ...] = ("lqr", "place")
+
+
+def check_choice(value: object, choices: Sequence[str], where: str) -> str:
+    """Return ``value`` if it is one of ``choices``, else raise a one-line error naming ``where``.
+
+    Parameters
+    ----------
+    value : object
+        The value given by the user.
+    choices : sequence of str
+        The admissible values (one of the tuples of this module).
+    where : str
+        The field or option, shown at the start of the message.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    PredsyncError
+        ``"<where>: expected one of a, b, got 'x'"``.
+
+    Examples
+    --------
+    >>> check_choice("output", CONTROLLERS, "protocol.controller")
+    'output'
+    """
+    if not isinstance(value, str) or value not in choices:
+        raise PredsyncError(f"{where}: expected one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def check_method(method: object) -> str:
+    """Return ``method`` if it is one of :data:`METHODS`, else raise a one-line error.
+
+    Examples
+    --------
+    >>> check_method("exact")
+    'exact'
+    """
+    return check_choice(method, METHODS, "method")
+
+
+def check_controller(controller: object) -> str:
+    """Return ``controller`` if it is one of :data:`CONTROLLERS`, else raise a one-line error.
+
+    Examples
+    --------
+    >>> check_controller("state")
+    'state'
+    """
+    return check_choice(controller, CONTROLLERS, "controller")
