@@ -1,4 +1,4 @@
-"""Per-case cost of running a study on Dask (issue 6 item 5).
+"""Per-case cost of running a study on Dask.
 
 A 1,000-case sweep of the paper example (cases differ only in their random
 initial states, so each costs the same) is run

@@ -48,7 +48,7 @@ def bf_all_nodes(delays, N):
 
 
 def bf_w(delays, N):
-    """w_i = max over paths pi from i of w(pi) - L(pi) (design.md F1)."""
+    """w_i = max over paths pi from i of w(pi) - L(pi) (docs/theory.md#horizon)."""
     return {
         i: max(wt - (len(nodes) - 1) for nodes, wt in paths_from(delays, i))
         for i in bf_all_nodes(delays, N)
@@ -349,7 +349,7 @@ def _scenario(N, delays, weights):
     st.floats(-1.0, 2.0),
 )
 def test_rho_diagonal_formula_equals_explicit_matrix(dag, ws, beta):
-    """rho(I - beta (H + D_0)) from the diagonal 1 - beta d_i (design.md F4) equals the
+    """rho(I - beta (H + D_0)) from the diagonal 1 - beta d_i (docs/theory.md#lemma-2) equals the
     spectral radius of the explicit matrix built from the weighted Laplacian."""
     N, delays = dag
     weights = {e: ws[k % len(ws)] for k, e in enumerate(sorted(delays))}

@@ -1,7 +1,7 @@
 """The exact method against a literal, per-edge evaluation of eqs. (17)-(22); Lemmas 1-2.
 
 ``literal_exact`` below is written from the paper, independently of predsync.nodes
-(which keeps one prediction trajectory per agent, design.md F2): every edge ``(i, r)``
+(which keeps one prediction trajectory per agent, docs/theory.md#trajectory): every edge ``(i, r)``
 gets its own closed form (20) with matrix powers of ``S_hat_i`` and its own recursion
 (21) over ``s = 1..w_r``; the exosystem windows are (17)-(18); the observer is (19);
 messages with a negative send time are zeros (22).

@@ -2,7 +2,7 @@
 
 All functions take the edge delays as a mapping ``{(j, i): tau_{j,i}}`` (an edge
 ``(j, i)`` means *i receives from j*), node 0 being the exosystem. They work on
-any DAG (design.md F1): the extended horizon of node ``i`` is
+any DAG (docs/theory.md#horizon): the extended horizon of node ``i`` is
 
     w_i = max over directed paths pi starting at i of (w(pi) - L(pi)),
 
@@ -188,7 +188,7 @@ def layers(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]
 
 
 def horizons(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
-    """Extended prediction horizons ``w_i`` (Definition 1, general DAG form, design.md F1).
+    """Extended prediction horizons ``w_i`` (Definition 1, general DAG form, docs/theory.md#horizon).
 
     ``w_i = max_{(i,r)} (tau_{i,r} - 1 + w_r)``, and ``0`` for a sink. This is the
     maximum over paths starting at ``i`` of ``w(pi) - L(pi)``.
@@ -231,7 +231,7 @@ def windows(delays: Delays, nodes: Iterable[int] | None = None) -> dict[tuple[in
 
 
 def prediction_lengths(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
-    """``H_i = max_{(i,r)} (tau_{i,r} + w_r)`` (design.md F2), 0 for a sink.
+    """``H_i = max_{(i,r)} (tau_{i,r} + w_r)`` (docs/theory.md#trajectory), 0 for a sink.
 
     The one prediction trajectory ``Z_i(k, 0..H_i)`` of node ``i`` serves every
     out-edge; ``H_i = w_i + 1`` for a node with out-edges.
@@ -364,7 +364,7 @@ class NetworkAnalysis:
     windows : dict
         ``{(j, i): w_i}``: largest index ``s`` sent on edge ``(j, i)``.
     H : dict
-        Prediction length ``H_i`` of every node (design.md F2).
+        Prediction length ``H_i`` of every node (docs/theory.md#trajectory).
     in_degree : dict
         ``d_i^-``: number of in-neighbours.
     load : dict

@@ -1,4 +1,4 @@
-"""Benchmarks of the batched engine (issue 5): the floor, the exact method, the literal paper.
+"""Benchmarks of the batched engine: the floor, the exact method, the literal paper.
 
 :func:`run_bench` runs, in one process on one generated scenario
 (:func:`predsync.generate.random_scenario`,
@@ -6,7 +6,7 @@ layered DAG):
 
 * the delay-free observer in the batched engine (the floor: nothing simulates the delayed
   network for less),
-* the exact method in the batched engine with the steady-phase shortcut (design.md F3),
+* the exact method in the batched engine with the steady-phase shortcut (docs/theory.md#steady-phase),
 * the same with full recomputation at every step (``recompute="always"``),
 
 and, on a smaller generated scenario, the reference node engine, the exact batched engine and
@@ -174,8 +174,8 @@ def _bench_scenario(
 def profile_engines(exact: BatchedEngine, floor: BatchedEngine, samples: int) -> dict[str, Any]:
     """Time the pieces of ``samples`` further steady-phase steps (what bounds ``steady_ratio``).
 
-    ``exact`` must have run the exact method past ``T_max`` (every agent steady, design.md
-    F3), ``floor`` is a delay-free engine of the same scenario (run for any number of steps).
+    ``exact`` must have run the exact method past ``T_max`` (every agent steady,
+    docs/theory.md#steady-phase), ``floor`` is a delay-free engine of the same scenario (run for any number of steps).
     The loop continues ``exact``'s simulation step by step, with the engine's own pieces and
     their cache traffic: the gather of ``xi_i(k)`` and ``v(k)`` from the history ring, the
     plant, controller and records (:meth:`BatchedEngine._plant_step`), the exact steady step
@@ -330,7 +330,7 @@ def run_bench(
     progress: bool = True,
     log=None,
 ) -> dict[str, Any]:
-    """Run the benchmark of issue 5 and return the numbers (see module docstring).
+    """Run the benchmark and return the numbers (see module docstring).
 
     Parameters
     ----------

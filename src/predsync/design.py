@@ -1,6 +1,6 @@
 """Assumption checks and gain design (Assumptions 1-3, Lemma 2, Theorems 1-2).
 
-Signs follow the paper's equations (design.md section 1):
+Signs follow the paper's equations (docs/theory.md#conventions):
 
 * state feedback ``u_i = K_i x_i + K_xi_i xi_i`` with ``A_i + B_i K_i`` Schur;
 * output feedback observer ``xhat(k+1) = A xhat + B u + L (y - C xhat)``, which
@@ -9,7 +9,7 @@ Signs follow the paper's equations (design.md section 1):
   equations (4): ``X S = A X + B U``, ``0 = C X + F``;
 * coupling gain ``beta`` with ``rho(S) rho(I - beta (H + D_0)) < 1`` (eq. (30)).
   ``I - beta (H + D_0)`` is triangular in topological order with diagonal
-  ``1 - beta d_i`` (``d_i`` the weighted in-degree, design.md F4), so the
+  ``1 - beta d_i`` (``d_i`` the weighted in-degree, docs/theory.md#lemma-2), so the
   condition is ``rho(S) max_i |1 - beta d_i| < 1``, best at ``2 / (d_min + d_max)``.
 """
 
@@ -201,7 +201,7 @@ def weighted_in_degrees(scenario: Scenario) -> np.ndarray:
 
 
 def coupling_rho(d: np.ndarray, beta: float) -> float:
-    """``rho(I - beta (H + D_0)) = max_i |1 - beta d_i|`` (design.md F4)."""
+    """``rho(I - beta (H + D_0)) = max_i |1 - beta d_i|`` (docs/theory.md#lemma-2)."""
     return float(np.max(np.abs(1.0 - beta * np.asarray(d)))) if len(d) else 0.0
 
 
@@ -222,7 +222,7 @@ def beta_range(d: np.ndarray, rho_S: float) -> tuple[float, float] | None:
 
 
 def choose_beta(d: np.ndarray) -> float:
-    """``beta = 2 / (d_min + d_max)``, minimising ``max_i |1 - beta d_i|`` (design.md F4).
+    """``beta = 2 / (d_min + d_max)``, minimising ``max_i |1 - beta d_i|`` (docs/theory.md#lemma-2).
 
     Examples
     --------

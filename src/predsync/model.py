@@ -1,6 +1,6 @@
 """Scenario data: agents, exosystem, delayed communication graph, protocol.
 
-Conventions (design.md section 1, binding):
+Conventions (docs/theory.md#conventions, binding):
 
 * Node 0 is the exosystem (leader); agents are ``1..N`` in file order.
 * An edge ``(j, i)`` means *agent i receives from j*; it carries a weight

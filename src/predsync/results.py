@@ -19,7 +19,7 @@ from predsync.model import Scenario
 
 __all__ = ["EXACT_RTOL", "SETTLING_TOL", "SimulationResult"]
 
-#: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)`` (issue 3 item 5)
+#: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)`` (docs/theory.md#exactness-test)
 EXACT_RTOL = 1e-9
 #: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays
 SETTLING_TOL = 1e-3
@@ -82,7 +82,7 @@ class SimulationResult:
         return np.linalg.norm(self.xi - self.v[:, None, :], axis=2)
 
     def metrics(self) -> dict[str, Any]:
-        """Scalar performance numbers (design.md section 1).
+        """Scalar performance numbers (docs/theory.md#conventions).
 
         Returns
         -------
@@ -128,7 +128,7 @@ class SimulationResult:
         return out
 
     def exactness(self) -> dict[tuple[int, int], int | None]:
-        """``prediction_exact_from`` on every agent edge ``(i, r)`` (issue 3 item 5).
+        """``prediction_exact_from`` on every agent edge ``(i, r)`` (docs/theory.md#exactness-test).
 
         The smallest ``k0`` such that
         ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| <= 1e-9 (1 + |xi_i(k + tau_{i,r})|)`` for every
@@ -155,7 +155,7 @@ class SimulationResult:
 
     # -- summary and files ---------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        """The JSON summary of ``predsync run --json`` (issue 3 item 6).
+        """The JSON summary of ``predsync run --json`` .
 
         Keys: ``scenario``, ``method``, ``controller``, ``steps``, ``beta``, ``rho``, the
         :meth:`metrics`, ``prediction_exact_from`` ``{"i->r": int or None}`` (``exact``

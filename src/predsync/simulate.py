@@ -57,7 +57,7 @@ def simulate(
     design : Design, optional
         Default :func:`predsync.design.design` of the scenario.
     recompute : str
-        ``"auto"`` (shift the prediction trajectory once exact, design.md F3) or
+        ``"auto"`` (shift the prediction trajectory once exact, docs/theory.md#steady-phase) or
         ``"always"`` (recompute in full every step). Only the batched engine uses it.
     record_predictions : bool
         Record ``Xi_{i,r}(k)`` (``exact``).

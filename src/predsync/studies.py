@@ -22,7 +22,7 @@ scheduler run its case elsewhere.
 
 Delay scaling (parameter ``delay_scale = s``) maps every delay ``tau`` to
 ``max(1, floor(s * tau + 1/2))``: round half up, never below one step (delays
-are integers ``>= 1``, design.md section 1). Per-edge delays (``delay_J_I``) are
+are integers ``>= 1``, docs/theory.md#conventions). Per-edge delays (``delay_J_I``) are
 applied after the scaling and replace the delay of the edge ``(J, I)``.
 """
 

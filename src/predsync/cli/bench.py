@@ -11,7 +11,7 @@ from predsync.cli._common import float_at_least, int_range, positive_int, print_
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
-        help="time the exact method against the delay-free floor (issue 5)",
+        help="time the exact method against the delay-free floor",
         description="In one process on one generated layered DAG: delay-free observer (the "
         "floor), exact batched (steady-phase shortcut), exact batched with full recomputation; "
         "on a smaller scenario the reference node engine and a literal per-edge, per-window "

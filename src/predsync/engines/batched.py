@@ -4,7 +4,7 @@ Same signature and :class:`~predsync.results.SimulationResult` as
 :func:`predsync.engines.reference.run_reference`; on every scenario it agrees with it to
 round-off (tested to ``1e-10`` relative).
 
-How the exact method is organised (design.md F2, F3)
+How the exact method is organised (docs/theory.md#trajectory, #steady-phase)
 ----------------------------------------------------
 Every agent keeps one prediction trajectory (F2)::
 
@@ -12,7 +12,7 @@ Every agent keeps one prediction trajectory (F2)::
     Z_i(k, h) = S (c_i Z_i(k, h-1) + beta U_i(k, h-1)),      h = 1..H'_i,  c_i = 1 - beta d_i
     U_i(k, s) = a_{i,0} Upsilon_{i,s}(k - tau_{0,i}) + sum_j a_{i,j} Xi_{j,i,s}(k - tau_{j,i})
 
-(``S_hat_i = c_i S``, design.md F4; ``H'_i = max(1, H_i)``), it sends
+(``S_hat_i = c_i S``, docs/theory.md#lemma-2; ``H'_i = max(1, H_i)``), it sends
 ``Xi_{i,r,s}(k) = Z_i(k, tau_{i,r} + s)`` (eqs. (20)-(21)), and ``xi_i(k+1) = Z_i(k, 1)``
 (eq. (19)). Messages sent before ``k = 0`` are zeros (eq. (22)).
 
@@ -585,7 +585,7 @@ class BatchedEngine:
                     self._full_step(k, nF)
                 elif freed_at is None and not self.always:
                     # every agent is steady: no full step reads a trajectory any more,
-                    # keep only the history of last entries (design.md F3)
+                    # keep only the history of last entries (docs/theory.md#steady-phase)
                     # (in place: the history ring is the buffer's prefix and no view of
                     # the buffer outlives a step, so shrinking with realloc is safe and
                     # costs ~1 ms, where a copy of the ring costs ~0.4 s at N = 10,000)
@@ -670,7 +670,7 @@ class BatchedEngine:
 
     # -- memory ------------------------------------------------------------------------
     def memory_report(self) -> dict[str, Any]:
-        """What the exact method holds (design.md F3), after :meth:`run`.
+        """What the exact method holds (docs/theory.md#steady-phase), after :meth:`run`.
 
         Returns
         -------
@@ -728,7 +728,7 @@ def run_batched(
     progress : bool
         tqdm progress bar (shown after two seconds).
     recompute : {"auto", "always"}
-        ``auto``: shift in the steady phase ``k > T_i`` (design.md F3); ``always``:
+        ``auto``: shift in the steady phase ``k > T_i`` (docs/theory.md#steady-phase); ``always``:
         recompute every trajectory in full at every step.
 
     Returns

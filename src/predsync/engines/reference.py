@@ -66,7 +66,7 @@ class ReferenceNetwork:
     controller : str
         ``state`` or ``output``.
     windows : mapping, optional
-        Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``, design.md F1).
+        Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``, docs/theory.md#horizon).
 
     Attributes
     ----------
