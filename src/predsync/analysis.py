@@ -188,7 +188,7 @@ def layers(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]
 
 
 def horizons(delays: Delays, nodes: Iterable[int] | None = None) -> dict[int, int]:
-    """Extended prediction horizons ``w_i`` (Definition 1, general DAG form, docs/theory.md#horizon).
+    """Extended prediction horizons ``w_i`` (Definition 1 on a general DAG, docs/theory.md#horizon).
 
     ``w_i = max_{(i,r)} (tau_{i,r} - 1 + w_r)``, and ``0`` for a sink. This is the
     maximum over paths starting at ``i`` of ``w(pi) - L(pi)``.

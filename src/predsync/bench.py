@@ -6,7 +6,8 @@ layered DAG):
 
 * the delay-free observer in the batched engine (the floor: nothing simulates the delayed
   network for less),
-* the exact method in the batched engine with the steady-phase shortcut (docs/theory.md#steady-phase),
+* the exact method in the batched engine with the steady-phase shortcut
+  (docs/theory.md#steady-phase),
 * the same with full recomputation at every step (``recompute="always"``),
 
 and, on a smaller generated scenario, the reference node engine, the exact batched engine and
@@ -175,7 +176,8 @@ def profile_engines(exact: BatchedEngine, floor: BatchedEngine, samples: int) ->
     """Time the pieces of ``samples`` further steady-phase steps (what bounds ``steady_ratio``).
 
     ``exact`` must have run the exact method past ``T_max`` (every agent steady,
-    docs/theory.md#steady-phase), ``floor`` is a delay-free engine of the same scenario (run for any number of steps).
+    docs/theory.md#steady-phase), ``floor`` is a delay-free engine of the same scenario (run
+    for any number of steps).
     The loop continues ``exact``'s simulation step by step, with the engine's own pieces and
     their cache traffic: the gather of ``xi_i(k)`` and ``v(k)`` from the history ring, the
     plant, controller and records (:meth:`BatchedEngine._plant_step`), the exact steady step

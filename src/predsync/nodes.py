@@ -236,7 +236,8 @@ class AgentNode:
         d = sum(e.weight for e in self.in_edges.values())
         #: S_hat_i = S - beta sum_j a_{i,j} S
         self.S_hat = self.S - self.beta * d * self.S
-        #: H_i = max_r (tau_{i,r} + w_r): length of the prediction trajectory (docs/theory.md#trajectory)
+        #: H_i = max_r (tau_{i,r} + w_r): length of the prediction trajectory
+        #: (docs/theory.md#trajectory)
         self.H = max((oe.delay + oe.window for oe in self.out_edges.values()), default=0)
         self._bS = self.beta * self.S
         self._Spow = {j: np.linalg.matrix_power(self.S, e.delay) for j, e in self.in_edges.items()}

@@ -19,7 +19,8 @@ from predsync.model import Scenario
 
 __all__ = ["EXACT_RTOL", "SETTLING_TOL", "SimulationResult"]
 
-#: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)`` (docs/theory.md#exactness-test)
+#: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)``
+#: (docs/theory.md#exactness-test)
 EXACT_RTOL = 1e-9
 #: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays
 SETTLING_TOL = 1e-3

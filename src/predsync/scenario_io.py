@@ -238,42 +238,42 @@ def _validate_protocol(pr: Protocol) -> Protocol:
 def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     """Check a scenario and return it with every value normalised.
 
-        Arrays become finite ``float64`` ndarrays, delays ``int`` and weights
-        ``float``. Checks, in this order: the exosystem's shapes; every agent's
-        shapes (``A`` square, ``B`` with ``n`` rows, ``C`` ``p x n``, ``K`` ``m x n``,
-        ``L`` ``n x p``, ``x0``/``xhat0`` of length ``n``, ``xi0`` of length ``q``);
-        ``steps``; the protocol; every edge (integer nodes that exist, not into node
-        0, no self-loop, no duplicate, integer delay ``>= 1``, weight ``> 0``); every
-        agent receives from someone and is reachable from node 0; and, unless
-        ``allow_cycles``, the graph is acyclic (Assumption 1).
+    Arrays become finite ``float64`` ndarrays, delays ``int`` and weights
+    ``float``. Checks, in this order: the exosystem's shapes; every agent's
+    shapes (``A`` square, ``B`` with ``n`` rows, ``C`` ``p x n``, ``K`` ``m x n``,
+    ``L`` ``n x p``, ``x0``/``xhat0`` of length ``n``, ``xi0`` of length ``q``);
+    ``steps``; the protocol; every edge (integer nodes that exist, not into node
+    0, no self-loop, no duplicate, integer delay ``>= 1``, weight ``> 0``); every
+    agent receives from someone and is reachable from node 0; and, unless
+    ``allow_cycles``, the graph is acyclic (Assumption 1).
 
-        Parameters
-        ----------
-        sc : Scenario
-        allow_cycles : bool, default False
-            Skip the acyclicity check (for :func:`make_acyclic`).
+    Parameters
+    ----------
+    sc : Scenario
+    allow_cycles : bool, default False
+        Skip the acyclicity check (for :func:`make_acyclic`).
 
-        Returns
-        -------
-        Scenario
-            A normalised copy.
+    Returns
+    -------
+    Scenario
+        A normalised copy.
 
-        Raises
-        ------
-        ScenarioError
-            One line naming the first field that is wrong and what was expected.
+    Raises
+    ------
+    ScenarioError
+        One line naming the first field that is wrong and what was expected.
 
-        Examples
-        --------
-        >>> from predsync.scenarios import paper_example
-        >>> validate(paper_example()).N
-        4
-        >>> from dataclasses import replace
-        >>> bad = replace(paper_example(), steps=0)
-        >>> validate(bad)
-        Traceback (most recent call last):
-        ...
-        predsync.errors.ScenarioError: steps: expected an integer >= 1, got 0
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> validate(paper_example()).N
+    4
+    >>> from dataclasses import replace
+    >>> bad = replace(paper_example(), steps=0)
+    >>> validate(bad)
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: steps: expected an integer >= 1, got 0
     """
     if not isinstance(sc, Scenario):
         raise _fail(f"scenario: expected a predsync.model.Scenario, got {type(sc).__name__}")

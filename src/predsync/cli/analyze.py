@@ -276,7 +276,11 @@ def format_report(rep: dict[str, Any]) -> str:
     reach = rep["checks"]["every_path_reaches_agent_N"]
     add(
         "  Definition 1 as written (every path extends to agent N): "
-        + ("yes, w_i = w_{i,N}" if reach else "no; w_i uses the general-DAG form (docs/theory.md#horizon)")
+        + (
+            "yes, w_i = w_{i,N}"
+            if reach
+            else "no; w_i uses the general-DAG form (docs/theory.md#horizon)"
+        )
     )
     return "\n".join(out)
 

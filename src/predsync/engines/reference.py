@@ -66,7 +66,8 @@ class ReferenceNetwork:
     controller : str
         ``state`` or ``output``.
     windows : mapping, optional
-        Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``, docs/theory.md#horizon).
+        Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``,
+        docs/theory.md#horizon).
 
     Attributes
     ----------
