@@ -81,7 +81,8 @@ def test_to_toml_round_trip_of_paper_example_is_exact():
 # --------------------------------------------------------------------------- round trip
 
 
-finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+# every finite float64 within the documented magnitude bound (MAX_MAGNITUDE = 1e12)
+finite = st.floats(-1e12, 1e12, width=64)
 names = st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=12)
 
 
@@ -120,7 +121,7 @@ def random_scenarios(draw):
     for i in range(1, N + 1):
         sources = draw(st.sets(st.integers(0, i - 1), min_size=1))
         for j in sorted(sources):
-            edges.append(Edge(j, i, draw(st.integers(1, 10**6)), draw(st.floats(1e-300, 1e300))))
+            edges.append(Edge(j, i, draw(st.integers(1, 10**6)), draw(st.floats(1e-300, 1e12))))
     edges = draw(st.permutations(edges))
     protocol = Protocol(
         beta=draw(st.none() | finite),
@@ -343,43 +344,43 @@ BAD = {
     # delays
     "delay-float": (
         build(edges=edge("from = 0\nto = 1\ndelay = 4.0\n")),
-        "edges[0].delay: expected an integer >= 1 (time steps), got the non-integer 4.0; "
+        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), got the non-integer 4.0; "
         "write 4, not 4.0 (edge 0 -> 1)",
     ),
     "delay-fraction": (
         build(edges=edge("from = 0\nto = 1\ndelay = 2.5\n")),
-        "edges[0].delay: expected an integer >= 1 (time steps), "
+        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), "
         "got the non-integer 2.5 (edge 0 -> 1)",
     ),
     "delay-zero": (
         build(edges=edge("from = 0\nto = 1\ndelay = 0\n")),
-        "edges[0].delay: expected an integer >= 1 (time steps), got 0 (edge 0 -> 1)",
+        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), got 0 (edge 0 -> 1)",
     ),
     "delay-negative": (build(edges=edge("from = 0\nto = 1\ndelay = -3\n")), "got -3 (edge 0 -> 1)"),
     "delay-string": (
         build(edges=edge('from = 0\nto = 1\ndelay = "3"\n')),
-        "edges[0].delay: expected an integer >= 1 (time steps), got '3'",
+        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), got '3'",
     ),
     "delay-bool": (
         build(edges=edge("from = 0\nto = 1\ndelay = true\n")),
-        "edges[0].delay: expected an integer >= 1 (time steps), got true",
+        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), got true",
     ),
     # weights
     "weight-zero": (
         build(edges=edge("from = 0\nto = 1\ndelay = 2\nweight = 0.0\n")),
-        "edges[0].weight: expected a finite number > 0, got 0.0 (edge 0 -> 1)",
+        "edges[0].weight: expected a number in (0, 1e12], got 0.0 (edge 0 -> 1)",
     ),
     "weight-negative": (
         build(edges=edge("from = 0\nto = 1\ndelay = 2\nweight = -1\n")),
-        "edges[0].weight: expected a finite number > 0, got -1.0 (edge 0 -> 1)",
+        "edges[0].weight: expected a number in (0, 1e12], got -1.0 (edge 0 -> 1)",
     ),
     "weight-inf": (
         build(edges=edge("from = 0\nto = 1\ndelay = 2\nweight = inf\n")),
-        "edges[0].weight: expected a finite number > 0, got inf",
+        "edges[0].weight: expected a number in (0, 1e12], got inf",
     ),
     "weight-string": (
         build(edges=edge('from = 0\nto = 1\ndelay = 2\nweight = "1"\n')),
-        "edges[0].weight: expected a finite number > 0, got '1'",
+        "edges[0].weight: expected a number in (0, 1e12], got '1'",
     ),
     # graph structure
     "node-type": (
@@ -420,10 +421,10 @@ BAD = {
         "1 -> 2 -> 3 -> 1; use `predsync analyze --make-acyclic`",
     ),
     # steps and protocol
-    "steps-zero": (build(top="steps = 0\n"), "steps: expected an integer >= 1, got 0"),
+    "steps-zero": (build(top="steps = 0\n"), "steps: expected an integer in 1..1,000,000,000, got 0"),
     "steps-float": (
         build(top="steps = 10.0\n"),
-        "steps: expected an integer >= 1, got the non-integer 10.0; write 10, not 10.0",
+        "steps: expected an integer in 1..1,000,000,000, got the non-integer 10.0; write 10, not 10.0",
     ),
     "controller": (
         build(protocol='[protocol]\ncontroller = "sate"\n'),
@@ -435,23 +436,80 @@ BAD = {
     ),
     "beta-nan": (
         build(protocol="[protocol]\nbeta = nan\n"),
-        "protocol.beta: expected a finite number, got nan",
+        "protocol.beta: expected a number in [-1e12, 1e12], got nan",
     ),
     "beta-inf": (
         build(protocol="[protocol]\nbeta = -inf\n"),
-        "protocol.beta: expected a finite number, got -inf",
+        "protocol.beta: expected a number in [-1e12, 1e12], got -inf",
     ),
     "beta-string": (
         build(protocol='[protocol]\nbeta = "0.3"\n'),
-        "protocol.beta: expected a finite number, got '0.3'",
+        "protocol.beta: expected a number in [-1e12, 1e12], got '0.3'",
     ),
     "q-weight": (
         build(protocol="[protocol]\nq_weight = 0\n"),
-        "protocol.q_weight: expected a finite number > 0, got 0.0",
+        "protocol.q_weight: expected a number in (0, 1e12], got 0.0",
     ),
     "r-weight": (
         build(protocol="[protocol]\nr_weight = -2.0\n"),
-        "protocol.r_weight: expected a finite number > 0, got -2.0",
+        "protocol.r_weight: expected a number in (0, 1e12], got -2.0",
+    ),
+    # numbers a float64 cannot hold, or beyond the documented bound |x| <= 1e12
+    "huge-int-matrix": (
+        build(agents=(AG.replace("[[0.5, 1.0]", "[[0.5, 1" + "0" * 400 + "]"), AG, AG)),
+        "agents[1].A: row 1, column 2: expected a finite number, got an integer of 401 digits",
+    ),
+    "huge-int-x0": (
+        build(agents=(AG + "x0 = [1, -" + "9" * 400 + "]\n", AG, AG)),
+        "agents[1].x0: entry 2: expected a finite number, got an integer of 400 digits",
+    ),
+    "huge-int-weight": (
+        build(edges=edge("from = 0\nto = 1\ndelay = 2\nweight = 1" + "0" * 400 + "\n")),
+        "edges[0].weight: expected a number in (0, 1e12], got an integer of 401 digits",
+    ),
+    "huge-int-beta": (
+        build(protocol="[protocol]\nbeta = 1" + "0" * 400 + "\n"),
+        "protocol.beta: expected a number in [-1e12, 1e12], got an integer of 401 digits",
+    ),
+    "magnitude-v0": (
+        build(exo=EXO.replace("v0 = [1.0, 0.0]", "v0 = [1.0, 1e300]")),
+        "exosystem.v0: entry 2: expected a number of magnitude <= 1e12, got 1e+300",
+    ),
+    "magnitude-F": (
+        build(exo=EXO.replace("F = [[-1.0, 0.0]]", "F = [[1e308, -1e308]]")),
+        "exosystem.F: row 1, column 1: expected a number of magnitude <= 1e12, got 1e+308",
+    ),
+    "magnitude-int-matrix": (
+        build(agents=(AG.replace("[[0.5, 1.0]", "[[0.5, 1" + "0" * 20 + "]"), AG, AG)),
+        "agents[1].A: row 1, column 2: expected a number of magnitude <= 1e12, got 1e+20",
+    ),
+    "delay-1e18": (
+        build(edges=edge("from = 0\nto = 1\ndelay = 1000000000000000000\n")),
+        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), got "
+        "1000000000000000000 (edge 0 -> 1)",
+    ),
+    "delay-2-63": (
+        build(edges=edge(f"from = 0\nto = 1\ndelay = {2**63 - 1}\n")),
+        f"edges[0].delay: expected an integer in 1..1,000,000 (time steps), got {2**63 - 1}",
+    ),
+    "steps-huge": (
+        build(top="steps = 10000000000\n"),
+        "steps: expected an integer in 1..1,000,000,000, got 10000000000",
+    ),
+    "steps-1e9-float": (
+        build(top="steps = 1e9\n"),
+        "steps: expected an integer in 1..1,000,000,000, got the non-integer 1000000000.0; "
+        "write 1000000000, not 1000000000.0",
+    ),
+    # TOML that cannot be parsed safely
+    "deep-nesting": (
+        build(top="deep = " + "[" * 10_000 + "]" * 10_000 + "\n"),
+        "malformed TOML: arrays or tables nested too deeply (expected at most 32 levels)",
+    ),
+    "deep-nesting-parsable": (
+        build(top="deep = " + "[" * 40 + "]" * 40 + "\n"),
+        "deep[0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0][0]"
+        "[0][0][0]: nested 33 levels deep; expected at most 32",
     ),
 }
 

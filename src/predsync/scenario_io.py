@@ -49,7 +49,6 @@ True
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
 from functools import partial
@@ -100,20 +99,30 @@ _is_integer = validation.is_integer
 _shape = validation.shape_text
 _plural = validation.plural
 _check_keys = partial(validation.check_keys, error=ScenarioError)
-_as_matrix = partial(validation.as_matrix, error=ScenarioError)
-_as_vector = partial(validation.as_vector, error=ScenarioError)
+#: every real number of a scenario is finite and of magnitude <= MAX_MAGNITUDE
+_MAX_ABS = validation.MAX_MAGNITUDE
+_as_matrix = partial(validation.as_matrix, max_abs=_MAX_ABS, error=ScenarioError)
+_as_vector = partial(validation.as_vector, max_abs=_MAX_ABS, error=ScenarioError)
 _choice = partial(validation.as_choice, error=ScenarioError)
 
 
 def _finite(value: Any, where: str, *, positive: bool = False, context: str = "") -> float:
     return validation.as_float(
-        value, where, positive=positive, context=context, error=ScenarioError
+        value, where, positive=positive, max_abs=_MAX_ABS, context=context, error=ScenarioError
     )
 
 
-def _integer(value: Any, where: str, *, minimum: int, what: str = "", context: str = "") -> int:
+def _integer(
+    value: Any, where: str, *, minimum: int, maximum: int, what: str = "", context: str = ""
+) -> int:
     return validation.as_int(
-        value, where, minimum=minimum, what=what, context=context, error=ScenarioError
+        value,
+        where,
+        minimum=minimum,
+        maximum=maximum,
+        what=what,
+        context=context,
+        error=ScenarioError,
     )
 
 
@@ -215,7 +224,12 @@ def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
             raise _fail(f"{label}: duplicate of edges[{seen[(j, i)]}] ({j} -> {i})")
         seen[(j, i)] = k
         delay = _integer(
-            e.delay, f"{where}.delay", minimum=1, what=" (time steps)", context=f"edge {j} -> {i}"
+            e.delay,
+            f"{where}.delay",
+            minimum=1,
+            maximum=validation.MAX_DELAY,
+            what=" (time steps)",
+            context=f"edge {j} -> {i}",
         )
         weight = _finite(e.weight, f"{where}.weight", positive=True, context=f"edge {j} -> {i}")
         out.append(Edge(j, i, delay, weight))
@@ -273,7 +287,7 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     >>> validate(bad)
     Traceback (most recent call last):
     ...
-    predsync.errors.ScenarioError: steps: expected an integer >= 1, got 0
+    predsync.errors.ScenarioError: steps: expected an integer in 1..1,000,000,000, got 0
     """
     if not isinstance(sc, Scenario):
         raise _fail(f"scenario: expected a predsync.model.Scenario, got {type(sc).__name__}")
@@ -302,7 +316,7 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     if not isinstance(sc.agents, tuple | list) or len(sc.agents) == 0:
         raise _fail("agents: expected at least one agent ([[agents]] table)")
     agents = tuple(_validate_agent(i, ag, q, p) for i, ag in enumerate(sc.agents, 1))
-    steps = _integer(sc.steps, "steps", minimum=1)
+    steps = _integer(sc.steps, "steps", minimum=1, maximum=validation.MAX_STEPS)
     protocol = _validate_protocol(sc.protocol)
     if not isinstance(sc.edges, tuple | list) or len(sc.edges) == 0:
         raise _fail("edges: expected at least one edge ([[edges]] table)")
@@ -444,10 +458,7 @@ def loads_scenario(
     ...
     predsync.errors.ScenarioError: x.toml: malformed TOML: Invalid value (at line 1, column 9)
     """
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
+    data = validation.parse_toml(text, source, error=ScenarioError)
     try:
         return _scenario_from_dict(data, default_name=name or "scenario", allow_cycles=allow_cycles)
     except ScenarioError as exc:

@@ -12,7 +12,12 @@ code passes :class:`~predsync.errors.ScenarioError`, study code
 
 Conversions are *checked*: an integer of a few hundred digits, which ``float()`` cannot
 represent, is refused with the field's name like any other non-finite number, and so is
-a magnitude above ``max_abs`` where a caller sets one.
+a magnitude above ``max_abs`` where a caller sets one (scenario files use
+:data:`MAX_MAGNITUDE`). Integer fields have documented ranges (:data:`MAX_DELAY`,
+:data:`MAX_STEPS`, :data:`MAX_SEED`, :data:`MAX_COUNT`), so that a delay of ``2**63`` is
+refused where it enters, not as an ``OverflowError`` deep inside a run.
+:func:`parse_toml` reads TOML text for every file format: it accepts a UTF-8 byte-order
+mark and refuses nesting deeper than :data:`MAX_TOML_DEPTH` in one line.
 
 Examples
 --------
@@ -41,6 +46,13 @@ import numpy as np
 from predsync.errors import PredsyncError
 
 __all__ = [
+    "MAX_MAGNITUDE",
+    "MAX_DELAY",
+    "MAX_STEPS",
+    "MAX_SEED",
+    "MAX_COUNT",
+    "MAX_TOML_DEPTH",
+    "parse_toml",
     "describe",
     "is_number",
     "is_integer",
@@ -56,6 +68,97 @@ __all__ = [
 ]
 
 Error = type[PredsyncError]
+
+#: the largest magnitude of a real number in a scenario (matrix entries, initial states,
+#: weights, beta, LQR weights): ``|x| <= 1e12``. Products of two such numbers and sums over
+#: long runs stay far inside float64's range (1.8e308), and no physical model in consistent
+#: units needs more (docs/scenario-format.md#ranges)
+MAX_MAGNITUDE: float = 1e12
+#: the largest delay ``tau_{j,i}``, in time steps (a million steps: 1000 s at 1 ms)
+MAX_DELAY: int = 1_000_000
+#: the largest horizon ``K`` (``steps``); what fits in memory is decided per run
+#: (:mod:`predsync.resources`)
+MAX_STEPS: int = 1_000_000_000
+#: the largest random seed (it must fit a signed 64-bit integer in result files)
+MAX_SEED: int = 2**63 - 1
+#: the largest count (agents, edges, draws, cases) any input may ask for
+MAX_COUNT: int = 10_000_000
+#: the deepest nesting of arrays and tables in a TOML input file
+MAX_TOML_DEPTH: int = 32
+
+
+def _depth_path(data: Any, limit: int) -> tuple[int, str] | None:
+    """The first value nested deeper than ``limit`` (its depth and key path), else ``None``.
+
+    Iterative, so that it cannot itself run out of stack.
+    """
+    stack: list[tuple[Any, int, str]] = [(data, 0, "")]
+    while stack:
+        value, depth, path = stack.pop()
+        if isinstance(value, Mapping):
+            items = [(f"{path}.{k}" if path else str(k), v) for k, v in value.items()]
+        elif isinstance(value, list):
+            items = [(f"{path}[{n}]", v) for n, v in enumerate(value)]
+        else:
+            continue
+        if depth >= limit:
+            return depth + 1, path or "top level"
+        stack.extend((v, depth + 1, p) for p, v in items)
+    return None
+
+
+def parse_toml(
+    text: str, source: str, *, max_depth: int = MAX_TOML_DEPTH, error: Error = PredsyncError
+) -> dict[str, Any]:
+    """Parse TOML text: a leading byte-order mark is accepted, every failure is one line.
+
+    Parameters
+    ----------
+    text : str
+        The file's text.
+    source : str
+        Starts every message (a file name).
+    max_depth : int
+        The deepest nesting of arrays and tables accepted.
+    error : type
+        The exception raised (:class:`ScenarioError` for scenarios, ...).
+
+    Raises
+    ------
+    PredsyncError
+        ``"<source>: malformed TOML: <tomllib's message> (at line L, column C)"`` or
+        ``"<source>: <key>: nested N levels deep; expected at most 32"``.
+
+    Examples
+    --------
+    >>> parse_toml("\\ufeffsteps = 3\\n", "s.toml")
+    {'steps': 3}
+    >>> parse_toml("a = " + "[" * 5000 + "]" * 5000, "s.toml")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: s.toml: malformed TOML: arrays or tables nested too deeply ...
+    >>> parse_toml("a = [[[[1]]]]", "s.toml", max_depth=3)
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: s.toml: a[0][0]: nested 4 levels deep; expected at most 3
+    """
+    import tomllib
+
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{source}: malformed TOML: {exc}") from None
+    except RecursionError:
+        raise error(
+            f"{source}: malformed TOML: arrays or tables nested too deeply "
+            f"(expected at most {max_depth} levels)"
+        ) from None
+    deep = _depth_path(data, max_depth)
+    if deep is not None:
+        raise error(f"{source}: {deep[1]}: nested {deep[0]} levels deep; expected at most {max_depth}")
+    return data
 
 
 def describe(x: Any) -> str:
@@ -169,6 +272,13 @@ def _number_text(x: Any, value: float) -> str:
     return str(value)
 
 
+def _bound_text(x: float) -> str:
+    """``1e12`` for a power of ten, else ``%g`` (``0.5``)."""
+    if x > 0 and math.log10(x) == int(math.log10(x)) and abs(x) >= 1e5:
+        return f"1e{int(math.log10(x))}"
+    return f"{x:g}"
+
+
 def as_float(
     value: Any,
     where: str,
@@ -176,10 +286,12 @@ def as_float(
     positive: bool = False,
     minimum: float | None = None,
     maximum: float | None = None,
+    max_abs: float | None = None,
     context: str = "",
     error: Error = PredsyncError,
 ) -> float:
-    """A finite float (``> 0`` with ``positive``, within ``[minimum, maximum]`` if given).
+    """A finite float (``> 0`` with ``positive``, within ``[minimum, maximum]`` if given,
+    of magnitude at most ``max_abs`` if given).
 
     Examples
     --------
@@ -189,6 +301,10 @@ def as_float(
     Traceback (most recent call last):
     ...
     predsync.errors.PredsyncError: protocol.q_weight: expected a finite number > 0, got -1.0
+    >>> as_float(1e300, "edges[0].weight", positive=True, max_abs=MAX_MAGNITUDE)
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: edges[0].weight: expected a number in (0, 1e12], got 1e+300
     """
     what = "a finite number > 0" if positive else "a finite number"
     if minimum is not None and maximum is not None:
@@ -197,6 +313,9 @@ def as_float(
         what = f"a number >= {minimum:g}"
     elif maximum is not None:
         what = f"a finite number <= {maximum:g}"
+    elif max_abs is not None:
+        bound = _bound_text(max_abs)
+        what = f"a number in (0, {bound}]" if positive else f"a number in [-{bound}, {bound}]"
     ctx = f" ({context})" if context else ""
     if not is_number(value):
         raise error(f"{where}: expected {what}, got {describe(value)}{ctx}")
@@ -206,6 +325,7 @@ def as_float(
         or (positive and not x > 0)
         or (minimum is not None and x < minimum)
         or (maximum is not None and x > maximum)
+        or (max_abs is not None and abs(x) > max_abs)
     )
     if bad:
         raise error(f"{where}: expected {what}, got {_number_text(value, x)}{ctx}")
@@ -232,10 +352,14 @@ def as_int(
     Traceback (most recent call last):
     ...
     predsync.errors.PredsyncError: delay: expected an integer >= 1, got the non-integer 4.0; ...
+    >>> as_int(2**63, "edges[0].delay", minimum=1, maximum=MAX_DELAY)
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: edges[0].delay: expected an integer in 1..1,000,000, got 9223372036854775808
     """
     expected = f"an integer >= {minimum}{what}"
     if maximum is not None:
-        expected = f"an integer in {minimum}..{maximum}{what}"
+        expected = f"an integer in {minimum}..{maximum:,}{what}"
     ctx = f" ({context})" if context else ""
     if is_integer(value):
         v = int(value)
@@ -273,7 +397,11 @@ def _finite_array(arr: np.ndarray, where: str, error: Error, max_abs: float | No
     if len(idx):
         pos = tuple(int(v) for v in idx[0])
         loc = f"row {pos[0] + 1}, column {pos[1] + 1}" if arr.ndim == 2 else f"entry {pos[0] + 1}"
-        what = "a finite number" if max_abs is None else f"a number of magnitude <= {max_abs:g}"
+        what = (
+            "a finite number"
+            if max_abs is None or not np.isfinite(arr[pos])
+            else f"a number of magnitude <= {_bound_text(max_abs)}"
+        )
         raise error(f"{where}: {loc}: expected {what}, got {arr[pos]}")
 
 
