@@ -344,8 +344,8 @@ BAD = {
     # delays
     "delay-float": (
         build(edges=edge("from = 0\nto = 1\ndelay = 4.0\n")),
-        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), got the non-integer 4.0; "
-        "write 4, not 4.0 (edge 0 -> 1)",
+        "edges[0].delay: expected an integer in 1..1,000,000 (time steps), got the non-integer "
+        "4.0; write 4, not 4.0 (edge 0 -> 1)",
     ),
     "delay-fraction": (
         build(edges=edge("from = 0\nto = 1\ndelay = 2.5\n")),
@@ -421,10 +421,14 @@ BAD = {
         "1 -> 2 -> 3 -> 1; use `predsync analyze --make-acyclic`",
     ),
     # steps and protocol
-    "steps-zero": (build(top="steps = 0\n"), "steps: expected an integer in 1..1,000,000,000, got 0"),
+    "steps-zero": (
+        build(top="steps = 0\n"),
+        "steps: expected an integer in 1..1,000,000,000, got 0",
+    ),
     "steps-float": (
         build(top="steps = 10.0\n"),
-        "steps: expected an integer in 1..1,000,000,000, got the non-integer 10.0; write 10, not 10.0",
+        "steps: expected an integer in 1..1,000,000,000, got the non-integer 10.0; "
+        "write 10, not 10.0",
     ),
     "controller": (
         build(protocol='[protocol]\ncontroller = "sate"\n'),
@@ -672,7 +676,7 @@ def test_cli_bad_input_exit_2_one_line_no_traceback(tmp_path):
     assert (
         lines[0] == f"predsync: error: {bad}: agents[2].B: expected 3 rows to match A (3x3), got 2"
     )
-    # a design failure (Assumption 2) is bad input too
+    # a design failure (Assumption 2) is bad input too, and starts with the file name
     und = tmp_path / "undetectable.toml"
     und.write_text(
         build(
@@ -683,7 +687,7 @@ def test_cli_bad_input_exit_2_one_line_no_traceback(tmp_path):
     assert res.returncode == 2 and res.stdout == "" and "Traceback" not in res.stderr
     assert (
         res.stderr.strip()
-        == "predsync: error: agents[1]: (C, A) is not detectable (PBH test; Assumption 2)"
+        == f"predsync: error: {und}: agents[1]: (C, A) is not detectable (PBH test; Assumption 2)"
     )
 
 
@@ -753,8 +757,8 @@ def test_cli_make_acyclic_writes_nothing_on_error(tmp_path, capsys):
     assert main(["analyze", str(src), "--make-acyclic", "--out", str(target)]) == 2
     err = capsys.readouterr().err
     assert "protocol.beta" in err and not target.exists()
-    assert not list(tmp_path.glob(".*tmp"))
+    assert not list(tmp_path.glob(".*.tmp*"))  # no temporary file left (fileio.TEMP_PATTERN)
     assert main(["analyze", str(src), "--out", str(target)]) == 2
     assert "--out: only used with --make-acyclic" in capsys.readouterr().err
     assert main(["analyze", str(src), "--make-acyclic", "--out", str(src)]) == 2
-    assert "refusing to overwrite the input" in capsys.readouterr().err
+    assert "an input of this command; refusing to overwrite it" in capsys.readouterr().err

@@ -2,11 +2,13 @@
 
 :class:`SimulationResult` is the contract between the engines and everything downstream
 (docs/architecture.md). For a run of ``K`` steps, states are stored at ``k = 0..K``.
+A run records ``v``, ``y`` and ``e`` always and, as asked (``record``), the states
+``x``, ``u``, ``xhat``, the observers ``xi`` and the predictions ``Xi_{i,r}``; what was not
+recorded is ``None`` (``predictions``: empty), and the result files hold what was recorded.
 """
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,15 +17,76 @@ import numpy as np
 
 from predsync.analysis import NetworkAnalysis
 from predsync.design import Design
+from predsync.errors import NonFiniteError
 from predsync.model import Scenario
 
-__all__ = ["EXACT_RTOL", "SETTLING_TOL", "SimulationResult"]
+__all__ = [
+    "EXACT_RTOL",
+    "SETTLING_TOL",
+    "SMALL_NETWORK_EDGES",
+    "SimulationResult",
+    "nonfinite_error",
+    "first_nonfinite",
+]
 
 #: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)``
 #: (docs/theory.md#exactness-test)
 EXACT_RTOL = 1e-9
 #: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays
 SETTLING_TOL = 1e-3
+#: ``predsync run`` prints the per-edge certificate for networks of at most this many edges
+SMALL_NETWORK_EDGES = 20
+#: every variable a run can record
+ALL_RECORDED = frozenset({"outputs", "states", "observers", "predictions"})
+
+
+def first_nonfinite(arr: Array) -> tuple[int, int] | None:
+    """``(k, agent index)`` of the first non-finite entry of a ``(K+1, N, ...)`` record.
+
+    Scans in blocks of rows, so the temporary stays small.
+
+    Examples
+    --------
+    >>> a = np.zeros((5, 3, 2)); a[3, 2, 1] = np.inf; a[4, 0, 0] = np.nan
+    >>> first_nonfinite(a)
+    (3, 2)
+    >>> first_nonfinite(np.zeros((2, 2))) is None
+    True
+    """
+    rows = arr.shape[0]
+    block = max(1, 2**22 // max(1, int(np.prod(arr.shape[1:], dtype=np.int64))))
+    for k0 in range(0, rows, block):
+        part = arr[k0 : k0 + block]
+        bad = ~np.isfinite(part.reshape(part.shape[0], -1))
+        if bad.any():
+            k = int(np.argmax(bad.any(axis=1)))
+            sub = part[k]
+            agent = 0
+            if sub.ndim >= 1:
+                flat = sub.reshape(sub.shape[0], -1) if sub.ndim >= 2 else sub[:, None]
+                agent = int(np.argmax((~np.isfinite(flat)).any(axis=1)))
+            return k0 + k, agent
+    return None
+
+
+def nonfinite_error(k: int, agent: int | None, variable: str, method: str) -> NonFiniteError:
+    """The one-line error of a run whose ``variable`` left float64's range at step ``k``.
+
+    ``agent`` is 1-based (``None`` for the exosystem's ``v``).
+
+    Examples
+    --------
+    >>> print(nonfinite_error(57, 3, "x", "exact"))  # doctest: +NORMALIZE_WHITESPACE
+    simulation: x_3(57) of agent 3 is not finite (float64 overflow): the closed loop
+    diverges (method exact); check the gains K, L, beta and the initial states
+    """
+    who = "v" if agent is None else f"{variable}_{agent}"
+    of = "of the exosystem" if agent is None else f"of agent {agent}"
+    return NonFiniteError(
+        f"simulation: {who}({k}) {of} is not finite (float64 overflow): the closed loop "
+        f"diverges (method {method}); check the gains K, L, beta and the initial states"
+    )
+
 
 Array = np.ndarray
 
@@ -42,18 +105,25 @@ class SimulationResult:
         ``K``; every trajectory has ``K + 1`` rows, ``k = 0..K``.
     v : (K+1, q) array
         Exosystem state.
-    xi : (K+1, N, q) array
-        Distributed observers ``xi_i(k)`` (eq. (19)).
-    x : list of N arrays (K+1, n_i)
-        Agent states.
+    xi : (K+1, N, q) array or None
+        Distributed observers ``xi_i(k)`` (eq. (19)); ``None`` unless ``observers`` recorded.
+    x : list of N arrays (K+1, n_i) or None
+        Agent states (``None`` unless ``states`` recorded).
     xhat : list of N arrays (K+1, n_i) or None
-        Luenberger observers (output feedback, Theorem 2).
-    u : list of N arrays (K+1, m_i)
-        Inputs ``u_i(k)``.
+        Luenberger observers (output feedback, Theorem 2, ``states`` recorded).
+    u : list of N arrays (K+1, m_i) or None
+        Inputs ``u_i(k)`` (``states`` recorded).
     y, e : (K+1, N, p) arrays
-        Outputs ``C_i x_i`` and regulated outputs ``C_i x_i + F v``.
+        Outputs ``C_i x_i`` and regulated outputs ``C_i x_i + F v`` (always recorded).
     predictions : dict ``{(i, r): (K+1, q) array}``
-        ``Xi_{i,r}(k)`` as sent at ``k`` on agent-to-agent edges (``exact`` only).
+        ``Xi_{i,r}(k)`` as sent at ``k`` on agent-to-agent edges (``exact``, ``predictions``
+        recorded).
+    engine : str
+        The engine that ran (``"batched"`` or ``"reference"``).
+    recorded : frozenset of str
+        What was recorded: ``outputs`` and any of ``states``, ``observers``, ``predictions``.
+    xi_final : (N, q) array or None
+        ``xi_i(K)`` (kept when ``xi`` is not recorded, for ``observer_error_final``).
     """
 
     scenario: Scenario
@@ -63,13 +133,37 @@ class SimulationResult:
     controller: str
     steps: int
     v: Array
-    xi: Array
-    x: list[Array]
+    xi: Array | None
+    x: list[Array] | None
     xhat: list[Array] | None
-    u: list[Array]
+    u: list[Array] | None
     y: Array
     e: Array
     predictions: dict[tuple[int, int], Array] = field(default_factory=dict)
+    engine: str = ""
+    recorded: frozenset[str] = ALL_RECORDED
+    xi_final: Array | None = None
+
+    # -- checks --------------------------------------------------------------------------
+    def check_finite(self) -> None:
+        """Raise :class:`~predsync.errors.NonFiniteError` if an output or a metric is not finite.
+
+        The engines stop a run whose state leaves float64's range; this catches the outputs
+        ``y``, ``e`` and the ISE, which can overflow while the states are still finite.
+        """
+        for name, arr in (("v", self.v), ("y", self.y), ("e", self.e)):
+            bad = first_nonfinite(arr if arr.ndim > 2 else arr[:, None, :])
+            if bad is not None:
+                k, a = bad
+                raise nonfinite_error(k, None if name == "v" else a + 1, name, self.method)
+        m = self.metrics()
+        for key in ("ise", "peak_abs_e", "observer_error_final"):
+            if not np.isfinite(m[key]):
+                raise NonFiniteError(
+                    f"simulation: {key} = {m[key]} overflowed float64 (|e| reaches "
+                    f"{m['peak_abs_e']:.3g}): the closed loop diverges (method {self.method}); "
+                    "check the gains K, L, beta and the initial states"
+                )
 
     # -- metrics -------------------------------------------------------------------------
     @property
@@ -79,7 +173,9 @@ class SimulationResult:
 
     @property
     def observer_error(self) -> Array:
-        """``|xi_i(k) - v(k)|``, shape ``(K+1, N)``."""
+        """``|xi_i(k) - v(k)|``, shape ``(K+1, N)`` (``observers`` recorded)."""
+        if self.xi is None:
+            raise ValueError("observer_error: xi was not recorded (record 'observers')")
         return np.linalg.norm(self.xi - self.v[:, None, :], axis=2)
 
     def metrics(self) -> dict[str, Any]:
@@ -93,23 +189,29 @@ class SimulationResult:
             which ``max_i |e_i| < 1e-3`` for good (``None`` if never);
             ``observer_error_final`` = ``max_i |xi_i(K) - v(K)|``.
         """
-        ae = self.abs_e
-        worst = ae.max(axis=1) if ae.size else np.zeros(self.steps + 1)
-        bad = np.nonzero(worst >= SETTLING_TOL)[0]
-        if bad.size == 0:
-            settling: int | None = 0
-        elif bad[-1] >= self.steps:
-            settling = None
-        else:
-            settling = int(bad[-1] + 1)
-        oe = self.observer_error
-        return {
-            "ise": float(np.sum(ae**2)),
-            "final_abs_e": float(worst[-1]),
-            "peak_abs_e": float(worst.max()),
-            "settling_step": settling,
-            "observer_error_final": float(oe[-1].max()) if oe.size else 0.0,
-        }
+        with np.errstate(over="ignore", invalid="ignore"):
+            ae = self.abs_e
+            worst = ae.max(axis=1) if ae.size else np.zeros(self.steps + 1)
+            # a NaN never settles: compare "not below" rather than ">="
+            bad = np.nonzero(~(worst < SETTLING_TOL))[0]
+            if bad.size == 0:
+                settling: int | None = 0
+            elif bad[-1] >= self.steps:
+                settling = None
+            else:
+                settling = int(bad[-1] + 1)
+            xi_K = self.xi[-1] if self.xi is not None else self.xi_final
+            if xi_K is None or xi_K.size == 0:
+                oe_final = 0.0
+            else:
+                oe_final = float(np.linalg.norm(xi_K - self.v[-1][None, :], axis=1).max())
+            return {
+                "ise": float(np.sum(ae**2)),
+                "final_abs_e": float(worst[-1]),
+                "peak_abs_e": float(worst.max()),
+                "settling_step": settling,
+                "observer_error_final": oe_final,
+            }
 
     # -- exactness (Lemma 1) -------------------------------------------------------------
     def prediction_errors(self) -> dict[tuple[int, int], Array]:
@@ -117,6 +219,8 @@ class SimulationResult:
 
         Entries with ``k + tau_{i,r} > K`` (target not simulated) are ``nan``.
         """
+        if self.xi is None:
+            return {}
         tau = self.scenario.delays()
         out: dict[tuple[int, int], Array] = {}
         for (i, r), P in self.predictions.items():
@@ -134,8 +238,11 @@ class SimulationResult:
         The smallest ``k0`` such that
         ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| <= 1e-9 (1 + |xi_i(k + tau_{i,r})|)`` for every
         ``k0 <= k <= K - tau_{i,r}``; ``None`` if the test fails at ``k = K - tau_{i,r}`` (or
-        the run is shorter than ``tau_{i,r}``). Lemma 1: ``<= T_i``. Empty unless ``exact``.
+        the run is shorter than ``tau_{i,r}``). Lemma 1: ``<= T_i``. Empty unless ``exact``
+        (with ``predictions`` recorded).
         """
+        if self.xi is None:
+            return {}
         tau = self.scenario.delays()
         out: dict[tuple[int, int], int | None] = {}
         for (i, r), P in sorted(self.predictions.items()):
@@ -155,20 +262,79 @@ class SimulationResult:
         return out
 
     # -- summary and files ---------------------------------------------------------------
+    def certificate(self) -> dict[str, Any] | None:
+        """Lemma 1's certificate in numbers: how many edges are exact by ``T_i``, the worst.
+
+        For every agent edge ``(i, r)``, ``prediction_exact_from`` ``k0`` is compared with
+        ``T_i`` (Lemma 1: ``k0 <= T_i``); the margin is ``T_i - k0``. ``None`` unless the
+        ``exact`` method ran with ``predictions`` recorded.
+
+        Returns
+        -------
+        dict or None
+            ``edges`` (agent edges), ``exact_by_T`` (``k0 <= T_i``), ``late`` (exact, but
+            after ``T_i``: a violation of Lemma 1), ``never`` (not exact at ``K - tau``; also
+            when the run is shorter than ``T_i + tau``), ``short`` (of those, runs too short
+            to tell: ``K < T_i + tau_{i,r}``), ``worst_edge``, ``worst_margin``
+            (smallest ``T_i - k0``; ``None`` if no edge is exact) and ``max_exact_from``.
+
+        Examples
+        --------
+        >>> from predsync.scenarios import paper_example
+        >>> from predsync.simulate import simulate
+        >>> c = simulate(paper_example(steps=60), method="exact").certificate()
+        >>> c["edges"], c["exact_by_T"], c["late"], c["never"], c["worst_margin"]
+        (5, 5, 0, 0, 0)
+        """
+        if self.method != "exact" or "predictions" not in self.recorded or self.xi is None:
+            return None
+        T = self.analysis.T
+        tau = self.scenario.delays()
+        ex = self.exactness()
+        by_T = late = never = short = 0
+        worst: tuple[int, str] | None = None
+        kmax = None
+        for (i, r), k0 in ex.items():
+            Ti = T.get(i)
+            if k0 is None:
+                never += 1
+                if Ti is None or self.steps < Ti + tau[(i, r)]:
+                    short += 1
+                continue
+            kmax = k0 if kmax is None else max(kmax, k0)
+            margin = (Ti if Ti is not None else -1) - k0
+            if margin >= 0:
+                by_T += 1
+            else:
+                late += 1
+            if worst is None or margin < worst[0]:
+                worst = (margin, f"{i}->{r}")
+        return {
+            "edges": len(ex),
+            "exact_by_T": by_T,
+            "late": late,
+            "never": never,
+            "short": short,
+            "worst_edge": None if worst is None else worst[1],
+            "worst_margin": None if worst is None else worst[0],
+            "max_exact_from": kmax,
+        }
+
     def summary(self) -> dict[str, Any]:
         """The JSON summary of ``predsync run --json`` .
 
-        Keys: ``scenario``, ``method``, ``controller``, ``steps``, ``beta``, ``rho``, the
-        :meth:`metrics`, ``prediction_exact_from`` ``{"i->r": int or None}`` (``exact``
-        only), ``T`` and ``w`` ``{"i": int}`` over agents.
+        Keys: ``scenario``, ``method``, ``controller``, ``engine``, ``steps``, ``N``,
+        ``edges``, ``beta``, ``rho``, ``recorded``, the :meth:`metrics`, and for ``exact``
+        with predictions recorded the :meth:`certificate` and ``prediction_exact_from``
+        ``{"i->r": int or None}``; ``T`` and ``w`` ``{"i": int}`` over agents.
 
         Examples
         --------
         >>> from predsync.scenarios import paper_example
         >>> from predsync.simulate import simulate
         >>> s = simulate(paper_example(steps=60), method="exact").summary()
-        >>> s["prediction_exact_from"]["1->3"], s["T"]["1"], s["w"]["1"]
-        (4, 4, 21)
+        >>> s["prediction_exact_from"]["1->3"], s["T"]["1"], s["w"]["1"], s["engine"]
+        (4, 4, 21, 'batched')
         """
         an = self.analysis
         agents = range(1, self.scenario.N + 1)
@@ -176,13 +342,18 @@ class SimulationResult:
             "scenario": self.scenario.name,
             "method": self.method,
             "controller": self.controller,
+            "engine": self.engine,
             "steps": int(self.steps),
             "N": int(self.scenario.N),
+            "edges": len(self.scenario.edges),
             "beta": float(self.design.beta),
             "rho": float(self.design.rho),
+            "recorded": sorted(self.recorded),
         }
         out.update(self.metrics())
-        if self.method == "exact":
+        cert = self.certificate()
+        if cert is not None:
+            out["certificate"] = cert
             out["prediction_exact_from"] = {
                 f"{i}->{r}": k0 for (i, r), k0 in self.exactness().items()
             }
@@ -191,7 +362,12 @@ class SimulationResult:
         return out
 
     def to_dataset(self):
-        """The run as an ``xarray.Dataset`` (self-describing; see :meth:`to_netcdf`)."""
+        """The run as an ``xarray.Dataset`` (self-describing; see :meth:`to_netcdf`).
+
+        Holds what was recorded (attribute ``recorded``): always ``v``, ``y``, ``e``,
+        ``abs_e``; ``xi`` and ``observer_error`` with ``observers``; ``x_i``, ``u_i``
+        (``xhat_i``) with ``states``; ``prediction_i_r`` with ``predictions``.
+        """
         import xarray as xr
 
         from predsync import __version__
@@ -202,11 +378,6 @@ class SimulationResult:
         agents = np.arange(1, N + 1, dtype=np.int32)
         data: dict[str, Any] = {
             "v": (("k", "q"), self.v, {"long_name": "exosystem state v(k)", "units": "1"}),
-            "xi": (
-                ("k", "agent", "q"),
-                self.xi,
-                {"long_name": "distributed observer xi_i(k), eq. (19)", "units": "1"},
-            ),
             "y": (("k", "agent", "p"), self.y, {"long_name": "output y_i = C_i x_i", "units": "1"}),
             "e": (
                 ("k", "agent", "p"),
@@ -214,20 +385,31 @@ class SimulationResult:
                 {"long_name": "regulated output e_i = C_i x_i + F v", "units": "1"},
             ),
             "abs_e": (("k", "agent"), self.abs_e, {"long_name": "|e_i(k)| (Euclidean)"}),
-            "observer_error": (
+        }
+        if self.xi is not None:
+            data["xi"] = (
+                ("k", "agent", "q"),
+                self.xi,
+                {"long_name": "distributed observer xi_i(k), eq. (19)", "units": "1"},
+            )
+            data["observer_error"] = (
                 ("k", "agent"),
                 self.observer_error,
                 {"long_name": "|xi_i(k) - v(k)|"},
-            ),
-        }
-        for i in range(1, N + 1):
-            xs = self.x[i - 1]
-            data[f"x_{i}"] = ((("k", f"n_{i}")), xs, {"long_name": f"state x_{i}(k) of agent {i}"})
-            data[f"u_{i}"] = (
-                ("k", f"m_{i}"),
-                self.u[i - 1],
-                {"long_name": f"input u_{i}(k) of agent {i}"},
             )
+        for i in range(1, N + 1):
+            if self.x is not None:
+                data[f"x_{i}"] = (
+                    ("k", f"n_{i}"),
+                    self.x[i - 1],
+                    {"long_name": f"state x_{i}(k) of agent {i}"},
+                )
+            if self.u is not None:
+                data[f"u_{i}"] = (
+                    ("k", f"m_{i}"),
+                    self.u[i - 1],
+                    {"long_name": f"input u_{i}(k) of agent {i}"},
+                )
             if self.xhat is not None:
                 data[f"xhat_{i}"] = (
                     ("k", f"n_{i}"),
@@ -259,6 +441,8 @@ class SimulationResult:
             "scenario": sc.name,
             "method": self.method,
             "controller": self.controller,
+            "engine": self.engine,
+            "recorded": " ".join(sorted(self.recorded)),
             "steps": int(K),
             "N": int(N),
             "beta": float(self.design.beta),
@@ -289,24 +473,22 @@ class SimulationResult:
         """Write the run as netCDF (opens with plain ``xarray.open_dataset``), atomically.
 
         Heterogeneous ``x_i``, ``u_i`` (``xhat_i``) are separate variables with their own
-        dimensions ``n_i``, ``m_i``. Uses netCDF4 if installed, else netCDF3 via scipy.
+        dimensions ``n_i``, ``m_i``. Uses netCDF4 if installed, else netCDF3 via scipy. The
+        file is written to a temporary file beside ``path`` and renamed
+        (:func:`predsync.fileio.atomic_path`), never held in memory as a whole.
         """
-        from predsync.fileio import write_atomic
+        from predsync.fileio import atomic_path
 
         ds = self.to_dataset()
         path = Path(path)
         try:
-            import tempfile
-
             import netCDF4  # noqa: F401
 
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
-                t = Path(tmp) / path.name
-                ds.to_netcdf(t, engine="netcdf4")
-                t.replace(path)
+            engine = "netcdf4"
         except ImportError:
-            write_atomic(path, bytes(ds.to_netcdf(engine="scipy")))
+            engine = "scipy"
+        with atomic_path(path) as tmp:
+            ds.to_netcdf(tmp, engine=engine)
         return path
 
     def outputs_frame(self):
@@ -332,10 +514,9 @@ class SimulationResult:
         return pd.DataFrame(cols)
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write :meth:`outputs_frame` as CSV, atomically."""
-        from predsync.fileio import write_atomic
+        """Write :meth:`outputs_frame` as CSV, atomically (in chunks, not as one string)."""
+        from predsync.fileio import atomic_path
 
-        buf = io.StringIO()
-        self.outputs_frame().to_csv(buf, index=False, float_format="%.17g")
-        write_atomic(path, buf.getvalue())
+        with atomic_path(path) as tmp:
+            self.outputs_frame().to_csv(tmp, index=False, float_format="%.17g", chunksize=100_000)
         return Path(path)

@@ -4,14 +4,14 @@ Examples
 --------
 >>> from predsync.scenarios import paper_example
 >>> res = simulate(paper_example(steps=80), method="exact")
->>> res.method, res.controller, res.steps, res.xi.shape
-('exact', 'state', 80, (81, 4, 2))
+>>> res.method, res.controller, res.steps, res.xi.shape, res.engine
+('exact', 'state', 80, (81, 4, 2), 'batched')
 """
 
 from __future__ import annotations
 
 import operator
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 
 from predsync.analysis import analyze_network
 from predsync.design import Design
@@ -19,7 +19,14 @@ from predsync.design import design as make_design
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
 from predsync.results import SimulationResult
-from predsync.vocabulary import ENGINES, RECOMPUTE, check_choice, check_controller, check_method
+from predsync.validation import MAX_STEPS
+from predsync.vocabulary import (
+    ENGINE_CHOICES,
+    RECOMPUTE,
+    check_choice,
+    check_controller,
+    check_method,
+)
 
 __all__ = ["simulate"]
 
@@ -29,14 +36,22 @@ def simulate(
     method: str = "exact",
     controller: str | None = None,
     steps: int | None = None,
-    engine: str = "batched",
+    engine: str = "auto",
     design: Design | None = None,
     recompute: str = "auto",
     record_predictions: bool = True,
     progress: bool = False,
     windows: Mapping[tuple[int, int], int] | None = None,
+    *,
+    record: str | Iterable[str] | None = "all",
+    max_memory: int | str | None = None,
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
+
+    Before anything is allocated (or designed), the run's memory is estimated
+    (:func:`predsync.resources.plan_run`) and a run that does not fit ``max_memory`` is
+    refused; a run whose state leaves float64's range stops with one line naming the step
+    and the agent.
 
     Parameters
     ----------
@@ -50,21 +65,29 @@ def simulate(
     steps : int, optional
         ``K`` (states at ``k = 0..K``); default ``scenario.steps``.
     engine : str
-        ``"batched"`` (default; :func:`predsync.engines.batched.run_batched`, arrays over
-        agents, proven equal to the reference engine to 1e-10 by the tests) or
-        ``"reference"`` (:func:`predsync.engines.reference.run_reference`, one node object
-        per agent wired by delay channels).
+        ``"auto"`` (default: the batched engine unless its memory estimate does not fit and
+        the reference engine's does), ``"batched"``
+        (:func:`predsync.engines.batched.run_batched`, arrays over agents, proven equal to
+        the reference engine to 1e-10 by the tests) or ``"reference"``
+        (:func:`predsync.engines.reference.run_reference`, one node object per agent wired
+        by delay channels). The result's ``engine`` says which ran.
     design : Design, optional
         Default :func:`predsync.design.design` of the scenario.
     recompute : str
         ``"auto"`` (shift the prediction trajectory once exact, docs/theory.md#steady-phase) or
         ``"always"`` (recompute in full every step). Only the batched engine uses it.
     record_predictions : bool
-        Record ``Xi_{i,r}(k)`` (``exact``).
+        Record ``Xi_{i,r}(k)`` (``exact``); ``False`` removes ``predictions`` from ``record``.
     progress : bool
-        tqdm progress bar on long runs.
+        Progress on stderr for long runs (a bar on a terminal, plain lines elsewhere).
     windows : mapping, optional
         Window-size overrides ``{(j, i): w}`` (e.g. ``{(0, 1): 14}``).
+    record : str or iterable of str
+        What to record: ``"all"`` (default) or any of ``"outputs"`` (``v``, ``y``, ``e``;
+        always), ``"states"`` (``x``, ``u``, ``xhat``), ``"observers"`` (``xi``),
+        ``"predictions"`` (``Xi_{i,r}``, with ``observers``).
+    max_memory : int or str, optional
+        Memory limit in bytes (or ``"4G"``); default: the memory available now.
 
     Returns
     -------
@@ -73,7 +96,9 @@ def simulate(
     Raises
     ------
     PredsyncError
-        One line naming the bad parameter.
+        One line naming the bad parameter;
+        :class:`~predsync.errors.ResourceError` (the estimate, the limit, the ways out);
+        :class:`~predsync.errors.NonFiniteError` (the step and the agent).
 
     Examples
     --------
@@ -82,7 +107,13 @@ def simulate(
     Traceback (most recent call last):
     ...
     predsync.errors.PredsyncError: method: expected one of exact, delay-free, ..., got 'fast'
+    >>> simulate(paper_example(), steps=10**8, max_memory="1G")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ResourceError: memory: a run of K = 100,000,000 steps needs an estimated ...
     """
+    from predsync.resources import plan_run, record_set
+
     if not isinstance(scenario, Scenario):
         raise PredsyncError(
             f"scenario: expected a predsync Scenario, got {type(scenario).__name__}"
@@ -90,24 +121,39 @@ def simulate(
     check_method(method)
     controller = scenario.protocol.controller if controller is None else controller
     check_controller(controller)
-    check_choice(engine, ENGINES, "engine")
+    check_choice(engine, ENGINE_CHOICES, "engine")
     check_choice(recompute, RECOMPUTE, "recompute")
     K = scenario.steps if steps is None else steps
     try:
         K = operator.index(K)  # ints and numpy integers, not floats or bools
     except TypeError:
         K = None
-    if K is None or isinstance(steps, bool) or K < 0:
-        raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+    if K is None or isinstance(steps, bool) or not 0 <= K <= MAX_STEPS:
+        raise PredsyncError(f"steps: expected an integer in 0..{MAX_STEPS:,}, got {steps!r}")
+    kept = record_set(record)
+    if not record_predictions:
+        kept = kept - {"predictions"}
     # raises ScenarioError naming a cycle if the graph is not a DAG
-    analyze_network(scenario.delays(), scenario.q, scenario.N)
+    analysis = analyze_network(scenario.delays(), scenario.q, scenario.N)
+    if windows is not None:
+        from predsync.engines.reference import resolve_windows
+
+        resolve_windows(scenario, analysis, windows)  # one-line errors before the estimate
+    plan = plan_run(
+        scenario, method, controller, K, engine, record=kept, windows=windows,
+        recompute=recompute, max_memory=max_memory, analysis=analysis,
+    )  # fmt: skip
     if design is None:
         design = make_design(scenario)
-    kwargs = dict(windows=windows, record_predictions=record_predictions, progress=progress)
-    if engine == "reference":
+    kwargs = dict(windows=windows, record=kept, progress=progress)
+    if plan.engine == "reference":
         from predsync.engines.reference import run_reference
 
-        return run_reference(scenario, design, method, controller, K, **kwargs)
-    from predsync.engines.batched import run_batched
+        res = run_reference(scenario, design, method, controller, K, **kwargs)
+    else:
+        from predsync.engines.batched import BatchedEngine
 
-    return run_batched(scenario, design, method, controller, K, recompute=recompute, **kwargs)
+        eng = BatchedEngine(scenario, design, method, controller, windows, recompute, analysis)
+        res = eng.run(K, record=kept, progress=progress)
+    res.check_finite()
+    return res

@@ -157,7 +157,8 @@ def parse_toml(
         ) from None
     deep = _depth_path(data, max_depth)
     if deep is not None:
-        raise error(f"{source}: {deep[1]}: nested {deep[0]} levels deep; expected at most {max_depth}")
+        where, depth = deep[1], deep[0]
+        raise error(f"{source}: {where}: nested {depth} levels deep; expected at most {max_depth}")
     return data
 
 
@@ -352,10 +353,10 @@ def as_int(
     Traceback (most recent call last):
     ...
     predsync.errors.PredsyncError: delay: expected an integer >= 1, got the non-integer 4.0; ...
-    >>> as_int(2**63, "edges[0].delay", minimum=1, maximum=MAX_DELAY)
+    >>> as_int(2**63, "edges[0].delay", minimum=1, maximum=MAX_DELAY)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    predsync.errors.PredsyncError: edges[0].delay: expected an integer in 1..1,000,000, got 9223372036854775808
+    predsync.errors.PredsyncError: edges[0].delay: expected an integer in 1..1,000,000, got 92233...
     """
     expected = f"an integer >= {minimum}{what}"
     if maximum is not None:

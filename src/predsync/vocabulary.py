@@ -27,6 +27,8 @@ __all__ = [
     "FIGURE_ORDER",
     "CONTROLLERS",
     "ENGINES",
+    "ENGINE_CHOICES",
+    "RECORD",
     "RECOMPUTE",
     "GAIN_METHODS",
     "check_choice",
@@ -43,6 +45,13 @@ FIGURE_ORDER: tuple[str, ...] = ("delay-free", "uncompensated", "exact", "propag
 CONTROLLERS: tuple[str, ...] = ("state", "output")
 #: simulation engines: one node object per agent wired by channels, or arrays over agents
 ENGINES: tuple[str, ...] = ("reference", "batched")
+#: what ``simulate(engine=...)`` and ``predsync run --engine`` accept: an engine, or
+#: ``"auto"`` (the default: batched, unless its memory estimate does not fit and the
+#: reference engine's does; :func:`predsync.resources.plan_run`)
+ENGINE_CHOICES: tuple[str, ...] = ("auto", *ENGINES)
+#: what a run records (``predsync run --record``, ``simulate(record=...)``): outputs
+#: ``v, y, e`` (always), states ``x, u, xhat``, observers ``xi``, predictions ``Xi_{i,r}``
+RECORD: tuple[str, ...] = ("outputs", "states", "observers", "predictions", "all")
 #: recomputation policies of the batched engine: shift once exact, or recompute in full
 RECOMPUTE: tuple[str, ...] = ("auto", "always")
 #: how gains that a scenario does not give are designed

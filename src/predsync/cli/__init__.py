@@ -2,19 +2,24 @@
 
 The CLI only composes: each sub-command lives in its own module of this package
 with ``add_parser(subparsers)`` and ``run(args) -> int``. Errors of input
-(:class:`predsync.errors.PredsyncError`) become one line on stderr and exit code 2.
+(:class:`predsync.errors.PredsyncError`) become one line on stderr and exit code 2; so do
+an ``OSError`` (a file the OS refuses) and a ``MemoryError`` that escape a command
+(set ``PREDSYNC_TRACEBACK=1`` to see their traceback instead). Ctrl-C exits 130 and
+SIGTERM/SIGHUP 143, after every temporary file was removed (docs/guarantees.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import NoReturn
 
-from predsync.errors import PredsyncError
+from predsync.errors import PredsyncError, Terminated
 
 #: sub-command name -> module in this package that implements it
 COMMANDS: dict[str, str] = {
@@ -57,16 +62,49 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum: int, frame: object) -> NoReturn:
+    raise Terminated(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _signals_as_exceptions() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`Terminated` (a ``KeyboardInterrupt``) while a command
+    runs, so that ``finally`` blocks and :func:`predsync.fileio.atomic_path` clean up."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        with contextlib.suppress(OSError, ValueError):
+            old[sig] = signal.signal(sig, _terminate)
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _error(msg: str) -> int:
+    msg = " ".join(str(msg).split("\n"))
+    print(f"predsync: error: {msg}", file=sys.stderr)
+    return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``predsync`` command."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = bool(os.environ.get("PREDSYNC_TRACEBACK"))
     try:
-        return int(args.handler(args) or 0)
+        with _signals_as_exceptions():
+            return int(args.handler(args) or 0)
     except PredsyncError as exc:
-        msg = " ".join(str(exc).split("\n"))
-        print(f"predsync: error: {msg}", file=sys.stderr)
-        return 2
+        return _error(str(exc))
+    except Terminated as exc:
+        print(f"predsync: terminated ({exc})", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("predsync: interrupted", file=sys.stderr)
         return 130
@@ -74,6 +112,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    except OSError as exc:
+        if debug:
+            raise
+        from predsync.fileio import describe_os_error
+
+        return _error(describe_os_error(exc))
+    except MemoryError:
+        if debug:
+            raise
+        return _error(
+            "out of memory; ask for less (fewer agents or --steps, `run --record outputs`) "
+            "or set a lower --max-memory to be told before a run starts"
+        )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,22 +1,36 @@
-"""Small helpers shared by the sub-commands (argument types, safe file output)."""
+"""Small helpers shared by the sub-commands (argument types, checked file output).
+
+Every command checks its output paths *before* it starts working, in one place:
+:func:`output_paths` for files and :func:`require_out_dir` for folders (both call
+:mod:`predsync.fileio`, which also writes the files atomically). Refused with one line
+naming the option: an output that is an input, two outputs on one path, an existing path
+that is not a regular file (a directory, a device such as ``/dev/full``), a read-only
+file, a folder that cannot be written.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 from predsync.errors import PredsyncError
-from predsync.fileio import write_atomic
+from predsync.fileio import check_output_dir, check_output_paths, write_atomic
 
 __all__ = [
     "int_range",
     "float_at_least",
+    "memory_size",
     "positive_int",
     "print_json",
+    "output_paths",
     "require_out_dir",
     "to_jsonable",
+    "with_source",
     "write_atomic",
 ]
 
@@ -96,11 +110,75 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
-def require_out_dir(path: str | None, option: str = "--out") -> Path:
-    """Validate an output directory argument (must not be an existing file)."""
-    if path is None:
-        raise PredsyncError(f"{option}: expected a directory path")
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise PredsyncError(f"{option}: expected a directory, but {p} is a file")
-    return p
+def require_out_dir(
+    path: str | None,
+    option: str = "--out",
+    inputs: Mapping[str, str | os.PathLike | None] | None = None,
+) -> Path:
+    """Check an output directory argument before a command starts (created if missing).
+
+    Refused with one line naming ``option``: a path that exists and is not a directory (a
+    file, a device), a folder that cannot be written, an input of the command.
+    """
+    return check_output_dir(option, path, inputs)
+
+
+def output_paths(
+    outputs: Mapping[str, str | os.PathLike | None],
+    inputs: Mapping[str, str | os.PathLike | None] | None = None,
+) -> dict[str, Path]:
+    """Check a command's output files before it starts: :func:`predsync.fileio.check_output_paths`.
+
+    ``outputs`` maps an option (``"--out"``) to its path or ``None``; ``inputs`` maps a name
+    (``"SCENARIO"``) to a file the command reads. Returns the given outputs as ``Path``.
+
+    Examples
+    --------
+    >>> output_paths({"--out": "a.nc", "--csv": "a.nc"})  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.OutputError: --csv: a.nc is also the path of --out; expected a different ...
+    """
+    return check_output_paths(outputs, inputs)
+
+
+@contextlib.contextmanager
+def with_source(source: str | os.PathLike) -> Iterator[None]:
+    """Start every :class:`PredsyncError` raised inside with ``"<source>: "`` (the file name).
+
+    The scenario-format docs promise that messages about a file start with its name; the
+    design and the run raise without it (they see a ``Scenario``, not a file).
+
+    Examples
+    --------
+    >>> with with_source("s.toml"):
+    ...     raise PredsyncError("agents[1]: (A, B) is not stabilizable")
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: s.toml: agents[1]: (A, B) is not stabilizable
+    """
+    prefix = f"{source}: "
+    try:
+        yield
+    except PredsyncError as exc:
+        msg = str(exc)
+        if msg.startswith(prefix):
+            raise
+        raise type(exc)(prefix + msg) from None
+
+
+def memory_size(name: str):
+    """An argparse ``type=`` for memory sizes (``4G``, ``512M``, bytes): :func:`parse_memory`."""
+
+    def parse(text: str) -> int:
+        from predsync.resources import parse_memory
+
+        try:
+            return parse_memory(text, name)
+        except PredsyncError:
+            raise argparse.ArgumentTypeError(
+                f"expected a size such as 4G, 512M or 2000000000 (bytes), got {text!r}"
+            ) from None
+
+    parse.__name__ = name
+    return parse

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from predsync.cli._common import print_json, write_atomic
+from predsync.cli._common import output_paths, print_json, with_source, write_atomic
 from predsync.errors import PredsyncError
 
 __all__ = ["add_parser", "run", "analyze_scenario", "format_report"]
@@ -295,14 +295,12 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None and not args.make_acyclic:
         raise PredsyncError("--out: only used with --make-acyclic")
     src = Path(args.scenario)
+    if args.make_acyclic:
+        out = Path(args.out) if args.out is not None else _default_out(src)
+        output_paths({"--out": out}, {"the scenario file": src})
     sc = load_scenario(src, allow_cycles=args.make_acyclic)
     acyclic: dict[str, Any] | None = None
     if args.make_acyclic:
-        out = Path(args.out) if args.out is not None else _default_out(src)
-        if out.exists() and out.is_dir():
-            raise PredsyncError(f"--out: expected a file path, but {out} is a directory")
-        if out.exists() and src.exists() and out.resolve() == src.resolve():
-            raise PredsyncError(f"--out: refusing to overwrite the input file {src}")
         sc, dropped = make_acyclic(sc)
         acyclic = {
             "written": str(out),
@@ -315,7 +313,8 @@ def run(args: argparse.Namespace) -> int:
         source = str(out)
     else:
         source = str(src)
-    rep = analyze_scenario(sc, source=source)  # raises before anything is written
+    with with_source(source):  # design errors start with the file name, like load errors
+        rep = analyze_scenario(sc, source=source)  # raises before anything is written
     if acyclic is not None:
         write_atomic(out, text)
         rep["make_acyclic"] = acyclic

@@ -2,23 +2,32 @@
 
 Simulates one scenario (a TOML file, or ``paper-example`` for the built-in Section 6.1
 example when no such file exists) and prints a summary: ISE, final ``|e|``, observer
-error and, for ``exact``, the ``prediction_exact_from`` table beside ``T_i``.
+error and, for ``exact``, Lemma 1's certificate (how many edges are exact by ``T_i``, the
+tightest edge); the per-edge ``prediction_exact_from`` table beside ``T_i`` for networks of
+at most 20 edges or with ``--verbose``.
+
+Before anything is computed the output paths are checked (:mod:`predsync.fileio`) and
+the run's memory is estimated (:mod:`predsync.resources`): a run that does not fit is
+refused with its estimate, the limit and the ways out; ``--engine auto`` (the default)
+takes the reference engine, and says so on stderr, when only that one fits.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from predsync.cli._common import positive_int, print_json
-from predsync.errors import PredsyncError
-from predsync.vocabulary import CONTROLLERS, ENGINES, METHODS, RECOMPUTE
+from predsync.cli._common import output_paths, print_json, with_source
+from predsync.vocabulary import CONTROLLERS, ENGINE_CHOICES, METHODS, RECOMPUTE, RECORD
 
 #: built-in scenario names accepted in place of a file
 BUILTIN = ("paper-example",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from predsync.cli._common import memory_size, positive_int
+
     p = sub.add_parser(
         "run",
         help="simulate one scenario with an observer protocol",
@@ -40,9 +49,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--engine",
-        choices=ENGINES,
-        default="batched",
-        help="batched: arrays over agents (default); reference: one node object per agent",
+        choices=ENGINE_CHOICES,
+        default="auto",
+        help="auto (default): batched unless only the reference engine fits in memory; "
+        "batched: arrays over agents; reference: one node object per agent",
     )
     p.add_argument(
         "--recompute",
@@ -51,11 +61,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="batched engine: shift predictions once exact (auto) or recompute every step",
     )
     p.add_argument(
+        "--record",
+        default="all",
+        metavar="WHAT",
+        help=f"what to record, comma separated: {', '.join(RECORD)} (default all); outputs "
+        "(v, y, e) are always recorded, predictions come with observers",
+    )
+    p.add_argument(
+        "--max-memory",
+        type=memory_size("--max-memory"),
+        default=None,
+        metavar="SIZE",
+        help="refuse a run estimated to need more (e.g. 4G; default: the memory available)",
+    )
+    p.add_argument(
         "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
     p.add_argument("--json", action="store_true", help="print the JSON summary")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no text summary")
+    p.add_argument("--quiet", action="store_true", help="no progress, no text summary")
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="the per-edge certificate table also for networks of more than 20 edges",
+    )
     p.set_defaults(handler=run)
 
 
@@ -65,63 +94,122 @@ def load(path: str):
         from predsync.scenarios import paper_example
 
         return paper_example()
-    try:
-        from predsync.scenario_io import load_scenario
-    except ModuleNotFoundError as exc:  # pragma: no cover - during development only
-        raise PredsyncError(f"SCENARIO: cannot load files yet ({exc})") from None
+    from predsync.scenario_io import load_scenario
+
     return load_scenario(path)
 
 
-def format_text(s: dict, files: list[Path]) -> str:
-    """A readable text summary of :meth:`SimulationResult.summary`."""
+def _certificate_lines(s: dict, verbose: bool) -> list[str]:
+    from predsync.results import SMALL_NETWORK_EDGES
+
+    c = s.get("certificate")
+    if c is None:
+        if s["method"] == "exact":
+            return ["  certificate          not computed (predictions not recorded)"]
+        return []
+    T = s["T"]
+    lines = []
+    n = c["edges"]
+    head = f"  exact by T_i         {c['exact_by_T']} of {n} agent edges (Lemma 1)"
+    if c["worst_edge"] is not None:
+        i = c["worst_edge"].split("->")[0]
+        k0 = s["prediction_exact_from"][c["worst_edge"]]
+        head += (
+            f"; tightest {c['worst_edge']}: exact from k = {k0}, T_{i} = {T[i]} "
+            f"(margin {c['worst_margin']})"
+        )
+    lines.append(head)
+    if c["late"]:
+        late = c["late"]
+        lines.append(f"  LATE                 {late} edges exact only after T_i: Lemma 1 fails")
+    if c["never"]:
+        why = (
+            f" ({c['short']} because the run ends before T_i + tau, K = {s['steps']})"
+            if c["short"]
+            else ""
+        )
+        lines.append(f"  not exact            {c['never']} edges{why}")
+    table = s["prediction_exact_from"]
+    if verbose or len(table) <= SMALL_NETWORK_EDGES:
+        lines.append("  edge   exact from   T_i")
+        for edge, k0 in table.items():
+            i = edge.split("->")[0]
+            lines.append(f"  {edge:<6} {('never' if k0 is None else k0)!s:>10}   {T[i]!s:>3}")
+    else:
+        lines.append(f"  (the table of {len(table):,} edges: --verbose or --json)")
+    return lines
+
+
+def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
+    """A readable text summary of :meth:`SimulationResult.summary`.
+
+    Short whatever the network's size: the per-edge table only for at most 20 edges (or
+    with ``verbose``).
+    """
     settle = s["settling_step"]
     lines = [
         f"{s['scenario']}: method {s['method']}, {s['controller']} feedback, K = {s['steps']}, "
-        f"N = {s['N']}, beta = {s['beta']:g} (rho = {s['rho']:.4g})",
+        f"N = {s['N']}, {s['edges']} edges, beta = {s['beta']:g} (rho = {s['rho']:.4g}), "
+        f"engine {s['engine']}",
         f"  ISE                  {s['ise']:.6g}",
         f"  peak |e|             {s['peak_abs_e']:.4g}",
         f"  final |e|            {s['final_abs_e']:.3g}",
         f"  |e| < 1e-3 from k =  {'never' if settle is None else settle}",
         f"  final |xi - v|       {s['observer_error_final']:.3g}",
     ]
-    if "prediction_exact_from" in s:
-        lines.append("  edge   exact from   T_i")
-        for edge, k0 in s["prediction_exact_from"].items():
-            i = edge.split("->")[0]
-            lines.append(f"  {edge:<6} {('never' if k0 is None else k0)!s:>10}   {s['T'][i]!s:>3}")
+    if sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
+        lines.append(f"  recorded             {', '.join(s['recorded'])}")
+    lines.extend(_certificate_lines(s, verbose))
     for f in files:
         lines.append(f"  wrote {f}")
     return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
+    from predsync.resources import plan_run, record_set
     from predsync.simulate import simulate
 
-    sc = load(args.scenario)
-    res = simulate(
-        sc,
-        method=args.method,
-        controller=args.controller,
-        steps=args.steps,
-        engine=args.engine,
-        recompute=args.recompute,
-        progress=not (args.json or args.quiet),
-    )
+    source = args.scenario
+    record = record_set(args.record)
+    outs: dict[str, str | Path | None] = {"--out": args.out, "--csv": args.csv}
+    if args.out and not args.csv:
+        outs["--out (the CSV beside it)"] = Path(args.out).with_suffix(".csv")
+    is_file = not (source in BUILTIN and not Path(source).exists())
+    paths = output_paths(outs, {"the scenario file": source if is_file else None})
+    sc = load(source)
+    with with_source(source):
+        K = sc.steps if args.steps is None else args.steps
+        controller = args.controller or sc.protocol.controller
+        plan = plan_run(
+            sc, args.method, controller, K, args.engine, record=record,
+            recompute=args.recompute, max_memory=args.max_memory,
+            write_files=bool(paths), cli=True,
+        )  # fmt: skip
+        if plan.note and not args.quiet:
+            print(f"predsync run: {plan.note}", file=sys.stderr)
+        res = simulate(
+            sc,
+            method=args.method,
+            controller=args.controller,
+            steps=args.steps,
+            engine=plan.engine,
+            recompute=args.recompute,
+            progress=not (args.json or args.quiet),
+            record=record,
+            max_memory=plan.limit,
+        )
     files: list[Path] = []
-    if args.out:
-        out = Path(args.out)
-        if out.exists() and out.is_dir():
-            raise PredsyncError(f"--out: expected a file path, but {out} is a directory")
-        files.append(res.to_netcdf(out))
-        if not args.csv:
-            files.append(res.to_csv(out.with_suffix(".csv")))
-    if args.csv:
-        files.append(res.to_csv(args.csv))
+    if "--out" in paths:
+        files.append(res.to_netcdf(paths["--out"]))
+    if "--out (the CSV beside it)" in paths:
+        files.append(res.to_csv(paths["--out (the CSV beside it)"]))
+    if "--csv" in paths:
+        files.append(res.to_csv(paths["--csv"]))
     summary = res.summary()
     if args.json:
         if files:
             summary["files"] = [str(f) for f in files]
         print_json(summary)
     elif not args.quiet:
-        print(format_text(summary, files))
+        print(format_text(summary, files, verbose=args.verbose))
     return 0

@@ -2,8 +2,11 @@
 
 Every engine has the signature
 ``run_*(scenario, design, method, controller, steps, *, windows=None,
-record_predictions=True, progress=False) -> SimulationResult``; call them through
-:func:`predsync.simulate.simulate`.
+record_predictions=True, progress=False, record=None) -> SimulationResult``; call them
+through :func:`predsync.simulate.simulate`, which also picks the engine (``"auto"``) from
+the memory estimates of :mod:`predsync.resources`. Both stop a run whose state leaves
+float64's range (:class:`~predsync.errors.NonFiniteError`) and report progress through
+:func:`predsync.engines.progress.progress`.
 """
 
 from predsync.engines.reference import ReferenceNetwork, run_reference

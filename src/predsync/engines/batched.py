@@ -47,8 +47,9 @@ stepped with batched matrix products over all agents.
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -56,9 +57,10 @@ import scipy.sparse as sp
 
 from predsync.analysis import NetworkAnalysis, analyze_network
 from predsync.design import Design
+from predsync.engines.progress import progress as progress_iter
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
-from predsync.results import SimulationResult
+from predsync.results import SimulationResult, nonfinite_error
 from predsync.vocabulary import RECOMPUTE, check_choice, check_controller, check_method
 
 __all__ = ["BatchedEngine", "run_batched"]
@@ -95,6 +97,29 @@ def _touched(shape: tuple[int, ...]) -> Array:
 def _bmv(M: Array, x: Array) -> Array:
     """Batched matrix-vector product ``M[a] @ x[a]`` for every agent ``a``."""
     return np.einsum("aij,aj->ai", M, x)
+
+
+_add = np.add.reduce
+
+
+def _finite(*arrays: Array) -> bool:
+    """Whether every entry of ``arrays`` is finite.
+
+    One sum per array (no temporary): a non-finite entry makes the sum non-finite; only a
+    sum that overflowed although every entry is finite needs the exact test.
+    """
+    total = 0.0
+    for a in arrays:
+        total += _add(a, None)
+    return math.isfinite(total) or all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+def _bad_agent(*arrays: Array) -> int:
+    """Index (0-based) of the first agent (row) with a non-finite entry in any array."""
+    bad = np.zeros(arrays[0].shape[0], dtype=bool)
+    for a in arrays:
+        bad |= ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+    return int(np.argmax(bad))
 
 
 class BatchedEngine:
@@ -156,22 +181,15 @@ class BatchedEngine:
         win = self.w_graph[self.dst].copy()
         self.overridden = False
         if windows:
-            pos = {
-                (int(j), int(i)): n for n, (j, i) in enumerate(zip(self.src, self.dst, strict=True))
-            }
-            for key, wv in windows.items():
-                key = (int(key[0]), int(key[1]))
-                if key not in pos:
-                    raise PredsyncError(
-                        f"windows: {key[0]}->{key[1]} is not an edge of the scenario"
-                    )
-                if int(wv) < 0 or int(wv) != wv:
-                    raise PredsyncError(
-                        f"windows[{key[0]}->{key[1]}]: expected an integer >= 0, got {wv!r}"
-                    )
-                if int(wv) != win[pos[key]]:
-                    self.overridden = True
-                win[pos[key]] = int(wv)
+            from predsync.engines.reference import resolve_windows
+
+            full = resolve_windows(sc, net, windows)  # checked: edges, integers >= 0
+            given = np.array(
+                [full[(int(j), int(i))] for j, i in zip(self.src, self.dst, strict=True)],
+                dtype=np.int64,
+            )
+            self.overridden = bool((given != win).any())
+            win = given
         self.win = win
         # H_i = max_r (tau_{i,r} + w_r) over out-edges; H'_i = max(1, H_i) (nodes 0..N)
         H = np.zeros(N + 1, dtype=np.int64)
@@ -467,19 +485,24 @@ class BatchedEngine:
         self.buf[r0 + self.RW] = self._V_next
         self._V_next = self.S @ self._V_next
 
-    def _record_arrays(self, rows: int) -> tuple:
+    def _record_arrays(self, rows: int, record: Iterable[str] | None = None) -> tuple:
         """Record arrays ``(v, xi, x, y, u, xhat)`` of :meth:`_plant_step` for ``rows`` steps.
 
         Pages touched up front (:func:`_touched`); ``xhat`` is ``None`` under state feedback.
+        A variable not in ``record`` (default: everything) gets one row, which
+        :meth:`_plant_step` overwrites every step (it writes row ``k % rows``).
         """
         N = self.N
-        xh = _touched((rows, N, self.nmax)) if self.controller == "output" else None
+        rec = None if record is None else set(record)
+        obs = rows if rec is None or "observers" in rec else 1
+        st = rows if rec is None or "states" in rec else 1
+        xh = _touched((st, N, self.nmax)) if self.controller == "output" else None
         return (
             _touched((rows, self.q)),
-            _touched((rows, N, self.q)),
-            _touched((rows, N, self.nmax)),
+            _touched((obs, N, self.q)),
+            _touched((st, N, self.nmax)),
             _touched((rows, N, self.p)),
-            _touched((rows, N, self.mmax)),
+            _touched((st, N, self.mmax)),
             xh,
         )
 
@@ -495,37 +518,53 @@ class BatchedEngine:
         """
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         v_rec[k] = v
-        xi_rec[k] = xi
-        x_rec[k] = x
+        xi_rec[k % xi_rec.shape[0]] = xi
+        ks = k % x_rec.shape[0]
+        x_rec[ks] = x
         y = _bmv(self.Cb, x)
         y_rec[k] = y
         if self.controller == "state":
             u = _bmv(self.Kb, x) + _bmv(self.Kxb, xi)
         else:
-            xh_rec[k] = xh
+            xh_rec[ks] = xh
             u = _bmv(self.Kb, xh) + _bmv(self.Kxb, xi)
             xh = _bmv(self.Ab, xh) + _bmv(self.Bb, u) + _bmv(self.Lb, y - _bmv(self.Cb, xh))
-        u_rec[k] = u
+        u_rec[ks] = u
         return _bmv(self.Ab, x) + _bmv(self.Bb, u), xh
 
     # -- the run -----------------------------------------------------------------------
     def run(
-        self, steps: int, *, record_predictions: bool = True, progress: bool = False
+        self,
+        steps: int,
+        *,
+        record_predictions: bool = True,
+        progress: bool = False,
+        record: Iterable[str] | None = None,
     ) -> SimulationResult:
         """Simulate ``steps`` steps (states at ``k = 0..K``).
 
-        ``self.step_times[k]`` is the wall time (``perf_counter``) at the end of step ``k``.
+        ``record`` (default everything): any of ``outputs`` (always), ``states``,
+        ``observers``, ``predictions`` (:func:`predsync.resources.record_set`). A state that
+        leaves float64's range stops the run with :class:`~predsync.errors.NonFiniteError`
+        naming the step and the agent. ``self.step_times[k]`` is the wall time
+        (``perf_counter``) at the end of step ``k``.
         """
+        from predsync.resources import record_set
+
         K = int(steps)
         if K < 0:
             raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+        kept = record_set(record)
+        if not record_predictions:
+            kept = kept - {"predictions"}
         sc = self.scenario
         N, q = self.N, self.q
         F = np.asarray(sc.exosystem.F, dtype=float)
-        rec = self._record_arrays(K + 1)
+        rec = self._record_arrays(K + 1, kept)
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         exact = self.method == "exact"
-        record = record_predictions and exact
+        record_pred = "predictions" in kept and exact
+        output = self.controller == "output"
         self.step_times = np.empty(K + 1)
         x = self.x0.copy()
         xh = self.xh0.copy()
@@ -548,7 +587,7 @@ class BatchedEngine:
             buf[r0 + RW] = self.xi0
             pe = self.pred_edges
             n_pred = pe.size
-            preds = _touched((K + 1, n_pred, q)) if record else None
+            preds = _touched((K + 1, n_pred, q)) if record_pred else None
             # Xi_{i,r}(k) = X_i(k + tau_{i,r}): slice k + tau - w_i (col, offset from k)
             p_off = self.tau[pe] - self.skew[self.src[pe]]
             p_col = self.col[self.src[pe]]
@@ -565,54 +604,56 @@ class BatchedEngine:
             xi = self.xi0.copy()
             preds = None
 
-        it = range(K + 1)
-        if progress:
-            from tqdm.auto import tqdm
-
-            it = tqdm(it, desc=f"{sc.name} {self.method} batched", unit="step", delay=2.0)
-        for k in it:
-            # --- record time k, controller, plant ---
-            if exact:
-                v, xi = self._ring_v_xi(k)
-            x, xh = self._plant_step(k, v, xi, x, xh, rec)
-            # --- observers ---
-            if exact:
-                nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
-                nS = int(np.searchsorted(TS, k, side="left"))  # Tfull < k
-                if nS:
-                    self._steady_step(k, nS)
-                if nF:
-                    self._full_step(k, nF)
-                elif freed_at is None and not self.always:
-                    # every agent is steady: no full step reads a trajectory any more,
-                    # keep only the history of last entries (docs/theory.md#steady-phase)
-                    # (in place: the history ring is the buffer's prefix and no view of
-                    # the buffer outlives a step, so shrinking with realloc is safe and
-                    # costs ~1 ms, where a copy of the ring costs ~0.4 s at N = 10,000)
-                    del buf
-                    self.buf.resize((self.baseZ, q), refcheck=False)
-                    buf = self.buf
-                    self.window_bytes_steady = 0
-                    freed_at = k
-                if record:
-                    preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
-                self._exo_step(k)
-            else:
-                xi = self._plain_step(k, hist, xi, v)
-                v = self.S @ v
-                slot = ((k + 1) % Rh) * (N + 1)
-                hist[slot] = v
-                hist[slot + 1 : slot + N + 1] = xi
-            self.step_times[k] = time.perf_counter()
+        it = progress_iter(range(K + 1), K + 1, f"{sc.name} {self.method} batched", progress)
+        # overflow is detected by _check_state and named in one line: no RuntimeWarnings
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in it:
+                # --- record time k, controller, plant ---
+                if exact:
+                    v, xi = self._ring_v_xi(k)
+                self._check_state(k, v, xi, x, xh if output else None)
+                x, xh = self._plant_step(k, v, xi, x, xh, rec)
+                # --- observers ---
+                if exact:
+                    nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
+                    nS = int(np.searchsorted(TS, k, side="left"))  # Tfull < k
+                    if nS:
+                        self._steady_step(k, nS)
+                    if nF:
+                        self._full_step(k, nF)
+                    elif freed_at is None and not self.always:
+                        # every agent is steady: no full step reads a trajectory any more,
+                        # keep only the history of last entries (docs/theory.md#steady-phase)
+                        # (in place: the history ring is the buffer's prefix and no view of
+                        # the buffer outlives a step, so shrinking with realloc is safe and
+                        # costs ~1 ms, where a copy of the ring costs ~0.4 s at N = 10,000)
+                        del buf
+                        self.buf.resize((self.baseZ, q), refcheck=False)
+                        buf = self.buf
+                        self.window_bytes_steady = 0
+                        freed_at = k
+                    if record_pred:
+                        preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
+                    self._exo_step(k)
+                else:
+                    xi = self._plain_step(k, hist, xi, v)
+                    v = self.S @ v
+                    slot = ((k + 1) % Rh) * (N + 1)
+                    hist[slot] = v
+                    hist[slot + 1 : slot + N + 1] = xi
+                self.step_times[k] = time.perf_counter()
         if exact and self.window_bytes_steady is None:
             self.window_bytes_steady = 0 if freed_at is not None else self.window_bytes_peak
         self.freed_at = freed_at if exact else None
         e_rec = y_rec + (v_rec @ F.T)[:, None, :]
-        xs = [x_rec[:, i, : self.n_i[i]] for i in range(N)]
-        us = [u_rec[:, i, : self.m_i[i]] for i in range(N)]
-        xhs = [xh_rec[:, i, : self.n_i[i]] for i in range(N)] if xh_rec is not None else None
+        obs, states = "observers" in kept, "states" in kept
+        xs = [x_rec[:, i, : self.n_i[i]] for i in range(N)] if states else None
+        us = [u_rec[:, i, : self.m_i[i]] for i in range(N)] if states else None
+        xhs = None
+        if xh_rec is not None and states:
+            xhs = [xh_rec[:, i, : self.n_i[i]] for i in range(N)]
         predictions: dict[tuple[int, int], Array] = {}
-        if record:
+        if record_pred:
             for n, e in enumerate(self.pred_edges):
                 predictions[(int(self.src[e]), int(self.dst[e]))] = preds[:, n]
         return SimulationResult(
@@ -623,14 +664,29 @@ class BatchedEngine:
             controller=self.controller,
             steps=K,
             v=v_rec,
-            xi=xi_rec,
+            xi=xi_rec if obs else None,
             x=xs,
             xhat=xhs,
             u=us,
             y=y_rec,
             e=e_rec,
             predictions=predictions,
+            engine="batched",
+            recorded=kept if record_pred else kept - {"predictions"},
+            xi_final=None if obs else xi_rec[0].copy(),
         )
+
+    def _check_state(self, k: int, v: Array, xi: Array, x: Array, xh: Array | None) -> None:
+        """Raise :func:`~predsync.results.nonfinite_error` if ``v(k)``, ``x(k)``, ``xi(k)`` or
+        ``xhat(k)`` is not finite (sums: one cheap pass; the search runs on failure only)."""
+        if _finite(v, x, xi) if xh is None else _finite(v, x, xi, xh):
+            return
+        if not np.isfinite(v).all():
+            raise nonfinite_error(k, None, "v", self.method)
+        bad = [(a, name) for a, name in ((x, "x"), (xi, "xi"), (xh, "xhat")) if a is not None]
+        agent = _bad_agent(*(a for a, _ in bad))
+        name = next(n for a, n in bad if not np.isfinite(a[agent]).all())
+        raise nonfinite_error(k, agent + 1, name, self.method)
 
     # -- delay-free, uncompensated, propagated -----------------------------------------
     def _setup_plain(self, delays: Array) -> None:
@@ -708,6 +764,7 @@ def run_batched(
     record_predictions: bool = True,
     progress: bool = False,
     recompute: str = "auto",
+    record: Iterable[str] | None = None,
 ) -> SimulationResult:
     """Simulate with arrays over agents; same result as the reference engine.
 
@@ -730,6 +787,8 @@ def run_batched(
     recompute : {"auto", "always"}
         ``auto``: shift in the steady phase ``k > T_i`` (docs/theory.md#steady-phase); ``always``:
         recompute every trajectory in full at every step.
+    record : iterable of str, optional
+        What to record (:func:`predsync.resources.record_set`; default everything).
 
     Returns
     -------
@@ -748,4 +807,4 @@ def run_batched(
     if controller is None:
         controller = scenario.protocol.controller
     eng = BatchedEngine(scenario, design, method, controller, windows, recompute)
-    return eng.run(steps, record_predictions=record_predictions, progress=progress)
+    return eng.run(steps, record_predictions=record_predictions, progress=progress, record=record)

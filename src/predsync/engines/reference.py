@@ -9,16 +9,18 @@ in topological order). No node reads another node's state; the engine owns the p
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
 from predsync.analysis import NetworkAnalysis, analyze_network
 from predsync.design import Design
+from predsync.engines.progress import progress as progress_iter
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
 from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
-from predsync.results import SimulationResult
+from predsync.results import SimulationResult, nonfinite_error
 from predsync.vocabulary import check_controller, check_method
 
 __all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
@@ -43,14 +45,22 @@ def resolve_windows(
     >>> resolve_windows(sc, an, {(0, 1): 14})[(0, 1)], resolve_windows(sc, an)[(0, 1)]
     (14, 21)
     """
+    from predsync.validation import MAX_STEPS, as_int, is_integer
+
     out = dict(analysis.windows)
-    for key, w in (windows or {}).items():
+    if windows is None:
+        return out
+    if not isinstance(windows, Mapping):
+        raise PredsyncError(
+            f"windows: expected a mapping {{(j, i): w}}, got {type(windows).__name__}"
+        )
+    for key, w in windows.items():
+        if not (isinstance(key, tuple) and len(key) == 2 and all(map(is_integer, key))):
+            raise PredsyncError(f"windows: expected keys (j, i) of integers, got {key!r}")
         key = (int(key[0]), int(key[1]))
         if key not in out:
             raise PredsyncError(f"windows: {key[0]}->{key[1]} is not an edge of the scenario")
-        if int(w) < 0 or int(w) != w:
-            raise PredsyncError(f"windows[{key[0]}->{key[1]}]: expected an integer >= 0, got {w!r}")
-        out[key] = int(w)
+        out[key] = as_int(w, f"windows[{key[0]}->{key[1]}]", minimum=0, maximum=MAX_STEPS)
     return out
 
 
@@ -186,6 +196,7 @@ def run_reference(
     windows: Mapping[tuple[int, int], int] | None = None,
     record_predictions: bool = True,
     progress: bool = False,
+    record: Iterable[str] | None = None,
 ) -> SimulationResult:
     """Simulate ``steps`` steps (states at ``k = 0..K``) with nodes and delay channels.
 
@@ -204,11 +215,18 @@ def run_reference(
     record_predictions : bool
         Record ``Xi_{i,r}(k)`` on agent edges (``exact`` only).
     progress : bool
-        Show a tqdm progress bar (appears only after two seconds).
+        Show progress (:func:`predsync.engines.progress.progress`, after two seconds).
+    record : iterable of str, optional
+        What to record (:func:`predsync.resources.record_set`; default everything).
 
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    NonFiniteError
+        A state left float64's range; names the step and the agent.
 
     Examples
     --------
@@ -216,48 +234,59 @@ def run_reference(
     >>> from predsync.design import design
     >>> sc = paper_example()
     >>> res = run_reference(sc, design(sc), "exact", "state", 40)
-    >>> res.xi.shape, res.x[0].shape, sorted(res.predictions)[:2]
-    ((41, 4, 2), (41, 3), [(1, 2), (1, 3)])
+    >>> res.xi.shape, res.x[0].shape, sorted(res.predictions)[:2], res.engine
+    ((41, 4, 2), (41, 3), [(1, 2), (1, 3)], 'reference')
     """
+    from predsync.resources import record_set
+
     K = int(steps)
     if K < 0:
         raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+    kept = record_set(record)
+    if not record_predictions:
+        kept = kept - {"predictions"}
     net = ReferenceNetwork(scenario, design, method, controller, windows)
     sc = scenario
     N, q, p = sc.N, sc.q, sc.p
     F = np.asarray(sc.exosystem.F, dtype=float)
+    obs, states = "observers" in kept, "states" in kept
+    rows_obs = K + 1 if obs else 1
+    rows_st = K + 1 if states else 1
     v = np.empty((K + 1, q))
-    xi = np.empty((K + 1, N, q))
-    xs = [np.empty((K + 1, sc.agent(i).n)) for i in range(1, N + 1)]
-    us = [np.empty((K + 1, sc.agent(i).m)) for i in range(1, N + 1)]
+    xi = np.empty((rows_obs, N, q))
+    xs = [np.empty((rows_st, sc.agent(i).n)) for i in range(1, N + 1)]
+    us = [np.empty((rows_st, sc.agent(i).m)) for i in range(1, N + 1)]
     xhats = (
-        [np.empty((K + 1, sc.agent(i).n)) for i in range(1, N + 1)]
+        [np.empty((rows_st, sc.agent(i).n)) for i in range(1, N + 1)]
         if net.controller == "output"
         else None
     )
     y = np.empty((K + 1, N, p))
     agent_edges = [(e.source, e.target) for e in sc.edges if e.source != 0]
-    record = record_predictions and net.method == "exact"
+    record = "predictions" in kept and net.method == "exact"
     preds = {key: np.empty((K + 1, q)) for key in sorted(agent_edges)} if record else {}
 
-    steps_iter = range(K + 1)
-    if progress:
-        from tqdm.auto import tqdm
-
-        steps_iter = tqdm(steps_iter, desc=f"{sc.name} {method}", unit="step", delay=2.0)
-    for k in steps_iter:
-        rec = net.step(k)
-        v[k] = rec["v"]
-        for i, ra in rec["agents"].items():
-            xs[i - 1][k] = ra["x"]
-            us[i - 1][k] = ra["u"]
-            xi[k, i - 1] = ra["xi"]
-            y[k, i - 1] = sc.agent(i).C @ ra["x"]
-            if xhats is not None:
-                xhats[i - 1][k] = ra["xhat"]
-            if record:
-                for r, msg in ra["outbox"].items():
-                    preds[(i, r)][k] = msg[0]
+    steps_iter = progress_iter(range(K + 1), K + 1, f"{sc.name} {method}", progress)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in steps_iter:
+            rec = net.step(k)
+            v[k] = rec["v"]
+            ko, ks = k % rows_obs, k % rows_st
+            total = _add(rec["v"], None)
+            for i, ra in rec["agents"].items():
+                xs[i - 1][ks] = ra["x"]
+                us[i - 1][ks] = ra["u"]
+                xi[ko, i - 1] = ra["xi"]
+                y[k, i - 1] = sc.agent(i).C @ ra["x"]
+                total += _add(ra["x"], None) + _add(ra["xi"], None)
+                if xhats is not None:
+                    xhats[i - 1][ks] = ra["xhat"]
+                    total += _add(ra["xhat"], None)
+                if record:
+                    for r, msg in ra["outbox"].items():
+                        preds[(i, r)][k] = msg[0]
+            if not math.isfinite(total):
+                _raise_nonfinite(k, rec, net.method)
     e = y + (v @ F.T)[:, None, :]
     return SimulationResult(
         scenario=sc,
@@ -267,11 +296,28 @@ def run_reference(
         controller=net.controller,
         steps=K,
         v=v,
-        xi=xi,
-        x=xs,
-        xhat=xhats,
-        u=us,
+        xi=xi if obs else None,
+        x=xs if states else None,
+        xhat=xhats if states else None,
+        u=us if states else None,
         y=y,
         e=e,
         predictions=preds,
+        engine="reference",
+        recorded=kept if record else kept - {"predictions"},
+        xi_final=None if obs else xi[0].copy(),
     )
+
+
+_add = np.add.reduce
+
+
+def _raise_nonfinite(k: int, rec: dict, method: str) -> None:
+    """Name the first non-finite state of step ``k`` (a sum overflowed: check each value)."""
+    if not np.isfinite(rec["v"]).all():
+        raise nonfinite_error(k, None, "v", method)
+    for i, ra in sorted(rec["agents"].items()):
+        for name in ("x", "xi", "xhat"):
+            val = ra[name]
+            if val is not None and not np.isfinite(val).all():
+                raise nonfinite_error(k, i, name, method)

@@ -1,0 +1,528 @@
+"""Resource limits decided before allocating: what a run needs, and whether it fits.
+
+:func:`estimate_run` computes, from the scenario alone (``N``, ``K``, the state sizes, the
+delays, the horizons ``w_i`` and ``H_i`` of docs/theory.md#horizon, the recorded variables,
+the engine and the method), the peak memory of a run and its work, mirroring what the
+engines allocate:
+
+* **records** -- ``(K + 1)`` rows of every recorded variable (``v``, ``y``, ``e`` always;
+  ``xi`` with ``observers``; ``x``, ``u``, ``xhat`` with ``states``; ``Xi_{i,r}`` with
+  ``predictions``; the batched engine pads ``x``, ``u`` to ``n_max``, ``m_max``);
+* **trajectories** (batched, exact) -- the prediction trajectories ``Z_i(k, 1..H'_i)``
+  kept for ``tau_max + 1`` steps, ``2 (tau_max + 1) sum_i H'_i q`` numbers: *quadratic*
+  in the largest delay when that delay lies on a path (``H_i >= tau``), and the history
+  ring ``2 R (N + 1) q`` (``R >= H_max + 2``);
+* **pairs** (batched, exact) -- the gather structure of the full phase, one entry per
+  (receiver, window index, in-edge);
+* **messages** (reference) -- the messages in flight on every edge, ``min(tau, K + 1)``
+  windows of ``(w_i + 1) q`` numbers (exact) or single vectors, and each agent's trajectory;
+* **history** (batched, other methods) -- the ring of the last ``tau_max + 1`` observer
+  states;
+* **results** -- the metrics' temporaries and, when files are written, the output table.
+
+:func:`plan_run` picks the engine (``"auto"``: batched, unless its estimate does not fit
+and the reference engine's does) and refuses what does not fit with one line that names
+the quantity, the estimate, the limit and the ways out::
+
+    memory: the batched engine needs an estimated 8.6 GiB for this run (trajectories
+    8.6 GiB, records 1.2 MiB), more than the limit of 4 GiB (--max-memory); ways out:
+    the reference engine (needs 31 MiB), fewer steps (...), record fewer variables (...)
+
+The default limit is the memory available now (``MemAvailable`` of ``/proc/meminfo``, or
+``psutil`` when there is no ``/proc``): a run that fits is not killed by the kernel for
+its own allocations. The estimates are checked against measured allocations
+(``tracemalloc``) in ``tests/test_resources.py``.
+
+Examples
+--------
+>>> from predsync.scenarios import paper_example
+>>> est = estimate_run(paper_example(), "exact", "state", 300, "batched")
+>>> est.engine, est.bytes < 2**20, sorted(est.parts)[:3]
+('batched', True, ['history', 'pairs', 'records'])
+>>> plan_run(paper_example(), "exact", "state", 10**8, "auto", max_memory=2**30)
+... # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+predsync.errors.ResourceError: memory: a run of K = 100,000,000 steps needs an estimated ...
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from predsync.errors import PredsyncError, ResourceError
+from predsync.vocabulary import ENGINE_CHOICES, RECORD
+
+__all__ = [
+    "Estimate",
+    "Plan",
+    "available_memory",
+    "parse_memory",
+    "format_bytes",
+    "record_set",
+    "estimate_run",
+    "plan_run",
+]
+
+#: bytes of one float64
+_F = 8
+#: Python object overhead of one message in flight (a small ndarray in a dict)
+_MSG_OVERHEAD = 112
+#: bytes per gather pair of the batched exact method while its structures are built
+_PAIR_BYTES = 128
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation now, or ``None`` if unknown.
+
+    ``MemAvailable`` of ``/proc/meminfo`` (Linux), else ``psutil.virtual_memory().available``
+    if psutil is installed.
+
+    Examples
+    --------
+    >>> m = available_memory()
+    >>> m is None or m > 0
+    True
+    """
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import psutil
+    except ImportError:
+        return None
+    try:
+        return int(psutil.virtual_memory().available)
+    except Exception:  # pragma: no cover - psutil on an unusual platform
+        return None
+
+
+_UNITS = {
+    "": 1,
+    "b": 1,
+    "k": 2**10,
+    "kb": 10**3,
+    "kib": 2**10,
+    "m": 2**20,
+    "mb": 10**6,
+    "mib": 2**20,
+    "g": 2**30,
+    "gb": 10**9,
+    "gib": 2**30,
+    "t": 2**40,
+    "tb": 10**12,
+    "tib": 2**40,
+}
+
+
+def parse_memory(text: str | int | float, where: str = "--max-memory") -> int:
+    """Bytes from ``"4G"``, ``"512MiB"``, ``"1.5g"``, ``"2GB"`` or a number of bytes.
+
+    ``K``, ``M``, ``G``, ``T`` (and ``KiB``...) are powers of 1024, ``KB``, ``MB``, ``GB``,
+    ``TB`` powers of 1000.
+
+    Examples
+    --------
+    >>> parse_memory("4G"), parse_memory("1.5MiB"), parse_memory("2GB"), parse_memory(1000)
+    (4294967296, 1572864, 2000000000, 1000)
+    >>> parse_memory("lots")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: --max-memory: expected a size such as 4G, 512M or ...
+    """
+    bad = PredsyncError(
+        f"{where}: expected a size such as 4G, 512M or 2000000000 (bytes), got {text!r}"
+    )
+    if isinstance(text, bool):
+        raise bad
+    if isinstance(text, int | float):
+        value = float(text)
+        unit = 1
+    else:
+        m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([A-Za-z]*)\s*", str(text))
+        if m is None or m[2].lower() not in _UNITS:
+            raise bad
+        value, unit = float(m[1]), _UNITS[m[2].lower()]
+    if not math.isfinite(value) or value <= 0 or value * unit > 2**62:
+        raise bad
+    return int(value * unit)
+
+
+def format_bytes(n: float) -> str:
+    """``"8.6 GiB"``, ``"31 MiB"``, ``"512 B"``.
+
+    Examples
+    --------
+    >>> format_bytes(9.2e9), format_bytes(31 * 2**20), format_bytes(512), format_bytes(3e22)
+    ('8.6 GiB', '31 MiB', '512 B', '25 ZiB')
+    """
+    n = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
+        if abs(n) < 1024:
+            return f"{n:.0f} {unit}" if unit == "B" or n >= 10 else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.0f} ZiB" if n >= 10 else f"{n:.1f} ZiB"
+
+
+def record_set(record: str | Iterable[str] | None = "all") -> frozenset[str]:
+    """The recorded variables: a subset of ``outputs, states, observers, predictions``.
+
+    ``outputs`` (``v``, ``y``, ``e``: every metric needs them) is always recorded;
+    ``predictions`` (the certificate compares them with ``xi``) implies ``observers``.
+    ``"all"`` or ``None``: everything. A string may list several, comma separated.
+
+    Examples
+    --------
+    >>> sorted(record_set("states"))
+    ['outputs', 'states']
+    >>> sorted(record_set("outputs,predictions"))
+    ['observers', 'outputs', 'predictions']
+    >>> record_set("everything")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: record: expected some of outputs, states, ..., got 'everything'
+    """
+    every = frozenset(r for r in RECORD if r != "all")
+    if record is None:
+        return every
+    items = record.split(",") if isinstance(record, str) else list(record)
+    out = {"outputs"}
+    for item in items:
+        name = item.strip() if isinstance(item, str) else item
+        if name == "all":
+            return every
+        if name not in RECORD:
+            raise PredsyncError(
+                f"record: expected some of {', '.join(RECORD)} (comma separated), got {item!r}"
+            )
+        out.add(name)
+    if "predictions" in out:
+        out.add("observers")
+    return frozenset(out)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What one run needs (see the module docstring for the parts).
+
+    Attributes
+    ----------
+    engine : str
+    bytes : int
+        Peak memory of the run (all parts together).
+    parts : dict ``{name: bytes}``
+    work : int
+        Trajectory entries and plant states updated over the run (a measure of time).
+    """
+
+    engine: str
+    bytes: int
+    parts: dict[str, int] = field(default_factory=dict)
+    work: int = 0
+
+    def breakdown(self, top: int = 2) -> str:
+        """``"trajectories 8.6 GiB, records 1.2 MiB"``: the largest parts."""
+        big = sorted(self.parts.items(), key=lambda kv: -kv[1])[:top]
+        return ", ".join(f"{k} {format_bytes(v)}" for k, v in big if v > 0)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The engine to run and why (:func:`plan_run`).
+
+    Attributes
+    ----------
+    engine : str
+        ``"batched"`` or ``"reference"``.
+    estimate : Estimate
+        Of the chosen engine.
+    limit : int or None
+        The memory limit in bytes (``None``: unknown, nothing refused).
+    note : str
+        Why ``auto`` chose the reference engine (empty otherwise).
+    """
+
+    engine: str
+    estimate: Estimate
+    limit: int | None
+    note: str = ""
+
+
+def _graph_arrays(
+    scenario: Any, windows: Mapping | None, analysis: Any = None
+) -> dict[str, np.ndarray]:
+    """Per-edge and per-agent integer arrays (int64: delays are at most 1e6 after load)."""
+    from predsync.analysis import analyze_network
+
+    sc = scenario
+    N = sc.N
+    src = np.fromiter((int(e.source) for e in sc.edges), np.int64, len(sc.edges))
+    dst = np.fromiter((int(e.target) for e in sc.edges), np.int64, len(sc.edges))
+    tau = np.fromiter((int(e.delay) for e in sc.edges), np.int64, len(sc.edges))
+    an = analysis if analysis is not None else analyze_network(sc.delays(), sc.q, N)
+    w = np.array([an.w.get(v, 0) for v in range(N + 1)], dtype=np.int64)
+    T = np.array([an.T.get(v, -1) for v in range(N + 1)], dtype=np.int64)
+    win = w[dst].copy()
+    if windows:
+        pos = {(int(j), int(i)): k for k, (j, i) in enumerate(zip(src, dst, strict=True))}
+        for key, val in windows.items():
+            k = pos.get((int(key[0]), int(key[1])))
+            if k is not None:
+                win[k] = int(val)
+    H = np.zeros(N + 1, dtype=np.int64)
+    np.maximum.at(H, src, tau + win)
+    return {"src": src, "dst": dst, "tau": tau, "win": win, "H": H, "T": T}
+
+
+def estimate_run(
+    scenario: Any,
+    method: str,
+    controller: str,
+    steps: int,
+    engine: str,
+    *,
+    record: str | Iterable[str] | None = "all",
+    windows: Mapping[tuple[int, int], int] | None = None,
+    recompute: str = "auto",
+    write_files: bool = False,
+    graph: Mapping[str, np.ndarray] | None = None,
+) -> Estimate:
+    """Peak memory and work of one run, from the scenario alone (nothing is allocated).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    method, controller : str
+    steps : int
+        ``K``.
+    engine : {"batched", "reference"}
+    record : str or iterable, optional
+        :func:`record_set`.
+    windows : mapping, optional
+        Window-size overrides.
+    recompute : {"auto", "always"}
+    write_files : bool
+        Count the output table of ``to_csv`` / ``to_netcdf``.
+
+    Returns
+    -------
+    Estimate
+
+    Examples
+    --------
+    The batched engine's trajectories grow with the square of a delay on a path:
+
+    >>> from predsync.scenarios import paper_example
+    >>> sc = paper_example()
+    >>> big = sc.with_edges([e if (e.source, e.target) != (1, 3) else
+    ...                      type(e)(1, 3, 12000, 1.0) for e in sc.edges])
+    >>> format_bytes(estimate_run(big, "exact", "state", 300, "batched").parts["trajectories"])
+    '4.3 GiB'
+    >>> estimate_run(big, "exact", "state", 300, "reference").bytes < 2**26
+    True
+    """
+    sc = scenario
+    rec = record_set(record)
+    g = graph if graph is not None else _graph_arrays(sc, windows)
+    N, q, p = int(sc.N), int(sc.q), int(sc.p)
+    K1 = int(steps) + 1
+    n = np.array([ag.A.shape[0] for ag in sc.agents], dtype=np.int64)
+    m = np.array([ag.B.shape[1] for ag in sc.agents], dtype=np.int64)
+    src, dst, tau, win, H, T = g["src"], g["dst"], g["tau"], g["win"], g["H"], g["T"]
+    exact = method == "exact"
+    output = controller == "output"
+    agent_e = src > 0
+    n_agent_edges = int(agent_e.sum())
+    batched = engine == "batched"
+    nx_ = int(n.max()) * N if batched else int(n.sum())
+    mx_ = int(m.max()) * N if batched else int(m.sum())
+    # --- records (rows k = 0..K; unrecorded variables keep one row) ---
+    per_row = q + 2 * N * p  # v, y, e
+    per_row_opt = 0
+    per_row_opt += N * q if "observers" in rec else 0
+    fixed_rows = 0 if "observers" in rec else N * q
+    if "states" in rec:
+        per_row_opt += nx_ + mx_ + (nx_ if output else 0)
+    else:
+        fixed_rows += nx_ + mx_ + (nx_ if output else 0)
+    if exact and "predictions" in rec:
+        per_row_opt += n_agent_edges * q
+    records = _F * (K1 * (per_row + per_row_opt) + fixed_rows)
+    # metrics: |e| and |xi - v| with their temporaries
+    results = _F * K1 * N * (2 + (q if "observers" in rec else 0))
+    if write_files:
+        results += _F * K1 * N * (2 + 2 * p + q) * 2  # the table and its columns
+    parts: dict[str, int] = {"records": records, "results": results}
+    Hp = np.maximum(H[1:], 1)
+    tau_max = int(tau.max(initial=1))
+    if batched and exact:
+        Hmax = int(Hp.max(initial=1))
+        R = 1 << max(1, (Hmax + 1)).bit_length()  # the power of two >= Hmax + 2
+        W = N + 1
+        Ltot = int(Hp.sum())
+        parts["history"] = _F * q * 2 * R * W
+        parts["trajectories"] = _F * q * (2 * (tau_max + 1) * Ltot + 1)
+        cnt = np.minimum(win[agent_e], Hp[dst[agent_e] - 1] - 1) + 1
+        pairs = Ltot + int(cnt.sum())
+        parts["pairs"] = _PAIR_BYTES * pairs + _F * q * 2 * Ltot
+        always = recompute == "always" or bool(windows)
+        Tf = np.where(T[1:] < 0, K1, T[1:]) if not always else np.full(N, K1)
+        work = int((Hp * np.minimum(Tf + 1, K1)).sum()) + K1 * (N + len(src))
+    elif batched:
+        Rh = (0 if method == "delay-free" else tau_max) + 1
+        parts["history"] = _F * q * (Rh * (N + 1) + 1)
+        parts["messages"] = _F * q * (len(src) * 3 + q * len(np.unique(tau)))
+        work = K1 * (N + len(src))
+    else:
+        inflight = np.minimum(tau, K1)
+        if exact:
+            msg = inflight * ((win + 1) * q * _F + _MSG_OVERHEAD)
+            parts["trajectories"] = int((3 * (H[1:] + 1) * q * _F).sum())
+            parts["messages"] = int(msg.sum()) + int(((win + 1) * q * q * _F)[~agent_e].sum())
+            work = K1 * int((H[1:] + 1).sum() + len(src))
+        else:
+            parts["messages"] = int((inflight * (q * _F + _MSG_OVERHEAD)).sum())
+            work = K1 * (N + len(src))
+        parts["nodes"] = 4096 * N
+    total = sum(parts.values())
+    return Estimate(engine=engine, bytes=int(total), parts=parts, work=int(work))
+
+
+def _fits(est: Estimate, limit: int | None) -> bool:
+    return limit is None or est.bytes <= limit
+
+
+def _max_steps(fn, limit: int, hi: int) -> int:
+    """The largest ``K`` (``0..hi``) whose estimate fits ``limit`` (memory grows with K)."""
+    if fn(0).bytes > limit:
+        return -1
+    lo = 0
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if fn(mid).bytes <= limit:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+def plan_run(
+    scenario: Any,
+    method: str,
+    controller: str,
+    steps: int,
+    engine: str = "auto",
+    *,
+    record: str | Iterable[str] | None = "all",
+    windows: Mapping[tuple[int, int], int] | None = None,
+    recompute: str = "auto",
+    max_memory: int | str | None = None,
+    write_files: bool = False,
+    cli: bool = False,
+    analysis: Any = None,
+) -> Plan:
+    """Choose the engine of a run and refuse it, before allocating, if it does not fit.
+
+    Parameters
+    ----------
+    scenario, method, controller, steps, record, windows, recompute, write_files
+        As for :func:`estimate_run`.
+    engine : {"auto", "batched", "reference"}
+        ``"auto"``: batched, unless its estimate does not fit and the reference engine's
+        does.
+    max_memory : int or str, optional
+        The limit in bytes (or ``"4G"``); default :func:`available_memory`.
+    cli : bool
+        Name the ways out as command-line options (``--record``, ``--steps``, ``--engine``)
+        instead of :func:`predsync.simulate.simulate`'s arguments.
+    analysis : NetworkAnalysis, optional
+        Reused if given.
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    ResourceError
+        One line: the quantity, the estimate, the limit and the ways out.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> plan_run(paper_example(), "exact", "state", 300).engine
+    'batched'
+    """
+    if max_memory is None:
+        limit = available_memory()
+        limit_text = "the memory available now; " + ("--max-memory" if cli else "max_memory=")
+    else:
+        limit = parse_memory(max_memory, "--max-memory" if cli else "max_memory")
+        limit_text = "--max-memory" if cli else "max_memory="
+    g = _graph_arrays(scenario, windows, analysis)
+
+    def est(eng: str, K: int = steps, rec: Any = record) -> Estimate:
+        return estimate_run(
+            scenario, method, controller, K, eng, record=rec, windows=windows,
+            recompute=recompute, write_files=write_files, graph=g,
+        )  # fmt: skip
+
+    if engine not in ENGINE_CHOICES:
+        raise PredsyncError(f"engine: expected one of {', '.join(ENGINE_CHOICES)}, got {engine!r}")
+    ests = {e: est(e) for e in ("batched", "reference")}
+    if engine == "auto":
+        if _fits(ests["batched"], limit) or not _fits(ests["reference"], limit):
+            chosen = "batched"
+        else:
+            chosen = "reference"
+    else:
+        chosen = engine
+    e = ests[chosen]
+    if _fits(e, limit):
+        note = ""
+        if engine == "auto" and chosen == "reference":
+            note = (
+                f"engine reference: the batched engine would need an estimated "
+                f"{format_bytes(ests['batched'].bytes)} ({ests['batched'].breakdown(1)}), more "
+                f"than the limit of {format_bytes(limit or 0)}; the reference engine needs "
+                f"{format_bytes(e.bytes)}"
+            )
+        return Plan(engine=chosen, estimate=e, limit=limit, note=note)
+    assert limit is not None
+    # --- refuse, with the ways out ---
+    ways: list[str] = []
+    other = "reference" if chosen == "batched" else "batched"
+    if _fits(ests[other], limit):
+        opt = f"--engine {other}" if cli else f"engine={other!r}"
+        ways.append(f"{opt} (needs {format_bytes(ests[other].bytes)})")
+    kmax = _max_steps(lambda K: est(chosen, K), limit, int(steps))
+    if kmax >= 1:
+        ways.append(f"fewer {'--steps' if cli else 'steps'} (at most {kmax:,} fit)")
+    lean = record_set("outputs")
+    if record_set(record) != lean:
+        e_lean = est(chosen, rec=lean)
+        opt = "--record outputs" if cli else "record='outputs'"
+        if _fits(e_lean, limit):
+            ways.append(f"{opt} (needs {format_bytes(e_lean.bytes)})")
+        else:
+            k_lean = _max_steps(lambda K: est(chosen, K, lean), limit, int(steps))
+            if k_lean >= 1 and k_lean > kmax:
+                ways.append(f"{opt} with at most {k_lean:,} steps")
+    if not ways:
+        ways.append("a machine with more memory (no smaller request of this scenario fits)")
+    label = f"a run of K = {int(steps):,} steps" if steps >= 10**6 else f"the {chosen} engine"
+    raise ResourceError(
+        f"memory: {label} needs an estimated {format_bytes(e.bytes)} ({e.breakdown()}; "
+        f"{chosen} engine, method {method}, N = {scenario.N:,}), more than the limit of "
+        f"{format_bytes(limit)} ({limit_text}); ways out: " + "; ".join(ways)
+    )
