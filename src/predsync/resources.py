@@ -38,7 +38,7 @@ Examples
 >>> from predsync.scenarios import paper_example
 >>> est = estimate_run(paper_example(), "exact", "state", 300, "batched")
 >>> est.engine, est.bytes < 2**20, sorted(est.parts)[:3]
-('batched', True, ['history', 'pairs', 'records'])
+('batched', True, ['history', 'other', 'pairs'])
 >>> plan_run(paper_example(), "exact", "state", 10**8, "auto", max_memory=2**30)
 ... # doctest: +ELLIPSIS
 Traceback (most recent call last):
@@ -48,9 +48,10 @@ predsync.errors.ResourceError: memory: a run of K = 100,000,000 steps needs an e
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,6 +69,7 @@ __all__ = [
     "record_set",
     "estimate_run",
     "plan_run",
+    "memory_limit",
 ]
 
 #: bytes of one float64
@@ -76,6 +78,37 @@ _F = 8
 _MSG_OVERHEAD = 112
 #: bytes per gather pair of the batched exact method while its structures are built
 _PAIR_BYTES = 128
+#: fixed bytes of a run beyond its arrays (node objects, small arrays)
+_OTHER = 256 * 1024
+
+
+#: the limit of every run in this process when a call gives none (``None``: the memory
+#: available at the time of the run); set by ``predsync reproduce --max-memory``
+_DEFAULT_LIMIT: list[int | None] = [None]
+
+
+@contextlib.contextmanager
+def memory_limit(limit: int | str | None) -> Iterator[None]:
+    """Make ``limit`` the memory limit of every run inside the block that gives none.
+
+    For commands that run many simulations through other modules
+    (``predsync reproduce --max-memory``).
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> with memory_limit("1M"):
+    ...     plan_run(paper_example(), "exact", "state", 10**6)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ResourceError: memory: a run of K = 1,000,000 steps needs ... (--max-memory)...
+    """
+    old = _DEFAULT_LIMIT[0]
+    _DEFAULT_LIMIT[0] = None if limit is None else parse_memory(limit)
+    try:
+        yield
+    finally:
+        _DEFAULT_LIMIT[0] = old
 
 
 def available_memory() -> int | None:
@@ -358,10 +391,12 @@ def estimate_run(
     if exact and "predictions" in rec:
         per_row_opt += n_agent_edges * q
     records = _F * (K1 * (per_row + per_row_opt) + fixed_rows)
-    # metrics: |e| and |xi - v| with their temporaries
-    results = _F * K1 * N * (2 + (q if "observers" in rec else 0))
+    # metrics (computed in blocks of rows): max_i |e_i(k)| per step
+    results = _F * K1 + 3 * _F * min(K1 * N * p, 2**20)
     if write_files:
-        results += _F * K1 * N * (2 + 2 * p + q) * 2  # the table and its columns
+        # netCDF: |e| and |xi - v| with their temporary; CSV: the table of k, agent, y, e, v
+        results += _F * K1 * N * (1 + (q + 1 if "observers" in rec else 0))
+        results += _F * K1 * N * (2 + 2 * p + q) * 2
     parts: dict[str, int] = {"records": records, "results": results}
     Hp = np.maximum(H[1:], 1)
     tau_max = int(tau.max(initial=1))
@@ -394,6 +429,8 @@ def estimate_run(
             parts["messages"] = int((inflight * (q * _F + _MSG_OVERHEAD)).sum())
             work = K1 * (N + len(src))
         parts["nodes"] = 4096 * N
+    # small arrays and Python objects not counted above: measured at most ~5% + 100 KiB
+    parts["other"] = sum(parts.values()) // 20 + _OTHER
     total = sum(parts.values())
     return Estimate(engine=engine, bytes=int(total), parts=parts, work=int(work))
 
@@ -463,7 +500,10 @@ def plan_run(
     >>> plan_run(paper_example(), "exact", "state", 300).engine
     'batched'
     """
-    if max_memory is None:
+    if max_memory is None and _DEFAULT_LIMIT[0] is not None:
+        limit = _DEFAULT_LIMIT[0]
+        limit_text = "--max-memory"
+    elif max_memory is None:
         limit = available_memory()
         limit_text = "the memory available now; " + ("--max-memory" if cli else "max_memory=")
     else:

@@ -39,6 +39,8 @@ SMALL_NETWORK_EDGES = 20
 #: every variable a run can record
 ALL_RECORDED = frozenset({"outputs", "states", "observers", "predictions"})
 
+Array = np.ndarray
+
 
 def first_nonfinite(arr: Array) -> tuple[int, int] | None:
     """``(k, agent index)`` of the first non-finite entry of a ``(K+1, N, ...)`` record.
@@ -78,17 +80,23 @@ def nonfinite_error(k: int, agent: int | None, variable: str, method: str) -> No
     --------
     >>> print(nonfinite_error(57, 3, "x", "exact"))  # doctest: +NORMALIZE_WHITESPACE
     simulation: x_3(57) of agent 3 is not finite (float64 overflow): the closed loop
-    diverges (method exact); check the gains K, L, beta and the initial states
+    diverges (method exact); check the gains K, L, beta, S and the initial states, or run
+    fewer steps
+    >>> print(nonfinite_error(1751, None, "v", "exact"))  # doctest: +NORMALIZE_WHITESPACE
+    simulation: v(1751) of the exosystem is not finite (float64 overflow): v(k) = S^k v(0)
+    grows without bound (S has an eigenvalue outside the unit circle); run fewer steps
     """
-    who = "v" if agent is None else f"{variable}_{agent}"
-    of = "of the exosystem" if agent is None else f"of agent {agent}"
+    if agent is None:
+        return NonFiniteError(
+            f"simulation: v({k}) of the exosystem is not finite (float64 overflow): "
+            "v(k) = S^k v(0) grows without bound (S has an eigenvalue outside the unit "
+            "circle); run fewer steps"
+        )
     return NonFiniteError(
-        f"simulation: {who}({k}) {of} is not finite (float64 overflow): the closed loop "
-        f"diverges (method {method}); check the gains K, L, beta and the initial states"
+        f"simulation: {variable}_{agent}({k}) of agent {agent} is not finite (float64 "
+        f"overflow): the closed loop diverges (method {method}); check the gains K, L, beta, "
+        "S and the initial states, or run fewer steps"
     )
-
-
-Array = np.ndarray
 
 
 @dataclass(eq=False)
@@ -159,10 +167,11 @@ class SimulationResult:
         m = self.metrics()
         for key in ("ise", "peak_abs_e", "observer_error_final"):
             if not np.isfinite(m[key]):
+                big = float(np.abs(self.e).max()) if self.e.size else 0.0
                 raise NonFiniteError(
-                    f"simulation: {key} = {m[key]} overflowed float64 (|e| reaches "
-                    f"{m['peak_abs_e']:.3g}): the closed loop diverges (method {self.method}); "
-                    "check the gains K, L, beta and the initial states"
+                    f"simulation: {key} = {m[key]} overflowed float64 (entries of e reach "
+                    f"{big:.3g}): the closed loop diverges (method {self.method}); check the "
+                    "gains K, L, beta, S and the initial states, or run fewer steps"
                 )
 
     # -- metrics -------------------------------------------------------------------------
@@ -189,9 +198,16 @@ class SimulationResult:
             which ``max_i |e_i| < 1e-3`` for good (``None`` if never);
             ``observer_error_final`` = ``max_i |xi_i(K) - v(K)|``.
         """
+        rows = self.steps + 1
+        worst = np.zeros(rows)
+        ise = 0.0
+        block = max(1, 2**20 // max(1, self.e[0].size))  # rows per block: temporaries stay small
         with np.errstate(over="ignore", invalid="ignore"):
-            ae = self.abs_e
-            worst = ae.max(axis=1) if ae.size else np.zeros(self.steps + 1)
+            for k0 in range(0, rows, block):
+                ae = np.linalg.norm(self.e[k0 : k0 + block], axis=2)
+                ise += float(np.sum(ae**2))
+                if ae.shape[1]:
+                    worst[k0 : k0 + block] = ae.max(axis=1)
             # a NaN never settles: compare "not below" rather than ">="
             bad = np.nonzero(~(worst < SETTLING_TOL))[0]
             if bad.size == 0:
@@ -206,7 +222,7 @@ class SimulationResult:
             else:
                 oe_final = float(np.linalg.norm(xi_K - self.v[-1][None, :], axis=1).max())
             return {
-                "ise": float(np.sum(ae**2)),
+                "ise": ise,
                 "final_abs_e": float(worst[-1]),
                 "peak_abs_e": float(worst.max()),
                 "settling_step": settling,

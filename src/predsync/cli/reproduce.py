@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from predsync.cli._common import print_json, require_out_dir
+from predsync.cli._common import memory_size, print_json, require_out_dir
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -19,6 +19,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out", help="output directory (default: out)")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of text")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument(
+        "--max-memory",
+        type=memory_size("--max-memory"),
+        default=None,
+        metavar="SIZE",
+        help="refuse a run estimated to need more (e.g. 4G; default: the memory available)",
+    )
     sir = p.add_argument_group("SIR study options (target sir or all; defaults: see docs/sir.md)")
     sir.add_argument(
         "--pre-arrival",
@@ -51,7 +58,23 @@ _SIR_OPTIONS = ("pre_arrival", "peak_span", "fit_data", "predictor", "D", "h", "
 
 
 def run(args: argparse.Namespace) -> int:
-    out = require_out_dir(args.out)
+    from predsync.resources import memory_limit
+
+    out = require_out_dir(args.out)  # checked before any work: a folder that can be written
+    with memory_limit(args.max_memory):
+        summary = _reproduce(args, out)
+    if args.json:
+        print_json(summary[args.target] if args.target != "all" else summary)
+    else:
+        page = {"paper": "index.html", "sir": "sir.html"}
+        for name in summary:
+            print(f"{name}: wrote {out}/ (open {out / page[name]})")
+        if args.target == "all":
+            print(f"all: open {out / 'index.html'}")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace, out) -> dict:
     summary: dict = {}
     if args.target in ("paper", "all"):
         from predsync.report.paper import reproduce_paper
@@ -66,12 +89,4 @@ def run(args: argparse.Namespace) -> int:
         from predsync.report.paper import write_index
 
         write_index(out)  # links every study present in DIR
-    if args.json:
-        print_json(summary[args.target] if args.target != "all" else summary)
-    else:
-        page = {"paper": "index.html", "sir": "sir.html"}
-        for name in summary:
-            print(f"{name}: wrote {out}/ (open {out / page[name]})")
-        if args.target == "all":
-            print(f"all: open {out / 'index.html'}")
-    return 0
+    return summary
