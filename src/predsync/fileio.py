@@ -161,8 +161,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     ['a.txt']
     """
     path = Path(path)
+    if path.is_symlink() and not path.exists():
+        raise OutputError(f"{path} is a broken symbolic link; refusing to replace it")
     if path.exists() and not path.is_file():
-        raise OutputError(f"{path}: {_kind(path)}, not a regular file; refusing to replace it")
+        raise OutputError(f"{_kind(path)}, not a regular file; refusing to replace it")
     _mkdirs(path.parent)
     folder = str(path.parent.resolve())
     if folder not in _SWEPT:
@@ -391,6 +393,7 @@ def describe_os_error(exc: OSError) -> str:
 
     Examples
     --------
+    >>> import errno
     >>> describe_os_error(OSError(errno.ENOSPC, "No space left on device", "x.nc"))
     'x.nc: No space left on device'
     """
