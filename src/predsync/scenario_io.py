@@ -206,6 +206,12 @@ def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
             if not _is_integer(val):
                 raise _fail(f"{where}.{key}: expected an integer node index, got {_describe(val)}")
         j, i = int(e.source), int(e.target)
+        for node, key in ((j, "from"), (i, "to")):
+            if abs(node) >= 10**20:  # not worth spelling out in the edge's label
+                raise _fail(
+                    f"{where}.{key}: expected 0 (the exosystem) or an agent 1..{N}, got "
+                    f"{_describe(node)}"
+                )
         label = f"{where} ({j} -> {i})"
         for node, key in ((j, "from"), (i, "to")):
             if not 0 <= node <= N:

@@ -16,6 +16,7 @@ import importlib
 import os
 import signal
 import sys
+import warnings
 from collections.abc import Iterator, Sequence
 from typing import NoReturn
 
@@ -98,7 +99,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     debug = bool(os.environ.get("PREDSYNC_TRACEBACK"))
     try:
-        with _signals_as_exceptions():
+        with _signals_as_exceptions(), warnings.catch_warnings():
+            # numpy's and scipy's overflow/invalid-value warnings would add lines to stderr;
+            # predsync checks every number it reports (non-finite runs stop with one line)
+            if not debug:
+                warnings.simplefilter("ignore", RuntimeWarning)
             return int(args.handler(args) or 0)
     except PredsyncError as exc:
         return _error(str(exc))
