@@ -265,7 +265,8 @@ class Estimate:
 
     def breakdown(self, top: int = 2) -> str:
         """``"trajectories 8.6 GiB, records 1.2 MiB"``: the largest parts."""
-        big = sorted(self.parts.items(), key=lambda kv: -kv[1])[:top]
+        named = {k: v for k, v in self.parts.items() if k != "other"}
+        big = sorted(named.items(), key=lambda kv: -kv[1])[:top]
         return ", ".join(f"{k} {format_bytes(v)}" for k, v in big if v > 0)
 
 
