@@ -382,60 +382,52 @@ def _mutated_files(n: int, files: list[Path], seed: int) -> list[tuple[str, byte
     return out
 
 
-def _fuzz_scenario_bytes(cases, tmp_path):
+def _fuzz_bytes(cases, tmp_path, kind: str) -> None:
+    """Load every mutated file (``kind``: ``scenario`` or ``study``); count the outcomes."""
+    from predsync.studies import load_study
+
+    loader, source = (
+        (load_scenario, "mutated bytes of scenarios/*.toml (load)")
+        if kind == "scenario"
+        else (load_study, "mutated bytes of studies/*.toml (load_study)")
+    )
     for k, (name, blob) in enumerate(cases):
         path = tmp_path / f"m{k}-{name}"
         path.write_bytes(blob)
 
         def load(path=path):
             try:
-                load_scenario(path)
+                loader(path)
             except PredsyncError as exc:
-                _check_refusal(exc, str(path))
+                if kind == "scenario":
+                    _check_refusal(exc, str(path))
+                else:  # the study loader's own contract: one line
+                    assert "\n" not in str(exc) and "Traceback" not in str(exc), str(exc)
                 return f"refused ({type(exc).__name__})"
             return "loaded"
 
-        _timed("mutated bytes of scenarios/*.toml (load)", load)
-
-
-def _fuzz_study_bytes(cases, tmp_path):
-    from predsync.studies import load_study
-
-    for k, (name, blob) in enumerate(cases):
-        path = tmp_path / f"m{k}-{name}"
-        path.write_bytes(blob)
-
-        def load(path=path):
-            try:
-                load_study(path)
-            except PredsyncError as exc:
-                msg = str(exc)
-                assert "\n" not in msg and "Traceback" not in msg, msg
-                return "refused (PredsyncError)"
-            return "loaded"
-
-        _timed("mutated bytes of studies/*.toml (load_study)", load)
+        _timed(source, load)
 
 
 def test_mutated_scenario_files_load_or_are_refused(tmp_path):
-    _fuzz_scenario_bytes(_mutated_files(200, SCENARIO_FILES, seed=14), tmp_path)
+    _fuzz_bytes(_mutated_files(200, SCENARIO_FILES, seed=14), tmp_path, "scenario")
 
 
 def test_mutated_study_files_load_or_are_refused(tmp_path):
-    _fuzz_study_bytes(_mutated_files(60, STUDY_FILES, seed=14), tmp_path)
+    _fuzz_bytes(_mutated_files(60, STUDY_FILES, seed=14), tmp_path, "study")
 
 
 @pytest.mark.slow
 def test_mutated_files_many(tmp_path):
-    _fuzz_scenario_bytes(_mutated_files(3000, SCENARIO_FILES, seed=1414), tmp_path)
-    _fuzz_study_bytes(_mutated_files(600, STUDY_FILES, seed=1414), tmp_path)
+    _fuzz_bytes(_mutated_files(3000, SCENARIO_FILES, seed=1414), tmp_path, "scenario")
+    _fuzz_bytes(_mutated_files(600, STUDY_FILES, seed=1414), tmp_path, "study")
 
 
 def test_every_truncation_of_the_paper_example_is_handled(tmp_path):
     """Truncated at every line end and inside every tenth line: never a traceback."""
     blob = SCENARIO_FILES[0].read_bytes()
     cuts = sorted({m.end() for m in re.finditer(rb"\n", blob)} | set(range(0, len(blob), 97)))
-    _fuzz_scenario_bytes([("cut.toml", blob[:c]) for c in cuts], tmp_path)
+    _fuzz_bytes([("cut.toml", blob[:c]) for c in cuts], tmp_path, "scenario")
 
 
 # --------------------------------------------------------------------------- fresh processes

@@ -314,21 +314,38 @@ _AS_NOBODY = (
 )
 
 
-def _run(name: str, case: Case, base: Path) -> dict:
+def _run(name: str, case: Case, base: Path, here=None) -> dict:
+    """Run ``case`` in a fresh process (``here``: in this process, ``(monkeypatch, capsys)``)."""
     try:
         folder, env, skip = _prepare(name, case, base)
         if skip:
             return {"skip": skip}
         before = _snapshot(folder)
-        head = ["-c", _AS_NOBODY] if case.setup == "nobody" else ["-m", "predsync"]
-        res = subprocess.run(
-            [sys.executable, *head, *case.argv],
-            cwd=folder, env=env, capture_output=True, text=True, timeout=300,
-        )  # fmt: skip
+        if here is not None:
+            res = _main_here(case.argv, folder, *here)
+        else:
+            head = ["-c", _AS_NOBODY] if case.setup == "nobody" else ["-m", "predsync"]
+            res = subprocess.run(
+                [sys.executable, *head, *case.argv],
+                cwd=folder, env=env, capture_output=True, text=True, timeout=300,
+            )  # fmt: skip
         after = _snapshot(folder)
     except Exception as exc:  # reported by the case's test, not by the fixture
         return {"error": f"{type(exc).__name__}: {exc}"}
     return {"res": res, "before": before, "after": after, "folder": folder}
+
+
+def _main_here(argv, folder, monkeypatch, capsys) -> subprocess.CompletedProcess:
+    from predsync.cli import main
+
+    monkeypatch.chdir(folder)
+    capsys.readouterr()
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's usage errors
+        code = exc.code
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(argv, code, out, err)
 
 
 @pytest.fixture(scope="module")
@@ -347,29 +364,10 @@ def results():
         shutil.rmtree(base, ignore_errors=True)
 
 
-def _run_here(name: str, case: Case, base: Path, monkeypatch, capsys) -> dict:
-    """The same case through ``predsync.cli.main`` in this process (a fast variant)."""
-    from predsync.cli import main
-
-    folder, _env, skip = _prepare(name, case, base)
-    if skip:
-        return {"skip": skip}
-    before = _snapshot(folder)
-    monkeypatch.chdir(folder)
-    capsys.readouterr()
-    try:
-        code = main(case.argv)
-    except SystemExit as exc:  # argparse's usage errors
-        code = exc.code
-    out, err = capsys.readouterr()
-    res = subprocess.CompletedProcess(case.argv, code, out, err)
-    return {"res": res, "before": before, "after": _snapshot(folder), "folder": folder}
-
-
 @pytest.mark.parametrize("name", list(CASES))
 def test_bad_input_through_the_cli(name, results, tmp_path, monkeypatch, capsys):
     case = CASES[name]
-    r = results[name] if case.fresh else _run_here(name, case, tmp_path, monkeypatch, capsys)
+    r = results[name] if case.fresh else _run(name, case, tmp_path, (monkeypatch, capsys))
     if "skip" in r:
         pytest.skip(r["skip"])
     assert "error" not in r, r.get("error")

@@ -25,6 +25,7 @@ __all__ = [
     "int_range",
     "float_at_least",
     "memory_size",
+    "add_max_memory",
     "positive_int",
     "print_json",
     "output_paths",
@@ -182,3 +183,14 @@ def memory_size(name: str):
 
     parse.__name__ = name
     return parse
+
+
+def add_max_memory(parser: argparse.ArgumentParser) -> None:
+    """The ``--max-memory SIZE`` option (``run``, ``reproduce``): :mod:`predsync.resources`."""
+    parser.add_argument(
+        "--max-memory",
+        type=memory_size("--max-memory"),
+        default=None,
+        metavar="SIZE",
+        help="refuse a run estimated to need more (e.g. 4G; default: the memory available)",
+    )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from predsync.cli._common import memory_size, print_json, require_out_dir
+from predsync.cli._common import add_max_memory, print_json, require_out_dir
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -19,13 +19,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out", help="output directory (default: out)")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of text")
     p.add_argument("--quiet", action="store_true", help="no progress output")
-    p.add_argument(
-        "--max-memory",
-        type=memory_size("--max-memory"),
-        default=None,
-        metavar="SIZE",
-        help="refuse a run estimated to need more (e.g. 4G; default: the memory available)",
-    )
+    add_max_memory(p)
     sir = p.add_argument_group("SIR study options (target sir or all; defaults: see docs/sir.md)")
     sir.add_argument(
         "--pre-arrival",

@@ -26,7 +26,7 @@ BUILTIN = ("paper-example",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from predsync.cli._common import memory_size, positive_int
+    from predsync.cli._common import add_max_memory, positive_int
 
     p = sub.add_parser(
         "run",
@@ -67,13 +67,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"what to record, comma separated: {', '.join(RECORD)} (default all); outputs "
         "(v, y, e) are always recorded, predictions come with observers",
     )
-    p.add_argument(
-        "--max-memory",
-        type=memory_size("--max-memory"),
-        default=None,
-        metavar="SIZE",
-        help="refuse a run estimated to need more (e.g. 4G; default: the memory available)",
-    )
+    add_max_memory(p)
     p.add_argument(
         "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
     )
