@@ -217,3 +217,12 @@ def test_an_overflowing_ise_is_not_reported_as_success():
     k = math.ceil(math.log(1e160) / math.log(1.5))  # |e| ~ 1e160: e^2 overflows
     with pytest.raises(NonFiniteError, match=r"simulation: ise = inf overflowed float64"):
         simulate(sc, steps=k + 20, method="uncompensated")
+
+
+def test_a_scenario_built_by_hand_is_checked_before_its_arrays():
+    """``Scenario`` dataclasses filled without ``validate``: the delay is still checked."""
+    from predsync.errors import ScenarioError
+
+    bad = PAPER.with_edges([Edge(0, 1, 2**63, 1.0), *PAPER.edges[1:]])
+    with pytest.raises(ScenarioError, match=r"^edges\[0\]\.delay: expected an integer in 1\.\."):
+        simulate(bad)

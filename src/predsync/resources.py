@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from predsync.errors import PredsyncError, ResourceError
+from predsync.errors import PredsyncError, ResourceError, ScenarioError
 from predsync.vocabulary import ENGINE_CHOICES, RECORD
 
 __all__ = [
@@ -297,9 +297,13 @@ def _graph_arrays(
 ) -> dict[str, np.ndarray]:
     """Per-edge and per-agent integer arrays (int64: delays are at most 1e6 after load)."""
     from predsync.analysis import analyze_network
+    from predsync.validation import MAX_DELAY, as_int
 
     sc = scenario
     N = sc.N
+    for k, e in enumerate(sc.edges):  # a Scenario built by hand skips scenario_io.validate
+        if not (type(e.delay) is int and 1 <= e.delay <= MAX_DELAY):
+            as_int(e.delay, f"edges[{k}].delay", minimum=1, maximum=MAX_DELAY, error=ScenarioError)
     src = np.fromiter((int(e.source) for e in sc.edges), np.int64, len(sc.edges))
     dst = np.fromiter((int(e.target) for e in sc.edges), np.int64, len(sc.edges))
     tau = np.fromiter((int(e.delay) for e in sc.edges), np.int64, len(sc.edges))

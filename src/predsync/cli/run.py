@@ -162,9 +162,12 @@ def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
 def run(args: argparse.Namespace) -> int:
     from predsync.resources import plan_run, record_set
     from predsync.simulate import simulate
+    from predsync.validation import MAX_STEPS, as_int
 
     source = args.scenario
     record = record_set(args.record)
+    if args.steps is not None:
+        as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
     outs: dict[str, str | Path | None] = {"--out": args.out, "--csv": args.csv}
     if args.out and not args.csv:
         outs["--out (the CSV beside it)"] = Path(args.out).with_suffix(".csv")

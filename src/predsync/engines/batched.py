@@ -783,7 +783,7 @@ def run_batched(
     record_predictions : bool
         Record ``Xi_{i,r}(k)`` on agent edges (``exact`` only).
     progress : bool
-        tqdm progress bar (shown after two seconds).
+        Progress on stderr after two seconds (:func:`predsync.engines.progress.progress`).
     recompute : {"auto", "always"}
         ``auto``: shift in the steady phase ``k > T_i`` (docs/theory.md#steady-phase); ``always``:
         recompute every trajectory in full at every step.
