@@ -321,6 +321,9 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
         )
     if not isinstance(sc.agents, tuple | list) or len(sc.agents) == 0:
         raise _fail("agents: expected at least one agent ([[agents]] table)")
+    for what, items in (("agents", sc.agents), ("edges", sc.edges)):
+        if isinstance(items, tuple | list) and len(items) > validation.MAX_COUNT:
+            raise _fail(f"{what}: expected at most {validation.MAX_COUNT:,}, got {len(items):,}")
     agents = tuple(_validate_agent(i, ag, q, p) for i, ag in enumerate(sc.agents, 1))
     steps = _integer(sc.steps, "steps", minimum=1, maximum=validation.MAX_STEPS)
     protocol = _validate_protocol(sc.protocol)
