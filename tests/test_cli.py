@@ -72,3 +72,36 @@ def test_bench_profile_json_and_table(capsys):
     out = capsys.readouterr().out
     assert "delay-free observer" in out and "every lag set to 1" in out
     assert "whole-step ratio estimate" in out
+
+
+def test_run_output_scales_with_the_network(tmp_path, capsys):
+    """A summary of a few lines for any N; the per-edge table only for <= 20 edges or --verbose."""
+    import re
+
+    from predsync.generate import random_scenario
+    from predsync.simulate import simulate
+
+    sc = random_scenario(
+        N=40, depth=5, mean_in_degree=2.0, delay_range=(1, 6), q=2, p=1, n_range=(1, 3),
+        topology="layered", steps=80, controller="state", seed=3, name="g40",
+    )  # fmt: skip
+    path = tmp_path / "g40.toml"
+    path.write_text(sc.to_toml())
+    assert main(["run", str(path), "--quiet"]) == 0 and capsys.readouterr().out == ""
+    assert main(["run", str(path)]) == 0
+    short = capsys.readouterr().out.splitlines()
+    ex = simulate(sc).exactness()
+    n_edges = len(ex)
+    assert n_edges > 20 and len(short) <= 10
+    assert short[-1] == f"  (the table of {n_edges} edges: --verbose or --json)"
+    # the certificate line counts what the result says, independently recomputed here
+    T = simulate(sc).analysis.T
+    by_T = sum(1 for (i, _r), k0 in ex.items() if k0 is not None and k0 <= T[i])
+    m = re.search(r"exact by T_i\s+(\d+) of (\d+) agent edges", "\n".join(short))
+    assert m and (int(m[1]), int(m[2])) == (by_T, n_edges)
+    assert main(["run", str(path), "--verbose"]) == 0
+    full = capsys.readouterr().out.splitlines()
+    table = full[full.index("  edge   exact from   T_i") + 1 :]
+    assert len(table) == n_edges
+    for line, ((i, r), k0) in zip(table, sorted(ex.items()), strict=True):
+        assert line.split() == [f"{i}->{r}", "never" if k0 is None else str(k0), str(T[i])]
