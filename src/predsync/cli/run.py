@@ -196,12 +196,9 @@ def run(args: argparse.Namespace) -> int:
             max_memory=plan.limit,
         )
     files: list[Path] = []
-    if "--out" in paths:
-        files.append(res.to_netcdf(paths["--out"]))
-    if "--out (the CSV beside it)" in paths:
-        files.append(res.to_csv(paths["--out (the CSV beside it)"]))
-    if "--csv" in paths:
-        files.append(res.to_csv(paths["--csv"]))
+    for opt, path in paths.items():  # a write that fails (a full disk) names its option
+        with with_source(opt.split(" ")[0]):
+            files.append(res.to_netcdf(path) if opt == "--out" else res.to_csv(path))
     summary = res.summary()
     if args.json:
         if files:
