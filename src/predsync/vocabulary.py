@@ -29,6 +29,7 @@ __all__ = [
     "ENGINES",
     "RECOMPUTE",
     "GAIN_METHODS",
+    "LIVE_RECEIVE",
     "check_choice",
     "check_method",
     "check_controller",
@@ -47,6 +48,9 @@ ENGINES: tuple[str, ...] = ("reference", "batched")
 RECOMPUTE: tuple[str, ...] = ("auto", "always")
 #: how gains that a scenario does not give are designed
 GAIN_METHODS: tuple[str, ...] = ("lqr", "place")
+#: receive policies the live runtime realizes (docs/networks.md#receive-policies): the
+#: de-jitter buffer of the paper's constant-delay world, and the newest usable message
+LIVE_RECEIVE: tuple[str, ...] = ("playout", "freshest")
 
 
 def check_choice(value: object, choices: Sequence[str], where: str) -> str:

@@ -1,0 +1,300 @@
+"""Merge the logs of a live run into the standard result file of ``predsync run``.
+
+:func:`merge_logs` reads every process's log (:mod:`predsync.live.log`) and builds
+
+* a :class:`predsync.results.SimulationResult` from the logged trajectories, so the
+  result file has the variables and metrics of a simulated run (``y = C x`` and
+  ``e = C x + F v`` are formed from the logged ``x`` and ``v`` as the engines do);
+* per edge, in the scenario's edge order (exosystem edges included) and per send step
+  ``k = 0..K``, the measured realization in the format of docs/networks.md:
+  ``message_delay(edge, k)`` = arrival step minus send step (``-1``: never arrived), where
+  a message *arrives* in the channel's sense when the receiver holds it and it is at
+  least ``tau`` old: ``max(network delay, tau)``, the scenario's delay realized on top of
+  the network's own; ``network_delay(edge, k)`` is the network's own part (steps) and
+  ``arrival_latency(edge, k)`` its wall-clock latency (receive minus source time, s);
+  per receiving step ``deadline_miss``, ``fill`` and ``message_age``;
+* per node and step, ``compute_time`` and ``step_lateness`` (seconds).
+
+Rows of a process that died are ``nan`` from its last logged step on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from predsync.errors import PredsyncError
+from predsync.live.log import load_log, log_path
+
+__all__ = ["LiveResult", "merge", "merge_logs", "load_logs"]
+
+
+@dataclass(eq=False)
+class LiveResult:
+    """A merged live run: the simulation-shaped result and the network measurements.
+
+    Attributes
+    ----------
+    result : SimulationResult
+    edges : list of ``(j, i)``
+        The scenario's edges in file order.
+    message_delay : (E, K+1) int array
+        Per edge and send step: the realized channel delay ``max(network, tau)`` in steps
+        (the receiver holds a message until its stamp plus ``tau``), ``-1`` if the
+        message never arrived during the run.
+    network_delay : (E, K+1) array
+        The step at which the receiver first saw the message minus its stamp (``nan``:
+        never); below ``tau`` the network was faster than the design, and it can be
+        ``<= 0`` when a receiver's step began late.
+    arrival_latency : (E, K+1) array
+        Wall-clock latency, receive minus source time, seconds (``nan``: never).
+    deadline_miss, fill, message_age : (E, K+1) arrays
+        Per edge and receiving step (``message_age`` ``-1`` before the first message).
+    compute_time, step_lateness : (N+1, K+1) arrays
+        Per node ``0..N`` and step, seconds (``nan`` for a step not run).
+    status : dict ``{node: str}``
+        Each log's final status.
+    attrs : dict
+        Run attributes stored in the file (period, domain, receive policy, ...).
+    """
+
+    result: Any
+    edges: list[tuple[int, int]]
+    message_delay: np.ndarray
+    network_delay: np.ndarray
+    arrival_latency: np.ndarray
+    deadline_miss: np.ndarray
+    fill: np.ndarray
+    message_age: np.ndarray
+    compute_time: np.ndarray
+    step_lateness: np.ndarray
+    status: dict[int, str]
+    steps_done: dict[int, int]
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    def certificate(self) -> list[dict[str, Any]]:
+        """Per edge: delay, realized delays, misses, fills, max age, exact-from, ``T``.
+
+        ``prediction_exact_from`` (agent edges, exact method) is
+        :meth:`SimulationResult.exactness`; ``T`` is ``T_j`` of the sender (Lemma 1: the
+        claim is ``prediction_exact_from <= T_j`` when no fill was used).
+        """
+        res = self.result
+        exact = res.exactness() if res.method == "exact" else {}
+        tau = res.scenario.delays()
+        rows = []
+        for e, (j, i) in enumerate(self.edges):
+            d = self.message_delay[e]
+            got = d[d >= 0]
+            due = np.arange(d.size) + tau[(j, i)] <= d.size - 1  # used within the run
+            age = self.message_age[e]
+            rows.append(
+                {
+                    "edge": f"{j}->{i}",
+                    "tau": int(tau[(j, i)]),
+                    "delay_min": int(got.min()) if got.size else None,
+                    "delay_max": int(got.max()) if got.size else None,
+                    "not_arrived": int(np.sum((d < 0) & due)),
+                    "deadline_misses": int(self.deadline_miss[e].sum()),
+                    "fill_steps": int(self.fill[e].sum()),
+                    "max_age": int(age.max()) if (age >= 0).any() else None,
+                    "prediction_exact_from": exact.get((j, i)),
+                    "T": res.analysis.T.get(j),
+                }
+            )
+        return rows
+
+    def latency_quantiles(self, qs=(0.5, 0.99)) -> dict[float, float]:
+        """Quantiles of the wall-clock message latency over every edge (seconds)."""
+        lat = self.arrival_latency[np.isfinite(self.arrival_latency)]
+        return {q: float(np.quantile(lat, q)) if lat.size else float("nan") for q in qs}
+
+    def to_dataset(self):
+        """``result.to_dataset()`` plus the network measurements as variables."""
+        ds = self.result.to_dataset()
+        E = len(self.edges)
+        edge_from = np.array([j for j, _ in self.edges], dtype=np.int32)
+        edge_to = np.array([i for _, i in self.edges], dtype=np.int32)
+        per_edge = {
+            "message_delay": (
+                self.message_delay.astype(np.int32),
+                "realized delay of the message sent at k: arrival step - k (-1: not arrived "
+                "by K), measured live",
+                "steps",
+            ),
+            "network_delay": (
+                self.network_delay,
+                "step at which the receiver first held the message sent at k, minus k "
+                "(nan: never)",
+                "steps",
+            ),
+            "arrival_latency": (
+                self.arrival_latency,
+                "wall-clock latency of the message sent at k (receive - source time)",
+                "s",
+            ),
+            "deadline_miss": (
+                self.deadline_miss.astype(np.int8),
+                "1 if the message stamped k - tau_bar had not arrived when step k began",
+                "1",
+            ),
+            "fill": (self.fill.astype(np.int8), "1 if step k filled entries by S", "1"),
+            "message_age": (
+                self.message_age.astype(np.int32),
+                "age k - stamp of the message used at k (-1: none yet)",
+                "steps",
+            ),
+        }
+        for name, (arr, long_name, units) in per_edge.items():
+            ds[name] = (("edge", "k"), arr, {"long_name": long_name, "units": units})
+        nodes = np.arange(self.compute_time.shape[0], dtype=np.int32)
+        ds["compute_time"] = (
+            ("node", "k"),
+            self.compute_time,
+            {"long_name": "time of step k in node's process (inbox, step, publish)", "units": "s"},
+        )
+        ds["step_lateness"] = (
+            ("node", "k"),
+            self.step_lateness,
+            {"long_name": "start of step k minus its deadline t0 + k period", "units": "s"},
+        )
+        ds = ds.assign_coords(
+            edge=("edge", np.arange(E, dtype=np.int32)),
+            edge_from=("edge", edge_from),
+            edge_to=("edge", edge_to),
+            node=("node", nodes),
+        )
+        ds.attrs.update(self.attrs)
+        ds.attrs["title"] = ds.attrs["title"].replace("predsync run", "predsync live", 1)
+        return ds
+
+    def to_netcdf(self, path: str | Path) -> Path:
+        """Write :meth:`to_dataset` as netCDF, atomically (:mod:`predsync.fileio`)."""
+        from predsync.fileio import write_atomic
+
+        path = Path(path)
+        write_atomic(path, bytes(self.to_dataset().to_netcdf(engine="scipy")))
+        return path
+
+
+def load_logs(log_dir: str | Path, N: int) -> dict[int, dict[str, np.ndarray]]:
+    """The logs ``node_0 .. node_N`` in ``log_dir``."""
+    logs = {}
+    for n in range(N + 1):
+        p = log_path(log_dir, n)
+        if not p.exists():
+            raise PredsyncError(f"live logs: {p} is missing (the process never started its run)")
+        logs[n] = load_log(p)
+    return logs
+
+
+def merge_logs(log_dir: str | Path, scenario, *args, **kwargs) -> LiveResult:
+    """:func:`merge` of the logs in ``log_dir``."""
+    return merge(load_logs(log_dir, scenario.N), scenario, *args, **kwargs)
+
+
+def merge(
+    logs: dict[int, dict[str, np.ndarray]],
+    scenario,
+    design,
+    analysis,
+    method: str,
+    controller: str,
+    steps: int,
+    attrs: dict[str, Any] | None = None,
+) -> LiveResult:
+    """Merge the logs ``{node: arrays}`` of a run of ``scenario`` (:func:`load_logs`)."""
+    from predsync.results import SimulationResult
+
+    K, N, q = int(steps), scenario.N, scenario.q
+
+    def rows(arr: np.ndarray | None, n: int, shape: tuple) -> np.ndarray:
+        out = np.full((K + 1, *shape), np.nan)
+        if arr is not None:
+            done = int(logs[n]["steps_done"])
+            out[:done] = arr[:done]
+        return out
+
+    v = rows(logs[0].get("v"), 0, (q,))
+    xi = np.stack([rows(logs[i].get("xi"), i, (q,)) for i in range(1, N + 1)], axis=1)
+    xs = [rows(logs[i].get("x"), i, (scenario.agent(i).n,)) for i in range(1, N + 1)]
+    us = [rows(logs[i].get("u"), i, (scenario.agent(i).m,)) for i in range(1, N + 1)]
+    xhat = None
+    if controller == "output":
+        xhat = [rows(logs[i].get("xhat"), i, (scenario.agent(i).n,)) for i in range(1, N + 1)]
+    y = np.stack([xs[i - 1] @ scenario.agent(i).C.T for i in range(1, N + 1)], axis=1)
+    F = np.asarray(scenario.exosystem.F, dtype=float)
+    e = y + (v @ F.T)[:, None, :]
+    preds = {}
+    if method == "exact":
+        for src in scenario.edges:
+            j, i = src.source, src.target
+            if j != 0:
+                preds[(j, i)] = rows(logs[j].get(f"pred_{i}"), j, (q,))
+    result = SimulationResult(
+        scenario=scenario,
+        design=design,
+        analysis=analysis,
+        method=method,
+        controller=controller,
+        steps=K,
+        v=v,
+        xi=xi,
+        x=xs,
+        xhat=xhat,
+        u=us,
+        y=y,
+        e=e,
+        predictions=preds,
+    )
+    edges = [(ed.source, ed.target) for ed in scenario.edges]
+    E = len(edges)
+    delay = np.full((E, K + 1), -1, dtype=np.int64)
+    latency = np.full((E, K + 1), np.nan)
+    miss = np.zeros((E, K + 1), dtype=np.int8)
+    fill = np.zeros((E, K + 1), dtype=np.int8)
+    age = np.full((E, K + 1), -1, dtype=np.int64)
+    index = {edge: n for n, edge in enumerate(edges)}
+    network = np.full((E, K + 1), np.nan)
+    tau = scenario.delays()
+    for i in range(1, N + 1):
+        lg = logs[i]
+        for src, stamp, arrival, recv_ns, src_ns in lg["rx"]:
+            e_ = index[(int(src), i)]
+            if 0 <= stamp <= K:
+                # the channel holds a message until its stamp plus the nominal delay
+                delay[e_, stamp] = max(arrival - stamp, tau[(int(src), i)])
+                network[e_, stamp] = arrival - stamp
+                latency[e_, stamp] = (recv_ns - src_ns) / 1e9
+        done = int(lg["steps_done"])
+        for j in [ed.source for ed in scenario.in_edges(i)]:
+            e_ = index[(j, i)]
+            miss[e_, :done] = lg[f"miss_{j}"][:done]
+            fill[e_, :done] = lg[f"fill_{j}"][:done]
+            used = lg[f"used_{j}"][:done]
+            kk = np.arange(done)
+            age[e_, :done] = np.where(used >= 0, kk - used, -1)
+    compute = np.full((N + 1, K + 1), np.nan)
+    late = np.full((N + 1, K + 1), np.nan)
+    for n, lg in logs.items():
+        done = int(lg["steps_done"])
+        compute[n, :done] = lg["compute_ns"][:done] / 1e9
+        late[n, :done] = lg["lateness_ns"][:done] / 1e9
+    return LiveResult(
+        result=result,
+        edges=edges,
+        message_delay=delay,
+        network_delay=network,
+        arrival_latency=latency,
+        deadline_miss=miss,
+        fill=fill,
+        message_age=age,
+        compute_time=compute,
+        step_lateness=late,
+        status={n: str(lg["status"]) for n, lg in logs.items()},
+        steps_done={n: int(lg["steps_done"]) for n, lg in logs.items()},
+        attrs=dict(attrs or {}),
+    )

@@ -1,0 +1,95 @@
+"""The plant callback of an agent process: where a real sensor and actuator plug in.
+
+An agent process asks its plant for the measurement of step ``k`` and hands it the input
+``u_i(k)`` the node computed::
+
+    meas = plant.measure()      # x_i(k) (state feedback) or y_i(k) (output feedback)
+    u, outbox = node.step(k, inbox, meas)
+    plant.actuate(u)            # apply u_i(k); a simulated plant steps to x_i(k + 1)
+
+:class:`LinearPlant`, the default, simulates ``x_i(k+1) = A_i x_i(k) + B_i u_i(k)``
+(eq. (1)). A user's plant is any object with ``measure()`` and ``actuate(u)``; if it also
+has ``state()``, the run records the state it returns (else ``nan``). Give it to
+``predsync live --plant MODULE:FACTORY`` with ``FACTORY(agent, A, B, C, x0, controller)``
+returning the plant (see docs/live.md).
+
+Examples
+--------
+>>> p = LinearPlant([[0.5]], [[1.0]], [[2.0]], [1.0], "output")
+>>> p.measure()
+array([2.])
+>>> p.actuate(np.array([1.0])); p.state()
+array([1.5])
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from predsync.errors import PredsyncError
+
+__all__ = ["Plant", "LinearPlant", "plant_factory"]
+
+
+class Plant(Protocol):
+    """What an agent process needs of its plant."""
+
+    def measure(self) -> np.ndarray:
+        """``x_i(k)`` (state feedback) or ``y_i(k)`` (output feedback)."""
+
+    def actuate(self, u: np.ndarray) -> None:
+        """Apply ``u_i(k)``."""
+
+
+class LinearPlant:
+    """``x(k+1) = A x(k) + B u(k)``, ``y = C x`` (eq. (1)), simulated in the agent process."""
+
+    def __init__(self, A, B, C, x0, controller: str = "state") -> None:
+        self.A = np.atleast_2d(np.asarray(A, dtype=float))
+        self.B = np.atleast_2d(np.asarray(B, dtype=float))
+        self.C = np.atleast_2d(np.asarray(C, dtype=float))
+        self.x = np.array(x0, dtype=float).reshape(self.A.shape[0])
+        self.controller = controller
+
+    def measure(self) -> np.ndarray:
+        """``x(k)`` for state feedback, ``C x(k)`` for output feedback."""
+        return self.x.copy() if self.controller == "state" else self.C @ self.x
+
+    def actuate(self, u: np.ndarray) -> None:
+        """``x <- A x + B u``."""
+        self.x = self.A @ self.x + self.B @ np.asarray(u, dtype=float)
+
+    def state(self) -> np.ndarray:
+        """``x(k)``."""
+        return self.x.copy()
+
+
+def plant_factory(name: str | None) -> Callable[..., Plant]:
+    """``MODULE:FACTORY`` imported (``None``: :class:`LinearPlant`).
+
+    Examples
+    --------
+    >>> plant_factory(None) is LinearPlant
+    True
+    >>> plant_factory("nosuchmodule:make")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: --plant: cannot import module 'nosuchmodule' ...
+    """
+    if name is None:
+        return LinearPlant
+    mod, sep, attr = name.partition(":")
+    if not sep or not mod or not attr:
+        raise PredsyncError(f"--plant: expected MODULE:FACTORY, got {name!r}")
+    try:
+        module = importlib.import_module(mod)
+    except ImportError as exc:
+        raise PredsyncError(f"--plant: cannot import module {mod!r} ({exc})") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise PredsyncError(f"--plant: module {mod!r} has no callable {attr!r}")
+    return factory

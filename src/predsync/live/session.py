@@ -1,0 +1,168 @@
+"""One live run from scenario to result file: :func:`run_live`.
+
+scenario -> design -> node specs -> processes over DDS (launcher) -> logs -> merged
+result + measured realization -> in-process replay (the proof) -> ``DIR/live.nc``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from predsync.errors import PredsyncError
+
+__all__ = ["LiveSession", "run_live"]
+
+
+@dataclass(eq=False)
+class LiveSession:
+    """What a live run produced.
+
+    Attributes
+    ----------
+    outcome : LiveOutcome
+        How the processes ended (:mod:`predsync.live.launcher`).
+    live : LiveResult or None
+        The merged logs (``None`` when a crash stopped the run).
+    replayed : LiveResult or None
+        The in-process replay of ``live``'s realization.
+    replay_difference : float or None
+        ``max |live - replay|`` over every logged trajectory.
+    usage_mismatches : int or None
+        Steps and edges where the replay used another message than the live run (0).
+    files : list of Path
+    domain : int
+    """
+
+    outcome: object
+    live: object | None
+    replayed: object | None
+    replay_difference: float | None
+    files: list[Path]
+    domain: int
+    processes: int
+    usage_mismatches: int | None = None
+
+
+def _dds_uri(dds_config: str | None, processes: int) -> str:
+    from predsync.live.transport import loopback_config
+
+    if dds_config is None:
+        return loopback_config(processes)
+    p = Path(dds_config)
+    if not p.is_file():
+        raise PredsyncError(f"--dds-config: {dds_config} is not a file")
+    return p.resolve().as_uri()
+
+
+def run_live(
+    scenario,
+    out: str | Path,
+    *,
+    method: str = "exact",
+    controller: str | None = None,
+    receive: str = "playout",
+    period_ns: int = 20_000_000,
+    steps: int | None = None,
+    domain: int | None = None,
+    dds_config: str | None = None,
+    plant: str | None = None,
+    on_crash: str = "stop",
+    crash: dict[int, int] | None = None,
+    flush_every: int = 50,
+) -> LiveSession:
+    """Run ``scenario`` live, one process per node over Cyclone DDS, and write ``out/live.nc``.
+
+    Raises
+    ------
+    PredsyncError
+        One line: bad option, unusable DDS configuration or domain, a period shorter than
+        the measured step time, a node that could not start. Nothing is left running.
+    """
+    from predsync.analysis import analyze_network
+    from predsync.design import design as make_design
+    from predsync.live.launcher import LiveConfig, LiveRun
+    from predsync.live.merge import merge_logs
+    from predsync.live.replay import max_difference, replay, usage_mismatches
+    from predsync.live.spec import node_specs
+    from predsync.live.transport import MAX_DOMAIN, check_config, claim_domain, pick_domain
+    from predsync.vocabulary import LIVE_RECEIVE, check_choice, check_controller, check_method
+
+    check_method(method)
+    if method == "delay-free":
+        raise PredsyncError("--method delay-free: has no channel (delay 0); a live run needs one")
+    controller = check_controller(controller or scenario.protocol.controller)
+    check_choice(receive, LIVE_RECEIVE, "--receive")
+    check_choice(on_crash, ("stop", "continue"), "--on-crash")
+    K = scenario.steps if steps is None else int(steps)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise PredsyncError(f"--out: expected a directory, but {out} is a file")
+    des = make_design(scenario)
+    analysis = analyze_network(scenario.delays(), scenario.q, scenario.N)
+    processes = scenario.N + 1
+    if domain is None:
+        dom = pick_domain()
+    else:
+        if not 0 <= domain <= MAX_DOMAIN:
+            raise PredsyncError(f"--domain: expected an integer in 0..{MAX_DOMAIN}, got {domain}")
+        dom = claim_domain(domain)
+        if dom is None:
+            raise PredsyncError(
+                f"--domain {domain}: in use on this host (another run or DDS participant); "
+                "leave --domain out to pick a free one"
+            )
+    try:
+        uri = _dds_uri(dds_config, processes)
+        try:
+            check_config(uri, dom.id)
+        except PredsyncError as exc:
+            where = f"--dds-config {dds_config}" if dds_config else f"--domain {dom.id}"
+            raise PredsyncError(f"{where}: {exc}") from None
+        specs = node_specs(scenario, des, method, controller)
+        cfg = LiveConfig(
+            method=method,
+            controller=controller,
+            receive=receive,
+            period_ns=int(period_ns),
+            steps=K,
+            log_dir=out / "logs",
+            domain=dom.id,
+            dds_uri=uri,
+            plant=plant,
+            on_crash=on_crash,
+            flush_every=flush_every,
+            crash=dict(crash or {}),
+        )
+        with LiveRun(specs, cfg) as run:
+            outcome = run.run()
+    finally:
+        dom.release()
+    if outcome.status == "interrupted":
+        raise KeyboardInterrupt
+    if outcome.status == "crashed" and on_crash == "stop":
+        return LiveSession(outcome, None, None, None, [], dom.id, processes, None)
+    from importlib.metadata import version
+
+    attrs = {
+        "live_period_s": period_ns / 1e9,
+        "live_receive": receive,
+        "live_domain": int(dom.id),
+        "live_transport": f"Cyclone DDS (cyclonedds {version('cyclonedds')})",
+        "live_network": "loopback 127.0.0.1" if dds_config is None else f"config {dds_config}",
+        "live_processes": int(processes),
+        "live_t0_ns": str(outcome.t0_ns),
+        "live_discovery_s": float(outcome.discovery_s),
+        "live_crashes": "; ".join(c.describe() for c in outcome.crashes) or "none",
+    }
+    live = merge_logs(cfg.log_dir, scenario, des, analysis, method, controller, K, attrs)
+    replayed = replay(
+        scenario, des, method, controller, receive, live.message_delay, plant, analysis
+    )
+    diff = max_difference(live.result, replayed.result)
+    mismatches = usage_mismatches(live, replayed)
+    live.attrs["replay_max_abs_difference"] = diff
+    live.attrs["replay_usage_mismatches"] = mismatches
+    out.mkdir(parents=True, exist_ok=True)
+    files = [live.to_netcdf(out / "live.nc"), live.result.to_csv(out / "live.csv")]
+    return LiveSession(outcome, live, replayed, diff, files, dom.id, processes, mismatches)

@@ -1,0 +1,125 @@
+"""Deployment specs: what each process of a live run gets, and nothing more.
+
+A node's spec holds only its local data (the paper's information structure): its own
+model and gains, ``S``, ``beta``, its in-edges (weight, delay, window rows) and out-edges
+(delay, window), the method and controller. The specs are taken from the nodes the
+reference engine builds (:class:`predsync.engines.reference.ReferenceNetwork`), so a
+live node is constructed exactly as the simulated one. They travel as JSON (floats
+round-trip exactly).
+
+Examples
+--------
+>>> from predsync.scenarios import paper_example
+>>> from predsync.design import design
+>>> sc = paper_example()
+>>> specs = node_specs(sc, design(sc), "exact", "state")
+>>> sorted(specs), specs[4]["in_edges"][0]
+([0, 1, 2, 3, 4], [1, 1.0, 3, 1])
+>>> node = build_node(json.loads(json.dumps(specs[1])))
+>>> type(node).__name__, node.H
+('AgentNode', 22)
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from predsync.live.inbox import InEdgeSpec
+from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
+
+__all__ = ["node_specs", "build_node", "receiver_edges", "build_plant", "dumps", "loads"]
+
+
+def _list(a: Any) -> Any:
+    return None if a is None else np.asarray(a, dtype=float).tolist()
+
+
+def node_specs(scenario, design, method: str, controller: str) -> dict[int, dict]:
+    """``{node: spec}`` for the exosystem (0) and every agent ``1..N``."""
+    from predsync.engines.reference import ReferenceNetwork
+
+    net = ReferenceNetwork(scenario, design, method, controller)
+    exo = net.exosystem
+    specs: dict[int, dict] = {
+        0: {
+            "id": 0,
+            "kind": "exosystem",
+            "S": _list(exo.S),
+            "v0": _list(exo.v),
+            "method": exo.method,
+            "out_edges": [[r, oe.delay, oe.window] for r, oe in exo.out_edges.items()],
+        }
+    }
+    rows = {
+        (j, r): (oe.window + 1 if method == "exact" else 1)
+        for j, node in [(0, exo), *net.agents.items()]
+        for r, oe in node.out_edges.items()
+    }
+    for i, ag in net.agents.items():
+        specs[i] = {
+            "id": i,
+            "kind": "agent",
+            **{name: _list(getattr(ag, name)) for name in ("A", "B", "C", "K", "K_xi", "S")},
+            "L": _list(ag.L),
+            "beta": ag.beta,
+            "method": ag.method,
+            "controller": ag.controller,
+            "xi0": _list(ag.xi),
+            "xhat0": _list(ag.xhat),
+            "x0": _list(net.x[i]),
+            "in_edges": [[j, e.weight, e.delay, rows[(j, i)]] for j, e in ag.in_edges.items()],
+            "out_edges": [[r, oe.delay, oe.window] for r, oe in ag.out_edges.items()],
+        }
+    return specs
+
+
+def build_node(spec: dict) -> ExosystemNode | AgentNode:
+    """The node of ``spec`` (:class:`ExosystemNode` or :class:`AgentNode`)."""
+    out = {int(r): OutEdge(int(d), int(w)) for r, d, w in spec["out_edges"]}
+    if spec["kind"] == "exosystem":
+        return ExosystemNode(np.array(spec["S"]), np.array(spec["v0"]), out, spec["method"])
+    return AgentNode(
+        A=spec["A"],
+        B=spec["B"],
+        C=spec["C"],
+        K=spec["K"],
+        K_xi=spec["K_xi"],
+        S=spec["S"],
+        beta=spec["beta"],
+        in_edges={int(j): InEdge(float(a), int(d)) for j, a, d, _ in spec["in_edges"]},
+        out_edges=out,
+        method=spec["method"],
+        controller=spec["controller"],
+        L=spec["L"],
+        xi0=spec["xi0"],
+        xhat0=spec["xhat0"],
+    )
+
+
+def receiver_edges(spec: dict) -> dict[int, InEdgeSpec]:
+    """``{j: InEdgeSpec}`` of an agent's in-edges (today the bound is the delay)."""
+    return {int(j): InEdgeSpec(delay=int(d), rows=int(r)) for j, _, d, r in spec["in_edges"]}
+
+
+def build_plant(spec: dict, factory=None):
+    """The agent's plant: ``factory(agent, A, B, C, x0, controller)`` (default linear)."""
+    from predsync.live.plant import LinearPlant
+
+    factory = factory or LinearPlant
+    args = [np.array(spec[k]) for k in ("A", "B", "C", "x0")]
+    if factory is LinearPlant:
+        return LinearPlant(*args, spec["controller"])
+    return factory(spec["id"], *args, spec["controller"])
+
+
+def dumps(obj: Any) -> str:
+    """JSON text of a spec (``repr`` floats: exact round trip)."""
+    return json.dumps(obj)
+
+
+def loads(text: str) -> Any:
+    """A spec from JSON text."""
+    return json.loads(text)

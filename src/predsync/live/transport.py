@@ -1,0 +1,304 @@
+"""Cyclone DDS transport of one process: a writer per out-edge, a reader per in-edge.
+
+The process joins the run's domain with one participant, creates the edge topics of
+:mod:`predsync.live.messages`, and is *ready* when every writer has matched its reader and
+every reader its writer (publication- and subscription-matched status, waited for on a
+DDS wait set: never a sleep). Received samples are taken as they come while the process
+waits for its next deadline, each with its wall-clock receive time and the sender's
+source timestamp.
+
+Examples
+--------
+A loopback round trip in one process (domain chosen free by :func:`pick_domain`):
+
+>>> import os
+>>> dom = pick_domain()
+>>> os.environ["CYCLONEDDS_URI"] = loopback_config(2)
+>>> a = Transport(dom.id, node=0, out_edges={1: 4}, in_edges={})
+>>> b = Transport(dom.id, node=1, out_edges={}, in_edges={0: 4})
+>>> a.wait_matched(10.0); b.wait_matched(10.0)
+>>> a.send(5, {1: np.ones((2, 2))})
+>>> got = []
+>>> while not got:
+...     got = b.poll(1_000_000_000)
+>>> got[0].source, got[0].stamp, got[0].payload.shape
+(0, 5, (2, 2))
+>>> a.close(); b.close(); dom.release()
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import random
+import socket
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from cyclonedds.core import (
+    DDSException,
+    DDSStatus,
+    InstanceState,
+    ReadCondition,
+    SampleState,
+    ViewState,
+    WaitSet,
+)
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from predsync.errors import PredsyncError
+from predsync.live.messages import Window, edge_qos, payload, to_window, topic_name
+
+__all__ = [
+    "MAX_DOMAIN",
+    "Received",
+    "Transport",
+    "Domain",
+    "pick_domain",
+    "claim_domain",
+    "loopback_config",
+    "check_config",
+]
+
+#: the largest domain id whose ports fit (Cyclone: 7400 + 250 * domain + ... < 65536)
+MAX_DOMAIN = 232
+#: the largest participant index the loopback configuration allows in one domain
+MAX_PARTICIPANTS = 119
+
+
+def _discovery_port(domain: int, index: int = 0) -> int:
+    """Cyclone's unicast discovery port of participant ``index`` (RTPS defaults)."""
+    return 7400 + 250 * domain + 10 + 2 * index
+
+
+@dataclass
+class Domain:
+    """A DDS domain id held for one run (a lock file; :meth:`release` frees it)."""
+
+    id: int
+    _fd: int | None = None
+
+    def release(self) -> None:
+        """Free the domain for other runs."""
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None
+
+
+def _lock_dir() -> Path:
+    d = Path(tempfile.gettempdir()) / "predsync-live-domains"
+    d.mkdir(exist_ok=True)
+    return d
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
+def claim_domain(domain: int) -> Domain | None:
+    """Hold ``domain`` if no other run holds it and no participant uses it, else ``None``."""
+    fd = os.open(_lock_dir() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    if not _port_free(_discovery_port(domain)):
+        os.close(fd)
+        return None
+    return Domain(domain, fd)
+
+
+def pick_domain(rng: random.Random | None = None) -> Domain:
+    """A free DDS domain id in ``1..MAX_DOMAIN`` (random order; 0 is ROS 2's default).
+
+    Free means: no other predsync run holds it (a lock file in the temporary folder) and
+    no participant listens on its first discovery port.
+    """
+    ids = list(range(1, MAX_DOMAIN + 1))
+    (rng or random.Random()).shuffle(ids)
+    for d in ids:
+        dom = claim_domain(d)
+        if dom is not None:
+            return dom
+    raise PredsyncError("--domain: every DDS domain 1..232 is in use on this host")
+
+
+def loopback_config(processes: int) -> str:
+    """The shipped loopback configuration, with a participant index range for ``processes``."""
+    if processes > MAX_PARTICIPANTS:
+        raise PredsyncError(
+            f"agents: a loopback run holds at most {MAX_PARTICIPANTS} processes per DDS domain, "
+            f"this one needs {processes}"
+        )
+    text = resources.files("predsync.live").joinpath("cyclonedds-loopback.xml").read_text()
+    return text.replace("{max_participant_index}", str(max(processes + 2, 10)))
+
+
+def check_config(uri: str, domain: int) -> None:
+    """Create (and delete) a participant with ``CYCLONEDDS_URI = uri`` in ``domain``.
+
+    Raises :class:`PredsyncError` with Cyclone's own reason if it refuses.
+    """
+    with tempfile.TemporaryFile() as err:
+        saved_fd, saved_uri = os.dup(2), os.environ.get("CYCLONEDDS_URI")
+        os.environ["CYCLONEDDS_URI"] = uri
+        os.dup2(err.fileno(), 2)
+        try:
+            dp = DomainParticipant(domain)
+            del dp
+            ok = True
+        except DDSException:
+            ok = False
+        finally:
+            os.dup2(saved_fd, 2)
+            os.close(saved_fd)
+            if saved_uri is None:
+                os.environ.pop("CYCLONEDDS_URI", None)
+            else:
+                os.environ["CYCLONEDDS_URI"] = saved_uri
+        if not ok:
+            err.seek(0)
+            lines = [ln.strip() for ln in err.read().decode(errors="replace").splitlines()]
+            reason = next((ln for ln in reversed(lines) if ln), "no reason given")
+            # Cyclone's log lines start with a timestamp, the domain and the program name
+            reason = reason.split(": ", 1)[-1] if "]" in reason else reason
+            raise PredsyncError(f"Cyclone DDS refused its configuration ({reason})")
+
+
+@dataclass(frozen=True)
+class Received:
+    """One sample as taken: sender, stamp, payload, receive time and source time (ns)."""
+
+    source: int
+    stamp: int
+    payload: np.ndarray
+    recv_ns: int
+    src_ns: int
+
+
+class Transport:
+    """One participant, a writer per out-edge and a reader per in-edge.
+
+    Parameters
+    ----------
+    domain : int
+    node : int
+        This process's node id.
+    out_edges, in_edges : mapping ``{peer: bound}``
+        The edges' design bounds ``tau_bar`` (history depth, :func:`edge_qos`).
+    """
+
+    def __init__(
+        self, domain: int, node: int, out_edges: Mapping[int, int], in_edges: Mapping[int, int]
+    ) -> None:
+        self.node = node
+        try:
+            self.participant = DomainParticipant(domain)
+        except DDSException:
+            raise PredsyncError(
+                f"node {node}: Cyclone DDS cannot create a participant in domain {domain}"
+            ) from None
+        dp = self.participant
+        self.writers: dict[int, DataWriter] = {}
+        self.readers: dict[int, DataReader] = {}
+        self._conds: dict[int, ReadCondition] = {}
+        self.waitset = WaitSet(dp)
+        self._matched = WaitSet(dp)
+        mask = SampleState.Any | ViewState.Any | InstanceState.Any
+        for r, bound in sorted(out_edges.items()):
+            qos = edge_qos(bound)
+            w = DataWriter(dp, Topic(dp, topic_name(node, r), Window, qos=qos), qos=qos)
+            w.set_status_mask(DDSStatus.PublicationMatched)
+            self._matched.attach(w)
+            self.writers[r] = w
+        for j, bound in sorted(in_edges.items()):
+            qos = edge_qos(bound)
+            rd = DataReader(dp, Topic(dp, topic_name(j, node), Window, qos=qos), qos=qos)
+            rd.set_status_mask(DDSStatus.SubscriptionMatched)
+            self._matched.attach(rd)
+            self.readers[j] = rd
+            self._conds[j] = cond = ReadCondition(rd, mask)
+            self.waitset.attach(cond)
+
+    def unmatched(self) -> list[str]:
+        """The edges not matched yet, as ``"j->i"``."""
+        out = [
+            f"{self.node}->{r}"
+            for r, w in self.writers.items()
+            if w.get_publication_matched_status().current_count < 1
+        ]
+        out += [
+            f"{j}->{self.node}"
+            for j, rd in self.readers.items()
+            if rd.get_subscription_matched_status().current_count < 1
+        ]
+        return out
+
+    def wait_matched(self, timeout_s: float) -> None:
+        """Block until every edge is matched; :class:`PredsyncError` after ``timeout_s``."""
+        end = time.monotonic() + timeout_s
+        while missing := self.unmatched():
+            left = end - time.monotonic()
+            if left <= 0:
+                raise PredsyncError(
+                    f"node {self.node}: DDS discovery did not match edge(s) "
+                    f"{', '.join(missing)} within {timeout_s:g} s"
+                )
+            self._matched.wait(int(min(left, 0.5) * 1e9))
+
+    def send(self, k: int, outbox: Mapping[int, np.ndarray]) -> None:
+        """Publish the messages of step ``k`` (stamp ``k``) on the out-edges."""
+        for r, value in outbox.items():
+            self.writers[r].write(to_window(self.node, r, k, value))
+
+    def take(self) -> list[Received]:
+        """Every sample that has arrived, without waiting."""
+        out: list[Received] = []
+        for j, rd in self.readers.items():
+            samples = rd.take(N=256)
+            if not samples:
+                continue
+            now = time.time_ns()
+            for s in samples:
+                info = getattr(s, "sample_info", None)
+                if info is None or not info.valid_data:
+                    continue
+                out.append(Received(j, int(s.stamp), payload(s), now, int(info.source_timestamp)))
+        return out
+
+    def poll(self, timeout_ns: int) -> list[Received]:
+        """Wait up to ``timeout_ns`` for data, then take everything that has arrived."""
+        if self.readers:
+            self.waitset.wait(max(int(timeout_ns), 0))
+        else:
+            time.sleep(max(timeout_ns, 0) / 1e9)
+        return self.take()
+
+    def close(self) -> None:
+        """Delete the participant and everything in it."""
+        dp = getattr(self, "participant", None)
+        if dp is None:
+            return
+        self.waitset = self._matched = None
+        self._conds.clear()
+        self.readers.clear()
+        self.writers.clear()
+        with contextlib.suppress(Exception):
+            dp.__del__()  # deletes the participant and every entity in it, now
+        self.participant = None
