@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "generate": "generate",
     "bench": "bench",
     "sweep": "sweep",
+    "live": "live",
 }
 
 

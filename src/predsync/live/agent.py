@@ -214,6 +214,9 @@ class NodeProcess:
         poll = self._poll if self.is_agent else None
         log = self.log
         lateness, compute = log.arrays["lateness_ns"], log.arrays["compute_ns"]
+        log.flush()  # the file exists from the start, even if the process dies at step 0
+        if self.is_agent:
+            log.open_journal()
         for k in range(self.K + 1):
             if _State.stop:
                 break
@@ -222,6 +225,7 @@ class NodeProcess:
             start = clock.wait_until(due, poll)
             if self.is_agent:
                 self._deliver(self.transport.take(), k)
+                log.commit()
             self.step(k, self.transport.send)
             compute[k] = time.monotonic_ns() - start
             lateness[k] = start - due
@@ -231,6 +235,7 @@ class NodeProcess:
             if (k + 1) % self.flush_every == 0 and k < self.K:
                 log.flush()
         status = "stopped" if log.steps_done < self.K + 1 else "done"
+        log.close()
         log.flush(status)
         return status
 

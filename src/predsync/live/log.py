@@ -20,6 +20,11 @@ name                shape          meaning
 ``rx``              (M, 5) int64   received: source, stamp, arrival step, recv ns, src ns
 =================== ============== ====================================================
 
+Received messages are also appended, as they are delivered, to ``node_<i>.rx`` (raw
+``int64`` records of the five ``rx`` columns, one ``write`` per step): the kernel keeps
+what was written even if the process is killed the next instant, so the realization of
+a crashed process's in-edges survives it and its run can still be replayed.
+
 Scalars: ``node``, ``steps_done`` (steps completed), ``status`` (``running``, ``done``,
 ``stopped``, ``error``), ``t0_ns`` (the start instant, wall clock), ``period_ns``.
 
@@ -38,13 +43,14 @@ Examples
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
 from predsync.fileio import atomic_path
 
-__all__ = ["NodeLog", "load_log", "log_path"]
+__all__ = ["NodeLog", "load_log", "load_journal", "log_path"]
 
 
 def log_path(log_dir: str | Path, node: int) -> Path:
@@ -61,6 +67,8 @@ class NodeLog:
         self.K = int(steps)
         self.arrays: dict[str, np.ndarray] = {}
         self._rx: list[tuple[int, int, int, int, int]] = []
+        self._pending: list[tuple[int, int, int, int, int]] = []
+        self._journal: int | None = None
         self.steps_done = 0
         self.meta: dict[str, int] = {}
         self.array("lateness_ns", (), np.int64, fill=-1)
@@ -76,6 +84,26 @@ class NodeLog:
     def received(self, source: int, stamp: int, arrival: int, recv_ns: int, src_ns: int) -> None:
         """Record one received message."""
         self._rx.append((source, stamp, arrival, recv_ns, src_ns))
+        if self._journal is not None:
+            self._pending.append((source, stamp, arrival, recv_ns, src_ns))
+
+    def open_journal(self) -> None:
+        """Start appending received messages to ``node_<i>.rx`` (see :meth:`commit`)."""
+        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+        self._journal = os.open(self.path.with_suffix(".rx"), flags, 0o666)
+
+    def commit(self) -> None:
+        """Append the messages received since the last call to the journal (one write)."""
+        if self._journal is not None and self._pending:
+            os.write(self._journal, np.array(self._pending, dtype=np.int64).tobytes())
+            self._pending.clear()
+
+    def close(self) -> None:
+        """Close the journal."""
+        if self._journal is not None:
+            self.commit()
+            os.close(self._journal)
+            self._journal = None
 
     def as_dict(self, status: str = "running") -> dict[str, np.ndarray]:
         """Everything so far, as :func:`load_log` returns it."""
@@ -96,6 +124,23 @@ class NodeLog:
 
 
 def load_log(path: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a log written by :meth:`NodeLog.flush`."""
+    """The arrays of a log written by :meth:`NodeLog.flush`.
+
+    If the journal ``node_<i>.rx`` beside it holds more received messages than the last
+    flush (the process died in between), ``rx`` is taken from the journal.
+    """
     with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+        out = {k: z[k] for k in z.files}
+    journal = load_journal(Path(path).with_suffix(".rx"))
+    if journal is not None and journal.shape[0] > out["rx"].shape[0]:
+        out["rx"] = journal
+    return out
+
+
+def load_journal(path: str | Path) -> np.ndarray | None:
+    """The ``(M, 5)`` records of a journal (``None`` if there is none)."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    raw = np.fromfile(path, dtype=np.int64)
+    return raw[: raw.size - raw.size % 5].reshape(-1, 5)

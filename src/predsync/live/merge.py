@@ -270,6 +270,8 @@ def merge(
                 network[e_, stamp] = arrival - stamp
                 latency[e_, stamp] = (recv_ns - src_ns) / 1e9
         done = int(lg["steps_done"])
+        if done == 0:
+            continue
         for j in [ed.source for ed in scenario.in_edges(i)]:
             e_ = index[(j, i)]
             miss[e_, :done] = lg[f"miss_{j}"][:done]

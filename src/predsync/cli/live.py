@@ -1,0 +1,264 @@
+"""``predsync live SCENARIO --period 20ms --steps K --out DIR``: every node its own process.
+
+Runs the exosystem and every agent as separate OS processes that step on their own
+clocks and exchange their messages over Cyclone DDS (loopback by default), merges their
+logs into the result file of ``predsync run`` plus the measured realization, replays it
+in one process, and prints the certificate next to ``T``. ``--bench`` measures how many
+agents hold a period on this machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from predsync.cli._common import positive_int, print_json
+from predsync.errors import PredsyncError
+from predsync.vocabulary import CONTROLLERS, LIVE_RECEIVE, METHODS
+
+
+def _duration(text: str) -> int:
+    from predsync.live.clock import parse_duration_ns
+
+    try:
+        return parse_duration_ns(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+_duration.__name__ = "--period"
+
+
+def _kill(text: str) -> tuple[int, int]:
+    parts = text.split(":")
+    try:
+        i, k = (int(parts[0]), int(parts[1])) if len(parts) == 2 else (None, None)
+    except ValueError:
+        i = k = None
+    if i is None or k is None or i < 0 or k < 0:
+        raise argparse.ArgumentTypeError(f"expected AGENT:STEP with integers >= 0, got {text!r}")
+    return i, k
+
+
+_kill.__name__ = "--kill-agent"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "live",
+        help="run every node as its own process over Cyclone DDS",
+        description=(
+            "Run SCENARIO live: the exosystem and every agent in their own OS processes, each "
+            "stepping at t0 + k * period on its own clock and exchanging stamped messages over "
+            "Cyclone DDS (loopback 127.0.0.1 unless --dds-config says otherwise). Writes "
+            "DIR/live.nc (the variables of `predsync run --out` plus message_delay, latencies, "
+            "deadline misses and step times), replays the measured realization in one process "
+            "and prints the exactness certificate next to T. See docs/live.md."
+        ),
+    )
+    p.add_argument("scenario", metavar="SCENARIO", nargs="?", help="scenario TOML file")
+    p.add_argument(
+        "--period",
+        type=_duration,
+        default=20_000_000,
+        help="step period with a unit: 20ms (default), 0.05s, 500us",
+    )
+    p.add_argument("--steps", type=positive_int("--steps"), default=None, help="K")
+    p.add_argument(
+        "--method",
+        choices=[m for m in METHODS if m != "delay-free"],
+        default="exact",
+        help="observer protocol (delay-free has no channel)",
+    )
+    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="state or output")
+    p.add_argument(
+        "--receive",
+        choices=LIVE_RECEIVE,
+        default="playout",
+        help="playout: hold each message until stamp + tau (default); freshest: newest usable",
+    )
+    p.add_argument("--out", metavar="DIR", help="output directory (live.nc, logs/, index.html)")
+    p.add_argument(
+        "--domain", type=int, default=None, help="DDS domain id (default: a free one, 1..232)"
+    )
+    p.add_argument(
+        "--dds-config",
+        metavar="FILE",
+        default=None,
+        help="a Cyclone DDS XML configuration instead of the shipped loopback one",
+    )
+    p.add_argument(
+        "--plant",
+        metavar="MODULE:FACTORY",
+        default=None,
+        help="plant factory(agent, A, B, C, x0, controller) (default: simulate x+ = A x + B u)",
+    )
+    p.add_argument(
+        "--on-crash",
+        choices=("stop", "continue"),
+        default="stop",
+        help="when a process dies: stop the others (default) or run on without it",
+    )
+    p.add_argument(
+        "--kill-agent",
+        metavar="AGENT:STEP",
+        type=_kill,
+        action="append",
+        default=[],
+        help="fault injection: SIGKILL that node's process after STEP (repeatable)",
+    )
+    p.add_argument("--report", action="store_true", help="write DIR/index.html with figures")
+    p.add_argument(
+        "--bench",
+        action="store_true",
+        help="benchmark: the most agents that hold --period with < 0.1%% deadline misses",
+    )
+    p.add_argument(
+        "--agents",
+        metavar="LIST",
+        default="4,8,16,24,32,48",
+        help="--bench: agent counts to try, comma-separated (default 4,8,16,24,32,48)",
+    )
+    p.add_argument("--json", action="store_true", help="print the JSON summary")
+    p.add_argument("--quiet", action="store_true", help="no text summary")
+    p.set_defaults(handler=run)
+
+
+def _ms(seconds: float) -> str:
+    return f"{seconds * 1e3:.3g} ms"
+
+
+def format_text(session, scenario) -> str:
+    """The text summary of a live run."""
+    import numpy as np
+
+    live, out = session.live, session.outcome
+    res = live.result
+    m = res.metrics()
+    network = live.attrs.get("live_network", "")
+    lines = [
+        f"{scenario.name} live: {session.processes} processes over Cyclone DDS ({network}, "
+        f"domain {session.domain}), period {live.attrs['live_period_s'] * 1e3:g} ms, "
+        f"K = {res.steps}",
+        f"  method {res.method}, {res.controller} feedback, receive "
+        f"{live.attrs['live_receive']}; discovery {out.discovery_s:.2g} s, run {out.run_s:.3g} s",
+        f"  ISE                  {m['ise']:.6g}",
+        f"  final |e|            {m['final_abs_e']:.3g}",
+        "  certificate (delays in steps; exact from: prediction_exact_from, Lemma 1: <= T_j)",
+        "  edge   tau  realized  misses  fills  max age  exact from  T_j",
+    ]
+    for row in live.certificate():
+        lo, hi = row["delay_min"], row["delay_max"]
+        realized = "-" if lo is None else (f"{lo}" if lo == hi else f"{lo}..{hi}")
+        k0 = row["prediction_exact_from"]
+        k0s = "-" if row["edge"].startswith("0->") else ("never" if k0 is None else str(k0))
+        lines.append(
+            f"  {row['edge']:<6} {row['tau']:>3}  {realized:>8}  {row['deadline_misses']:>6}  "
+            f"{row['fill_steps']:>5}  {row['max_age'] if row['max_age'] is not None else '-':>7}"
+            f"  {k0s:>10}  {row['T']:>3}"
+        )
+    lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
+    if lat.size:
+        p50, p99 = np.quantile(lat, [0.5, 0.99])
+        lines.append(
+            f"  message latency      p50 {_ms(p50)}, p99 {_ms(p99)}, max {_ms(lat.max())} "
+            f"({lat.size} messages)"
+        )
+    ct = live.compute_time[np.isfinite(live.compute_time)]
+    late = live.step_lateness
+    over = int(np.sum(late >= live.attrs["live_period_s"]))
+    n_miss = int(live.deadline_miss.sum())
+    lines.append(
+        f"  step time            p50 {_ms(np.median(ct))}, max {_ms(ct.max())}; "
+        f"steps begun a period late: {over}; deadline misses: {n_miss}"
+    )
+    same = (
+        "the same message used on every edge at every step"
+        if session.usage_mismatches == 0
+        else f"{session.usage_mismatches} (edge, step) entries used another message"
+    )
+    lines.append(
+        f"  replay               max |live - replay| = {session.replay_difference:.3g} "
+        f"(v, xi, x, u); {same}"
+    )
+    for c in out.crashes:
+        lines.append(f"  fault                {c.describe()}")
+    for f in session.files:
+        lines.append(f"  wrote {f}")
+    return "\n".join(lines)
+
+
+def summary(session) -> dict:
+    """The JSON summary: ``SimulationResult.summary()`` plus a ``live`` section."""
+    import numpy as np
+
+    live = session.live
+    s = live.result.summary()
+    lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
+    s["live"] = {
+        "processes": session.processes,
+        "domain": session.domain,
+        "period_s": live.attrs["live_period_s"],
+        "receive": live.attrs["live_receive"],
+        "discovery_s": session.outcome.discovery_s,
+        "certificate": live.certificate(),
+        "latency_p50_s": float(np.quantile(lat, 0.5)) if lat.size else None,
+        "latency_p99_s": float(np.quantile(lat, 0.99)) if lat.size else None,
+        "deadline_misses": int(live.deadline_miss.sum()),
+        "replay_max_abs_difference": session.replay_difference,
+        "replay_usage_mismatches": session.usage_mismatches,
+        "crashes": [c.describe() for c in session.outcome.crashes],
+        "files": [str(f) for f in session.files],
+    }
+    return s
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.bench:
+        from predsync.live.bench import run_bench_cli
+
+        return run_bench_cli(args)
+    if args.scenario is None:
+        raise PredsyncError("SCENARIO: expected a scenario file (or --bench)")
+    if args.out is None:
+        raise PredsyncError("--out: expected a directory for live.nc and the logs")
+    from predsync.cli.run import load
+    from predsync.live.session import run_live
+
+    sc = load(args.scenario)
+    session = run_live(
+        sc,
+        args.out,
+        method=args.method,
+        controller=args.controller,
+        receive=args.receive,
+        period_ns=args.period,
+        steps=args.steps,
+        domain=args.domain,
+        dds_config=args.dds_config,
+        plant=args.plant,
+        on_crash=args.on_crash,
+        crash=dict(args.kill_agent),
+    )
+    crashes = session.outcome.crashes
+    if session.live is None:  # a crash stopped the run
+        what = "; ".join(c.describe() for c in crashes)
+        raise PredsyncError(
+            f"live run stopped: {what}; the other processes were stopped "
+            f"(logs in {Path(args.out) / 'logs'})"
+        )
+    if args.report:
+        from predsync.live.report import write_report
+
+        session.files.append(write_report(session, args.out))
+    if args.json:
+        print_json(summary(session))
+    elif not args.quiet:
+        print(format_text(session, sc))
+    if crashes:
+        what = "; ".join(c.describe() for c in crashes)
+        raise PredsyncError(
+            f"live run: {what}; its receivers fell back ({args.receive}: the freshest older "
+            f"message, read by age and filled by S) and the result marks its rows nan"
+        )
+    return 0
