@@ -150,7 +150,11 @@ class LiveRun:
         """Write the specs and start one process per node."""
         c = self.cfg
         c.log_dir.mkdir(parents=True, exist_ok=True)
-        for old in [*c.log_dir.glob("node_*.npz"), *c.log_dir.glob("node_*.rx"), *c.log_dir.glob("node_*.err")]:
+        for old in [
+            *c.log_dir.glob("node_*.npz"),
+            *c.log_dir.glob("node_*.rx"),
+            *c.log_dir.glob("node_*.err"),
+        ]:
             old.unlink()
         env = dict(os.environ)
         env["CYCLONEDDS_URI"] = c.dds_uri

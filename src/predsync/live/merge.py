@@ -127,8 +127,7 @@ class LiveResult:
             ),
             "network_delay": (
                 self.network_delay,
-                "step at which the receiver first held the message sent at k, minus k "
-                "(nan: never)",
+                "step at which the receiver first held the message sent at k, minus k (nan: never)",
                 "steps",
             ),
             "arrival_latency": (

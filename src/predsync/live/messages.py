@@ -22,7 +22,6 @@ Examples
 'predsync_msgs::msg::dds_::Window_'
 """
 
-
 from dataclasses import dataclass
 
 import numpy as np

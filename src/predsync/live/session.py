@@ -94,6 +94,9 @@ def run_live(
     controller = check_controller(controller or scenario.protocol.controller)
     check_choice(receive, LIVE_RECEIVE, "--receive")
     check_choice(on_crash, ("stop", "continue"), "--on-crash")
+    from predsync.live.plant import plant_factory
+
+    plant_factory(plant)  # a bad --plant is refused before any process starts
     K = scenario.steps if steps is None else int(steps)
     out = Path(out)
     if out.exists() and not out.is_dir():

@@ -1,0 +1,205 @@
+"""``predsync live``: real processes over Cyclone DDS on loopback, each test its own domain.
+
+The paper's example runs as five processes (the path a user takes: the command line, a
+scenario file, fresh processes); its result must replay to 1e-12 with the same message
+used on every edge at every step, agree with the reference engine when no deadline was
+missed, satisfy Lemma 1's certificate, and leave no process behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from predsync.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "paper_example.toml"
+PREDSYNC = [sys.executable, "-m", "predsync"]
+
+#: one agent behind the exosystem: two processes, the quickest live run
+TINY = """
+name = "tiny"
+steps = 40
+[exosystem]
+S = [[1.0]]
+F = [[-1.0]]
+v0 = [1.0]
+[[agents]]
+A = [[0.5]]
+B = [[1.0]]
+C = [[1.0]]
+K = [[0.0]]
+[[edges]]
+from = 0
+to = 1
+delay = 2
+"""
+
+
+def processes_under(path: Path) -> list[int]:
+    """PIDs of live processes whose command line names a file under ``path``."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if str(path) in cmd and "predsync" in cmd:
+            found.append(int(d.name))
+    return found
+
+
+def no_orphans(path: Path, within: float = 3.0) -> bool:
+    end = time.monotonic() + within
+    while processes_under(path):
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def test_paper_example_live_five_processes(tmp_path):
+    import xarray as xr
+
+    from predsync.simulate import simulate
+
+    out = tmp_path / "live"
+    cmd = [*PREDSYNC, "live", str(PAPER), "--period", "20ms", "--steps", "150", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert no_orphans(tmp_path)
+    text = proc.stdout
+    assert "5 processes over Cyclone DDS (loopback 127.0.0.1" in text
+    assert "the same message used on every edge at every step" in text
+    ds = xr.open_dataset(out / "live.nc")
+    assert ds.attrs["live_processes"] == 5 and ds.attrs["replay_usage_mismatches"] == 0
+    assert ds.attrs["replay_max_abs_difference"] <= 1e-12
+    # the realization in the format of docs/networks.md: scenario edge order, k = 0..K
+    pairs = list(zip(ds.edge_from.values.tolist(), ds.edge_to.values.tolist(), strict=True))
+    assert pairs == [(0, 1), (0, 2), (1, 2), (1, 3), (1, 4), (2, 4), (3, 4)]
+    md = ds.message_delay.values
+    tau = np.array([4, 5, 6, 11, 3, 10, 12])[:, None]
+    assert md.shape == (7, 151) and np.all((md == -1) | (md >= tau))
+    assert np.all(md[:, :140] >= 0)  # every message the run used arrived
+    # every process logged every step
+    assert np.isfinite(ds.compute_time.values).all() and np.isfinite(ds.x_4.values).all()
+    # an independent computation: with no deadline miss the network was the ideal one
+    sim = simulate(_paper(150), method="exact", engine="reference")
+    if int(ds.deadline_miss.sum()) == 0:
+        assert np.max(np.abs(ds.xi.values - sim.xi)) <= 1e-12
+        assert np.max(np.abs(ds.x_3.values - sim.x[2])) <= 1e-12
+        # the certificate: prediction_exact_from <= T_j (Lemma 1) on every agent edge
+        T = {1: 4, 2: 10, 3: 15}
+        for (j, r), k0 in {(1, 2): 4, (1, 3): 4, (1, 4): 4, (2, 4): 10, (3, 4): 15}.items():
+            got = ds[f"prediction_{j}_{r}"].attrs["prediction_exact_from"]
+            assert got == k0 <= T[j]
+    assert "exact from" in text and "T_j" in text
+
+
+def _paper(steps):
+    from predsync.scenarios import paper_example
+
+    return paper_example(steps=steps)
+
+
+@pytest.fixture
+def tiny(tmp_path) -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+def test_a_period_shorter_than_the_step_is_refused(tiny, tmp_path, capsys):
+    code = main(["live", str(tiny), "--period", "1us", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "--period 0.001ms: shorter than the measured step time of" in err
+    assert no_orphans(tmp_path)
+    assert not (tmp_path / "o" / "live.nc").exists()
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--dds-config", "BAD"], "Cyclone DDS refused its configuration (config: "),
+        (["--dds-config", "nosuch.xml"], "--dds-config: nosuch.xml is not a file"),
+        (["--domain", "233"], "--domain: expected an integer in 0..232, got 233"),
+        (["--method", "uncompensated", "--receive", "freshest", "--plant", "x"], "--plant"),
+    ],
+)
+def test_unusable_dds_settings_are_one_line(tiny, tmp_path, capsys, extra, needle):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<CycloneDDS><Domain><General><Foo/></General></Domain></CycloneDDS>")
+    extra = [str(bad) if a == "BAD" else a for a in extra]
+    code = main(["live", str(tiny), "--out", str(tmp_path / "o"), *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and needle in err, err
+    assert no_orphans(tmp_path)
+
+
+def test_a_domain_in_use_is_refused(tiny, tmp_path, capsys):
+    from predsync.live.transport import pick_domain
+
+    held = pick_domain()
+    try:
+        code = main(["live", str(tiny), "--out", str(tmp_path), "--domain", str(held.id)])
+    finally:
+        held.release()
+    err = capsys.readouterr().err
+    assert code == 2 and f"--domain {held.id}: in use on this host" in err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["stop", "continue"])
+def test_a_killed_agent(tmp_path, policy):
+    """stop: the others are stopped within a second; continue: they run on, fall back, and
+    the run still replays exactly. Exit code 2 and one line either way."""
+    import xarray as xr
+
+    from predsync.live.log import load_log
+
+    out = tmp_path / "o"
+    cmd = [*PREDSYNC, "live", str(PAPER), "--steps", "120", "--out", str(out)]
+    cmd += ["--kill-agent", "1:40", "--on-crash", policy]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "agent 1 died at about step" in proc.stderr and "SIGKILL" in proc.stderr
+    assert no_orphans(tmp_path)
+    if policy == "stop":
+        steps = [int(load_log(out / "logs" / f"node_{n}.npz")["steps_done"]) for n in (0, 2, 3, 4)]
+        assert max(steps) <= 41 + 1.0 / 0.020 + 5  # stopped within about a second
+        assert not (out / "live.nc").exists()
+        return
+    ds = xr.open_dataset(out / "live.nc")
+    assert ds.attrs["replay_usage_mismatches"] == 0
+    assert ds.attrs["replay_max_abs_difference"] <= 1e-12
+    e12 = 2  # edge 1->2: from step 47 on the message due has not come
+    assert ds.deadline_miss.values[e12, 60:].all() and ds.fill.values[e12, 60:].all()
+    assert (ds.message_delay.values[e12, 45:] == -1).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_the_launcher_stopped_or_killed_leaves_nothing(tmp_path, sig):
+    out = tmp_path / "o"
+    cmd = [*PREDSYNC, "live", str(PAPER), "--steps", "2000", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 60
+    while not list((out / "logs").glob("node_*.rx")) and time.monotonic() < end:
+        time.sleep(0.1)  # the run has started
+    assert len(processes_under(tmp_path)) >= 5
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130 and err.strip() == "predsync: interrupted"
+    assert no_orphans(tmp_path, within=5.0)

@@ -1,0 +1,107 @@
+"""The receiver and the in-process replay of the live runtime, without processes.
+
+The replay runs the live step code (:class:`predsync.live.agent.NodeProcess`) in one loop;
+it is checked against the reference engine (an independent implementation of the delay
+channels) and against the exactness of the exosystem's windows read by age.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import Phase, given, settings
+from hypothesis import strategies as st
+
+from predsync.design import design
+from predsync.errors import PredsyncError
+from predsync.live.clock import parse_duration_ns
+from predsync.live.inbox import InEdgeSpec, Receiver
+from predsync.live.replay import max_difference, replay, usage_mismatches
+from predsync.scenarios import paper_example
+from predsync.simulate import simulate
+
+K = 60
+SC = paper_example(steps=K)
+DES = design(SC)
+
+
+def nominal() -> np.ndarray:
+    return np.array([[e.delay] * (K + 1) for e in SC.edges])
+
+
+@pytest.mark.parametrize(
+    ("method", "controller"),
+    [("exact", "state"), ("exact", "output"), ("propagated", "state"), ("uncompensated", "state")],
+)
+def test_replay_of_the_ideal_network_is_the_reference_engine(method, controller):
+    live = replay(SC, DES, method, controller, "playout", nominal())
+    ref = simulate(SC, method=method, controller=controller, engine="reference")
+    assert max_difference(live.result, ref) == 0.0
+    assert live.result.exactness() == ref.exactness()
+    assert live.deadline_miss.sum() == 0 and live.fill.sum() == 0
+
+
+@settings(max_examples=10, deadline=None, phases=[Phase.explicit, Phase.generate])
+@given(st.data())
+def test_exosystem_messages_read_by_age_are_exact_whatever_they_wait(data):
+    """Late, reordered or lost exosystem messages: read by age and filled by S, the inputs
+    are S^(a+m) v(s) = v(k+m), so the run equals the ideal one to rounding."""
+    delay = nominal()
+    for e, edge in enumerate(SC.edges):
+        if edge.source != 0:
+            continue
+        extra = data.draw(st.lists(st.integers(0, 3), min_size=K + 1, max_size=K + 1))
+        lost = data.draw(st.lists(st.booleans(), min_size=K + 1, max_size=K + 1))
+        extra[0] = 0  # the first message is on time (before it the input is zero, eq. (22))
+        delay[e] += extra
+        delay[e, 1:][np.array(lost[1:])] = -1
+    policy = data.draw(st.sampled_from(["playout", "freshest"]))
+    live = replay(SC, DES, "exact", "state", policy, delay)
+    ref = simulate(SC, method="exact", engine="reference")
+    assert max_difference(live.result, ref) < 1e-12
+    first = [e for e, edge in enumerate(SC.edges) if edge.source == 0]
+    assert live.fill[first].sum() == live.deadline_miss[first].sum()
+
+
+def test_a_late_agent_message_changes_what_is_used_and_the_replay_sees_it():
+    """The replay check can fail: one agent message delivered late is a miss and a fill."""
+    delay = nominal()
+    e13 = [(e.source, e.target) for e in SC.edges].index((1, 3))
+    delay[e13, 30] += 2
+    late = replay(SC, DES, "exact", "state", "playout", delay)
+    ideal = replay(SC, DES, "exact", "state", "playout", nominal())
+    assert late.deadline_miss[e13, 41] == 1 and late.fill[e13, 41] == 1
+    assert late.message_age[e13, 41] == 12 and ideal.message_age[e13, 41] == 11
+    assert usage_mismatches(late, ideal) == 3  # message_age, deadline_miss, fill at 41
+    assert late.deadline_miss.sum() == 1
+
+
+def test_playout_and_freshest_differ_only_with_a_bound():
+    S = np.eye(1)
+    for policy, used in (("playout", 2), ("freshest", 4)):
+        rx = Receiver(S, {0: InEdgeSpec(delay=2, rows=1, bound=4)}, "uncompensated", policy)
+        for s in range(5):
+            rx.deliver(0, s, np.array([float(s)]))
+        inbox, use = rx.inbox(6)
+        assert use[0].stamp == used and inbox[0][0] == used
+
+
+def test_before_the_first_message_the_input_is_none_and_a_miss_is_counted():
+    rx = Receiver(np.eye(2), {0: InEdgeSpec(delay=3, rows=2)}, "exact", "playout")
+    inbox, use = rx.inbox(2)
+    assert inbox[0] is None and not use[0].missed  # nothing due yet (eq. (22))
+    inbox, use = rx.inbox(3)
+    assert inbox[0] is None and use[0].missed
+
+
+def test_delay_free_and_an_unknown_policy_are_refused():
+    with pytest.raises(PredsyncError, match="delay-free has no channel"):
+        Receiver(np.eye(1), {}, "delay-free", "playout")
+    with pytest.raises(PredsyncError, match="receive: expected one of"):
+        Receiver(np.eye(1), {}, "exact", "nominal")
+
+
+@pytest.mark.parametrize("text", ["20", "ms", "-5ms", "0s", "nanms", "infs"])
+def test_durations_need_a_unit_and_a_positive_value(text):
+    with pytest.raises(ValueError):
+        parse_duration_ns(text)
