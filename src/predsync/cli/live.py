@@ -107,6 +107,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=[],
         help="fault injection: SIGKILL that node's process after STEP (repeatable)",
     )
+    p.add_argument(
+        "--priority",
+        type=int,
+        default=None,
+        metavar="P",
+        help="run every node under SCHED_FIFO at priority P (1..99; needs root or CAP_SYS_NICE)",
+    )
     p.add_argument("--report", action="store_true", help="write DIR/index.html with figures")
     p.add_argument(
         "--bench",
@@ -239,6 +246,7 @@ def run(args: argparse.Namespace) -> int:
         plant=args.plant,
         on_crash=args.on_crash,
         crash=dict(args.kill_agent),
+        priority=args.priority,
     )
     crashes = session.outcome.crashes
     if session.live is None:  # a crash stopped the run

@@ -72,6 +72,19 @@ def die_with_parent() -> None:
         os._exit(3)
 
 
+def set_priority(priority: int | None) -> None:
+    """Run this process under ``SCHED_FIFO`` at ``priority`` (1..99); ``None``: leave it."""
+    if priority is None:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, AttributeError) as exc:
+        raise PredsyncError(
+            f"--priority {priority}: the system refused SCHED_FIFO ({exc}); it needs root "
+            "or CAP_SYS_NICE"
+        ) from None
+
+
 def _say(line: str) -> None:
     sys.stdout.write(line + "\n")
     sys.stdout.flush()
@@ -262,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     finished = True
     try:
         spec = json.loads(Path(argv[0]).read_text())
+        set_priority(spec["run"].get("priority"))
         proc = NodeProcess(spec)
         proc.join()
         step_ns = proc.measure_step_ns()

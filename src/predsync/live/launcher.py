@@ -78,6 +78,7 @@ class LiveConfig:
     flush_every: int = 50
     discovery_timeout: float = 60.0
     crash: dict[int, int] = field(default_factory=dict)
+    priority: int | None = None
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,7 @@ class LiveRun:
             "flush_every": c.flush_every,
             "discovery_timeout": c.discovery_timeout,
             "crash": {str(n): s for n, s in c.crash.items()},
+            "priority": c.priority,
         }
 
     def start(self) -> None:

@@ -70,6 +70,7 @@ def run_live(
     on_crash: str = "stop",
     crash: dict[int, int] | None = None,
     flush_every: int = 50,
+    priority: int | None = None,
 ) -> LiveSession:
     """Run ``scenario`` live, one process per node over Cyclone DDS, and write ``out/live.nc``.
 
@@ -97,6 +98,8 @@ def run_live(
     from predsync.live.plant import plant_factory
 
     plant_factory(plant)  # a bad --plant is refused before any process starts
+    if priority is not None and not 1 <= priority <= 99:
+        raise PredsyncError(f"--priority: expected an integer in 1..99, got {priority}")
     K = scenario.steps if steps is None else int(steps)
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -136,6 +139,7 @@ def run_live(
             on_crash=on_crash,
             flush_every=flush_every,
             crash=dict(crash or {}),
+            priority=priority,
         )
         with LiveRun(specs, cfg) as run:
             outcome = run.run()
@@ -157,6 +161,7 @@ def run_live(
         "live_t0_ns": str(outcome.t0_ns),
         "live_discovery_s": float(outcome.discovery_s),
         "live_crashes": "; ".join(c.describe() for c in outcome.crashes) or "none",
+        "live_scheduling": "normal" if priority is None else f"SCHED_FIFO {priority}",
     }
     live = merge_logs(cfg.log_dir, scenario, des, analysis, method, controller, K, attrs)
     replayed = replay(

@@ -1,0 +1,174 @@
+"""``predsync live --bench``: how many agents hold a period on this machine.
+
+For each agent count ``N`` a random layered scenario (:func:`predsync.generate.random_scenario`,
+mean in-degree 3, delays 1..10, ``q = 2``, seed ``N``) runs live -- ``N + 1`` processes
+over loopback Cyclone DDS -- for ``--steps`` steps at ``--period``. Printed per ``N``:
+the deadline-miss rate (misses over the messages due, i.e. over edges and steps
+``k >= tau``), steps begun a whole period late, message latency p50/p99, discovery time
+and how busy the machine's cores were (every process on the host, from ``/proc/stat``).
+The answer is the largest ``N`` whose miss rate is below 0.1 %; the run stops after two
+counts in a row that miss more. ``--priority P`` runs every process under ``SCHED_FIFO``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from predsync.errors import PredsyncError
+
+__all__ = ["bench_live", "run_bench_cli"]
+
+#: the miss rate a period is "held" with
+MISS_TARGET = 0.001
+
+
+def _cpu_times() -> tuple[float, float]:
+    with open("/proc/stat") as fh:
+        vals = [float(v) for v in fh.readline().split()[1:]]
+    idle = vals[3] + (vals[4] if len(vals) > 4 else 0.0)
+    return sum(vals), idle
+
+
+def bench_one(
+    N: int, period_ns: int, steps: int, out: Path, seed: int | None = None, priority=None
+) -> dict:
+    """One live run of a random ``N``-agent scenario; its numbers."""
+    from predsync.generate import random_scenario
+    from predsync.live.session import run_live
+
+    sc = random_scenario(
+        N=N,
+        mean_in_degree=3.0,
+        delay_range=(1, 10),
+        q=2,
+        steps=steps,
+        seed=N if seed is None else seed,
+    )
+    total0, idle0 = _cpu_times()
+    t = time.monotonic()
+    session = run_live(sc, out, period_ns=period_ns, steps=steps, priority=priority)
+    wall = time.monotonic() - t
+    total1, idle1 = _cpu_times()
+    live = session.live
+    tau = np.array([e.delay for e in sc.edges])[:, None]
+    due = np.arange(steps + 1)[None, :] >= tau
+    misses = int(live.deadline_miss[due].sum())
+    lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
+    late = int(np.sum(live.step_lateness >= period_ns / 1e9))
+    busy = 1.0 - (idle1 - idle0) / max(total1 - total0, 1e-9)
+    return {
+        "agents": N,
+        "processes": N + 1,
+        "edges": len(sc.edges),
+        "steps": steps,
+        "period_ms": period_ns / 1e6,
+        "messages_due": int(due.sum()),
+        "deadline_misses": misses,
+        "miss_rate": misses / max(int(due.sum()), 1),
+        "late_steps": late,
+        "latency_p50_ms": float(np.quantile(lat, 0.5) * 1e3) if lat.size else None,
+        "latency_p99_ms": float(np.quantile(lat, 0.99) * 1e3) if lat.size else None,
+        "step_time_p99_ms": float(np.nanquantile(live.compute_time, 0.99) * 1e3),
+        "discovery_s": float(session.outcome.discovery_s),
+        "wall_s": wall,
+        "cpu_busy": busy,
+        "replay_usage_mismatches": session.usage_mismatches,
+    }
+
+
+def bench_live(counts, period_ns: int, steps: int, report=print, priority=None) -> dict:
+    """Run :func:`bench_one` for increasing ``counts``; stop after two that miss >= 0.1 %."""
+    rows = []
+    failed = 0
+    with tempfile.TemporaryDirectory(prefix="predsync-live-bench-") as tmp:
+        for N in sorted(counts):
+            row = bench_one(N, period_ns, steps, Path(tmp) / f"N{N}", priority=priority)
+            rows.append(row)
+            report(_format_row(row))
+            failed = failed + 1 if row["miss_rate"] >= MISS_TARGET else 0
+            if failed == 2:
+                break
+    held = [r for r in rows if r["miss_rate"] < MISS_TARGET]
+    best = max(held, key=lambda r: r["agents"]) if held else None
+    sched = "normal" if priority is None else f"SCHED_FIFO {priority}"
+    return {
+        "period_ms": period_ns / 1e6,
+        "steps": steps,
+        "scheduling": sched,
+        "rows": rows,
+        "best": best,
+    }
+
+
+HEADER = (
+    "  agents  procs  edges   misses / due   miss rate  late steps  latency p50 / p99   "
+    "step p99  discovery  cpu busy"
+)
+
+
+def _format_row(r: dict) -> str:
+    lat = (
+        f"{r['latency_p50_ms']:.2f} / {r['latency_p99_ms']:.2f} ms"
+        if r["latency_p50_ms"] is not None
+        else "-"
+    )
+    return (
+        f"  {r['agents']:>6}  {r['processes']:>5}  {r['edges']:>5}  "
+        f"{r['deadline_misses']:>6} / {r['messages_due']:<6}  {100 * r['miss_rate']:>8.3f}%  "
+        f"{r['late_steps']:>10}  {lat:>17}  {r['step_time_p99_ms']:>6.2f} ms  "
+        f"{r['discovery_s']:>7.1f} s  {100 * r['cpu_busy']:>7.0f}%"
+    )
+
+
+def run_bench_cli(args: argparse.Namespace) -> int:
+    """``predsync live --bench [--agents 4,8,..] [--period 20ms] [--steps K] [--out FILE]``."""
+    from predsync.cli._common import print_json, write_atomic
+
+    try:
+        counts = sorted({int(x) for x in args.agents.split(",") if x.strip()})
+    except ValueError:
+        raise PredsyncError(
+            f"--agents: expected agent counts like 4,8,16, got {args.agents!r}"
+        ) from None
+    if not counts or counts[0] < 1:
+        raise PredsyncError(f"--agents: expected agent counts >= 1, got {args.agents!r}")
+    steps = args.steps or 500
+    quiet = args.json or args.quiet
+    if not quiet:
+        print(
+            f"predsync live --bench: random layered scenarios (mean in-degree 3, delays 1..10, "
+            f"q = 2), {steps} steps at {args.period / 1e6:g} ms, loopback Cyclone DDS, "
+            f"{'normal scheduling' if args.priority is None else f'SCHED_FIFO {args.priority}'}"
+        )
+        print(HEADER)
+    result = bench_live(
+        counts,
+        args.period,
+        steps,
+        report=(lambda s: None) if quiet else print,
+        priority=args.priority,
+    )
+    best = result["best"]
+    if args.out:
+        import json
+
+        write_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print_json(result)
+    elif not args.quiet:
+        if best is None:
+            print(f"  no agent count held {args.period / 1e6:g} ms with < 0.1% deadline misses")
+        else:
+            print(
+                f"  largest N holding {args.period / 1e6:g} ms with < 0.1% deadline misses: "
+                f"{best['agents']} agents ({best['processes']} processes), latency p50 "
+                f"{best['latency_p50_ms']:.2f} ms, p99 {best['latency_p99_ms']:.2f} ms"
+            )
+        if args.out:
+            print(f"  wrote {args.out}")
+    return 0
