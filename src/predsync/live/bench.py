@@ -6,8 +6,13 @@ over loopback Cyclone DDS -- for ``--steps`` steps at ``--period``. Printed per 
 the deadline-miss rate (misses over the messages due, i.e. over edges and steps
 ``k >= tau``), steps begun a whole period late, message latency p50/p99, discovery time
 and how busy the machine's cores were (every process on the host, from ``/proc/stat``).
-The answer is the largest ``N`` whose miss rate is below 0.1 %; the run stops after two
-counts in a row that miss more. ``--priority P`` runs every process under ``SCHED_FIFO``.
+The answer is the largest ``N`` whose miss rate is below 0.1 %. A shared or virtual machine
+also stalls *every* process at once now and then (on the development VM a lone
+``SCHED_FIFO`` process sleeping 1 ms overslept by ~100 ms about once in 10 s); the steps
+every process began half a period late are counted as *stall steps*, and the miss rate
+is also given without the misses whose message was in flight across one. The run stops
+after two counts in a row whose miss rate outside stalls is 0.1 % or more. ``--priority P``
+runs every process under ``SCHED_FIFO``.
 """
 
 from __future__ import annotations
@@ -58,6 +63,16 @@ def bench_one(
     tau = np.array([e.delay for e in sc.edges])[:, None]
     due = np.arange(steps + 1)[None, :] >= tau
     misses = int(live.deadline_miss[due].sum())
+    # machine-wide stalls: steps every process began half a period late or more (the VM
+    # or host held all of them; a lone idle probe sees the same). A miss is stall-related
+    # if a stall step lies between the send step of the message due and its use.
+    stall = np.nanmin(live.step_lateness, axis=0) >= period_ns / 2e9
+    cum = np.concatenate([[0], np.cumsum(stall)])
+    k = np.arange(steps + 1)[None, :]
+    lo = np.clip(k - tau, 0, steps)
+    near_stall = (cum[k + 1] - cum[lo]) > 0
+    clear = due & ~near_stall
+    misses_clear = int(live.deadline_miss[clear].sum())
     lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
     late = int(np.sum(live.step_lateness >= period_ns / 1e9))
     busy = 1.0 - (idle1 - idle0) / max(total1 - total0, 1e-9)
@@ -71,6 +86,10 @@ def bench_one(
         "deadline_misses": misses,
         "miss_rate": misses / max(int(due.sum()), 1),
         "late_steps": late,
+        "stall_steps": int(stall.sum()),
+        "messages_due_outside_stalls": int(clear.sum()),
+        "deadline_misses_outside_stalls": misses_clear,
+        "miss_rate_outside_stalls": misses_clear / max(int(clear.sum()), 1),
         "latency_p50_ms": float(np.quantile(lat, 0.5) * 1e3) if lat.size else None,
         "latency_p99_ms": float(np.quantile(lat, 0.99) * 1e3) if lat.size else None,
         "step_time_p99_ms": float(np.nanquantile(live.compute_time, 0.99) * 1e3),
@@ -90,11 +109,13 @@ def bench_live(counts, period_ns: int, steps: int, report=print, priority=None) 
             row = bench_one(N, period_ns, steps, Path(tmp) / f"N{N}", priority=priority)
             rows.append(row)
             report(_format_row(row))
-            failed = failed + 1 if row["miss_rate"] >= MISS_TARGET else 0
+            failed = failed + 1 if row["miss_rate_outside_stalls"] >= MISS_TARGET else 0
             if failed == 2:
                 break
     held = [r for r in rows if r["miss_rate"] < MISS_TARGET]
     best = max(held, key=lambda r: r["agents"]) if held else None
+    held = [r for r in rows if r["miss_rate_outside_stalls"] < MISS_TARGET]
+    best_clear = max(held, key=lambda r: r["agents"]) if held else None
     sched = "normal" if priority is None else f"SCHED_FIFO {priority}"
     return {
         "period_ms": period_ns / 1e6,
@@ -102,12 +123,13 @@ def bench_live(counts, period_ns: int, steps: int, report=print, priority=None) 
         "scheduling": sched,
         "rows": rows,
         "best": best,
+        "best_outside_stalls": best_clear,
     }
 
 
 HEADER = (
-    "  agents  procs  edges   misses / due   miss rate  late steps  latency p50 / p99   "
-    "step p99  discovery  cpu busy"
+    "  agents  procs  edges   misses / due   miss rate  outside stalls  stall steps  "
+    "latency p50 / p99   step p99  discovery  cpu busy"
 )
 
 
@@ -120,7 +142,8 @@ def _format_row(r: dict) -> str:
     return (
         f"  {r['agents']:>6}  {r['processes']:>5}  {r['edges']:>5}  "
         f"{r['deadline_misses']:>6} / {r['messages_due']:<6}  {100 * r['miss_rate']:>8.3f}%  "
-        f"{r['late_steps']:>10}  {lat:>17}  {r['step_time_p99_ms']:>6.2f} ms  "
+        f"{100 * r['miss_rate_outside_stalls']:>13.3f}%  {r['stall_steps']:>11}  "
+        f"{lat:>17}  {r['step_time_p99_ms']:>6.2f} ms  "
         f"{r['discovery_s']:>7.1f} s  {100 * r['cpu_busy']:>7.0f}%"
     )
 
@@ -161,14 +184,21 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     if args.json:
         print_json(result)
     elif not args.quiet:
-        if best is None:
-            print(f"  no agent count held {args.period / 1e6:g} ms with < 0.1% deadline misses")
-        else:
-            print(
-                f"  largest N holding {args.period / 1e6:g} ms with < 0.1% deadline misses: "
-                f"{best['agents']} agents ({best['processes']} processes), latency p50 "
-                f"{best['latency_p50_ms']:.2f} ms, p99 {best['latency_p99_ms']:.2f} ms"
-            )
+        for label, b in (
+            ("", best),
+            (" outside machine-wide stalls", result["best_outside_stalls"]),
+        ):
+            if b is None:
+                print(
+                    f"  no agent count held {args.period / 1e6:g} ms with < 0.1% deadline "
+                    f"misses{label}"
+                )
+            else:
+                print(
+                    f"  largest N holding {args.period / 1e6:g} ms with < 0.1% deadline misses"
+                    f"{label}: {b['agents']} agents ({b['processes']} processes), latency p50 "
+                    f"{b['latency_p50_ms']:.2f} ms, p99 {b['latency_p99_ms']:.2f} ms"
+                )
         if args.out:
             print(f"  wrote {args.out}")
     return 0
