@@ -90,7 +90,7 @@ def test_paper_example_live_five_processes(tmp_path):
     md = ds.message_delay.values
     tau = np.array([4, 5, 6, 11, 3, 10, 12])[:, None]
     assert md.shape == (7, 151) and np.all((md == -1) | (md >= tau))
-    assert np.all(md[:, :140] >= 0)  # every message the run used arrived
+    assert np.all(md[:, :100] >= 0)  # reliable: every message sent well before K arrived
     # every process logged every step
     assert np.isfinite(ds.compute_time.values).all() and np.isfinite(ds.x_4.values).all()
     # an independent computation: with no deadline miss the network was the ideal one

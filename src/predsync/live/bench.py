@@ -60,6 +60,16 @@ def bench_one(
     wall = time.monotonic() - t
     total1, idle1 = _cpu_times()
     live = session.live
+    if live is None:  # a process died: the row says which, and the count does not hold
+        return {
+            "agents": N,
+            "processes": N + 1,
+            "edges": len(sc.edges),
+            "crashed": "; ".join(c.describe() for c in session.outcome.crashes),
+            "messages": session.outcome.messages,
+            "miss_rate": float("nan"),
+            "miss_rate_outside_stalls": float("nan"),
+        }
     tau = np.array([e.delay for e in sc.edges])[:, None]
     due = np.arange(steps + 1)[None, :] >= tau
     misses = int(live.deadline_miss[due].sum())
@@ -109,7 +119,7 @@ def bench_live(counts, period_ns: int, steps: int, report=print, priority=None) 
             row = bench_one(N, period_ns, steps, Path(tmp) / f"N{N}", priority=priority)
             rows.append(row)
             report(_format_row(row))
-            failed = failed + 1 if row["miss_rate_outside_stalls"] >= MISS_TARGET else 0
+            failed = failed + 1 if not row["miss_rate_outside_stalls"] < MISS_TARGET else 0
             if failed == 2:
                 break
     held = [r for r in rows if r["miss_rate"] < MISS_TARGET]
@@ -134,6 +144,8 @@ HEADER = (
 
 
 def _format_row(r: dict) -> str:
+    if "crashed" in r:
+        return f"  {r['agents']:>6}  {r['processes']:>5}  {r['edges']:>5}  crashed: {r['crashed']}"
     lat = (
         f"{r['latency_p50_ms']:.2f} / {r['latency_p99_ms']:.2f} ms"
         if r["latency_p50_ms"] is not None

@@ -326,8 +326,11 @@ class LiveRun:
         while True:
             lines = self._lines(sel, 0.05)
             step_now = max(int((time.time_ns() - t0) // c.period_ns), 0)
+            # one look at each process per round: a process that exits after this look is
+            # judged in the next round, after its last words have been read
+            rcs = {n: p.poll() for n, p in self.procs.items()}
             for n, p in self.procs.items():
-                if p.poll() is not None and n not in finished:  # read what it said last
+                if rcs[n] is not None and n not in finished:  # read what it said last
                     with contextlib.suppress(OSError, ValueError):
                         lines += [(n, ln.decode(errors="replace").strip()) for ln in p.stdout]
             for n, line in lines:
@@ -335,8 +338,8 @@ class LiveRun:
                     finished[n] = line
                 elif line and line.startswith("ERROR"):
                     messages[n] = line[len("ERROR ") :]
-            for n, p in self.procs.items():
-                rc = p.poll()
+            for n in self.procs:
+                rc = rcs[n]
                 done = n in finished or n in self.signaled or any(cr.node == n for cr in crashes)
                 if rc is None or done:
                     continue
@@ -347,7 +350,7 @@ class LiveRun:
             if self._interrupted:
                 self.stop()
                 status = "interrupted"
-            if all(p.poll() is not None for p in self.procs.values()):
+            if all(rc is not None for rc in rcs.values()):
                 break
             if time.monotonic() > run_end:
                 self.stop()
