@@ -14,12 +14,15 @@ When every path can be extended to agent N (the paper's ``a_{i,i-1} > 0``),
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-
-import networkx as nx
+from typing import TYPE_CHECKING
 
 from predsync.errors import ScenarioError
+
+if TYPE_CHECKING:  # networkx is imported where a graph object is built (import time)
+    import networkx as nx
 
 __all__ = [
     "Delays",
@@ -50,6 +53,8 @@ def delay_graph(delays: Delays, nodes: Iterable[int] | None = None) -> nx.DiGrap
     >>> sorted(g.edges(data="delay"))
     [(0, 1, 2), (1, 2, 3)]
     """
+    import networkx as nx
+
     g = nx.DiGraph()
     if nodes is not None:
         g.add_nodes_from(nodes)
@@ -58,13 +63,39 @@ def delay_graph(delays: Delays, nodes: Iterable[int] | None = None) -> nx.DiGrap
     return g
 
 
+def _kahn(delays: Delays, nodes: Iterable[int] | None = None) -> tuple[list[int], int]:
+    """Kahn's algorithm, the smallest ready node first: ``(order, number of nodes)``.
+
+    The order is that of ``networkx.lexicographical_topological_sort`` (checked on random
+    graphs in tests/test_imports.py); it is shorter than the number of nodes exactly when
+    the graph has a directed cycle. Plain Python, so that loading and analysing a scenario
+    does not import networkx.
+    """
+    indeg: dict[int, int] = dict.fromkeys((int(n) for n in nodes), 0) if nodes is not None else {}
+    succ: dict[int, list[int]] = {}
+    for j, i in delays:
+        j, i = int(j), int(i)
+        indeg.setdefault(j, 0)
+        indeg[i] = indeg.get(i, 0) + 1
+        succ.setdefault(j, []).append(i)
+    ready = [n for n, d in indeg.items() if d == 0]
+    heapq.heapify(ready)
+    order: list[int] = []
+    while ready:
+        n = heapq.heappop(ready)
+        order.append(n)
+        for i in succ.get(n, ()):
+            indeg[i] -= 1
+            if indeg[i] == 0:
+                heapq.heappush(ready, i)
+    return order, len(indeg)
+
+
 def _order(delays: Delays, nodes: Iterable[int] | None = None) -> list[int]:
-    g = delay_graph(delays, nodes)
-    try:
-        return list(nx.lexicographical_topological_sort(g))
-    except nx.NetworkXUnfeasible:
-        cyc = find_cycle(delays)
-        raise ScenarioError(_cycle_message(cyc)) from None
+    order, n_nodes = _kahn(delays, nodes)
+    if len(order) < n_nodes:
+        raise ScenarioError(_cycle_message(find_cycle(delays) or []))
+    return order
 
 
 @dataclass(frozen=True)
@@ -153,6 +184,11 @@ def find_cycle(delays: Delays) -> list[int] | None:
     >>> find_cycle({(0, 1): 1}) is None
     True
     """
+    order, n_nodes = _kahn(delays)
+    if len(order) == n_nodes:
+        return None
+    import networkx as nx  # only for a cyclic graph: which cycle is named stays networkx's
+
     g = delay_graph(delays)
     try:
         edges = nx.find_cycle(g, orientation="original")

@@ -3,6 +3,9 @@
 The CLI only composes: each sub-command lives in its own module of this package
 with ``add_parser(subparsers)`` and ``run(args) -> int``. Errors of input
 (:class:`predsync.errors.PredsyncError`) become one line on stderr and exit code 2.
+
+:func:`main` imports only the module of the sub-command it runs; ``predsync --help``
+imports none (it lists :data:`SUMMARIES`), so the command answers without numpy.
 """
 
 from __future__ import annotations
@@ -11,9 +14,10 @@ import argparse
 import importlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import NoReturn
 
+from predsync import __version__
 from predsync.errors import PredsyncError
 
 #: sub-command name -> module in this package that implements it
@@ -25,6 +29,16 @@ COMMANDS: dict[str, str] = {
     "bench": "bench",
     "sweep": "sweep",
 }
+#: sub-command name -> the one-line help its module gives (``predsync --help`` lists these
+#: without importing the modules; tests/test_imports.py checks that they agree)
+SUMMARIES: dict[str, str] = {
+    "analyze": "check a scenario and report horizons, T_i, windows, loads, beta, rho and gains",
+    "run": "simulate one scenario with an observer protocol",
+    "reproduce": "reproduce the paper's figures and tables",
+    "generate": "write a random scenario (layered DAG, chain, dense DAG) as TOML",
+    "bench": "time the exact method against the delay-free floor",
+    "sweep": "run a study (grid sweep / Monte Carlo) on Dask",
+}
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -35,18 +49,30 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {msg} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every sub-command that is installed."""
+def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentParser:
+    """Build the top-level parser with every sub-command that is installed.
+
+    Parameters
+    ----------
+    commands : iterable of str, optional
+        The sub-commands whose modules are imported to build their full parsers (all by
+        default); the others are listed by name and summary only.
+    """
+    full = set(COMMANDS if commands is None else commands)
     parser = OneLineParser(
         prog="predsync",
         description=(
             "Exact compensation of communication delays in heterogeneous multi-agent systems."
         ),
     )
+    parser.add_argument("--version", action="version", version=f"predsync {__version__}")
     sub = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser
     )
-    for module in COMMANDS.values():
+    for name, module in COMMANDS.items():
+        if name not in full:
+            sub.add_parser(name, help=SUMMARIES[name], add_help=False)
+            continue
         try:
             mod = importlib.import_module(f"predsync.cli.{module}")
         except ModuleNotFoundError as exc:  # a sub-command not written yet
@@ -59,7 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``predsync`` command."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the first word that is not an option names the sub-command (the top level has no
+    # option that takes a value); only its module is imported
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser([command] if command in COMMANDS else [])
     args = parser.parse_args(argv)
     try:
         return int(args.handler(args) or 0)
