@@ -60,7 +60,36 @@ _EXPORTS: dict[str, str] = {
     "simulate": "simulate",
 }
 
-__all__ = sorted(_EXPORTS, key=str.lower) + ["__version__"]
+#: the names of :data:`_EXPORTS` and ``__version__`` (tests/test_imports.py checks it)
+__all__ = [
+    "Agent",
+    "AgentNode",
+    "Design",
+    "DesignError",
+    "Edge",
+    "Exosystem",
+    "ExosystemNode",
+    "NetworkAnalysis",
+    "PredsyncError",
+    "Protocol",
+    "Scenario",
+    "ScenarioError",
+    "SimulationResult",
+    "analyze_network",
+    "design",
+    "dump_scenario",
+    "load_scenario",
+    "loads_scenario",
+    "make_acyclic",
+    "paper_example",
+    "random_scenario",
+    "scenario_from_arrays",
+    "scenario_from_digraph",
+    "scenario_from_statespace",
+    "simulate",
+    "validate",
+    "__version__",
+]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.analysis import NetworkAnalysis, analyze_network
