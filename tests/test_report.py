@@ -6,6 +6,7 @@ import csv
 import json
 import re
 from dataclasses import replace
+from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +19,10 @@ from predsync.simulate import simulate
 from predsync.vocabulary import FIGURE_ORDER as METHODS
 
 PNGS = {
-    # name: minimal (width, height) in pixels
+    # name: minimal (width, height) in pixels; fig3_output.png is drawn only where output
+    # feedback differs from state feedback (not with the shipped zero initial states)
     "fig2_exosystem.png": (700, 450),
     "fig3_state.png": (1400, 900),
-    "fig3_output.png": (1400, 900),
     "fig3_output_x0.png": (1400, 1100),
     "fig_exactness.png": (1000, 500),
     "fig_observer.png": (1200, 350),
@@ -99,15 +100,17 @@ def test_index_references_every_png_and_table(paper):
     assert page.startswith("<!DOCTYPE html>")
     for name in PNGS:
         assert f'src="{name}"' in page, name
+    assert "fig3_output.png" not in page and not (out / "fig3_output.png").exists()
     for name in (*TABLES, "paper_summary.json"):
         assert f'href="{name}"' in page, name
-    assert page.count("<table>") >= 4  # metrics, exactness, load per node, load totals
+    # answer, parameters, edges, exactness, metrics, load per node, load totals
+    assert page.count("<table") >= 7
     for edge in summary["exactness"]:
-        assert f'<td class="l">{edge.replace(">", "&gt;")}</td>' in page
+        assert f'<td class="l">{edge.replace("->", " → ")}</td>' in page
     for run in summary["metrics"]:
         assert f'<td class="l">{run}</td>' in page
     for key in ("full_window_arrays", "C_max", "C_bound", "shift_register"):
-        assert f"<th>{key}</th>" in page
+        assert f"<code>{key}</code>" in page
     assert "<script" not in page
     # every image has a caption
     assert page.count("<figcaption>") == len(PNGS)
@@ -203,7 +206,7 @@ def test_tables_text_is_what_was_printed(paper):
     assert "prediction_exact_from" in text and "shift_register = 14" in text
 
 
-def test_write_index_links_other_studies(tmp_path):
+def test_write_index_links_other_studies(tmp_path):  # noqa: D103
     # no paper reproduction in this directory: still a valid page
     (tmp_path / "sir.html").write_text("<html></html>")
     for name in ("beta-sweep", "delays"):
@@ -233,3 +236,215 @@ def test_index_of_paper_links_sir_when_present(paper):
 def test_summary_is_json_roundtrip(paper):
     out, summary = paper
     assert json.loads((out / "paper_summary.json").read_text()) == json.loads(json.dumps(summary))
+
+
+# ---- the page: answer first, links, no missing-value markers ---------------------------
+
+
+class _Page(HTMLParser):
+    """The tables (by id), links and text of an HTML page, read with the standard library."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tables: dict[str, list[list[dict]]] = {}
+        self.links: list[str] = []
+        self.text: list[str] = []
+        self.order: list[str] = []  # "table:<id>" and "img:<src>" in document order
+        self._table: list[list[dict]] | None = None
+        self._cell: dict | None = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "table":
+            self._table = self.tables.setdefault(a.get("id") or f"#{len(self.tables)}", [])
+            self.order.append(f"table:{a.get('id', '')}")
+        elif tag == "tr" and self._table is not None:
+            self._table.append([])
+        elif tag in ("td", "th") and self._table is not None:
+            self._cell = {"text": "", "value": a.get("data-value"), "tag": tag}
+            self._table[-1].append(self._cell)
+        for key in ("href", "src"):
+            if key in a:
+                self.links.append(a[key])
+        if tag == "img":
+            self.order.append(f"img:{a['src']}")
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self._table = None
+        elif tag in ("td", "th"):
+            self._cell = None
+
+    def handle_data(self, data):
+        self.text.append(data)
+        if self._cell is not None:
+            self._cell["text"] += data
+
+
+def _parse(path: Path) -> _Page:
+    page = _Page()
+    page.feed(path.read_text())
+    return page
+
+
+def _table_rows(table: list[list[dict]]) -> dict[str, dict[str, dict]]:
+    """``{first cell text: {header: cell}}`` of a table with one header row."""
+    head = [c["text"].strip() for c in table[0]]
+    return {r[0]["text"].strip(): dict(zip(head, r, strict=True)) for r in table[1:]}
+
+
+def test_index_leads_with_the_four_method_table_of_independent_runs(paper, independent_runs):
+    out, summary = paper
+    page = _parse(out / "index.html")
+    assert page.order[0] == "table:answer"  # the answer comes before any figure or table
+    rows = _table_rows(page.tables["answer"])
+    T_max = 27  # T_4 of the paper example: the longest delay path 0 -> 1 -> 3 -> 4 (4 + 11 + 12)
+    exact_res = independent_runs["state"]["exact"]
+    k_exact = max(exact_res.exactness().values())
+    assert k_exact == 15  # edge 3->4 at T_3 = 15 (Lemma 1)
+    assert len(rows) == 4
+    for method in METHODS:
+        res = independent_runs["state"][method]
+        label = {
+            "delay-free": "(a) without communication delays",
+            "uncompensated": "(b) without delay compensation",
+            "exact": "(c) with delay compensation (exact)",
+            "propagated": "(d) method of Xu et al. 2017 (propagated)",
+        }[method]
+        row = rows[label]
+        assert float(row["ISE"]["value"]) == pytest.approx(_ise(res), rel=1e-12)
+        peak = float(np.max(np.linalg.norm(res.e, axis=2)))
+        assert float(row["peak |e|"]["value"]) == pytest.approx(peak, rel=1e-12)
+        settled = _settling(res)
+        cell = row["synchronized from k"]
+        assert (cell["text"] == "never") if settled is None else int(cell["value"]) == settled
+        exact_cell = row[f"predictions exact from k (T_max = {T_max})"]
+        if method == "exact":
+            assert int(exact_cell["value"]) == k_exact <= T_max
+        else:
+            assert exact_cell["value"] is None and exact_cell["text"] == "–"
+    sentence = "".join(page.text)
+    assert "synchronize from k = 43" in sentence and "exact from k = 15 on" in sentence
+    assert summary["headline"] in " ".join(sentence.split())
+
+
+def test_output_feedback_is_one_line_with_the_measured_difference(paper):
+    out, summary = paper
+    text = " ".join("".join(_parse(out / "index.html").text).split())
+    assert summary["output_minus_state_max_abs"] == 0.0
+    assert "is identical to state feedback" in text
+    assert "the largest difference over all trajectories and methods is 0 " in text
+    assert "fig3_output.png" not in summary["files"]
+
+
+def test_the_output_feedback_figure_is_drawn_where_it_differs(tmp_path, monkeypatch):
+    import predsync.report.paper as rp
+
+    monkeypatch.setattr(rp, "_max_diff", lambda a, b: 0.125)
+    s = reproduce_paper(tmp_path, quiet=True, steps=40)
+    assert (tmp_path / "fig3_output.png").exists() and "fig3_output.png" in s["files"]
+    text = " ".join("".join(_parse(tmp_path / "index.html").text).split())
+    assert "differs from state feedback by at most 0.125" in text
+    assert 'src="fig3_output.png"' in (tmp_path / "index.html").read_text()
+
+
+def _pages(out: Path) -> list[Path]:
+    return sorted(out.rglob("*.html"))
+
+
+def _check_site(out: Path) -> None:
+    """Every page: shared frame, no missing-value markers, every link resolves."""
+    pages = _pages(out)
+    assert pages
+    for page_path in pages:
+        raw = page_path.read_text()
+        page = _parse(page_path)
+        text = "".join(page.text)
+        assert '<header class="site">' in raw, page_path
+        for bad in ("<NA>", "&lt;NA&gt;", "NaN", "NaT"):
+            assert bad not in raw, (page_path, bad)
+        assert not re.search(r">\s*(None|null|undefined)\s*<", raw), page_path
+        assert not re.search(r"\bnan\b", text, re.IGNORECASE), page_path
+        for link in page.links:
+            target = link.split("#")[0]
+            if not target:
+                continue
+            assert "://" not in target, (page_path, link)
+            assert (page_path.parent / target).resolve().is_file(), (page_path, link)
+
+
+def test_every_page_has_the_frame_no_na_and_no_dead_link(paper):
+    out, _ = paper
+    _check_site(out)
+
+
+def test_study_pages_share_the_frame_and_are_linked(paper, tmp_path):
+    import pandas as pd
+
+    from predsync.report.html import find_site_root, frame_table, write_page
+
+    out, _ = paper
+    site = tmp_path / "site"
+    site.mkdir()
+    for f in out.iterdir():
+        (site / f.name).write_bytes(f.read_bytes())
+    study_dir = site / "studies" / "demo"
+    study_dir.mkdir(parents=True)
+    df = pd.DataFrame(
+        {
+            "case": ["a", "b"],
+            "topology": pd.array(["chain", pd.NA], dtype="string"),
+            "ise": [1.5, float("nan")],
+            "error": [None, "gain design failed"],
+        }
+    )
+    columns, rows = frame_table(df)
+    write_page(
+        study_dir / "index.html",
+        "study.html.j2",
+        "Study: demo",
+        site_root=find_site_root(study_dir),
+        study={"name": "demo", "description": "two cases"},
+        headline=["demo: 2 cases"],
+        parameters=[("steps", 300), ("beta", 0.25, "coupling gain")],
+        results={"columns": columns, "rows": rows, "total": len(df)},
+    )
+    write_index(site)
+    index = (site / "index.html").read_text()
+    assert 'href="studies/demo/index.html"' in index
+    study = (study_dir / "index.html").read_text()
+    assert 'href="../../index.html"' in study and "gain design failed" in study
+    # the three missing values (pandas NA, NaN, None) print as dashes
+    assert study.count("<td>–</td>") + study.count('<td class="l">–</td>') == 3
+    _check_site(site)
+
+
+def test_sir_page_leads_with_delta_and_shares_the_site(paper, tmp_path):
+    from predsync.sir.study import reproduce_sir
+
+    out, _ = paper
+    site = tmp_path / "site"
+    site.mkdir()
+    for f in out.iterdir():
+        (site / f.name).write_bytes(f.read_bytes())
+    s = reproduce_sir(site, quiet=True, D=2.0, T=12.0, n_traj=3)
+    assert 'href="index.html"' in (site / "sir.html").read_text()  # the index exists: linked
+    write_index(site)
+    assert 'href="sir.html"' in (site / "index.html").read_text()
+    page = _parse(site / "sir.html")
+    assert page.order[0] == "table:answer"
+    (head, row) = page.tables["answer"]
+    cells = {h["text"]: c for h, c in zip(head, row, strict=True)}
+    assert float(cells["Delta"]["value"]) == s["delta"]
+    assert float(cells["urban peak without compensation"]["value"]) == s["peak_uncompensated"]
+    assert float(cells["urban peak with compensation"]["value"]) == s["peak_compensated"]
+    assert s["delta"] == pytest.approx(s["peak_uncompensated"] - s["peak_compensated"])
+    assert cells["people"]["text"] == f"{round(s['delta'] * 4e6):,}"
+    # the Delta table: one cell per combination, the numbers of the summary
+    pivot = page.tables["delta-table"]
+    values = sorted(float(c["value"]) for r in pivot[1:] for c in r[2:])
+    assert values == sorted(r["delta"] for r in s["delta_table"])
+    # parameters as a table, not a JSON dump
+    assert '"population"' not in (site / "sir.html").read_text()
+    assert "<code>population</code>" in (site / "sir.html").read_text()
+    _check_site(site)

@@ -23,8 +23,11 @@ from predsync.fileio import atomic_path
 
 __all__ = [
     "AGENT_COLORS",
+    "RC",
+    "new_figure",
     "exosystem_figure",
     "comparison_figure",
+    "default_output_agents",
     "prediction_error_figure",
     "observer_error_figure",
     "save_figure",
@@ -37,7 +40,8 @@ REFERENCE_STYLE: dict[str, Any] = {"color": "black", "ls": "--", "lw": 1.6, "zor
 #: errors that are exactly zero are drawn at this floor on log axes
 LOG_FLOOR = 1e-17
 
-_RC = {
+#: font sizes of every report figure (applied with ``matplotlib.rc_context``)
+RC = {
     "font.size": 10,
     "axes.titlesize": 11,
     "axes.labelsize": 10,
@@ -47,7 +51,7 @@ _RC = {
 }
 
 
-def _new_figure(figsize: tuple[float, float], dpi: int = 110) -> Figure:
+def new_figure(figsize: tuple[float, float], dpi: int = 110) -> Figure:
     """A Figure on the Agg canvas with the report's font sizes.
 
     The rc parameters are applied by :func:`matplotlib.rc_context` around the plotting
@@ -114,8 +118,8 @@ def exosystem_figure(result: Any, k_max: int | None = 50) -> Figure:
     kk = _krange(result.steps, k_max)
     k = np.arange(kk + 1)
     ref = -(v @ F.T)
-    with mpl.rc_context(_RC):
-        fig = _new_figure((8.0, 5.6))
+    with mpl.rc_context(RC):
+        fig = new_figure((8.0, 5.6))
         ax_v, ax_r = fig.subplots(2, 1, sharex=True)
         for c in range(v.shape[1]):
             ax_v.plot(k, v[: kk + 1, c], marker="o", ms=3, lw=1.2, label=f"$v_{{{c + 1}}}(k)$")
@@ -138,6 +142,25 @@ def exosystem_figure(result: Any, k_max: int | None = 50) -> Figure:
     return fig
 
 
+def default_output_agents(result: Any) -> tuple[int, ...]:
+    """The agents whose outputs Fig. 3's first row shows: the first and the last to be exact.
+
+    The agent with the smallest exactness time ``T_i`` (Lemma 1) and the one with the
+    largest (``T_max``), ties to the smaller index; one agent if ``N = 1``.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> from predsync.simulate import simulate
+    >>> default_output_agents(simulate(paper_example(steps=5), method="exact"))
+    (1, 4)
+    """
+    T = {i: result.analysis.T.get(i, 0) for i in range(1, result.scenario.N + 1)}
+    first = min(T, key=lambda i: (T[i], i))
+    last = max(T, key=lambda i: (T[i], -i))
+    return (first,) if first == last else (first, last)
+
+
 def comparison_figure(
     results: Sequence[Any],
     titles: Sequence[str],
@@ -145,6 +168,8 @@ def comparison_figure(
     k_max: int | None = None,
     observer_row: bool = False,
     figsize: tuple[float, float] = (14.0, 9.0),
+    output_agents: Sequence[int] | None = None,
+    output_k_max: int | None = 40,
 ) -> Figure:
     """Fig. 3: one column per run; rows outputs ``y_i``, regulated outputs ``e_i``, inputs ``u_i``.
 
@@ -158,12 +183,20 @@ def comparison_figure(
     suptitle : str
         Figure title.
     k_max : int, optional
-        Last step shown; ``None`` for the whole run.
+        Last step shown in the rows of ``e_i``, ``u_i`` (and the observer errors);
+        ``None`` for the whole run.
     observer_row : bool
         Add a fourth row with the Luenberger observer errors ``|x_i(k) - xhat_i(k)|``
         on a log scale (output feedback only).
     figsize : tuple of float
         Inches.
+    output_agents : sequence of int, optional
+        The agents whose outputs the first row shows against the reference (all agents
+        overlap into one band when the reference oscillates fast);
+        :func:`default_output_agents` by default.
+    output_k_max : int, optional
+        Last step of the output row (sample markers make each step visible); ``None``:
+        the same as ``k_max``.
 
     Returns
     -------
@@ -178,12 +211,18 @@ def comparison_figure(
         raise ValueError(f"titles: expected {len(results)} titles, got {len(titles)}")
     n_rows = 4 if observer_row else 3
     N = results[0].scenario.N
-    with mpl.rc_context(_RC):
-        fig = _new_figure((figsize[0], figsize[1] + (2.3 if observer_row else 0.0)))
-        axes = fig.subplots(n_rows, len(results), sharex=True, sharey="row", squeeze=False)
+    shown = tuple(output_agents) if output_agents is not None else default_output_agents(results[0])
+    with mpl.rc_context(RC):
+        fig = new_figure((figsize[0], figsize[1] + (2.3 if observer_row else 0.0)))
+        axes = fig.subplots(n_rows, len(results), sharey="row", squeeze=False)
+        for ax in axes[0, 1:]:
+            ax.sharex(axes[0, 0])
+        for ax in axes[1:].ravel()[1:]:
+            ax.sharex(axes[1, 0])
         handles: dict[str, Any] = {}
         for col, (res, title) in enumerate(zip(results, titles, strict=True)):
             kk = _krange(res.steps, k_max)
+            ky = _krange(res.steps, k_max if output_k_max is None else output_k_max)
             k = np.arange(kk + 1)
             v = np.asarray(res.v, float)
             F = np.asarray(res.scenario.exosystem.F, float)
@@ -192,19 +231,23 @@ def comparison_figure(
             e = np.asarray(res.e, float)
             u = _stack(res.u)
             ax_y, ax_e, ax_u = axes[0, col], axes[1, col], axes[2, col]
+            ky_r = np.arange(ky + 1)
+            for p in range(ref.shape[1]):
+                h = ax_y.plot(ky_r, ref[: ky + 1, p], **REFERENCE_STYLE)[0]
+                handles.setdefault("reference $-F\\,v$", h)
             for i in range(1, N + 1):
                 c = _color(i)
                 for p in range(y.shape[2]):
-                    h = ax_y.plot(k, y[: kk + 1, i - 1, p], color=c, lw=1.0, zorder=2)[0]
-                    ax_e.plot(k, e[: kk + 1, i - 1, p], color=c, lw=1.0)
+                    if i in shown:
+                        ax_y.plot(ky_r, y[: ky + 1, i - 1, p], color=c, lw=1.1, marker="o", ms=2.8)
+                    h = ax_e.plot(k, e[: kk + 1, i - 1, p], color=c, lw=1.0)[0]
                     handles.setdefault(f"agent {i}", h)
                 for m in range(u[i - 1].shape[1]):
                     ax_u.plot(k, u[i - 1][: kk + 1, m], color=c, lw=1.0)
-            for p in range(ref.shape[1]):
-                h = ax_y.plot(k, ref[: kk + 1, p], **REFERENCE_STYLE)[0]
-                handles.setdefault("reference $-F\\,v$", h)
             ax_e.axhline(0.0, color="0.5", lw=0.6)
             ax_y.set_title(title)
+            ax_y.set_xlim(0, ky)
+            ax_y.grid(alpha=0.3)
             if observer_row:
                 ax_o = axes[3, col]
                 if res.xhat is not None:
@@ -216,20 +259,26 @@ def comparison_figure(
                         )
                         ax_o.semilogy(k, np.maximum(err, LOG_FLOOR), color=_color(i), lw=1.0)
                 ax_o.set_ylim(1e-17, 10.0)
-            for ax in axes[:, col]:
+            for ax in axes[1:, col]:
                 ax.grid(alpha=0.3)
                 ax.set_xlim(0, kk)
+            for ax in axes[1:-1, col]:
+                ax.tick_params(labelbottom=False)
+            axes[0, col].set_xlabel(f"time step $k$ (first {ky} steps)", labelpad=1)
             axes[-1, col].set_xlabel("time step $k$")
-        axes[0, 0].set_ylabel("outputs $y_i(k)$")
+        names = " and ".join(str(i) for i in shown)
+        axes[0, 0].set_ylabel(f"outputs $y_i(k)$, agent{'s' if len(shown) > 1 else ''} {names}")
         axes[1, 0].set_ylabel("regulated outputs $e_i(k)$")
         axes[2, 0].set_ylabel("inputs $u_i(k)$")
         if observer_row:
             axes[3, 0].set_ylabel("observer error $|x_i - \\hat{x}_i|$")
+        order = [f"agent {i}" for i in range(1, N + 1) if f"agent {i}" in handles]
+        order += [key for key in handles if key not in order]
         fig.legend(
-            list(handles.values()),
-            list(handles.keys()),
+            [handles[key] for key in order],
+            order,
             loc="outside lower center",
-            ncols=len(handles),
+            ncols=len(order),
             frameon=False,
         )
         if suptitle:
@@ -278,8 +327,8 @@ def prediction_error_figure(result: Any, k_max: int | None = 80) -> Figure:
     n = len(edges)
     ncols = min(3, n)
     nrows = -(-n // ncols)
-    with mpl.rc_context(_RC):
-        fig = _new_figure((4.2 * ncols, 3.0 * nrows + 0.6))
+    with mpl.rc_context(RC):
+        fig = new_figure((4.2 * ncols, 3.0 * nrows + 0.6))
         axes = np.atleast_1d(fig.subplots(nrows, ncols, sharey=True, squeeze=False)).ravel()
         for ax, (i, r) in zip(axes, edges, strict=False):
             k, err, tol = _edge_error(result, i, r)
@@ -358,8 +407,8 @@ def observer_error_figure(
     import matplotlib as mpl
 
     N = results[0].scenario.N
-    with mpl.rc_context(_RC):
-        fig = _new_figure((14.0, 3.9))
+    with mpl.rc_context(RC):
+        fig = new_figure((14.0, 3.9))
         axes = fig.subplots(1, len(results), sharey=True, squeeze=False)[0]
         handles = []
         for ax, res, title in zip(axes, results, titles, strict=True):

@@ -7,7 +7,9 @@ and both controllers and writes into ``out_dir``:
 ==========================  ================================================================
 ``fig2_exosystem.png``      Fig. 2: exosystem states ``v(k)`` and reference output ``-F v(k)``
 ``fig3_state.png``          Fig. 3 a-d, state feedback (Theorem 1)
-``fig3_output.png``         Fig. 3 a-d, output feedback (Theorem 2), shipped initial states
+``fig3_output.png``         Fig. 3 a-d, output feedback (Theorem 2), shipped initial states --
+                            only where it differs from state feedback (with the shipped zero
+                            states it does not: the page says so with the measured difference)
 ``fig3_output_x0.png``      Fig. 3 a-d, output feedback, ``x_i(0) = [0.1, 0, 0]``, ``xhat_i(0) = 0``
 ``fig_exactness.png``       prediction errors ``|Xi_{i,r}(k) - xi_i(k+tau_{i,r})|`` per edge
 ``fig_observer.png``        distributed observer errors ``|xi_i(k) - v(k)|`` per method
@@ -21,12 +23,16 @@ and both controllers and writes into ``out_dir``:
 
 Columns of Fig. 3 (the paper's order): (a) ``delay-free``, (b) ``uncompensated``,
 (c) ``exact``, (d) ``propagated`` (in the spirit of Xu et al. 2017).
+
+The page leads with the answer: the four methods' ISE, synchronization step and exactness
+step beside ``T_max`` (:func:`answer_rows`) and one sentence of what they mean
+(:func:`answer_sentence`); it is rendered from ``paper_summary.json`` through the shared
+templates of :mod:`predsync.report.html`.
 """
 
 from __future__ import annotations
 
 import csv
-import html
 import io
 import json
 from dataclasses import replace
@@ -36,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from predsync.fileio import write_atomic
+from predsync.report.html import format_cell
 from predsync.vocabulary import FIGURE_ORDER
 
 __all__ = [
@@ -48,6 +55,9 @@ __all__ = [
     "exactness_rows",
     "load_rows",
     "format_table",
+    "answer_rows",
+    "answer_sentence",
+    "index_context",
     "reproduce_paper",
     "write_index",
 ]
@@ -74,7 +84,8 @@ RUNS = {
     ),
 }
 
-#: one-line captions of the figures (also used by :func:`write_index`)
+#: one-line captions of the figures (``{agents}``, ``{k_out}``, ``{k_max}``, ``{diff}``:
+#: filled in by :func:`reproduce_paper`)
 FIGURE_CAPTIONS = {
     "fig2_exosystem.png": (
         "Fig. 2 - evolution of the exosystem: top, the exosystem states v_1(k), v_2(k) "
@@ -82,15 +93,16 @@ FIGURE_CAPTIONS = {
         "every agent output y_i must track (first 50 steps)."
     ),
     "fig3_state.png": (
-        "Fig. 3, distributed state feedback u_i = K_i x_i + K_xi_i xi_i: rows outputs y_i "
-        "(reference -F v dashed), regulated outputs e_i = y_i + F v, inputs u_i; columns "
-        "(a) without delays, (b) delays uncompensated, (c) exact delay compensation, "
-        "(d) Xu et al. 2017 (propagated); y-limits shared per row."
+        "Fig. 3, distributed state feedback u_i = K_i x_i + K_xi_i xi_i. Columns: (a) without "
+        "delays, (b) delays uncompensated, (c) exact delay compensation, (d) Xu et al. 2017 "
+        "(propagated). Top row: outputs y_i of agents {agents} (the first and the last to "
+        "receive exact predictions) against the reference -F v (dashed), first {k_out} steps, "
+        "one marker per step; below, for all agents and the first {k_max} steps: regulated "
+        "outputs e_i = y_i + F v and inputs u_i. Y-limits are shared per row."
     ),
     "fig3_output.png": (
-        "Fig. 3 for dynamic output feedback (Luenberger observer) with the shipped zero "
-        "initial states: since x_i(0) = xhat_i(0) = 0 the observer error is zero for all k, "
-        "so this run equals the state-feedback run exactly (checked to 0 difference)."
+        "Fig. 3 for dynamic output feedback (Luenberger observer) with the shipped initial "
+        "states; it differs from state feedback by at most {diff} over all trajectories."
     ),
     "fig3_output_x0.png": (
         "Extra run, not in the paper: output feedback with plant initial state "
@@ -98,7 +110,7 @@ FIGURE_CAPTIONS = {
         "the fourth row is the observer error |x_i(k) - xhat_i(k)| (log scale)."
     ),
     "fig_exactness.png": (
-        "Exactness (Lemma 1): prediction error |Xi_{i,r}(k) - xi_i(k + tau_{i,r})| of "
+        "Exactness (Lemma 1): prediction error |Xi_{{i,r}}(k) - xi_i(k + tau_{{i,r}})| of "
         "the exact method on every agent edge, log scale, with T_i of the sender (red dashed) "
         "and the measured prediction_exact_from (black triangle); zeros drawn at 1e-17."
     ),
@@ -231,18 +243,6 @@ def load_rows(analysis: Any) -> list[dict[str, Any]]:
     return rows
 
 
-def _fmt(x: Any, spec: str = ".4g") -> str:
-    if x is None:
-        return "never"
-    if isinstance(x, bool):
-        return "yes" if x else "NO"
-    if isinstance(x, int):
-        return str(x)
-    if isinstance(x, float):
-        return format(x, spec)
-    return str(x)
-
-
 def format_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -> str:
     """A fixed-width text table of ``rows`` with ``columns = [(key, header), ...]``.
 
@@ -256,7 +256,7 @@ def format_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -> 
     ------  -----  -------
     exact   28.08    never
     """
-    cells = [[_fmt(r[k]) for k, _ in columns] for r in rows]
+    cells = [[format_cell(r[k], missing="never") for k, _ in columns] for r in rows]
     heads = [h for _, h in columns]
     left = [all(isinstance(r[k], str) for r in rows) for k, _ in columns]
     widths = [max(len(h), *(len(c[j]) for c in cells)) for j, h in enumerate(heads)]
@@ -326,16 +326,17 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
     out_dir : Path
         Created if missing; existing files of the same names are overwritten.
     quiet : bool
-        Print nothing (otherwise progress and the three tables).
+        Print nothing (otherwise progress, the answer and the three tables).
     steps : int, optional
         Horizon ``K`` (the paper example's 300 by default).
 
     Returns
     -------
     dict
-        The contents of ``paper_summary.json``: ``metrics`` ``{run: {method: {...}}}``,
-        ``exactness`` ``{"i->r": {...}}``, ``prediction_exact_from`` ``{"i->r": k0}``,
-        ``T``, ``w``, ``load``, ``output_equals_state``, ``figures``, ``files``.
+        The contents of ``paper_summary.json``: ``headline`` (the answer in one sentence),
+        ``metrics`` ``{run: {method: {...}}}``, ``exactness`` ``{"i->r": {...}}``,
+        ``prediction_exact_from`` ``{"i->r": k0}``, ``T``, ``w``, ``load``,
+        ``output_equals_state``, ``output_minus_state_max_abs``, ``figures``, ``files``.
     """
     from predsync.report import figures as figs
 
@@ -348,39 +349,53 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
     exact = state["exact"]
     analysis = exact.analysis
     sc = exact.scenario
+    diff = max(_max_diff(runs["output"][m], state[m]) for m in FIGURE_ORDER)
 
     # ---- figures -------------------------------------------------------------------
     titles = [COLUMN_TITLES[m] for m in FIGURE_ORDER]
     k_max = min(80, exact.steps)
+    k_out = min(40, exact.steps)
+    agents = figs.default_output_agents(exact)
+    fill = {
+        "agents": " and ".join(str(i) for i in agents),
+        "k_out": k_out,
+        "k_max": k_max,
+        "diff": f"{diff:.3g}",
+    }
+
+    def fig3(run: str, suptitle: str, **kw: Any) -> Any:
+        return figs.comparison_figure(
+            [runs[run][m] for m in FIGURE_ORDER],
+            titles,
+            suptitle=suptitle,
+            k_max=k_max,
+            output_agents=agents,
+            output_k_max=k_out,
+            **kw,
+        )
+
     fig_specs = {
-        "fig2_exosystem.png": lambda: figs.exosystem_figure(exact, k_max=50),
-        "fig3_state.png": lambda: figs.comparison_figure(
-            [state[m] for m in FIGURE_ORDER],
-            titles,
-            suptitle="Fig. 3: distributed state feedback (paper example, "
-            f"first {k_max} of {exact.steps} steps)",
-            k_max=k_max,
+        "fig3_state.png": lambda: fig3(
+            "state",
+            f"Fig. 3: distributed state feedback (paper example, K = {exact.steps} steps)",
         ),
-        "fig3_output.png": lambda: figs.comparison_figure(
-            [runs["output"][m] for m in FIGURE_ORDER],
-            titles,
-            suptitle="Fig. 3 for dynamic output feedback, shipped initial states "
-            "$x_i(0) = \\hat{x}_i(0) = 0$ (identical to state feedback)",
-            k_max=k_max,
+        "fig3_output.png": lambda: fig3(
+            "output", "Fig. 3 for dynamic output feedback, shipped initial states"
         ),
-        "fig3_output_x0.png": lambda: figs.comparison_figure(
-            [runs["output-x0"][m] for m in FIGURE_ORDER],
-            titles,
-            suptitle=f"Extra run: dynamic output feedback with $x_i(0) = {_X0}$, "
+        "fig3_output_x0.png": lambda: fig3(
+            "output-x0",
+            f"Extra run: dynamic output feedback with $x_i(0) = {_X0}$, "
             "$\\hat{x}_i(0) = 0$ (Luenberger observer visible)",
-            k_max=k_max,
             observer_row=True,
         ),
+        "fig2_exosystem.png": lambda: figs.exosystem_figure(exact, k_max=50),
         "fig_exactness.png": lambda: figs.prediction_error_figure(exact, k_max=80),
         "fig_observer.png": lambda: figs.observer_error_figure(
             [state[m] for m in FIGURE_ORDER], titles, k_max=k_max
         ),
     }
+    if diff == 0.0:  # identical to state feedback: the page says so instead
+        del fig_specs["fig3_output.png"]
     for name, make in fig_specs.items():
         figs.save_figure(make(), out / name)
         if not quiet:
@@ -408,25 +423,23 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
         ]
     )
     write_atomic(out / "tables.txt", text + "\n")
-    if not quiet:
-        print()
-        print(text)
 
-    diff = _max_diff(runs["output"]["exact"], state["exact"])
-    diff = max(diff, *(_max_diff(runs["output"][m], state[m]) for m in FIGURE_ORDER))
     metrics: dict[str, dict[str, Any]] = {}
     for r in mrows:
         metrics.setdefault(r["run"], {})[r["method"]] = {
             k: r[k]
             for k in ("ise", "peak_abs_e", "settling_step", "final_abs_e", "observer_error_final")
         }
-    summary = {
+    summary: dict[str, Any] = {
         "scenario": sc.name,
         "steps": int(exact.steps),
+        "N": int(sc.N),
+        "q": int(sc.q),
         "beta": float(exact.design.beta),
         "methods": list(FIGURE_ORDER),
         "runs": {k: d for k, (_c, d) in RUNS.items()},
         "delays": {f"{j}->{i}": int(t) for (j, i), t in sorted(sc.delays().items())},
+        "weights": {f"{j}->{i}": float(a) for (j, i), a in sorted(sc.weights().items())},
         "T": {str(k): int(v) for k, v in analysis.T.items()},
         "w": {str(k): int(v) for k, v in analysis.w.items()},
         "metrics": metrics,
@@ -438,138 +451,297 @@ def reproduce_paper(out_dir: Path, quiet: bool = False, *, steps: int | None = N
         "load": {"per_node": lrows, **totals},
         "output_equals_state": bool(diff == 0.0),
         "output_minus_state_max_abs": diff,
-        "figures": {name: FIGURE_CAPTIONS[name] for name in fig_specs},
+        "figures": {name: FIGURE_CAPTIONS[name].format(**fill) for name in fig_specs},
         "files": sorted([*fig_specs, "metrics.csv", "exactness.csv", "load.csv", "tables.txt"]),
     }
+    summary["headline"] = answer_sentence(summary)
     write_atomic(out / "paper_summary.json", json.dumps(summary, indent=2) + "\n")
     write_index(out)
     if not quiet:
-        print(f"\n  output feedback (shipped ICs) - state feedback: max |difference| = {diff:.3g}")
+        print()
+        print(summary["headline"])
+        print()
+        print(text)
+        print(f"\n  {_output_note(summary)}")
         print(f"  wrote {out / 'index.html'}")
     return summary
 
 
-# ---- HTML -----------------------------------------------------------------------------
+# ---- the page -------------------------------------------------------------------------
 
-_CSS = """
-body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 0 auto;
-       max-width: 1180px; padding: 1.2em 1.5em 3em; color: #1d1d1f; line-height: 1.45; }
-h1 { font-size: 1.6em; margin-bottom: 0.2em; }
-h2 { font-size: 1.25em; border-bottom: 1px solid #ddd; padding-bottom: 0.2em; margin-top: 2em; }
-figure { margin: 1.2em 0; }
-figure img { max-width: 100%; height: auto; border: 1px solid #e4e4e4; }
-figcaption { font-size: 0.92em; color: #444; margin-top: 0.3em; }
-table { border-collapse: collapse; font-size: 0.9em; margin: 0.6em 0 1em; }
-th, td { border: 1px solid #d8d8d8; padding: 0.25em 0.6em; text-align: right; }
-th { background: #f3f4f6; }
-td.l, th.l { text-align: left; }
-tr.best td { background: #eef7ee; }
-.bad { color: #b00020; font-weight: 600; }
-.note { font-size: 0.92em; color: #444; }
-code { background: #f3f4f6; padding: 0 0.2em; border-radius: 3px; }
-nav a { margin-right: 1em; }
-"""
+#: the answer table: key, header (``{T_max}`` filled in from the summary)
+ANSWER_COLUMNS = [
+    ("label", "method"),
+    ("ise", "ISE"),
+    ("peak_abs_e", "peak |e|"),
+    ("settling_step", "synchronized from k"),
+    ("exact_from", "predictions exact from k (T_max = {T_max})"),
+]
 
 
-def _e(x: Any) -> str:
-    return html.escape(str(x))
+def answer_rows(summary: dict[str, Any], run: str = "state") -> list[dict[str, Any]]:
+    """The four methods of one run: ISE, peak ``|e|``, settling step, exact-from, ``T_max``.
+
+    ``exact_from`` is the largest ``prediction_exact_from`` over the agent edges (the step
+    from which every outflow prediction is exact; ``None`` if one never is) for the
+    ``exact`` method; the other methods send no exact predictions (``None``).
+
+    Examples
+    --------
+    >>> s = {"metrics": {"state": {"exact": {"ise": 28.1, "peak_abs_e": 0.95,
+    ...      "settling_step": 43}}}, "prediction_exact_from": {"1->2": 4, "3->4": 15},
+    ...      "T": {"0": 0, "1": 4, "4": 27}, "methods": ["exact"]}
+    >>> [(r["method"], r["exact_from"], r["T_max"]) for r in answer_rows(s)]
+    [('exact', 15, 27)]
+    """
+    k0 = list(summary["prediction_exact_from"].values())
+    exact_from = None if (not k0 or any(k is None for k in k0)) else max(k0)
+    T_max = max(int(t) for t in summary["T"].values())
+    rows = []
+    for method in summary["methods"]:
+        m = summary["metrics"][run][method]
+        rows.append(
+            {
+                "method": method,
+                "label": COLUMN_TITLES.get(method, method),
+                "ise": m["ise"],
+                "peak_abs_e": m["peak_abs_e"],
+                "settling_step": m["settling_step"],
+                "exact_from": exact_from if method == "exact" else None,
+                "T_max": T_max,
+                "_class": "hl" if method == "exact" else "",
+            }
+        )
+    return rows
 
 
-def _html_table(
-    rows: list[dict[str, Any]], columns: list[tuple[str, str]], left: tuple[str, ...] = ()
-) -> str:
-    head = "".join(
-        f'<th class="l">{_e(h)}</th>' if k in left else f"<th>{_e(h)}</th>" for k, h in columns
+def _settled(k: int | None) -> str:
+    return "never" if k is None else f"from k = {k}"
+
+
+def answer_sentence(summary: dict[str, Any], run: str = "state") -> str:
+    """What the four-method table means, in one sentence, from its numbers.
+
+    Examples
+    --------
+    >>> s = {"N": 4, "methods": ["delay-free", "uncompensated", "exact", "propagated"],
+    ...      "metrics": {"state": {
+    ...         "delay-free": {"ise": 11.93, "peak_abs_e": 0.95, "settling_step": 34},
+    ...         "uncompensated": {"ise": 639.3, "peak_abs_e": 1.9, "settling_step": None},
+    ...         "exact": {"ise": 28.08, "peak_abs_e": 0.95, "settling_step": 43},
+    ...         "propagated": {"ise": 31.05, "peak_abs_e": 0.95, "settling_step": 59}}},
+    ...      "prediction_exact_from": {"1->2": 4, "3->4": 15}, "T": {"0": 0, "4": 27}}
+    >>> print(answer_sentence(s))  # doctest: +NORMALIZE_WHITESPACE
+    With the exact outflow predictor the 4 agents synchronize from k = 43 (delay-free: 34,
+    propagated: 59, uncompensated: never), with an ISE of 28.08: 23 times below
+    uncompensated (639.3) and 9.6 % below propagated (31.05); every prediction is exact
+    from k = 15 on, within T_max = 27.
+    """
+    rows = {r["method"]: r for r in answer_rows(summary, run)}
+    ex = rows["exact"]
+    others = [m for m in ("delay-free", "propagated", "uncompensated") if m in rows]
+    sync = ", ".join(
+        f"{m}: {'never' if rows[m]['settling_step'] is None else rows[m]['settling_step']}"
+        for m in others
     )
-    body = []
-    for r in rows:
-        tds = []
-        for k, _h in columns:
-            v = r.get(k)
-            cls = ' class="l"' if k in left else ""
-            if isinstance(v, bool) and not v:
-                tds.append(f'<td{cls}><span class="bad">NO</span></td>')
-            else:
-                tds.append(f"<td{cls}>{_e(_fmt(v))}</td>")
-        body.append("<tr>" + "".join(tds) + "</tr>")
+    head = (
+        f"With the exact outflow predictor the {summary.get('N', 'N')} agents "
+        + (
+            f"synchronize {_settled(ex['settling_step'])}"
+            if ex["settling_step"] is not None
+            else "do not synchronize within K"
+        )
+        + (f" ({sync})" if sync else "")
+        + f", with an ISE of {ex['ise']:.4g}"
+    )
+    cmp = []
+    for m in ("uncompensated", "propagated"):
+        if m not in rows or not ex["ise"] > 0:
+            continue
+        other = rows[m]["ise"]
+        if other >= 2 * ex["ise"]:
+            cmp.append(f"{other / ex['ise']:.0f} times below {m} ({other:.4g})")
+        elif other >= ex["ise"]:
+            cmp.append(f"{100 * (other - ex['ise']) / other:.2g} % below {m} ({other:.4g})")
+        else:
+            cmp.append(f"{100 * (ex['ise'] - other) / other:.2g} % above {m} ({other:.4g})")
+    k, T_max = ex["exact_from"], ex["T_max"]
+    edges = list(summary.get("exactness", {}).values())
+    if k is None:
+        tail = "some prediction is not exact by the end of the run"
+    elif k <= T_max:
+        tail = f"every prediction is exact from k = {k} on"
+        if edges and all(e["prediction_exact_from"] == e["T_sender"] for e in edges):
+            tail += ", each edge from its sender's T_i (Lemma 1's bound)"
+        elif edges and all(e["within_T"] for e in edges):
+            tail += ", each edge by its sender's T_i (Lemma 1)"
+        tail += f", within T_max = {T_max}"
+    else:
+        tail = f"the predictions are exact only from k = {k} on, after T_max = {T_max}"
+    return head + (": " + " and ".join(cmp) if cmp else "") + "; " + tail + "."
+
+
+def _output_note(summary: dict[str, Any]) -> str:
+    diff = summary.get("output_minus_state_max_abs")
+    if summary.get("output_equals_state"):
+        return (
+            "Output feedback (Theorem 2) with the shipped initial states x_i(0) = xhat_i(0) = 0 "
+            "is identical to state feedback: the observer error is zero at every step, and "
+            f"the largest difference over all trajectories and methods is {format_cell(diff)} "
+            "(its Fig. 3 would repeat the one above)."
+        )
     return (
-        f"<table>\n<thead><tr>{head}</tr></thead>\n<tbody>\n"
-        + "\n".join(body)
-        + "\n</tbody>\n</table>"
+        "Output feedback (Theorem 2) with the shipped initial states differs from state "
+        f"feedback by at most {format_cell(diff, '.3g')} over all trajectories and methods."
     )
 
 
-def _figure_html(out: Path, name: str, caption: str) -> str:
-    if not (out / name).exists():
-        return ""
-    return (
-        f'<figure id="{_e(Path(name).stem)}"><a href="{_e(name)}"><img src="{_e(name)}" '
-        f'alt="{_e(caption)}" loading="lazy"></a>\n<figcaption>{_e(caption)}</figcaption></figure>'
-    )
-
-
-def _paper_section(out: Path, s: dict[str, Any]) -> str:
-    figs = s.get("figures", FIGURE_CAPTIONS)
-    mrows = []
-    for run, by_method in s["metrics"].items():
-        for method, m in by_method.items():
-            mrows.append({"run": run, "method": method, **m})
-    erows = [{"edge": edge, **v} for edge, v in s["exactness"].items()]
-    lrows = s["load"]["per_node"]
-    delays = ", ".join(f"tau({k}) = {v}" for k, v in s["delays"].items())
-    T = ", ".join(f"T_{k} = {v}" for k, v in s["T"].items() if k != "0")
-    totals = "".join(f"<th>{_e(k)}</th>" for k in LOAD_TOTALS)
-    tot_vals = "".join(f"<td>{_e(s['load'][k])}</td>" for k in LOAD_TOTALS)
-    same = s.get("output_equals_state")
-    diff = s.get("output_minus_state_max_abs")
-    parts = [
-        '<h2 id="paper">Paper example (Section 6.1)</h2>',
-        f'<p class="note">Scenario <code>{_e(s["scenario"])}</code>: 4 heterogeneous agents, '
-        f"exosystem with omega = 1.2, beta = {_e(s['beta'])}, K = {_e(s['steps'])} steps; "
-        f"delays {_e(delays)}. Exactness times (Lemma 1): {_e(T)}.</p>",
-        _figure_html(out, "fig2_exosystem.png", figs.get("fig2_exosystem.png", "")),
-        _figure_html(out, "fig3_state.png", figs.get("fig3_state.png", "")),
-        _figure_html(out, "fig3_output.png", figs.get("fig3_output.png", "")),
-        f'<p class="note">Output feedback with the shipped initial states minus state '
-        f"feedback: max |difference| over all trajectories = {_e(_fmt(diff, '.3g'))} "
-        f"({'identical' if same else 'not identical'}).</p>",
-        _figure_html(out, "fig3_output_x0.png", figs.get("fig3_output_x0.png", "")),
-        '<h2 id="metrics">Metrics per method and controller</h2>',
-        '<p class="note">ISE = sum over k = 0..K and agents of |e_i(k)|^2; peak |e| = '
-        "max over k and i of |e_i(k)|; settled from k = first step after which "
-        "max_i |e_i| &lt; 1e-3 stays (never: not within K). Runs: "
-        + "; ".join(f"<b>{_e(k)}</b>: {_e(v)}" for k, v in s["runs"].items())
-        + '. Files: <a href="metrics.csv">metrics.csv</a>, '
-        '<a href="paper_summary.json">paper_summary.json</a>.</p>',
-        _html_table(mrows, METRICS_COLUMNS, left=("run", "method")),
-        '<h2 id="exactness">Exactness of the predictions (Lemma 1)</h2>',
-        '<p class="note">prediction_exact_from = smallest k0 with '
-        "|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| &lt;= 1e-9 (1 + |xi_i(k + tau_{i,r})|) for all "
-        "k0 &lt;= k &lt;= K - tau_{i,r}; Lemma 1 says it is at most T_i of the sender "
-        "(exact method; the observers do not depend on the controller). File: "
-        '<a href="exactness.csv">exactness.csv</a>.</p>',
-        _html_table(erows, EXACTNESS_COLUMNS, left=("edge",)),
-        _figure_html(out, "fig_exactness.png", figs.get("fig_exactness.png", "")),
-        _figure_html(out, "fig_observer.png", figs.get("fig_observer.png", "")),
-        '<h2 id="load">Communication load (Table 1)</h2>',
-        '<p class="note">q-dimensional arrays per step under full-prediction-window '
-        "transmission: a node receives its window {0..w_i} on every in-edge. "
-        "full_window_arrays = sum_i d_i^- (w_i + 1); C_max = q full_window_arrays scalars; "
-        "C_bound = q |E| (1 + (tau_max - 1) L_max); shift_register = q |E| (load after exact "
-        'compensation). File: <a href="load.csv">load.csv</a>.</p>',
-        _html_table(lrows, LOAD_COLUMNS, left=("node",)),
-        f"<table><thead><tr>{totals}</tr></thead><tbody><tr>{tot_vals}</tr></tbody></table>",
+def index_context(out_dir: Path, summary: dict[str, Any] | None) -> dict[str, Any]:
+    """The variables of ``templates/index.html.j2`` for ``out_dir`` (``paper``, ``others``)."""
+    out = Path(out_dir)
+    others = []
+    if (out / "sir.html").exists():
+        note = "Section 6.2, Figs. 7-8"
+        sir = _read_json(out / "sir_summary.json")
+        if sir and isinstance(sir.get("delta"), int | float):
+            people = sir.get("people")
+            note += f": Delta = {sir['delta']:.4f}"
+            note += f" ({people:,.0f} people)" if isinstance(people, int | float) else ""
+        others.append({"href": "sir.html", "label": "SIR epidemic application", "note": note})
+    for idx in sorted(out.glob("studies/*/index.html")):
+        rec = _read_json(idx.parent / "study.json") or {}
+        note = f"{rec['cases']} cases" if isinstance(rec.get("cases"), int) else ""
+        others.append(
+            {
+                "href": idx.relative_to(out).as_posix(),
+                "label": f"Study: {idx.parent.name}",
+                "note": note,
+            }
+        )
+    if summary is None:
+        return {"paper": None, "others": others}
+    s = summary
+    figures = {
+        Path(name).stem: {"src": name, "caption": caption}
+        for name, caption in s.get("figures", {}).items()
+        if (out / name).exists()
+    }
+    delays = s["delays"]
+    weights = s.get("weights", {})
+    edges = [
+        {
+            "edge": e.replace("->", " → "),
+            "tau": t,
+            "weight": weights.get(e),
+        }
+        for e, t in delays.items()
     ]
-    return "\n".join(p for p in parts if p)
+    T_agents = {k: v for k, v in s["T"].items() if k != "0"}
+    mrows = [
+        {"run": run, "method": method, **m}
+        for run, by_method in s["metrics"].items()
+        for method, m in by_method.items()
+    ]
+    erows = [{"edge": edge.replace("->", " → "), **v} for edge, v in s["exactness"].items()]
+    paper = {
+        "steps": s["steps"],
+        "scenario_line": (
+            f"{s.get('N', len(T_agents))} heterogeneous agents track an oscillating exosystem "
+            f"over a delayed communication graph (scenario {s['scenario']}, K = {s['steps']} "
+            "steps, every agent starting from zero)."
+        ),
+        "answer": {
+            "columns": [
+                (key, head.format(T_max=max(int(t) for t in s["T"].values())))
+                for key, head in ANSWER_COLUMNS
+            ],
+            "rows": answer_rows(s),
+            "missing": {"settling_step": "never"},
+            "sentence": s.get("headline") or answer_sentence(s),
+            "note": (
+                "Synchronized from k: the first step after which max_i |e_i(k)| < 1e-3 holds "
+                "up to K. Predictions exact from k: the largest prediction_exact_from over the "
+                "agent edges (exact method); the other methods send no exact predictions: "
+                "delay-free has no delays, uncompensated uses the delayed values as they "
+                "are, propagated extrapolates them with S^tau, exact only once xi_j = v."
+            ),
+        },
+        "scenario_pairs": [
+            ("N", s.get("N", len(T_agents)), "agents (node 0 is the exosystem)"),
+            ("q", s.get("q", "2"), "exosystem states"),
+            ("beta", s["beta"], "coupling gain"),
+            ("K", s["steps"], "steps simulated"),
+            ("T_i", ", ".join(f"T_{k} = {v}" for k, v in T_agents.items()), "Lemma 1"),
+        ],
+        "edges": {
+            "columns": [("edge", "edge j → i"), ("tau", "delay τ"), ("weight", "weight a_ij")],
+            "rows": edges,
+        },
+        "figures": figures,
+        "output_note": _output_note(s),
+        "runs": list(s["runs"].items()),
+        "metrics": {"columns": METRICS_COLUMNS_HTML, "rows": mrows},
+        "exactness": {"columns": EXACTNESS_COLUMNS_HTML, "rows": erows},
+        "load": {"columns": LOAD_COLUMNS_HTML, "rows": s["load"]["per_node"]},
+        "load_totals": [(k, s["load"][k], LOAD_UNITS[k]) for k in LOAD_TOTALS],
+        "files": [
+            name
+            for name in [*s.get("files", []), "paper_summary.json"]
+            if (out / name).exists() and not name.endswith(".png")
+        ],
+    }
+    return {"paper": paper, "others": others}
+
+
+METRICS_COLUMNS_HTML = [
+    ("run", "run"),
+    ("method", "method"),
+    ("ise", "ISE"),
+    ("peak_abs_e", "peak |e|"),
+    ("settling_step", "synchronized from k"),
+    ("final_abs_e", "|e(K)|"),
+    ("observer_error_final", "|ξ(K) − v(K)|"),
+]
+LOAD_COLUMNS_HTML = [
+    ("node", "node"),
+    ("in_degree", "in-degree d_i⁻"),
+    ("w", "w_i"),
+    ("T", "T_i"),
+    ("received_arrays", "received arrays/step"),
+    ("sent_arrays", "sent arrays/step"),
+]
+LOAD_UNITS = {
+    "full_window_arrays": "arrays per step",
+    "C_max": "scalars per step",
+    "C_bound": "scalars per step (bound)",
+    "shift_register": "scalars per step after exact compensation",
+}
+EXACTNESS_COLUMNS_HTML = [
+    ("edge", "edge i → r"),
+    ("tau", "τ_i,r"),
+    ("T_sender", "T_i"),
+    ("prediction_exact_from", "prediction_exact_from"),
+    ("within_T", "≤ T_i"),
+]
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
 
 
 def write_index(out_dir: Path) -> Path:
     """Write ``out_dir/index.html``: the paper reproduction and links to the other studies.
 
-    Shows every figure with its one-line caption and the metrics, exactness and load
-    tables from ``paper_summary.json`` (if :func:`reproduce_paper` has run into
-    ``out_dir``); links ``sir.html`` (the SIR study) and every ``studies/*/index.html``
-    that exist. Plain HTML with inline CSS, images by relative path.
+    Leads with the answer (the four-method table and one sentence), then Fig. 3, the
+    output-feedback note, the scenario, exactness, metrics and load tables, all from
+    ``paper_summary.json`` (if :func:`reproduce_paper` has run into ``out_dir``); links
+    ``sir.html`` (the SIR study) and every ``studies/*/index.html`` that exist. The SIR
+    page is rendered again (from ``sir_summary.json``) so that its navigation lists the
+    same pages. Self-contained HTML (inline CSS, no script), images by relative path.
 
     Parameters
     ----------
@@ -580,53 +752,21 @@ def write_index(out_dir: Path) -> Path:
     Path
         The written ``index.html``.
     """
+    from predsync.report.html import write_page
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary_path = out / "paper_summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
-    nav = []
-    body = []
-    if summary is not None:
-        nav += [
-            '<a href="#paper">Paper example</a>',
-            '<a href="#metrics">Metrics</a>',
-            '<a href="#exactness">Exactness</a>',
-            '<a href="#load">Communication load</a>',
-        ]
-        body.append(_paper_section(out, summary))
-    else:
-        body.append(
-            '<p class="note">The paper reproduction has not been run into this directory '
-            "(<code>predsync reproduce paper --out DIR</code>).</p>"
-        )
-    others = []
-    if (out / "sir.html").exists():
-        others.append(
-            '<li><a href="sir.html">SIR epidemic application (Section 6.2, Figs. 7-8)</a></li>'
-        )
-    for idx in sorted(out.glob("studies/*/index.html")):
-        rel = idx.relative_to(out).as_posix()
-        others.append(f'<li><a href="{_e(rel)}">Study: {_e(idx.parent.name)}</a></li>')
-    if others:
-        nav.append('<a href="#other">Other studies</a>')
-        body.append('<h2 id="other">Other studies</h2>\n<ul>\n' + "\n".join(others) + "\n</ul>")
-    page = f"""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<title>predsync - reproduction of the exact outflow predictor paper</title>
-<style>{_CSS}</style>
-</head>
-<body>
-<h1>predsync: reproduction</h1>
-<p class="note">Exact compensation of communication delays in networked control of
-heterogeneous multi-agent systems. Generated by <code>predsync reproduce</code>.</p>
-<nav>{" ".join(nav)}</nav>
-{chr(10).join(body)}
-</body>
-</html>
-"""
-    path = out / "index.html"
-    write_atomic(path, page)
+    summary = _read_json(out / "paper_summary.json")
+    path = write_page(
+        out / "index.html",
+        "index.html.j2",
+        "Exact delay compensation: the paper's example, reproduced",
+        site_root=out,
+        **index_context(out, summary),
+    )
+    sir = _read_json(out / "sir_summary.json")
+    if sir is not None and (out / "sir.html").exists():
+        from predsync.sir.page import write_sir_page
+
+        write_sir_page(out, sir)
     return path

@@ -1,4 +1,8 @@
-"""Delay compensation between the SIR regions (Section 6.2, Fig. 8) and Fig. 7.
+"""Delay compensation between the SIR regions (Section 6.2): the computation behind Figs. 7-8.
+
+The figures are drawn by :mod:`predsync.sir.figures` and the page by
+:mod:`predsync.sir.page`; this module computes the runs, the Delta table and the Koopman
+errors, and :func:`reproduce_sir` writes the files.
 
 What the urban region uses as ``ubar(k)`` in eq. (38):
 
@@ -42,10 +46,8 @@ or ``linear`` (``C_r A_r^tau psi_r(x_r)``).
 from __future__ import annotations
 
 import csv
-import html
 import io
 import json
-import math
 import pathlib
 import time
 from dataclasses import dataclass, fields
@@ -54,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from predsync.errors import PredsyncError
-from predsync.fileio import atomic_path, write_atomic
+from predsync.fileio import write_atomic
 from predsync.sir.edmd import (
     FIT_DATA,
     PREDICTORS,
@@ -364,176 +366,6 @@ def koopman_errors(p: SIRParams, model: SIRKoopman) -> dict[str, Any]:
     return out
 
 
-# --------------------------------------------------------------------------- figures
-
-
-def _fig7(path: pathlib.Path, p: SIRParams, err: dict[str, Any], fit_data: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = p.h * np.arange(p.n_steps + 1)
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, constrained_layout=True)
-    regions = [("Rural", ("i_r", "r_r"), "upper right"), ("Urban", ("i_u", "r_u"), "upper left")]
-    for col, (region, names, where) in enumerate(regions):
-        ax = axes[0, col]
-        for n, name in enumerate(names):
-            ax.plot(
-                t,
-                err["truth"][name],
-                color="tab:red",
-                lw=2.4,
-                label="nonlinear (36)-(39)" if n == 0 else None,
-            )
-            ax.plot(
-                t,
-                err["koopman"]["relift"][name],
-                "--",
-                color="tab:blue",
-                lw=1.6,
-                label="Koopman, re-lifted" if n == 0 else None,
-            )
-            ax.plot(
-                t,
-                err["koopman"]["linear"][name],
-                ":",
-                color="tab:green",
-                lw=2,
-                label="Koopman, pure linear" if n == 0 else None,
-            )
-            y_end = float(err["truth"][name][-1])
-            ax.annotate(
-                f"${name[0]}_{name[2]}$",
-                (t[-1], y_end),
-                xytext=(4, 0),
-                textcoords="offset points",
-                va="center",
-                fontsize=11,
-            )
-            k_lbl = min(int(0.1 * p.n_steps), p.n_steps)
-            ax.annotate(
-                f"${name[0]}_{name[2]}$",
-                (t[k_lbl], float(err["truth"][name][k_lbl])),
-                xytext=(3, 6),
-                textcoords="offset points",
-                fontsize=11,
-            )
-        ax.set_title(f"{region} region: states")
-        ax.set_ylabel("fraction of population")
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_xlim(t[0], t[-1] * 1.06)
-        ax.legend(fontsize=9, loc=where)
-        ax.grid(alpha=0.3)
-        ax = axes[1, col]
-        for method, style, color in (("relift", "--", "tab:blue"), ("linear", ":", "tab:green")):
-            e = np.max([np.abs(err["koopman"][method][n] - err["truth"][n]) for n in names], axis=0)
-            ax.semilogy(
-                t,
-                np.maximum(e, 1e-17),
-                style,
-                color=color,
-                lw=1.8,
-                label=f"{'re-lifted' if method == 'relift' else 'pure linear'}: max {e.max():.2e}",
-            )
-        ax.set_ylim(1e-17, 10)
-        ax.set_title(f"{region} region: error vs nonlinear")
-        ax.set_xlabel("time t = k h")
-        ax.set_ylabel("max(|i - i_Koopman|, |r - r_Koopman|)")
-        ax.legend(fontsize=9, loc="lower right")
-        ax.grid(alpha=0.3, which="both")
-        if p.tau <= p.n_steps:
-            for a in axes[:, col]:
-                a.axvline(p.D, color="0.5", lw=0.8, ls="-.")
-            axes[0, col].text(p.D, 0.99, " t = D", color="0.4", fontsize=9, va="top")
-    fig.suptitle(
-        f"Fig. 7 - nonlinear SIR vs Koopman model (EDMD on '{fit_data}' data; "
-        f"ranks {err.get('ranks', '')}; D = {p.D:g}, h = {p.h:g})",
-        fontsize=11,
-    )
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-
-
-def _fig8(
-    path: pathlib.Path,
-    p: SIRParams,
-    run: CompensationRun,
-    other: CompensationRun | None,
-    span: str,
-    row: dict[str, Any],
-) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = run.t
-    fig, axes = plt.subplots(3, 1, figsize=(10, 10), sharex=True, constrained_layout=True)
-    ax = axes[0]
-    ax.plot(t, run.i_u_uncompensated, color="tab:red", lw=2.2, label="without compensation")
-    ax.plot(t, run.i_u_compensated, "--", color="tab:blue", lw=2, label="with compensation")
-    ax.plot(
-        t, run.i_u_delay_free, ":", color="0.3", lw=1.2, label="delay-free coupling (reference)"
-    )
-    for key, color in (("uncompensated", "tab:red"), ("compensated", "tab:blue")):
-        k = row[f"k_{key}"]
-        ax.plot(t[k], row[f"peak_{key}"], "o", color=color, ms=7)
-    if span == "after_arrival":
-        ax.axvspan(0, p.D, color="0.9", zorder=0, label=f"excluded from the peak (t < D = {p.D:g})")
-    ax.set_ylabel("urban infection $i_u$")
-    ax.set_title(
-        f"Fig. 8 - urban infection: Delta = {row['delta']:.4f} "
-        f"(= {row['people']:,.0f} of {p.population:,.0f} people)\n"
-        f"pre_arrival={run.pre_arrival}, peak_span={span}, fit_data={run.fit_data}, "
-        f"predictor={run.predictor}",
-        fontsize=10.5,
-    )
-    ax.legend(fontsize=9)
-    ax.grid(alpha=0.3)
-    ax = axes[1]
-    ax.plot(
-        t, run.u_uncompensated, color="tab:red", lw=2.2, label=r"without: $i_r(k-\tau)$ (delayed)"
-    )
-    ax.plot(
-        t,
-        run.u_compensated,
-        "--",
-        color="tab:blue",
-        lw=2,
-        label=r"with: $\hat i_r(k\,|\,k-\tau)$ (Koopman prediction)",
-    )
-    ax.plot(t, run.i_r, ":", color="k", lw=1.2, label=r"true $i_r(k)$")
-    ax.set_ylabel(r"urban input $\bar u(k)$")
-    ax.legend(fontsize=9)
-    ax.grid(alpha=0.3)
-    ax = axes[2]
-    for r, style, color in ((run, "--", "tab:blue"), (other, ":", "tab:green")):
-        if r is None:
-            continue
-        e = np.abs(r.predicted - r.i_r)
-        ax.semilogy(
-            t[p.tau :],
-            np.maximum(e[p.tau :], 1e-18),
-            style,
-            color=color,
-            lw=1.6,
-            label=f"{r.predictor}: max {np.nanmax(e):.2e}",
-        )
-    ax.set_ylabel(r"$|\hat i_r(k\,|\,k-\tau) - i_r(k)|$")
-    ax.set_xlabel("time t = k h")
-    ax.set_title(
-        f"error of the {p.tau}-step rural prediction received at k (fit: {run.fit_data})",
-        fontsize=10,
-    )
-    ax.legend(fontsize=9)
-    ax.grid(alpha=0.3)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-
-
 # --------------------------------------------------------------------------- reproduce
 
 
@@ -552,10 +384,6 @@ def _parse_options(options: dict[str, Any]) -> tuple[SIRParams, dict[str, str], 
     study = {"n_traj": 20, "seed": 0, "rank_rural": None, "rank_urban": None, "rtol": 1e-8}
     study.update({k: options[k] for k in _STUDY_OPTIONS if k in options})
     return p, conv, study
-
-
-def _fmt(x: float) -> str:
-    return "nan" if x is None or not math.isfinite(x) else f"{x:.4f}"
 
 
 def _table_text(rows: list[dict[str, Any]]) -> str:
@@ -579,85 +407,6 @@ def _table_text(rows: list[dict[str, Any]]) -> str:
                 cells.append(f"{r['delta']:>15.4f}{mark}")
             lines.append(f"{pre:<12}{span:<15}" + "".join(cells))
     return "\n".join(lines)
-
-
-def _html(summary: dict[str, Any], rows: list[dict[str, Any]]) -> str:
-    e = html.escape
-    cols = [(f, pr) for f in FIT_DATA for pr in PREDICTORS]
-    head = "".join(f"<th>{e(f)}<br>{e(pr)}</th>" for f, pr in cols)
-    index = {tuple(r["conventions"][a] for a in _AXES): r for r in rows}
-    body = []
-    for pre in PRE_ARRIVAL:
-        for span in PEAK_SPAN:
-            cells = []
-            for f, pr in cols:
-                r = index.get((pre, span, f, pr))
-                if r is None:
-                    cells.append("<td>-</td>")
-                    continue
-                hit = abs(r["delta"] - PAPER_DELTA) <= PAPER_TOL
-                here = r["conventions"] == summary["conventions"]
-                style = ' style="background:#cfe8cf"' if hit else ""
-                label = f"<b>{_fmt(r['delta'])}</b>" if here else _fmt(r["delta"])
-                cells.append(f"<td{style}>{label}</td>")
-            body.append(f"<tr><td>{e(pre)}</td><td>{e(span)}</td>{''.join(cells)}</tr>")
-    d = summary["koopman"]
-    sv = "".join(
-        f"<tr><td>{reg}</td><td>{d['rank'][reg]} of {len(d['singular_values'][reg])}</td>"
-        f"<td>{', '.join(f'{s:.2e}' for s in d['singular_values'][reg])}</td>"
-        f"<td>{d['training_residual'][reg]:.2e}</td></tr>"
-        for reg in ("rural", "urban")
-    )
-    errs = "".join(
-        f"<tr><td>{m}</td><td>{summary['koopman_max_error'][m]:.3e}</td>"
-        + "".join(f"<td>{v:.3e}</td>" for v in d["max_error_by_state"][m].values())
-        + "</tr>"
-        for m in PREDICTORS
-    )
-    conv = ", ".join(f"{k}={v}" for k, v in summary["conventions"].items())
-    matches = summary["paper_match"]
-    return f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>predsync - SIR study (Section 6.2)</title>
-<style>
-body {{ font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em; }}
-table {{ border-collapse: collapse; margin: 0.6em 0 1.4em; font-size: 0.92em; }}
-td, th {{ border: 1px solid #bbb; padding: 3px 8px; text-align: right; }}
-td:first-child, td:nth-child(2) {{ text-align: left; }}
-figcaption {{ font-style: italic; margin-bottom: 1.5em; }} img {{ max-width: 100%; }}
-</style></head><body>
-<h1>SIR epidemic application (paper Section 6.2)</h1>
-<p>Parameters: {e(json.dumps(summary["params"]))}. tau = {summary["tau"]} steps.</p>
-<h2>Headline</h2>
-<p>Conventions: <code>{e(conv)}</code>. Urban infection peak without compensation
-{_fmt(summary["peak_uncompensated"])}, with compensation {_fmt(summary["peak_compensated"])};
-<b>Delta = {_fmt(summary["delta"])}</b>, i.e. {summary["people"]:,.0f} people of
-{summary["params"]["population"]:,.0f}.
-Paper: Delta = {PAPER_DELTA} ("over 200,000" of 4 million).</p>
-<p>{e(summary["paper_match_statement"])}</p>
-<ul>{"".join(f"<li>{e(n)}</li>" for n in summary["notes"])}</ul>
-<figure><img src="fig7_sir_koopman.png" alt="Fig. 7">
-<figcaption>Fig. 7: nonlinear SIR (36)-(39) vs the Koopman model (42)-(45), re-lifted and
-pure linear, with the absolute errors (log scale).</figcaption></figure>
-<figure><img src="fig8_sir_compensation.png" alt="Fig. 8">
-<figcaption>Fig. 8: urban infection without / with delay compensation (top), the urban
-input each uses (middle), and the error of the received tau-step rural prediction
-(bottom).</figcaption></figure>
-<h2>Delta table (peak without - peak with compensation)</h2>
-<p>Rows: what the urban region uses before the first message (<code>pre_arrival</code>) and the
-span of the peak (<code>peak_span</code>); columns: fit data and predictor. Green: within
-{PAPER_TOL} of the paper's {PAPER_DELTA}; bold: the headline. Full rows in
-<code>sir_delta_table.csv</code>; definitions in <code>docs/sir.md</code>.</p>
-<table><tr><th>pre_arrival</th><th>peak_span</th>{head}</tr>
-{"".join(body)}</table>
-<h2>Koopman diagnostics (fit: {e(summary["conventions"]["fit_data"])})</h2>
-<table><tr><th>region</th><th>rank used</th><th>singular values of Y</th>
-<th>training residual</th></tr>{sv}</table>
-<table><tr><th>predictor</th><th>max error</th><th>i_r</th><th>r_r</th><th>i_u</th><th>r_u</th></tr>
-{errs}</table>
-<p>Matching combinations: {e(json.dumps(matches))}</p>
-<p>Runtime {summary["runtime_s"]:.2f} s.</p>
-</body></html>
-"""
 
 
 def reproduce_sir(out_dir: pathlib.Path, quiet: bool = False, **options: Any) -> dict[str, Any]:
@@ -698,6 +447,10 @@ def reproduce_sir(out_dir: pathlib.Path, quiet: bool = False, **options: Any) ->
     >>> len(s["delta_table"]) == 4 * 3 * 3 * 2
     True
     """
+    from predsync.report.figures import save_figure
+    from predsync.sir.figures import compensation_figure, koopman_figure
+    from predsync.sir.page import write_sir_page
+
     t0 = time.perf_counter()
     p, conv, study = _parse_options(options)
     out_dir = pathlib.Path(out_dir)
@@ -814,8 +567,11 @@ def reproduce_sir(out_dir: pathlib.Path, quiet: bool = False, **options: Any) ->
         if (r.pre_arrival, r.fit_data, r.predictor)
         == (conv["pre_arrival"], conv["fit_data"], other_pred)
     )
-    _fig7(out_dir / "fig7_sir_koopman.png", p, err, conv["fit_data"])
-    _fig8(out_dir / "fig8_sir_compensation.png", p, run, other, conv["peak_span"], head)
+    save_figure(koopman_figure(p, err, conv["fit_data"]), out_dir / "fig7_sir_koopman.png")
+    save_figure(
+        compensation_figure(p, run, other, conv["peak_span"], head),
+        out_dir / "fig8_sir_compensation.png",
+    )
 
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
@@ -848,7 +604,7 @@ def reproduce_sir(out_dir: pathlib.Path, quiet: bool = False, **options: Any) ->
     write_atomic(out_dir / "sir_delta_table.csv", buf.getvalue())
     summary["runtime_s"] = time.perf_counter() - t0
     write_atomic(out_dir / "sir_summary.json", json.dumps(summary, indent=2) + "\n")
-    write_atomic(out_dir / "sir.html", _html(summary, rows))
+    write_sir_page(out_dir, summary)
 
     if not quiet:
         print(_table_text(rows))

@@ -1,0 +1,249 @@
+"""The HTML pages of the reports: one jinja2 environment, one base template, shared macros.
+
+Every page of an output directory (``index.html`` of the paper reproduction,
+``sir.html``, ``studies/NAME/index.html``) extends ``templates/base.html.j2``: the same
+header, navigation, CSS and footer, self-contained (inline CSS, no script, images by
+relative path). ``templates/macros.html.j2`` draws tables, key-value tables and figures;
+its cells go through :func:`format_cell`, so a missing value (``None``, NaN, pandas'
+``NA``) prints as a dash and never as ``<NA>`` or ``nan``.
+
+A page is one call::
+
+    from predsync.report.html import write_page
+    write_page(out_dir / "sir.html", "sir.html.j2", "SIR study", site_root=out_dir, s=summary)
+
+How a study page uses it (``templates/study.html.j2``)::
+
+    from predsync.report.html import find_site_root, frame_table, write_page
+
+    columns, rows = frame_table(df, max_rows=20)        # a pandas DataFrame -> table
+    write_page(
+        out_dir / "index.html", "study.html.j2", f"Study: {study.name}",
+        site_root=find_site_root(out_dir),             # DIR when out_dir is DIR/studies/NAME
+        study={"name": study.name, "description": study.description},
+        parameters=[("cases", 40), ("methods", "exact, propagated")],  # (name, value) pairs
+        headline=headline_lines(summary),               # lines of text
+        summary_tables=[{"title": "...", "columns": [...], "rows": [...]}],  # optional
+        figure={"src": "summary.png", "caption": "..."},  # optional
+        results={"columns": columns, "rows": rows, "total": len(df)},
+        files=["results.csv", "results.parquet", "study.json"],
+    )
+
+``columns`` are ``(key, header)`` pairs and ``rows`` dicts by key; text columns are
+left-aligned, numbers right-aligned. Links in the navigation are to pages that exist
+when the page is rendered.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from predsync.fileio import write_atomic
+
+__all__ = [
+    "environment",
+    "format_cell",
+    "is_missing",
+    "frame_table",
+    "find_site_root",
+    "site_nav",
+    "render_page",
+    "write_page",
+]
+
+#: what a missing value prints as
+MISSING = "\u2013"
+
+
+def is_missing(value: Any) -> bool:
+    """Whether ``value`` is ``None``, a float NaN or pandas' ``NA`` / ``NaT``.
+
+    Examples
+    --------
+    >>> is_missing(None), is_missing(float("nan")), is_missing(0.0), is_missing("")
+    (True, True, False, False)
+    """
+    if value is None:
+        return True
+    if isinstance(value, str | bytes | bool):
+        return False
+    try:
+        return bool(value != value)  # NaN; pandas' NA raises TypeError in bool()
+    except (TypeError, ValueError):
+        return type(value).__name__ in ("NAType", "NaTType")
+
+
+def format_cell(value: Any, spec: str = ".4g", missing: str = MISSING) -> str:
+    """One table cell as text: numbers with ``spec``, booleans yes/no, missing as a dash.
+
+    Whole numbers of 10,000 and more print in full with thousands separators (also as
+    floats, where ``spec`` ends in ``g``), the way a person reads a population.
+
+    Examples
+    --------
+    >>> format_cell(28.076330402733113), format_cell(43), format_cell(None)
+    ('28.08', '43', '–')
+    >>> format_cell(float("nan"), missing="never"), format_cell(True), format_cell(1e-16)
+    ('never', 'yes', '1e-16')
+    >>> format_cell(4e6), format_cell(215735), format_cell(0.0539, ".4f")
+    ('4,000,000', '215,735', '0.0539')
+    """
+    if is_missing(value):
+        return missing
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return "yes" if value else "no"
+    if isinstance(value, int) or type(value).__name__.startswith(("int", "uint")):
+        v = int(value)
+        return f"{v:,}" if abs(v) >= 10_000 else str(v)
+    if isinstance(value, float) or type(value).__name__.startswith("float"):
+        v = float(value)
+        if not math.isfinite(v):
+            return "inf" if v > 0 else "-inf"
+        if spec.endswith("g") and v.is_integer() and 1e4 <= abs(v) < 1e15:
+            return f"{v:,.0f}"
+        return format(v, spec)
+    return str(value)
+
+
+def _is_text_column(rows: Sequence[dict[str, Any]], key: str) -> bool:
+    vals = [r.get(key) for r in rows if not is_missing(r.get(key))]
+    return bool(vals) and all(isinstance(v, str) for v in vals)
+
+
+def frame_table(
+    df: Any, max_rows: int | None = None, columns: Iterable[str] | None = None
+) -> tuple[list[tuple[str, str]], list[dict[str, Any]]]:
+    """``(columns, rows)`` of a pandas DataFrame for the ``table`` macro.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+    max_rows : int, optional
+        Only the first rows.
+    columns : iterable of str, optional
+        The columns to show, in this order (all by default).
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> cols, rows = frame_table(pd.DataFrame({"a": [1.5, None], "b": ["x", pd.NA]}))
+    >>> cols, [format_cell(r["b"]) for r in rows]
+    ([('a', 'a'), ('b', 'b')], ['x', '–'])
+    """
+    names = list(df.columns if columns is None else columns)
+    part = df if max_rows is None else df.head(max_rows)
+    rows = [dict(zip(names, rec, strict=True)) for rec in part[names].itertuples(index=False)]
+    return [(str(n), str(n)) for n in names], rows
+
+
+def find_site_root(page_dir: str | os.PathLike) -> Path | None:
+    """The output directory a page belongs to: ``DIR`` for ``DIR/studies/NAME``, else ``None``.
+
+    Examples
+    --------
+    >>> find_site_root("out/studies/delay_scale").as_posix(), find_site_root("elsewhere")
+    ('out', None)
+    """
+    d = Path(page_dir)
+    return d.parent.parent if d.parent.name == "studies" else None
+
+
+def site_nav(site_root: Path | None, page: Path) -> list[dict[str, Any]]:
+    """The navigation entries of ``page``: the pages of ``site_root`` that exist.
+
+    Each entry is ``{"href", "label", "current"}``; hrefs are relative to ``page``'s
+    directory. The paper reproduction (``index.html``), the SIR study (``sir.html``)
+    and each study ``studies/NAME/index.html``, in that order.
+    """
+    page = Path(page)
+    root = Path(site_root) if site_root is not None else page.parent
+    candidates = [(root / "index.html", "Paper example"), (root / "sir.html", "SIR study")]
+    candidates += [
+        (idx, f"Study: {idx.parent.name}") for idx in sorted(root.glob("studies/*/index.html"))
+    ]
+    nav = []
+    for target, label in candidates:
+        if not (target.exists() or target.resolve() == page.resolve()):
+            continue
+        href = Path(os.path.relpath(target, page.parent)).as_posix()
+        nav.append({"href": href, "label": label, "current": target.resolve() == page.resolve()})
+    return nav
+
+
+@functools.lru_cache(maxsize=1)
+def environment() -> Any:
+    """The jinja2 environment of the report templates (autoescaped, strict undefined)."""
+    import jinja2
+
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("predsync.report", "templates"),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+    )
+    env.filters["cell"] = format_cell
+    env.tests["missing"] = is_missing
+    env.globals["is_text_column"] = _is_text_column
+    return env
+
+
+def render_page(
+    template_name: str,
+    title: str,
+    *,
+    nav: Sequence[dict[str, Any]] = (),
+    **context: Any,
+) -> str:
+    """Render ``templates/<template_name>`` (which extends ``base.html.j2``) to a string.
+
+    Parameters
+    ----------
+    template_name : str
+        ``index.html.j2``, ``sir.html.j2``, ``study.html.j2`` (see the module docstring
+        for the context each expects).
+    title : str
+        The page title (``<title>`` and the header).
+    nav : sequence of dict
+        Navigation entries (:func:`site_nav`); none by default.
+    **context
+        The template's variables.
+
+    Examples
+    --------
+    >>> page = render_page("study.html.j2", "Study: demo", study={"name": "demo",
+    ...     "description": "a <b>demo</b>"}, headline=["2 cases"],
+    ...     results={"columns": [("x", "x")], "rows": [{"x": None}], "total": 1})
+    >>> page.startswith("<!DOCTYPE html>"), "a &lt;b&gt;demo&lt;/b&gt;" in page, "<NA>" in page
+    (True, True, False)
+    """
+    from predsync import __version__
+
+    template = environment().get_template(template_name)
+    return template.render(title=title, nav=list(nav), version=__version__, **context)
+
+
+def write_page(
+    path: str | os.PathLike,
+    template_name: str,
+    title: str,
+    *,
+    site_root: str | os.PathLike | None = None,
+    **context: Any,
+) -> Path:
+    """Render a page with the navigation of ``site_root`` and write it atomically to ``path``.
+
+    ``site_root`` is the output directory whose pages the navigation links (the page's
+    own directory by default; :func:`find_site_root` for a study page).
+    """
+    path = Path(path)
+    root = Path(site_root) if site_root is not None else None
+    nav = site_nav(root, path)
+    write_atomic(path, render_page(template_name, title, nav=nav, **context))
+    return path
