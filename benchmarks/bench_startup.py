@@ -8,7 +8,8 @@ Usage::
 Each case runs ``--repeats`` times as a fresh process (the Python interpreter of this
 virtual environment, the installed ``predsync`` script); the median, min and max wall
 times are printed beside the target (0.5 s) and the heavy modules that the process
-imported (python-control, scipy.signal, matplotlib, networkx, xarray, pandas, Dask, tqdm).
+imported (``predsync._DEFERRED_MODULES``: python-control, scipy.signal, matplotlib,
+networkx, xarray, pandas, Dask, tqdm, jinja2).
 The first run of each case is a warm-up of the file cache and is not counted.
 
 Timings live here, never in tests (tests/test_imports.py guards the imports instead).
@@ -24,18 +25,11 @@ import sys
 import time
 from pathlib import Path
 
+import predsync
+
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_S = 0.5
-HEAVY = (
-    "control",
-    "scipy.signal",
-    "matplotlib",
-    "networkx",
-    "xarray",
-    "pandas",
-    "dask",
-    "tqdm",
-)
+HEAVY = predsync._DEFERRED_MODULES
 #: run after the command in the same process: print the heavy modules it imported
 _PROBE = (
     "import sys; print('\\nHEAVY ' + ' '.join(m for m in {heavy!r} if m in sys.modules), "

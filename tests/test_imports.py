@@ -18,23 +18,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import predsync
 from predsync.analysis import find_cycle, topological_order
 from predsync.errors import ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
 #: never imported by ``import predsync`` or ``predsync --help``
-HEAVY = (
-    "control",
-    "scipy.signal",
-    "matplotlib",
-    "networkx",
-    "xarray",
-    "pandas",
-    "dask",
-    "distributed",
-    "tqdm",
-    "jinja2",
-)
+HEAVY = predsync._DEFERRED_MODULES
 
 
 def _modules_after(code: str) -> set[str]:

@@ -348,6 +348,15 @@ def test_the_output_feedback_figure_is_drawn_where_it_differs(tmp_path, monkeypa
     assert 'src="fig3_output.png"' in (tmp_path / "index.html").read_text()
 
 
+def _copy_site(out: Path, tmp_path: Path) -> Path:
+    """A copy of the paper's output directory, to add other studies to."""
+    site = tmp_path / "site"
+    site.mkdir()
+    for f in out.iterdir():
+        (site / f.name).write_bytes(f.read_bytes())
+    return site
+
+
 def _pages(out: Path) -> list[Path]:
     return sorted(out.rglob("*.html"))
 
@@ -383,11 +392,7 @@ def test_study_pages_share_the_frame_and_are_linked(paper, tmp_path):
 
     from predsync.report.html import find_site_root, frame_table, write_page
 
-    out, _ = paper
-    site = tmp_path / "site"
-    site.mkdir()
-    for f in out.iterdir():
-        (site / f.name).write_bytes(f.read_bytes())
+    site = _copy_site(paper[0], tmp_path)
     study_dir = site / "studies" / "demo"
     study_dir.mkdir(parents=True)
     df = pd.DataFrame(
@@ -422,11 +427,7 @@ def test_study_pages_share_the_frame_and_are_linked(paper, tmp_path):
 def test_sir_page_leads_with_delta_and_shares_the_site(paper, tmp_path):
     from predsync.sir.study import reproduce_sir
 
-    out, _ = paper
-    site = tmp_path / "site"
-    site.mkdir()
-    for f in out.iterdir():
-        (site / f.name).write_bytes(f.read_bytes())
+    site = _copy_site(paper[0], tmp_path)
     s = reproduce_sir(site, quiet=True, D=2.0, T=12.0, n_traj=3)
     assert 'href="index.html"' in (site / "sir.html").read_text()  # the index exists: linked
     write_index(site)

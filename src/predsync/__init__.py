@@ -61,6 +61,21 @@ _EXPORTS: dict[str, str] = {
 }
 
 #: the names of :data:`_EXPORTS` and ``__version__`` (tests/test_imports.py checks it)
+#: modules that ``import predsync`` and ``predsync --help`` never import (they are imported
+#: where used); tests/test_imports.py guards it, benchmarks/bench_startup.py reports them
+_DEFERRED_MODULES: tuple[str, ...] = (
+    "control",
+    "scipy.signal",
+    "matplotlib",
+    "networkx",
+    "xarray",
+    "pandas",
+    "dask",
+    "distributed",
+    "tqdm",
+    "jinja2",
+)
+
 __all__ = [
     "Agent",
     "AgentNode",

@@ -24,6 +24,8 @@ if TYPE_CHECKING:
 __all__ = ["koopman_figure", "compensation_figure"]
 
 _TRUTH = {"color": "tab:red", "lw": 2.4}
+#: a wide light band under the curves it should coincide with (delay-free, true i_r)
+_BAND = {"color": "0.55", "lw": 5, "alpha": 0.45, "solid_capstyle": "butt"}
 _STYLE = {"relift": ("--", "tab:blue", "re-lifted"), "linear": (":", "tab:green", "pure linear")}
 
 
@@ -164,10 +166,7 @@ def compensation_figure(
         ax.plot(
             t,
             run.i_u_delay_free,
-            color="0.55",
-            lw=5,
-            alpha=0.45,
-            solid_capstyle="butt",
+            **_BAND,
             label=f"delay-free coupling (differs from 'with' by at most {free_gap:.1e})",
         )
         ax.plot(t, run.i_u_uncompensated, color="tab:red", lw=2.2, label="without compensation")
@@ -188,15 +187,7 @@ def compensation_figure(
         ax.legend()
         ax.grid(alpha=0.3)
         ax = axes[1]
-        ax.plot(
-            t,
-            run.i_r,
-            color="0.55",
-            lw=5,
-            alpha=0.45,
-            solid_capstyle="butt",
-            label=r"true $i_r(k)$",
-        )
+        ax.plot(t, run.i_r, **_BAND, label=r"true $i_r(k)$")
         ax.plot(
             t,
             run.u_uncompensated,
