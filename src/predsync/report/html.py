@@ -16,16 +16,19 @@ How a study page uses it (``templates/study.html.j2``)::
 
     from predsync.report.html import find_site_root, frame_table, write_page
 
-    columns, rows = frame_table(df, max_rows=20)        # a pandas DataFrame -> table
+    shown = ["case", *study.varied, "method", "controller", "ise", "settling_step",
+             "max_exact_from", "T_max", "error"]          # the columns that fit the page
+    columns, rows = frame_table(df, max_rows=20, columns=shown)  # a DataFrame -> table
     write_page(
         out_dir / "index.html", "study.html.j2", f"Study: {study.name}",
         site_root=find_site_root(out_dir),             # DIR when out_dir is DIR/studies/NAME
         study={"name": study.name, "description": study.description},
         parameters=[("cases", 40), ("methods", "exact, propagated")],  # (name, value) pairs
-        headline=headline_lines(summary),               # lines of text
+        headline=headline_lines(summary),               # aligned lines (monospace)
         summary_tables=[{"title": "...", "columns": [...], "rows": [...]}],  # optional
         figure={"src": "summary.png", "caption": "..."},  # optional
-        results={"columns": columns, "rows": rows, "total": len(df)},
+        results={"columns": columns, "rows": rows, "total": len(df),
+                 "missing": {"settling_step": "never"}},      # optional: text per column
         files=["results.csv", "results.parquet", "study.json"],
     )
 
