@@ -68,6 +68,17 @@ def no_orphans(path: Path, within: float = 3.0) -> bool:
     return True
 
 
+def test_a_node_process_imports_no_scientific_stack():
+    code = (
+        "import sys, predsync.live.agent as a; "
+        "a.NodeProcess; import predsync.live.transport, predsync.live.spec, predsync.live.plant; "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & "
+        "{'scipy', 'control', 'xarray', 'networkx', 'pandas', 'matplotlib', 'dask'}))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
 def test_paper_example_live_five_processes(tmp_path):
     import xarray as xr
 

@@ -44,21 +44,13 @@ STOP_GRACE_S = 1.0
 
 
 def agent_command(spec_path: str | Path) -> list[str]:
-    """The command line of one node process.
+    """The command line of one node process: ``python -m predsync.live.agent SPEC``.
 
     The process imports only what a deployed node needs (the node classes, the live
-    runtime, numpy and Cyclone DDS), not the predsync package's ``__init__`` (design,
-    analysis, results and their scientific libraries), so that it starts fast.
+    runtime, numpy and Cyclone DDS), not the design, analysis or result code and their
+    scientific libraries, so that it starts fast (a test guards this).
     """
-    import predsync.live
-
-    pkg = str(Path(predsync.live.__file__).resolve().parent.parent)
-    boot = (
-        "import sys, types; p = types.ModuleType('predsync'); p.__path__ = [sys.argv[1]]; "
-        "sys.modules.setdefault('predsync', p); "
-        "from predsync.live.agent import main; sys.exit(main(sys.argv[2:]))"
-    )
-    return [sys.executable, "-c", boot, pkg, str(spec_path)]
+    return [sys.executable, "-m", "predsync.live.agent", str(spec_path)]
 
 
 @dataclass
