@@ -227,6 +227,13 @@ class NodeProcess:
         poll = self._poll if self.is_agent else None
         log = self.log
         lateness, compute = log.arrays["lateness_ns"], log.arrays["compute_ns"]
+        sent = log.array("sent_ns", (), np.int64, fill=-1)
+        transport = self.transport
+
+        def send(k: int, outbox) -> None:
+            sent[k] = time.time_ns()
+            transport.send(k, outbox)
+
         log.flush()  # the file exists from the start, even if the process dies at step 0
         if self.is_agent:
             log.open_journal()
@@ -239,7 +246,7 @@ class NodeProcess:
             if self.is_agent:
                 self._deliver(self.transport.take(), k)
                 log.commit()
-            self.step(k, self.transport.send)
+            self.step(k, send)
             compute[k] = time.monotonic_ns() - start
             lateness[k] = start - due
             log.steps_done = k + 1

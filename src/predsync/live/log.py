@@ -10,6 +10,7 @@ name                shape          meaning
 =================== ============== ====================================================
 ``lateness_ns``     (K+1,)         step start minus its deadline ``t0 + k * period``
 ``compute_ns``      (K+1,)         inbox, node step, publish, actuate
+``sent_ns``         (K+1,)         wall-clock time the step's messages were published
 ``v``               (K+1, q)       exosystem state (node 0)
 ``x, u, xi, xhat``  (K+1, ...)     state (plant ``state()``), input, observers (agents)
 ``meas``            (K+1, ...)     what the plant measured
