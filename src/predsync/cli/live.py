@@ -63,7 +63,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=20_000_000,
         help="step period with a unit: 20ms (default), 0.05s, 500us",
     )
-    p.add_argument("--steps", type=positive_int("--steps"), default=None, help="K")
+    p.add_argument(
+        "--steps", type=positive_int("--steps"), default=None, help="K (default: the scenario's)"
+    )
     p.add_argument(
         "--method",
         choices=[m for m in METHODS if m != "delay-free"],
@@ -75,7 +77,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--receive",
         choices=LIVE_RECEIVE,
         default="playout",
-        help="playout: hold each message until stamp + tau (default); freshest: newest usable",
+        help=(
+            "playout: use the message stamped k - tau_bar, else the freshest older (default); "
+            "freshest: the newest message at least tau old"
+        ),
     )
     p.add_argument("--out", metavar="DIR", help="output directory (live.nc, logs/, index.html)")
     p.add_argument(
