@@ -170,6 +170,52 @@ def test_unusable_dds_settings_are_one_line(tiny, tmp_path, capsys, extra, needl
     assert no_orphans(tmp_path)
 
 
+PLANT = """
+from pathlib import Path
+from predsync.live.plant import LinearPlant
+
+
+class Recorded(LinearPlant):
+    def actuate(self, u):
+        with open(Path(__file__).parent / f"actuated_{self.agent}.txt", "a") as fh:
+            fh.write(f"{float(u[0])!r}\\n")
+        super().actuate(u)
+
+
+def make(agent, A, B, C, x0, controller):
+    plant = Recorded(A, B, C, x0, controller)
+    plant.agent = agent
+    return plant
+"""
+
+
+def test_a_users_plant_config_and_domain(tiny, tmp_path):
+    """--plant, --dds-config and --domain as a user gives them: the user's plant is the one
+    actuated, with the inputs the result file records."""
+    import xarray as xr
+
+    from predsync.live.transport import loopback_config, pick_domain
+
+    (tmp_path / "myplant.py").write_text(PLANT)
+    cfg = tmp_path / "cyclone.xml"
+    cfg.write_text(loopback_config(2))
+    dom = pick_domain()
+    dom.release()
+    out = tmp_path / "o"
+    cmd = [*PREDSYNC, "live", str(tiny), "--out", str(out), "--steps", "30", "--period", "10ms"]
+    cmd += ["--plant", "myplant:make", "--dds-config", str(cfg), "--domain", str(dom.id)]
+    cmd += ["--method", "uncompensated", "--receive", "freshest", "--quiet"]
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stderr
+    ds = xr.open_dataset(out / "live.nc")
+    actuated = [float(x) for x in (tmp_path / "actuated_1.txt").read_text().split()]
+    assert actuated == ds.u_1.values[:, 0].tolist()
+    assert ds.attrs["live_domain"] == dom.id and ds.attrs["live_network"].startswith("config ")
+    assert ds.attrs["replay_usage_mismatches"] == 0
+    assert no_orphans(tmp_path)
+
+
 def test_a_domain_in_use_is_refused(tiny, tmp_path, capsys):
     from predsync.live.transport import pick_domain
 

@@ -191,13 +191,15 @@ class NodeProcess:
         """The 90th percentile of the step time on a copy of this process (no publishing).
 
         The copy's receiver gets a message of the right shape on every in-edge each step,
-        and the outbox is serialized as it would be sent.
+        and the outbox is serialized as it would be sent. The copy steps a simulated plant,
+        never the process's own (which may be a real actuator).
         """
         from predsync.live.messages import to_window
+        from predsync.live.spec import build_plant
 
         twin = copy.copy(self)
         twin.node = copy.deepcopy(self.node)
-        twin.plant = copy.deepcopy(self.plant)
+        twin.plant = build_plant(self.spec) if self.is_agent else None
         twin.receiver = copy.deepcopy(self.receiver)
         twin.log = copy.deepcopy(self.log)
         q = np.asarray(self.spec["S"]).shape[0]

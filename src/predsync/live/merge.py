@@ -57,6 +57,10 @@ class LiveResult:
         Per node ``0..N`` and step, seconds (``nan`` for a step not run).
     status : dict ``{node: str}``
         Each log's final status.
+    steps_done : dict ``{node: int}``
+        Steps each process completed.
+    measurements : dict ``{agent: (K+1, ...) array}``
+        What each agent's plant measured (``nan`` for a step not run).
     attrs : dict
         Run attributes stored in the file (period, domain, receive policy, ...).
     """
@@ -73,6 +77,7 @@ class LiveResult:
     step_lateness: np.ndarray
     status: dict[int, str]
     steps_done: dict[int, int]
+    measurements: dict[int, np.ndarray] = field(default_factory=dict)
     attrs: dict[str, Any] = field(default_factory=dict)
 
     def certificate(self) -> list[dict[str, Any]]:
@@ -177,6 +182,11 @@ class LiveResult:
         path = Path(path)
         write_atomic(path, bytes(self.to_dataset().to_netcdf(engine="scipy")))
         return path
+
+
+def _meas_shape(scenario, i: int, controller: str) -> tuple[int]:
+    ag = scenario.agent(i)
+    return (ag.n,) if controller == "state" else (ag.C.shape[0],)
 
 
 def load_logs(log_dir: str | Path, N: int) -> dict[int, dict[str, np.ndarray]]:
@@ -296,6 +306,10 @@ def merge(
         compute_time=compute,
         step_lateness=late,
         status={n: str(lg["status"]) for n, lg in logs.items()},
+        measurements={
+            i: rows(logs[i].get("meas"), i, _meas_shape(scenario, i, controller))
+            for i in range(1, N + 1)
+        },
         steps_done={n: int(lg["steps_done"]) for n, lg in logs.items()},
         attrs=dict(attrs or {}),
     )

@@ -32,7 +32,7 @@ import numpy as np
 
 from predsync.errors import PredsyncError
 
-__all__ = ["Plant", "LinearPlant", "plant_factory"]
+__all__ = ["Plant", "LinearPlant", "PlaybackPlant", "plant_factory"]
 
 
 class Plant(Protocol):
@@ -66,6 +66,38 @@ class LinearPlant:
     def state(self) -> np.ndarray:
         """``x(k)``."""
         return self.x.copy()
+
+
+class PlaybackPlant:
+    """Plays back recorded measurements (``measure`` at step ``k`` is row ``k``); used to
+    replay a run whose plant was the user's (a real actuator is never driven by a replay).
+
+    Examples
+    --------
+    >>> p = PlaybackPlant(np.array([[1.0], [2.0]]), np.array([[3.0], [4.0]]))
+    >>> p.measure(), p.state(); p.actuate(np.zeros(1)); p.measure()
+    (array([1.]), array([3.]))
+    array([2.])
+    """
+
+    def __init__(self, measurements: np.ndarray, states: np.ndarray | None = None) -> None:
+        self.meas = np.asarray(measurements, dtype=float)
+        self.states = None if states is None else np.asarray(states, dtype=float)
+        self.k = 0
+
+    def measure(self) -> np.ndarray:
+        """The recorded measurement of the current step."""
+        return self.meas[self.k].copy()
+
+    def actuate(self, u: np.ndarray) -> None:
+        """Nothing to drive: move on to the next step."""
+        self.k += 1
+
+    def state(self) -> np.ndarray:
+        """The recorded state of the current step (``nan`` if none was recorded)."""
+        if self.states is None:
+            return np.full(self.meas.shape[1:], np.nan)
+        return self.states[self.k].copy()
 
 
 def plant_factory(name: str | None) -> Callable[..., Plant]:

@@ -41,8 +41,8 @@ def replay(
     controller: str,
     receive: str,
     message_delay: np.ndarray,
-    plant: str | None = None,
     analysis=None,
+    measurements: dict[int, tuple[np.ndarray, np.ndarray | None]] | None = None,
 ) -> LiveResult:
     """Run the nodes of ``scenario`` in one process with arrivals from ``message_delay``.
 
@@ -53,9 +53,11 @@ def replay(
     message_delay : (E, K+1) int array
         Per edge (scenario order) and send step: arrival step minus send step, ``-1``
         for a message that never arrived.
-    plant : str, optional
-        ``MODULE:FACTORY`` of the plants (default :class:`~predsync.live.plant.LinearPlant`).
     analysis : NetworkAnalysis, optional
+    measurements : dict ``{agent: (measurements, states or None)}``, optional
+        Recorded rows ``k = 0..K`` to play back (:class:`~predsync.live.plant.PlaybackPlant`)
+        instead of simulating ``x(k+1) = A x + B u`` -- for a run whose plants were the
+        user's. A replay never constructs or drives a user's plant.
 
     Returns
     -------
@@ -69,8 +71,13 @@ def replay(
     K = delay.shape[1] - 1
     analysis = analysis or analyze_network(scenario.delays(), scenario.q, scenario.N)
     specs = node_specs(scenario, design, method, controller)
-    run = {"steps": K, "period_ns": 1, "receive": receive, "log_dir": ".", "plant": plant}
+    run = {"steps": K, "period_ns": 1, "receive": receive, "log_dir": ".", "plant": None}
     procs = {n: NodeProcess({"run": run, "node": spec}) for n, spec in specs.items()}
+    if measurements is not None:
+        from predsync.live.plant import PlaybackPlant
+
+        for i, (meas, states) in measurements.items():
+            procs[i].plant = PlaybackPlant(meas, states)
     index = {(e.source, e.target): n for n, e in enumerate(scenario.edges)}
     pending: dict[int, list] = defaultdict(list)
 

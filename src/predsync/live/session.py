@@ -164,8 +164,13 @@ def run_live(
         "live_scheduling": "normal" if priority is None else f"SCHED_FIFO {priority}",
     }
     live = merge_logs(cfg.log_dir, scenario, des, analysis, method, controller, K, attrs)
+    # a user's plant (maybe real hardware) is never driven by the replay: its recorded
+    # measurements are played back; the default plant is simulated anew
+    played = None
+    if plant is not None:
+        played = {i: (live.measurements[i], live.result.x[i - 1]) for i in live.measurements}
     replayed = replay(
-        scenario, des, method, controller, receive, live.message_delay, plant, analysis
+        scenario, des, method, controller, receive, live.message_delay, analysis, played
     )
     diff = max_difference(live.result, replayed.result)
     mismatches = usage_mismatches(live, replayed)
