@@ -313,7 +313,7 @@ class LiveRun:
         finished: dict[int, str] = {}
         crashes: list[Crash] = []
         messages: dict[int, str] = {}
-        run_end = time.monotonic() + START_LEAD_S + (c.steps + 1) * c.period_ns / 1e9 + 30.0
+        run_end = time.monotonic() + START_LEAD_S + (c.steps + 1) * c.period_ns / 1e9 + 10.0
         status = "done"
         while True:
             lines = self._lines(sel, 0.05)
@@ -345,8 +345,12 @@ class LiveRun:
             if all(rc is not None for rc in rcs.values()):
                 break
             if time.monotonic() > run_end:
+                hung = [n for n, rc in rcs.items() if rc is None]
                 self.stop()
-                raise PredsyncError("live run: the processes did not finish in time (stopped)")
+                raise PredsyncError(
+                    f"live run: node(s) {', '.join(map(str, hung))} had not finished 10 s after "
+                    "step K was due (hung?); every process was stopped"
+                )
         sel.close()
         if crashes and status == "done":
             status = "crashed"
