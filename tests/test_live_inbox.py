@@ -105,3 +105,29 @@ def test_delay_free_and_an_unknown_policy_are_refused():
 def test_durations_need_a_unit_and_a_positive_value(text):
     with pytest.raises(ValueError):
         parse_duration_ns(text)
+
+
+def test_the_report_page_of_a_run(tmp_path):
+    """--report's page from a replayed run with one late message (no processes needed)."""
+    from predsync.live.launcher import LiveOutcome
+    from predsync.live.report import write_report
+    from predsync.live.session import LiveSession
+
+    delay = nominal()
+    delay[3, 30] += 2  # edge 1->3
+    run = replay(SC, DES, "exact", "state", "playout", delay)
+    run.arrival_latency[:] = 1e-3
+    run.attrs.update(
+        live_period_s=0.02,
+        live_receive="playout",
+        live_network="loopback 127.0.0.1",
+        live_transport="Cyclone DDS",
+        live_scheduling="normal",
+    )
+    outcome = LiveOutcome("done", 0, {}, [], 1.0, 2.0)
+    session = LiveSession(outcome, run, run, 0.0, [], 7, 5, 0)
+    page = write_report(session, tmp_path).read_text()
+    assert "Certificate" in page and "1-&gt;3" in page and "11..13" in page
+    assert "1 deadline misses" in page and "Paper example" not in page
+    for png in ("live_delays.png", "live_replay.png", "live_misses.png"):
+        assert (tmp_path / png).stat().st_size > 10_000 and png in page

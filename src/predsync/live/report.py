@@ -68,11 +68,13 @@ def replay_figure(live, replayed):
     ax1.set_xlabel("k")
     ax1.set_title("|e_i(k)|: live (colour), replay (dotted)")
     ax1.legend(loc="upper right", ncol=2, fontsize=7)
-    d = np.abs(live.result.xi - replayed.result.xi).max(axis=(1, 2))
+    diff = np.abs(live.result.xi - replayed.result.xi).reshape(k.size, -1)
+    d = np.fmax.reduce(diff, axis=1)  # over the agents that ran (nan rows: a dead process)
+    top = float(np.nanmax(d)) if np.isfinite(d).any() else 0.0
     ax2.plot(k, d, color="#aa3333")
     ax2.set_xlabel("k")
-    ax2.set_title(f"max_i |xi_i live - replay|  (max {np.nanmax(d):.3g})")
-    ax2.set_ylim(bottom=min(-1e-16, -0.1 * np.nanmax(d)), top=max(1e-15, 1.2 * np.nanmax(d)))
+    ax2.set_title(f"max_i |xi_i live - replay| where both ran (max {top:.3g})")
+    ax2.set_ylim(bottom=min(-1e-16, -0.1 * top), top=max(1e-15, 1.2 * top))
     return fig
 
 
@@ -104,8 +106,9 @@ def misses_figure(live):
 
 def write_report(session, out: str | Path) -> Path:
     """Write ``out/index.html`` (template ``live.html.j2``) and its figures; return the page."""
+    from predsync.fileio import write_atomic
     from predsync.report.figures import save_figure
-    from predsync.report.html import write_page
+    from predsync.report.html import render_page
 
     out = Path(out)
     live, replayed = session.live, session.replayed
@@ -148,8 +151,8 @@ def write_report(session, out: str | Path) -> Path:
     ]
     if crashes:
         headline.append(f"fault: {crashes}")
-    return write_page(
-        out / "index.html",
+    # no site navigation: it would name DIR/index.html "Paper example" (report.html.site_nav)
+    page = render_page(
         "live.html.j2",
         f"Live run: {res.scenario.name}",
         headline=headline,
@@ -185,3 +188,6 @@ def write_report(session, out: str | Path) -> Path:
         ],
         files=["live.nc", "live.csv", "logs/"],
     )
+    path = out / "index.html"
+    write_atomic(path, page)
+    return path
