@@ -10,16 +10,28 @@ Signs follow the paper's equations (docs/theory.md#conventions):
 * coupling gain ``beta`` with ``rho(S) rho(I - beta (H + D_0)) < 1`` (eq. (30)).
   ``I - beta (H + D_0)`` is triangular in topological order with diagonal
   ``1 - beta d_i`` (``d_i`` the weighted in-degree, docs/theory.md#lemma-2), so the
-  condition is ``rho(S) max_i |1 - beta d_i| < 1``, best at ``2 / (d_min + d_max)``.
+  condition is ``rho(S) max_i |1 - beta d_i| < 1``, best at ``2 / (d_min + d_max)``;
+  predsync requires ``< 1 - LEMMA2_EPS`` so that a radius of 1 up to rounding is refused.
+
+Work is shared by model *content*: agents whose ``(A, B, C, K, L)`` hold the same numbers get
+one :class:`AgentDesign`, whatever objects hold them (a scenario read from a file shares no
+objects). Distinct models are designed together, grouped by their dimensions, with the stacked
+solvers of :mod:`predsync.batched_linalg` (PBH tests, regulator equations, doubling for the
+Riccati equations, eigenvalues); a model those solvers cannot settle goes the per-model way
+(python-control's ``dlqr``/``place``, scipy), which also words every error.
 """
 
 from __future__ import annotations
 
+import sys
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
-import control
 import numpy as np
 
+from predsync import batched_linalg as bl
 from predsync.errors import DesignError
 from predsync.model import Agent, Scenario
 
@@ -37,19 +49,39 @@ __all__ = [
     "AgentDesign",
     "Design",
     "design",
+    "design_models",
+    "format_interval",
+    "SCHUR_TOL",
+    "LEMMA2_EPS",
 ]
 
 #: eigenvalues with modulus >= 1 - SCHUR_TOL count as not strictly inside the unit disk
 SCHUR_TOL = 1e-9
+#: Lemma 2 is checked as ``rho(S) rho(I - beta (H + D_0)) < 1 - LEMMA2_EPS``
+#: (docs/theory.md#lemma-2): a radius that is 1 up to rounding (0.9999999999999999) fails
+LEMMA2_EPS = 1e-9
 
 
 def spectral_radius(M: np.ndarray) -> float:
-    """``rho(M)``, 0 for an empty matrix."""
+    """``rho(M)``, 0 for an empty matrix, NaN for a matrix with a non-finite entry.
+
+    Examples
+    --------
+    >>> spectral_radius([[0.5, 1.0], [0.0, -0.9]]), spectral_radius([[np.nan]])
+    (0.9, nan)
+    """
     M = np.atleast_2d(np.asarray(M, dtype=float))
-    return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+    if not M.size:
+        return 0.0
+    if not np.isfinite(M).all():
+        return float("nan")
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
 def _pbh_rank_ok(A: np.ndarray, M: np.ndarray, side: str) -> bool:
+    A, M = np.atleast_2d(A), np.atleast_2d(M)
+    if not (np.isfinite(A).all() and np.isfinite(M).all()):
+        return False
     n = A.shape[0]
     for lam in np.linalg.eigvals(A):
         if abs(lam) < 1.0 - SCHUR_TOL:
@@ -116,6 +148,8 @@ def solve_regulator(A, B, C, S, F, *, where: str = "agent", require_unique: bool
     (array([[1.]]), array([[0.5]]))
     """
     A, B, C, S, F = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, S, F))
+    if not all(np.isfinite(M).all() for M in (A, B, C, S, F)):
+        raise DesignError(f"{where}: expected finite A, B, C, S, F (Assumption 3)")
     n, m, q, p = A.shape[0], B.shape[1], S.shape[0], C.shape[0]
     In, Iq = np.eye(n), np.eye(q)
     # column-major vec: vec(X S) = (S^T kron I) vec X, vec(A X) = (I kron A) vec X
@@ -123,14 +157,21 @@ def solve_regulator(A, B, C, S, F, *, where: str = "agent", require_unique: bool
     bot = np.hstack([np.kron(Iq, C), np.zeros((p * q, m * q))])
     M = np.vstack([top, bot])
     rhs = np.concatenate([np.zeros(n * q), -F.reshape(-1, order="F")])
-    sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
+    with np.errstate(over="ignore", invalid="ignore"):
+        sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
     X = sol[: n * q].reshape((n, q), order="F")
     U = sol[n * q :].reshape((m, q), order="F")
-    res = max(
-        float(np.max(np.abs(X @ S - A @ X - B @ U), initial=0.0)),
-        float(np.max(np.abs(C @ X + F), initial=0.0)),
-    )
+    with np.errstate(over="ignore", invalid="ignore"):
+        r1 = float(np.max(np.abs(X @ S - A @ X - B @ U), initial=0.0))
+        r2 = float(np.max(np.abs(C @ X + F), initial=0.0))
+    res = r1 if not np.isfinite(r1) else max(r1, r2) if np.isfinite(r2) else r2
     scale = 1.0 + max(np.abs(F).max(initial=0.0), np.abs(S).max(initial=0.0))
+    if not np.isfinite(res):
+        raise DesignError(
+            f"{where}: the regulator equations X S = A X + B U, 0 = C X + F have no solution "
+            f"in floating point (residual {res:.3g}: the numbers overflow; Assumption 3 "
+            "cannot be checked)"
+        )
     if res > 1e-8 * scale * (1.0 + np.abs(sol).max(initial=0.0)):
         raise DesignError(
             f"{where}: the regulator equations X S = A X + B U, 0 = C X + F have no "
@@ -164,6 +205,8 @@ def feedback_gain(A, B, *, Q=None, R=None, method: str = "lqr", poles=None) -> n
     A = np.atleast_2d(np.asarray(A, float))
     B = np.atleast_2d(np.asarray(B, float))
     n, m = A.shape[0], B.shape[1]
+    import control  # python-control only when a gain is designed model by model
+
     if method == "lqr":
         Q = np.eye(n) if Q is None else np.asarray(Q, float) * (np.eye(n) if np.ndim(Q) == 0 else 1)
         R = np.eye(m) if R is None else np.asarray(R, float) * (np.eye(m) if np.ndim(R) == 0 else 1)
@@ -205,20 +248,50 @@ def coupling_rho(d: np.ndarray, beta: float) -> float:
     return float(np.max(np.abs(1.0 - beta * np.asarray(d)))) if len(d) else 0.0
 
 
-def beta_range(d: np.ndarray, rho_S: float) -> tuple[float, float] | None:
-    """Open interval of ``beta`` with ``rho_S max_i |1 - beta d_i| < 1``, or ``None``.
+def beta_range(d: np.ndarray, rho_S: float, eps: float = LEMMA2_EPS) -> tuple[float, float] | None:
+    """Open interval of ``beta`` with ``rho_S max_i |1 - beta d_i| < 1 - eps``, or ``None``.
+
+    ``|1 - beta d_i| < r`` with ``r = (1 - eps) / rho_S`` is ``(1 - r) / d_i < beta <
+    (1 + r) / d_i`` (docs/theory.md#lemma-2). :func:`format_interval` prints it.
 
     Examples
     --------
-    >>> beta_range(np.array([1.0, 2.0, 1.0, 3.0]), 1.0)
-    (0.0, 0.6666666666666666)
+    >>> lo, hi = beta_range(np.array([1.0, 2.0, 1.0, 3.0]), 1.0)
+    >>> round(lo, 12), round(hi, 6), format_interval(lo, hi)
+    (1e-09, 0.666667, '(0, 0.6667)')
     """
     d = np.asarray(d, dtype=float)
     if rho_S == 0:
         return (-np.inf, np.inf)
-    lo = float(np.max((1.0 - 1.0 / rho_S) / d))
-    hi = float(np.min((1.0 + 1.0 / rho_S) / d))
+    if not np.isfinite(rho_S):
+        return None
+    r = (1.0 - eps) / rho_S
+    lo = float(np.max((1.0 - r) / d))
+    hi = float(np.min((1.0 + r) / d))
     return (lo, hi) if lo < hi else None
+
+
+def format_interval(lo: float, hi: float, digits: int = 4) -> str:
+    """``(lo, hi)`` for a person: ``digits`` significant digits, and an end that is tiny
+    against the width (below ``1e-6 (hi - lo)``, rounding noise or the margin ``eps``) as 0.
+
+    Examples
+    --------
+    >>> format_interval(-7.401e-17, 0.6666666666666666)
+    '(0, 0.6667)'
+    >>> format_interval(0.2, 0.4666666666666667), format_interval(-np.inf, np.inf)
+    ('(0.2, 0.4667)', '(-inf, inf)')
+    """
+    width = hi - lo
+
+    def end(x: float) -> str:
+        if not np.isfinite(x):
+            return "inf" if x > 0 else "-inf"
+        if np.isfinite(width) and abs(x) < 1e-6 * width:
+            return "0"
+        return f"{x:.{digits}g}"
+
+    return f"({end(lo)}, {end(hi)})"
 
 
 def choose_beta(d: np.ndarray) -> float:
@@ -284,45 +357,104 @@ class Design:
         return self.agents[i - 1]
 
 
-def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
-    where = f"agents[{i}]"
-    S, F = scenario.exosystem.S, scenario.exosystem.F
-    proto = scenario.protocol
-    if not is_stabilizable(ag.A, ag.B):
-        raise DesignError(f"{where}: (A, B) is not stabilizable (PBH test; Assumption 2)")
-    if not is_detectable(ag.C, ag.A):
-        raise DesignError(f"{where}: (C, A) is not detectable (PBH test; Assumption 2)")
-    reg = solve_regulator(ag.A, ag.B, ag.C, S, F, where=where)
-    Q, R = proto.q_weight * np.eye(ag.n), proto.r_weight * np.eye(ag.m)
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _matrix(M: Any, where: str) -> np.ndarray:
+    if type(M) is np.ndarray and M.dtype == np.float64 and M.ndim == 2:
+        return M
     try:
-        K = (
-            ag.K
-            if ag.K is not None
-            else feedback_gain(ag.A, ag.B, Q=Q, R=R, method=proto.gain_method)
-        )
-        Qo, Ro = proto.q_weight * np.eye(ag.n), proto.r_weight * np.eye(ag.p)
-        L = (
-            ag.L
-            if ag.L is not None
-            else observer_gain(ag.C, ag.A, Q=Qo, R=Ro, method=proto.gain_method)
-        )
-    except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
-        raise DesignError(f"{where}: gain design failed ({exc})") from None
-    rho_cl = spectral_radius(ag.A + ag.B @ K)
-    if rho_cl >= 1.0 - SCHUR_TOL:
-        raise DesignError(f"{where}.K: expected A + B K Schur, got spectral radius {rho_cl:.4g}")
-    rho_ob = spectral_radius(ag.A - L @ ag.C)
-    if rho_ob >= 1.0 - SCHUR_TOL:
-        raise DesignError(
+        return np.atleast_2d(np.asarray(M, dtype=float))
+    except (TypeError, ValueError):
+        raise DesignError(f"{where}: expected a numeric matrix") from None
+
+
+def _model_arrays(i: int, ag: Agent, p: int) -> tuple[Any, ...]:
+    """``A, B, C, K, L`` of agent ``i`` as float arrays (``K``, ``L`` may be ``None``), shapes
+    checked (a scenario built without :func:`predsync.scenario_io.validate` may be wrong)."""
+    where = f"agents[{i}]"
+    A, B, C = (_matrix(M, f"{where}.{k}") for k, M in (("A", ag.A), ("B", ag.B), ("C", ag.C)))
+    n, m = A.shape[0], B.shape[1]
+    K = None if ag.K is None else _matrix(ag.K, f"{where}.K")
+    L = None if ag.L is None else _matrix(ag.L, f"{where}.L")
+    for key, M, shape in (
+        ("A", A, (n, n)),
+        ("B", B, (n, m)),
+        ("C", C, (p, n)),
+        ("K", K, (m, n)),
+        ("L", L, (n, p)),
+    ):
+        if M is not None and M.shape != shape:
+            raise DesignError(
+                f"{where}.{key}: expected shape {shape[0]}x{shape[1]}, got "
+                f"{'x'.join(map(str, M.shape))}"
+            )
+    return A, B, C, K, L
+
+
+def _schur_error(
+    where: str, A, B, C, K, L, rho_cl: float, rho_ob: float, K_given: bool, L_given: bool
+) -> DesignError | None:
+    """The error for a closed loop or an observer that is not Schur, with a sign hint."""
+    if not rho_cl < 1.0 - SCHUR_TOL:  # also NaN
+        msg = f"{where}.K: expected A + B K Schur, got spectral radius {rho_cl:.4g}"
+        if K_given and spectral_radius(A - B @ K) < 1.0 - SCHUR_TOL:
+            msg += (
+                "; A - B K is Schur: python-control's dlqr/place return K for u = -K x, "
+                "give -K (predsync's u = K x + K_xi xi)"
+            )
+        return DesignError(msg)
+    if not rho_ob < 1.0 - SCHUR_TOL:
+        msg = (
             f"{where}.L: expected A - L C Schur (observer xhat+ = A xhat + B u + L (y - C xhat)), "
             f"got spectral radius {rho_ob:.4g}"
         )
+        if L_given and spectral_radius(A + L @ C) < 1.0 - SCHUR_TOL:
+            msg += "; A + L C is Schur: give -L (the observer's sign, docs/theory.md#conventions)"
+        return DesignError(msg)
+    return None
+
+
+def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
+    """Design one agent model by model (python-control, scipy); raises the one-line errors."""
+    where = f"agents[{i}]"
+    S, F = scenario.exosystem.S, scenario.exosystem.F
+    proto = scenario.protocol
+    A, B, C, K, L = _model_arrays(i, ag, scenario.p)
+    for key, M in (("A", A), ("B", B), ("C", C), ("K", K), ("L", L)):
+        if M is not None and not np.isfinite(M).all():
+            raise DesignError(f"{where}.{key}: expected finite numbers")
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    if not is_stabilizable(A, B):
+        raise DesignError(f"{where}: (A, B) is not stabilizable (PBH test; Assumption 2)")
+    if not is_detectable(C, A):
+        raise DesignError(f"{where}: (C, A) is not detectable (PBH test; Assumption 2)")
+    reg = solve_regulator(A, B, C, S, F, where=where)
+    Q = proto.q_weight * np.eye(n)
+    try:
+        if K is None:
+            K = feedback_gain(A, B, Q=Q, R=proto.r_weight * np.eye(m), method=proto.gain_method)
+        if L is None:
+            L = observer_gain(C, A, Q=Q, R=proto.r_weight * np.eye(p), method=proto.gain_method)
+    except DesignError:
+        raise
+    except Exception as exc:  # scipy, python-control: any failure is the agent's
+        raise DesignError(f"{where}: gain design failed ({_one_line(exc)})") from None
+    K, L = np.asarray(K, float), np.asarray(L, float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        rho_cl = spectral_radius(A + B @ K)
+        rho_ob = spectral_radius(A - L @ C)
+    err = _schur_error(where, A, B, C, K, L, rho_cl, rho_ob, ag.K is not None, ag.L is not None)
+    if err is not None:
+        raise err
     return AgentDesign(
         X=reg.X,
         U=reg.U,
-        K=np.asarray(K, float),
+        K=K,
         K_xi=reg.U - K @ reg.X,
-        L=np.asarray(L, float),
+        L=L,
         regulator_residual=reg.residual,
         rho_closed_loop=rho_cl,
         rho_observer=rho_ob,
@@ -331,14 +463,197 @@ def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
     )
 
 
-def design(scenario: Scenario) -> Design:
+def _design_stack(
+    models: Sequence[tuple[np.ndarray, ...]], given: Sequence[Agent], scenario: Scenario
+) -> list[AgentDesign | None]:
+    """Design models of equal dimensions together (:mod:`predsync.batched_linalg`); ``None``
+    for a model that the stacked solvers cannot settle (the per-model path decides it)."""
+    S = np.asarray(scenario.exosystem.S, float)
+    F = np.asarray(scenario.exosystem.F, float)
+    proto = scenario.protocol
+    qw, rw = proto.q_weight, proto.r_weight
+    A, B, C = (np.stack([mdl[k] for mdl in models]) for k in range(3))
+    G, n, m, p = A.shape[0], A.shape[1], B.shape[2], C.shape[1]
+    K_given, L_given = models[0][3] is not None, models[0][4] is not None
+    K = np.stack([mdl[3] for mdl in models]) if K_given else np.full((G, m, n), np.nan)
+    L = np.stack([mdl[4] for mdl in models]) if L_given else np.full((G, n, p), np.nan)
+    # a non-finite model fails here and is worded by the per-model path
+    ok = bl._finite_models(A, B, C, *([K] if K_given else []), *([L] if L_given else []))
+    ok &= bl.pbh_full_rank(A, B, "right", SCHUR_TOL)  # Assumption 2
+    ok &= bl.pbh_full_rank(A, C, "below", SCHUR_TOL)
+    X, U, res, settled = bl.regulator_stack(A, B, C, S, F)  # Assumption 3, eq. (4)
+    ok &= settled
+    idx = np.flatnonzero(ok)
+    At = bl._T(A[idx])
+    Ct = bl._T(C[idx])
+    if not K_given and not L_given and m == p:  # both Riccati equations in one stack
+        AA, BB = np.concatenate([A[idx], At]), np.concatenate([B[idx], Ct])
+        P, conv = bl.dare_stack(AA, BB, qw, rw)
+        Kk = bl.lqr_gains(AA, BB, P, rw)
+        K[idx], L[idx] = -Kk[: idx.size], bl._T(Kk[idx.size :])
+        ok[idx] &= conv[: idx.size] & conv[idx.size :]
+    else:
+        if not K_given:
+            P, conv = bl.dare_stack(A[idx], B[idx], qw, rw)
+            K[idx] = -bl.lqr_gains(A[idx], B[idx], P, rw)
+            ok[idx] &= conv
+        if not L_given:
+            P, conv = bl.dare_stack(At, Ct, qw, rw)
+            L[idx] = bl._T(bl.lqr_gains(At, Ct, P, rw))
+            ok[idx] &= conv
+    with np.errstate(over="ignore", invalid="ignore"):
+        rho_cl = bl.spectral_radii(A + B @ K)
+        rho_ob = bl.spectral_radii(A - L @ C)
+        ok &= (rho_cl < 1.0 - SCHUR_TOL) & (rho_ob < 1.0 - SCHUR_TOL)
+        K_xi = U - K @ X
+    out: list[AgentDesign | None] = [None] * G
+    for g in np.flatnonzero(ok):
+        out[g] = AgentDesign(
+            X=X[g].copy(),
+            U=U[g].copy(),
+            K=np.asarray(given[g].K, float) if K_given else K[g].copy(),
+            K_xi=K_xi[g].copy(),
+            L=np.asarray(given[g].L, float) if L_given else L[g].copy(),
+            regulator_residual=float(res[g]),
+            rho_closed_loop=float(rho_cl[g]),
+            rho_observer=float(rho_ob[g]),
+            K_given=K_given,
+            L_given=L_given,
+        )
+    return out
+
+
+class _Progress:
+    """Progress on stderr for work that takes long: nothing during the first ``delay`` seconds,
+    then a tqdm bar on a terminal, or a plain line every ``every`` seconds when stderr is not
+    one (a log file gets readable lines, not carriage returns)."""
+
+    def __init__(
+        self, total: int, desc: str, enabled: bool, delay: float = 2.0, every: float = 10.0
+    ) -> None:
+        self.total, self.desc, self.enabled = total, desc, enabled
+        self.delay, self.every = delay, every
+        self.n = 0
+        self.t0 = time.perf_counter()
+        self.last: float | None = None
+        self.bar: Any = None
+        if enabled and getattr(sys.stderr, "isatty", lambda: False)():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, unit="model", delay=delay, leave=False)
+
+    def update(self, k: int) -> None:
+        if not self.enabled:
+            return
+        self.n += k
+        if self.bar is not None:
+            self.bar.update(k)
+            return
+        now = time.perf_counter()
+        if now - self.t0 >= self.delay and (self.last is None or now - self.last >= self.every):
+            self.last = now
+            print(
+                f"{self.desc}: {self.n}/{self.total} models ({now - self.t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        elif self.last is not None:
+            secs = time.perf_counter() - self.t0
+            print(
+                f"{self.desc}: {self.n}/{self.total} models in {secs:.1f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+#: models designed together in one stack (bounds the stacks' memory)
+_CHUNK = 4096
+
+
+def _content_key(model: tuple[np.ndarray | None, ...]) -> tuple:
+    return tuple(None if M is None else (M.shape, np.ascontiguousarray(M).tobytes()) for M in model)
+
+
+def design_models(
+    agents: Sequence[Agent],
+    scenario: Scenario,
+    *,
+    progress: bool = False,
+    on_model: Callable[[int], None] | None = None,
+) -> list[AgentDesign]:
+    """The :class:`AgentDesign` of every agent, one per distinct model *content*.
+
+    Agents whose ``A, B, C, K, L`` hold the same numbers (same shapes and bytes) share one
+    design; with the same exosystem and protocol the result does not depend on which objects
+    hold the arrays, nor on the other models of the scenario. Distinct models are grouped by
+    dimensions and designed together (:func:`_design_stack`); the rest, and every failure,
+    goes model by model in agent order, so the first failing agent is the one named.
+    """
+    p = scenario.p
+    by_id: dict[int, int] = {}
+    by_key: dict[tuple, int] = {}
+    first: list[int] = []  # the first agent (1-based) of every distinct model
+    arrays: list[tuple[np.ndarray, ...]] = []
+    index: list[int] = []
+    for i, ag in enumerate(agents, 1):
+        u = by_id.get(id(ag))
+        if u is None:
+            mdl = _model_arrays(i, ag, p)
+            key = _content_key(mdl)
+            u = by_key.get(key)
+            if u is None:
+                u = by_key[key] = len(first)
+                first.append(i)
+                arrays.append(mdl)
+            by_id[id(ag)] = u
+        index.append(u)
+    U = len(first)
+    out: list[AgentDesign | None] = [None] * U
+    prog = _Progress(U, "design", progress)
+    if scenario.protocol.gain_method == "lqr":
+        groups: dict[tuple, list[int]] = {}
+        for u, mdl in enumerate(arrays):
+            shape = (mdl[0].shape[0], mdl[1].shape[1], mdl[3] is not None, mdl[4] is not None)
+            groups.setdefault(shape, []).append(u)
+        for members in groups.values():
+            for c in range(0, len(members), _CHUNK):
+                chunk = members[c : c + _CHUNK]
+                res = _design_stack(
+                    [arrays[u] for u in chunk], [agents[first[u] - 1] for u in chunk], scenario
+                )
+                for u, ad in zip(chunk, res, strict=True):
+                    out[u] = ad
+                prog.update(len(chunk))
+                if on_model is not None:
+                    on_model(len(chunk))
+    for u in range(U):  # in agent order: the first failing agent is named
+        if out[u] is None:
+            out[u] = _design_agent(first[u], agents[first[u] - 1], scenario)
+            prog.update(1)
+    prog.close()
+    designs: list[AgentDesign] = out  # type: ignore[assignment]
+    return [designs[u] for u in index]
+
+
+def design(scenario: Scenario, *, progress: bool = False) -> Design:
     """Check Assumptions 2-3 and Lemma 2 and design every gain that is not given.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    progress : bool, default False
+        Show progress on stderr when the design takes over two seconds (a tqdm bar on a
+        terminal, a plain line every ten seconds otherwise).
 
     Raises
     ------
     DesignError
         Naming the agent and the reason, or refusing ``beta`` when no ``beta`` can
-        make ``rho(S) rho(I - beta (H + D_0)) < 1``.
+        make ``rho(S) rho(I - beta (H + D_0)) < 1 - LEMMA2_EPS``.
 
     Examples
     --------
@@ -348,36 +663,40 @@ def design(scenario: Scenario) -> Design:
     (0.25, 0.75)
     >>> np.round(d.agent(1).K_xi, 3)  # the paper prints [1.3898, 0.2363]
     array([[1.39 , 0.236]])
+    >>> design(paper_example().with_protocol(beta=0.0))  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.DesignError: protocol.beta: ... for beta = 0; admissible range (0, 0.6667)
     """
-    # Agents that share one model object (generated fleets) are designed once.
-    cache: dict[int, AgentDesign] = {}
-    agents = []
-    for i, ag in enumerate(scenario.agents, 1):
-        if id(ag) not in cache:
-            cache[id(ag)] = _design_agent(i, ag, scenario)
-        agents.append(cache[id(ag)])
-    agents = tuple(agents)
+    agents = tuple(design_models(scenario.agents, scenario, progress=progress))
     d = weighted_in_degrees(scenario)
     rho_S = spectral_radius(scenario.exosystem.S)
+    if not np.isfinite(rho_S):
+        raise DesignError(
+            "exosystem.S: expected a spectral radius that double precision can hold, got "
+            f"{rho_S:.4g} (the entries overflow)"
+        )
     rng = beta_range(d, rho_S)
     beta = scenario.protocol.beta
     given = beta is not None
+    bound = 1.0 - LEMMA2_EPS
     if beta is None:
         if rng is None:
             best = rho_S * coupling_rho(d, choose_beta(d))
             raise DesignError(
-                "protocol.beta: no beta satisfies rho(S) * rho(I - beta (H + D_0)) < 1 "
-                f"(best, at beta = 2/(d_min+d_max) = {choose_beta(d):.4g}, gives {best:.4g}; "
-                f"rho(S) = {rho_S:.4g}, weighted in-degrees {d.min():.4g}..{d.max():.4g})"
+                f"protocol.beta: no beta satisfies rho(S) * rho(I - beta (H + D_0)) < 1 - "
+                f"{LEMMA2_EPS:g} (best, at beta = 2/(d_min+d_max) = {choose_beta(d):.4g}, gives "
+                f"{best:.4g}; rho(S) = {rho_S:.4g}, weighted in-degrees "
+                f"{d.min():.4g}..{d.max():.4g})"
             )
         beta = choose_beta(d)
     rc = coupling_rho(d, beta)
     rho = rho_S * rc
-    if rho >= 1.0:
-        hint = f"admissible range ({rng[0]:.4g}, {rng[1]:.4g})" if rng else "no beta is admissible"
+    if not rho < bound:  # also NaN
+        hint = f"admissible range {format_interval(*rng)}" if rng else "no beta is admissible"
         raise DesignError(
-            f"protocol.beta: expected rho(S) * rho(I - beta (H + D_0)) < 1 (Lemma 2), "
-            f"got {rho_S:.4g} * {rc:.4g} = {rho:.4g} for beta = {beta:.4g}; {hint}"
+            f"protocol.beta: expected rho(S) * rho(I - beta (H + D_0)) < 1 - {LEMMA2_EPS:g} "
+            f"(Lemma 2), got {rho_S:.4g} * {rc:.4g} = {rho:.4g} for beta = {beta:.4g}; {hint}"
         )
     return Design(
         agents=agents,
