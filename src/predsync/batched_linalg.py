@@ -286,19 +286,49 @@ def dare_stack(
             conv[idx[done]] = True
             keep = ok & ~done
             idx, Ak, Gk, Hk = idx[keep], A_new[keep], G_new[keep], H_new[keep]
-        # the residual of the equation, per converged model
+        # one Newton step on the converged models (the doubling's rounding errors grow with
+        # ||G|| ||H||), then the residual of the equation, per model
         c = np.flatnonzero(conv)
         if c.size:
             Xc, Ac, Bc = X[c], A[c], B[c]
-            K = lqr_gains(Ac, Bc, Xc, r_weight)
-            AtX = _T(Ac) @ Xc
-            R_res = AtX @ Ac - Xc - AtX @ Bc @ K + q_weight * eye
+            if n <= _NEWTON_MAX_N:
+                Xc = _newton_step(Ac, Bc, Xc, q_weight, r_weight)
+            R_res, K = _dare_residual(Ac, Bc, Xc, q_weight, r_weight)
             rn = np.linalg.norm(R_res, axis=(1, 2))
             good = np.isfinite(rn) & (rn <= 1e-9 * np.maximum(1.0, np.linalg.norm(Xc, axis=(1, 2))))
             good &= _finite_models(K)
+            X[c] = Xc
             X[c[~good]] = np.nan
             conv[c[~good]] = False
     return X, conv
+
+
+#: states up to which :func:`dare_stack` refines by a Newton step (an n^2 x n^2 solve per model)
+_NEWTON_MAX_N = 12
+
+
+def _dare_residual(
+    A: Array, B: Array, X: Array, q_weight: float, r_weight: float
+) -> tuple[Array, Array]:
+    """``A^T X A - X - A^T X B K + Q`` with ``K = lqr_gains(A, B, X)``, and ``K``."""
+    K = lqr_gains(A, B, X, r_weight)
+    AtX = _T(A) @ X
+    return AtX @ A - X - AtX @ B @ K + q_weight * np.eye(A.shape[1]), K
+
+
+def _newton_step(A: Array, B: Array, X: Array, q_weight: float, r_weight: float) -> Array:
+    """``X + D`` with ``A_c^T D A_c - D = -F(X)``, ``A_c = A - B K``: Newton's step on the
+    Riccati equation ``F(X) = 0`` (its derivative at ``X`` is ``D -> A_c^T D A_c - D``)."""
+    G, n = A.shape[0], A.shape[1]
+    R_res, K = _dare_residual(A, B, X, q_weight, r_weight)
+    AcT = _T(A - B @ K)
+    # row-major vec: vec(A_c^T D A_c) = (A_c^T kron A_c^T) vec(D)
+    M = np.einsum("gij,gkl->gikjl", AcT, AcT).reshape(G, n * n, n * n) - np.eye(n * n)
+    D, ok = _solve_each(M, -R_res.reshape(G, n * n, 1))
+    D = D.reshape(G, n, n)
+    out = X.copy()
+    out[ok] += 0.5 * (D[ok] + _T(D[ok]))
+    return out
 
 
 def lqr_gains(A: Array, B: Array, X: Array, r_weight: float) -> Array:

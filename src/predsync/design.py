@@ -398,6 +398,13 @@ def _schur_error(
     where: str, A, B, C, K, L, rho_cl: float, rho_ob: float, K_given: bool, L_given: bool
 ) -> DesignError | None:
     """The error for a closed loop or an observer that is not Schur, with a sign hint."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _schur_error_text(where, A, B, C, K, L, rho_cl, rho_ob, K_given, L_given)
+
+
+def _schur_error_text(
+    where: str, A, B, C, K, L, rho_cl: float, rho_ob: float, K_given: bool, L_given: bool
+) -> DesignError | None:
     if not rho_cl < 1.0 - SCHUR_TOL:  # also NaN
         msg = f"{where}.K: expected A + B K Schur, got spectral radius {rho_cl:.4g}"
         if K_given and spectral_radius(A - B @ K) < 1.0 - SCHUR_TOL:
