@@ -87,6 +87,8 @@ def is_number(x: Any) -> bool:
     >>> is_number(1), is_number(np.float32(1)), is_number(True), is_number("1")
     (True, True, False, False)
     """
+    if type(x) is float or type(x) is int:
+        return True
     return isinstance(x, int | float | np.integer | np.floating) and not isinstance(
         x, bool | np.bool_
     )
@@ -100,6 +102,8 @@ def is_integer(x: Any) -> bool:
     >>> is_integer(3), is_integer(np.int64(3)), is_integer(3.0), is_integer(False)
     (True, True, False, False)
     """
+    if type(x) is int:
+        return True
     return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
 
 
@@ -190,6 +194,14 @@ def as_float(
     ...
     predsync.errors.PredsyncError: protocol.q_weight: expected a finite number > 0, got -1.0
     """
+    if (  # fast path for the common case (a file's floats); every other value is checked below
+        type(value) is float
+        and math.isfinite(value)
+        and minimum is None
+        and maximum is None
+        and (value > 0 or not positive)
+    ):
+        return value
     what = "a finite number > 0" if positive else "a finite number"
     if minimum is not None and maximum is not None:
         what = f"a number in [{minimum:g}, {maximum:g}]"
@@ -233,6 +245,8 @@ def as_int(
     ...
     predsync.errors.PredsyncError: delay: expected an integer >= 1, got the non-integer 4.0; ...
     """
+    if type(value) is int and value >= minimum and (maximum is None or value <= maximum):
+        return value  # fast path for the common case; every other value is checked below
     expected = f"an integer >= {minimum}{what}"
     if maximum is not None:
         expected = f"an integer in {minimum}..{maximum}{what}"
@@ -265,7 +279,24 @@ def as_choice(
     return value
 
 
+def _floats_only(value: list) -> bool:
+    """A non-empty list of Python floats, or of equally long non-empty lists of them (the
+    common case of a file, converted without the per-entry checks when all are finite)."""
+    if not value:
+        return False
+    if type(value[0]) is not list:
+        return all(type(x) is float for x in value)
+    n = len(value[0])
+    return (
+        n > 0
+        and all(type(r) is list and len(r) == n for r in value)
+        and all(type(x) is float for r in value for x in r)
+    )
+
+
 def _finite_array(arr: np.ndarray, where: str, error: Error, max_abs: float | None) -> None:
+    if np.isfinite(arr).all() and (max_abs is None or (np.abs(arr) <= max_abs).all()):
+        return
     bad = ~np.isfinite(arr)
     if max_abs is not None:
         bad |= np.abs(arr) > max_abs
@@ -291,6 +322,11 @@ def as_matrix(
     """
     if value is None:
         raise error(f"{where}: required key is missing")
+    if type(value) is list and value and type(value[0]) is list and _floats_only(value):
+        arr = np.array(value, dtype=float)
+        if np.isfinite(arr).all():
+            _finite_array(arr, where, error, max_abs)
+            return arr
     if isinstance(value, list | tuple):
         if len(value) == 0:
             raise error(f"{where}: expected a non-empty matrix (a list of rows), got []")
@@ -343,6 +379,11 @@ def as_vector(
     """
     if value is None:
         raise error(f"{where}: required key is missing")
+    if type(value) is list and value and type(value[0]) is not list and _floats_only(value):
+        arr = np.array(value, dtype=float)
+        if np.isfinite(arr).all():
+            _finite_array(arr, where, error, max_abs)
+            return arr
     if isinstance(value, list | tuple):
         for k, x in enumerate(value):
             if not is_number(x):

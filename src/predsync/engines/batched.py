@@ -67,16 +67,22 @@ Array = np.ndarray
 
 
 def _pad_stack(mats: list[Array], rows: int, cols: int) -> Array:
+    """``mats`` zero-padded to ``(rows, cols)`` and stacked; equal matrices (by content, not
+    by object: a scenario read from a file shares none) are padded once."""
     out = np.zeros((len(mats), rows, cols))
-    cache: dict[int, Array] = {}
+    by_id: dict[int, Array] = {}
+    by_content: dict[tuple, Array] = {}
     for i, M in enumerate(mats):
-        key = id(M)
-        if key not in cache:
-            P = np.zeros((rows, cols))
-            M = np.atleast_2d(np.asarray(M, dtype=float))
-            P[: M.shape[0], : M.shape[1]] = M
-            cache[key] = P
-        out[i] = cache[key]
+        P = by_id.get(id(M))
+        if P is None:
+            A = np.atleast_2d(np.asarray(M, dtype=float))
+            key = (A.shape, A.tobytes())
+            P = by_content.get(key)
+            if P is None:
+                P = by_content[key] = np.zeros((rows, cols))
+                P[: A.shape[0], : A.shape[1]] = A
+            by_id[id(M)] = P
+        out[i] = P
     return out
 
 

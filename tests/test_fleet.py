@@ -371,3 +371,64 @@ def test_progress_lines_when_stderr_is_not_a_terminal(monkeypatch):
     quiet.update(10)
     quiet.close()
     assert buf.getvalue() == ""
+
+
+# --------------------------------------------------------------------------- loading fleets fast
+
+_entries = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**400), 10**400),
+    st.booleans(),
+    st.just("x"),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.one_of(
+        st.lists(st.lists(st.floats(), min_size=1, max_size=3), min_size=1, max_size=3),
+        st.lists(st.lists(_entries, min_size=0, max_size=3), min_size=0, max_size=3),
+        st.lists(_entries, max_size=3),
+    ),
+    st.sampled_from([None, 1e6]),
+)
+def test_fast_paths_of_the_checked_conversions_change_nothing(value, max_abs):
+    """A list goes the fast path, the same entries as a tuple the entry-by-entry checks: same
+    array or same message."""
+    from predsync import validation as v
+
+    def outcome(fn, x):
+        try:
+            return ("ok", fn(x, "f", max_abs=max_abs).tobytes())
+        except Exception as exc:  # noqa: BLE001 - the message is what is compared
+            return (type(exc).__name__, str(exc))
+
+    for fn in (v.as_matrix, v.as_vector):
+        assert outcome(fn, value) == outcome(fn, tuple(value))
+
+
+class _Float(float):
+    """A float subclass: skips the fast path of ``as_float``."""
+
+
+class _Int(int):
+    """An int subclass: skips the fast path of ``as_int``."""
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 10**30), st.booleans())
+def test_fast_paths_of_float_and_int_conversions_change_nothing(x, k, positive):
+    from predsync import validation as v
+
+    def outcome(fn):
+        try:
+            return ("ok", fn())
+        except Exception as exc:  # noqa: BLE001 - the message is what is compared
+            return (type(exc).__name__, str(exc))
+
+    a = outcome(lambda: v.as_float(x, "f", positive=positive))
+    b = outcome(lambda: v.as_float(_Float(x), "f", positive=positive))
+    assert a == b or (a[0] == b[0] == "ok" and np.isnan(a[1]) and np.isnan(b[1]))
+    assert outcome(lambda: v.as_int(k, "f", minimum=1)) == outcome(
+        lambda: v.as_int(_Int(k), "f", minimum=1)
+    )
