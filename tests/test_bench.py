@@ -78,3 +78,101 @@ def test_profile_steady_on_a_generated_scenario():
     assert prof["agents"] == 25 and prof["q"] == 2 and prof["samples"] == 6
     assert prof["k_end"] == prof["T_N"] + 3 + 6
     assert prof["ratio_estimate"] > 0
+
+
+# --------------------------------------------------------------------------- resource checks
+
+
+def test_bench_estimate_covers_what_a_run_holds():
+    """The estimate against the engine's own buffers and records on a generated scenario."""
+    from predsync.bench import _bench_scenario, bench_memory_bytes
+
+    N, K, depth, q, delays = 400, 120, 8, 3, (1, 6)
+    sc = _bench_scenario(N, depth, q, 3.0, delays, 0, K)
+    e = BatchedEngine(sc, design(sc), "exact", "state")
+    e.run(K, record_predictions=False)
+    mem = e.memory_report()
+    est = bench_memory_bytes(N, K, q, depth, delays)
+    assert est["ring"] >= mem["history_bytes"]
+    rec = sum(a.nbytes for a in e._record_arrays(K + 1) if a is not None)
+    assert est["records"] >= rec
+    assert est["total"] >= rec + mem["history_bytes"] + mem["window_bytes_peak"]
+    assert est["total"] < 20 * (rec + mem["history_bytes"] + mem["window_bytes_peak"])
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["bench", "--steps", str(10**12)],
+        ["bench", "--agents", str(10**9)],
+        ["bench", "--from-file", "--agents", str(10**9)],
+        ["bench", "--seed", "-1"],
+        ["generate", "layered", "--agents", "10", "--seed", "-1", "--out", "x.toml"],
+        ["generate", "layered", "--agents", "10", "--q", "5000", "--out", "x.toml"],
+        ["generate", "layered", "--agents", str(10**9), "--out", "x.toml"],
+    ],
+)
+def test_absurd_sizes_are_refused_in_one_line_before_allocating(argv, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    with open(tmp_path / "err", "w+") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "predsync", *argv], cwd=tmp_path, stderr=err,
+            stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+        )  # fmt: skip
+        _, status, usage = os.wait4(proc.pid, 0)
+        err.seek(0)
+        text = err.read()
+    assert os.waitstatus_to_exitcode(status) == 2, text
+    assert len(text.strip().splitlines()) == 1 and "Traceback" not in text
+    assert not (tmp_path / "x.toml").exists()
+    assert usage.ru_maxrss < 400 * 1024  # KiB: refused before the scenario is built
+
+
+# --------------------------------------------------------------------------- from a file, peer
+
+
+def test_from_file_runs_the_same_scenario_in_fresh_processes(tmp_path):
+    from predsync.bench import run_from_file
+    from predsync.scenario_io import load_scenario
+
+    keep = tmp_path / "fleet.toml"
+    res = run_from_file(
+        agents=60, depth=5, steps=40, q=2, in_degree=2.0, delays=(1, 4), repeats=1,
+        keep_file=str(keep), cli_run=True,
+    )  # fmt: skip
+    assert res["same_scenario"] and res["edges"] == len(load_scenario(keep).edges)
+    for mode in ("in_memory", "from_file"):
+        s = res[mode]["seconds"]
+        assert set(s) == {"import", "scenario", "design", "run", "whole"}
+        assert all(v > 0 for v in s.values()) and res[mode]["peak_rss_mib"] > 10
+        assert s["whole"] >= s["scenario"] + s["design"] + s["run"] - 1e-6
+    # generated in memory: agents share 32 model objects; loaded: shared again by content
+    assert res["in_memory"]["distinct_models"] == res["from_file"]["distinct_models"] <= 32
+    assert res["cli_run"]["seconds"] > 0 and res["ratio_time"] > 0
+    from predsync.cli.bench import format_from_file
+
+    text = format_from_file(res)
+    assert "same scenario in memory and in the file: yes" in text and "ratio" in text
+
+
+def test_peer_bench_agrees_with_the_exact_method():
+    from predsync.bench import run_peer
+    from predsync.cli.bench import format_peer
+
+    res = run_peer(sizes=(6, 12), steps=40, repeats=1)
+    assert [r["agents"] for r in res["rows"]] == [6, 12]
+    for r in res["rows"]:
+        assert r["max_rel_diff"] < 1e-9
+        assert r["augmented_states"] > r["agents"] * 2
+        assert r["ratio"] > 0
+    assert "max diff" in format_peer(res)
+
+
+def test_peer_bench_refuses_a_system_that_does_not_fit():
+    from predsync.bench import run_peer
+
+    with pytest.raises(PredsyncError, match=r"^bench --peer control: N = 12: .* need about"):
+        run_peer(sizes=(12,), steps=10, repeats=1, limit=1000)

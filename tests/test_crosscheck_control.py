@@ -1,11 +1,14 @@
-"""Independent check: the comparison protocols as ONE augmented LTI system (python-control).
+"""Independent check: every protocol as ONE augmented LTI system (python-control).
 
-The closed loop of ``delay-free``, ``uncompensated`` and ``propagated`` is linear and
-time-invariant once every delayed signal gets an explicit delay line (a shift register
-``r_1(k+1) = s(k)``, ``r_l(k+1) = r_{l-1}(k)``, so ``r_tau(k) = s(k - tau)`` with zero
-prehistory). The test builds that one big matrix from the scenario and the design only
-(no predsync node or engine code), simulates it with ``control.initial_response`` and
-compares ``x, xi, xhat, u, e`` with the reference engine to 1e-9.
+The closed loop of every observer protocol is linear and time-invariant once every delayed
+signal gets an explicit delay line (a shift register ``r_1(k+1) = s(k)``,
+``r_l(k+1) = r_{l-1}(k)``, so ``r_tau(k) = s(k - tau)`` with zero prehistory). The library
+builds that one big matrix in :mod:`predsync.peer` from the scenario and the design only (no
+node or engine code); the tests simulate it with ``control.initial_response`` and compare
+``x, xi, xhat, u, e`` with both engines to 1e-9. The library's builder is itself checked
+against the builder this file keeps (written apart, for the comparison protocols) and, for
+the exact method, against :func:`predsync.bench.literal_exact`, the per-edge, per-window
+evaluation of eqs. (20)-(21).
 """
 
 from __future__ import annotations
@@ -14,8 +17,11 @@ import control
 import numpy as np
 import pytest
 
+from predsync.bench import literal_exact
 from predsync.design import design
 from predsync.generate import random_initial_states, random_scenario
+from predsync.peer import augmented_system as library_system
+from predsync.peer import simulate_peer
 from predsync.scenarios import paper_example
 from predsync.simulate import simulate
 from predsync.vocabulary import ENGINES
@@ -38,7 +44,8 @@ class Layout:
 
 
 def augmented_system(sc, des, method: str, controller: str):
-    """``(sys, x0, layout, C_rows)``: the closed loop as ``control.ss(A, B, C, D, dt=1)``."""
+    """``(sys, x0, layout)``: the closed loop as ``control.ss(A, B, C, D, dt=1)``, written
+    apart from :func:`predsync.peer.augmented_system` (comparison protocols only)."""
     S = np.asarray(sc.exosystem.S, float)
     F = np.asarray(sc.exosystem.F, float)
     q, N = sc.q, sc.N
@@ -126,16 +133,13 @@ def close(a, b):
 
 
 def crosscheck(sc, method: str, controller: str, K: int) -> None:
-    """Both engines against the augmented LTI system simulated by python-control."""
+    """Both engines against the library's augmented LTI system simulated by python-control."""
     des = design(sc)
-    sys, x0, lay = augmented_system(sc, des, method, controller)
-    T = np.arange(K + 1)
-    resp = control.initial_response(sys, T=T, X0=x0)
-    X = np.asarray(resp.states).T  # (K+1, n)
-    Y = np.asarray(resp.outputs).reshape(-1, K + 1).T  # (K+1, ny)
+    aug = library_system(sc, des, method, controller)
+    peer = simulate_peer(aug, K)
     for engine in ENGINES:
         res = simulate(sc, method=method, controller=controller, steps=K, design=des, engine=engine)
-        compare(res, X, Y, lay.slots, sc, controller)
+        compare(res, peer["z"], peer["y"], aug.slots, sc, controller)
 
 
 def compare(res, X, Y, sl, sc, controller: str) -> None:
@@ -164,7 +168,8 @@ def n_sinks(sc) -> int:
     return sum(1 for i in range(1, sc.N + 1) if i not in sources)
 
 
-METHODS = ["delay-free", "uncompensated", "propagated"]
+METHODS = ["delay-free", "uncompensated", "propagated", "exact"]
+COMPARISON = ["delay-free", "uncompensated", "propagated"]
 CONTROLLERS = ["state", "output"]
 
 
@@ -201,3 +206,41 @@ def test_augmented_system_is_not_trivially_equal():
     a = simulate(paper_example(), method="delay-free", steps=60)
     b = simulate(paper_example(), method="uncompensated", steps=60)
     assert np.max(np.abs(a.xi - b.xi)) > 1e-2
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("method", COMPARISON)
+@pytest.mark.parametrize("params", RANDOM[:2], ids=lambda p: f"seed{p['seed']}")
+def test_library_builder_equals_the_one_written_here(params, method, controller):
+    """The library's matrices equal this file's, block by block (same state layout)."""
+    sc = with_random_initial_states(random_scenario(**params), params["seed"])
+    des = design(sc)
+    sys, x0, lay = augmented_system(sc, des, method, controller)
+    aug = library_system(sc, des, method, controller)
+    assert aug.slots == lay.slots
+    np.testing.assert_allclose(aug.A.toarray(), np.asarray(sys.A), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(aug.C.toarray(), np.asarray(sys.C), rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(aug.z0, x0)
+
+
+@pytest.mark.parametrize("params", RANDOM, ids=lambda p: f"seed{p['seed']}")
+def test_exact_peer_equals_the_literal_evaluation(params):
+    """The exact method's augmented system against eqs. (20)-(21) evaluated literally."""
+    sc = with_random_initial_states(random_scenario(**params), params["seed"])
+    sc = random_initial_states(sc, params["seed"], x_std=1.0, xi_std=1.0)
+    des = design(sc)
+    K = 50
+    peer = simulate_peer(library_system(sc, des, "exact", "state"), K)
+    lit = literal_exact(sc, des, K)
+    close(peer["xi"], lit["xi"])
+    for a, b in zip(peer["x"], lit["x"], strict=True):
+        close(a, b)
+
+
+def test_exact_peer_is_not_the_delay_free_loop():
+    """The check has teeth for the exact method too: it differs from delay-free before T_N."""
+    sc = paper_example()
+    des = design(sc)
+    a = simulate_peer(library_system(sc, des, "exact", "state"), 40)
+    b = simulate_peer(library_system(sc, des, "delay-free", "state"), 40)
+    assert np.max(np.abs(a["xi"] - b["xi"])) > 1e-2

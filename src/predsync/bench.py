@@ -14,6 +14,12 @@ and, on a smaller generated scenario, the reference node engine, the exact batch
 :func:`literal_exact`, a literal per-edge, per-window evaluation of eqs. (19)-(21) with
 matrix powers. Times are medians over repeats; the delay-free and exact runs alternate so
 that their ratio is measured side by side on a noisy machine.
+
+:func:`run_from_file` measures the path a user takes (``predsync generate`` -> TOML ->
+``load_scenario`` -> design -> run, each command in a fresh process) against the same run in
+memory; :func:`run_peer` times the exact method against the closed loop written as one
+augmented LTI system and simulated with python-control (:mod:`predsync.peer`).
+:func:`check_bench_size` refuses, before allocating, a bench that cannot fit.
 """
 
 from __future__ import annotations
@@ -33,7 +39,17 @@ from predsync.errors import PredsyncError
 from predsync.generate import random_scenario
 from predsync.model import Scenario
 
-__all__ = ["literal_exact", "peak_rss_mib", "profile_engines", "profile_steady", "run_bench"]
+__all__ = [
+    "bench_memory_bytes",
+    "check_bench_size",
+    "literal_exact",
+    "peak_rss_mib",
+    "profile_engines",
+    "profile_steady",
+    "run_bench",
+    "run_from_file",
+    "run_peer",
+]
 
 
 def peak_rss_mib() -> float:
@@ -463,3 +479,387 @@ def run_bench(
     res["ratio_reference_to_exact_small"] = ref_s / statistics.median(ex_small)
     res["peak_rss_mib"] = peak_rss_mib()
     return res
+
+
+# --------------------------------------------------------------------------- resource checks
+
+
+def bench_memory_bytes(
+    agents: int,
+    steps: int,
+    q: int,
+    depth: int,
+    delays: tuple[int, int],
+    n_max: int = 4,
+    p: int = 1,
+) -> dict[str, float]:
+    """A rough upper estimate of what one exact batched run of the bench scenario holds.
+
+    ``records``: ``v, xi, x, y, u`` at ``k = 0..K`` (``(K + 1)(q + N (q + n + 2 p))`` floats,
+    half as much again for the result); ``ring``: the history ring of last entries
+    (``2 R (N + 1) q``, ``R`` the power of two above ``H_max + 2`` and ``H_max <= (depth + 1)
+    tau_max``); ``trajectories``: ``2 (tau_max + 1) sum_i H'_i q`` with ``sum_i H'_i`` taken
+    as ``N H_max / 2``. A scenario file of the same size is counted by the caller.
+
+    Examples
+    --------
+    >>> est = bench_memory_bytes(10_000, 1000, 4, 20, (1, 10))
+    >>> 1 < est["total"] / 2**30 < 4
+    True
+    """
+    N, K, hi = int(agents), int(steps), int(delays[1])
+    records = 1.5 * 8.0 * (K + 1) * (q + N * (q + n_max + 2 * p))
+    H = (min(depth, N) + 1) * hi
+    R = 1 << max(1, int(H + 2 - 1).bit_length())
+    ring = 8.0 * 2 * R * (N + 1) * q
+    traj = 8.0 * 2 * (hi + 1) * (N * H / 2) * q
+    scen = 400.0 * N * (1 + 3)  # agents, edges and their Python objects
+    return {
+        "records": records,
+        "ring": ring,
+        "trajectories": traj,
+        "scenario": scen,
+        "total": records + ring + traj + scen,
+    }
+
+
+def check_bench_size(
+    agents: int,
+    steps: int,
+    q: int,
+    depth: int,
+    delays: tuple[int, int],
+    *,
+    limit: float | None = None,
+) -> None:
+    """Refuse, with one line, a bench whose estimate (:func:`bench_memory_bytes`) exceeds the
+    available memory, before anything is generated."""
+    from predsync._limits import check_bytes
+
+    est = bench_memory_bytes(agents, steps, q, depth, delays)
+    check_bytes(
+        est["total"],
+        f"bench: N = {agents} agents x {steps} steps (records, history ring, trajectories)",
+        limit=limit,
+        hint="use fewer --agents or --steps",
+    )
+
+
+# --------------------------------------------------------------------------- from a file
+
+
+def _scenario_signature(sc: Scenario) -> str:
+    """A hash of every number of a scenario (not its name or steps): same scenario, same hash."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for M in (sc.exosystem.S, sc.exosystem.F, sc.exosystem.v0):
+        h.update(np.ascontiguousarray(M, dtype=float).tobytes())
+    for ag in sc.agents:
+        for M in (ag.A, ag.B, ag.C, ag.K, ag.L, ag.x0, ag.xi0, ag.xhat0):
+            h.update(b"-" if M is None else np.ascontiguousarray(M, dtype=float).tobytes())
+    edges = np.array([(e.source, e.target, e.delay, e.weight) for e in sc.edges], dtype=float)
+    h.update(edges.tobytes())
+    return h.hexdigest()[:16]
+
+
+def _phase_worker(spec: dict[str, Any], import_seconds: float) -> dict[str, Any]:
+    """One fresh process of :func:`run_from_file`: scenario (generated or loaded), design, run.
+
+    ``spec["mode"]`` is ``"memory"`` (generate the scenario in the process, as the in-memory
+    bench does) or ``"file"`` (``load_scenario(spec["path"])``); the run is the exact method
+    in the batched engine without recorded predictions, as in :func:`run_bench`.
+    """
+    from predsync.scenario_io import load_scenario
+
+    clock = time.perf_counter
+    t0 = clock()
+    if spec["mode"] == "memory":
+        sc = _bench_scenario(
+            spec["agents"],
+            spec["depth"],
+            spec["q"],
+            spec["in_degree"],
+            tuple(spec["delays"]),
+            spec["seed"],
+            spec["steps"],
+        )
+    else:
+        sc = load_scenario(spec["path"])
+    t1 = clock()
+    rss_scenario = peak_rss_mib()
+    des = design_scenario(sc)
+    t2 = clock()
+    rss_design = peak_rss_mib()
+    net = analyze_network(sc.delays(), sc.q, sc.N)
+    eng = BatchedEngine(sc, des, "exact", "state", analysis=net)
+    eng.run(spec["steps"], record_predictions=False)
+    t3 = clock()
+    return {
+        "mode": spec["mode"],
+        "agents": sc.N,
+        "edges": len(sc.edges),
+        "distinct_models": len({id(a) for a in des.agents}),
+        "signature": _scenario_signature(sc),
+        "seconds": {
+            "import": import_seconds,
+            "scenario": t1 - t0,
+            "design": t2 - t1,
+            "run": t3 - t2,
+            "whole": t3 - t0,
+        },
+        "peak_rss_mib": peak_rss_mib(),
+        "rss_after_scenario_mib": rss_scenario,
+        "rss_after_design_mib": rss_design,
+    }
+
+
+_WORKER = (
+    "import time; t0 = time.perf_counter(); import predsync; t1 = time.perf_counter(); "
+    "import json, sys; from predsync.bench import _phase_worker; "
+    "print(json.dumps(_phase_worker(json.loads(sys.argv[1]), t1 - t0)))"
+)
+
+
+def _fresh_process(argv: list[str]) -> tuple[float, float, str]:
+    """Run ``argv`` in a new process: wall seconds, its peak RSS in MiB, its stdout."""
+    import os
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL)
+        _, status, usage = os.wait4(proc.pid, 0)
+        secs = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        text, errs = out.read().decode(), err.read().decode()
+    if proc.returncode != 0:
+        last = (errs.strip().splitlines() or ["(no message)"])[-1]
+        raise PredsyncError(f"bench --from-file: {' '.join(argv[:4])} ... failed: {last}")
+    return secs, usage.ru_maxrss / 1024.0, text
+
+
+def run_from_file(
+    agents: int = 10_000,
+    depth: int = 20,
+    steps: int = 1000,
+    q: int = 4,
+    in_degree: float = 3.0,
+    delays: tuple[int, int] = (1, 10),
+    seed: int = 0,
+    repeats: int = 3,
+    keep_file: str | None = None,
+    cli_run: bool = True,
+    log=None,
+) -> dict[str, Any]:
+    """The path a user takes, each command in a fresh process, against the in-memory bench.
+
+    1. ``predsync generate layered ... --out FILE.toml`` (generate, design, write);
+    2. ``repeats`` times, alternating: a fresh process that generates the scenario in memory,
+       designs it and runs the exact method (what :func:`run_bench` times), and a fresh
+       process that does the same from ``load_scenario(FILE)``; each phase is timed, and the
+       peak resident memory of each process is read;
+    3. with ``cli_run``: ``predsync run FILE --method exact --steps K --json`` as a user types
+       it (it records every prediction for the exactness certificate: more memory).
+
+    Returns
+    -------
+    dict
+        ``generate`` (seconds, peak_rss_mib, file_mib), ``in_memory`` and ``from_file``
+        (median ``seconds`` per phase, ``peak_rss_mib``, ``runs``), ``cli_run`` (or ``None``),
+        ``same_scenario``, ``ratio_time`` and ``ratio_memory`` (from file / in memory, whole:
+        import + scenario + design + run), ``ratio_run`` (the run alone).
+    """
+    import json
+    import os
+    import sys
+    import tempfile
+
+    say = log or (lambda *_: None)
+    py = sys.executable
+    with tempfile.TemporaryDirectory(prefix="predsync-bench-") as tmp:
+        path = keep_file or os.path.join(tmp, f"bench-N{agents}.toml")
+        gen_argv = [py, "-m", "predsync", "generate", "layered", "--agents", str(agents),
+                    "--depth", str(depth), "--in-degree", repr(in_degree),
+                    "--delays", f"{delays[0]}:{delays[1]}", "--q", str(q), "--seed", str(seed),
+                    "--steps", str(steps), "--out", path, "--json"]  # fmt: skip
+        g_secs, g_rss, g_out = _fresh_process(gen_argv)
+        gen = json.loads(g_out)
+        file_mib = os.path.getsize(path) / 2**20
+        say(f"predsync generate: {g_secs:.2f} s, {g_rss:.0f} MiB, wrote {file_mib:.1f} MiB")
+        base = {"agents": agents, "depth": depth, "q": q, "in_degree": in_degree,
+                "delays": list(delays), "seed": int(gen["seed"]), "steps": steps}  # fmt: skip
+        runs: dict[str, list[dict]] = {"memory": [], "file": []}
+        for rep in range(repeats):
+            for mode in ("memory", "file"):
+                spec = dict(base, mode=mode, path=path)
+                secs, rss, out = _fresh_process([py, "-c", _WORKER, json.dumps(spec)])
+                res = json.loads(out)
+                res["process_seconds"] = secs
+                runs[mode].append(res)
+                s = res["seconds"]
+                say(
+                    f"repeat {rep + 1}/{repeats} {'in memory' if mode == 'memory' else 'from file'}"
+                    f": scenario {s['scenario']:.2f} s, design {s['design']:.2f} s, "
+                    f"run {s['run']:.2f} s, peak {res['peak_rss_mib']:.0f} MiB"
+                )
+        cli = None
+        if cli_run:
+            argv = [py, "-m", "predsync", "run", path, "--method", "exact",
+                    "--steps", str(steps), "--json"]  # fmt: skip
+            c_secs, c_rss, _ = _fresh_process(argv)
+            cli = {"seconds": c_secs, "peak_rss_mib": c_rss, "argv": argv[2:]}
+            say(f"predsync run FILE --json: {c_secs:.2f} s, {c_rss:.0f} MiB")
+
+    def med(mode: str) -> dict[str, Any]:
+        rs = runs[mode]
+        keys = rs[0]["seconds"].keys()
+        return {
+            "seconds": {k: statistics.median(r["seconds"][k] for r in rs) for k in keys},
+            "process_seconds": statistics.median(r["process_seconds"] for r in rs),
+            "peak_rss_mib": statistics.median(r["peak_rss_mib"] for r in rs),
+            "distinct_models": rs[0]["distinct_models"],
+            "runs": rs,
+        }
+
+    mem, fil = med("memory"), med("file")
+
+    def whole(m: dict) -> float:
+        s = m["seconds"]
+        return s["import"] + s["whole"]
+
+    out = {
+        "agents": agents,
+        "edges": runs["file"][0]["edges"],
+        "depth": depth,
+        "q": q,
+        "steps": steps,
+        "mean_in_degree": in_degree,
+        "delays": list(delays),
+        "repeats": repeats,
+        "generate": {
+            "seconds": g_secs,
+            "peak_rss_mib": g_rss,
+            "file_mib": file_mib,
+            "seed": int(gen["seed"]),
+        },  # fmt: skip
+        "in_memory": mem,
+        "from_file": fil,
+        "cli_run": cli,
+        "same_scenario": runs["memory"][0]["signature"] == runs["file"][0]["signature"],
+        "ratio_time": whole(fil) / whole(mem),
+        "ratio_run": fil["seconds"]["run"] / mem["seconds"]["run"],
+        "ratio_memory": fil["peak_rss_mib"] / mem["peak_rss_mib"],
+    }
+    if cli is not None:
+        out["ratio_cli_time"] = cli["seconds"] / mem["process_seconds"]
+        out["ratio_cli_memory"] = cli["peak_rss_mib"] / mem["peak_rss_mib"]
+    return out
+
+
+# --------------------------------------------------------------------------- the peer
+
+
+def run_peer(
+    sizes: tuple[int, ...] = (10, 50, 200),
+    steps: int = 200,
+    q: int = 2,
+    in_degree: float = 2.0,
+    delays: tuple[int, int] = (1, 3),
+    seed: int = 0,
+    repeats: int = 3,
+    limit: float | None = None,
+    log=None,
+) -> dict[str, Any]:
+    """The exact method against the peer a control engineer would write (:mod:`predsync.peer`).
+
+    For every ``N`` in ``sizes``: a random layered scenario (depth ``round(sqrt(N))``), its
+    design, and the closed loop of the exact method simulated twice: by predsync's batched
+    engine (median of ``repeats``) and by python-control (``control.ss`` of the augmented
+    system with explicit delay lines, ``control.initial_response``; building the system is
+    timed apart). The trajectories ``v, xi, x, u, e`` are compared.
+
+    Returns
+    -------
+    dict
+        ``rows``: per ``N`` the edges, ``augmented_states``, ``dense_mib``, seconds
+        (``peer_build``, ``peer_simulate``, ``predsync``), ``ratio`` (peer build + simulate over
+        predsync) and ``max_rel_diff``; ``control_import_seconds``.
+    """
+    from predsync._limits import check_bytes, format_bytes
+    from predsync.peer import augmented_system, simulate_peer
+    from predsync.simulate import simulate
+
+    say = log or (lambda *_: None)
+    t0 = time.perf_counter()
+    import control  # noqa: F401 - its import (scipy.signal, matplotlib) is timed apart
+
+    imp = time.perf_counter() - t0
+    rows = []
+    for N in sizes:
+        depth = max(1, min(N, round(np.sqrt(N))))
+        sc = random_scenario(
+            N=N, depth=depth, mean_in_degree=in_degree, delay_range=delays, q=q, p=1,
+            steps=steps, seed=seed, name=f"peer-N{N}",
+        )  # fmt: skip
+        des = design_scenario(sc)
+        tb, aug = _time(lambda sc=sc, des=des: augmented_system(sc, des, "exact", "state"))
+        need = 3 * aug.dense_bytes() + 8 * (steps + 1) * (aug.n_states + aug.C.shape[0])
+        check_bytes(
+            need,
+            f"bench --peer control: N = {N}: the augmented system ({aug.n_states} states, "
+            "dense for python-control)",
+            limit=limit,
+            hint="use smaller --peer-sizes, --q or --delays",
+        )
+        ts, peer = _time(lambda aug=aug: simulate_peer(aug, steps))
+        del aug
+        ours = []
+        for _ in range(max(1, repeats)):
+            secs, res = _time(
+                lambda sc=sc, des=des: simulate(
+                    sc, method="exact", steps=steps, design=des, record_predictions=False
+                )
+            )
+            ours.append(secs)
+        scale = max(1.0, float(np.abs(res.xi).max()), float(np.abs(res.v).max()))
+        diff = max(
+            float(np.abs(peer["v"] - res.v).max()),
+            float(np.abs(peer["xi"] - res.xi).max()),
+            max(float(np.abs(a - b).max()) for a, b in zip(peer["x"], res.x, strict=True)),
+            max(float(np.abs(a - b).max()) for a, b in zip(peer["u"], res.u, strict=True)),
+            float(np.abs(peer["e"] - res.e).max()),
+        )
+        n_states = peer["z"].shape[1]
+        row = {
+            "agents": N,
+            "depth": depth,
+            "edges": len(sc.edges),
+            "augmented_states": n_states,
+            "dense_mib": 8 * n_states * n_states / 2**20,
+            "seconds": {
+                "peer_build": tb,
+                "peer_simulate": ts,
+                "predsync": statistics.median(ours),
+            },
+            "max_rel_diff": diff / scale,
+        }
+        row["ratio"] = (tb + ts) / row["seconds"]["predsync"]
+        rows.append(row)
+        say(
+            f"N = {N}: {n_states} augmented states ({format_bytes(8 * n_states**2)} dense), "
+            f"python-control {tb + ts:.2f} s, predsync {row['seconds']['predsync']:.3f} s"
+        )
+        del peer
+    return {
+        "steps": steps,
+        "q": q,
+        "mean_in_degree": in_degree,
+        "delays": list(delays),
+        "seed": seed,
+        "control_import_seconds": imp,
+        "rows": rows,
+    }

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from predsync import batched_linalg as bl
+from predsync._limits import check_bytes
 from predsync.errors import DesignError
 from predsync.model import Agent, Scenario
 
@@ -577,8 +578,9 @@ class _Progress:
             )
 
 
-#: models designed together in one stack (bounds the stacks' memory)
+#: models designed together in one stack, at most, and the memory of one stack's systems
 _CHUNK = 4096
+_STACK_BYTES = 64 * 2**20
 
 
 def _content_key(model: tuple[np.ndarray | None, ...]) -> tuple:
@@ -619,6 +621,18 @@ def design_models(
             by_id[id(ag)] = u
         index.append(u)
     U = len(first)
+    q = scenario.q
+    # the regulator equations of a model are a (n + p) q x (n + m) q system: refuse one that
+    # does not fit before building it
+    sizes = [((a[0].shape[0] + p) * q, (a[0].shape[0] + a[1].shape[1]) * q) for a in arrays]
+    big = max(range(U), key=lambda u: sizes[u][0] * sizes[u][1])
+    rows, cols = sizes[big]
+    check_bytes(
+        4 * 8 * rows * cols,
+        f"agents[{first[big]}]: the regulator equations (4), a {rows} x {cols} linear system,",
+        hint="a smaller exosystem (q) or fewer states",
+        error=DesignError,
+    )
     out: list[AgentDesign | None] = [None] * U
     prog = _Progress(U, "design", progress)
     if scenario.protocol.gain_method == "lqr":
@@ -626,9 +640,12 @@ def design_models(
         for u, mdl in enumerate(arrays):
             shape = (mdl[0].shape[0], mdl[1].shape[1], mdl[3] is not None, mdl[4] is not None)
             groups.setdefault(shape, []).append(u)
-        for members in groups.values():
-            for c in range(0, len(members), _CHUNK):
-                chunk = members[c : c + _CHUNK]
+        q = scenario.q
+        for (n, m, *_), members in groups.items():
+            dim = (n + m) * q  # the regulator equations' Kronecker system, per model
+            size = max(1, min(_CHUNK, _STACK_BYTES // (8 * dim * dim)))
+            for c in range(0, len(members), size):
+                chunk = members[c : c + size]
                 res = _design_stack(
                     [arrays[u] for u in chunk], [agents[first[u] - 1] for u in chunk], scenario
                 )

@@ -19,6 +19,63 @@ from predsync.cli._common import (
 )
 from predsync.errors import PredsyncError
 
+#: numpy's generators take seeds in 0..2^64 - 1 here (SeedSequence: non-negative integers)
+SEED_MAX = 2**64 - 1
+#: largest exosystem dimension q, state dimension n and output dimension p generated: each
+#: agent's regulator equations (4) are a (n + p) q square linear system
+Q_MAX, N_MAX, P_MAX = 256, 256, 64
+
+
+def seed_int(name: str):
+    """An argparse ``type=`` for seeds: integers in ``0..2^64 - 1`` (numpy refuses negatives)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer in 0..2^64-1, got {text!r}"
+            ) from None
+        if not 0 <= value <= SEED_MAX:
+            raise argparse.ArgumentTypeError(f"expected an integer in 0..2^64-1, got {value}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def bounded_int(name: str, hi: int, what: str):
+    """An argparse ``type=`` for integers in ``1..hi``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or not 1 <= value <= hi:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer in 1..{hi} ({what}), got {text!r}"
+            )
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def generate_memory_bytes(N: int, mean_in_degree: float, n_hi: int, q: int, p: int) -> float:
+    """A rough estimate of what ``predsync generate`` holds at its peak: the scenario's Python
+    objects (about 400 bytes per agent and per edge), its TOML text twice (about
+    ``24 (n^2 + 3 n + q)`` bytes per agent) and one agent's regulator system (4) with the
+    least-squares workspace (``4 ((n + p) q)^2`` floats).
+
+    Examples
+    --------
+    >>> generate_memory_bytes(10_000, 3.0, 4, 4, 1) < 2**30
+    True
+    """
+    per_agent = 400.0 * (1 + mean_in_degree) + 2 * 24.0 * (n_hi**2 + 3 * n_hi + q)
+    return N * per_agent + 4 * 8.0 * ((n_hi + p) * q) ** 2
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -45,13 +102,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--delays", type=int_range("--delays"), default=(1, 10), help="LO:HI (default 1:10)"
     )
     p.add_argument(
-        "--q", type=positive_int("--q"), default=2, help="exosystem dimension (default 2)"
+        "--q",
+        type=bounded_int("--q", Q_MAX, "the exosystem dimension"),
+        default=2,
+        help=f"exosystem dimension, 1..{Q_MAX} (default 2)",
     )
-    p.add_argument("--p", type=positive_int("--p"), default=1, help="regulated outputs (default 1)")
+    p.add_argument(
+        "--p",
+        type=bounded_int("--p", P_MAX, "regulated outputs"),
+        default=1,
+        help=f"regulated outputs, 1..{P_MAX} (default 1)",
+    )
     p.add_argument(
         "--n", type=int_range("--n"), default=(1, 4), help="agent state dimensions LO:HI"
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int("--seed"), default=0, help="0..2^64-1 (default 0)")
     p.add_argument("--steps", type=positive_int("--steps"), default=200, help="K (default 200)")
     p.add_argument("--controller", choices=["state", "output"], default="state")
     p.add_argument(
@@ -66,6 +131,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from predsync._limits import check_bytes
     from predsync.analysis import analyze_network
     from predsync.design import design
     from predsync.generate import random_scenario
@@ -73,6 +139,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.depth is not None and args.depth > args.agents:
         raise PredsyncError(f"--depth: expected at most --agents = {args.agents}, got {args.depth}")
+    if not 1 <= args.n[0] <= args.n[1] <= N_MAX:
+        raise PredsyncError(f"--n: expected 1 <= LO <= HI <= {N_MAX}, got {args.n[0]}:{args.n[1]}")
+    lo, hi = args.delays
+    if lo < 1:
+        raise PredsyncError(f"--delays: expected 1 <= LO <= HI, got {lo}:{hi}")
+    check_bytes(
+        generate_memory_bytes(args.agents, args.in_degree, max(args.n[1], args.p), args.q, args.p),
+        f"generate: {args.agents} agents (scenario, TOML text, regulator equations)",
+        hint="use fewer --agents, a smaller --q or --n",
+    )
     failures = []
     for attempt in range(args.attempts):
         seed = args.seed + attempt
