@@ -247,7 +247,9 @@ def format_report(rep: dict[str, Any]) -> str:
     given = "given" if rep["beta_given"] else "chosen: 2 / (d_min + d_max)"
     add(f"  beta = {rep['beta']:g} ({given})")
     rng = rep["beta_range"]
-    rng_txt = "empty" if rng is None else f"({rng[0]:.6g}, {rng[1]:.6g})"
+    from predsync.design import format_interval
+
+    rng_txt = "empty" if rng is None else format_interval(rng[0], rng[1], digits=6)
     add(f"  admissible beta: {rng_txt}; best beta = 2 / (d_min + d_max) = {rep['beta_best']:.6g}")
     add(
         f"  rho = rho(S) * rho(I - beta (H + D_0)) = {rep['rho_S']:.6g} * "
