@@ -448,3 +448,12 @@ def test_the_fleet_design_benchmark_runs():
     assert "40 distinct models" in out.stdout and "design / bare loop" in out.stdout
     diff = float(out.stdout.rsplit("dlqr: ", 1)[1])
     assert diff < 1e-8
+
+
+def test_design_refuses_regulator_systems_that_do_not_fit(monkeypatch):
+    monkeypatch.setattr("predsync._limits.available_bytes", lambda: 1000)
+    with pytest.raises(DesignError) as err:
+        design(paper_example())
+    msg = str(err.value)
+    assert msg.startswith("agents[1]: the regulator equations (4), a 8 x 8 linear system, need")
+    assert "more than the 1e+03 B available" in msg

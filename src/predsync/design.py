@@ -625,14 +625,15 @@ def design_models(
     # the regulator equations of a model are a (n + p) q x (n + m) q system: refuse one that
     # does not fit before building it
     sizes = [((a[0].shape[0] + p) * q, (a[0].shape[0] + a[1].shape[1]) * q) for a in arrays]
-    big = max(range(U), key=lambda u: sizes[u][0] * sizes[u][1])
-    rows, cols = sizes[big]
-    check_bytes(
-        4 * 8 * rows * cols,
-        f"agents[{first[big]}]: the regulator equations (4), a {rows} x {cols} linear system,",
-        hint="a smaller exosystem (q) or fewer states",
-        error=DesignError,
-    )
+    if U:
+        big = max(range(U), key=lambda u: sizes[u][0] * sizes[u][1])
+        rows, cols = sizes[big]
+        check_bytes(
+            4 * 8 * rows * cols,
+            f"agents[{first[big]}]: the regulator equations (4), a {rows} x {cols} linear system,",
+            hint="a smaller exosystem (q) or fewer states",
+            error=DesignError,
+        )
     out: list[AgentDesign | None] = [None] * U
     prog = _Progress(U, "design", progress)
     if scenario.protocol.gain_method == "lqr":
