@@ -22,7 +22,7 @@ the design only (no node or engine code), for every observer protocol:
 Plants ``x_i(k+1) = A_i x_i + B_i u_i`` with ``u_i = K_i x_i + K_xi_i xi_i`` (state feedback) or
 ``K_i xhat_i + K_xi_i xi_i`` and ``xhat_i(k+1) = A_i xhat_i + B_i u_i + L_i (y_i - C_i xhat_i)``
 (output feedback). :func:`simulate_peer` hands the dense matrices to ``control.ss`` and
-``control.initial_response``; that is what :command:`predsync bench --peer control` times
+``control.initial_response``; that is what ``predsync bench --peer control`` times
 against the exact method.
 
 Examples
