@@ -8,7 +8,7 @@ the deadline-miss rate (misses over the messages due, i.e. over edges and steps
 and how busy the machine's cores were (every process on the host, from ``/proc/stat``).
 The answer is the largest ``N`` whose miss rate is below 0.1 %. A shared or virtual machine
 also stalls *every* process at once now and then (on the development VM a lone
-``SCHED_FIFO`` process sleeping 1 ms overslept by ~100 ms about once in 10 s); the steps
+``SCHED_FIFO`` process sleeping 1 ms in a loop overslept once by 101 ms in 10 s); the steps
 every process began half a period late are counted as *stall steps*, and the miss rate
 is also given without the misses whose message was in flight across one. The run stops
 after two counts in a row whose miss rate outside stalls is 0.1 % or more. ``--priority P``
