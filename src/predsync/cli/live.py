@@ -169,6 +169,12 @@ def format_text(session, scenario) -> str:
             f"{row['fill_steps']:>5}  {row['max_age'] if row['max_age'] is not None else '-':>7}"
             f"  {k0s:>10}  {row['T']:>3}"
         )
+    for e, (j, i) in enumerate(live.edges):
+        d = live.message_delay[e]
+        values, counts = np.unique(d[d >= 0], return_counts=True)
+        if values.size > 1:  # the network added jitter on this edge: its distribution
+            dist = ", ".join(f"{v} x{c}" for v, c in zip(values, counts, strict=True))
+            lines.append(f"  {j}->{i} realized delays (steps x messages): {dist}")
     lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
     if lat.size:
         p50, p99 = np.quantile(lat, [0.5, 0.99])
