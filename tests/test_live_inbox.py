@@ -131,3 +131,8 @@ def test_the_report_page_of_a_run(tmp_path):
     assert "1 deadline misses" in page and "Paper example" not in page
     for png in ("live_delays.png", "live_replay.png", "live_misses.png"):
         assert (tmp_path / png).stat().st_size > 10_000 and png in page
+    from predsync.cli.live import format_text
+
+    text = format_text(session, SC)
+    assert "1->3 realized delays (steps x messages): 11 x49, 13 x1" in text
+    assert "1->3    11    11..13       1      1       12           4    4" in text
