@@ -158,6 +158,8 @@ def test_a_period_shorter_than_the_step_is_refused(tiny, tmp_path, capsys):
         (["--dds-config", "nosuch.xml"], "--dds-config: nosuch.xml is not a file"),
         (["--domain", "233"], "--domain: expected an integer in 0..232, got 233"),
         (["--method", "uncompensated", "--receive", "freshest", "--plant", "x"], "--plant"),
+        (["--priority", "0"], "--priority: expected an integer in 1..99, got 0"),
+        (["--method", "propagated", "--on-crash", "continue", "--plant", "no.such:f"], "no.such"),
     ],
 )
 def test_unusable_dds_settings_are_one_line(tiny, tmp_path, capsys, extra, needle):
