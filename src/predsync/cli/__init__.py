@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "generate": "generate",
     "bench": "bench",
     "sweep": "sweep",
+    "live": "live",
 }
 #: sub-command name -> the one-line help its module gives (``predsync --help`` lists these
 #: without importing the modules; tests/test_imports.py checks that they agree)
@@ -38,6 +39,7 @@ SUMMARIES: dict[str, str] = {
     "generate": "write a random scenario (layered DAG, chain, dense DAG) as TOML",
     "bench": "time the exact method against the delay-free floor",
     "sweep": "run a study (grid sweep / Monte Carlo) on Dask",
+    "live": "run every node as its own process over Cyclone DDS",
 }
 
 
