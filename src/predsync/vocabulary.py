@@ -31,6 +31,7 @@ __all__ = [
     "RECORD",
     "RECOMPUTE",
     "GAIN_METHODS",
+    "LIVE_RECEIVE",
     "check_choice",
     "check_method",
     "check_controller",
@@ -56,6 +57,9 @@ RECORD: tuple[str, ...] = ("outputs", "states", "observers", "predictions", "all
 RECOMPUTE: tuple[str, ...] = ("auto", "always")
 #: how gains that a scenario does not give are designed
 GAIN_METHODS: tuple[str, ...] = ("lqr", "place")
+#: receive policies the live runtime realizes (docs/networks.md#receive-policies): the
+#: de-jitter buffer of the paper's constant-delay world, and the newest usable message
+LIVE_RECEIVE: tuple[str, ...] = ("playout", "freshest")
 
 
 def check_choice(value: object, choices: Sequence[str], where: str) -> str:
