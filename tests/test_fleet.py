@@ -287,7 +287,14 @@ def _paper_text(**subs) -> str:
 
 
 def test_nan_residual_does_not_pass_assumption_3():
-    sc = loads_scenario(_paper_text(F="[[1e308, -1e308]]"), source="f.toml")
+    # a file refuses |F| > 1e12 at load (scenario-format.md#ranges); the design's own check
+    # is for scenarios built in Python without the loader
+    from predsync.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="exosystem.F: row 1, column 1: expected a number"):
+        loads_scenario(_paper_text(F="[[1e308, -1e308]]"), source="f.toml")
+    sc = paper_example()
+    sc = replace(sc, exosystem=replace(sc.exosystem, F=np.array([[1e308, -1e308]])))
     with pytest.raises(DesignError) as err:
         design(sc)
     msg = str(err.value)

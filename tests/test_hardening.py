@@ -305,10 +305,12 @@ def _prepare(name: str, case: Case, base: Path) -> tuple[Path, dict, str | None]
 
 
 #: the CLI as the user nobody: the interpreter may live where nobody cannot read (/root),
-#: so the process imports what the command needs, then gives up root and runs it
+#: so the process first runs the command once as root without output files (every module
+#: the command needs is then imported), then gives up root and runs it as asked
 _AS_NOBODY = (
-    "import os, sys, tomllib, predsync.cli.run, predsync.resources, predsync.scenario_io; "
-    "from predsync.cli import main; "
+    "import os, sys, locale; from predsync.cli import main; "
+    "main([a for a in sys.argv[1:] if not a.startswith('--csv') and '/' not in a]"
+    " + ['--quiet', '--steps', '2']); "
     "os.setgroups([]); os.setgid(65534); os.setuid(65534); "
     "sys.exit(main(sys.argv[1:]))"
 )

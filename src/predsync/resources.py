@@ -28,9 +28,9 @@ the quantity, the estimate, the limit and the ways out::
     8.6 GiB, records 1.2 MiB), more than the limit of 4 GiB (--max-memory); ways out:
     the reference engine (needs 31 MiB), fewer steps (...), record fewer variables (...)
 
-The default limit is the memory available now (``MemAvailable`` of ``/proc/meminfo``, or
-``psutil`` when there is no ``/proc``): a run that fits is not killed by the kernel for
-its own allocations. The estimates are checked against measured allocations
+The default limit is the memory available now (``MemAvailable`` of ``/proc/meminfo``; the
+physical memory where that is missing: :mod:`predsync._limits`): a run that fits is not
+killed by the kernel for its own allocations. The estimates are checked against measured allocations
 (``tracemalloc``) in ``tests/test_resources.py``.
 
 Examples
@@ -57,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from predsync._limits import available_bytes, format_bytes
 from predsync.errors import PredsyncError, ResourceError, ScenarioError
 from predsync.vocabulary import ENGINE_CHOICES, RECORD
 
@@ -111,33 +112,16 @@ def memory_limit(limit: int | str | None) -> Iterator[None]:
         _DEFAULT_LIMIT[0] = old
 
 
-def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation now, or ``None`` if unknown.
-
-    ``MemAvailable`` of ``/proc/meminfo`` (Linux), else ``psutil.virtual_memory().available``
-    if psutil is installed.
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation now: :func:`predsync._limits.available_bytes`
+    (``MemAvailable`` of ``/proc/meminfo``; the physical memory where that is missing).
 
     Examples
     --------
-    >>> m = available_memory()
-    >>> m is None or m > 0
+    >>> available_memory() > 0
     True
     """
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        import psutil
-    except ImportError:
-        return None
-    try:
-        return int(psutil.virtual_memory().available)
-    except Exception:  # pragma: no cover - psutil on an unusual platform
-        return None
+    return available_bytes()
 
 
 _UNITS = {
@@ -189,22 +173,6 @@ def parse_memory(text: str | int | float, where: str = "--max-memory") -> int:
     if not math.isfinite(value) or value <= 0 or value * unit > 2**62:
         raise bad
     return int(value * unit)
-
-
-def format_bytes(n: float) -> str:
-    """``"8.6 GiB"``, ``"31 MiB"``, ``"512 B"``.
-
-    Examples
-    --------
-    >>> format_bytes(9.2e9), format_bytes(31 * 2**20), format_bytes(512), format_bytes(3e22)
-    ('8.6 GiB', '31 MiB', '512 B', '25 ZiB')
-    """
-    n = float(n)
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
-        if abs(n) < 1024:
-            return f"{n:.0f} {unit}" if unit == "B" or n >= 10 else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.0f} ZiB" if n >= 10 else f"{n:.1f} ZiB"
 
 
 def record_set(record: str | Iterable[str] | None = "all") -> frozenset[str]:

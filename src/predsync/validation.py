@@ -316,6 +316,7 @@ def as_float(
         and math.isfinite(value)
         and minimum is None
         and maximum is None
+        and (max_abs is None or abs(value) <= max_abs)
         and (value > 0 or not positive)
     ):
         return value
