@@ -205,11 +205,14 @@ def _run_scenario(text: str) -> str:
     return "ran"
 
 
-def _settings(n: int):
+def _settings(n: int, *, fixed: bool = True):
+    """``fixed``: the same examples every run (``make test``: counts one can quote);
+    the slow runs draw new ones each time."""
     return settings(
         max_examples=n,
         deadline=None,
         database=None,
+        derandomize=fixed,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
     )
 
@@ -225,7 +228,7 @@ def test_well_formed_scenarios_run_or_are_refused_in_one_line(d):
 
 
 @pytest.mark.slow
-@_settings(400)
+@_settings(400, fixed=False)
 @given(scenario_dicts())
 def test_well_formed_scenarios_many(d):
     _fuzz_well_formed(d)
@@ -302,7 +305,7 @@ def test_ill_formed_scenarios_are_refused_in_one_line_naming_the_field(d, data):
 
 
 @pytest.mark.slow
-@_settings(1500)
+@_settings(1500, fixed=False)
 @given(scenario_dicts(), st.data())
 def test_ill_formed_scenarios_many(d, data):
     _fuzz_ill_formed(d, data)
