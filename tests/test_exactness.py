@@ -135,7 +135,8 @@ def check_against_literal(sc, K, controller):
         net.step(k)
         for i, node in net.agents.items():
             for r, msg in node.last_outbox.items():
-                close(msg, lit["sent"][(i, r)][k])
+                assert msg.stamp == k
+                close(msg.payload, lit["sent"][(i, r)][k])
     return res
 
 
@@ -247,7 +248,7 @@ def test_paper_window_14_is_too_short():
         for k in range(sc.steps + 1):
             xi1.append(net.agents[1].xi.copy())
             net.step(k)
-            sent.append(net.agents[1].last_outbox[3])  # {Xi_{1,3,s}(k)}, s = 0..11
+            sent.append(net.agents[1].last_outbox[3].payload)  # {Xi_{1,3,s}(k)}, s = 0..11
         xi1 = np.array(xi1)
         tau = 11
         errs = []  # max_s |Xi_{1,3,s}(k) - xi_1(k + tau + s)| for T_1 <= k

@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 from predsync.design import design
 from predsync.errors import PredsyncError
 from predsync.live.clock import parse_duration_ns
-from predsync.live.inbox import InEdgeSpec, Receiver
 from predsync.live.replay import max_difference, replay, usage_mismatches
+from predsync.nodes import AgentNode, InEdge, Message
 from predsync.scenarios import paper_example
 from predsync.simulate import simulate
 
@@ -76,29 +76,37 @@ def test_a_late_agent_message_changes_what_is_used_and_the_replay_sees_it():
     assert late.deadline_miss.sum() == 1
 
 
+def _node(in_edges, method, policy):
+    return AgentNode(
+        A=[[0.5]], B=[[1.0]], C=[[1.0]], K=[[0.0]], K_xi=[[0.0]], S=np.eye(1), beta=0.5,
+        in_edges=in_edges, out_edges={}, method=method, receive=policy,
+    )  # fmt: skip
+
+
 def test_playout_and_freshest_differ_only_with_a_bound():
-    S = np.eye(1)
-    for policy, used in (("playout", 2), ("freshest", 4)):
-        rx = Receiver(S, {0: InEdgeSpec(delay=2, rows=1, bound=4)}, "uncompensated", policy)
-        for s in range(5):
-            rx.deliver(0, s, np.array([float(s)]))
-        inbox, use = rx.inbox(6)
-        assert use[0].stamp == used and inbox[0][0] == used
+    """A live agent hands its node the arrivals; the node's policy picks (docs/networks.md)."""
+    for policy, used in (("playout", 2), ("freshest", 4), ("nominal", 4)):
+        node = _node({0: InEdge(1.0, 2, bound=4)}, "uncompensated", policy)
+        msgs = [Message(s, np.array([float(s)])) for s in range(5)]
+        node.step(6, {0: msgs}, np.zeros(1))
+        use = node.last_use[0]
+        assert use.stamp == used and use.age == (2 if policy == "nominal" else 6 - used)
+        # the observer read exactly that message: xi(7) = S_hat xi(6) + beta S m
+        assert node.xi[0] == 0.5 * used
 
 
 def test_before_the_first_message_the_input_is_none_and_a_miss_is_counted():
-    rx = Receiver(np.eye(2), {0: InEdgeSpec(delay=3, rows=2)}, "exact", "playout")
-    inbox, use = rx.inbox(2)
-    assert inbox[0] is None and not use[0].missed  # nothing due yet (eq. (22))
-    inbox, use = rx.inbox(3)
-    assert inbox[0] is None and use[0].missed
+    node = _node({0: InEdge(1.0, 3)}, "exact", "playout")
+    node.step(2, {}, np.zeros(1))
+    use = node.last_use[0]
+    assert use.stamp is None and not use.missed  # nothing due yet (eq. (22))
+    node.step(3, {0: []}, np.zeros(1))
+    assert node.last_use[0].stamp is None and node.last_use[0].missed
 
 
-def test_delay_free_and_an_unknown_policy_are_refused():
-    with pytest.raises(PredsyncError, match="delay-free has no channel"):
-        Receiver(np.eye(1), {}, "delay-free", "playout")
-    with pytest.raises(PredsyncError, match="receive: expected one of"):
-        Receiver(np.eye(1), {}, "exact", "nominal")
+def test_an_unknown_policy_is_refused():
+    with pytest.raises(PredsyncError, match="receive: expected one of freshest, playout"):
+        _node({0: InEdge(1.0, 3)}, "exact", "newest")
 
 
 @pytest.mark.parametrize("text", ["20", "ms", "-5ms", "0s", "nanms", "infs"])

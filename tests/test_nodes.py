@@ -32,6 +32,7 @@ LOCAL_DATA = {
     "controller",
     "xi0",
     "xhat0",
+    "receive",
 }
 
 
@@ -65,10 +66,13 @@ def test_agent_node_from_local_data_reproduces_network_run():
         x3 = net.x[3].copy()
         rec = net.step(k)
         sent_by_1[k] = rec["agents"][1]["outbox"][3]
-        inbox = {1: sent_by_1.get(k - 11)}  # None before the first arrival
-        u, out = mine.step(k, inbox, x3)
+        arrived = sent_by_1.get(k - 11)  # the message sent 11 steps ago, stamped k - 11
+        u, out = mine.step(k, {1: [arrived] if arrived else []}, x3)
         np.testing.assert_allclose(u, rec["agents"][3]["u"], atol=1e-13)
-        np.testing.assert_allclose(out[4], rec["agents"][3]["outbox"][4], atol=1e-13)
+        assert out[4].stamp == k
+        np.testing.assert_allclose(
+            out[4].payload, rec["agents"][3]["outbox"][4].payload, atol=1e-13
+        )
         np.testing.assert_allclose(mine.xi, net.agents[3].xi, atol=1e-13)
 
 
@@ -82,9 +86,9 @@ def test_message_window_sizes_match_table_1():
         sc.exosystem.v0,
         {i: OutEdge(t, net.windows[(0, i)]) for (j, i), t in PAPER_DELAYS.items() if j == 0},
     )
-    shapes = {(0, i): m.shape for i, m in exo.step(0).items()}
+    shapes = {(0, i): m.payload.shape for i, m in exo.step(0).items()}
     for i, node in net.agents.items():
-        shapes.update({(i, r): m.shape for r, m in node.last_outbox.items()})
+        shapes.update({(i, r): m.payload.shape for r, m in node.last_outbox.items()})
     # P_{j,i} = {0..w_i}, w = (21, 9, 11, 0) for agents 1..4
     assert shapes == {
         (0, 1): (22, 2),
@@ -121,7 +125,7 @@ def test_zero_prehistory_eq22():
         u, out = node.step(k, {0: None, 2: None}, np.zeros(2))
         np.testing.assert_allclose(u, xi)  # K 0 + K_xi xi
         expected = np.array([np.linalg.matrix_power(S_hat, 2 + s) @ xi for s in range(4)])
-        np.testing.assert_allclose(out[5], expected, atol=1e-14)
+        np.testing.assert_allclose(out[5].payload, expected, atol=1e-14)
         xi = S_hat @ xi
         np.testing.assert_allclose(node.xi, xi, atol=1e-14)
 

@@ -10,6 +10,10 @@ with ``w(pi)`` the sum of delays and ``L(pi)`` the number of edges, and
 ``w_i = 0`` for a sink. Every edge into ``i`` carries the window ``{0..w_i}``.
 When every path can be extended to agent N (the paper's ``a_{i,i-1} > 0``),
 ``w_i`` equals Definition 1's ``w_{i,N}``.
+
+Under a real network (docs/networks.md) the same numbers are computed with the design
+bounds ``tau_bar_{j,i}`` in place of the delays (:func:`analyze_network` with ``bounds``,
+:func:`scenario_analysis`); a window then carries ``tau_bar - tau + w_i + 1`` entries.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ __all__ = [
     "acyclic_subgraph",
     "NetworkAnalysis",
     "analyze_network",
+    "scenario_analysis",
 ]
 
 Delays = Mapping[tuple[int, int], int]
@@ -146,22 +151,30 @@ def _prediction_lengths(delays: Delays, w: dict[int, int]) -> dict[int, int]:
     return H
 
 
-def _comm_load(delays: Delays, q: int, w: dict[int, int], l_max: int) -> dict:
+def _comm_load(
+    delays: Delays, q: int, w: dict[int, int], l_max: int, bounds: Delays | None = None
+) -> dict:
+    """Table 1's loads; with ``bounds`` every window is widened by ``tau_bar - tau`` and the
+    shift register carries ``tau_bar - tau + 1`` entries per edge (docs/networks.md)."""
     received = dict.fromkeys(w, 0)
     sent = dict.fromkeys(w, 0)
-    for j, i in delays:
-        received[i] += w[i] + 1
-        sent[j] += w[i] + 1
+    shift = 0
+    for (j, i), tau in delays.items():
+        spread = 0 if bounds is None else int(bounds[(j, i)]) - int(tau)
+        received[i] += spread + w[i] + 1
+        sent[j] += spread + w[i] + 1
+        shift += spread + 1
     total = sum(received.values())
     n_edges = len(delays)
-    tau_max = max((int(t) for t in delays.values()), default=0)
+    top = bounds if bounds is not None else delays
+    tau_max = max((int(t) for t in top.values()), default=0)
     return {
         "received": received,
         "sent": sent,
         "full_window_arrays": total,
         "C_max": q * total,
         "C_bound": q * n_edges * (1 + (tau_max - 1) * l_max) if n_edges else 0,
-        "shift_register": q * n_edges,
+        "shift_register": q * shift,
     }
 
 
@@ -405,6 +418,9 @@ class NetworkAnalysis:
         ``d_i^-``: number of in-neighbours.
     load : dict
         :func:`comm_load` output.
+    bounds : dict or None
+        ``{(j, i): tau_bar_{j,i}}`` when the numbers were computed under design bounds
+        (docs/networks.md); ``None``: with the delays (the paper).
     """
 
     order: list[int]
@@ -415,6 +431,7 @@ class NetworkAnalysis:
     H: dict[int, int]
     in_degree: dict[int, int]
     load: dict = field(default_factory=dict)
+    bounds: dict[tuple[int, int], int] | None = None
 
     @property
     def T_max(self) -> int:
@@ -422,8 +439,14 @@ class NetworkAnalysis:
         return max(self.T.values())
 
 
-def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnalysis:
+def analyze_network(
+    delays: Delays, q: int, N: int | None = None, bounds: Delays | None = None
+) -> NetworkAnalysis:
     """Compute every graph number for the delays ``{(j, i): tau}`` (nodes ``0..N``).
+
+    With ``bounds`` ``{(j, i): tau_bar}`` (``>= tau``; docs/networks.md) the horizons
+    ``w_i``, ``H_i`` and exactness times ``T_i`` are those of the bounds, and the loads
+    count the widened windows; ``bounds`` equal to the delays give the paper's numbers.
 
     Examples
     --------
@@ -431,8 +454,15 @@ def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnal
     >>> net = analyze_network(tau, q=2)
     >>> net.T[4], net.w[1], net.windows[(1, 3)], net.H[1]
     (27, 21, 11, 22)
+    >>> tb = {e: t + 2 for e, t in tau.items()}       # jitter 2 on every edge
+    >>> under = analyze_network(tau, q=2, bounds=tb)
+    >>> under.T[4], under.w[1], under.load["full_window_arrays"], under.load["shift_register"]
+    (33, 25, 81, 42)
     """
-    g = _graph(delays, range(N + 1) if N is not None else None)
+    if bounds is not None and all(int(bounds[e]) == int(t) for e, t in delays.items()):
+        bounds = None
+    top = delays if bounds is None else {e: int(bounds[e]) for e in delays}
+    g = _graph(top, range(N + 1) if N is not None else None)
     indeg = dict.fromkeys(g.order, 0)
     for _j, i in delays:
         indeg[i] += 1
@@ -444,7 +474,23 @@ def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnal
         w=w,
         T=_exact_from(g),
         windows={(j, i): w[i] for (j, i) in sorted(delays)},
-        H=_prediction_lengths(delays, w),
+        H=_prediction_lengths(top, w),
         in_degree=dict(sorted(indeg.items())),
-        load=_comm_load(delays, q, w, max(layer.values(), default=0)),
+        load=_comm_load(delays, q, w, max(layer.values(), default=0), bounds),
+        bounds=None if bounds is None else dict(sorted(top.items())),
     )
+
+
+def scenario_analysis(scenario) -> NetworkAnalysis:
+    """:func:`analyze_network` of a scenario, under its design bounds (docs/networks.md).
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> scenario_analysis(paper_example()).T[4]
+    27
+    """
+    from predsync.network import bounds
+
+    b = bounds(scenario) if any(e.channel for e in scenario.edges) or scenario.network else None
+    return analyze_network(scenario.delays(), scenario.q, scenario.N, bounds=b)

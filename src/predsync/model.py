@@ -20,6 +20,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from predsync.network import Channel, Network
+
 __all__ = ["Agent", "Exosystem", "Edge", "Protocol", "Scenario"]
 
 Array = np.ndarray
@@ -57,6 +59,8 @@ class Agent:
 
     ``K`` and ``L`` are ``None`` when they are to be designed
     (:func:`predsync.design.design`). ``x0``, ``xi0`` and ``xhat0`` default to zeros.
+    ``clock_offset`` ``c_i``: the agent's step counter reads ``k + c_i`` at true step ``k``
+    (docs/networks.md).
     """
 
     A: Array
@@ -68,6 +72,7 @@ class Agent:
     xi0: Array | None = None
     xhat0: Array | None = None
     name: str | None = None
+    clock_offset: int = 0
 
     @property
     def n(self) -> int:
@@ -87,12 +92,17 @@ class Agent:
 
 @dataclass(frozen=True)
 class Edge:
-    """Directed edge ``j -> i`` (agent ``i`` receives from ``j``), ``a_{i,j}``, ``tau_{j,i}``."""
+    """Directed edge ``j -> i`` (agent ``i`` receives from ``j``), ``a_{i,j}``, ``tau_{j,i}``.
+
+    ``channel`` (:class:`predsync.network.Channel`): jitter, loss, mismatch and the design
+    bound of the edge (``None``: the ``[network]`` defaults, else the ideal network).
+    """
 
     source: int
     target: int
     delay: int
     weight: float = 1.0
+    channel: Channel | None = None
 
 
 @dataclass(frozen=True)
@@ -100,6 +110,8 @@ class Protocol:
     """Protocol settings: coupling gain ``beta`` (``None``: chosen), controller type,
     and the LQR weights used when gains are designed (``Q = q_weight I``, ``R = r_weight I``).
     ``gain_method`` is ``"lqr"`` or ``"place"`` (poles at ``poles`` radius, see design).
+    ``receive`` (``freshest``, ``playout``, ``nominal``) and ``send`` (``full``, ``shift``):
+    how agents use and send messages over a real network (docs/networks.md).
     """
 
     beta: float | None = None
@@ -107,6 +119,8 @@ class Protocol:
     q_weight: float = 1.0
     r_weight: float = 1.0
     gain_method: str = "lqr"
+    receive: str = "freshest"
+    send: str = "full"
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,6 +137,8 @@ class Scenario:
         ``agents[i-1]`` is agent ``i``.
     edges : tuple of Edge
     protocol : Protocol
+    network : Network or None
+        The ``[network]`` section: seed and default channel (docs/networks.md).
     """
 
     name: str
@@ -131,6 +147,7 @@ class Scenario:
     agents: tuple[Agent, ...]
     edges: tuple[Edge, ...]
     protocol: Protocol = field(default_factory=Protocol)
+    network: Network | None = None
 
     @property
     def N(self) -> int:

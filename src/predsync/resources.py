@@ -18,6 +18,12 @@ engines allocate:
   windows of ``(w_i + 1) q`` numbers (exact) or single vectors, and each agent's trajectory;
 * **history** (batched, other methods) -- the ring of the last ``tau_max + 1`` observer
   states;
+* **network** (a real network, docs/networks.md) -- the realization ``message_delay``
+  (``E (K + 1)`` integers), what every receiver used (ages and fills, ``E (K + 1)``) and,
+  for the batched engine, the selection and the per-agent schedule of
+  :mod:`predsync.engines.schedule` (``N (K + 1)``) with their temporaries; the rings then
+  cover the oldest message a receiver may use (estimated from the realization: its
+  largest delay plus its longest run of losses);
 * **results** -- the metrics' temporaries and, when files are written, the output table.
 
 :func:`plan_run` picks the engine (``"auto"``: batched, unless its estimate does not fit
@@ -252,19 +258,24 @@ class Plan:
         The memory limit in bytes (``None``: unknown, nothing refused).
     note : str
         Why ``auto`` chose the reference engine (empty otherwise).
+    realization : Realization or None
+        The run's realization (drawn here when not given; :func:`predsync.network.realize`).
     """
 
     engine: str
     estimate: Estimate
     limit: int | None
     note: str = ""
+    realization: Any = None
 
 
 def _graph_arrays(
     scenario: Any, windows: Mapping | None, analysis: Any = None
 ) -> dict[str, np.ndarray]:
-    """Per-edge and per-agent integer arrays (int64: delays are at most 1e6 after load)."""
-    from predsync.analysis import analyze_network
+    """Per-edge and per-agent integer arrays (int64: delays are at most 1e6 after load);
+    horizons under the design bounds ``tau_bar`` (docs/networks.md)."""
+    from predsync.analysis import scenario_analysis
+    from predsync.network import edge_channels
     from predsync.validation import MAX_DELAY, as_int
 
     sc = scenario
@@ -275,7 +286,8 @@ def _graph_arrays(
     src = np.fromiter((int(e.source) for e in sc.edges), np.int64, len(sc.edges))
     dst = np.fromiter((int(e.target) for e in sc.edges), np.int64, len(sc.edges))
     tau = np.fromiter((int(e.delay) for e in sc.edges), np.int64, len(sc.edges))
-    an = analysis if analysis is not None else analyze_network(sc.delays(), sc.q, N)
+    tb = np.fromiter((ch.bound for ch in edge_channels(sc)), np.int64, len(sc.edges))
+    an = analysis if analysis is not None else scenario_analysis(sc)
     w = np.array([an.w.get(v, 0) for v in range(N + 1)], dtype=np.int64)
     T = np.array([an.T.get(v, -1) for v in range(N + 1)], dtype=np.int64)
     win = w[dst].copy()
@@ -286,8 +298,25 @@ def _graph_arrays(
             if k is not None:
                 win[k] = int(val)
     H = np.zeros(N + 1, dtype=np.int64)
-    np.maximum.at(H, src, tau + win)
-    return {"src": src, "dst": dst, "tau": tau, "win": win, "H": H, "T": T}
+    np.maximum.at(H, src, tb + win)
+    return {"src": src, "dst": dst, "tau": tau, "win": win, "H": H, "T": T, "tb": tb}
+
+
+def _oldest_age(realization: Any, tb: np.ndarray) -> int:
+    """An estimate of the oldest message a receiver uses: the largest bound or delay of the
+    realization plus its longest run of consecutive losses (``tau_bar`` when ideal)."""
+    top = int(tb.max(initial=1))
+    if realization is None or realization.ideal:
+        return top
+    md = realization.table
+    run = 0
+    lost = md < 0
+    if lost.any():
+        cur = np.zeros(md.shape[0], dtype=np.int64)
+        for k in range(md.shape[1]):  # consecutive losses per edge, the longest anywhere
+            cur = np.where(lost[:, k], cur + 1, 0)
+            run = max(run, int(cur.max()))
+    return max(top, int(md.max(initial=1))) + run + 1
 
 
 def estimate_run(
@@ -302,6 +331,8 @@ def estimate_run(
     recompute: str = "auto",
     write_files: bool = False,
     graph: Mapping[str, np.ndarray] | None = None,
+    realization: Any = None,
+    oldest: int | None = None,
 ) -> Estimate:
     """Peak memory and work of one run, from the scenario alone (nothing is allocated).
 
@@ -319,6 +350,11 @@ def estimate_run(
     recompute : {"auto", "always"}
     write_files : bool
         Count the output table of ``to_csv`` / ``to_netcdf``.
+    realization : Realization, optional
+        The run's realization (:func:`predsync.network.realize`; default: the scenario's
+        channels decide whether the network is ideal).
+    oldest : int, optional
+        The oldest message a receiver may use (default: estimated from ``realization``).
 
     Returns
     -------
@@ -345,7 +381,20 @@ def estimate_run(
     n = np.array([ag.A.shape[0] for ag in sc.agents], dtype=np.int64)
     m = np.array([ag.B.shape[1] for ag in sc.agents], dtype=np.int64)
     src, dst, tau, win, H, T = g["src"], g["dst"], g["tau"], g["win"], g["H"], g["T"]
+    tb = g.get("tb", tau)
     exact = method == "exact"
+    E = len(src)
+    from predsync.network import clock_offsets, edge_channels
+
+    if realization is None:
+        ideal_real = all(ch.ideal for ch in edge_channels(sc))
+    else:
+        ideal_real = realization.ideal
+    offsets = clock_offsets(sc).any()
+    general = method != "delay-free" and not (
+        ideal_real and not offsets and np.array_equal(tb, tau)
+    )
+    age_max = _oldest_age(realization, tb) if oldest is None else int(oldest)
     output = controller == "output"
     agent_e = src > 0
     n_agent_edges = int(agent_e.sum())
@@ -373,7 +422,24 @@ def estimate_run(
     parts: dict[str, int] = {"records": records, "results": results}
     Hp = np.maximum(H[1:], 1)
     tau_max = int(tau.max(initial=1))
-    if batched and exact:
+    if method != "delay-free":
+        parts.update(_network_parts(E, N, K1, batched, general, ideal_real, exact, q))
+    if batched and exact and general:
+        Hmax = int(Hp.max(initial=1))
+        lag = max(Hmax + 2, age_max + Hmax + 2)
+        R = 1 << max(1, lag - 1).bit_length()
+        W = N + 1
+        Ltot = int(Hp.sum())
+        parts["history"] = _F * q * 2 * R * W
+        Rz = age_max + 1
+        parts["trajectories"] = _F * q * (Rz * Ltot + K1 + age_max + Hmax + 2)
+        cnt = np.minimum(win, Hp[dst - 1] - 1) + 1
+        pairs = int(cnt.sum())
+        parts["pairs"] = 40 * pairs + _PAIR_BYTES * min(pairs, 2**22) + _F * q * 2 * Ltot
+        always = recompute == "always" or bool(windows)
+        Tf = np.where(T[1:] < 0, K1, T[1:]) if not always else np.full(N, K1)
+        work = int((Hp * np.minimum(Tf + 1, K1)).sum()) + K1 * (N + len(src))
+    elif batched and exact:
         Hmax = int(Hp.max(initial=1))
         R = 1 << max(1, (Hmax + 1)).bit_length()  # the power of two >= Hmax + 2
         W = N + 1
@@ -387,12 +453,12 @@ def estimate_run(
         Tf = np.where(T[1:] < 0, K1, T[1:]) if not always else np.full(N, K1)
         work = int((Hp * np.minimum(Tf + 1, K1)).sum()) + K1 * (N + len(src))
     elif batched:
-        Rh = (0 if method == "delay-free" else tau_max) + 1
+        Rh = (0 if method == "delay-free" else (age_max if general else tau_max)) + 1
         parts["history"] = _F * q * (Rh * (N + 1) + 1)
         parts["messages"] = _F * q * (len(src) * 3 + q * len(np.unique(tau)))
         work = K1 * (N + len(src))
     else:
-        inflight = np.minimum(tau, K1)
+        inflight = np.minimum(tau if ideal_real else np.maximum(tb, age_max), K1)
         if exact:
             msg = inflight * ((win + 1) * q * _F + _MSG_OVERHEAD)
             parts["trajectories"] = int((3 * (H[1:] + 1) * q * _F).sum())
@@ -406,6 +472,24 @@ def estimate_run(
     parts["other"] = sum(parts.values()) // 20 + _OTHER
     total = sum(parts.values())
     return Estimate(engine=engine, bytes=int(total), parts=parts, work=int(work))
+
+
+def _network_parts(
+    E: int, N: int, K1: int, batched: bool, general: bool, ideal: bool, exact: bool, q: int
+) -> dict[str, int]:
+    """The network's arrays (see the module docstring): bytes by part."""
+    if ideal and not general:
+        return {}
+    net = 0 if ideal else 4 * E * K1  # the realization's message_delay (int32)
+    if not batched:
+        return {"network": net + 5 * E * K1}  # ages (int32) and fills (bool) per edge, step
+    net += 9 * E * K1  # the selection (stamp, age: int32) and the fills
+    # temporaries of realize and select: chunks of about 2**21 elements
+    net += 96 * min(E * K1, 2**19) + 24 * min(E * K1, 2**21)
+    if exact:
+        net += 19 * N * K1  # E, L, reach (int32), exact, steady (bool), a copy
+        net += 64 * min(E * K1, 2**20)  # the schedule's temporaries per part of a layer
+    return {"network": net}
 
 
 def _fits(est: Estimate, limit: int | None) -> bool:
@@ -440,6 +524,9 @@ def plan_run(
     write_files: bool = False,
     cli: bool = False,
     analysis: Any = None,
+    realization: Any = None,
+    receive: str = "freshest",
+    send: str = "full",
 ) -> Plan:
     """Choose the engine of a run and refuse it, before allocating, if it does not fit.
 
@@ -457,6 +544,11 @@ def plan_run(
         instead of :func:`predsync.simulate.simulate`'s arguments.
     analysis : NetworkAnalysis, optional
         Reused if given.
+    realization : Realization, optional
+        The run's realization (memory of a real network).
+    receive, send : str
+        The receive policy and send mode: ``send="shift"`` (exact method) runs in the
+        reference engine only, which ``"auto"`` then takes.
 
     Returns
     -------
@@ -482,17 +574,31 @@ def plan_run(
     else:
         limit = parse_memory(max_memory, "--max-memory" if cli else "max_memory")
         limit_text = "--max-memory" if cli else "max_memory="
-    g = _graph_arrays(scenario, windows, analysis)
+    g = _graph_arrays(scenario, windows, analysis)  # checks the delays of a hand-built one
+    if realization is None:
+        from predsync.network import realize
+
+        realization = realize(scenario, steps)
+    oldest = _oldest_age(realization, g["tb"])
 
     def est(eng: str, K: int = steps, rec: Any = record) -> Estimate:
         return estimate_run(
             scenario, method, controller, K, eng, record=rec, windows=windows,
-            recompute=recompute, write_files=write_files, graph=g,
+            recompute=recompute, write_files=write_files, graph=g, realization=realization,
+            oldest=oldest,
         )  # fmt: skip
 
     if engine not in ENGINE_CHOICES:
         raise PredsyncError(f"engine: expected one of {', '.join(ENGINE_CHOICES)}, got {engine!r}")
+    shift = send == "shift" and method == "exact"
+    if shift and engine == "batched":
+        raise PredsyncError(
+            'send: "shift" (the loss-tolerant shift register) runs in the reference engine '
+            "only; use " + ("--engine reference" if cli else "engine='reference'")
+        )
     ests = {e: est(e) for e in ("batched", "reference")}
+    if shift:
+        engine = "reference"
     if engine == "auto":
         if _fits(ests["batched"], limit) or not _fits(ests["reference"], limit):
             chosen = "batched"
@@ -510,7 +616,7 @@ def plan_run(
                 f"than the limit of {format_bytes(limit or 0)}; the reference engine needs "
                 f"{format_bytes(e.bytes)}"
             )
-        return Plan(engine=chosen, estimate=e, limit=limit, note=note)
+        return Plan(engine=chosen, estimate=e, limit=limit, note=note, realization=realization)
     assert limit is not None
     # --- refuse, with the ways out ---
     ways: list[str] = []

@@ -19,6 +19,7 @@ from predsync.analysis import NetworkAnalysis
 from predsync.design import Design
 from predsync.errors import NonFiniteError
 from predsync.model import Scenario
+from predsync.network import NetworkRecord
 
 __all__ = [
     "EXACT_RTOL",
@@ -132,6 +133,9 @@ class SimulationResult:
         What was recorded: ``outputs`` and any of ``states``, ``observers``, ``predictions``.
     xi_final : (N, q) array or None
         ``xi_i(K)`` (kept when ``xi`` is not recorded, for ``observer_error_final``).
+    network : NetworkRecord or None
+        The realization and what every receiver used (docs/networks.md); ``None`` for
+        ``delay-free`` (no channel).
     """
 
     scenario: Scenario
@@ -151,6 +155,7 @@ class SimulationResult:
     engine: str = ""
     recorded: frozenset[str] = ALL_RECORDED
     xi_final: Array | None = None
+    network: NetworkRecord | None = None
 
     # -- checks --------------------------------------------------------------------------
     def check_finite(self) -> None:
@@ -230,14 +235,20 @@ class SimulationResult:
             }
 
     # -- exactness (Lemma 1) -------------------------------------------------------------
-    def prediction_errors(self) -> dict[tuple[int, int], Array]:
-        """``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})|`` per edge, shape ``(K+1,)``.
+    def _horizon_of(self) -> dict[tuple[int, int], int]:
+        """``tau_bar_{i,r}`` per edge: the step the recorded prediction ``Xi_{i,r}(k) =
+        Z_i(k, tau_bar_{i,r})`` looks ahead (``tau_{i,r}`` in the ideal network)."""
+        return self.analysis.bounds or self.scenario.delays()
 
-        Entries with ``k + tau_{i,r} > K`` (target not simulated) are ``nan``.
+    def prediction_errors(self) -> dict[tuple[int, int], Array]:
+        """``|Xi_{i,r}(k) - xi_i(k + tau_bar_{i,r})|`` per edge, shape ``(K+1,)``.
+
+        ``tau_bar = tau`` in the ideal network (docs/networks.md). Entries with
+        ``k + tau_bar_{i,r} > K`` (target not simulated) are ``nan``.
         """
         if self.xi is None:
             return {}
-        tau = self.scenario.delays()
+        tau = self._horizon_of()
         out: dict[tuple[int, int], Array] = {}
         for (i, r), P in self.predictions.items():
             t = tau[(i, r)]
@@ -255,11 +266,12 @@ class SimulationResult:
         ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| <= 1e-9 (1 + |xi_i(k + tau_{i,r})|)`` for every
         ``k0 <= k <= K - tau_{i,r}``; ``None`` if the test fails at ``k = K - tau_{i,r}`` (or
         the run is shorter than ``tau_{i,r}``). Lemma 1: ``<= T_i``. Empty unless ``exact``
-        (with ``predictions`` recorded).
+        (with ``predictions`` recorded). Under design bounds ``tau_bar`` takes the place of
+        ``tau`` (docs/networks.md, "The certificate, extended").
         """
         if self.xi is None:
             return {}
-        tau = self.scenario.delays()
+        tau = self._horizon_of()
         out: dict[tuple[int, int], int | None] = {}
         for (i, r), P in sorted(self.predictions.items()):
             t = tau[(i, r)]
@@ -305,7 +317,7 @@ class SimulationResult:
         if self.method != "exact" or "predictions" not in self.recorded or self.xi is None:
             return None
         T = self.analysis.T
-        tau = self.scenario.delays()
+        tau = self._horizon_of()
         ex = self.exactness()
         by_T = late = never = short = 0
         worst: tuple[int, str] | None = None
@@ -375,7 +387,43 @@ class SimulationResult:
             }
         out["T"] = {str(i): an.T.get(i) for i in agents}
         out["w"] = {str(i): an.w.get(i) for i in agents}
+        out.update(self.network_summary())
         return out
+
+    def network_summary(self) -> dict[str, Any]:
+        """The network part of :meth:`summary` (docs/networks.md; empty for ``delay-free``).
+
+        Keys: ``receive``, ``send``, ``realization`` (``ideal``, ``seed N`` or the replayed
+        file), ``fill_steps`` and ``max_age`` ``{"j->i": int}`` over every edge (``max_age``
+        ``None``: nothing used), ``outside_bound`` ``{"j->i": steps}`` (only edges with some),
+        ``within_bound`` (the claim's hypothesis held: every message used from
+        ``k = tau_bar`` on was ``tau..tau_bar`` old, stamps read without clock offsets, policy
+        ``freshest`` or ``playout``) and ``bounds`` ``{"j->i": tau_bar}`` where it differs
+        from the delay.
+        """
+        net = self.network
+        if net is None:
+            return {}
+        labels = [f"{e.source}->{e.target}" for e in self.scenario.edges]
+        fills = net.fill_steps()
+        ages = net.max_age()
+        outside = net.outside_bound()
+        return {
+            "receive": net.receive,
+            "send": net.send,
+            "realization": net.realization.source,
+            "within_bound": bool(net.within_bound()),
+            "fill_steps": {lb: int(n) for lb, n in zip(labels, fills, strict=True)},
+            "max_age": {
+                lb: (int(a) if a >= 0 else None) for lb, a in zip(labels, ages, strict=True)
+            },
+            "outside_bound": {lb: int(n) for lb, n in zip(labels, outside, strict=True) if n},
+            "bounds": {
+                lb: ch.bound
+                for lb, ch in zip(labels, net.channels, strict=True)
+                if ch.bound != ch.delay
+            },
+        }
 
     def to_dataset(self):
         """The run as an ``xarray.Dataset`` (self-describing; see :meth:`to_netcdf`).
@@ -434,8 +482,9 @@ class SimulationResult:
                 )
         errs = self.prediction_errors()
         exact = self.exactness()
+        horizon = self._horizon_of()
         for (i, r), P in sorted(self.predictions.items()):
-            tau = sc.delays()[(i, r)]
+            tau = horizon[(i, r)]
             k0 = exact.get((i, r))
             data[f"prediction_{i}_{r}"] = (
                 ("k", "q"),
@@ -483,7 +532,61 @@ class SimulationResult:
             "source": f"predsync {__version__}",
         }
         coords = {"k": ("k", k, {"long_name": "time step"}), "agent": ("agent", agents)}
-        return xr.Dataset(data, coords=coords, attrs=attrs)
+        return self._with_network(xr.Dataset(data, coords=coords, attrs=attrs))
+
+    def _with_network(self, ds):
+        """The network variables of docs/networks.md added to the run's dataset.
+
+        ``message_delay(edge, k)`` (the realization: arrival step minus send step, ``-1``
+        lost), ``message_age(edge, k)`` (the age the receiver read the message it used at,
+        ``-1``: none) and ``fill(edge, k)``, with coordinates ``edge_from``, ``edge_to`` and
+        ``edge_bound`` (``tau_bar``) in the scenario's edge order; attributes ``receive``,
+        ``send``, ``realization``, ``within_bound``. Over the ideal network (every message
+        ``tau`` late, ``tau_bar = tau``, no clock offsets) only the attributes: the
+        variables would repeat the delays. Nothing for ``delay-free``.
+        """
+        net = self.network
+        if net is None:
+            return ds
+        ds.attrs.update(
+            receive=net.receive,
+            send=net.send,
+            realization=net.realization.source,
+            within_bound=int(net.within_bound()),
+        )
+        ideal = (
+            net.realization.ideal
+            and not net.offsets.any()
+            and all(ch.bound == ch.delay for ch in net.channels)
+        )
+        if ideal:
+            return ds
+        edges = self.scenario.edges
+        E = len(edges)
+        ds["message_delay"] = (
+            ("edge", "k"),
+            net.realization.message_delay,
+            {"long_name": "delay of the message sent at k: arrival step - k (-1: lost)",
+             "units": "steps"},
+        )  # fmt: skip
+        ds["message_age"] = (
+            ("edge", "k"),
+            net.ages().T,
+            {"long_name": "age (receiver's clock - stamp) of the message used at k (-1: none)",
+             "units": "steps"},
+        )  # fmt: skip
+        ds["fill"] = (
+            ("edge", "k"),
+            net.fills().T.astype(np.int8),
+            {"long_name": "1 if the receiver filled entries by S at k", "units": "1"},
+        )
+        ds = ds.assign_coords(
+            edge=("edge", np.arange(E, dtype=np.int32)),
+            edge_from=("edge", np.array([e.source for e in edges], dtype=np.int32)),
+            edge_to=("edge", np.array([e.target for e in edges], dtype=np.int32)),
+            edge_bound=("edge", np.array([ch.bound for ch in net.channels], dtype=np.int32)),
+        )
+        return ds
 
     def to_netcdf(self, path: str | Path) -> Path:
         """Write the run as netCDF (opens with plain ``xarray.open_dataset``), atomically.

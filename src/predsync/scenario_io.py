@@ -10,7 +10,12 @@ A scenario file has these keys (node 0 is the exosystem, agents are numbered
     [[agents]]                       # required, one table per agent
                                      #   A, B, C required; K, L, x0, xi0, xhat0, name optional
     [[edges]]                        # required: from, to, delay (integer >= 1), weight (default 1)
-    [protocol]                       # optional: beta, controller, q_weight, r_weight, gain_method
+    [protocol]                       # optional: beta, controller, q_weight, r_weight, gain_method,
+                                     #   receive, send
+    [network]                        # optional: seed and default channel keys (docs/networks.md)
+
+Edges may carry channel keys (``jitter``, ``loss``, ``burst``, ``true_delay``, ``margin``,
+``bound``) and agents a ``clock_offset``; without them the network is the paper's.
 
 Every public constructor here validates at the boundary: bad input raises
 :class:`~predsync.errors.ScenarioError` with one line that names the field and
@@ -58,10 +63,11 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from predsync import network as _net
 from predsync import validation
 from predsync.errors import ScenarioError
 from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-from predsync.vocabulary import CONTROLLERS, GAIN_METHODS
+from predsync.vocabulary import CONTROLLERS, GAIN_METHODS, RECEIVE, SEND
 
 __all__ = [
     "FORMAT_VERSION",
@@ -82,11 +88,11 @@ FORMAT_VERSION = 1
 #: ``steps`` when a file or constructor does not give it
 DEFAULT_STEPS = 300
 
-_TOP_KEYS = ("version", "name", "steps", "exosystem", "agents", "edges", "protocol")
+_TOP_KEYS = ("version", "name", "steps", "exosystem", "agents", "edges", "protocol", "network")
 _EXO_KEYS = ("S", "F", "v0")
-_AGENT_KEYS = ("name", "A", "B", "C", "K", "L", "x0", "xi0", "xhat0")
-_EDGE_KEYS = ("from", "to", "delay", "weight")
-_PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method")
+_AGENT_KEYS = ("name", "A", "B", "C", "K", "L", "x0", "xi0", "xhat0", "clock_offset")
+_EDGE_KEYS = ("from", "to", "delay", "weight", *_net.CHANNEL_KEYS)
+_PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method", "receive", "send")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -187,7 +193,7 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int) -> Agent:
                 f"{where}.{key}: expected {_plural(size, 'entry')} ({why}), got {v.shape[0]}"
             )
         vecs[key] = v
-    return Agent(A=A, B=B, C=C, K=K, L=L, name=ag.name, **vecs)
+    return Agent(A=A, B=B, C=C, K=K, L=L, name=ag.name, **vecs, **_agent_network(ag, where))
 
 
 def _edge_label(e: Edge) -> str:
@@ -238,7 +244,7 @@ def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
             context=f"edge {j} -> {i}",
         )
         weight = _finite(e.weight, f"{where}.weight", positive=True, context=f"edge {j} -> {i}")
-        out.append(Edge(j, i, delay, weight))
+        out.append(Edge(j, i, delay, weight, _edge_channel(e, where, f"edge {j} -> {i}")))
     return tuple(out)
 
 
@@ -252,6 +258,7 @@ def _validate_protocol(pr: Protocol) -> Protocol:
         q_weight=_finite(pr.q_weight, "protocol.q_weight", positive=True),
         r_weight=_finite(pr.r_weight, "protocol.r_weight", positive=True),
         gain_method=_choice(pr.gain_method, GAIN_METHODS, "protocol.gain_method"),
+        **_protocol_network(pr),
     )
 
 
@@ -361,14 +368,95 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
         cyc = find_cycle({(e.source, e.target): e.delay for e in edges})
         if cyc is not None:
             raise _fail(_cycle_message(cyc))
-    return Scenario(
+    out_sc = Scenario(
         name=sc.name,
         steps=steps,
         exosystem=Exosystem(S=S, F=F, v0=v0),
         agents=agents,
         edges=edges,
         protocol=protocol,
+        network=_net.check_network(getattr(sc, "network", None)),
     )
+    _validate_network_use(out_sc)
+    return out_sc
+
+
+# --------------------------------------------------------------------------- network keys
+# Channels, clock offsets, receive and send (docs/networks.md): parsed and checked here,
+# modelled in :mod:`predsync.network`.
+
+
+def _agent_network(ag: Agent, where: str) -> dict[str, Any]:
+    """``clock_offset`` of an agent, checked (``None``: 0)."""
+    c = getattr(ag, "clock_offset", 0)
+    return {"clock_offset": 0 if c is None else _net.check_clock_offset(c, f"{where}.clock_offset")}
+
+
+def _edge_channel(e: Edge, where: str, context: str) -> _net.Channel | None:
+    """An edge's channel keys, checked (``None``: none given)."""
+    ch = getattr(e, "channel", None)
+    if ch is None:
+        return None
+    ch = _net.check_channel(ch, where, context)
+    return ch if ch.given() else None
+
+
+def _protocol_network(pr: Protocol) -> dict[str, Any]:
+    """``protocol.receive`` and ``protocol.send``, checked."""
+    return {
+        "receive": _choice(pr.receive, RECEIVE, "protocol.receive"),
+        "send": _choice(pr.send, SEND, "protocol.send"),
+    }
+
+
+def _validate_network_use(sc: Scenario) -> None:
+    """Every edge's bound covers its delay; ``send = "shift"`` needs stamps (not ``nominal``)."""
+    _net.edge_channels(sc)  # raises for a bound below the delay, naming the edge
+    if sc.protocol.send == "shift" and sc.protocol.receive == "nominal":
+        raise _fail(
+            'protocol.send: "shift" rebuilds windows by stamp, which receive = "nominal" '
+            'does not read; expected send = "full" with nominal, or receive = "freshest" '
+            'or "playout"'
+        )
+
+
+def _edge_channel_from_table(t: Mapping, where: str) -> _net.Channel | None:
+    ch = _net.channel_from_table(t, where)
+    return ch if ch.given() else None
+
+
+def _network_from_dict(data: Mapping) -> _net.Network | None:
+    return None if "network" not in data else _net.network_from_table(data["network"])
+
+
+def _network_lines(sc: Scenario) -> list[str]:
+    """The ``[network]`` section of :func:`dump_scenario` (empty without one)."""
+    net = sc.network
+    if net is None:
+        return []
+    out = ["", "[network]", f"seed = {net.seed}"]
+    out += _net.channel_to_toml(net.defaults)
+    return out
+
+
+def _network_diff(a: Scenario, b: Scenario) -> list[str]:
+    """:func:`scenario_diff` of channels, clock offsets, ``[network]``, receive and send."""
+    diffs = []
+    for key in ("receive", "send"):
+        x, y = getattr(a.protocol, key), getattr(b.protocol, key)
+        if x != y:
+            diffs.append(f"protocol.{key}: {x!r} != {y!r}")
+    if a.network != b.network:
+        diffs.append(f"network: {a.network} != {b.network}")
+    if a.N == b.N:
+        for i, (x, y) in enumerate(zip(a.agents, b.agents, strict=True), 1):
+            if x.clock_offset != y.clock_offset:
+                diffs.append(f"agents[{i}].clock_offset: {x.clock_offset} != {y.clock_offset}")
+    if len(a.edges) == len(b.edges):
+        for k, (x, y) in enumerate(zip(a.edges, b.edges, strict=True)):
+            if (x.channel or _net.Channel()) != (y.channel or _net.Channel()):
+                diffs.append(f"edges[{k}].channel: {x.channel} != {y.channel}")
+    return diffs
 
 
 # --------------------------------------------------------------------------- TOML reading
@@ -413,7 +501,7 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         for key in ("A", "B", "C"):
             if key not in t:
                 raise _fail(f"{where}.{key}: required key is missing")
-        agents.append(Agent(**{k: t.get(k) for k in _AGENT_KEYS}))
+        agents.append(Agent(**{k: t.get(k) for k in _AGENT_KEYS}))  # clock_offset: None -> 0
     if "edges" not in data:
         raise _fail("edges: expected at least one edge ([[edges]] table with from, to, delay)")
     edges = []
@@ -423,7 +511,8 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         for key in ("from", "to", "delay"):
             if key not in t:
                 raise _fail(f"{where}.{key}: required key is missing")
-        edges.append(Edge(t["from"], t["to"], t["delay"], t.get("weight", 1.0)))
+        channel = _edge_channel_from_table(t, where)
+        edges.append(Edge(t["from"], t["to"], t["delay"], t.get("weight", 1.0), channel))
     proto_t = _table(data.get("protocol", {}), "protocol", "[protocol]")
     _check_keys(proto_t, _PROTOCOL_KEYS, "protocol")
     protocol = Protocol(**proto_t)
@@ -434,6 +523,7 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         agents=tuple(agents),
         edges=tuple(edges),
         protocol=protocol,
+        network=_network_from_dict(data),
     )
     return validate(sc, allow_cycles=allow_cycles)
 
@@ -571,6 +661,8 @@ def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
             v = getattr(ag, key)
             if v is not None:
                 out.append(f"{key} = " + _fmt_vector(v))
+        if ag.clock_offset:
+            out.append(f"clock_offset = {ag.clock_offset}")
     for k, e in enumerate(sc.edges):
         out.append("")
         out.append(f"[[edges]]  # edges[{k}]: {e.source} -> {e.target}")
@@ -578,6 +670,7 @@ def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
         out.append(f"to = {e.target}")
         out.append(f"delay = {e.delay}")
         out.append(f"weight = {_fmt_float(e.weight)}")
+        out += _net.channel_to_toml(e.channel)
     pr = sc.protocol
     out.append("")
     out.append("[protocol]")
@@ -587,6 +680,9 @@ def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
     out.append(f"q_weight = {_fmt_float(pr.q_weight)}")
     out.append(f"r_weight = {_fmt_float(pr.r_weight)}")
     out.append(_fmt_value("gain_method", pr.gain_method))
+    out.append(_fmt_value("receive", pr.receive))
+    out.append(_fmt_value("send", pr.send))
+    out += _network_lines(sc)
     return "\n".join(out) + "\n"
 
 
@@ -620,7 +716,8 @@ def _edge_from_any(obj: Any, k: int) -> Edge:
         for key in ("from", "to", "delay"):
             if key not in obj:
                 raise _fail(f"{where}.{key}: required key is missing")
-        return Edge(obj["from"], obj["to"], obj["delay"], obj.get("weight", 1.0))
+        channel = _edge_channel_from_table(obj, where)
+        return Edge(obj["from"], obj["to"], obj["delay"], obj.get("weight", 1.0), channel)
     if isinstance(obj, list | tuple) and len(obj) in (3, 4):
         return Edge(*obj) if len(obj) == 4 else Edge(obj[0], obj[1], obj[2], 1.0)
     raise _fail(
@@ -735,6 +832,7 @@ def _agent_from_statespace(sys: Any, i: int, extra: Mapping) -> Agent:
         B=np.asarray(sys.B, float),
         C=np.asarray(sys.C, float),
         **{k: extra.get(k) for k in ("K", "L", "x0", "xi0", "xhat0", "name")},
+        clock_offset=extra.get("clock_offset", 0),
     )
 
 
@@ -955,4 +1053,4 @@ def scenario_diff(a: Scenario, b: Scenario, *, atol: float = 0.0) -> list[str]:
         x, y = getattr(pa, key), getattr(pb, key)
         if (x is None) != (y is None) or (x is not None and abs(x - y) > atol):
             diffs.append(f"protocol.{key}: {x} != {y}")
-    return diffs
+    return diffs + _network_diff(a, b)

@@ -13,16 +13,19 @@ from __future__ import annotations
 import operator
 from collections.abc import Iterable, Mapping
 
-from predsync.analysis import analyze_network
+from predsync.analysis import scenario_analysis
 from predsync.design import Design
 from predsync.design import design as make_design
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
+from predsync.network import Realization
 from predsync.results import SimulationResult
 from predsync.validation import MAX_STEPS
 from predsync.vocabulary import (
     ENGINE_CHOICES,
+    RECEIVE,
     RECOMPUTE,
+    SEND,
     check_choice,
     check_controller,
     check_method,
@@ -45,6 +48,9 @@ def simulate(
     *,
     record: str | Iterable[str] | None = "all",
     max_memory: int | str | None = None,
+    realization: Realization | None = None,
+    receive: str | None = None,
+    send: str | None = None,
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
 
@@ -88,6 +94,14 @@ def simulate(
         ``"predictions"`` (``Xi_{i,r}``, with ``observers``).
     max_memory : int or str, optional
         Memory limit in bytes (or ``"4G"``); default: the memory available now.
+    realization : Realization, optional
+        The network's behaviour (:mod:`predsync.network`): default
+        :func:`predsync.network.realize` of the scenario's channels and seed (the ideal
+        network without channels); :func:`predsync.network.load_realization` replays one.
+    receive, send : str, optional
+        Receive policy (``freshest``, ``playout``, ``nominal``) and send mode (``full``,
+        ``shift``; ``shift`` runs in the reference engine, which ``engine="auto"`` then
+        takes); default the scenario's ``protocol`` (docs/networks.md).
 
     Returns
     -------
@@ -123,6 +137,8 @@ def simulate(
     check_controller(controller)
     check_choice(engine, ENGINE_CHOICES, "engine")
     check_choice(recompute, RECOMPUTE, "recompute")
+    receive = check_choice(receive or scenario.protocol.receive, RECEIVE, "receive")
+    send = check_choice(send or scenario.protocol.send, SEND, "send")
     K = scenario.steps if steps is None else steps
     try:
         K = operator.index(K)  # ints and numpy integers, not floats or bools
@@ -134,7 +150,20 @@ def simulate(
     if not record_predictions:
         kept = kept - {"predictions"}
     # raises ScenarioError naming a cycle if the graph is not a DAG
-    analysis = analyze_network(scenario.delays(), scenario.q, scenario.N)
+    analysis = scenario_analysis(scenario)
+    if realization is None:
+        pass  # drawn by plan_run, after the scenario's delays are checked
+    elif not isinstance(realization, Realization):
+        raise PredsyncError(
+            "realization: expected a predsync.network.Realization, got "
+            f"{type(realization).__name__}"
+        )
+    elif realization.edges != tuple((e.source, e.target) for e in scenario.edges):
+        raise PredsyncError("realization: its edges are not the scenario's (in file order)")
+    elif realization.steps != K:
+        raise PredsyncError(
+            f"realization: expected {K + 1} steps (k = 0..{K}), got {realization.steps + 1}"
+        )
     if windows is not None:
         from predsync.engines.reference import resolve_windows
 
@@ -142,18 +171,24 @@ def simulate(
     plan = plan_run(
         scenario, method, controller, K, engine, record=kept, windows=windows,
         recompute=recompute, max_memory=max_memory, analysis=analysis,
+        realization=realization, receive=receive, send=send,
     )  # fmt: skip
     if design is None:
         design = make_design(scenario)
-    kwargs = dict(windows=windows, record=kept, progress=progress)
+    net = dict(realization=plan.realization, receive=receive, send=send)
     if plan.engine == "reference":
         from predsync.engines.reference import run_reference
 
-        res = run_reference(scenario, design, method, controller, K, **kwargs)
+        res = run_reference(
+            scenario, design, method, controller, K, windows=windows, record=kept,
+            progress=progress, analysis=analysis, **net,
+        )  # fmt: skip
     else:
         from predsync.engines.batched import BatchedEngine
 
-        eng = BatchedEngine(scenario, design, method, controller, windows, recompute, analysis)
+        eng = BatchedEngine(
+            scenario, design, method, controller, windows, recompute, analysis, **net
+        )
         res = eng.run(K, record=kept, progress=progress)
     res.check_finite()
     return res

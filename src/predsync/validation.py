@@ -62,6 +62,7 @@ __all__ = [
     "to_float",
     "as_float",
     "as_int",
+    "as_probability",
     "as_choice",
     "as_matrix",
     "as_vector",
@@ -387,6 +388,44 @@ def as_int(
         hint = f"; write {int(x)}, not {x}" if math.isfinite(x) and x == int(x) else ""
         raise error(f"{where}: expected {expected}, got the non-integer {x}{hint}{ctx}")
     raise error(f"{where}: expected {expected}, got {describe(value)}{ctx}")
+
+
+def as_probability(
+    value: Any,
+    where: str,
+    *,
+    low_open: bool = False,
+    high_open: bool = True,
+    context: str = "",
+    error: Error = PredsyncError,
+) -> float:
+    """A probability in ``[0, 1)`` (default) or another of the four intervals of 0 and 1.
+
+    ``low_open`` excludes 0 and ``high_open`` excludes 1; the message names the interval.
+
+    Examples
+    --------
+    >>> as_probability(0.1, "edges[0].loss")
+    0.1
+    >>> as_probability(1, "edges[0].loss")
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: edges[0].loss: expected a probability in [0, 1), got 1
+    >>> as_probability(0.0, "burst.p_bad_to_good", low_open=True, high_open=False)
+    Traceback (most recent call last):
+    ...
+    predsync.errors.PredsyncError: burst.p_bad_to_good: expected a probability in (0, 1], got 0.0
+    """
+    interval = f"{'(' if low_open else '['}0, 1{')' if high_open else ']'}"
+    ctx = f" ({context})" if context else ""
+    if not is_number(value):
+        raise error(f"{where}: expected a probability in {interval}, got {describe(value)}{ctx}")
+    x = to_float(value)
+    ok = math.isfinite(x) and (x > 0 if low_open else x >= 0) and (x < 1 if high_open else x <= 1)
+    if not ok:
+        got = describe(value) if is_integer(value) else _number_text(value, x)
+        raise error(f"{where}: expected a probability in {interval}, got {got}{ctx}")
+    return x
 
 
 def as_choice(

@@ -31,6 +31,8 @@ __all__ = [
     "RECORD",
     "RECOMPUTE",
     "GAIN_METHODS",
+    "RECEIVE",
+    "SEND",
     "LIVE_RECEIVE",
     "check_choice",
     "check_method",
@@ -57,9 +59,15 @@ RECORD: tuple[str, ...] = ("outputs", "states", "observers", "predictions", "all
 RECOMPUTE: tuple[str, ...] = ("auto", "always")
 #: how gains that a scenario does not give are designed
 GAIN_METHODS: tuple[str, ...] = ("lqr", "place")
-#: receive policies the live runtime realizes (docs/networks.md#receive-policies): the
-#: de-jitter buffer of the paper's constant-delay world, and the newest usable message
-LIVE_RECEIVE: tuple[str, ...] = ("playout", "freshest")
+#: receive policies (docs/networks.md#receive-policies): the newest usable message read by
+#: its age (the default), a de-jitter buffer realizing the paper's constant-delay world, and
+#: what an implementation without stamps does (the latest arrival, read as ``tau`` old)
+RECEIVE: tuple[str, ...] = ("freshest", "playout", "nominal")
+#: send modes of the exact method: the full window every step, or after exactness only the
+#: last entries (the loss-tolerant shift register, docs/networks.md#load-under-bounds)
+SEND: tuple[str, ...] = ("full", "shift")
+#: receive policies of the live runtime (``predsync live --receive``; default ``playout``)
+LIVE_RECEIVE: tuple[str, ...] = ("playout", "freshest", "nominal")
 
 
 def check_choice(value: object, choices: Sequence[str], where: str) -> str:

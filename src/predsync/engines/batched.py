@@ -43,6 +43,11 @@ Every agent keeps one prediction trajectory (F2)::
 
 Plants and controllers are padded to ``n_max`` (zero rows and columns add exact zeros) and
 stepped with batched matrix products over all agents.
+
+Over a real network (jitter, loss, mismatch, clock offsets, design bounds: docs/networks.md)
+the engine takes the path of :mod:`predsync.engines.batched_network` instead: which message
+every receiver uses at every step, and when each agent may shift, are decided from the
+realization before the run.
 """
 
 from __future__ import annotations
@@ -55,13 +60,22 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from predsync.analysis import NetworkAnalysis, analyze_network
+from predsync.analysis import NetworkAnalysis, scenario_analysis
 from predsync.design import Design
+from predsync.engines.batched_network import NetworkPath
 from predsync.engines.progress import progress as progress_iter
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
+from predsync.network import Realization, clock_offsets, edge_channels, realize, select
 from predsync.results import SimulationResult, nonfinite_error
-from predsync.vocabulary import RECOMPUTE, check_choice, check_controller, check_method
+from predsync.vocabulary import (
+    RECEIVE,
+    RECOMPUTE,
+    SEND,
+    check_choice,
+    check_controller,
+    check_method,
+)
 
 __all__ = ["BatchedEngine", "run_batched"]
 
@@ -128,7 +142,7 @@ def _bad_agent(*arrays: Array) -> int:
     return int(np.argmax(bad))
 
 
-class BatchedEngine:
+class BatchedEngine(NetworkPath):
     """The whole network as arrays; :meth:`run` produces a :class:`SimulationResult`.
 
     Parameters
@@ -141,7 +155,12 @@ class BatchedEngine:
     recompute : {"auto", "always"}
         ``"always"`` recomputes every trajectory in full at every step (the paper).
     analysis : NetworkAnalysis, optional
-        Reused if given.
+        Reused if given (:func:`predsync.analysis.scenario_analysis`).
+    realization : Realization, optional
+        The channels' behaviour (default :func:`predsync.network.realize` for the run).
+    receive, send : str, optional
+        Receive policy and send mode (default: the scenario's ``protocol``); ``send =
+        "shift"`` is refused (the reference engine runs it).
 
     Examples
     --------
@@ -163,13 +182,24 @@ class BatchedEngine:
         windows: Mapping[tuple[int, int], int] | None = None,
         recompute: str = "auto",
         analysis: NetworkAnalysis | None = None,
+        realization: Realization | None = None,
+        receive: str | None = None,
+        send: str | None = None,
     ) -> None:
         self.scenario = sc = scenario
         self.design = design
         self.method = check_method(method)
         self.controller = check_controller(controller)
         self.recompute = check_choice(recompute, RECOMPUTE, "recompute")
+        self.receive = check_choice(receive or sc.protocol.receive, RECEIVE, "receive")
+        self.send = check_choice(send or sc.protocol.send, SEND, "send")
+        if self.send == "shift" and self.method == "exact":
+            raise PredsyncError(
+                'send: "shift" (the loss-tolerant shift register) runs in the reference engine '
+                "only; use engine='reference' (--engine reference)"
+            )
         self._analysis = analysis
+        self.realization = realization
         N, q = sc.N, sc.q
         self.N, self.q = N, q
         self.S = np.asarray(sc.exosystem.S, dtype=float)
@@ -179,6 +209,13 @@ class BatchedEngine:
         self.dst = np.fromiter((e.target for e in edges), dtype=np.int64, count=len(edges))
         self.tau = np.fromiter((e.delay for e in edges), dtype=np.int64, count=len(edges))
         self.a = np.fromiter((e.weight for e in edges), dtype=float, count=len(edges))
+        chans = edge_channels(sc)
+        self.tb = np.fromiter((ch.bound for ch in chans), dtype=np.int64, count=len(edges))
+        self.offsets = clock_offsets(sc)
+        ideal_real = all(ch.ideal for ch in chans) if realization is None else realization.ideal
+        self.general = self.method != "delay-free" and not (
+            ideal_real and not self.offsets.any() and np.array_equal(self.tb, self.tau)
+        )
         # w_i (Definition 1, F1) and T_i (Lemma 1) of nodes 0..N; -1: not reachable from 0
         net = self.analysis
         self.w_graph = np.array([net.w[v] for v in range(N + 1)], dtype=np.int64)
@@ -199,7 +236,7 @@ class BatchedEngine:
         self.win = win
         # H_i = max_r (tau_{i,r} + w_r) over out-edges; H'_i = max(1, H_i) (nodes 0..N)
         H = np.zeros(N + 1, dtype=np.int64)
-        np.maximum.at(H, self.src, self.tau + win)
+        np.maximum.at(H, self.src, self.tb + win)  # tau_bar = tau in the ideal network
         self.H = H
         self.Hp = np.maximum(H[1:], 1)  # agents 1..N, index i-1
         self.Hmax = int(self.Hp.max(initial=1))
@@ -238,8 +275,7 @@ class BatchedEngine:
     def analysis(self) -> NetworkAnalysis:
         """The scenario's :class:`NetworkAnalysis` (computed on first use)."""
         if self._analysis is None:
-            sc = self.scenario
-            self._analysis = analyze_network(sc.delays(), sc.q, sc.N)
+            self._analysis = scenario_analysis(self.scenario)
         return self._analysis
 
     # -- exact: static structures ------------------------------------------------------
@@ -277,6 +313,7 @@ class BatchedEngine:
         wS = Hp - 1  # skew of agent i: s of its new last entry (w_i in auto mode)
         self.wS = wS
         self.wmax = int(wS.max(initial=0))
+        self.skew0 = self.Hmax
         skew = np.concatenate([[self.Hmax], wS])  # node 0: v(t) is known up to k + Hmax
         self.skew = skew
         # position of node v inside a slice: by decreasing skew (node 0 first), so that
@@ -479,13 +516,13 @@ class BatchedEngine:
     def _ring_v_xi(self, k: int) -> tuple[Array, Array]:
         """``v(k)`` and ``xi_i(k)`` (all agents) from the history ring (exact method)."""
         buf, mask, W = self.buf, self.mask, self.W
-        v = buf[((k - self.Hmax) & mask) * W + int(self.col[0])].copy()
+        v = buf[((k - self.skew0) & mask) * W + int(self.col[0])].copy()
         # xi_i(k): slice k - w_i; np.take: a gather of rows, much faster than fancy indexing
         xi = np.take(buf, ((k - self.wS) & mask) * W + self.colA, axis=0)
         return v, xi
 
     def _exo_step(self, k: int) -> None:
-        """Write ``v(k + Hmax + 1)`` (slice ``k + 1`` of node 0) and its mirror."""
+        """Write ``v(k + skew_0 + 1)`` (slice ``k + 1`` of node 0) and its mirror."""
         r0 = ((k + 1) & self.mask) * self.W + int(self.col[0])
         self.buf[r0] = self._V_next
         self.buf[r0 + self.RW] = self._V_next
@@ -575,18 +612,29 @@ class BatchedEngine:
         x = self.x0.copy()
         xh = self.xh0.copy()
         v = np.asarray(sc.exosystem.v0, dtype=float).copy()
+        if self.realization is None or self.realization.steps != K:
+            self.realization = realize(sc, K)
+        net = self.general
+        if net:  # which message every receiver uses: from the realization alone
+            self.selection = select(sc, self.realization, self.receive, self.method)
+        self.freed_at = None
+        self.window_bytes_steady = None
+        freed_at = None
 
         if exact:
-            self._setup_exact(K)
+            if net:
+                self._setup_network_exact(K, record_pred)
+            else:
+                self._setup_exact(K)
             buf, mask, W, RW = self.buf, self.mask, self.W, self.RW
-            # v(t), t = 0..Hmax: slices t - Hmax (node 0's skew is Hmax), and the mirror
+            # v(t), t = 0..skew_0: slices t - skew_0 (node 0's skew), and the mirror
             V = v.copy()
-            for t in range(self.Hmax + 1):
+            for t in range(self.skew0 + 1):
                 r0 = int(self.hist_row(0, t))
                 buf[r0] = V
                 buf[r0 + RW] = V
                 V = self.S @ V
-            self._V_next = V  # v(Hmax + 1)
+            self._V_next = V  # v(skew_0 + 1)
             nodesA = np.arange(1, N + 1)
             r0 = self.hist_row(nodesA, 0)  # xi_i(0): slice -w_i
             buf[r0] = self.xi0
@@ -597,12 +645,14 @@ class BatchedEngine:
             # Xi_{i,r}(k) = X_i(k + tau_{i,r}): slice k + tau - w_i (col, offset from k)
             p_off = self.tau[pe] - self.skew[self.src[pe]]
             p_col = self.col[self.src[pe]]
-            negTF, TS = -self.TfullF, self.TfullS
-            self.window_bytes_steady = None
-            freed_at = None
+            if not net:
+                negTF, TS = -self.TfullF, self.TfullS
         else:
             delays = np.zeros_like(self.tau) if self.method == "delay-free" else self.tau
-            self._setup_plain(delays)
+            if net:
+                self._setup_plain_network()
+            else:
+                self._setup_plain(delays)
             Rh = self.Rh
             hist = np.zeros((Rh * (N + 1) + 1, q))  # ring of [v, xi_1..xi_N]; last row: zeros
             hist[0] = v
@@ -620,7 +670,10 @@ class BatchedEngine:
                 self._check_state(k, v, xi, x, xh if output else None)
                 x, xh = self._plant_step(k, v, xi, x, xh, rec)
                 # --- observers ---
-                if exact:
+                if exact and net:
+                    self._network_exact_step(k, preds)
+                    buf = self.buf
+                elif exact:
                     nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
                     nS = int(np.searchsorted(TS, k, side="left"))  # Tfull < k
                     if nS:
@@ -642,15 +695,19 @@ class BatchedEngine:
                         preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
                     self._exo_step(k)
                 else:
-                    xi = self._plain_step(k, hist, xi, v)
+                    if net:
+                        xi = self._plain_step_network(k, hist, xi)
+                    else:
+                        xi = self._plain_step(k, hist, xi, v)
                     v = self.S @ v
                     slot = ((k + 1) % Rh) * (N + 1)
                     hist[slot] = v
                     hist[slot + 1 : slot + N + 1] = xi
                 self.step_times[k] = time.perf_counter()
+        if exact and not net:
+            self.freed_at = freed_at
         if exact and self.window_bytes_steady is None:
-            self.window_bytes_steady = 0 if freed_at is not None else self.window_bytes_peak
-        self.freed_at = freed_at if exact else None
+            self.window_bytes_steady = 0 if self.freed_at is not None else self.window_bytes_peak
         e_rec = y_rec + (v_rec @ F.T)[:, None, :]
         obs, states = "observers" in kept, "states" in kept
         xs = [x_rec[:, i, : self.n_i[i]] for i in range(N)] if states else None
@@ -680,6 +737,7 @@ class BatchedEngine:
             engine="batched",
             recorded=kept if record_pred else kept - {"predictions"},
             xi_final=None if obs else xi_rec[0].copy(),
+            network=self._network_record(),
         )
 
     def _check_state(self, k: int, v: Array, xi: Array, x: Array, xh: Array | None) -> None:
@@ -771,6 +829,10 @@ def run_batched(
     progress: bool = False,
     recompute: str = "auto",
     record: Iterable[str] | None = None,
+    realization: Realization | None = None,
+    receive: str | None = None,
+    send: str | None = None,
+    analysis: NetworkAnalysis | None = None,
 ) -> SimulationResult:
     """Simulate with arrays over agents; same result as the reference engine.
 
@@ -795,6 +857,8 @@ def run_batched(
         recompute every trajectory in full at every step.
     record : iterable of str, optional
         What to record (:func:`predsync.resources.record_set`; default everything).
+    realization, receive, send, analysis
+        As for :func:`predsync.engines.reference.run_reference`.
 
     Returns
     -------
@@ -812,5 +876,8 @@ def run_batched(
     """
     if controller is None:
         controller = scenario.protocol.controller
-    eng = BatchedEngine(scenario, design, method, controller, windows, recompute)
+    eng = BatchedEngine(
+        scenario, design, method, controller, windows, recompute, analysis, realization, receive,
+        send,
+    )  # fmt: skip
     return eng.run(steps, record_predictions=record_predictions, progress=progress, record=record)

@@ -1,9 +1,12 @@
-"""Reference engine: the nodes of :mod:`predsync.nodes` wired by delay channels.
+"""Reference engine: the nodes of :mod:`predsync.nodes` wired by channels.
 
 Clear and strictly causal, meant as the definition the faster engines are tested
-against. Every edge ``(j, i)`` is a channel that delivers a message sent at ``k`` at
-exactly ``k + tau_{j,i}`` (``delay-free``: at ``k``, within the step, nodes being stepped
-in topological order). No node reads another node's state; the engine owns the plants
+against. Every edge ``(j, i)`` is a channel that delivers the message sent at ``k`` at its
+realized arrival step ``k + message_delay[e, k]`` (:mod:`predsync.network`; in the ideal
+network exactly ``k + tau_{j,i}``), or never if it is lost (``delay-free``: at ``k``, within
+the step, nodes being stepped in topological order). Agent ``i`` is stepped with its own
+clock ``k + c_i``; it learns ages only from the stamps of what arrives. No node reads
+another node's state or the channel; the engine owns the plants
 ``x_i(k+1) = A_i x_i(k) + B_i u_i(k)`` (eq. (1)) and only *records* node states.
 """
 
@@ -14,14 +17,15 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from predsync.analysis import NetworkAnalysis, analyze_network
+from predsync.analysis import NetworkAnalysis, scenario_analysis
 from predsync.design import Design
 from predsync.engines.progress import progress as progress_iter
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
-from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
+from predsync.network import NetworkRecord, Realization, clock_offsets, edge_channels, realize
+from predsync.nodes import AgentNode, ExosystemNode, InEdge, Message, OutEdge
 from predsync.results import SimulationResult, nonfinite_error
-from predsync.vocabulary import check_controller, check_method
+from predsync.vocabulary import RECEIVE, SEND, check_choice, check_controller, check_method
 
 __all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
 
@@ -65,7 +69,7 @@ def resolve_windows(
 
 
 class ReferenceNetwork:
-    """The exosystem node, the agent nodes and the delay channels of one scenario.
+    """The exosystem node, the agent nodes and the channels of one scenario.
 
     Parameters
     ----------
@@ -78,6 +82,13 @@ class ReferenceNetwork:
     windows : mapping, optional
         Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``,
         docs/theory.md#horizon).
+    analysis : NetworkAnalysis, optional
+        Default :func:`predsync.analysis.scenario_analysis` (under the design bounds).
+    realization : Realization, optional
+        The channels' behaviour (default: the ideal network if the scenario has no
+        channel, else :func:`predsync.network.realize` for ``scenario.steps``).
+    receive, send : str, optional
+        Receive policy and send mode (default: the scenario's ``protocol``).
 
     Attributes
     ----------
@@ -95,7 +106,7 @@ class ReferenceNetwork:
     >>> sc = paper_example()
     >>> net = ReferenceNetwork(sc, design(sc), "exact", "state")
     >>> rec = net.step(0)
-    >>> {r: m.shape for r, m in net.agents[1].last_outbox.items()}
+    >>> {r: m.payload.shape for r, m in net.agents[1].last_outbox.items()}
     {2: (10, 2), 3: (12, 2), 4: (1, 2)}
     """
 
@@ -107,25 +118,42 @@ class ReferenceNetwork:
         controller: str,
         windows: Mapping[tuple[int, int], int] | None = None,
         analysis: NetworkAnalysis | None = None,
+        realization: Realization | None = None,
+        receive: str | None = None,
+        send: str | None = None,
     ) -> None:
         self.scenario = scenario
         self.method = check_method(method)
         self.controller = check_controller(controller)
-        self.analysis = analysis or analyze_network(scenario.delays(), scenario.q, scenario.N)
+        self.receive = check_choice(receive or scenario.protocol.receive, RECEIVE, "receive")
+        self.send = check_choice(send or scenario.protocol.send, SEND, "send")
+        self.analysis = analysis or scenario_analysis(scenario)
         self.windows = resolve_windows(scenario, self.analysis, windows)
         S = scenario.exosystem.S
+        chans = edge_channels(scenario)
+        self.bound = {
+            (e.source, e.target): ch.bound for e, ch in zip(scenario.edges, chans, strict=True)
+        }
+        self.edge_index = {(e.source, e.target): n for n, e in enumerate(scenario.edges)}
+        if realization is None and not all(ch.ideal for ch in chans):
+            realization = realize(scenario)
+        self.realization = realization
+        self.offsets = clock_offsets(scenario)
         self.delay = {
             (e.source, e.target): (0 if self.method == "delay-free" else e.delay)
             for e in scenario.edges
         }
+        shift = self.send == "shift" and self.method == "exact"
+        T = self.analysis.T
+
+        def out_edge(e) -> OutEdge:
+            key = (e.source, e.target)
+            tb = self.bound[key]
+            start = T.get(e.source, 0) + tb - e.delay + 1 if shift else None
+            return OutEdge(e.delay, self.windows[key], tb, start)
+
         self.exosystem = ExosystemNode(
-            S,
-            scenario.exosystem.v0,
-            {
-                e.target: OutEdge(e.delay, self.windows[(0, e.target)])
-                for e in scenario.out_edges(0)
-            },
-            method,
+            S, scenario.exosystem.v0, {e.target: out_edge(e) for e in scenario.out_edges(0)}, method
         )
         self.agents: dict[int, AgentNode] = {}
         self.x: dict[int, Array] = {}
@@ -139,26 +167,41 @@ class ReferenceNetwork:
                 K_xi=ad.K_xi,
                 S=S,
                 beta=design.beta,
-                in_edges={e.source: InEdge(e.weight, e.delay) for e in scenario.in_edges(i)},
-                out_edges={
-                    e.target: OutEdge(e.delay, self.windows[(i, e.target)])
-                    for e in scenario.out_edges(i)
+                in_edges={
+                    e.source: InEdge(
+                        e.weight,
+                        e.delay,
+                        self.bound[(e.source, i)],
+                        self.windows[(e.source, i)] if shift else None,
+                    )
+                    for e in scenario.in_edges(i)
                 },
+                out_edges={e.target: out_edge(e) for e in scenario.out_edges(i)},
                 method=method,
                 controller=controller,
                 L=ad.L,
                 xi0=ag.xi0,
                 xhat0=ag.xhat0,
+                receive=self.receive,
             )
             self.x[i] = np.zeros(ag.n) if ag.x0 is None else np.array(ag.x0, dtype=float)
         self.order = [n for n in self.analysis.order if n != 0]
-        # channel (j, i): {arrival step: message}
-        self._channels: dict[tuple[int, int], dict[int, Array]] = {key: {} for key in self.delay}
-        self._in = {i: [e.source for e in scenario.in_edges(i)] for i in self.agents}
+        # per receiver: {arrival step: {sender: [messages]}}
+        self._mail: dict[int, dict[int, dict[int, list[Message]]]] = {i: {} for i in self.agents}
 
-    def _send(self, j: int, k: int, outbox: Mapping[int, Array]) -> None:
+    def _send(self, j: int, k: int, outbox: Mapping[int, Message]) -> None:
+        """Hand the messages sent by ``j`` at ``k`` to the channels (lost ones vanish)."""
+        md = None if self.realization is None else self.realization.table  # None: ideal
         for i, msg in outbox.items():
-            self._channels[(j, i)][k + self.delay[(j, i)]] = msg
+            key = (j, i)
+            if self.method == "delay-free":
+                d = 0
+            elif md is not None and k < md.shape[1]:
+                d = int(md[self.edge_index[key], k])
+            else:
+                d = self.delay[key]
+            if d >= 0:
+                self._mail[i].setdefault(k + d, {}).setdefault(j, []).append(msg)
 
     def step(self, k: int) -> dict:
         """Advance every node and plant by one step; return what was at time ``k``.
@@ -167,21 +210,24 @@ class ReferenceNetwork:
         -------
         dict
             ``v``, and per agent ``x``, ``xi``, ``xhat`` (or ``None``), ``u``,
-            ``outbox``: the values at time ``k`` before the update.
+            ``outbox``, ``use`` (:attr:`predsync.nodes.AgentNode.last_use`): the values at
+            time ``k`` before the update.
         """
         rec: dict = {"v": self.exosystem.v.copy(), "agents": {}}
         self._send(0, k, self.exosystem.step(k))
         for i in self.order:
             node = self.agents[i]
             ag = self.scenario.agent(i)
-            inbox = {j: self._channels[(j, i)].pop(k, None) for j in self._in[i]}
+            arrivals = self._mail[i].pop(k, {})
             x = self.x[i]
             meas = x if self.controller == "state" else ag.C @ x
             xi = node.xi.copy()
             xhat = None if node.xhat is None else node.xhat.copy()
-            u, outbox = node.step(k, inbox, meas)
+            u, outbox = node.step(k + int(self.offsets[i]), arrivals, meas)
             self._send(i, k, outbox)
-            rec["agents"][i] = {"x": x, "xi": xi, "xhat": xhat, "u": u, "outbox": outbox}
+            rec["agents"][i] = {
+                "x": x, "xi": xi, "xhat": xhat, "u": u, "outbox": outbox, "use": node.last_use
+            }  # fmt: skip
             self.x[i] = ag.A @ x + ag.B @ u
         return rec
 
@@ -197,8 +243,12 @@ def run_reference(
     record_predictions: bool = True,
     progress: bool = False,
     record: Iterable[str] | None = None,
+    realization: Realization | None = None,
+    receive: str | None = None,
+    send: str | None = None,
+    analysis: NetworkAnalysis | None = None,
 ) -> SimulationResult:
-    """Simulate ``steps`` steps (states at ``k = 0..K``) with nodes and delay channels.
+    """Simulate ``steps`` steps (states at ``k = 0..K``) with nodes and channels.
 
     Parameters
     ----------
@@ -218,6 +268,12 @@ def run_reference(
         Show progress (:func:`predsync.engines.progress.progress`, after two seconds).
     record : iterable of str, optional
         What to record (:func:`predsync.resources.record_set`; default everything).
+    realization : Realization, optional
+        Default :func:`predsync.network.realize` of the scenario for ``steps`` steps.
+    receive, send : str, optional
+        Receive policy and send mode (default: the scenario's ``protocol``).
+    analysis : NetworkAnalysis, optional
+        Reused if given (:func:`predsync.analysis.scenario_analysis`).
 
     Returns
     -------
@@ -245,7 +301,11 @@ def run_reference(
     kept = record_set(record)
     if not record_predictions:
         kept = kept - {"predictions"}
-    net = ReferenceNetwork(scenario, design, method, controller, windows)
+    if realization is None:
+        realization = realize(scenario, K)
+    net = ReferenceNetwork(
+        scenario, design, method, controller, windows, analysis, realization, receive, send
+    )
     sc = scenario
     N, q, p = sc.N, sc.q, sc.p
     F = np.asarray(sc.exosystem.F, dtype=float)
@@ -265,6 +325,13 @@ def run_reference(
     agent_edges = [(e.source, e.target) for e in sc.edges if e.source != 0]
     record = "predictions" in kept and net.method == "exact"
     preds = {key: np.empty((K + 1, q)) for key in sorted(agent_edges)} if record else {}
+    E = len(sc.edges)
+    use_age = np.full((K + 1, E), -1, dtype=np.int32)
+    use_fill = np.zeros((K + 1, E), dtype=bool)
+    in_index = {
+        i: [(j, net.edge_index[(j, i)]) for j in net.agents[i].in_edges] for i in net.agents
+    }
+    tb = net.bound
 
     steps_iter = progress_iter(range(K + 1), K + 1, f"{sc.name} {method}", progress)
     with np.errstate(over="ignore", invalid="ignore"):
@@ -282,9 +349,15 @@ def run_reference(
                 if xhats is not None:
                     xhats[i - 1][ks] = ra["xhat"]
                     total += _add(ra["xhat"], None)
-                if record:
-                    for r, msg in ra["outbox"].items():
-                        preds[(i, r)][k] = msg[0]
+                if record:  # Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r}) (docs/networks.md)
+                    Z = net.agents[i].Z
+                    for r in ra["outbox"]:
+                        preds[(i, r)][k] = Z[tb[(i, r)]]
+                for j, e in in_index[i]:
+                    used = ra["use"][j]
+                    if used.age is not None:
+                        use_age[k, e] = used.age
+                        use_fill[k, e] = used.filled
             if not math.isfinite(total):
                 _raise_nonfinite(k, rec, net.method)
     e = y + (v @ F.T)[:, None, :]
@@ -306,6 +379,17 @@ def run_reference(
         engine="reference",
         recorded=kept if record else kept - {"predictions"},
         xi_final=None if obs else xi[0].copy(),
+        network=None
+        if net.method == "delay-free"
+        else NetworkRecord(
+            net.receive,
+            net.send,
+            realization,
+            use_age,
+            use_fill,
+            edge_channels(sc),
+            net.offsets,
+        ),
     )
 
 

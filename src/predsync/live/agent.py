@@ -17,8 +17,8 @@ Errors go to stdout as one ``ERROR <line>`` (exit code 2) and tracebacks to stde
 
 One step ``k`` of an agent (strictly causal, as in the reference engine)::
 
-    inbox, use = receiver.inbox(k)                 # the arrived messages, by stamp
-    u, outbox = node.step(k, inbox, plant.measure())
+    arrivals = receiver.take()                     # the stamped messages that arrived
+    u, outbox = node.step(k, arrivals, plant.measure())   # the node's receive policy
     transport.send(k, outbox); plant.actuate(u)
 """
 
@@ -103,7 +103,7 @@ class NodeProcess:
         from predsync.live.inbox import Receiver
         from predsync.live.log import NodeLog
         from predsync.live.plant import plant_factory
-        from predsync.live.spec import build_node, build_plant, receiver_edges
+        from predsync.live.spec import build_node, build_plant, in_bounds
 
         run, node = spec["run"], spec["node"]
         self.run_spec, self.spec = run, node
@@ -112,16 +112,18 @@ class NodeProcess:
         self.period_ns = int(run["period_ns"])
         self.flush_every = int(run.get("flush_every", 50))
         self.crash_at = run.get("crash", {}).get(str(self.id))
-        self.node = build_node(node)
+        self.node = build_node(node, run.get("receive"))
         self.is_agent = node["kind"] == "agent"
-        self.out_bounds = {int(r): int(d) for r, d, _ in node["out_edges"]}
+        self.out_bounds = {int(r): int(b) for r, _, _, b, _ in node["out_edges"]}
         self.receiver = None
         self.plant = None
         self.in_bounds: dict[int, int] = {}
+        self.in_rows: dict[int, int] = {}
         if self.is_agent:
-            edges = receiver_edges(node)
-            self.receiver = Receiver(node["S"], edges, node["method"], run["receive"])
-            self.in_bounds = {j: e.tau_bar for j, e in edges.items()}
+            edges = in_bounds(node)
+            self.receiver = Receiver(edges)
+            self.in_bounds = {j: b for j, (b, _) in edges.items()}
+            self.in_rows = {j: r for j, (_, r) in edges.items()}
             self.plant = build_plant(node, plant_factory(run.get("plant")))
         self.log = NodeLog(Path(run["log_dir"]) / f"node_{self.id}.npz", self.id, self.K)
         self.log.meta["period_ns"] = self.period_ns
@@ -161,12 +163,13 @@ class NodeProcess:
             if send is not None:
                 send(k, outbox)
             return
-        inbox, use = self.receiver.inbox(k)
+        arrivals = self.receiver.take()
         meas = self.plant.measure()
         node = self.node
         xi = node.xi.copy()
         xhat = None if node.xhat is None else node.xhat.copy()
-        u, outbox = node.step(k, inbox, meas)
+        u, outbox = node.step(k, arrivals, meas)
+        use = node.last_use
         if send is not None:
             send(k, outbox)
         state = getattr(self.plant, "state", None)
@@ -179,9 +182,9 @@ class NodeProcess:
         log.array("xi", xi.shape)[k] = xi
         if xhat is not None:
             log.array("xhat", xhat.shape)[k] = xhat
-        if node.method == "exact":
-            for r, msg in outbox.items():
-                log.array(f"pred_{r}", msg.shape[1:])[k] = msg[0]
+        if node.method == "exact":  # Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r}) (docs/networks.md)
+            for r, oe in node.out_edges.items():
+                log.array(f"pred_{r}", node.Z.shape[1:])[k] = node.Z[oe.tau_bar]
         for j, us in use.items():
             log.array(f"used_{j}", (), np.int64, fill=-1)[k] = -1 if us.stamp is None else us.stamp
             log.array(f"miss_{j}", (), np.int8, fill=0)[k] = us.missed
@@ -205,15 +208,16 @@ class NodeProcess:
         q = np.asarray(self.spec["S"]).shape[0]
 
         def serialize(k, outbox):
-            for r, value in outbox.items():
-                to_window(self.id, r, k, value).serialize()
+            for r, msg in outbox.items():
+                to_window(self.id, r, msg.stamp, msg.payload).serialize()
 
         times = []
         for k in range(min(repeats, self.K + 1)):
             if twin.receiver is not None:
-                for j, e in twin.receiver.in_edges.items():
-                    shape = (e.rows, q) if self.spec["method"] == "exact" else (q,)
-                    twin.receiver.deliver(j, k - e.tau_bar, np.zeros(shape))
+                for j, tb in self.in_bounds.items():
+                    rows = self.in_rows[j]
+                    shape = (rows, q) if self.spec["method"] == "exact" else (q,)
+                    twin.receiver.deliver(j, k - tb, np.zeros(shape))
             t = time.perf_counter_ns()
             twin.step(k, serialize)
             times.append(time.perf_counter_ns() - t)

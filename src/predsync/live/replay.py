@@ -63,14 +63,14 @@ def replay(
     -------
     LiveResult
     """
-    from predsync.analysis import analyze_network
+    from predsync.analysis import scenario_analysis
     from predsync.live.agent import NodeProcess
     from predsync.live.spec import node_specs
 
     delay = np.asarray(message_delay)
     K = delay.shape[1] - 1
-    analysis = analysis or analyze_network(scenario.delays(), scenario.q, scenario.N)
-    specs = node_specs(scenario, design, method, controller)
+    analysis = analysis or scenario_analysis(scenario)
+    specs = node_specs(scenario, design, method, controller, receive)
     run = {"steps": K, "period_ns": 1, "receive": receive, "log_dir": ".", "plant": None}
     procs = {n: NodeProcess({"run": run, "node": spec}) for n, spec in specs.items()}
     if measurements is not None:
@@ -83,11 +83,11 @@ def replay(
 
     def sender(n: int):
         def send(k: int, outbox) -> None:
-            for r, value in outbox.items():
+            for r, msg in outbox.items():
                 d = int(delay[index[(n, r)], k])
                 if d >= 0 and k + d <= K:
                     # an arrival in the sending step itself is unusable there (age 0 < tau)
-                    pending[max(k + d, k + 1)].append((n, r, k, k + d, value))
+                    pending[max(k + d, k + 1)].append((n, r, msg.stamp, k + d, msg.payload))
 
         return send
 

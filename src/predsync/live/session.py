@@ -80,7 +80,7 @@ def run_live(
         One line: bad option, unusable DDS configuration or domain, a period shorter than
         the measured step time, a node that could not start. Nothing is left running.
     """
-    from predsync.analysis import analyze_network
+    from predsync.analysis import scenario_analysis
     from predsync.design import design as make_design
     from predsync.live.launcher import LiveConfig, LiveRun
     from predsync.live.merge import merge_logs
@@ -105,7 +105,7 @@ def run_live(
     if out.exists() and not out.is_dir():
         raise PredsyncError(f"--out: expected a directory, but {out} is a file")
     des = make_design(scenario)
-    analysis = analyze_network(scenario.delays(), scenario.q, scenario.N)
+    analysis = scenario_analysis(scenario)
     processes = scenario.N + 1
     if domain is None:
         dom = pick_domain()
@@ -125,7 +125,7 @@ def run_live(
         except PredsyncError as exc:
             where = f"--dds-config {dds_config}" if dds_config else f"--domain {dom.id}"
             raise PredsyncError(f"{where}: {exc}") from None
-        specs = node_specs(scenario, des, method, controller)
+        specs = node_specs(scenario, des, method, controller, receive)
         cfg = LiveConfig(
             method=method,
             controller=controller,

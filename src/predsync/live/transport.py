@@ -17,7 +17,8 @@ A loopback round trip in one process (domain chosen free by :func:`pick_domain`)
 >>> a = Transport(dom.id, node=0, out_edges={1: 4}, in_edges={})
 >>> b = Transport(dom.id, node=1, out_edges={}, in_edges={0: 4})
 >>> a.wait_matched(10.0); b.wait_matched(10.0)
->>> a.send(5, {1: np.ones((2, 2))})
+>>> from predsync.nodes import Message
+>>> a.send(5, {1: Message(5, np.ones((2, 2)))})
 >>> got = []
 >>> while not got:
 ...     got = b.poll(1_000_000_000)
@@ -262,10 +263,11 @@ class Transport:
                 )
             self._matched.wait(int(min(left, 0.5) * 1e9))
 
-    def send(self, k: int, outbox: Mapping[int, np.ndarray]) -> None:
-        """Publish the messages of step ``k`` (stamp ``k``) on the out-edges."""
-        for r, value in outbox.items():
-            self.writers[r].write(to_window(self.node, r, k, value))
+    def send(self, k: int, outbox: Mapping) -> None:
+        """Publish the messages of step ``k`` (:class:`predsync.nodes.Message`, stamp ``k``)
+        on the out-edges."""
+        for r, msg in outbox.items():
+            self.writers[r].write(to_window(self.node, r, msg.stamp, msg.payload))
 
     def take(self) -> list[Received]:
         """Every sample that has arrived, without waiting."""

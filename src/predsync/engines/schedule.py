@@ -1,0 +1,275 @@
+"""When the batched engine may shift a trajectory instead of recomputing it (real networks).
+
+Over the ideal network an agent's trajectory is exact from ``T_i`` on (Lemma 1) and the
+batched engine shifts it from then (docs/theory.md#steady-phase). Over a real network which
+message each receiver uses at each step -- and so which readings are exact -- depends only
+on the realization (:func:`predsync.network.select`), not on any value. This module derives
+from it, before the run, a sufficient condition per agent and step, in the notation of
+docs/networks.md#exactness-under-bounded-jitter:
+
+* A reading ``P_e(t, m)`` of edge ``e = (j, i)`` at step ``t`` is *true* if it equals
+  ``X_j(t + b_e + m)`` (``X_j`` the observer trajectory, ``b_e = c_i - c_j`` the clock
+  bias). With the message of stamp ``s`` read at age ``a``, that holds if ``s + a = t +
+  b_e`` (the age is the biased true age; not so for ``nominal`` once ages vary) and the
+  entry ``a + m`` is in the window (``<= hi_e = tau_bar + w_i``) and exact at the sender
+  (``<= E_j(s)``); exosystem readings are exact at any entry.
+  ``G_e(t)`` = the number of leading true entries (0 without a message).
+* The proof's replacement relations ``P_e(k, m) = P_e(k + m, 0)`` hold for
+  ``m < min(G_e(k), D_e(k))``, ``D_e(k)`` the distance to the next step whose first entry
+  is not true. Hence ``Z_i(k, h) = X_i(k + h)`` for ``h <= E_i(k)``,
+
+      E_i(k) = max(1, min(H'_i, min over in-edges e of min(G_e(k), D_e(k)))),
+
+  computed layer by layer in topological order (``Z_i(k, 1) = xi_i(k+1)`` always, hence the
+  1; *exact* at ``k`` means the minimum itself reaches ``H'_i``, so that the readings of the
+  last entry are true as well). After the
+  run (``t > K``) the readings are taken as true: any continuation of the run would do, since
+  only values up to ``K`` are kept.
+* The engine writes only entries ``h <= E_i(k)`` into its history of last entries, so
+  every value there is true; a read of ``X_j(u)`` at step ``t`` is valid once some step
+  before ``t`` wrote it: ``reach_j(t - 1) = max over t' < t of (t' + E_j(t')) >= u``.
+* Agent ``i`` is *steady* at ``k`` (only the new last entry is computed) if it is exact
+  at ``k - 1`` and ``k`` and its steady reads ``X_j(k + b_e + H'_i - 1)`` are valid.
+  A full step that would read a steady sender's stamp from the history where it is not
+  valid makes that sender do a full step at that stamp instead (its trajectory is then
+  stored); this is settled in reverse topological order.
+* A full step computes only the entries someone uses: ``L_i(k) = max(E_i(k), need)``, with
+  ``need`` the largest entry read from its stored trajectory by a full step of a receiver
+  (``min(a + L_r(t) - 1, hi_e)``), the recorded prediction ``tau_bar_{i,r}`` and 1 (its own
+  observer); the true entries ``h <= E_i(k)`` are always computed, so the history is as
+  without the trimming. Settled in reverse topological order too; the values are those of
+  the full recursion, entry by entry.
+
+Examples
+--------
+>>> from predsync.scenarios import paper_example
+>>> from predsync.network import realize, select
+>>> sc = paper_example(steps=40)
+>>> sch = exactness_schedule(sc, select(sc, realize(sc), "freshest"))
+>>> [int(np.argmax(sch.steady[:, i - 1])) for i in range(1, 5)]   # T_i + 1 (Lemma 1)
+[5, 11, 16, 28]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from predsync.analysis import NetworkAnalysis, scenario_analysis
+from predsync.network import Selection, edge_channels
+
+__all__ = ["Schedule", "exactness_schedule"]
+
+Array = np.ndarray
+
+#: "as many as needed" (entries, steps): larger than any horizon or run
+_BIG = np.int32(2**30)
+
+
+@dataclass(frozen=True, eq=False)
+class Schedule:
+    """What :func:`exactness_schedule` derived from a selection.
+
+    Attributes
+    ----------
+    E : (K+1, N) int32 array
+        ``E_i(k)``: ``Z_i(k, h) = X_i(k + h)`` is guaranteed for ``h <= E_i(k)``.
+    steady : (K+1, N) bool array
+        Agent ``i`` may shift at ``k`` (else it recomputes in full).
+    Hp : (N,) array
+        ``H'_i = max(1, H_i)``.
+    L : (K+1, N) int32 array
+        Entries ``Z_i(k, 1..L_i(k))`` a full step computes (0 where steady).
+    """
+
+    E: Array
+    steady: Array
+    Hp: Array
+    L: Array
+
+
+def _layers(analysis: NetworkAnalysis, N: int) -> list[Array]:
+    by: dict[int, list[int]] = {}
+    for n in range(1, N + 1):
+        by.setdefault(analysis.layer[n], []).append(n)
+    return [np.array(by[k], dtype=np.int64) for k in sorted(by)]
+
+
+def exactness_schedule(
+    scenario,
+    selection: Selection,
+    analysis: NetworkAnalysis | None = None,
+    always: bool = False,
+    predictions: bool = True,
+) -> Schedule:
+    """The exact prefixes ``E_i(k)`` and the steady steps of every agent (module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    selection : Selection
+        :func:`predsync.network.select` of the run's realization and receive policy.
+    analysis : NetworkAnalysis, optional
+        Under the design bounds (:func:`predsync.analysis.scenario_analysis`).
+    always : bool
+        No steady step at all (``recompute="always"``).
+    predictions : bool
+        Full steps compute the recorded predictions ``Z_i(k, tau_bar_{i,r})`` too.
+
+    Returns
+    -------
+    Schedule
+    """
+    sc = scenario
+    an = analysis or scenario_analysis(sc)
+    N = sc.N
+    K1 = selection.stamp.shape[0]
+    src = np.array([e.source for e in sc.edges], dtype=np.int64)
+    dst = np.array([e.target for e in sc.edges], dtype=np.int64)
+    chans = edge_channels(sc)
+    w = np.array([an.w[v] for v in range(N + 1)], dtype=np.int64)
+    tb = np.array([ch.bound for ch in chans], dtype=np.int64)
+    hi = tb + w[dst]
+    H = np.zeros(N + 1, dtype=np.int64)
+    np.maximum.at(H, src, hi)
+    Hp = np.maximum(H[1:], 1)
+    b = selection.offset.astype(np.int32)
+    stamp, age = selection.stamp, selection.age
+    kk = np.arange(K1, dtype=np.int32)[:, None]
+    E = np.ones((K1, N), dtype=np.int32)
+    exact = np.zeros((K1, N), dtype=bool)
+    Eflat = E.reshape(-1)
+    by_dst = _grouped(dst, N)
+    layers = _parts(_layers(an, N), by_dst, K1)
+    for layer in layers:
+        ed = np.concatenate([by_dst[int(i)] for i in layer])
+        st = stamp[:, ed]
+        ag = age[:, ed]
+        consistent = (st >= 0) & (st + ag == kk + b[ed])
+        j = src[ed]
+        G = np.where(consistent, _BIG, np.int32(0))
+        agent = np.nonzero(j > 0)[0]
+        if agent.size:
+            sa = np.maximum(st[:, agent], 0).astype(np.int64)
+            Ej = np.take(Eflat, sa * N + (j[agent] - 1))
+            Ga = np.minimum(hi[ed][agent].astype(np.int32), Ej) - ag[:, agent] + 1
+            G[:, agent] = np.where(consistent[:, agent], np.maximum(Ga, 0), 0)
+        # D_e(k): steps to the next t >= k whose first entry is not true (none: _BIG)
+        nb = np.where(G < 1, kk, _BIG)
+        nxt = np.minimum.accumulate(nb[::-1], axis=0)[::-1]
+        cap = np.minimum(G, nxt - kk)
+        # min over the in-edges of each receiver: edges are grouped by receiver
+        bounds = np.concatenate([[0], np.cumsum([by_dst[int(i)].size for i in layer])])
+        mins = np.minimum.reduceat(cap, bounds[:-1], axis=1)
+        cols = dst[ed][bounds[:-1]] - 1
+        raw = np.minimum(Hp[cols].astype(np.int32), mins)
+        exact[:, cols] = raw >= Hp[cols]  # every entry, and the readings of the last one
+        E[:, cols] = np.maximum(1, raw)
+    steady = np.zeros((K1, N), dtype=bool)
+    if always or K1 < 2:
+        return Schedule(
+            E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions)
+        )
+    steady[1:] = exact[1:] & exact[:-1]
+    # steady reads X_j(k + b_e + H'_i - 1) must have been written by a step before k:
+    # reach_j(t) = max over t' <= t of (t' + E_j(t'))
+    reach = np.maximum.accumulate(kk + E, axis=0)
+    ae = np.nonzero(src > 0)[0]
+    if ae.size:
+        slack = reach[:-1] - kk[1:]  # reach_j(k - 1) - k, k = 1..K
+        need = (b[ae] + Hp[dst[ae] - 1] - 1).astype(np.int32)
+        bad_rows, bad_cols = np.nonzero(np.take(slack, src[ae] - 1, axis=1) < need)
+        steady[1 + bad_rows, dst[ae][bad_cols] - 1] = False
+    # full steps that would read a steady stamp where the history is not valid: the sender
+    # recomputes at that stamp instead (reverse topological order: receivers first)
+    st0 = steady.reshape(-1).copy()
+    reach_prev = np.concatenate([reach[:1], reach[:-1]])
+    for layer in reversed(layers):
+        ed = np.concatenate([by_dst[int(i)] for i in layer])
+        ed = ed[src[ed] > 0]
+        if ed.size == 0:
+            continue
+        recv = dst[ed] - 1
+        j = src[ed] - 1
+        ks = np.nonzero(~steady[:, np.unique(recv)].all(axis=1))[0]  # steps with full steps
+        if ks.size == 0:
+            continue
+        st = stamp[ks][:, ed]
+        sj = np.maximum(st, 0).astype(np.int64)
+        from_hist = ~steady[ks][:, recv] & (st >= 0) & np.take(st0, sj * N + j)
+        if not from_hist.any():
+            continue
+        top = np.minimum(age[ks][:, ed] + (Hp[recv] - 1).astype(np.int32), hi[ed].astype(np.int32))
+        bad = from_hist & (np.take(reach_prev[ks], j, axis=1) < st + top)
+        rows, cols = np.nonzero(bad)
+        steady[st[rows, cols], j[cols]] = False
+    return Schedule(E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions))
+
+
+def _parts(layers: list[Array], edges_of: dict[int, Array], K1: int) -> list[Array]:
+    """The layers cut into parts of at most about ``2**20 / (K + 1)`` edges (temporaries
+    of ``(K + 1, edges)`` stay near 8 MB each); a part keeps an agent's edges together."""
+    limit = max(1, 2**20 // K1)
+    out = []
+    for layer in layers:
+        sizes = np.array([edges_of[int(n)].size for n in layer])
+        start, acc = 0, 0
+        for pos, size in enumerate(sizes):
+            if acc and acc + size > limit:
+                out.append(layer[start:pos])
+                start, acc = pos, 0
+            acc += size
+        out.append(layer[start:])
+    return out
+
+
+def _grouped(key: Array, N: int) -> dict[int, Array]:
+    """``{n: indices of key == n}`` for ``n = 1..N`` (in index order)."""
+    order = np.argsort(key, kind="stable")
+    starts = np.searchsorted(key[order], np.arange(N + 2))
+    return {n: order[starts[n] : starts[n + 1]] for n in range(1, N + 1)}
+
+
+def _lengths(sc, selection, E, steady, Hp, hi, layers, predictions) -> Array:
+    """``L_i(k)`` of the module docstring, in reverse topological order."""
+    N = sc.N
+    K1 = E.shape[0]
+    src = np.array([e.source for e in sc.edges], dtype=np.int64)
+    dst = np.array([e.target for e in sc.edges], dtype=np.int64)
+    full = ~steady
+    fflat = full.reshape(-1)
+    own = np.ones(N, dtype=np.int64)
+    if predictions:
+        tb = np.array([ch.bound for ch in edge_channels(sc)], dtype=np.int64)
+        ae = src > 0
+        np.maximum.at(own, src[ae] - 1, tb[ae])
+    L = np.where(full, np.maximum(E, np.minimum(own, Hp).astype(np.int32)[None, :]), 0)
+    L = L.astype(np.int32)
+    by_src = _grouped(src, N)
+    for layer in reversed(_parts(layers, by_src, K1)):
+        ed = np.concatenate([by_src[int(j)] for j in layer])
+        if ed.size == 0:
+            continue
+        r = dst[ed] - 1
+        j = src[ed] - 1
+        ks = np.nonzero(full[:, np.unique(r)].any(axis=1))[0]  # steps with full receivers
+        if ks.size == 0:
+            continue
+        st = selection.stamp[ks][:, ed]
+        sj = np.maximum(st, 0).astype(np.int64)
+        # reads of the stored trajectory: a full receiver, a sender that was full at s
+        read = full[ks][:, r] & (st >= 0) & np.take(fflat, sj * N + j)
+        t_loc, c_idx = np.nonzero(read)
+        if t_loc.size == 0:
+            continue
+        t_idx = ks[t_loc]
+        s_read = st[t_loc, c_idx].astype(np.int64)
+        a = selection.age[t_idx, ed[c_idx]].astype(np.int64)
+        top = np.minimum(a + L[t_idx, r[c_idx]].astype(np.int64) - 1, hi[ed[c_idx]])
+        cols, local = np.unique(j, return_inverse=True)  # the senders of this layer
+        best = np.zeros(K1 * cols.size, dtype=np.int64)
+        np.maximum.at(best, s_read * cols.size + local[c_idx], top)
+        best = best.reshape(K1, cols.size)
+        L[:, cols] = np.where(full[:, cols], np.maximum(L[:, cols], best), 0)
+    return L
