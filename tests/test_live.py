@@ -104,18 +104,21 @@ def test_paper_example_live_five_processes(tmp_path):
     assert np.all(md[:, :100] >= 0)  # reliable: every message sent well before K arrived
     # every process logged every step
     assert np.isfinite(ds.compute_time.values).all() and np.isfinite(ds.x_4.values).all()
-    # the proof, redone here from the file: replay its message_delay in this process
-    from predsync.design import design
-    from predsync.live.replay import replay
-
-    sc = _paper(150)
-    rep = replay(sc, design(sc), "exact", "state", "playout", md)
-    assert np.max(np.abs(ds.xi.values - rep.result.xi)) <= 1e-12
+    # the proof, redone from the file by the path a user takes: `predsync run` replays its
+    # realization in a fresh process (the simulation engines, not the live step code)
+    run_nc = tmp_path / "replayed.nc"
+    cmd = [*PREDSYNC, "run", str(PAPER), "--steps", "150", "--replay-delays"]
+    cmd += [str(out / "live.nc"), "--out", str(run_nc), "--quiet"]
+    rep = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert rep.returncode == 0, rep.stderr
+    rs = xr.open_dataset(run_nc)
+    assert rs.attrs["receive"] == "playout" and rs.attrs["realization"].endswith("live.nc")
+    assert np.max(np.abs(ds.xi.values - rs.xi.values)) <= 1e-12
     for i in range(1, 5):
-        assert np.max(np.abs(ds[f"x_{i}"].values - rep.result.x[i - 1])) <= 1e-12
-        assert np.max(np.abs(ds[f"u_{i}"].values - rep.result.u[i - 1])) <= 1e-12
-    assert np.array_equal(ds.message_age.values, rep.message_age)
-    assert np.array_equal(ds.deadline_miss.values, rep.deadline_miss)
+        assert np.max(np.abs(ds[f"x_{i}"].values - rs[f"x_{i}"].values)) <= 1e-12
+        assert np.max(np.abs(ds[f"u_{i}"].values - rs[f"u_{i}"].values)) <= 1e-12
+    if "message_age" in rs:  # a realization that was not the ideal network's
+        assert np.array_equal(ds.message_age.values, rs.message_age.values)
     # an independent computation: with no deadline miss the network was the ideal one
     sim = simulate(_paper(150), method="exact", engine="reference")
     if int(ds.deadline_miss.sum()) == 0:

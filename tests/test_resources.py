@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import tracemalloc
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ import pytest
 from predsync.design import design
 from predsync.errors import NonFiniteError, PredsyncError, ResourceError
 from predsync.model import Edge
+from predsync.network import Channel, Network
 from predsync.resources import (
     available_memory,
     estimate_run,
@@ -46,6 +48,8 @@ def _measured_peak(fn) -> int:
 
 
 PAPER = paper_example()
+#: the paper's example over a real network: jitter, loss and a margin on every edge
+NOISY = replace(PAPER, network=Network(seed=1, defaults=Channel(jitter=3, loss=0.1, margin=1)))
 CASES = [
     # (label, scenario, steps, engine, method, controller, record)
     ("paper", PAPER, 300, "batched", "exact", "state", "all"),
@@ -57,6 +61,10 @@ CASES = [
     ("reference", PAPER, 600, "reference", "exact", "state", "all"),
     ("reference-delay", _with_delay(PAPER, (1, 3), 300), 200, "reference", "exact", "state", "all"),
     ("reference-plain", PAPER, 600, "reference", "propagated", "output", "states"),
+    ("network-batched", NOISY, 3000, "batched", "exact", "state", "all"),
+    ("network-batched-outputs", NOISY, 3000, "batched", "exact", "state", "outputs"),
+    ("network-batched-plain", NOISY, 3000, "batched", "propagated", "state", "all"),
+    ("network-reference", NOISY, 600, "reference", "exact", "state", "all"),
 ]
 
 

@@ -48,6 +48,7 @@ __all__ = [
     "profile_steady",
     "run_bench",
     "run_from_file",
+    "run_network",
     "run_peer",
 ]
 
@@ -542,6 +543,130 @@ def check_bench_size(
         f"bench: N = {agents} agents x {steps} steps (records, history ring, trajectories)",
         limit=limit,
         hint="use fewer --agents or --steps",
+    )
+
+
+# --------------------------------------------------------------------------- real networks
+
+
+def run_network(
+    agents: int = 10_000,
+    depth: int = 20,
+    steps: int = 1000,
+    q: int = 4,
+    in_degree: float = 3.0,
+    delays: tuple[int, int] = (1, 10),
+    seed: int = 0,
+    jitter: int = 3,
+    loss: float = 0.05,
+    margin: int = 4,
+    receive: str = "freshest",
+    repeats: int = 3,
+    log=None,
+) -> dict[str, Any]:
+    """The exact method over a real network against the ideal network, side by side.
+
+    On the bench scenario, ``repeats`` paired runs of the whole exact run in the batched
+    engine (engine set-up and every step, predictions not recorded as in :func:`run_bench`):
+    over the ideal network, and over a network with ``jitter``, Bernoulli ``loss`` and the
+    design ``margin`` on every edge (``[network]`` defaults, seed ``seed``) -- drawing the
+    realization, selecting the messages and scheduling the shifts included. Medians.
+
+    Returns
+    -------
+    dict
+        ``seconds`` {ideal, network}, ``ratio`` (network / ideal), ``phases`` (the network
+        run's realization, selection and schedule seconds), the scenario's sizes, the
+        design bound (``T_max`` under ``tau_bar``), the realization's lost messages, the
+        step from which every agent shifts and the later full steps.
+
+    Examples
+    --------
+    >>> r = run_network(agents=40, depth=4, steps=60, q=2, repeats=1)
+    >>> r["margin"], r["ratio"] > 0, r["lost_messages"] > 0
+    (4, True, True)
+    """
+    from dataclasses import replace
+
+    from predsync.analysis import scenario_analysis
+    from predsync.network import Channel, Network, realize
+
+    say = log or (lambda *_: None)
+    sc = _bench_scenario(agents, depth, q, in_degree, delays, seed, steps)
+    des = design_scenario(sc)
+    noisy = replace(
+        sc, network=Network(seed=seed, defaults=Channel(jitter=jitter, loss=loss, margin=margin))
+    )
+    an0 = analyze_network(sc.delays(), sc.q, sc.N)
+    an1 = scenario_analysis(noisy)
+    ideal_s, net_s, phases = [], [], []
+    eng = None
+    for rep in range(repeats):
+        t0 = time.perf_counter()
+        BatchedEngine(sc, des, "exact", "state", analysis=an0).run(steps, record_predictions=False)
+        ideal_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        real = realize(noisy, steps)
+        t_real = time.perf_counter() - t0
+        eng = BatchedEngine(
+            noisy, des, "exact", "state", analysis=an1, realization=real, receive=receive
+        )
+        eng.run(steps, record_predictions=False)
+        net_s.append(time.perf_counter() - t0)
+        phases.append({"realize": t_real, **eng.network_seconds})
+        say(
+            f"repeat {rep + 1}/{repeats}: ideal {ideal_s[-1]:.2f} s, network {net_s[-1]:.2f} s "
+            f"(realize {t_real:.2f} s, select {eng.network_seconds['select']:.2f} s, schedule "
+            f"{eng.network_seconds['schedule']:.2f} s)"
+        )
+    full = eng.full_at
+    busy = np.nonzero(full.any(axis=1))[0]
+    calm = int(np.argmax(~full.any(axis=1))) if (~full.any(axis=1)).any() else steps + 1
+    return {
+        "agents": agents,
+        "edges": len(sc.edges),
+        "depth": depth,
+        "q": q,
+        "steps": steps,
+        "jitter": jitter,
+        "loss": loss,
+        "margin": margin,
+        "receive": receive,
+        "repeats": repeats,
+        "seconds": {"ideal": statistics.median(ideal_s), "network": statistics.median(net_s)},
+        "ratio": statistics.median(net_s) / statistics.median(ideal_s),
+        "phases": {k: statistics.median(p[k] for p in phases) for k in phases[0]},
+        "T_max": int(an0.T_max),
+        "T_max_bound": int(an1.T_max),
+        "lost_messages": int(real.lost().sum()),
+        "messages": int(len(sc.edges) * (steps + 1)),
+        "all_shift_from": calm,
+        "later_full_steps": int((busy >= calm).sum()),
+        "peak_rss_mib": peak_rss_mib(),
+    }
+
+
+def format_network(res: dict) -> str:
+    """The text of ``predsync bench --network``."""
+    s, ph = res["seconds"], res["phases"]
+    return "\n".join(
+        [
+            f"real network: N = {res['agents']} agents, {res['edges']} edges, depth "
+            f"{res['depth']}, q = {res['q']}, {res['steps']} steps; jitter {res['jitter']}, "
+            f"loss {res['loss']:g}, margin {res['margin']} (tau_bar = tau + "
+            f"{res['jitter'] + res['margin']}), receive {res['receive']}",
+            f"  exact, ideal network     {s['ideal']:8.2f} s",
+            f"  exact, real network      {s['network']:8.2f} s   ratio {res['ratio']:.2f} "
+            "(target <= 2)",
+            f"    of which realization {ph['realize']:.2f} s, selection {ph['select']:.2f} s, "
+            f"schedule {ph['schedule']:.2f} s",
+            f"  {res['lost_messages']:,} of {res['messages']:,} messages lost; every agent "
+            f"shifts from k = {res['all_shift_from']} (T_max = {res['T_max']}, under tau_bar "
+            f"{res['T_max_bound']}), then {res['later_full_steps']} steps with a full step "
+            "(messages beyond the bound)",
+            f"  medians of {res['repeats']} paired runs; peak memory {res['peak_rss_mib']:.0f} "
+            "MiB; measured on a shared machine: timings are noisy, re-measure on a quiet one",
+        ]
     )
 
 

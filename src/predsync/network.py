@@ -82,6 +82,8 @@ __all__ = [
     "realize",
     "realization_from_delays",
     "load_realization",
+    "recorded_receive",
+    "write_realization_csv",
     "select",
 ]
 
@@ -720,6 +722,43 @@ def load_realization(path: str | Path, scenario: Scenario, steps: int | None = N
         return realization_from_delays(scenario, md.values, steps, where)
 
 
+def recorded_receive(path: str | Path) -> str | None:
+    """The receive policy a result file was made with (``receive`` or ``live_receive``
+    attribute; ``None`` for a CSV or a file without it)."""
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        return None
+    import xarray as xr
+
+    with xr.open_dataset(p) as ds:
+        got = ds.attrs.get("receive", ds.attrs.get("live_receive"))
+    return got if got in RECEIVE else None
+
+
+def write_realization_csv(realization: Realization, path: str | Path) -> Path:
+    """Write ``message_delay(edge, k)`` as CSV, one row per message: ``edge_from, edge_to,
+    k, message_delay`` (what :func:`load_realization` reads), atomically."""
+    import pandas as pd
+
+    from predsync.fileio import atomic_path
+
+    md = realization.message_delay
+    E, K1 = md.shape
+    src = np.array([j for j, _ in realization.edges])
+    dst = np.array([i for _, i in realization.edges])
+    frame = pd.DataFrame(
+        {
+            "edge_from": np.repeat(src, K1),
+            "edge_to": np.repeat(dst, K1),
+            "k": np.tile(np.arange(K1), E),
+            "message_delay": md.reshape(-1),
+        }
+    )
+    with atomic_path(path) as tmp:
+        frame.to_csv(tmp, index=False, chunksize=200_000)
+    return Path(path)
+
+
 # --------------------------------------------------------------------------- selection
 
 
@@ -765,7 +804,7 @@ def _newest_eligible(eligible_from: Array, K: int) -> Array:
 
 
 def _select_chunk(
-    d: Array, tau: Array, tau_bar: Array, b: Array, receive: str
+    d: Array, tau: Array, tau_bar: Array, b: Array, c_recv: Array, receive: str
 ) -> tuple[Array, Array]:
     """Stamp and age ``(n, K+1)`` of one chunk of edges (see :func:`select`)."""
     n, K1 = d.shape
@@ -807,6 +846,7 @@ def _select_chunk(
             newer[hit] = cand[hit]
         older = _newest_eligible(np.maximum(arr, s + tau_bar[:, None] + 1 - bb), K)
         g = np.where(tgt, t, np.where(newer >= 0, newer, older))
+        g[k + c_recv[:, None] < tau_bar[:, None]] = -1  # zeros while k < tau_bar (eq. (22))
         stamp = np.maximum.accumulate(g, axis=1)  # a receiver never goes back to an older one
     age = np.where(stamp >= 0, k - stamp + bb, -1)
     return stamp.astype(np.int32), age.astype(np.int32)
@@ -823,9 +863,10 @@ def select(
 
     * ``freshest`` -- the newest message that has arrived and whose age (by the
       receiver's clock) is at least ``tau``;
-    * ``playout`` -- the message of age ``tau_bar`` if it has arrived; else the oldest
-      newer one that has arrived and is at least ``tau`` old; else the newest older one;
-      never an older message than the one used the step before;
+    * ``playout`` -- zeros while the receiver's clock is below ``tau_bar`` (eq. (22)); then
+      the message of age ``tau_bar`` if it has arrived, else the oldest newer one that has
+      arrived and is at least ``tau`` old, else the newest older one; never an older
+      message than the one used the step before;
     * ``nominal`` -- the latest arrival (of several in one step, the larger stamp), read as
       if it were exactly ``tau`` old.
 
@@ -861,7 +902,9 @@ def select(
     chunk = max(1, _ELEMENTS // (4 * (K + 1)))
     for c0 in range(0, E, chunk):
         sl = slice(c0, min(E, c0 + chunk))
-        st, ag = _select_chunk(d[sl].astype(np.int64), tau[sl], tau_bar[sl], b[sl], receive)
+        st, ag = _select_chunk(
+            d[sl].astype(np.int64), tau[sl], tau_bar[sl], b[sl], c[dst[sl]], receive
+        )
         stamp[:, sl] = st.T
         age[:, sl] = ag.T
     return Selection(receive, stamp, age, b)
@@ -939,12 +982,44 @@ class NetworkRecord:
         late = (k >= tb) & ((self.age < tau) | (self.age > tb))
         return late.sum(axis=0)
 
+    def ideal(self) -> bool:
+        """The paper's network: every message ``tau`` late, ``tau_bar = tau``, no offsets."""
+        return (
+            self.realization.ideal
+            and not self.offsets.any()
+            and all(ch.bound == ch.delay for ch in self.channels)
+        )
+
     def within_bound(self) -> bool:
         """Whether the claim's hypothesis held on every edge: stamps read correctly (no
-        clock offsets), ``freshest`` or ``playout``, and every age in ``tau..tau_bar`` from
-        ``k = tau_bar`` on."""
+        clock offsets), ``freshest`` or ``playout`` (or the ideal network, where ``nominal``
+        is the same), and every age in ``tau..tau_bar`` from ``k = tau_bar`` on."""
+        if self.ideal():
+            return True
         return (
             self.receive in ("freshest", "playout")
             and not self.offsets.any()
             and not self.outside_bound().any()
         )
+
+    def why_not(self) -> list[str]:
+        """Why the claim does not apply (empty when :meth:`within_bound`)."""
+        if self.within_bound():
+            return []
+        out = []
+        if self.receive == "nominal":
+            out.append("receive nominal reads every message as tau old")
+        if self.offsets.any():
+            out.append("clock offsets bias the ages")
+        outside = self.outside_bound()
+        if outside.any():
+            ages = self.max_age()
+            tb = np.array([ch.bound for ch in self.channels])
+            e = int(np.argmax(outside))
+            j, i = self.realization.edges[e]
+            out.append(
+                f"messages older than tau_bar on {int((outside > 0).sum())} edges "
+                f"({j}->{i}: {int(outside[e])} steps, ages up to {int(ages[e])} > "
+                f"tau_bar = {int(tb[e])})"
+            )
+        return out

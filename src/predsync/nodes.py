@@ -269,6 +269,8 @@ class _Receiver:
         if self.policy == "freshest":
             return max(usable)
         target = k - self.tau_bar  # playout: the message tau_bar old, else the nearest newer
+        if target < 0:
+            return None  # zeros while k < tau_bar (eq. (22))
         if target in usable:
             return target
         newer = [s for s in usable if s > target]

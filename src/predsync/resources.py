@@ -477,19 +477,26 @@ def estimate_run(
 def _network_parts(
     E: int, N: int, K1: int, batched: bool, general: bool, ideal: bool, exact: bool, q: int
 ) -> dict[str, int]:
-    """The network's arrays (see the module docstring): bytes by part."""
+    """The network's arrays (see the module docstring): bytes by part.
+
+    What stays for the run (the realization, the selection, the fills, the schedule) plus
+    the largest temporaries of the set-up phases, which run one after the other (measured
+    with ``tracemalloc``: about 50 bytes per message and step drawing the realization, 100
+    selecting, 64 scheduling, in chunks of about 2**21, 2**19 and 2**20 of them).
+    """
     if ideal and not general:
         return {}
-    net = 0 if ideal else 4 * E * K1  # the realization's message_delay (int32)
+    EK = E * K1
+    stay = 0 if ideal else 4 * EK  # the realization's message_delay (int32)
+    temp = 0 if ideal else 50 * min(EK, 2**21 // 3)
     if not batched:
-        return {"network": net + 5 * E * K1}  # ages (int32) and fills (bool) per edge, step
-    net += 9 * E * K1  # the selection (stamp, age: int32) and the fills
-    # temporaries of realize and select: chunks of about 2**21 elements
-    net += 96 * min(E * K1, 2**19) + 24 * min(E * K1, 2**21)
+        return {"network": stay + temp + 5 * EK}  # ages (int32) and fills (bool) per edge, step
+    stay += 8 * EK  # the selection: stamp, age (int32)
+    temp = max(temp, 100 * min(EK, 2**19))
     if exact:
-        net += 19 * N * K1  # E, L, reach (int32), exact, steady (bool), a copy
-        net += 64 * min(E * K1, 2**20)  # the schedule's temporaries per part of a layer
-    return {"network": net}
+        stay += EK + 9 * N * K1  # the fills; E, L (int32) and the steady steps
+        temp = max(temp, 64 * min(EK, 2**20) + 14 * N * K1)
+    return {"network": stay + temp}
 
 
 def _fits(est: Estimate, limit: int | None) -> bool:

@@ -390,11 +390,35 @@ class SimulationResult:
         out.update(self.network_summary())
         return out
 
+    def guarantee(self) -> str | None:
+        """Which guarantee holds, in one line (docs/networks.md#exactness-under-bounded-jitter).
+
+        Within the bound: predictions are exact from ``T_i`` computed with ``tau_bar`` and no
+        fill is used (the claim; ``prediction_exact_from`` shows from which step). Beyond it:
+        no guarantee, and the reasons. ``None`` for ``delay-free`` (no channel).
+
+        Examples
+        --------
+        >>> from predsync.scenarios import paper_example
+        >>> from predsync.simulate import simulate
+        >>> simulate(paper_example(steps=60)).guarantee()
+        'within the bound: exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)'
+        """
+        net = self.network
+        if net is None:
+            return None
+        if net.within_bound():
+            return (
+                "within the bound: exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)"
+            )
+        return "beyond the bound, no guarantee: " + "; ".join(net.why_not())
+
     def network_summary(self) -> dict[str, Any]:
         """The network part of :meth:`summary` (docs/networks.md; empty for ``delay-free``).
 
         Keys: ``receive``, ``send``, ``realization`` (``ideal``, ``seed N`` or the replayed
-        file), ``fill_steps`` and ``max_age`` ``{"j->i": int}`` over every edge (``max_age``
+        file), ``lost_messages``, ``within_bound``, ``guarantee`` (:meth:`guarantee`),
+        ``fill_steps`` and ``max_age`` ``{"j->i": int}`` over every edge (``max_age``
         ``None``: nothing used), ``outside_bound`` ``{"j->i": steps}`` (only edges with some),
         ``within_bound`` (the claim's hypothesis held: every message used from
         ``k = tau_bar`` on was ``tau..tau_bar`` old, stamps read without clock offsets, policy
@@ -412,7 +436,9 @@ class SimulationResult:
             "receive": net.receive,
             "send": net.send,
             "realization": net.realization.source,
+            "lost_messages": int(net.realization.lost().sum()),
             "within_bound": bool(net.within_bound()),
+            "guarantee": self.guarantee(),
             "fill_steps": {lb: int(n) for lb, n in zip(labels, fills, strict=True)},
             "max_age": {
                 lb: (int(a) if a >= 0 else None) for lb, a in zip(labels, ages, strict=True)

@@ -1,11 +1,13 @@
 """``predsync analyze SCENARIO [--json] [--make-acyclic [--out FILE]]``: everything before k = 0.
 
-Reads a scenario file, checks Assumptions 1-3 and Lemma 2, designs the gains
-that are not given, and reports the graph numbers of Definition 1, Lemma 1 and
-Table 1. ``--make-acyclic`` keeps an acyclic subgraph of a cyclic scenario
-(every agent still reachable from node 0), says which edges it dropped and why,
-writes the new scenario file and analyzes it; without it a cyclic graph is
-refused. Nothing is written unless the whole analysis succeeds.
+Reads a scenario file, checks Assumptions 1-3 and Lemma 2, designs the gains that are
+not given, and reports the graph numbers of Definition 1, Lemma 1 and Table 1 -- under a
+real network (docs/networks.md) computed with the design bounds ``tau_bar``, with the
+channels, the steady-phase load of the loss-tolerant shift register and which guarantee
+the design gives. ``--make-acyclic`` keeps an acyclic subgraph of a cyclic scenario
+(every agent still reachable from node 0), says which edges it dropped and why, writes
+the new scenario file and analyzes it; without it a cyclic graph is refused. Nothing is
+written unless the whole analysis succeeds.
 """
 
 from __future__ import annotations
@@ -90,18 +92,19 @@ def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
     >>> rep["comm_load"]["C_max"], rep["beta"], round(rep["rho"], 12)
     (114, 0.25, 0.75)
     """
-    from predsync.analysis import analyze_network, longest_path_edges
+    from predsync.analysis import longest_path_edges, scenario_analysis
     from predsync.design import choose_beta, design
     from predsync.scenario_io import validate
 
     sc = validate(sc)
     delays = sc.delays()
-    net = analyze_network(delays, sc.q, sc.N)
+    net = scenario_analysis(sc)
     checks = _check_agents(sc)
     des = design(sc)
     agents = [str(i) for i in range(1, sc.N + 1)]
     load = net.load
-    tau_max = max(delays.values())
+    bounds = net.bounds or delays
+    tau_max = max(bounds.values())
     rng = des.beta_range
     return {
         "scenario": sc.name,
@@ -119,6 +122,8 @@ def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
         "T": {a: net.T[int(a)] for a in agents},
         "H": {str(n): h for n, h in net.H.items()},
         "windows": {f"{j}->{i}": s for (j, i), s in net.windows.items()},
+        "bounds": {f"{j}->{i}": tb for (j, i), tb in sorted(bounds.items())},
+        "network": network_report(sc),
         "in_degree": {a: net.in_degree[int(a)] for a in agents},
         "weighted_in_degree": {a: float(d) for a, d in zip(agents, des.in_degree, strict=True)},
         "comm_load": {
@@ -127,7 +132,7 @@ def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
             "C_bound": load["C_bound"],
             "shift_register": load["shift_register"],
             "tau_max": tau_max,
-            "L_max": longest_path_edges(delays),
+            "L_max": longest_path_edges(bounds),
             "received": {str(n): v for n, v in load["received"].items()},
             "sent": {str(n): v for n, v in load["sent"].items()},
         },
@@ -169,6 +174,90 @@ def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
     }
 
 
+def network_report(sc) -> dict[str, Any]:
+    """The channels and the guarantee the design gives (docs/networks.md), as data.
+
+    Per edge: the resolved channel keys, ``tau_bar`` and ``losses_tolerated`` (consecutive
+    lost messages after which the freshest one is still within the bound; ``None``: not
+    even without losses). ``guarantee``: one line.
+
+    Examples
+    --------
+    >>> from dataclasses import replace
+    >>> from predsync.network import Channel, Network
+    >>> from predsync.scenarios import paper_example
+    >>> net = Network(defaults=Channel(jitter=2, loss=0.1, margin=1))
+    >>> sc = replace(paper_example(), network=net)
+    >>> rep = network_report(sc)
+    >>> rep["edges"]["0->1"]["bound"], rep["edges"]["0->1"]["losses_tolerated"]
+    (7, 1)
+    >>> print(rep["guarantee"])  # doctest: +NORMALIZE_WHITESPACE
+    exact from T_i(tau_bar) whenever no edge loses more than 1 message in a row (loss 0.1 per
+    message on 7 edges)
+    """
+    from predsync.network import clock_offsets, edge_channels, is_ideal
+
+    chans = edge_channels(sc)
+    offsets = clock_offsets(sc)
+    edges = {}
+    for e, ch in zip(sc.edges, chans, strict=True):
+        edges[f"{e.source}->{e.target}"] = {
+            "delay": ch.delay,
+            "jitter": ch.jitter,
+            "loss": ch.loss,
+            "burst": None if ch.burst is None else [ch.burst.p_good_to_bad, ch.burst.p_bad_to_good],
+            "true_delay": ch.true_delay,
+            "margin": ch.margin,
+            "bound": ch.bound,
+            "losses_tolerated": ch.losses_tolerated,
+        }
+    pr = sc.protocol
+    out: dict[str, Any] = {
+        "seed": 0 if sc.network is None else sc.network.seed,
+        "receive": pr.receive,
+        "send": pr.send,
+        "ideal": is_ideal(sc),
+        "clock_offsets": {str(i): int(c) for i, c in enumerate(offsets) if c},
+        "edges": edges,
+    }
+    lossy = [lb for lb, ch in zip(edges, chans, strict=True) if ch.loss > 0 or ch.burst]
+    late = [lb for lb, ch in zip(edges, chans, strict=True) if ch.losses_tolerated is None]
+    if out["ideal"]:
+        text = "the paper's network: exact from T_i (Lemma 1)"
+    elif pr.receive == "nominal":
+        text = "none: receive nominal reads every message as tau old"
+    elif offsets.any():
+        text = "none: clock offsets bias the ages the agents compute"
+    elif late:
+        lb = late[0]
+        ch = chans[list(edges).index(lb)]
+        text = (
+            f"none on {len(late)} edge{'s' if len(late) > 1 else ''}: {lb} has "
+            f"{'true_delay' if ch.true_delay is not None else 'delay'} + jitter = "
+            f"{ch.base + ch.jitter} > tau_bar = {ch.bound}"
+        )
+    elif lossy:
+        tol = min(chans[list(edges).index(lb)].losses_tolerated for lb in lossy)
+        losses = sorted({chans[list(edges).index(lb)].loss for lb in lossy})
+        what = ", ".join(f"{p:g}" for p in losses)
+        burst = any(chans[list(edges).index(lb)].burst for lb in lossy)
+        how = f"loss {what} per message on {len(lossy)} edges{', bursts' if burst else ''}"
+        if tol == 0:
+            text = (
+                f"exact from T_i(tau_bar) while no message is lost ({how}): a bound of delay + "
+                "jitter tolerates no loss; margin = L tolerates L in a row"
+            )
+        else:
+            text = (
+                f"exact from T_i(tau_bar) whenever no edge loses more than {tol} message"
+                f"{'s' if tol != 1 else ''} in a row ({how})"
+            )
+    else:
+        text = "exact from T_i(tau_bar) on every realization (no loss, jitter within the bound)"
+    out["guarantee"] = text
+    return out
+
+
 def _num(x: float) -> str:
     if x == 0:
         return "0"
@@ -202,9 +291,34 @@ def format_report(rep: dict[str, Any]) -> str:
         by_layer.setdefault(lay, []).append(n)
     add("  layers: " + "; ".join(f"{k}: {' '.join(v)}" for k, v in sorted(by_layer.items())))
     add("")
+    nw = rep.get("network") or {"ideal": True}
+    if not nw["ideal"]:
+        add("Network (docs/networks.md): channels, design bounds tau_bar, guarantee")
+        add(f"  receive {nw['receive']}, send {nw['send']}, seed {nw['seed']}")
+        add(
+            "  edge       delay  jitter  loss   burst        true_delay  margin  tau_bar  tolerates"
+        )
+        for lb, ch in nw["edges"].items():
+            j, i = lb.split("->")
+            burst = "-" if ch["burst"] is None else f"{ch['burst'][0]:g}/{ch['burst'][1]:g}"
+            td = "-" if ch["true_delay"] is None else ch["true_delay"]
+            tol = ch["losses_tolerated"]
+            tol = "beyond" if tol is None else f"{tol} lost"
+            add(
+                f"  {j + ' -> ' + i:<9}  {ch['delay']:>5}  {ch['jitter']:>6}  {ch['loss']:<5g}  "
+                f"{burst:<11}  {td!s:>10}  {ch['margin']:>6}  {ch['bound']:>7}  {tol:>9}"
+            )
+        if nw["clock_offsets"]:
+            add(
+                "  clock offsets: "
+                + ", ".join(f"{a}: {c:+d}" for a, c in nw["clock_offsets"].items())
+            )
+        add(f"  guarantee: {nw['guarantee']}")
+        add("")
     add("Horizons and exactness (Definition 1 on a general DAG, Lemma 1)")
-    add("  w_i = max over paths from i of (sum of delays - number of edges); T_i = max over")
-    add("  paths 0 -> i of the sum of delays; H_i = w_i + 1 = prediction length sent by i")
+    tau = "tau_bar" if not nw["ideal"] else "delays"
+    add(f"  w_i = max over paths from i of (sum of {tau} - number of edges); T_i = max over")
+    add(f"  paths 0 -> i of the sum of {tau}; H_i = w_i + 1 = prediction length sent by i")
     add("  node  layer  d_i^-  d_i(weighted)   w_i   T_i   H_i")
     for n in [str(n) for n in range(N + 1)]:
         if n == "0":
@@ -220,13 +334,27 @@ def format_report(rep: dict[str, Any]) -> str:
     add(f"  every prediction is exact from k = max T_i = {t_max}")
     add("")
     add("Windows per edge: P_{j,i} = {0..w_i} (eq. (15))")
-    add("  edge       tau  weight  window")
+    bnd = rep.get("bounds") or rep["delays"]
+    if nw["ideal"]:
+        add("  edge       tau  weight  window")
+    else:
+        add(
+            "  edge       tau  tau_bar  weight  window   message: Z_j(s, h), h = tau..tau_bar + w_i"
+        )
     for e, s in rep["windows"].items():
         j, i = e.split("->")
         lbl = f"{j} -> {i}"
         tau, a = rep["delays"][e], rep["weights"][e]
-        arrays = f"{s + 1} array{'s' if s else ''}"
-        add(f"  {lbl:<9}  {tau:>3}  {a:>6g}  {{0..{s}}}  ({arrays})")
+        n = bnd[e] - tau + s + 1
+        arrays = f"{n} array{'s' if n > 1 else ''}"
+        if nw["ideal"]:
+            add(f"  {lbl:<9}  {tau:>3}  {a:>6g}  {{0..{s}}}  ({arrays})")
+        else:
+            win = f"{{0..{s}}}"
+            add(
+                f"  {lbl:<9}  {tau:>3}  {bnd[e]:>7}  {a:>6g}  {win:<8} "
+                f"({arrays}, h = {tau}..{bnd[e] + s})"
+            )
     add("")
     cl = rep["comm_load"]
     add(f"Communication load (Table 1): q-dimensional arrays per step (q = {rep['q']})")
@@ -234,12 +362,21 @@ def format_report(rep: dict[str, Any]) -> str:
     for n in [str(n) for n in range(N + 1)]:
         add(f"  {n:>4}  {cl['received'][n]:>8}  {cl['sent'][n]:>4}")
     add(f"  full-window arrays per step:          {cl['full_window_arrays']}")
-    add(f"  C_max = q sum_i d_i^- (w_i + 1):      {cl['C_max']} scalars per step")
+    if nw["ideal"]:
+        add(f"  C_max = q sum_i d_i^- (w_i + 1):      {cl['C_max']} scalars per step")
+    else:
+        add(f"  C_max = q sum_(j,i) (tau_bar - tau + w_i + 1): {cl['C_max']} scalars per step")
     add(
         f"  C_bound = q |E| (1 + (tau_max - 1) L_max): {cl['C_bound']} "
         f"(tau_max = {cl['tau_max']}, L_max = {cl['L_max']})"
     )
-    add(f"  shift register after T_i (q |E|):     {cl['shift_register']} scalars per step")
+    if nw["ideal"]:
+        add(f"  shift register after T_i (q |E|):     {cl['shift_register']} scalars per step")
+    else:
+        add(
+            f"  shift register after T_i, tau_bar - tau + 1 entries per edge (send = shift): "
+            f"{cl['shift_register']} scalars per step"
+        )
     add("")
     add("Distributed observer (Lemma 2)")
     wid = ", ".join(f"{a}: {d:g}" for a, d in rep["weighted_in_degree"].items())

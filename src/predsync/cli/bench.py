@@ -116,6 +116,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="--peer: numbers of agents (default 10,50,200)",
     )
     p.add_argument(
+        "--network",
+        action="store_true",
+        help="instead: the whole exact run over a real network (--jitter, --loss, --margin on "
+        "every edge) against the ideal network, side by side (docs/networks.md)",
+    )
+    p.add_argument(
+        "--jitter", type=int, default=3, help="--network: jitter of every edge (default 3)"
+    )
+    p.add_argument(
+        "--loss",
+        type=float_at_least("--loss", 0.0),
+        default=0.05,
+        help="--network: loss probability of every edge (default 0.05)",
+    )
+    p.add_argument(
+        "--margin",
+        type=int,
+        default=4,
+        help="--network: the design's margin on every edge (default 4: more than 4 losses "
+        "in a row are rare at 5%% loss)",
+    )
+    p.add_argument(
         "--profile",
         action="store_true",
         help="instead of the runs: time the pieces of a steady-phase step (plant, gather, "
@@ -156,10 +178,14 @@ def _scenario_args(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     _resolve(args)
-    if sum(map(bool, (args.profile, args.from_file, args.peer))) > 1:
-        raise PredsyncError("bench: expected at most one of --profile, --from-file, --peer")
+    if sum(map(bool, (args.profile, args.from_file, args.peer, args.network))) > 1:
+        raise PredsyncError(
+            "bench: expected at most one of --profile, --from-file, --peer, --network"
+        )
     if args.peer:
         return _peer(args)
+    if args.network:
+        return _network(args)
     from predsync.bench import check_bench_size
 
     steps = args.steps if not args.profile else 1
@@ -246,6 +272,30 @@ def _profile(args: argparse.Namespace) -> int:
         f"{prof['distinct_rows_lag_ge_2']} distinct ring rows at lag >= 2 per step over "
         f"{prof['ring_live_mib']:.3g} MiB"
     )
+    return 0
+
+
+def _network(args: argparse.Namespace) -> int:
+    from predsync.bench import check_bench_size, format_network, run_network
+
+    if args.jitter < 0 or args.margin < 0 or not args.loss < 1:
+        raise PredsyncError(
+            "bench --network: expected --jitter >= 0, --margin >= 0 and 0 <= --loss < 1"
+        )
+    check_bench_size(args.agents, args.steps, args.q, min(args.depth, args.agents), args.delays)
+    res = run_network(
+        **_scenario_args(args),
+        steps=args.steps,
+        jitter=args.jitter,
+        loss=args.loss,
+        margin=args.margin,
+        repeats=3 if args.repeats == 5 else args.repeats,
+        log=_log(args),
+    )
+    if args.json:
+        print_json(res)
+        return 0
+    print(format_network(res))
     return 0
 
 

@@ -10,6 +10,10 @@ Before anything is computed the output paths are checked (:mod:`predsync.fileio`
 the run's memory is estimated (:mod:`predsync.resources`): a run that does not fit is
 refused with its estimate, the limit and the ways out; ``--engine auto`` (the default)
 takes the reference engine, and says so on stderr, when only that one fits.
+
+Over a real network (docs/networks.md) the summary says which guarantee holds, and
+``--receive``, ``--send``, ``--replay-delays FILE`` (a realization from a result file or a
+CSV) and ``--delays-csv FILE`` (the realization written as CSV) choose and keep it.
 """
 
 from __future__ import annotations
@@ -19,7 +23,16 @@ import sys
 from pathlib import Path
 
 from predsync.cli._common import output_paths, print_json, with_source
-from predsync.vocabulary import CONTROLLERS, ENGINE_CHOICES, METHODS, RECOMPUTE, RECORD
+from predsync.errors import PredsyncError
+from predsync.vocabulary import (
+    CONTROLLERS,
+    ENGINE_CHOICES,
+    METHODS,
+    RECEIVE,
+    RECOMPUTE,
+    RECORD,
+    SEND,
+)
 
 #: built-in scenario names accepted in place of a file
 BUILTIN = ("paper-example",)
@@ -69,6 +82,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_max_memory(p)
     p.add_argument(
+        "--receive",
+        choices=RECEIVE,
+        default=None,
+        help="receive policy (docs/networks.md): freshest (newest message, read by its age), "
+        "playout (the one tau_bar old), nominal (latest arrival read as tau old); default: "
+        "the scenario's protocol.receive (a replayed file's policy with --replay-delays)",
+    )
+    p.add_argument(
+        "--send",
+        choices=SEND,
+        default=None,
+        help="exact method: full windows, or the loss-tolerant shift register once exact "
+        "(reference engine); default: the scenario's protocol.send",
+    )
+    p.add_argument(
+        "--replay-delays",
+        metavar="FILE",
+        help="replay a realization: message_delay(edge, k) of a result file (run --out, "
+        "live) or a CSV with columns edge_from, edge_to, k, message_delay",
+    )
+    p.add_argument(
+        "--delays-csv", metavar="FILE", help="write the run's realization as CSV to FILE"
+    )
+    p.add_argument(
         "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
@@ -110,12 +147,17 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
         k0 = s["prediction_exact_from"][c["worst_edge"]]
         head += (
             f"; tightest {c['worst_edge']}: exact from k = {k0}, T_{i} = {T[i]} "
-            f"(margin {c['worst_margin']})"
+            f"(slack {c['worst_margin']})"
         )
     lines.append(head)
-    if c["late"]:
+    if c["late"] and s.get("within_bound", True):
         late = c["late"]
         lines.append(f"  LATE                 {late} edges exact only after T_i: Lemma 1 fails")
+    elif c["late"]:
+        lines.append(
+            f"  after T_i            {c['late']} edges exact only after T_i (beyond the bound: "
+            "no claim)"
+        )
     if c["never"]:
         why = (
             f" ({c['short']} because the run ends before T_i + tau, K = {s['steps']})"
@@ -124,13 +166,43 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
         )
         lines.append(f"  not exact            {c['never']} edges{why}")
     table = s["prediction_exact_from"]
-    if verbose or len(table) <= SMALL_NETWORK_EDGES:
+    real = "fill_steps" in s and (s["realization"] != "ideal" or s["bounds"])
+    if not (verbose or len(table) <= SMALL_NETWORK_EDGES):
+        lines.append(f"  (the table of {len(table):,} edges: --verbose or --json)")
+    elif real:  # every edge, with its bound, the oldest message read and the fills
+        lines.append("  edge   exact from   T_i  tau_bar  max age  fills")
+        tau = s["delays"]
+        for edge in s["fill_steps"]:
+            i = edge.split("->")[0]
+            k0 = table.get(edge, "-") if i != "0" else "-"
+            k0 = "never" if k0 is None else k0
+            age = s["max_age"][edge]
+            tb = s["bounds"].get(edge, tau[edge])
+            lines.append(
+                f"  {edge:<6} {k0!s:>10}   {T.get(i, 0)!s:>3}  {tb:>7}  "
+                f"{'-' if age is None else age!s:>7}  {s['fill_steps'][edge]:>5}"
+            )
+    else:
         lines.append("  edge   exact from   T_i")
         for edge, k0 in table.items():
             i = edge.split("->")[0]
             lines.append(f"  {edge:<6} {('never' if k0 is None else k0)!s:>10}   {T[i]!s:>3}")
-    else:
-        lines.append(f"  (the table of {len(table):,} edges: --verbose or --json)")
+    return lines
+
+
+def _network_lines(s: dict) -> list[str]:
+    """The network's two lines: policy and realization; the guarantee (docs/networks.md)."""
+    if "receive" not in s:
+        return []
+    real = s["realization"]
+    lost = s["lost_messages"]
+    what = "ideal network" if real == "ideal" else f"realization {real}"
+    lines = [
+        f"  network              receive {s['receive']}, send {s['send']}; {what}"
+        + (f", {lost:,} messages lost" if lost else "")
+    ]
+    if real != "ideal" or s["bounds"] or not s["within_bound"]:
+        lines.append(f"  guarantee            {s['guarantee']}")
     return lines
 
 
@@ -153,6 +225,7 @@ def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
     ]
     if sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
         lines.append(f"  recorded             {', '.join(s['recorded'])}")
+    lines.extend(_network_lines(s))
     lines.extend(_certificate_lines(s, verbose))
     for f in files:
         lines.append(f"  wrote {f}")
@@ -168,19 +241,37 @@ def run(args: argparse.Namespace) -> int:
     record = record_set(args.record)
     if args.steps is not None:
         as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
-    outs: dict[str, str | Path | None] = {"--out": args.out, "--csv": args.csv}
+    outs: dict[str, str | Path | None] = {
+        "--out": args.out,
+        "--csv": args.csv,
+        "--delays-csv": args.delays_csv,
+    }
     if args.out and not args.csv:
         outs["--out (the CSV beside it)"] = Path(args.out).with_suffix(".csv")
     is_file = not (source in BUILTIN and not Path(source).exists())
-    paths = output_paths(outs, {"the scenario file": source if is_file else None})
+    inputs = {
+        "the scenario file": source if is_file else None,
+        "--replay-delays": args.replay_delays,
+    }
+    paths = output_paths(outs, inputs)
     sc = load(source)
+    delays_csv = paths.pop("--delays-csv", None)
+    K = sc.steps if args.steps is None else args.steps
+    realization, receive = None, args.receive
+    if args.replay_delays:
+        from predsync.network import load_realization, recorded_receive
+
+        if args.method == "delay-free":
+            raise PredsyncError("--replay-delays: method delay-free has no channel to replay")
+        realization = load_realization(args.replay_delays, sc, K)
+        receive = receive or recorded_receive(args.replay_delays)
     with with_source(source):
-        K = sc.steps if args.steps is None else args.steps
         controller = args.controller or sc.protocol.controller
         plan = plan_run(
             sc, args.method, controller, K, args.engine, record=record,
             recompute=args.recompute, max_memory=args.max_memory,
-            write_files=bool(paths), cli=True,
+            write_files=bool(paths), cli=True, realization=realization,
+            receive=receive or sc.protocol.receive, send=args.send or sc.protocol.send,
         )  # fmt: skip
         if plan.note and not args.quiet:
             print(f"predsync run: {plan.note}", file=sys.stderr)
@@ -194,12 +285,21 @@ def run(args: argparse.Namespace) -> int:
             progress=not (args.json or args.quiet),
             record=record,
             max_memory=plan.limit,
+            realization=plan.realization,
+            receive=receive,
+            send=args.send,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
         with with_source(opt.split(" ")[0]):
             files.append(res.to_netcdf(path) if opt == "--out" else res.to_csv(path))
+    if delays_csv is not None:
+        from predsync.network import write_realization_csv
+
+        with with_source("--delays-csv"):
+            files.append(write_realization_csv(plan.realization, delays_csv))
     summary = res.summary()
+    summary["delays"] = {f"{e.source}->{e.target}": e.delay for e in sc.edges}
     if args.json:
         if files:
             summary["files"] = [str(f) for f in files]

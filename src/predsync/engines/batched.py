@@ -615,15 +615,21 @@ class BatchedEngine(NetworkPath):
         if self.realization is None or self.realization.steps != K:
             self.realization = realize(sc, K)
         net = self.general
+        #: seconds of the set-up over a real network: ``select``, ``schedule``
+        self.network_seconds: dict[str, float] = {}
         if net:  # which message every receiver uses: from the realization alone
+            t_sel = time.perf_counter()
             self.selection = select(sc, self.realization, self.receive, self.method)
+            self.network_seconds["select"] = time.perf_counter() - t_sel
         self.freed_at = None
         self.window_bytes_steady = None
         freed_at = None
 
         if exact:
             if net:
+                t_sch = time.perf_counter()
                 self._setup_network_exact(K, record_pred)
+                self.network_seconds["schedule"] = time.perf_counter() - t_sch
             else:
                 self._setup_exact(K)
             buf, mask, W, RW = self.buf, self.mask, self.W, self.RW

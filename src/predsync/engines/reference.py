@@ -45,7 +45,7 @@ def resolve_windows(
     --------
     >>> from predsync.scenarios import paper_example
     >>> sc = paper_example()
-    >>> an = analyze_network(sc.delays(), sc.q, sc.N)
+    >>> an = scenario_analysis(sc)
     >>> resolve_windows(sc, an, {(0, 1): 14})[(0, 1)], resolve_windows(sc, an)[(0, 1)]
     (14, 21)
     """
