@@ -576,45 +576,15 @@ def test_a_realization_replays_bit_for_bit_from_netcdf_and_csv(tmp_path, capsys)
 
     sc = _paper_with(tmp_path, "jitter = 3\nloss = 0.1\n")
     nc, csv = tmp_path / "a.nc", tmp_path / "delays.csv"
-    assert (
-        main(
-            [
-                "run",
-                str(sc),
-                "--steps",
-                "120",
-                "--out",
-                str(nc),
-                "--delays-csv",
-                str(csv),
-                "--quiet",
-            ]
-        )
-        == 0
-    )
+    run = ["run", str(sc), "--steps", "120", "--quiet"]
+    assert main([*run, "--out", str(nc), "--delays-csv", str(csv)]) == 0
     with xr.open_dataset(nc) as a:
         md = a.message_delay.values
         assert (md == -1).any() and md.shape == (7, 121)
         for src, path in (("nc", nc), ("csv", csv)):
             out = tmp_path / f"b_{src}.nc"
-            assert (
-                main(
-                    [
-                        "run",
-                        str(sc),
-                        "--steps",
-                        "120",
-                        "--replay-delays",
-                        str(path),
-                        "--out",
-                        str(out),
-                        "--quiet",
-                        "--engine",
-                        "reference",
-                    ]
-                )
-                == 0
-            )
+            replay = ["--replay-delays", str(path), "--out", str(out), "--engine", "reference"]
+            assert main([*run, *replay]) == 0
             with xr.open_dataset(out) as b:
                 assert np.array_equal(b.message_delay.values, md)
                 assert np.abs(a.xi.values - b.xi.values).max() <= 1e-12  # the other engine
@@ -658,3 +628,27 @@ def test_the_live_step_code_replays_a_realization_as_the_engines_run_it():
             if policy != "nominal":  # (nominal reads every message as tau old)
                 assert np.array_equal(live.message_age, res.network.ages().T)
             assert np.array_equal(live.fill, res.network.fills().T.astype(np.int8))
+
+
+def test_analyze_reports_the_channels_the_guarantee_and_the_loads_under_bounds(tmp_path, capsys):
+    import json
+
+    from predsync.cli import main
+
+    sc = _paper_with(tmp_path, "jitter = 3\nloss = 0.1\n")
+    assert main(["analyze", str(sc), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    net = rep["network"]
+    assert not net["ideal"] and net["edges"]["1->3"]["bound"] == 14
+    assert net["edges"]["1->3"]["losses_tolerated"] == 0
+    assert net["guarantee"].startswith("exact from T_i(tau_bar) while no message is lost")
+    # Table 1 under the bound: windows of 3 + w_i + 1 arrays; the shift register 3 + 1 per edge
+    tb = {(e.source, e.target): e.delay + 3 for e in paper_example().edges}
+    ref = analyze_network(tb, 2, 4)
+    assert rep["T"] == {str(i): ref.T[i] for i in range(1, 5)}
+    assert rep["comm_load"]["full_window_arrays"] == sum(3 + ref.w[i] + 1 for _, i in tb)
+    assert rep["comm_load"]["shift_register"] == 2 * 4 * 7
+    assert main(["analyze", str(sc)]) == 0
+    text = capsys.readouterr().out
+    assert "Network (docs/networks.md)" in text and "tolerates" in text
+    assert "shift register after T_i, tau_bar - tau + 1 entries per edge" in text

@@ -47,6 +47,12 @@ _EXPORTS: dict[str, str] = {
     "Scenario": "model",
     "AgentNode": "nodes",
     "ExosystemNode": "nodes",
+    "Message": "nodes",
+    "Burst": "network",
+    "Channel": "network",
+    "Network": "network",
+    "load_realization": "network",
+    "realize": "network",
     "SimulationResult": "results",
     "dump_scenario": "scenario_io",
     "load_scenario": "scenario_io",
@@ -79,11 +85,15 @@ _DEFERRED_MODULES: tuple[str, ...] = (
 __all__ = [
     "Agent",
     "AgentNode",
+    "Burst",
+    "Channel",
     "Design",
     "DesignError",
     "Edge",
     "Exosystem",
     "ExosystemNode",
+    "Message",
+    "Network",
     "NetworkAnalysis",
     "PredsyncError",
     "Protocol",
@@ -93,11 +103,13 @@ __all__ = [
     "analyze_network",
     "design",
     "dump_scenario",
+    "load_realization",
     "load_scenario",
     "loads_scenario",
     "make_acyclic",
     "paper_example",
     "random_scenario",
+    "realize",
     "scenario_from_arrays",
     "scenario_from_digraph",
     "scenario_from_statespace",
@@ -112,7 +124,8 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.errors import DesignError, PredsyncError, ScenarioError
     from predsync.generate import random_scenario
     from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-    from predsync.nodes import AgentNode, ExosystemNode
+    from predsync.network import Burst, Channel, Network, load_realization, realize
+    from predsync.nodes import AgentNode, ExosystemNode, Message
     from predsync.results import SimulationResult
     from predsync.scenario_io import (
         dump_scenario,

@@ -558,30 +558,40 @@ def realize(scenario: Scenario, steps: int | None = None) -> Realization:
     out = np.empty((len(chans), K + 1), dtype=np.int32)
     for n, ch in enumerate(chans):
         out[n] = ch.base
-    rows = max(1, _ELEMENTS // (3 * (K + 1)))  # edges drawn at once: temporaries stay small
-    for c0 in range(0, len(noisy), rows):
-        idx = noisy[c0 : c0 + rows]
-        sub = [chans[n] for n in idx]
-        U = np.empty((len(idx), K + 1, 3))
-        for r, n in enumerate(idx):
-            U[r] = np.random.default_rng([seed, *edges[n]]).random((K + 1, 3))
-        lost = U[:, :, 0] < np.array([ch.loss for ch in sub])[:, None]
-        J = np.array([ch.jitter for ch in sub], dtype=np.int64)
-        out[idx] += np.minimum(np.floor(U[:, :, 1] * (J + 1)[:, None]), J[:, None]).astype(np.int32)
-        bur = np.array([ch.burst is not None for ch in sub])
-        if bur.any():
-            pgb = np.array([ch.burst.p_good_to_bad for ch in sub if ch.burst is not None])
-            pbg = np.array([ch.burst.p_bad_to_good for ch in sub if ch.burst is not None])
-            ub = U[bur, :, 2]
-            lb = np.zeros(ub.shape, dtype=bool)
-            bad = np.zeros(pgb.size, dtype=bool)  # the chain starts in the good state
-            for s in range(K + 1):
-                lb[:, s] = bad
-                bad = np.where(bad, ub[:, s] >= pbg, ub[:, s] < pgb)
-            lost[bur] |= lb
-        block = out[idx]
-        block[lost] = -1
-        out[idx] = block
+    bursty = [n for n in noisy if chans[n].burst is not None]
+    rows = max(1, _ELEMENTS // (K + 1))  # bursty edges whose chains are stepped together
+    ub = np.empty((min(rows, len(bursty)), K + 1)) if bursty else None
+    pending: list[int] = []
+
+    def chains() -> None:  # the Gilbert-Elliott chains of the pending edges, vectorized
+        n_b = len(pending)
+        pgb = np.array([chans[n].burst.p_good_to_bad for n in pending])
+        pbg = np.array([chans[n].burst.p_bad_to_good for n in pending])
+        u = ub[:n_b]
+        lost = np.zeros((n_b, K + 1), dtype=bool)
+        bad = np.zeros(n_b, dtype=bool)  # the chain starts in the good state
+        for s in range(K + 1):
+            lost[:, s] = bad
+            bad = np.where(bad, u[:, s] >= pbg, u[:, s] < pgb)
+        for r, n in enumerate(pending):
+            out[n][lost[r]] = -1
+        pending.clear()
+
+    for n in noisy:
+        ch = chans[n]
+        u = np.random.default_rng([seed, *edges[n]]).random((K + 1, 3))
+        row = out[n]
+        if ch.jitter:
+            row += np.minimum((u[:, 1] * (ch.jitter + 1)).astype(np.int32), ch.jitter)
+        if ch.loss:
+            row[u[:, 0] < ch.loss] = -1
+        if ch.burst is not None:
+            ub[len(pending)] = u[:, 2]
+            pending.append(n)
+            if len(pending) == ub.shape[0]:
+                chains()
+    if pending:
+        chains()
     return Realization(edges, out, f"seed {seed}")
 
 
@@ -925,8 +935,9 @@ class NetworkRecord:
     age : (K+1, E) int32 array or None
         The age each receiver read the message it used at (``-1``: none yet); ``None``:
         the ideal network's (``tau`` from ``k = tau`` on), built on demand by :meth:`ages`.
-    fill : (K+1, E) bool array or None
-        Whether the receiver filled entries by ``S`` at that step (``None``: never).
+    fill : (K+1, E) bool array, a function returning it, or None
+        Whether the receiver filled entries by ``S`` at that step (``None``: never; a
+        function: computed when first asked for).
     channels : tuple of EdgeChannel
     offsets : (N+1,) array
         Clock offsets ``c_0..c_N``.
@@ -953,6 +964,8 @@ class NetworkRecord:
 
     def fills(self) -> Array:
         """``fill`` as an array."""
+        if callable(self.fill):
+            self.fill = self.fill()
         if self.fill is not None:
             return self.fill
         return np.zeros((self.realization.steps + 1, len(self.channels)), dtype=bool)
@@ -961,7 +974,7 @@ class NetworkRecord:
         """Per edge: steps at which entries were filled by ``S`` (after the first arrival)."""
         if self.fill is None:
             return np.zeros(len(self.channels), dtype=np.int64)
-        return self.fill.sum(axis=0)
+        return self.fills().sum(axis=0)
 
     def max_age(self) -> Array:
         """Per edge: the largest age of a message used (``-1``: none)."""

@@ -292,10 +292,15 @@ def _network(args: argparse.Namespace) -> int:
         repeats=3 if args.repeats == 5 else args.repeats,
         log=_log(args),
     )
+    return _emit(args, res, format_network)
+
+
+def _emit(args: argparse.Namespace, res: dict, text) -> int:
+    """Print ``res`` as JSON (``--json``) or as ``text(res)``."""
     if args.json:
         print_json(res)
-        return 0
-    print(format_network(res))
+    else:
+        print(text(res))
     return 0
 
 
@@ -315,11 +320,7 @@ def _from_file(args: argparse.Namespace) -> int:
         cli_run=not args.no_cli_run,
         log=_log(args),
     )
-    if args.json:
-        print_json(res)
-        return 0
-    print(format_from_file(res))
-    return 0
+    return _emit(args, res, format_from_file)
 
 
 def format_from_file(res: dict) -> str:
@@ -368,11 +369,7 @@ def _peer(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         log=_log(args),
     )
-    if args.json:
-        print_json(res)
-        return 0
-    print(format_peer(res))
-    return 0
+    return _emit(args, res, format_peer)
 
 
 def format_peer(res: dict) -> str:

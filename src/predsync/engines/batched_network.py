@@ -32,6 +32,8 @@ vectorized (the reference engine runs it).
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -89,23 +91,27 @@ class NetworkPath:
         self.hi = hi
         b = sel.offset
         stamp, age = sel.stamp, sel.age
-        kk = np.arange(K + 1, dtype=np.int64)[:, None]
         ae = np.nonzero(src > 0)[0]
         ex = np.nonzero(src == 0)[0]
         # --- sizes from the reads of the run: trajectory slots, history lags, v table ---
         Rz, maxlag = 1, max(Hmax + 1, S0 + 1)
+        ks = np.nonzero(full.any(axis=1))[0]  # the steps with full steps (the readers)
+        kks = ks[:, None]
+        sflat = steady.reshape(-1)
         for c0 in range(0, ae.size, 4096):
             ch = ae[c0 : c0 + 4096]
-            st = stamp[:, ch].astype(np.int64)
-            read = full[:, dst[ch] - 1] & (st >= 0)
-            hist = steady[np.maximum(st, 0), src[ch] - 1]
+            st = stamp[ks][:, ch]
+            read = full[ks][:, dst[ch] - 1] & (st >= 0)
+            if not read.any():
+                continue
+            hist = np.take(sflat, np.maximum(st, 0).astype(np.int64) * N + (src[ch] - 1))
             store = read & ~hist
             if store.any():
-                Rz = max(Rz, int((kk - st)[store].max()) + 1)
+                Rz = max(Rz, int((kks - st)[store].max()) + 1)
             frm = read & hist
             if frm.any():
-                a0 = np.minimum(age[:, ch].astype(np.int64), hi[ch])
-                lag = kk + 1 - (st + a0 - skew[src[ch]])
+                a0 = np.minimum(age[ks][:, ch], hi[ch].astype(np.int32))
+                lag = kks + 1 - (st + a0 - skew[src[ch]])
                 maxlag = max(maxlag, int(lag[frm].max()))
         ever = steady.any(axis=0)
         # steady reads X_j(k + b_e + H'_i - 1) (v(k + c_i + H'_i - 1) for j = 0)
@@ -137,6 +143,21 @@ class NetworkPath:
             self.buf[self.Vrow + t] = V
             V = self.S @ V
         self.window_bytes_peak = Rz * Ltot * q * 8
+        # the store's layout per slot: entry h of the agents that were full at that step,
+        # h-major in the step's order (by decreasing L); row of Z_j(s, h) =
+        # slot + T[slot, h - 1] + pos[slot, j]. T's tail turns the same per-pair formula
+        # into history rows (stride W), v-table rows (stride 1) and the zero row.
+        Hm1 = Hmax + 1
+        self.T_ring, self.T_unit, self.T_zero = Rz * Hm1, Rz * Hm1 + Hm1, Rz * Hm1 + 2 * Hm1
+        self.T_tab = np.concatenate(
+            [
+                np.zeros(Rz * Hm1, np.int64),
+                W * np.arange(Hm1),
+                np.arange(Hm1),
+                np.zeros(Hm1, np.int64),
+            ]
+        )
+        self.z_pos = np.zeros((Rz, N), dtype=np.int64)
         last = np.nonzero(full.any(axis=1))[0]
         self.last_full = int(last[-1]) if last.size else -1
         # --- the pairs of the full step: (receiver i, entry m, in-edge), by receiver ---
@@ -148,7 +169,7 @@ class NetworkPath:
         goff = np.concatenate([[0], np.cumsum(Hp)])
         grp = goff[dst[rep_e] - 1] + rep_m
         srt = np.argsort(grp, kind="stable")
-        self.P_e, self.P_m = rep_e[srt], rep_m[srt]
+        self.P_e, self.P_m = rep_e[srt].astype(np.int32), rep_m[srt].astype(np.int32)
         P_g = grp[srt]
         self.P_w = self.beta * self.a[self.P_e]
         self.gsize = np.bincount(P_g, minlength=int(goff[-1]))
@@ -220,8 +241,9 @@ class NetworkPath:
         buf[base + self.RW + dest] = new
 
     def _edge_rows(self, k: int) -> tuple[Array, Array, Array, Array]:
-        """Per edge at ``k``: first row read, row stride per entry, entries inside the
-        window after the first (``lim``) and the extra power ``S^pow0`` of every entry."""
+        """Per edge at ``k``: the row of entry ``m`` is ``cst + T_tab[toff + m]``; entries
+        inside the window after the first (``lim``) and the extra power ``S^pow0`` of every
+        entry."""
         sel = self.selection
         st = sel.stamp[k].astype(np.int64)
         ag = sel.age[k].astype(np.int64)
@@ -236,14 +258,17 @@ class NetworkPath:
         sj = np.maximum(st, 0)
         hist = self.steady_at[sj, j]
         hist_row = ((st + a0 - self.skew[src]) & self.mask) * self.W + self.col[src]
-        store_row = self.baseZ + (sj % self.Rz) * self.Ltot + self.offZ[j] + a0 - 1
+        slot = sj % self.Rz
+        store_row = self.baseZ + slot * self.Ltot + self.z_pos[slot, j]
         base = np.where(exo, self.Vrow + st + ag, np.where(hist, hist_row, store_row))
-        stride = np.where(exo, 1, np.where(hist, self.W, 1))
+        toff = np.where(
+            exo, self.T_unit, np.where(hist, self.T_ring, slot * (self.Hmax + 1) + a0 - 1)
+        )
         base = np.where(valid, base, self.zero_row)
-        stride = np.where(valid, stride, 0)
+        toff = np.where(valid, toff, self.T_zero)
         lim = np.where(valid, lim, big)
         pow0 = np.where(valid, pow0, 0)
-        return base, stride, lim, pow0
+        return base, toff, lim, pow0
 
     def _network_full(self, k: int) -> None:
         """Full steps of step ``k``: entries ``h = 1..L_i(k)`` of every full agent's
@@ -261,11 +286,10 @@ class NetworkPath:
         g = self.goffA[ag[_ranges(np.zeros(Lmax, np.int64), n_m)]] + np.repeat(np.arange(Lmax), n_m)
         gs = self.gsize[g]
         pidx = _ranges(self.gp[g], gs)
-        pe, pm, pw = self.P_e[pidx], self.P_m[pidx], self.P_w[pidx]
-        base, stride, lim, pow0 = self._edge_rows(k)
-        lim_p = np.take(lim, pe)
-        mm = np.minimum(pm, lim_p)
-        row = np.take(base, pe) + mm * np.take(stride, pe)
+        pe, pm, pw = np.take(self.P_e, pidx), np.take(self.P_m, pidx), np.take(self.P_w, pidx)
+        base, toff, lim, pow0 = self._edge_rows(k)
+        mm = np.minimum(pm, np.take(lim, pe))
+        row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + mm)
         powp = np.take(pow0, pe) + (pm - mm)
         fill = np.nonzero(powp > 0)[0]
         if fill.size:
@@ -280,14 +304,18 @@ class NetworkPath:
             np.add.at(U, grp, pw[fill][:, None] * vals)
         cp = self.c[ag][:, None]
         Ek = self.E_at[k, ag]
-        zo = self.baseZ + (k % self.Rz) * self.Ltot + self.offZ[ag]
+        slot = k % self.Rz
+        zo = self.baseZ + slot * self.Ltot  # this step's store: the layout of U
+        h0 = slot * (self.Hmax + 1)
+        self.T_tab[h0 : h0 + Lmax] = uoff[:Lmax]
+        self.z_pos[slot, ag] = np.arange(ag.size)
         t0 = k - self.wS[ag]
         cl = self.colA[ag]
         Z = np.take(buf, (t0 & mask) * W + cl, axis=0)  # xi_i(k)
         for h in range(1, Lmax + 1):
             n = int(n_m[h - 1])
             Z = (cp[:n] * Z[:n] + U[uoff[h - 1] : uoff[h - 1] + n]) @ S_T
-            buf[zo[:n] + (h - 1)] = Z
+            buf[zo + uoff[h - 1] : zo + uoff[h - 1] + n] = Z
             xr = ((t0[:n] + h) & mask) * W + cl[:n]
             true = Ek[:n] >= h  # only true values enter the history of last entries
             if true.all():
@@ -303,7 +331,13 @@ class NetworkPath:
         pe = self.pred_edges
         i = self.src[pe] - 1
         tb = self.tb[pe]
-        store = self.baseZ + (k % self.Rz) * self.Ltot + self.offZ[i] + tb - 1
+        slot = k % self.Rz
+        store = (
+            self.baseZ
+            + slot * self.Ltot
+            + self.T_tab[slot * (self.Hmax + 1) + tb - 1]
+            + self.z_pos[slot, i]
+        )
         hist = ((k + tb - self.skew[i + 1]) & self.mask) * self.W + self.col[i + 1]
         full = self.full_at[k, i] if k <= self.last_full else np.zeros(pe.size, dtype=bool)
         preds[k] = np.take(self.buf, np.where(full, store, hist), axis=0)
@@ -347,7 +381,13 @@ class NetworkPath:
             return NetworkRecord(self.receive, self.send, real, None, None, chans, self.offsets)
         sel = self.selection
         fill = None
-        if self.method == "exact":
+        if self.method == "exact":  # entries beyond the window: age + need - 1 > tau_bar + w_i
             need = np.minimum(self.Hp[self.dst - 1], self.win + 1)
-            fill = (sel.stamp >= 0) & (sel.age + need - 1 > self.tb + self.win)
+            top = self.tb + self.win - need + 1
+            fill = partial(_fills, sel, top)  # computed when first asked for
         return NetworkRecord(self.receive, self.send, real, sel.age, fill, chans, self.offsets)
+
+
+def _fills(sel, top: Array) -> Array:
+    """Where the message used is older than ``top``: the receiver filled entries by ``S``."""
+    return (sel.stamp >= 0) & (sel.age > top)

@@ -146,7 +146,10 @@ def exactness_schedule(
         ed = np.concatenate([by_dst[int(i)] for i in layer])
         st = stamp[:, ed]
         ag = age[:, ed]
-        consistent = (st >= 0) & (st + ag == kk + b[ed])
+        if selection.receive == "nominal":  # ages read as tau: true only when they are
+            consistent = (st >= 0) & (st + ag == kk + b[ed])
+        else:  # the age is the receiver's clock minus the stamp: consistent by definition
+            consistent = st >= 0
         j = src[ed]
         G = np.where(consistent, _BIG, np.int32(0))
         agent = np.nonzero(j > 0)[0]
