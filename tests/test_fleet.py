@@ -84,7 +84,7 @@ def test_stacked_gains_equal_python_control(fleet):
     models = [ag for ag in models if _well_conditioned(ag.A, ag.B, ag.C)]
     assume(models)
     sc = _chain(models, exo, q_weight=qw, r_weight=rw)
-    arrays = [_model_arrays(i, ag, sc.p) for i, ag in enumerate(models, 1)]
+    arrays = [_model_arrays(i, ag, sc.p, sc.exosystem.F) for i, ag in enumerate(models, 1)]
     out = _design_stack(arrays, models, sc)
     for ag, ad in zip(models, out, strict=True):
         n, m, p = ag.n, ag.m, ag.p

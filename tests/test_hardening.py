@@ -60,10 +60,108 @@ class Case:
     fresh: bool = True
 
 
+#: a small continuous-time scenario (docs/time.md): a lag tracking a continuous oscillator
+CONT = (
+    "dt = 0.1\nsteps = 30\n[exosystem]\ncontinuous = true\nS = [[0.0, 1.0], [-1.0, 0.0]]\n"
+    "F = [[-1.0, 0.0]]\nv0 = [1.0, 0.0]\n[[agents]]\ncontinuous = true\n"
+    "A = [[0.0, 1.0], [0.0, -2.0]]\nB = [[0.0], [2.0]]\nC = [[1.0, 0.0]]\n"
+    "[[edges]]\nfrom = 0\nto = 1\ndelay_s = 0.3\n"
+)
 D4 = "delay = 4                        # tau_{0,1}"
 D11 = "delay = 11                       # tau_{1,3}"
 AG1 = "K = [[-0.0313, -0.9375, -0.5]]"
 CASES: dict[str, Case] = {
+    # --- time: sampling periods, delays in seconds, continuous models (docs/time.md) ---
+    "delay-s-without-dt": Case(
+        ["run", "s.toml"],
+        "s.toml: edges[0].delay_s: a delay in seconds needs the sampling period dt",
+        {
+            "s.toml": _edit("dt = 0.1\n", "", CONT).replace(
+                "continuous = true", "continuous = false"
+            )
+        },
+    ),
+    "dt-nan": Case(
+        ["analyze", "s.toml"],
+        "s.toml: dt: expected a sampling period in seconds, a number in (0, 86400], got nan",
+        {"s.toml": _edit("dt = 0.1", "dt = nan", CONT)},
+        fresh=False,
+    ),
+    "dt-inf": Case(
+        ["run", "s.toml"],
+        "s.toml: dt: expected a sampling period in seconds, a number in (0, 86400], got inf",
+        {"s.toml": _edit("dt = 0.1", "dt = inf", CONT)},
+        fresh=False,
+    ),
+    "dt-zero": Case(
+        ["run", "s.toml"],
+        "s.toml: dt: expected a sampling period in seconds, a number in (0, 86400], got 0",
+        {"s.toml": _edit("dt = 0.1", "dt = 0", CONT)},
+        fresh=False,
+    ),
+    "dt-negative": Case(
+        ["run", "s.toml"],
+        "s.toml: dt: expected a sampling period in seconds, a number in (0, 86400], got -0.01",
+        {"s.toml": _edit("dt = 0.1", "dt = -0.01", CONT)},
+        fresh=False,
+    ),
+    "dt-string": Case(
+        ["run", "s.toml"],
+        "s.toml: dt: expected a sampling period in seconds, a number in (0, 86400], got '10ms'",
+        {"s.toml": _edit("dt = 0.1", 'dt = "10ms"', CONT)},
+        fresh=False,
+    ),
+    "delay-s-not-a-multiple": Case(
+        ["run", "s.toml"],
+        "s.toml: edges[0].delay_s: 0.35 s is 3.5 sampling periods (dt = 0.1 s), not a whole "
+        'number; expected a multiple of dt, or set rounding = "ceil" or "nearest" (edge 0 -> 1)',
+        {"s.toml": _edit("delay_s = 0.3", "delay_s = 0.35", CONT)},
+        fresh=False,
+    ),
+    "delay-s-below-one-period": Case(
+        ["run", "s.toml"],
+        "s.toml: edges[0].delay_s: 0.04 s is 0 steps after rounding (dt = 0.1 s); expected at "
+        "least one sampling period",
+        {"s.toml": _edit("delay_s = 0.3", 'delay_s = 0.04\nrounding = "nearest"', CONT)},
+        fresh=False,
+    ),
+    "delay-and-delay-s": Case(
+        ["analyze", "s.toml"],
+        "s.toml: edges[0]: expected one of delay (steps) and delay_s (seconds), got both",
+        {"s.toml": _edit("delay_s = 0.3", "delay_s = 0.3\ndelay = 3", CONT)},
+        fresh=False,
+    ),
+    "continuous-without-dt": Case(
+        ["run", "s.toml"],
+        "s.toml: exosystem.continuous: a continuous-time exosystem needs the sampling period dt",
+        {"s.toml": _edit("dt = 0.1\n", "", CONT).replace("delay_s = 0.3", "delay = 3")},
+        fresh=False,
+    ),
+    "continuous-exosystem-unstable": Case(
+        ["run", "s.toml"],
+        "s.toml: exosystem.S: expected a marginally stable exosystem (continuous time: every "
+        "eigenvalue of S with real part <= 0), got rho(expm(S dt)) = 1.01005",
+        {"s.toml": _edit("S = [[0.0, 1.0], [-1.0, 0.0]]", "S = [[0.1, 1.0], [-1.0, 0.1]]", CONT)},
+    ),
+    "continuous-not-a-boolean": Case(
+        ["run", "s.toml"],
+        "s.toml: agents[1].continuous: expected true or false, got 1",
+        {"s.toml": _edit("[[agents]]\ncontinuous = true", "[[agents]]\ncontinuous = 1", CONT)},
+        fresh=False,
+    ),
+    "reference-map-shape": Case(
+        ["run", "s.toml"],
+        "s.toml: agents[1].F: expected shape 1x2 (p x q, like exosystem.F), got 1x3",
+        {"s.toml": _edit("C = [[1.0, 0.0]]", "C = [[1.0, 0.0]]\nF = [[1.0, 0.0, 0.0]]", CONT)},
+        fresh=False,
+    ),
+    "intersample-without-continuous": Case(
+        ["run", "s.toml", "--intersample", "10"],
+        "s.toml: intersample: expected a scenario with a sampling period dt and an agent given "
+        "in continuous time",
+        {"s.toml": PAPER},
+        fresh=False,
+    ),
     # --- sizes it cannot hold: refused at load or before allocating ---
     "delay-1e18-analyze": Case(
         ["analyze", "s.toml"],

@@ -103,7 +103,7 @@ def test_paper_example_live_five_processes(tmp_path):
     assert md.shape == (7, 151) and np.all((md == -1) | (md >= tau))
     assert np.all(md[:, :100] >= 0)  # reliable: every message sent well before K arrived
     # every process logged every step
-    assert np.isfinite(ds.compute_time.values).all() and np.isfinite(ds.x_4.values).all()
+    assert np.isfinite(ds.compute_time.values).all() and np.isfinite(ds.x.sel(agent=4)).all()
     # the proof, redone here from the file: replay its message_delay in this process
     from predsync.design import design
     from predsync.live.replay import replay
@@ -112,19 +112,20 @@ def test_paper_example_live_five_processes(tmp_path):
     rep = replay(sc, design(sc), "exact", "state", "playout", md)
     assert np.max(np.abs(ds.xi.values - rep.result.xi)) <= 1e-12
     for i in range(1, 5):
-        assert np.max(np.abs(ds[f"x_{i}"].values - rep.result.x[i - 1])) <= 1e-12
-        assert np.max(np.abs(ds[f"u_{i}"].values - rep.result.u[i - 1])) <= 1e-12
+        assert np.max(np.abs(ds.x.sel(agent=i).values - rep.result.x[i - 1])) <= 1e-12
+        assert np.max(np.abs(ds.u.sel(agent=i).values - rep.result.u[i - 1])) <= 1e-12
     assert np.array_equal(ds.message_age.values, rep.message_age)
     assert np.array_equal(ds.deadline_miss.values, rep.deadline_miss)
     # an independent computation: with no deadline miss the network was the ideal one
     sim = simulate(_paper(150), method="exact", engine="reference")
     if int(ds.deadline_miss.sum()) == 0:
         assert np.max(np.abs(ds.xi.values - sim.xi)) <= 1e-12
-        assert np.max(np.abs(ds.x_3.values - sim.x[2])) <= 1e-12
+        assert np.max(np.abs(ds.x.sel(agent=3).values - sim.x[2])) <= 1e-12
         # the certificate: prediction_exact_from <= T_j (Lemma 1) on every agent edge
         T = {1: 4, 2: 10, 3: 15}
         for (j, r), k0 in {(1, 2): 4, (1, 3): 4, (1, 4): 4, (2, 4): 10, (3, 4): 15}.items():
-            got = ds[f"prediction_{j}_{r}"].attrs["prediction_exact_from"]
+            sel = (ds.edge_from == j) & (ds.edge_to == r)
+            got = int(ds.prediction_exact_from.where(sel, drop=True).item())
             assert got == k0 <= T[j]
     assert "exact from" in text and "T_j" in text
 
@@ -212,7 +213,7 @@ def test_a_users_plant_config_and_domain(tiny, tmp_path):
     assert proc.returncode == 0, proc.stderr
     ds = xr.open_dataset(out / "live.nc")
     actuated = [float(x) for x in (tmp_path / "actuated_1.txt").read_text().split()]
-    assert actuated == ds.u_1.values[:, 0].tolist()
+    assert actuated == ds.u.sel(agent=1).values[:, 0].tolist()
     assert ds.attrs["live_domain"] == dom.id and ds.attrs["live_network"].startswith("config ")
     assert ds.attrs["replay_usage_mismatches"] == 0
     assert no_orphans(tmp_path)

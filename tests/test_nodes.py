@@ -153,14 +153,20 @@ def test_netcdf_round_trip_with_plain_xarray(tmp_path):
         ).stdout
     )
     assert (out["method"], out["controller"], out["steps"]) == ("exact", "output", 50)
-    assert {"v", "xi", "y", "e", "x_1", "x_4", "u_2", "xhat_3", "prediction_1_3"} <= set(
-        out["vars"]
-    )
+    # one variable per quantity, not one per agent or edge (docs/results.md)
+    assert {"v", "xi", "y", "e", "x", "u", "xhat", "prediction", "state_mask"} <= set(out["vars"])
+    assert not any(name.startswith(("x_", "prediction_1")) for name in out["vars"])
     np.testing.assert_array_equal(np.array(out["e"]), res.e[:, :, 0])
     ds = xr.open_dataset(path)
     np.testing.assert_array_equal(ds["xi"].values, res.xi)
-    np.testing.assert_array_equal(ds["prediction_2_4"].values, res.predictions[(2, 4)])
-    assert ds["prediction_1_3"].attrs["prediction_exact_from"] == 4
+    for i in range(1, 5):
+        np.testing.assert_array_equal(ds.x.sel(agent=i).values, res.x[i - 1])
+        np.testing.assert_array_equal(ds.xhat.sel(agent=i).values, res.xhat[i - 1])
+        np.testing.assert_array_equal(ds.u.sel(agent=i).values, res.u[i - 1])
+    edge = lambda j, r: int(np.flatnonzero((ds.edge_from == j) & (ds.edge_to == r))[0])  # noqa: E731
+    np.testing.assert_array_equal(ds.prediction[:, edge(2, 4)].values, res.predictions[(2, 4)])
+    assert int(ds.prediction_exact_from[edge(1, 3)]) == 4
+    assert np.isnan(ds.prediction[:, edge(0, 1)]).all()  # node 0 sends S^h v, not recorded
     ds.close()
 
 

@@ -611,10 +611,10 @@ def test_constructor_errors():
     ag = dict(A=[[0.5]], B=[[1.0]], C=[[1.0]])
     one = dict(S=[[1.0]], F=[[-1.0]], v0=[1.0])
     cont = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]])
-    with pytest.raises(ScenarioError, match=r"systems\[1\]: expected a discrete-time StateSpace"):
+    with pytest.raises(ScenarioError, match=r"agents\[1\]: a continuous-time system .* needs a"):
         scenario_from_statespace(**one, systems=[cont], edges=[(0, 1, 1)])
     feed = control.ss([[0.5]], [[1.0]], [[1.0]], [[1.0]], True)
-    with pytest.raises(ScenarioError, match=r"systems\[1\]\.D: expected zero feedthrough"):
+    with pytest.raises(ScenarioError, match=r"agents\[1\]\.D: expected zero feedthrough"):
         scenario_from_statespace(**one, systems=[feed], edges=[(0, 1, 1)])
     with pytest.raises(ScenarioError, match=r"agents\[1\]: unknown key 'K_x'"):
         scenario_from_arrays(**one, agents=[dict(ag, K_x=[[1.0]])], edges=[(0, 1, 1)])
@@ -626,7 +626,7 @@ def test_constructor_errors():
         scenario_from_digraph(**one, agents=[ag], graph=g)
     g = nx.DiGraph()
     g.add_edge(0, 5, delay=1)
-    with pytest.raises(ScenarioError, match="graph: node 5 is not a node"):
+    with pytest.raises(ScenarioError, match="graph: node 5 is not an agent"):
         scenario_from_digraph(**one, agents=[ag], graph=g)
     g = nx.DiGraph()
     g.add_edge(0, 1, delay=1.0)

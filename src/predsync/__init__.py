@@ -40,6 +40,9 @@ _EXPORTS: dict[str, str] = {
     "PredsyncError": "errors",
     "ScenarioError": "errors",
     "random_scenario": "generate",
+    "from_control": "interop",
+    "compare": "comparison",
+    "intersample": "timebase",
     "Agent": "model",
     "Edge": "model",
     "Exosystem": "model",
@@ -91,8 +94,11 @@ __all__ = [
     "ScenarioError",
     "SimulationResult",
     "analyze_network",
+    "compare",
     "design",
     "dump_scenario",
+    "from_control",
+    "intersample",
     "load_scenario",
     "loads_scenario",
     "make_acyclic",
@@ -108,9 +114,11 @@ __all__ = [
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.analysis import NetworkAnalysis, analyze_network
+    from predsync.comparison import compare
     from predsync.design import Design, design
     from predsync.errors import DesignError, PredsyncError, ScenarioError
     from predsync.generate import random_scenario
+    from predsync.interop import from_control
     from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
     from predsync.nodes import AgentNode, ExosystemNode
     from predsync.results import SimulationResult
@@ -126,6 +134,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     )
     from predsync.scenarios import paper_example
     from predsync.simulate import simulate
+    from predsync.timebase import intersample
 
 
 def __getattr__(name: str) -> Any:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import heapq
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from predsync.errors import ScenarioError
 
@@ -422,8 +422,11 @@ class NetworkAnalysis:
         return max(self.T.values())
 
 
-def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnalysis:
+def analyze_network(delays: Any, q: int | None = None, N: int | None = None) -> NetworkAnalysis:
     """Compute every graph number for the delays ``{(j, i): tau}`` (nodes ``0..N``).
+
+    ``delays`` may also be a :class:`~predsync.model.Scenario`: its delays, ``q`` and ``N``
+    are used (``analyze_network(sc)``).
 
     Examples
     --------
@@ -431,7 +434,15 @@ def analyze_network(delays: Delays, q: int, N: int | None = None) -> NetworkAnal
     >>> net = analyze_network(tau, q=2)
     >>> net.T[4], net.w[1], net.windows[(1, 3)], net.H[1]
     (27, 21, 11, 22)
+    >>> from predsync.scenarios import paper_example
+    >>> analyze_network(paper_example()).T == net.T
+    True
     """
+    if hasattr(delays, "delays") and hasattr(delays, "agents"):  # a Scenario
+        sc = delays
+        delays, q, N = sc.delays(), sc.q if q is None else q, sc.N if N is None else N
+    if q is None:
+        raise TypeError("analyze_network: q (the exosystem dimension) is required for delays")
     g = _graph(delays, range(N + 1) if N is not None else None)
     indeg = dict.fromkeys(g.order, 0)
     for _j, i in delays:

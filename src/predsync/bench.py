@@ -556,7 +556,7 @@ def _scenario_signature(sc: Scenario) -> str:
     for M in (sc.exosystem.S, sc.exosystem.F, sc.exosystem.v0):
         h.update(np.ascontiguousarray(M, dtype=float).tobytes())
     for ag in sc.agents:
-        for M in (ag.A, ag.B, ag.C, ag.K, ag.L, ag.x0, ag.xi0, ag.xhat0):
+        for M in (ag.A, ag.B, ag.C, ag.K, ag.L, ag.x0, ag.xi0, ag.xhat0, ag.F):
             h.update(b"-" if M is None else np.ascontiguousarray(M, dtype=float).tobytes())
     edges = np.array([(e.source, e.target, e.delay, e.weight) for e in sc.edges], dtype=float)
     h.update(edges.tobytes())

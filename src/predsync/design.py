@@ -6,7 +6,8 @@ Signs follow the paper's equations (docs/theory.md#conventions):
 * output feedback observer ``xhat(k+1) = A xhat + B u + L (y - C xhat)``, which
   converges when ``A_i - L_i C_i`` is Schur;
 * feedforward ``K_xi_i = U_i - K_i X_i`` with ``(X_i, U_i)`` solving the regulator
-  equations (4): ``X S = A X + B U``, ``0 = C X + F``;
+  equations (4): ``X S = A X + B U``, ``0 = C X + F`` (with the agent's own ``F_i`` when it
+  gives one: ``0 = C_i X_i + F_i``, docs/time.md#per-agent-references);
 * coupling gain ``beta`` with ``rho(S) rho(I - beta (H + D_0)) < 1`` (eq. (30)).
   ``I - beta (H + D_0)`` is triangular in topological order with diagonal
   ``1 - beta d_i`` (``d_i`` the weighted in-degree, docs/theory.md#lemma-2), so the
@@ -372,15 +373,23 @@ def _matrix(M: Any, where: str) -> np.ndarray:
         raise DesignError(f"{where}: expected a numeric matrix") from None
 
 
-def _model_arrays(i: int, ag: Agent, p: int) -> tuple[Any, ...]:
-    """``A, B, C, K, L`` of agent ``i`` as float arrays (``K``, ``L`` may be ``None``), shapes
-    checked (a scenario built without :func:`predsync.scenario_io.validate` may be wrong)."""
+def _exo_F(scenario: Scenario) -> np.ndarray:
+    """The exosystem's ``F`` as a float matrix (the default reference map)."""
+    return _matrix(scenario.exosystem.F, "exosystem.F")
+
+
+def _model_arrays(i: int, ag: Agent, p: int, F: np.ndarray) -> tuple[Any, ...]:
+    """``A, B, C, K, L, F_i`` of agent ``i`` as float arrays (``K``, ``L`` may be ``None``;
+    ``F_i`` is the agent's reference map, else the exosystem's ``F``), shapes checked (a
+    scenario built without :func:`predsync.scenario_io.validate` may be wrong)."""
     where = f"agents[{i}]"
     A, B, C = (_matrix(M, f"{where}.{k}") for k, M in (("A", ag.A), ("B", ag.B), ("C", ag.C)))
     n, m = A.shape[0], B.shape[1]
     K = None if ag.K is None else _matrix(ag.K, f"{where}.K")
     L = None if ag.L is None else _matrix(ag.L, f"{where}.L")
+    Fi = F if ag.F is None else _matrix(ag.F, f"{where}.F")
     for key, M, shape in (
+        ("F", Fi, F.shape),
         ("A", A, (n, n)),
         ("B", B, (n, m)),
         ("C", C, (p, n)),
@@ -392,7 +401,7 @@ def _model_arrays(i: int, ag: Agent, p: int) -> tuple[Any, ...]:
                 f"{where}.{key}: expected shape {shape[0]}x{shape[1]}, got "
                 f"{'x'.join(map(str, M.shape))}"
             )
-    return A, B, C, K, L
+    return A, B, C, K, L, Fi
 
 
 def _schur_error(
@@ -411,7 +420,8 @@ def _schur_error_text(
         if K_given and spectral_radius(A - B @ K) < 1.0 - SCHUR_TOL:
             msg += (
                 "; A - B K is Schur: python-control's dlqr/place return K for u = -K x, "
-                "give -K (predsync's u = K x + K_xi xi)"
+                "give -K (predsync's u = K x + K_xi xi), or from_control(..., "
+                "gain_convention='control')"
             )
         return DesignError(msg)
     if not rho_ob < 1.0 - SCHUR_TOL:
@@ -428,9 +438,10 @@ def _schur_error_text(
 def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
     """Design one agent model by model (python-control, scipy); raises the one-line errors."""
     where = f"agents[{i}]"
-    S, F = scenario.exosystem.S, scenario.exosystem.F
+    S = scenario.exosystem.S
     proto = scenario.protocol
-    A, B, C, K, L = _model_arrays(i, ag, scenario.p)
+    # the regulator equations of agent i use its own reference map: 0 = C_i X_i + F_i
+    A, B, C, K, L, F = _model_arrays(i, ag, scenario.p, _exo_F(scenario))
     for key, M in (("A", A), ("B", B), ("C", C), ("K", K), ("L", L)):
         if M is not None and not np.isfinite(M).all():
             raise DesignError(f"{where}.{key}: expected finite numbers")
@@ -477,7 +488,7 @@ def _design_stack(
     """Design models of equal dimensions together (:mod:`predsync.batched_linalg`); ``None``
     for a model that the stacked solvers cannot settle (the per-model path decides it)."""
     S = np.asarray(scenario.exosystem.S, float)
-    F = np.asarray(scenario.exosystem.F, float)
+    F = models[0][5]  # one reference map per stack (design_models groups by F_i)
     proto = scenario.protocol
     qw, rw = proto.q_weight, proto.r_weight
     A, B, C = (np.stack([mdl[k] for mdl in models]) for k in range(3))
@@ -596,13 +607,15 @@ def design_models(
 ) -> list[AgentDesign]:
     """The :class:`AgentDesign` of every agent, one per distinct model *content*.
 
-    Agents whose ``A, B, C, K, L`` hold the same numbers (same shapes and bytes) share one
-    design; with the same exosystem and protocol the result does not depend on which objects
-    hold the arrays, nor on the other models of the scenario. Distinct models are grouped by
-    dimensions and designed together (:func:`_design_stack`); the rest, and every failure,
-    goes model by model in agent order, so the first failing agent is the one named.
+    Agents whose ``A, B, C, K, L`` and reference map ``F_i`` hold the same numbers (same
+    shapes and bytes) share one design; with the same exosystem and protocol the result does
+    not depend on which objects hold the arrays, nor on the other models of the scenario.
+    Distinct models are grouped by dimensions and designed together (:func:`_design_stack`);
+    the rest, and every failure, goes model by model in agent order, so the first failing
+    agent is the one named.
     """
     p = scenario.p
+    F = _exo_F(scenario)
     by_id: dict[int, int] = {}
     by_key: dict[tuple, int] = {}
     first: list[int] = []  # the first agent (1-based) of every distinct model
@@ -611,7 +624,7 @@ def design_models(
     for i, ag in enumerate(agents, 1):
         u = by_id.get(id(ag))
         if u is None:
-            mdl = _model_arrays(i, ag, p)
+            mdl = _model_arrays(i, ag, p, F)
             key = _content_key(mdl)
             u = by_key.get(key)
             if u is None:
@@ -639,7 +652,13 @@ def design_models(
     if scenario.protocol.gain_method == "lqr":
         groups: dict[tuple, list[int]] = {}
         for u, mdl in enumerate(arrays):
-            shape = (mdl[0].shape[0], mdl[1].shape[1], mdl[3] is not None, mdl[4] is not None)
+            shape = (
+                mdl[0].shape[0],
+                mdl[1].shape[1],
+                mdl[3] is not None,
+                mdl[4] is not None,
+                mdl[5].tobytes(),
+            )
             groups.setdefault(shape, []).append(u)
         q = scenario.q
         for (n, m, *_), members in groups.items():

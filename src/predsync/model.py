@@ -5,7 +5,11 @@ Conventions (docs/theory.md#conventions, binding):
 * Node 0 is the exosystem (leader); agents are ``1..N`` in file order.
 * An edge ``(j, i)`` means *agent i receives from j*; it carries a weight
   ``a_{i,j} > 0`` and an integer delay ``tau_{j,i} >= 1`` (time steps).
-* The regulated output is ``e_i(k) = C_i x_i(k) + F v(k)``.
+* The regulated output is ``e_i(k) = C_i x_i(k) + F_i v(k)``, with the agent's own
+  reference map ``F_i`` (default: the exosystem's ``F``).
+* With a sampling period ``dt`` (seconds), agents and the exosystem may be given in
+  continuous time; ``A``, ``B`` and ``S`` are then always the exact discretizations
+  (:mod:`predsync.timebase`) and the continuous models are kept beside them.
 * Controllers ``u_i = K_i x_i + K_xi_i xi_i`` (or ``xhat_i`` for output feedback).
 
 The dataclasses here only hold data. Construction from files, arrays,
@@ -39,6 +43,14 @@ class Exosystem:
     S: Array
     F: Array
     v0: Array
+    #: the continuous-time ``dv/dt = S_c v`` when the exosystem was given in continuous time;
+    #: then ``S = expm(S_c dt)`` (:func:`predsync.timebase.discretize_exosystem`)
+    S_c: Array | None = None
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the exosystem was given in continuous time (``S_c``)."""
+        return self.S_c is not None
 
     @property
     def q(self) -> int:
@@ -57,6 +69,12 @@ class Agent:
 
     ``K`` and ``L`` are ``None`` when they are to be designed
     (:func:`predsync.design.design`). ``x0``, ``xi0`` and ``xhat0`` default to zeros.
+
+    ``F`` is the agent's reference map ``F_i`` (``e_i = C_i x_i + F_i v``; ``None``: the
+    exosystem's ``F``). ``A_c``, ``B_c`` hold the continuous-time model
+    ``dx/dt = A_c x + B_c u`` when the agent was given in continuous time; ``A``, ``B`` are
+    then its zero-order-hold discretization on the scenario's ``dt``
+    (:func:`predsync.timebase.zoh`), recomputed by :func:`predsync.scenario_io.validate`.
     """
 
     A: Array
@@ -68,6 +86,14 @@ class Agent:
     xi0: Array | None = None
     xhat0: Array | None = None
     name: str | None = None
+    F: Array | None = None
+    A_c: Array | None = None
+    B_c: Array | None = None
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the agent was given in continuous time (``A_c``, ``B_c``)."""
+        return self.A_c is not None
 
     @property
     def n(self) -> int:
@@ -123,6 +149,8 @@ class Scenario:
         ``agents[i-1]`` is agent ``i``.
     edges : tuple of Edge
     protocol : Protocol
+    dt : float or None
+        The sampling period in seconds (``None``: time is counted in steps only).
     """
 
     name: str
@@ -131,6 +159,7 @@ class Scenario:
     agents: tuple[Agent, ...]
     edges: tuple[Edge, ...]
     protocol: Protocol = field(default_factory=Protocol)
+    dt: float | None = None
 
     @property
     def N(self) -> int:
@@ -146,6 +175,11 @@ class Scenario:
     def p(self) -> int:
         """Regulated output dimension."""
         return self.exosystem.p
+
+    def reference_map(self, i: int) -> Array:
+        """``F_i`` of agent ``i``: its own ``F``, else the exosystem's."""
+        F = self.agent(i).F
+        return self.exosystem.F if F is None else F
 
     def agent(self, i: int) -> Agent:
         """Agent ``i`` (1-based, as in the paper)."""

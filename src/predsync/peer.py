@@ -165,7 +165,6 @@ def augmented_system(
     check_method(method)
     check_controller(controller)
     S = np.asarray(sc.exosystem.S, float)
-    F = np.asarray(sc.exosystem.F, float)
     q, N, beta = sc.q, sc.N, des.beta
     net = analyze_network(sc.delays(), q, N)
     lay = _Layout()
@@ -255,7 +254,7 @@ def augmented_system(
         e_i = slice(off, off + sc.p)
         off += sc.p
         C.dense(e_i, sl[("x", i)], sc.agent(i).C)
-        C.dense(e_i, sl["v"], F)
+        C.dense(e_i, sl["v"], sc.reference_map(i))  # e_i = C_i x_i + F_i v
     z0 = np.zeros(n)
     z0[sl["v"]] = sc.exosystem.v0
     for i in range(1, N + 1):

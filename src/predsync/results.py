@@ -27,6 +27,7 @@ __all__ = [
     "SimulationResult",
     "nonfinite_error",
     "first_nonfinite",
+    "regulated_output",
 ]
 
 #: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)``
@@ -40,6 +41,85 @@ SMALL_NETWORK_EDGES = 20
 ALL_RECORDED = frozenset({"outputs", "states", "observers", "predictions"})
 
 Array = np.ndarray
+
+
+def regulated_output(scenario: Scenario, y: Array, v: Array) -> Array:
+    """``e_i = y_i + F_i v`` for every agent: ``(rows, N, p)`` from ``y``, ``(rows, N, p)``, and
+    ``v``, ``(rows, q)``.
+
+    ``F_i`` is the agent's reference map (:meth:`~predsync.model.Scenario.reference_map`;
+    the exosystem's ``F`` when the agent gives none). When no agent has its own ``F`` this
+    is ``y + (v F^T)`` broadcast over the agents, as before per-agent references existed.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> sc = paper_example()
+    >>> e = regulated_output(sc, np.zeros((1, 4, 1)), np.array([[1.0, 2.0]]))
+    >>> e[0, :, 0].tolist()
+    [-2.0, -2.0, -2.0, -2.0]
+    """
+    F = np.asarray(scenario.exosystem.F, dtype=float)
+    own = [i for i, ag in enumerate(scenario.agents) if ag.F is not None]
+    e = y + (v @ F.T)[:, None, :]
+    for i in own:
+        Fi = np.asarray(scenario.agents[i].F, dtype=float)
+        e[:, i, :] = y[:, i, :] + v @ Fi.T
+    return e
+
+
+def _time_attrs(dt: float | None, fine: bool = False) -> dict[str, str]:
+    """CF attributes of a time coordinate (seconds from the start of the run, or steps)."""
+    if dt is None:
+        return {"long_name": "time in sampling periods (the scenario gives no dt)", "units": "1"}
+    what = "time between the samples" if fine else "sample time t = k dt"
+    return {"long_name": f"{what}, from the start of the run", "units": "s", "axis": "T"}
+
+
+def _agent_labels(sc: Scenario) -> Array:
+    """The ``agent`` coordinate: the names when every agent has a distinct one, else 1..N."""
+    names = [a.name for a in sc.agents]
+    if all(isinstance(n, str) for n in names) and len(set(names)) == len(names):
+        return np.array(names, dtype=object)
+    return np.arange(1, sc.N + 1, dtype=np.int32)
+
+
+def _edge_coords(sc: Scenario) -> dict[str, Any]:
+    E = len(sc.edges)
+    out: dict[str, Any] = {
+        "edge": ("edge", np.arange(E, dtype=np.int32), {"long_name": "edge (scenario order)"}),
+        "edge_from": (
+            "edge",
+            np.array([e.source for e in sc.edges], dtype=np.int32),
+            {"long_name": "sender j (0: the exosystem)"},
+        ),
+        "edge_to": (
+            "edge",
+            np.array([e.target for e in sc.edges], dtype=np.int32),
+            {"long_name": "receiver i"},
+        ),
+        "delay": (
+            "edge",
+            np.array([e.delay for e in sc.edges], dtype=np.int32),
+            {"long_name": "delay tau_{j,i}", "units": "steps"},
+        ),
+    }
+    if sc.dt is not None:
+        out["delay_s"] = (
+            "edge",
+            np.array([e.delay * sc.dt for e in sc.edges]),
+            {"long_name": "delay tau_{j,i} dt", "units": "s"},
+        )
+    return out
+
+
+def _padded(rows: list[Array], length: int) -> Array:
+    """``N`` arrays ``(length, n_i)`` as one ``(length, N, max n_i)`` array, ``nan``-padded."""
+    width = max((r.shape[1] for r in rows), default=0)
+    out = np.full((length, len(rows), width), np.nan)
+    for i, r in enumerate(rows):
+        out[:, i, : r.shape[1]] = r
+    return out
 
 
 def first_nonfinite(arr: Array) -> tuple[int, int] | None:
@@ -132,6 +212,8 @@ class SimulationResult:
         What was recorded: ``outputs`` and any of ``states``, ``observers``, ``predictions``.
     xi_final : (N, q) array or None
         ``xi_i(K)`` (kept when ``xi`` is not recorded, for ``observer_error_final``).
+    intersample : predsync.timebase.Intersample or None
+        The continuous plants on ``M`` sub-steps per period (``simulate(..., intersample=M)``).
     """
 
     scenario: Scenario
@@ -151,6 +233,7 @@ class SimulationResult:
     engine: str = ""
     recorded: frozenset[str] = ALL_RECORDED
     xi_final: Array | None = None
+    intersample: Any = None
 
     # -- checks --------------------------------------------------------------------------
     def check_finite(self) -> None:
@@ -375,81 +458,187 @@ class SimulationResult:
             }
         out["T"] = {str(i): an.T.get(i) for i in agents}
         out["w"] = {str(i): an.w.get(i) for i in agents}
+        if self.scenario.dt is not None:
+            out["dt"] = float(self.scenario.dt)
+            settle = out["settling_step"]
+            out["settling_time"] = None if settle is None else settle * self.scenario.dt
+        if self.intersample is not None:
+            out["intersample"] = self.intersample.summary()
         return out
 
-    def to_dataset(self):
-        """The run as an ``xarray.Dataset`` (self-describing; see :meth:`to_netcdf`).
+    # -- time ----------------------------------------------------------------------------
+    @property
+    def dt(self) -> float | None:
+        """The sampling period in seconds (``None``: the scenario counts steps only)."""
+        return self.scenario.dt
 
-        Holds what was recorded (attribute ``recorded``): always ``v``, ``y``, ``e``,
-        ``abs_e``; ``xi`` and ``observer_error`` with ``observers``; ``x_i``, ``u_i``
-        (``xhat_i``) with ``states``; ``prediction_i_r`` with ``predictions``.
+    @property
+    def time(self) -> Array:
+        """The sample times: ``k dt`` in seconds with ``dt``, else ``k``; shape ``(K+1,)``."""
+        from predsync.timebase import time_of
+
+        return time_of(self.steps, self.dt)
+
+    # -- the dataset ---------------------------------------------------------------------
+    def to_dataset(self):
+        """The run as one compact ``xarray.Dataset`` (docs/results.md).
+
+        Dimensions ``k`` (with the coordinate ``time``: seconds when the scenario has
+        ``dt``, else steps), ``agent`` (labels when every agent has a distinct name, else
+        ``1..N``; ``agent_number`` is always ``1..N``), ``state`` and ``input`` (padded to the
+        largest ``n_i``, ``m_i``, with ``state_mask``, ``input_mask``), ``output`` (``p``),
+        ``exo_state`` (``q``) and ``edge`` (the scenario's edges in order, coordinates
+        ``edge_from``, ``edge_to``, ``delay``). Variables: always ``v``, ``y``, ``e``,
+        ``abs_e``; with ``observers`` ``xi`` and ``observer_error``; with ``states`` ``x``,
+        ``u`` (``xhat``); with ``predictions`` ``prediction`` (``nan`` on edges from the
+        exosystem, which send ``S^h v``), ``prediction_error`` and ``prediction_exact_from``;
+        with an inter-sample run (``simulate(..., intersample=M)``) ``e_fine``, ``y_fine``,
+        ``x_fine``, ``v_fine`` on the dimension ``fine`` (coordinate ``time_fine``, seconds).
+        Attributes follow CF: ``units``, ``long_name``.
         """
         import xarray as xr
 
         from predsync import __version__
 
         sc = self.scenario
-        K, N = self.steps, sc.N
-        k = np.arange(K + 1, dtype=np.int32)
-        agents = np.arange(1, N + 1, dtype=np.int32)
-        data: dict[str, Any] = {
-            "v": (("k", "q"), self.v, {"long_name": "exosystem state v(k)", "units": "1"}),
-            "y": (("k", "agent", "p"), self.y, {"long_name": "output y_i = C_i x_i", "units": "1"}),
-            "e": (
-                ("k", "agent", "p"),
-                self.e,
-                {"long_name": "regulated output e_i = C_i x_i + F v", "units": "1"},
+        K, N, q = self.steps, sc.N, sc.q
+        dt = sc.dt
+        one = {"units": "1"}
+        coords: dict[str, Any] = {
+            "k": ("k", np.arange(K + 1, dtype=np.int32), {"long_name": "time step k"}),
+            "time": ("k", self.time.astype(float), _time_attrs(dt)),
+            "agent": ("agent", _agent_labels(sc), {"long_name": "agent (label or number)"}),
+            "agent_number": (
+                "agent",
+                np.arange(1, N + 1, dtype=np.int32),
+                {"long_name": "agent number i (1..N; node 0 is the exosystem)"},
             ),
-            "abs_e": (("k", "agent"), self.abs_e, {"long_name": "|e_i(k)| (Euclidean)"}),
+            "n_state": (
+                "agent",
+                np.array([a.n for a in sc.agents], np.int32),
+                {"long_name": "n_i"},
+            ),
+            "n_input": (
+                "agent",
+                np.array([a.m for a in sc.agents], np.int32),
+                {"long_name": "m_i"},
+            ),
+            "continuous": (
+                "agent",
+                np.array([a.continuous for a in sc.agents], dtype=bool),
+                {"long_name": "agent given in continuous time (discretized by zero-order hold)"},
+            ),
+        }
+        coords.update(_edge_coords(sc))
+        data: dict[str, Any] = {
+            "v": (("k", "exo_state"), self.v, {"long_name": "exosystem state v(k)", **one}),
+            "y": (
+                ("k", "agent", "output"),
+                self.y,
+                {"long_name": "output y_i = C_i x_i", **one},
+            ),
+            "e": (
+                ("k", "agent", "output"),
+                self.e,
+                {"long_name": "regulated output e_i = C_i x_i + F_i v", **one},
+            ),
+            "abs_e": (("k", "agent"), self.abs_e, {"long_name": "|e_i(k)| (Euclidean)", **one}),
         }
         if self.xi is not None:
             data["xi"] = (
-                ("k", "agent", "q"),
+                ("k", "agent", "exo_state"),
                 self.xi,
-                {"long_name": "distributed observer xi_i(k), eq. (19)", "units": "1"},
+                {"long_name": "distributed observer xi_i(k), eq. (19)", **one},
             )
             data["observer_error"] = (
                 ("k", "agent"),
                 self.observer_error,
-                {"long_name": "|xi_i(k) - v(k)|"},
+                {"long_name": "|xi_i(k) - v(k)|", **one},
             )
-        for i in range(1, N + 1):
-            if self.x is not None:
-                data[f"x_{i}"] = (
-                    ("k", f"n_{i}"),
-                    self.x[i - 1],
-                    {"long_name": f"state x_{i}(k) of agent {i}"},
-                )
-            if self.u is not None:
-                data[f"u_{i}"] = (
-                    ("k", f"m_{i}"),
-                    self.u[i - 1],
-                    {"long_name": f"input u_{i}(k) of agent {i}"},
-                )
-            if self.xhat is not None:
-                data[f"xhat_{i}"] = (
-                    ("k", f"n_{i}"),
-                    self.xhat[i - 1],
-                    {"long_name": f"Luenberger observer xhat_{i}(k) of agent {i}"},
-                )
-        errs = self.prediction_errors()
-        exact = self.exactness()
-        for (i, r), P in sorted(self.predictions.items()):
-            tau = sc.delays()[(i, r)]
-            k0 = exact.get((i, r))
-            data[f"prediction_{i}_{r}"] = (
-                ("k", "q"),
+        pads = {"x": "state", "xhat": "state", "u": "input"}
+        names = {
+            "x": "agent state x_i(k) (padded with nan beyond n_i)",
+            "xhat": "Luenberger observer xhat_i(k) (padded with nan beyond n_i)",
+            "u": "input u_i(k), held over [k dt, (k+1) dt) (padded with nan beyond m_i)",
+        }
+        for key, dim in pads.items():
+            rows = getattr(self, key)
+            if rows is None:
+                continue
+            data[key] = (
+                ("k", "agent", dim),
+                _padded(rows, K + 1),
+                {"long_name": names[key], **one},
+            )
+        if self.x is not None or self.u is not None:
+            n = np.array([a.n for a in sc.agents])
+            m = np.array([a.m for a in sc.agents])
+            data["state_mask"] = (
+                ("agent", "state"),
+                np.arange(max(n)) < n[:, None],
+                {"long_name": "true where state entry j exists (j < n_i)"},
+            )
+            data["input_mask"] = (
+                ("agent", "input"),
+                np.arange(max(m)) < m[:, None],
+                {"long_name": "true where input entry j exists (j < m_i)"},
+            )
+        if self.predictions:
+            E = len(sc.edges)
+            P = np.full((K + 1, E, q), np.nan)
+            err = np.full((K + 1, E), np.nan)
+            k0s = np.full(E, -1, dtype=np.int32)
+            errs = self.prediction_errors()
+            exact = self.exactness()
+            for n_e, e in enumerate(sc.edges):
+                key = (e.source, e.target)
+                if key in self.predictions:
+                    P[:, n_e] = self.predictions[key]
+                    if key in errs:
+                        err[:, n_e] = errs[key]
+                    k0 = exact.get(key)
+                    k0s[n_e] = -1 if k0 is None else int(k0)
+            data["prediction"] = (
+                ("k", "edge", "exo_state"),
                 P,
                 {
-                    "long_name": f"Xi_{{{i},{r}}}(k) sent by agent {i} to agent {r}, eq. (20)",
-                    "delay": int(tau),
-                    "prediction_exact_from": -1 if k0 is None else int(k0),
+                    "long_name": "Xi_{i,r}(k) sent by agent i to agent r at k, eq. (20) "
+                    "(nan on edges from the exosystem)",
+                    **one,
                 },
             )
-            data[f"prediction_error_{i}_{r}"] = (
-                ("k",),
-                errs[(i, r)],
-                {"long_name": f"|Xi_{{{i},{r}}}(k) - xi_{i}(k + {tau})| (nan past K - tau)"},
+            data["prediction_error"] = (
+                ("k", "edge"),
+                err,
+                {"long_name": "|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| (nan past K - tau)", **one},
+            )
+            data["prediction_exact_from"] = (
+                ("edge",),
+                k0s,
+                {
+                    "long_name": "smallest k0 with the prediction exact for k0 <= k <= K - tau "
+                    "(docs/theory.md#exactness-test; -1: never or not an agent edge)",
+                    "units": "steps",
+                },
+            )
+        fine = self.intersample
+        if fine is not None:
+            coords["time_fine"] = ("fine", fine.time, _time_attrs(dt, fine=True))
+            data["v_fine"] = (("fine", "exo_state"), fine.v, {"long_name": "v(t)", **one})
+            data["y_fine"] = (
+                ("fine", "agent", "output"),
+                fine.y,
+                {"long_name": "y_i(t) between the samples (nan for discrete agents)", **one},
+            )
+            data["e_fine"] = (
+                ("fine", "agent", "output"),
+                fine.e,
+                {"long_name": "e_i(t) = C_i x_i(t) + F_i v(t) between the samples", **one},
+            )
+            data["x_fine"] = (
+                ("fine", "agent", "state"),
+                _padded(fine.x, fine.time.size),
+                {"long_name": "x_i(t) under the held input u_i(k), exact", **one},
             )
         m = self.metrics()
         attrs = {
@@ -468,28 +657,74 @@ class SimulationResult:
             "peak_abs_e": m["peak_abs_e"],
             "observer_error_final": m["observer_error_final"],
             "settling_step": -1 if m["settling_step"] is None else int(m["settling_step"]),
-            "T": np.array([self.analysis.T.get(i, -1) for i in agents], dtype=np.int32),
-            "w": np.array([self.analysis.w.get(i, -1) for i in agents], dtype=np.int32),
+            "T": np.array([self.analysis.T.get(i, -1) for i in range(1, N + 1)], dtype=np.int32),
+            "w": np.array([self.analysis.w.get(i, -1) for i in range(1, N + 1)], dtype=np.int32),
             "S": np.asarray(sc.exosystem.S, float).ravel(),
             "F": np.asarray(sc.exosystem.F, float).ravel(),
-            "edges": " ".join(
-                f"{e.source}->{e.target}:tau={e.delay}:a={e.weight:g}" for e in sc.edges
-            ),
             "conventions": (
-                "node 0 is the exosystem, agents 1..N; edge j->i: i receives from j with delay "
-                "tau and weight a_ij; time k is a step index (dimensionless); states at k=0..K; "
-                "S and F are stored row-major; -1 stands for 'none'"
+                "node 0 is the exosystem, agents 1..N (agent_number); edge j->i: i receives from "
+                "j with delay tau (steps) and weight a_ij; states at k=0..K, time = k dt; x, u "
+                "are padded with nan (state_mask, input_mask); S and F are stored row-major; -1 "
+                "stands for 'none'"
             ),
             "source": f"predsync {__version__}",
         }
-        coords = {"k": ("k", k, {"long_name": "time step"}), "agent": ("agent", agents)}
-        return xr.Dataset(data, coords=coords, attrs=attrs)
+        if dt is not None:
+            attrs["dt"] = float(dt)
+            attrs["settling_time"] = (
+                -1.0 if m["settling_step"] is None else float(m["settling_step"] * dt)
+            )
+        if fine is not None:
+            attrs["intersample"] = int(fine.M)
+        ds = xr.Dataset(data, coords=coords, attrs=attrs).set_xindex("time")
+        return self._network_dataset(ds)
+
+    def _network_dataset(self, ds):
+        """The network's variables (``message_delay(edge, k)``, ..., docs/networks.md), added
+        to :meth:`to_dataset`'s Dataset; none for the ideal network."""
+        return ds
+
+    # -- display -------------------------------------------------------------------------
+    def _headline(self) -> dict[str, Any]:
+        sc = self.scenario
+        m = self.metrics()
+        settle = m["settling_step"]
+        when = "never"
+        if settle is not None:
+            when = f"k = {settle}" + ("" if sc.dt is None else f" (t = {settle * sc.dt:.4g} s)")
+        span = f"K = {self.steps} steps"
+        if sc.dt is not None:
+            span += f" of dt = {sc.dt:g} s ({self.steps * sc.dt:.4g} s)"
+        return {
+            "title": f"SimulationResult: {sc.name}, method {self.method}, {self.controller} "
+            f"feedback, engine {self.engine}",
+            "span": f"{span}, N = {sc.N} agents, {len(sc.edges)} edges",
+            "ise": m["ise"],
+            "peak": m["peak_abs_e"],
+            "final": m["final_abs_e"],
+            "settled": when,
+            "recorded": ", ".join(sorted(self.recorded)),
+            "intersample": None if self.intersample is None else int(self.intersample.M),
+        }
+
+    def __repr__(self) -> str:
+        h = self._headline()
+        extra = "" if h["intersample"] is None else f"; intersample M = {h['intersample']}"
+        return (
+            f"<{h['title']}; {h['span']}; ISE {h['ise']:.6g}, peak |e| {h['peak']:.4g}, "
+            f"|e| < 1e-3 from {h['settled']}; recorded {h['recorded']}{extra}>"
+        )
+
+    def _repr_html_(self) -> str:
+        from predsync.report.html import environment
+
+        return environment().get_template("result.html.j2").render(h=self._headline())
 
     def to_netcdf(self, path: str | Path) -> Path:
         """Write the run as netCDF (opens with plain ``xarray.open_dataset``), atomically.
 
-        Heterogeneous ``x_i``, ``u_i`` (``xhat_i``) are separate variables with their own
-        dimensions ``n_i``, ``m_i``. Uses netCDF4 if installed, else netCDF3 via scipy. The
+        The layout of :meth:`to_dataset` (heterogeneous ``x``, ``u`` padded with ``nan`` and
+        masked; agent labels as text). Uses netCDF4 if installed, else netCDF3 via scipy. The
         file is written to a temporary file beside ``path`` and renamed
         (:func:`predsync.fileio.atomic_path`), never held in memory as a whole.
         """
@@ -508,7 +743,8 @@ class SimulationResult:
         return path
 
     def outputs_frame(self):
-        """Outputs as a long ``pandas.DataFrame``: ``k, agent, y, e, v_1..v_q``.
+        """Outputs as a long ``pandas.DataFrame``: ``k, agent, y, e, v_1..v_q`` (and ``time``
+        in seconds after ``k`` when the scenario has ``dt``).
 
         With ``p > 1`` outputs the columns are ``y_1..y_p`` and ``e_1..e_p``.
         """
@@ -516,7 +752,10 @@ class SimulationResult:
 
         K, N, p, q = self.steps, self.scenario.N, self.scenario.p, self.scenario.q
         kk = np.repeat(np.arange(K + 1), N)
-        cols: dict[str, Any] = {"k": kk, "agent": np.tile(np.arange(1, N + 1), K + 1)}
+        cols: dict[str, Any] = {"k": kk}
+        if self.scenario.dt is not None:
+            cols["time"] = kk * self.scenario.dt
+        cols["agent"] = np.tile(np.arange(1, N + 1), K + 1)
         for name, arr in (("y", self.y), ("e", self.e)):
             flat = arr.reshape((K + 1) * N, p)
             if p == 1:

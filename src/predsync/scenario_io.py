@@ -49,6 +49,7 @@ True
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
 from functools import partial
@@ -58,10 +59,10 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from predsync import validation
+from predsync import timebase, validation
 from predsync.errors import ScenarioError
 from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-from predsync.vocabulary import CONTROLLERS, GAIN_METHODS
+from predsync.vocabulary import CONTROLLERS, DELAY_ROUNDING, GAIN_METHODS
 
 __all__ = [
     "FORMAT_VERSION",
@@ -87,6 +88,12 @@ _EXO_KEYS = ("S", "F", "v0")
 _AGENT_KEYS = ("name", "A", "B", "C", "K", "L", "x0", "xi0", "xhat0")
 _EDGE_KEYS = ("from", "to", "delay", "weight")
 _PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method")
+# time and per-agent references (docs/time.md): parsed by the functions of the section
+# "time, continuous models and references" below
+_TOP_KEYS += ("dt", "rounding")
+_EXO_KEYS += ("continuous",)
+_AGENT_KEYS += ("F", "continuous")
+_EDGE_KEYS += ("delay_s", "rounding")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -129,12 +136,13 @@ def _integer(
 # --------------------------------------------------------------------------- validation
 
 
-def _validate_agent(i: int, ag: Agent, q: int, p: int) -> Agent:
+def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) -> Agent:
     where = f"agents[{i}]"
     if not isinstance(ag, Agent):
         raise _fail(f"{where}: expected a predsync.model.Agent, got {type(ag).__name__}")
     if ag.name is not None and not isinstance(ag.name, str):
         raise _fail(f"{where}.name: expected a string, got {_describe(ag.name)}")
+    ag = _discretize_agent(ag, where, dt)  # a continuous-time agent: A, B by ZOH
     A = _as_matrix(ag.A, f"{where}.A")
     if A.shape[0] != A.shape[1]:
         raise _fail(f"{where}.A: expected a square matrix, got {_shape(A)}")
@@ -187,7 +195,8 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int) -> Agent:
                 f"{where}.{key}: expected {_plural(size, 'entry')} ({why}), got {v.shape[0]}"
             )
         vecs[key] = v
-    return Agent(A=A, B=B, C=C, K=K, L=L, name=ag.name, **vecs)
+    F_i = _reference_map(ag.F, where, p, q)
+    return Agent(A=A, B=B, C=C, K=K, L=L, name=ag.name, F=F_i, A_c=ag.A_c, B_c=ag.B_c, **vecs)
 
 
 def _edge_label(e: Edge) -> str:
@@ -302,7 +311,9 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     exo = sc.exosystem
     if not isinstance(exo, Exosystem):
         raise _fail(f"exosystem: expected a predsync.model.Exosystem, got {type(exo).__name__}")
-    S = _as_matrix(exo.S, "exosystem.S")
+    dt = _time_dt(sc.dt)
+    S, S_c = _exosystem_matrices(exo, dt)
+    S = _as_matrix(S, "exosystem.S")
     if S.shape[0] != S.shape[1]:
         raise _fail(f"exosystem.S: expected a square matrix, got {_shape(S)}")
     q = S.shape[0]
@@ -324,7 +335,7 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     for what, items in (("agents", sc.agents), ("edges", sc.edges)):
         if isinstance(items, tuple | list) and len(items) > validation.MAX_COUNT:
             raise _fail(f"{what}: expected at most {validation.MAX_COUNT:,}, got {len(items):,}")
-    agents = tuple(_validate_agent(i, ag, q, p) for i, ag in enumerate(sc.agents, 1))
+    agents = tuple(_validate_agent(i, ag, q, p, dt) for i, ag in enumerate(sc.agents, 1))
     steps = _integer(sc.steps, "steps", minimum=1, maximum=validation.MAX_STEPS)
     protocol = _validate_protocol(sc.protocol)
     if not isinstance(sc.edges, tuple | list) or len(sc.edges) == 0:
@@ -364,11 +375,160 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     return Scenario(
         name=sc.name,
         steps=steps,
-        exosystem=Exosystem(S=S, F=F, v0=v0),
+        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c),
         agents=agents,
         edges=edges,
         protocol=protocol,
+        dt=dt,
     )
+
+
+# --------------------------------------------------------------------------- time, continuous
+# models and references (docs/time.md): the keys dt, rounding, delay_s, continuous, F
+
+
+def _flag(value: Any, where: str) -> bool:
+    if not isinstance(value, bool | np.bool_):
+        raise _fail(f"{where}: expected true or false, got {_describe(value)}")
+    return bool(value)
+
+
+def _time_dt(dt: Any) -> float | None:
+    """The scenario's sampling period, checked (``None``: steps only)."""
+    return None if dt is None else timebase.check_dt(dt)
+
+
+def _rounding(value: Any, where: str) -> str | None:
+    return None if value is None else _choice(value, DELAY_ROUNDING, where)
+
+
+def _time_from_table(data: Mapping) -> tuple[float | None, str | None]:
+    """The top-level ``dt`` (seconds) and ``rounding`` of a file."""
+    dt = _time_dt(data.get("dt"))
+    rounding = _rounding(data.get("rounding"), "rounding")
+    if rounding is not None and dt is None:
+        raise _fail(
+            "rounding: applies to delays in seconds (delay_s), which need the sampling period "
+            "dt; expected a top-level dt = ... (seconds)"
+        )
+    return dt, rounding
+
+
+def _exosystem_from_table(t: Mapping) -> Exosystem:
+    """``[exosystem]``; with ``continuous = true`` its ``S`` is ``S_c`` (``dv/dt = S_c v``)."""
+    if _flag(t.get("continuous", False), "exosystem.continuous"):
+        return Exosystem(S=None, F=t["F"], v0=t["v0"], S_c=t["S"])  # type: ignore[arg-type]
+    return Exosystem(S=t["S"], F=t["F"], v0=t["v0"])
+
+
+def _agent_from_table(t: Mapping, where: str) -> Agent:
+    """One ``[[agents]]`` table (or dict); with ``continuous = true`` its ``A``, ``B`` are
+    ``A_c``, ``B_c``."""
+    _check_keys(t, _AGENT_KEYS, where)
+    for key in ("A", "B", "C"):
+        if t.get(key) is None:
+            raise _fail(f"{where}.{key}: required key is missing")
+    kw = {k: t.get(k) for k in _AGENT_KEYS if k != "continuous"}
+    if _flag(t.get("continuous", False), f"{where}.continuous"):
+        kw["A_c"], kw["B_c"] = kw["A"], kw["B"]
+        kw["A"] = kw["B"] = None
+    return Agent(**kw)
+
+
+def _edge_from_table(t: Mapping, where: str, dt: float | None, rounding: str | None) -> Edge:
+    """One ``[[edges]]`` table (or dict): ``delay`` in steps or ``delay_s`` in seconds."""
+    _check_keys(t, _EDGE_KEYS, where)
+    for key in ("from", "to"):
+        if key not in t:
+            raise _fail(f"{where}.{key}: required key is missing")
+    if "delay" in t and "delay_s" in t:
+        raise _fail(
+            f"{where}: expected one of delay (steps) and delay_s (seconds), got both "
+            f"(edge {t['from']!s} -> {t['to']!s})"
+        )
+    if "delay_s" in t:
+        delay = timebase.delay_steps(
+            t["delay_s"],
+            dt,
+            rounding=_rounding(t.get("rounding"), f"{where}.rounding") or rounding,
+            where=where,
+            context=f"edge {t['from']!s} -> {t['to']!s}",
+        )
+    elif "delay" in t:
+        if "rounding" in t:
+            raise _fail(f"{where}.rounding: applies to delay_s (seconds), not to delay (steps)")
+        delay = t["delay"]
+    else:
+        raise _fail(f"{where}.delay: required key is missing")
+    return Edge(t["from"], t["to"], delay, t.get("weight", 1.0))
+
+
+@functools.lru_cache(maxsize=4096)
+def _zoh_cached(key: tuple) -> tuple[np.ndarray, np.ndarray]:
+    (a, sa), (b, sb), dt = key
+    A_c = np.frombuffer(a).reshape(sa)
+    B_c = np.frombuffer(b).reshape(sb)
+    return timebase.zoh(A_c, B_c, dt)
+
+
+def _discretize_agent(ag: Agent, where: str, dt: float | None) -> Agent:
+    """A continuous-time agent (``A_c``, ``B_c``) with ``A``, ``B`` its ZOH discretization."""
+    if ag.A_c is None and ag.B_c is None:
+        return ag
+    if dt is None:
+        raise _fail(
+            f"{where}.continuous: a continuous-time agent needs the sampling period dt "
+            "(top-level dt = ..., seconds) to be discretized"
+        )
+    A_c = _as_matrix(ag.A_c, f"{where}.A")
+    if A_c.shape[0] != A_c.shape[1]:
+        raise _fail(f"{where}.A: expected a square matrix, got {_shape(A_c)}")
+    if ag.B_c is None:
+        raise _fail(f"{where}.B: required key is missing")
+    B_c = _as_matrix(ag.B_c, f"{where}.B")
+    if B_c.shape[0] != A_c.shape[0]:
+        raise _fail(
+            f"{where}.B: expected {_plural(A_c.shape[0], 'row')} to match A ({_shape(A_c)}), "
+            f"got {B_c.shape[0]}"
+        )
+    A_c, B_c = np.ascontiguousarray(A_c), np.ascontiguousarray(B_c)
+    with np.errstate(all="ignore"):
+        A, B = _zoh_cached(((A_c.tobytes(), A_c.shape), (B_c.tobytes(), B_c.shape), float(dt)))
+    big = max(float(np.abs(A).max(initial=0.0)), float(np.abs(B).max(initial=0.0)))
+    if not big <= _MAX_ABS:  # also NaN
+        raise _fail(
+            f"{where}.A: the zero-order-hold discretization expm(A dt) over dt = {dt:g} s has "
+            f"entries of magnitude {big:.3g}; expected at most 1e12 (a smaller dt, or other units)"
+        )
+    return replace(ag, A=A.copy(), B=B.copy(), A_c=A_c, B_c=B_c)
+
+
+def _exosystem_matrices(exo: Exosystem, dt: float | None) -> tuple[Any, np.ndarray | None]:
+    """``(S, S_c)``: for a continuous-time exosystem ``S = expm(S_c dt)``, checked marginally
+    stable (:func:`predsync.timebase.discretize_exosystem`)."""
+    if exo.S_c is None:
+        return exo.S, None
+    if dt is None:
+        raise _fail(
+            "exosystem.continuous: a continuous-time exosystem needs the sampling period dt "
+            "(top-level dt = ..., seconds) to be discretized"
+        )
+    S_c = _as_matrix(exo.S_c, "exosystem.S")
+    if S_c.shape[0] != S_c.shape[1]:
+        raise _fail(f"exosystem.S: expected a square matrix, got {_shape(S_c)}")
+    with np.errstate(all="ignore"):
+        S = timebase.discretize_exosystem(S_c, dt, where="exosystem.S")
+    return S, S_c
+
+
+def _reference_map(F_i: Any, where: str, p: int, q: int) -> np.ndarray | None:
+    """The agent's own ``F_i`` (``p x q``, like the exosystem's ``F``), or ``None``."""
+    if F_i is None:
+        return None
+    M = _as_matrix(F_i, f"{where}.F")
+    if M.shape != (p, q):
+        raise _fail(f"{where}.F: expected shape {p}x{q} (p x q, like exosystem.F), got {_shape(M)}")
+    return M
 
 
 # --------------------------------------------------------------------------- TOML reading
@@ -400,30 +560,21 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         raise _fail("exosystem: required table is missing ([exosystem] with S, F, v0)")
     exo_t = _table(data["exosystem"], "exosystem", "[exosystem]")
     _check_keys(exo_t, _EXO_KEYS, "exosystem")
-    for key in _EXO_KEYS:
+    for key in ("S", "F", "v0"):
         if key not in exo_t:
             raise _fail(f"exosystem.{key}: required key is missing")
-    exo = Exosystem(S=exo_t["S"], F=exo_t["F"], v0=exo_t["v0"])
+    exo = _exosystem_from_table(exo_t)
+    dt, rounding = _time_from_table(data)
     if "agents" not in data:
         raise _fail("agents: expected at least one agent ([[agents]] table with A, B, C)")
     agents = []
     for i, t in enumerate(_array_of_tables(data["agents"], "agents"), 1):
-        where = f"agents[{i}]"
-        _check_keys(t, _AGENT_KEYS, where)
-        for key in ("A", "B", "C"):
-            if key not in t:
-                raise _fail(f"{where}.{key}: required key is missing")
-        agents.append(Agent(**{k: t.get(k) for k in _AGENT_KEYS}))
+        agents.append(_agent_from_table(t, f"agents[{i}]"))
     if "edges" not in data:
         raise _fail("edges: expected at least one edge ([[edges]] table with from, to, delay)")
     edges = []
     for k, t in enumerate(_array_of_tables(data["edges"], "edges")):
-        where = f"edges[{k}]"
-        _check_keys(t, _EDGE_KEYS, where)
-        for key in ("from", "to", "delay"):
-            if key not in t:
-                raise _fail(f"{where}.{key}: required key is missing")
-        edges.append(Edge(t["from"], t["to"], t["delay"], t.get("weight", 1.0)))
+        edges.append(_edge_from_table(t, f"edges[{k}]", dt, rounding))
     proto_t = _table(data.get("protocol", {}), "protocol", "[protocol]")
     _check_keys(proto_t, _PROTOCOL_KEYS, "protocol")
     protocol = Protocol(**proto_t)
@@ -434,6 +585,7 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         agents=tuple(agents),
         edges=tuple(edges),
         protocol=protocol,
+        dt=dt,
     )
     return validate(sc, allow_cycles=allow_cycles)
 
@@ -553,9 +705,15 @@ def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
     out.append(f"version = {FORMAT_VERSION}")
     out.append(_fmt_value("name", sc.name))
     out.append(f"steps = {sc.steps}")
+    if sc.dt is not None:
+        out.append(f"dt = {_fmt_float(sc.dt)}  # sampling period, seconds")
     out.append("")
     out.append("[exosystem]")
-    out.append(_fmt_matrix("S", sc.exosystem.S))
+    if sc.exosystem.S_c is not None:
+        out.append("continuous = true  # dv/dt = S v; discretized as expm(S dt)")
+        out.append(_fmt_matrix("S", sc.exosystem.S_c))
+    else:
+        out.append(_fmt_matrix("S", sc.exosystem.S))
     out.append(_fmt_matrix("F", sc.exosystem.F))
     out.append("v0 = " + _fmt_vector(sc.exosystem.v0))
     for i, ag in enumerate(sc.agents, 1):
@@ -563,8 +721,12 @@ def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
         out.append(f"[[agents]]  # agent {i}")
         if ag.name is not None:
             out.append(_fmt_value("name", ag.name))
-        for key in ("A", "B", "C", "K", "L"):
+        if ag.A_c is not None:
+            out.append("continuous = true  # dx/dt = A x + B u; discretized by zero-order hold")
+        for key in ("A", "B", "C", "K", "L", "F"):
             M = getattr(ag, key)
+            if ag.A_c is not None and key in ("A", "B"):
+                M = ag.A_c if key == "A" else ag.B_c
             if M is not None:
                 out.append(_fmt_matrix(key, M))
         for key in ("x0", "xi0", "xhat0"):
@@ -576,7 +738,7 @@ def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
         out.append(f"[[edges]]  # edges[{k}]: {e.source} -> {e.target}")
         out.append(f"from = {e.source}")
         out.append(f"to = {e.target}")
-        out.append(f"delay = {e.delay}")
+        out.append(f"delay = {e.delay}" + ("" if sc.dt is None else f"  # {e.delay * sc.dt:.6g} s"))
         out.append(f"weight = {_fmt_float(e.weight)}")
     pr = sc.protocol
     out.append("")
@@ -597,30 +759,25 @@ def _agent_from_any(obj: Any, i: int) -> Agent:
     where = f"agents[{i}]"
     if isinstance(obj, Agent):
         return obj
-    if _is_statespace(obj):
-        return _agent_from_statespace(obj, i, {})
+    from predsync.interop import agent_from_statespace, is_statespace
+
+    if is_statespace(obj):
+        return agent_from_statespace(obj, where)
     if isinstance(obj, Mapping):
-        _check_keys(obj, _AGENT_KEYS, where)
-        for key in ("A", "B", "C"):
-            if obj.get(key) is None:
-                raise _fail(f"{where}.{key}: required key is missing")
-        return Agent(**{k: obj.get(k) for k in _AGENT_KEYS})
+        return _agent_from_table(obj, where)
     raise _fail(
-        f"{where}: expected a dict with A, B, C (and optional K, L, x0, xi0, xhat0, name), an "
+        f"{where}: expected a dict with A, B, C (and optional K, L, x0, xi0, xhat0, name, F, "
+        "continuous), an "
         f"Agent or a control.StateSpace, got {type(obj).__name__}"
     )
 
 
-def _edge_from_any(obj: Any, k: int) -> Edge:
+def _edge_from_any(obj: Any, k: int, dt: float | None = None) -> Edge:
     where = f"edges[{k}]"
     if isinstance(obj, Edge):
         return obj
     if isinstance(obj, Mapping):
-        _check_keys(obj, _EDGE_KEYS, where)
-        for key in ("from", "to", "delay"):
-            if key not in obj:
-                raise _fail(f"{where}.{key}: required key is missing")
-        return Edge(obj["from"], obj["to"], obj["delay"], obj.get("weight", 1.0))
+        return _edge_from_table(obj, where, _time_dt(dt), None)
     if isinstance(obj, list | tuple) and len(obj) in (3, 4):
         return Edge(*obj) if len(obj) == 4 else Edge(obj[0], obj[1], obj[2], 1.0)
     raise _fail(
@@ -631,12 +788,13 @@ def _edge_from_any(obj: Any, k: int) -> Edge:
 
 def _build(
     S, F, v0, agents: Sequence[Agent], edges: Sequence[Edge], *, steps, beta, controller,
-    q_weight, r_weight, gain_method, name, allow_cycles,
+    q_weight, r_weight, gain_method, name, allow_cycles, dt=None, S_c=None,
 ) -> Scenario:  # fmt: skip
     sc = Scenario(
         name=name,
         steps=steps,
-        exosystem=Exosystem(S=S, F=F, v0=v0),
+        dt=dt,
+        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c),
         agents=tuple(agents),
         edges=tuple(edges),
         protocol=Protocol(
@@ -665,6 +823,7 @@ def scenario_from_arrays(
     gain_method: str = "lqr",
     name: str = "scenario",
     allow_cycles: bool = False,
+    dt: float | None = None,
 ) -> Scenario:
     """Build and validate a scenario from arrays.
 
@@ -682,6 +841,9 @@ def scenario_from_arrays(
     steps, beta, controller, q_weight, r_weight, gain_method, name
         As in the file format (``beta=None``: chosen by the design).
     allow_cycles : bool, default False
+    dt : float, optional
+        The sampling period in seconds (docs/time.md): then an edge may be a dict with
+        ``delay_s`` (and ``rounding``), and an agent dict may say ``continuous=True``.
 
     Examples
     --------
@@ -694,171 +856,94 @@ def scenario_from_arrays(
     ({(0, 1): 2, (1, 2): 3}, {(0, 1): 1.0, (1, 2): 0.5})
     """
     ags = [_agent_from_any(a, i) for i, a in enumerate(agents, 1)]
-    eds = [_edge_from_any(e, k) for k, e in enumerate(edges)]
+    eds = [_edge_from_any(e, k, dt) for k, e in enumerate(edges)]
     return _build(
         S, F, v0, ags, eds, steps=steps, beta=beta, controller=controller, q_weight=q_weight,
-        r_weight=r_weight, gain_method=gain_method, name=name, allow_cycles=allow_cycles,
+        r_weight=r_weight, gain_method=gain_method, name=name, allow_cycles=allow_cycles, dt=dt,
     )  # fmt: skip
 
 
-def _is_statespace(obj: Any) -> bool:
-    try:
-        import control
-    except ImportError:  # pragma: no cover
-        return False
-    return isinstance(obj, control.StateSpace)
-
-
-def _agent_from_statespace(sys: Any, i: int, extra: Mapping) -> Agent:
-    where = f"systems[{i}]"
-    if not _is_statespace(sys):
-        raise _fail(f"{where}: expected a control.StateSpace, got {type(sys).__name__}")
-    if not sys.isdtime(strict=True):
-        tb = (
-            "continuous time (dt = 0)"
-            if sys.dt == 0
-            else f"an unspecified timebase (dt = {sys.dt})"
-        )
-        raise _fail(
-            f"{where}: expected a discrete-time StateSpace (dt > 0 or dt = True), got {tb}; "
-            "discretise first, e.g. control.c2d(sys, Ts)"
-        )
-    D = np.asarray(sys.D, dtype=float)
-    if D.size and np.max(np.abs(D)) != 0.0:
-        raise _fail(
-            f"{where}.D: expected zero feedthrough (y = C x, eq. (1)), got max |D| = "
-            f"{np.max(np.abs(D)):.3g}"
-        )
-    _check_keys(extra, tuple(k for k in _AGENT_KEYS if k not in ("A", "B", "C")), f"agents[{i}]")
-    return Agent(
-        A=np.asarray(sys.A, float),
-        B=np.asarray(sys.B, float),
-        C=np.asarray(sys.C, float),
-        **{k: extra.get(k) for k in ("K", "L", "x0", "xi0", "xhat0", "name")},
-    )
-
-
-def scenario_from_statespace(
-    S,
-    F,
-    v0,
-    systems: Sequence[Any],
-    edges: Iterable[tuple | Edge | Mapping],
-    *,
-    agent_options: Sequence[Mapping | None] | None = None,
-    steps: int = DEFAULT_STEPS,
-    beta: float | None = None,
-    controller: str = "state",
-    q_weight: float = 1.0,
-    r_weight: float = 1.0,
-    gain_method: str = "lqr",
-    name: str = "scenario",
-    allow_cycles: bool = False,
-) -> Scenario:
+def scenario_from_statespace(*args: Any, **kwargs: Any) -> Scenario:
     """Build and validate a scenario from python-control ``StateSpace`` agents.
 
-    Every system must be discrete time (``dt > 0`` or ``dt = True``; a
-    continuous-time system is refused with a hint to ``control.c2d``) and have
-    ``D = 0`` (eq. (1) has no feedthrough).
+    Two call forms, both through :func:`predsync.interop.from_control` (one code path):
 
-    Parameters
-    ----------
-    systems : sequence of control.StateSpace
-        Agent ``i`` is ``systems[i-1]``.
-    agent_options : sequence of dict, optional
-        Per agent: optional ``K``, ``L``, ``x0``, ``xi0``, ``xhat0``, ``name``.
-    S, F, v0, edges, ...
-        As in :func:`scenario_from_arrays`.
+    * ``scenario_from_statespace(systems, graph, S=S, F=F, v0=v0, ...)`` -- the systems and
+      a graph (a ``networkx.DiGraph`` or a list of ``(j, i, delay[, weight])``), the
+      exosystem by keyword;
+    * ``scenario_from_statespace(S, F, v0, systems, edges, ...)`` -- the historical order.
+
+    Every system must have ``D = 0`` (eq. (1) has no feedthrough); a continuous-time system
+    (``dt = 0``) is discretized by zero-order hold on ``dt`` (a keyword, or the discrete
+    systems' common ``dt``). ``agent_options`` (per agent: ``K``, ``L``, ``x0``, ``xi0``,
+    ``xhat0``, ``F``, ``name``) and the other keywords are those of
+    :func:`~predsync.interop.from_control` and :func:`scenario_from_arrays`.
 
     Examples
     --------
     >>> import control
     >>> sys = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], True)
-    >>> sc = scenario_from_statespace([[1.0]], [[-1.0]], [1.0], [sys], [(0, 1, 3)])
-    >>> sc.agent(1).A
-    array([[0.5]])
-    >>> cont = control.ss(-1.0, 1.0, 1.0, 0.0)  # continuous time
-    >>> try:
-    ...     scenario_from_statespace([[1.0]], [[-1.0]], [1.0], [cont], [(0, 1, 3)])
-    ... except ScenarioError as exc:
-    ...     print(str(exc)[:63])
-    systems[1]: expected a discrete-time StateSpace (dt > 0 or dt =
+    >>> sc = scenario_from_statespace([sys], [(0, 1, 3)], S=[[1.0]], F=[[-1.0]], v0=[1.0])
+    >>> sc.agent(1).A, sc.delays()
+    (array([[0.5]]), {(0, 1): 3})
+    >>> scenario_from_statespace([[1.0]], [[-1.0]], [1.0], [sys], [(0, 1, 3)]).delays()
+    {(0, 1): 3}
+    >>> cont = control.ss(-1.0, 1.0, 1.0, 0.0)  # continuous time: needs dt
+    >>> sc = scenario_from_statespace([cont], [(0, 1, 3)], S=[[1.0]], F=[[-1.0]], v0=[1.0], dt=0.1)
+    >>> sc.agent(1).continuous, sc.dt
+    (True, 0.1)
     """
-    systems = list(systems)
-    opts = list(agent_options) if agent_options is not None else [None] * len(systems)
-    if len(opts) != len(systems):
+    from predsync.interop import from_control
+
+    S, F, v0 = kwargs.pop("S", None), kwargs.pop("F", None), kwargs.pop("v0", None)
+    systems, graph = kwargs.pop("systems", None), kwargs.pop("edges", kwargs.pop("graph", None))
+    if len(args) == 5 and S is None:
+        S, F, v0, systems, graph = args
+    elif len(args) <= 2:
+        given = list(args) + [None] * (2 - len(args))
+        systems = given[0] if given[0] is not None else systems
+        graph = given[1] if given[1] is not None else graph
+    else:
         raise _fail(
-            f"agent_options: expected {len(systems)} entries (one per system), got {len(opts)}"
+            "scenario_from_statespace: expected (systems, graph, S=..., F=..., v0=...) or "
+            f"(S, F, v0, systems, edges), got {len(args)} positional arguments"
         )
-    ags = [
-        _agent_from_statespace(s, i, o or {})
-        for i, (s, o) in enumerate(zip(systems, opts, strict=True), 1)
-    ]
-    eds = [_edge_from_any(e, k) for k, e in enumerate(edges)]
-    return _build(
-        S, F, v0, ags, eds, steps=steps, beta=beta, controller=controller, q_weight=q_weight,
-        r_weight=r_weight, gain_method=gain_method, name=name, allow_cycles=allow_cycles,
-    )  # fmt: skip
+    for key, val in (("S", S), ("F", F), ("v0", v0), ("systems", systems), ("graph", graph)):
+        if val is None:
+            raise _fail(f"{key}: required argument is missing")
+    options = kwargs.pop("agent_options", None)
+    return from_control(systems, graph, exosystem=(S, F), v0=v0, options=options, **kwargs)
 
 
 def scenario_from_digraph(
-    S,
-    F,
-    v0,
-    agents: Sequence[Mapping | Agent | Any],
-    graph: Any,
-    *,
-    steps: int = DEFAULT_STEPS,
-    beta: float | None = None,
-    controller: str = "state",
-    q_weight: float = 1.0,
-    r_weight: float = 1.0,
-    gain_method: str = "lqr",
-    name: str = "scenario",
-    allow_cycles: bool = False,
+    S, F, v0, agents: Sequence[Mapping | Agent | Any], graph: Any, **kwargs: Any
 ) -> Scenario:
     """Build and validate a scenario whose graph is a networkx ``DiGraph``.
 
-    Nodes are ``0`` (the exosystem) and ``1..N``; an edge ``(j, i)`` means agent
-    ``i`` receives from ``j`` and carries the attributes ``delay`` (integer >= 1,
-    required) and ``weight`` (> 0, default 1). Edges are taken in sorted order.
+    The graph's nodes are the exosystem (``leader``, default ``0``) and the agents, with any
+    hashable labels; an edge ``(j, i)`` means ``i`` receives from ``j`` and carries the
+    attribute ``delay`` (integer >= 1 steps; or seconds with ``delay_unit="s"`` and ``dt``)
+    and maybe ``weight`` (> 0, default 1); other attributes are ignored. Through
+    :func:`predsync.interop.from_control` (its keywords apply: ``leader``, ``delay``,
+    ``weight``, ``dt``, ``options``, ...).
 
     Examples
     --------
     >>> import networkx as nx
     >>> g = nx.DiGraph()
-    >>> g.add_edge(0, 1, delay=2)
+    >>> g.add_edge(0, 1, delay=2, label="radio")
     >>> g.add_edge(1, 2, delay=3, weight=0.5)
     >>> ag = dict(A=[[0.5]], B=[[1.0]], C=[[1.0]])
     >>> scenario_from_digraph([[1.0]], [[-1.0]], [1.0], [ag, ag], g).delays()
     {(0, 1): 2, (1, 2): 3}
+    >>> h = nx.DiGraph([("exo", "a", {"delay": 2}), ("a", "b", {"delay": 1})])
+    >>> sc = scenario_from_digraph([[1.0]], [[-1.0]], [1.0], {"a": ag, "b": ag}, h, leader="exo")
+    >>> [a.name for a in sc.agents]
+    ['a', 'b']
     """
-    import networkx as nx
+    from predsync.interop import from_control
 
-    if not isinstance(graph, nx.DiGraph) or graph.is_multigraph():
-        raise _fail(f"graph: expected a networkx.DiGraph, got {type(graph).__name__}")
-    ags = [_agent_from_any(a, i) for i, a in enumerate(agents, 1)]
-    N = len(ags)
-    for node in graph.nodes:
-        if not _is_integer(node) or not 0 <= int(node) <= N:
-            raise _fail(
-                f"graph: node {node!r} is not a node; expected 0 (the exosystem) or an agent 1..{N}"
-            )
-    eds = []
-    for j, i, data in sorted(graph.edges(data=True), key=lambda t: (t[0], t[1])):
-        extra = set(data) - {"delay", "weight"}
-        if extra:
-            raise _fail(
-                f"graph: edge {j} -> {i}: unknown attribute {sorted(extra)[0]!r}; expected "
-                "delay, weight"
-            )
-        if "delay" not in data:
-            raise _fail(f"graph: edge {j} -> {i}: attribute 'delay' is missing")
-        eds.append(Edge(j, i, data["delay"], data.get("weight", 1.0)))
-    return _build(
-        S, F, v0, ags, eds, steps=steps, beta=beta, controller=controller, q_weight=q_weight,
-        r_weight=r_weight, gain_method=gain_method, name=name, allow_cycles=allow_cycles,
-    )  # fmt: skip
+    return from_control(agents, graph, exosystem=(S, F), v0=v0, **kwargs)
 
 
 # --------------------------------------------------------------------------- cycles, equality
@@ -929,7 +1014,9 @@ def scenario_diff(a: Scenario, b: Scenario, *, atol: float = 0.0) -> list[str]:
         diffs.append(f"name: {a.name!r} != {b.name!r}")
     if a.steps != b.steps:
         diffs.append(f"steps: {a.steps} != {b.steps}")
-    for key in ("S", "F", "v0"):
+    if a.dt != b.dt:
+        diffs.append(f"dt: {a.dt} != {b.dt}")
+    for key in ("S", "F", "v0", "S_c"):
         arr(getattr(a.exosystem, key), getattr(b.exosystem, key), f"exosystem.{key}")
     if a.N != b.N:
         diffs.append(f"agents: {a.N} != {b.N}")
@@ -937,7 +1024,7 @@ def scenario_diff(a: Scenario, b: Scenario, *, atol: float = 0.0) -> list[str]:
         for i, (x, y) in enumerate(zip(a.agents, b.agents, strict=True), 1):
             if x.name != y.name:
                 diffs.append(f"agents[{i}].name: {x.name!r} != {y.name!r}")
-            for key in ("A", "B", "C", "K", "L", "x0", "xi0", "xhat0"):
+            for key in ("A", "B", "C", "K", "L", "x0", "xi0", "xhat0", "F", "A_c", "B_c"):
                 arr(getattr(x, key), getattr(y, key), f"agents[{i}].{key}")
     ea = [(e.source, e.target, e.delay, float(e.weight)) for e in a.edges]
     eb = [(e.source, e.target, e.delay, float(e.weight)) for e in b.edges]

@@ -45,6 +45,7 @@ def simulate(
     *,
     record: str | Iterable[str] | None = "all",
     max_memory: int | str | None = None,
+    intersample: int | None = None,
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
 
@@ -88,6 +89,10 @@ def simulate(
         ``"predictions"`` (``Xi_{i,r}``, with ``observers``).
     max_memory : int or str, optional
         Memory limit in bytes (or ``"4G"``); default: the memory available now.
+    intersample : int, optional
+        ``M``: also rebuild every continuous-time plant on ``M`` sub-steps per sampling
+        period under its held input, exactly (:func:`predsync.timebase.intersample`), into
+        ``result.intersample``; needs ``dt``, a continuous agent and the states recorded.
 
     Returns
     -------
@@ -133,6 +138,8 @@ def simulate(
     kept = record_set(record)
     if not record_predictions:
         kept = kept - {"predictions"}
+    if intersample is not None:
+        _check_intersample(scenario, intersample, kept, K)
     # raises ScenarioError naming a cycle if the graph is not a DAG
     analysis = analyze_network(scenario.delays(), scenario.q, scenario.N)
     if windows is not None:
@@ -156,4 +163,33 @@ def simulate(
         eng = BatchedEngine(scenario, design, method, controller, windows, recompute, analysis)
         res = eng.run(K, record=kept, progress=progress)
     res.check_finite()
+    if intersample is not None:
+        from predsync.timebase import intersample as between_samples
+
+        res.intersample = between_samples(res, intersample)
     return res
+
+
+def _check_intersample(scenario: Scenario, M: object, kept: frozenset[str], K: int) -> None:
+    """One-line errors for ``intersample=M`` before anything runs (also its memory)."""
+    from predsync._limits import check_bytes
+    from predsync.timebase import MAX_INTERSAMPLE
+
+    if isinstance(M, bool) or not isinstance(M, int) or not 1 <= M <= MAX_INTERSAMPLE:
+        raise PredsyncError(
+            f"intersample: expected an integer number of sub-steps in 1..{MAX_INTERSAMPLE:,}, "
+            f"got {M!r}"
+        )
+    if scenario.dt is None or not any(ag.continuous for ag in scenario.agents):
+        raise PredsyncError(
+            "intersample: expected a scenario with a sampling period dt and an agent given in "
+            "continuous time (continuous = true); there is nothing between its samples"
+        )
+    if "states" not in kept:
+        raise PredsyncError("intersample: needs the states recorded (record 'states')")
+    width = sum(ag.n for ag in scenario.agents) + 2 * scenario.N * scenario.p + scenario.q
+    check_bytes(
+        8.0 * (K * M + 1) * width,
+        f"intersample: M = {M} sub-steps over K = {K:,} steps",
+        hint="fewer sub-steps (--intersample) or fewer steps",
+    )

@@ -32,6 +32,9 @@ __all__ = [
     "RECOMPUTE",
     "GAIN_METHODS",
     "LIVE_RECEIVE",
+    "DELAY_ROUNDING",
+    "GAIN_CONVENTIONS",
+    "METHOD_CHOICES",
     "check_choice",
     "check_method",
     "check_controller",
@@ -60,6 +63,14 @@ GAIN_METHODS: tuple[str, ...] = ("lqr", "place")
 #: receive policies the live runtime realizes (docs/networks.md#receive-policies): the
 #: de-jitter buffer of the paper's constant-delay world, and the newest usable message
 LIVE_RECEIVE: tuple[str, ...] = ("playout", "freshest")
+#: how a delay in seconds that is not a multiple of ``dt`` becomes steps
+#: (:func:`predsync.timebase.delay_steps`): up (never shorter than the real delay) or nearest
+DELAY_ROUNDING: tuple[str, ...] = ("ceil", "nearest")
+#: the sign of a given feedback gain: predsync's ``u = K x`` (the paper) or python-control's
+#: ``u = -K x`` (what ``control.dlqr`` and ``control.place`` return)
+GAIN_CONVENTIONS: tuple[str, ...] = ("predsync", "control")
+#: what ``predsync run --method`` accepts: a method, or ``all`` (the four, one table)
+METHOD_CHOICES: tuple[str, ...] = (*METHODS, "all")
 
 
 def check_choice(value: object, choices: Sequence[str], where: str) -> str:

@@ -151,6 +151,7 @@ def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
             }
             for a, ad in zip(agents, des.agents, strict=True)
         },
+        "time": _time_report(sc),
         "checks": {
             "dag": True,
             "every_path_reaches_agent_N": _paths_reach_last_agent(delays, sc.N),
@@ -167,6 +168,72 @@ def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
             "lemma2": des.rho < 1.0,
         },
     }
+
+
+def _time_report(sc) -> dict[str, Any]:
+    """``dt``, the delays in seconds, the continuous models and their discretizations, and
+    the agents' own reference maps ``F_i`` (docs/time.md)."""
+    dt = sc.dt
+    exo = sc.exosystem
+    return {
+        "dt": dt,
+        "delays_s": None
+        if dt is None
+        else {f"{e.source}->{e.target}": e.delay * dt for e in sc.edges},
+        "exosystem": None
+        if exo.S_c is None
+        else {"S_c": exo.S_c.tolist(), "S": exo.S.tolist(), "method": "expm(S_c dt)"},
+        "agents": {
+            str(i): {
+                "A_c": ag.A_c.tolist(),
+                "B_c": ag.B_c.tolist(),
+                "A": ag.A.tolist(),
+                "B": ag.B.tolist(),
+                "method": "zero-order hold",
+            }
+            for i, ag in enumerate(sc.agents, 1)
+            if ag.A_c is not None
+        },
+        "reference_maps": {
+            str(i): ag.F.tolist() for i, ag in enumerate(sc.agents, 1) if ag.F is not None
+        },
+        "names": {str(i): ag.name for i, ag in enumerate(sc.agents, 1) if ag.name is not None},
+    }
+
+
+def _time_lines(rep: dict[str, Any]) -> list[str]:
+    t = rep.get("time") or {}
+    if t.get("dt") is None and not t.get("reference_maps"):
+        return []
+    out = []
+    if t.get("dt") is not None:
+        dt = t["dt"]
+        out.append("Time (docs/time.md)")
+        out.append(
+            f"  dt = {dt:g} s: K = {rep['steps']} steps = {rep['steps'] * dt:.6g} s; "
+            f"every prediction exact from t = {max(rep['T'].values()) * dt:.6g} s"
+        )
+        if t["exosystem"] is not None:
+            out.append("  exosystem: given in continuous time, discretized S = expm(S_c dt):")
+            out.append(f"    S_c = {_mat(t['exosystem']['S_c'])}")
+            out.append(f"    S   = {_mat(t['exosystem']['S'])}")
+        names = t.get("names", {})
+        for a, m in t["agents"].items():
+            label = f" ({names[a]})" if a in names else ""
+            out.append(
+                f"  agent {a}{label}: given in continuous time, discretized by zero-order hold "
+                "(A = expm(A_c dt), B = int_0^dt expm(A_c s) ds B_c):"
+            )
+            out.append(f"    A_c = {_mat(m['A_c'])}   B_c = {_mat(m['B_c'])}")
+            out.append(f"    A   = {_mat(m['A'])}   B   = {_mat(m['B'])}")
+        if t["exosystem"] is not None or t["agents"]:
+            out.append("  every check and design below runs on the discretized models (A, B, S)")
+    if t.get("reference_maps"):
+        out.append("  own reference maps (e_i = C_i x_i + F_i v; the others use exosystem.F):")
+        for a, F in t["reference_maps"].items():
+            out.append(f"    F_{a} = {_mat(F)}")
+    out.append("")
+    return out
 
 
 def _num(x: float) -> str:
@@ -195,6 +262,7 @@ def format_report(rep: dict[str, Any]) -> str:
         f"K = {rep['steps']} steps; node 0 is the exosystem, agents are 1..{N}"
     )
     add("")
+    out.extend(_time_lines(rep))
     add("Graph (Assumption 1: a DAG)")
     add("  topological order: " + " ".join(str(n) for n in rep["order"]))
     by_layer: dict[int, list[str]] = {}
@@ -220,13 +288,19 @@ def format_report(rep: dict[str, Any]) -> str:
     add(f"  every prediction is exact from k = max T_i = {t_max}")
     add("")
     add("Windows per edge: P_{j,i} = {0..w_i} (eq. (15))")
-    add("  edge       tau  weight  window")
+    secs = (rep.get("time") or {}).get("delays_s")
+    add(
+        "  edge       tau  weight  window"
+        if secs is None
+        else "  edge       tau  (s)       weight  window"
+    )
     for e, s in rep["windows"].items():
         j, i = e.split("->")
         lbl = f"{j} -> {i}"
         tau, a = rep["delays"][e], rep["weights"][e]
         arrays = f"{s + 1} array{'s' if s else ''}"
-        add(f"  {lbl:<9}  {tau:>3}  {a:>6g}  {{0..{s}}}  ({arrays})")
+        sec = "" if secs is None else f"  {secs[e]:<8.4g}"
+        add(f"  {lbl:<9}  {tau:>3}{sec}  {a:>6g}  {{0..{s}}}  ({arrays})")
     add("")
     cl = rep["comm_load"]
     add(f"Communication load (Table 1): q-dimensional arrays per step (q = {rep['q']})")

@@ -1,4 +1,4 @@
-"""``predsync reproduce {paper,sir,all} --out DIR [--json]``: the paper's studies."""
+"""``predsync reproduce {paper,sir,platoon,all} --out DIR [--json]``: the studies."""
 
 from __future__ import annotations
 
@@ -12,10 +12,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "reproduce",
         help="reproduce the paper's figures and tables",
         description=(
-            "Reproduce the paper's numerical example (Figs. 2-3) and/or the SIR study (Figs. 7-8)."
+            "Reproduce the paper's numerical example (Figs. 2-3), the SIR study (Figs. 7-8) "
+            "and/or the vehicle platoon (docs/platoon.md)."
         ),
     )
-    p.add_argument("target", choices=["paper", "sir", "all"], help="which study to reproduce")
+    p.add_argument(
+        "target", choices=["paper", "sir", "platoon", "all"], help="which study to reproduce"
+    )
     p.add_argument("--out", default="out", help="output directory (default: out)")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of text")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -60,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary[args.target] if args.target != "all" else summary)
     else:
-        page = {"paper": "index.html", "sir": "sir.html"}
+        page = {"paper": "index.html", "sir": "sir.html", "platoon": "platoon.html"}
         for name in summary:
             print(f"{name}: wrote {out}/ (open {out / page[name]})")
         if args.target == "all":
@@ -79,6 +82,10 @@ def _reproduce(args: argparse.Namespace, out) -> dict:
 
         options = {k: getattr(args, k) for k in _SIR_OPTIONS if getattr(args, k) is not None}
         summary["sir"] = reproduce_sir(out, quiet=args.quiet or args.json, **options)
+    if args.target in ("platoon", "all"):
+        from predsync.report.platoon import reproduce_platoon
+
+        summary["platoon"] = reproduce_platoon(out, quiet=args.quiet or args.json)
     if args.target == "all" or (out / "index.html").exists():
         from predsync.report.paper import write_index
 

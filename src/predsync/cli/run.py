@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from predsync.cli._common import output_paths, print_json, with_source
-from predsync.vocabulary import CONTROLLERS, ENGINE_CHOICES, METHODS, RECOMPUTE, RECORD
+from predsync.vocabulary import CONTROLLERS, ENGINE_CHOICES, METHOD_CHOICES, RECOMPUTE, RECORD
 
 #: built-in scenario names accepted in place of a file
 BUILTIN = ("paper-example",)
@@ -37,7 +37,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file (or 'paper-example')")
-    p.add_argument("--method", choices=METHODS, default="exact", help="observer protocol")
+    p.add_argument(
+        "--method",
+        choices=METHOD_CHOICES,
+        default="exact",
+        help="observer protocol, or all: the four side by side in one table (--out: one "
+        "netCDF file with an observer dimension)",
+    )
     p.add_argument(
         "--controller",
         choices=CONTROLLERS,
@@ -72,6 +78,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
+    p.add_argument(
+        "--intersample",
+        type=positive_int("--intersample"),
+        default=None,
+        metavar="M",
+        help="also rebuild each continuous-time plant on M sub-steps per sampling period "
+        "under its held input (exact): e(t) between the samples (docs/time.md)",
+    )
     p.add_argument("--json", action="store_true", help="print the JSON summary")
     p.add_argument("--quiet", action="store_true", help="no progress, no text summary")
     p.add_argument(
@@ -141,16 +155,33 @@ def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
     with ``verbose``).
     """
     settle = s["settling_step"]
+    dt = s.get("dt")
+    when = "never" if settle is None else str(settle)
+    if settle is not None and dt is not None:
+        when += f" (t = {settle * dt:.4g} s)"
+    span = f"K = {s['steps']}" + (
+        "" if dt is None else f" (dt = {dt:g} s, {s['steps'] * dt:.4g} s)"
+    )
     lines = [
-        f"{s['scenario']}: method {s['method']}, {s['controller']} feedback, K = {s['steps']}, "
+        f"{s['scenario']}: method {s['method']}, {s['controller']} feedback, {span}, "
         f"N = {s['N']}, {s['edges']} edges, beta = {s['beta']:g} (rho = {s['rho']:.4g}), "
         f"engine {s['engine']}",
         f"  ISE                  {s['ise']:.6g}",
         f"  peak |e|             {s['peak_abs_e']:.4g}",
         f"  final |e|            {s['final_abs_e']:.3g}",
-        f"  |e| < 1e-3 from k =  {'never' if settle is None else settle}",
+        f"  |e| < 1e-3 from k =  {when}",
         f"  final |xi - v|       {s['observer_error_final']:.3g}",
     ]
+    fine = s.get("intersample")
+    if fine:
+        lines.append(
+            f"  between samples      M = {fine['M']} sub-steps, {fine['agents']} continuous "
+            f"agent{'s' if fine['agents'] != 1 else ''}: peak |e(t)| "
+            f"{fine['peak_abs_e_between']:.4g} between, "
+            f"{fine['peak_abs_e_samples']:.4g} at the samples; largest |e(t) - line through the "
+            f"samples| {fine['max_deviation']:.3g} (t = {fine['at_time']:.4g} s); rebuilt "
+            f"states meet the samples to {fine['sample_mismatch']:.1g}"
+        )
     if sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
         lines.append(f"  recorded             {', '.join(s['recorded'])}")
     lines.extend(_certificate_lines(s, verbose))
@@ -174,6 +205,8 @@ def run(args: argparse.Namespace) -> int:
     is_file = not (source in BUILTIN and not Path(source).exists())
     paths = output_paths(outs, {"the scenario file": source if is_file else None})
     sc = load(source)
+    if args.method == "all":
+        return _run_all(args, sc, source, record, paths)
     with with_source(source):
         K = sc.steps if args.steps is None else args.steps
         controller = args.controller or sc.protocol.controller
@@ -194,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not (args.json or args.quiet),
             record=record,
             max_memory=plan.limit,
+            intersample=args.intersample,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
@@ -206,4 +240,83 @@ def run(args: argparse.Namespace) -> int:
         print_json(summary)
     elif not args.quiet:
         print(format_text(summary, files, verbose=args.verbose))
+    return 0
+
+
+def _run_all(args: argparse.Namespace, sc, source: str, record, paths: dict) -> int:
+    """``--method all``: the four observer protocols, one design, one table (and one file)."""
+    from predsync.comparison import (
+        compare_results,
+        comparison_rows,
+        dataset_of,
+        format_comparison,
+    )
+    from predsync.fileio import atomic_path
+    from predsync.resources import plan_run
+    from predsync.vocabulary import FIGURE_ORDER
+
+    with with_source(source):
+        K = sc.steps if args.steps is None else args.steps
+        controller = args.controller or sc.protocol.controller
+        # every protocol planned (exact needs the most); the four results are held together
+        plans = [
+            plan_run(
+                sc,
+                m,
+                controller,
+                K,
+                args.engine,
+                record=record,
+                recompute=args.recompute,
+                max_memory=args.max_memory,
+                write_files=bool(paths),
+                cli=True,
+            )  # fmt: skip
+            for m in FIGURE_ORDER
+        ]
+        engine = "reference" if any(pl.engine == "reference" for pl in plans) else plans[0].engine
+        results = compare_results(
+            sc,
+            FIGURE_ORDER,
+            controller=args.controller,
+            steps=args.steps,
+            engine=engine,
+            recompute=args.recompute,
+            progress=not (args.json or args.quiet),
+            record=record,
+            max_memory=max(pl.limit for pl in plans),
+            intersample=args.intersample,
+        )
+    rows = comparison_rows(results)
+    files: list[Path] = []
+    for opt, path in paths.items():
+        with with_source(opt.split(" ")[0]):
+            if opt == "--out":
+                with atomic_path(path) as tmp:
+                    dataset_of(results).to_netcdf(tmp, engine="scipy")
+            else:
+                import pandas as pd
+
+                with atomic_path(path) as tmp:
+                    pd.DataFrame(rows).to_csv(tmp, index=False, float_format="%.17g")
+            files.append(Path(path))
+    if args.json:
+        out = {"scenario": sc.name, "dt": sc.dt, "observers": rows}
+        out["summaries"] = {m: r.summary() for m, r in results.items()}
+        if files:
+            out["files"] = [str(f) for f in files]
+        print_json(out)
+    elif not args.quiet:
+        first = next(iter(results.values()))
+        span = f"K = {first.steps}" + (
+            "" if sc.dt is None else f" (dt = {sc.dt:g} s, {first.steps * sc.dt:.4g} s)"
+        )
+        print(
+            f"{sc.name}: the four observer protocols, {first.controller} feedback, {span}, "
+            f"N = {sc.N}, {len(sc.edges)} edges, beta = {first.design.beta:g} "
+            f"(rho = {first.design.rho:.4g})"
+        )
+        print(format_comparison(rows, sc.dt))
+        for f in files:
+            print(f"  wrote {f}")
     return 0

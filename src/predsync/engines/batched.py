@@ -60,7 +60,7 @@ from predsync.design import Design
 from predsync.engines.progress import progress as progress_iter
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
-from predsync.results import SimulationResult, nonfinite_error
+from predsync.results import SimulationResult, nonfinite_error, regulated_output
 from predsync.vocabulary import RECOMPUTE, check_choice, check_controller, check_method
 
 __all__ = ["BatchedEngine", "run_batched"]
@@ -565,7 +565,6 @@ class BatchedEngine:
             kept = kept - {"predictions"}
         sc = self.scenario
         N, q = self.N, self.q
-        F = np.asarray(sc.exosystem.F, dtype=float)
         rec = self._record_arrays(K + 1, kept)
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         exact = self.method == "exact"
@@ -651,7 +650,7 @@ class BatchedEngine:
         if exact and self.window_bytes_steady is None:
             self.window_bytes_steady = 0 if freed_at is not None else self.window_bytes_peak
         self.freed_at = freed_at if exact else None
-        e_rec = y_rec + (v_rec @ F.T)[:, None, :]
+        e_rec = regulated_output(sc, y_rec, v_rec)  # e_i = C_i x_i + F_i v
         obs, states = "observers" in kept, "states" in kept
         xs = [x_rec[:, i, : self.n_i[i]] for i in range(N)] if states else None
         us = [u_rec[:, i, : self.m_i[i]] for i in range(N)] if states else None

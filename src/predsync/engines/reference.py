@@ -20,7 +20,7 @@ from predsync.engines.progress import progress as progress_iter
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
 from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
-from predsync.results import SimulationResult, nonfinite_error
+from predsync.results import SimulationResult, nonfinite_error, regulated_output
 from predsync.vocabulary import check_controller, check_method
 
 __all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
@@ -248,7 +248,6 @@ def run_reference(
     net = ReferenceNetwork(scenario, design, method, controller, windows)
     sc = scenario
     N, q, p = sc.N, sc.q, sc.p
-    F = np.asarray(sc.exosystem.F, dtype=float)
     obs, states = "observers" in kept, "states" in kept
     rows_obs = K + 1 if obs else 1
     rows_st = K + 1 if states else 1
@@ -287,7 +286,7 @@ def run_reference(
                         preds[(i, r)][k] = msg[0]
             if not math.isfinite(total):
                 _raise_nonfinite(k, rec, net.method)
-    e = y + (v @ F.T)[:, None, :]
+    e = regulated_output(sc, y, v)  # e_i = C_i x_i + F_i v
     return SimulationResult(
         scenario=sc,
         design=design,

@@ -216,7 +216,7 @@ def merge(
     attrs: dict[str, Any] | None = None,
 ) -> LiveResult:
     """Merge the logs ``{node: arrays}`` of a run of ``scenario`` (:func:`load_logs`)."""
-    from predsync.results import SimulationResult
+    from predsync.results import SimulationResult, regulated_output
 
     K, N, q = int(steps), scenario.N, scenario.q
 
@@ -235,8 +235,7 @@ def merge(
     if controller == "output":
         xhat = [rows(logs[i].get("xhat"), i, (scenario.agent(i).n,)) for i in range(1, N + 1)]
     y = np.stack([xs[i - 1] @ scenario.agent(i).C.T for i in range(1, N + 1)], axis=1)
-    F = np.asarray(scenario.exosystem.F, dtype=float)
-    e = y + (v @ F.T)[:, None, :]
+    e = regulated_output(scenario, y, v)  # e_i = C_i x_i + F_i v
     preds = {}
     if method == "exact":
         for src in scenario.edges:

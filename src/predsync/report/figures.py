@@ -5,7 +5,9 @@ Every function takes :class:`predsync.results.SimulationResult` objects and retu
 (``matplotlib.figure.Figure`` with the Agg canvas), so nothing here touches pyplot's
 global state or the user's interactive backend; :func:`save_figure` writes a PNG.
 
-Signals are discrete-time (``k = 0..K``); they are drawn as lines through the samples.
+Signals are discrete-time (``k = 0..K``); they are drawn as lines through the samples. The
+time axis is in seconds (``t = k dt``) when the scenario has a sampling period ``dt``, in
+steps otherwise.
 Agents keep one colour across all figures (``C0..C9`` of the default cycle).
 """
 
@@ -66,6 +68,15 @@ def _color(i: int) -> str:
     return AGENT_COLORS[(i - 1) % len(AGENT_COLORS)]
 
 
+def _scale(result: Any) -> tuple[float, str]:
+    """``(dt, label)``: the time axis of a run in seconds when its scenario has ``dt``, else
+    in steps (``dt = 1``) (:func:`predsync.timebase.time_label`)."""
+    from predsync.timebase import time_label
+
+    dt = result.scenario.dt
+    return (1.0 if dt is None else float(dt)), time_label(dt)
+
+
 def _krange(steps: int, k_max: int | None) -> int:
     """Last sample index shown."""
     return steps if k_max is None else min(int(k_max), steps)
@@ -116,7 +127,8 @@ def exosystem_figure(result: Any, k_max: int | None = 50) -> Figure:
     v = np.asarray(result.v, float)
     F = np.asarray(result.scenario.exosystem.F, float)
     kk = _krange(result.steps, k_max)
-    k = np.arange(kk + 1)
+    dt, tlabel = _scale(result)
+    k = np.arange(kk + 1) * dt
     ref = -(v @ F.T)
     with mpl.rc_context(RC):
         fig = new_figure((8.0, 5.6))
@@ -131,11 +143,11 @@ def exosystem_figure(result: Any, k_max: int | None = 50) -> Figure:
             ax_r.plot(k, ref[: kk + 1, c], marker="o", ms=3, lw=1.2, color="black", label=lab)
         ax_r.set_ylabel("reference output $-F\\,v(k)$")
         ax_r.set_title("Reference output the agents' outputs $y_i$ must track")
-        ax_r.set_xlabel("time step $k$")
+        ax_r.set_xlabel(tlabel)
         ax_r.legend(loc="upper right", framealpha=0.9)
         for ax in (ax_v, ax_r):
             ax.grid(alpha=0.3)
-            ax.set_xlim(0, kk)
+            ax.set_xlim(0, kk * dt)
             lo, hi = ax.get_ylim()
             ax.set_ylim(lo, hi + 0.25 * (hi - lo))  # room for the legend
         fig.suptitle("Fig. 2: evolution of the exosystem", fontsize=12)
@@ -223,7 +235,8 @@ def comparison_figure(
         for col, (res, title) in enumerate(zip(results, titles, strict=True)):
             kk = _krange(res.steps, k_max)
             ky = _krange(res.steps, k_max if output_k_max is None else output_k_max)
-            k = np.arange(kk + 1)
+            dt, tlabel = _scale(res)
+            k = np.arange(kk + 1) * dt
             v = np.asarray(res.v, float)
             F = np.asarray(res.scenario.exosystem.F, float)
             ref = -(v @ F.T)
@@ -231,10 +244,18 @@ def comparison_figure(
             e = np.asarray(res.e, float)
             u = _stack(res.u)
             ax_y, ax_e, ax_u = axes[0, col], axes[1, col], axes[2, col]
-            ky_r = np.arange(ky + 1)
+            ky_r = np.arange(ky + 1) * dt
+            own = any(ag.F is not None for ag in res.scenario.agents)
             for p in range(ref.shape[1]):
-                h = ax_y.plot(ky_r, ref[: ky + 1, p], **REFERENCE_STYLE)[0]
-                handles.setdefault("reference $-F\\,v$", h)
+                if not own:
+                    h = ax_y.plot(ky_r, ref[: ky + 1, p], **REFERENCE_STYLE)[0]
+                    handles.setdefault("reference $-F\\,v$", h)
+                    continue
+                for i in shown:  # per-agent references -F_i v, dashed in the agent's colour
+                    Fi = np.asarray(res.scenario.reference_map(i), float)
+                    style = dict(REFERENCE_STYLE, color=_color(i))
+                    h = ax_y.plot(ky_r, -(v[: ky + 1] @ Fi.T)[:, p], **style)[0]
+                    handles.setdefault("references $-F_i\\,v$", h)
             for i in range(1, N + 1):
                 c = _color(i)
                 for p in range(y.shape[2]):
@@ -246,7 +267,7 @@ def comparison_figure(
                     ax_u.plot(k, u[i - 1][: kk + 1, m], color=c, lw=1.0)
             ax_e.axhline(0.0, color="0.5", lw=0.6)
             ax_y.set_title(title)
-            ax_y.set_xlim(0, ky)
+            ax_y.set_xlim(0, ky * dt)
             ax_y.grid(alpha=0.3)
             if observer_row:
                 ax_o = axes[3, col]
@@ -261,11 +282,12 @@ def comparison_figure(
                 ax_o.set_ylim(1e-17, 10.0)
             for ax in axes[1:, col]:
                 ax.grid(alpha=0.3)
-                ax.set_xlim(0, kk)
+                ax.set_xlim(0, kk * dt)
             for ax in axes[1:-1, col]:
                 ax.tick_params(labelbottom=False)
-            axes[0, col].set_xlabel(f"time step $k$ (first {ky} steps)", labelpad=1)
-            axes[-1, col].set_xlabel("time step $k$")
+            first = f"first {ky} steps" if res.scenario.dt is None else f"first {ky * dt:g} s"
+            axes[0, col].set_xlabel(f"{tlabel} ({first})", labelpad=1)
+            axes[-1, col].set_xlabel(tlabel)
         names = " and ".join(str(i) for i in shown)
         axes[0, 0].set_ylabel(f"outputs $y_i(k)$, agent{'s' if len(shown) > 1 else ''} {names}")
         axes[1, 0].set_ylabel("regulated outputs $e_i(k)$")
@@ -332,7 +354,9 @@ def prediction_error_figure(result: Any, k_max: int | None = 80) -> Figure:
         axes = np.atleast_1d(fig.subplots(nrows, ncols, sharey=True, squeeze=False)).ravel()
         for ax, (i, r) in zip(axes, edges, strict=False):
             k, err, tol = _edge_error(result, i, r)
+            dt, _ = _scale(result)
             kk = len(k) - 1 if k_max is None else min(int(k_max), len(k) - 1)
+            k = k * dt
             sl = slice(0, kk + 1)
             ax.semilogy(
                 k[sl],
@@ -344,12 +368,12 @@ def prediction_error_figure(result: Any, k_max: int | None = 80) -> Figure:
                 label="prediction error",
             )
             ax.semilogy(k[sl], tol[sl], color="0.45", ls=":", lw=1.0, label="tolerance")
-            ax.axvline(T[i], color="crimson", ls="--", lw=1.2, label=f"$T_{{{i}}}$ (Lemma 1)")
+            ax.axvline(T[i] * dt, color="crimson", ls="--", lw=1.2, label=f"$T_{{{i}}}$ (Lemma 1)")
             k0 = exact_from.get((i, r))
             if k0 is not None:
                 # a marker at the bottom edge, so it stays visible when k0 == T_i
                 ax.plot(
-                    [k0],
+                    [k0 * dt],
                     [0.0],
                     marker="^",
                     ms=9,
@@ -363,10 +387,12 @@ def prediction_error_figure(result: Any, k_max: int | None = 80) -> Figure:
                 f"edge {i}$\\to${r} ($\\tau_{{{i},{r}}}={delays[(i, r)]}$): "
                 f"$T_{{{i}}}={T[i]}$, exact from {k0}"
             )
-            ax.set_xlim(0, kk)
+            ax.set_xlim(0, kk * dt)
             ax.set_ylim(LOG_FLOOR / 3, 1e2)
             ax.grid(alpha=0.3, which="major")
-            ax.set_xlabel("send time $k$")
+            ax.set_xlabel(
+                "send time $k$" if result.scenario.dt is None else "send time $k\\,\\Delta t$ (s)"
+            )
         for ax in axes[n:]:
             ax.set_visible(False)
         for row in range(nrows):
@@ -413,7 +439,8 @@ def observer_error_figure(
         handles = []
         for ax, res, title in zip(axes, results, titles, strict=True):
             kk = _krange(res.steps, k_max)
-            k = np.arange(kk + 1)
+            dt, tlabel = _scale(res)
+            k = np.arange(kk + 1) * dt
             err = np.linalg.norm(
                 np.asarray(res.xi, float)[: kk + 1] - np.asarray(res.v, float)[: kk + 1, None, :],
                 axis=2,
@@ -424,10 +451,10 @@ def observer_error_figure(
                     ax.semilogy(k, np.maximum(err[:, i - 1], LOG_FLOOR), color=_color(i), lw=1.0)[0]
                 )
             ax.set_title(title)
-            ax.set_xlim(0, kk)
+            ax.set_xlim(0, kk * dt)
             ax.set_ylim(LOG_FLOOR / 3, 1e2)
             ax.grid(alpha=0.3)
-            ax.set_xlabel("time step $k$")
+            ax.set_xlabel(tlabel)
         axes[0].set_ylabel("observer error $|\\xi_i(k) - v(k)|$")
         fig.legend(
             handles,

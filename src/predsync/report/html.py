@@ -160,12 +160,16 @@ def site_nav(site_root: Path | None, page: Path) -> list[dict[str, Any]]:
     """The navigation entries of ``page``: the pages of ``site_root`` that exist.
 
     Each entry is ``{"href", "label", "current"}``; hrefs are relative to ``page``'s
-    directory. The paper reproduction (``index.html``), the SIR study (``sir.html``)
-    and each study ``studies/NAME/index.html``, in that order.
+    directory. The paper reproduction (``index.html``), the SIR study (``sir.html``), the
+    platoon (``platoon.html``) and each study ``studies/NAME/index.html``, in that order.
     """
     page = Path(page)
     root = Path(site_root) if site_root is not None else page.parent
-    candidates = [(root / "index.html", "Paper example"), (root / "sir.html", "SIR study")]
+    candidates = [
+        (root / "index.html", "Paper example"),
+        (root / "sir.html", "SIR study"),
+        (root / "platoon.html", "Platoon"),
+    ]
     candidates += [
         (idx, f"Study: {idx.parent.name}") for idx in sorted(root.glob("studies/*/index.html"))
     ]

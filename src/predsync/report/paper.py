@@ -608,6 +608,13 @@ def index_context(out_dir: Path, summary: dict[str, Any] | None) -> dict[str, An
             note += f": Delta = {sir['delta']:.4f}"
             note += f" ({people:,.0f} people)" if isinstance(people, int | float) else ""
         others.append({"href": "sir.html", "label": "SIR epidemic application", "note": note})
+    if (out / "platoon.html").exists():
+        pl = _read_json(out / "platoon_summary.json") or {}
+        note = "8 cars in continuous time over delayed V2V links, four methods"
+        ex = next((r for r in pl.get("metrics", []) if r.get("method") == "exact"), None)
+        if ex and isinstance(ex.get("max_peak_spacing_error"), int | float):
+            note += f": exact keeps every gap within {ex['max_peak_spacing_error'] * 100:.2g} cm"
+        others.append({"href": "platoon.html", "label": "Vehicle platoon", "note": note})
     for idx in sorted(out.glob("studies/*/index.html")):
         rec = _read_json(idx.parent / "study.json") or {}
         note = f"{rec['cases']} cases" if isinstance(rec.get("cases"), int) else ""
@@ -769,4 +776,9 @@ def write_index(out_dir: Path) -> Path:
         from predsync.sir.page import write_sir_page
 
         write_sir_page(out, sir)
+    platoon = _read_json(out / "platoon_summary.json")
+    if platoon is not None and (out / "platoon.html").exists():
+        from predsync.report.platoon import write_platoon_page
+
+        write_platoon_page(out, platoon)  # the same navigation as the index
     return path

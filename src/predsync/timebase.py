@@ -1,0 +1,494 @@
+"""Time: the sampling period, delays in seconds, exact discretization, between the samples.
+
+The paper's models are discrete time, ``k`` counts steps. A scenario may carry a sampling
+period ``dt`` in seconds (docs/time.md); then
+
+* a delay may be given in seconds, ``delay_s``, and becomes ``tau = delay_s / dt`` steps by
+  :func:`delay_steps` (an exact multiple within :data:`MULTIPLE_RTOL` is accepted as it is,
+  anything else only with an explicit rounding, ``"ceil"`` or ``"nearest"``);
+* an agent may be given in continuous time, ``dx/dt = A_c x + B_c u``, and is discretized
+  exactly under a zero-order hold, ``A = expm(A_c dt)``, ``B = int_0^dt expm(A_c s) ds B_c``
+  (:func:`zoh`, the block matrix exponential of Van Loan);
+* the exosystem may be given in continuous time, ``dv/dt = S_c v``, and is discretized as
+  ``S = expm(S_c dt)`` (:func:`discretize_exosystem`), which must stay marginally stable
+  (``rho(S) <= 1 + MARGINAL_TOL``);
+* :func:`intersample` rebuilds each continuous plant on ``M`` sub-steps per period from the
+  recorded ``x(k)`` and the held ``u(k)``, exactly, by the discretization on ``dt / M``, so
+  that ``e(t)`` is known between the samples.
+
+Examples
+--------
+>>> delay_steps(0.3, 0.1, where="edges[0]")          # 0.3 / 0.1 = 2.9999999999999996
+3
+>>> delay_steps(0.045, 0.01, rounding="ceil", where="edges[0]")
+5
+>>> delay_steps(0.045, 0.01, where="edges[0]")       # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+predsync.errors.ScenarioError: edges[0].delay_s: 0.045 s is 4.5 sampling periods (dt = 0.01 s), ...
+>>> A, B = zoh([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], 0.1)   # double integrator
+>>> A.round(12).tolist(), B.round(12).tolist()
+([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from predsync.errors import PredsyncError, ScenarioError
+from predsync.validation import MAX_DELAY, describe, is_number, to_float
+
+__all__ = [
+    "MULTIPLE_RTOL",
+    "MARGINAL_TOL",
+    "MAX_DT",
+    "MAX_INTERSAMPLE",
+    "check_dt",
+    "delay_steps",
+    "zoh",
+    "discretize_exosystem",
+    "time_of",
+    "time_label",
+    "Intersample",
+    "intersample",
+    "check_models_dt",
+]
+
+#: ``delay_s / dt`` within this (relative to ``max(1, delay_s / dt)``) of an integer is that
+#: integer: ``0.3 / 0.1 = 2.9999999999999996`` is 3 steps
+MULTIPLE_RTOL = 1e-9
+#: a continuous exosystem is refused when ``rho(expm(S_c dt)) > 1 + MARGINAL_TOL``
+MARGINAL_TOL = 1e-9
+#: the largest sampling period accepted (seconds; a day)
+MAX_DT = 86_400.0
+#: the largest number of sub-steps per period of :func:`intersample`
+MAX_INTERSAMPLE = 10_000
+
+
+def check_dt(value: Any, where: str = "dt", *, error: type[PredsyncError] = ScenarioError) -> float:
+    """A sampling period in seconds: a finite number in ``(0, MAX_DT]``.
+
+    Examples
+    --------
+    >>> check_dt(0.01)
+    0.01
+    >>> check_dt(0)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: dt: expected a sampling period in seconds, ... got 0
+    """
+    expected = f"expected a sampling period in seconds, a number in (0, {MAX_DT:g}]"
+    if not is_number(value):
+        raise error(f"{where}: {expected}, got {describe(value)}")
+    x = to_float(value)
+    if not (math.isfinite(x) and 0.0 < x <= MAX_DT):
+        raise error(f"{where}: {expected}, got {describe(value) if x != x else value}")
+    return x
+
+
+def delay_steps(
+    delay_s: Any,
+    dt: float | None,
+    *,
+    rounding: str | None = None,
+    where: str = "edges[0]",
+    context: str = "",
+    key: str | None = None,
+    error: type[PredsyncError] = ScenarioError,
+) -> int:
+    """The delay ``delay_s`` (seconds) in sampling periods: ``tau = delay_s / dt`` steps.
+
+    The rule (docs/time.md#delays-in-seconds): with ``x = delay_s / dt`` and ``n`` the integer
+    nearest to ``x``, a delay with ``|x - n| <= MULTIPLE_RTOL max(1, x)`` is an exact multiple
+    and gives ``n`` whatever ``rounding`` says. Any other delay needs ``rounding``:
+    ``"ceil"`` gives ``ceil(x)`` (never shorter than the real delay: what a receiver that
+    waits for the message sees), ``"nearest"`` gives ``floor(x + 1/2)``. The result must be
+    in ``1..MAX_DELAY``.
+
+    Parameters
+    ----------
+    delay_s : float
+        The delay in seconds, ``> 0``.
+    dt : float or None
+        The sampling period; ``None`` refuses the delay (seconds need a ``dt``).
+    rounding : {None, "ceil", "nearest"}
+    where : str
+        The edge, as in messages (``edges[3]``); the key ``delay_s`` is appended.
+    context : str
+        Shown in parentheses (``edge 2 -> 3``).
+    key : str, optional
+        The whole field name instead of ``<where>.delay_s``.
+
+    Examples
+    --------
+    >>> delay_steps(0.2, 0.02), delay_steps(0.049, 0.01, rounding="nearest")
+    (10, 5)
+    >>> delay_steps(0.1, None)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: edges[0].delay_s: a delay in seconds needs the sampling ...
+    """
+    from predsync.vocabulary import DELAY_ROUNDING
+
+    key = f"{where}.delay_s" if key is None else key
+    ctx = f" ({context})" if context else ""
+    if dt is None:
+        raise error(
+            f"{key}: a delay in seconds needs the sampling period dt (top-level dt = ... in "
+            f"seconds), or give the delay in steps (delay = ...){ctx}"
+        )
+    if rounding is not None and rounding not in DELAY_ROUNDING:
+        opts = " or ".join(f'"{r}"' for r in DELAY_ROUNDING)
+        raise error(f"{where}.rounding: expected {opts}, got {describe(rounding)}{ctx}")
+    if not is_number(delay_s):
+        raise error(
+            f"{key}: expected a delay in seconds, a number > 0, got {describe(delay_s)}{ctx}"
+        )
+    d = to_float(delay_s)
+    if not (math.isfinite(d) and d > 0):
+        raise error(f"{key}: expected a delay in seconds, a number > 0, got {delay_s}{ctx}")
+    x = d / dt
+    if not x <= MAX_DELAY + 1:
+        raise error(
+            f"{key}: {d:g} s is {x:.4g} sampling periods (dt = {dt:g} s); expected at most "
+            f"{MAX_DELAY:,}{ctx}"
+        )
+    n = math.floor(x + 0.5)
+    if abs(x - n) <= MULTIPLE_RTOL * max(1.0, x):
+        steps = n
+    elif rounding == "ceil":
+        steps = math.ceil(x)
+    elif rounding == "nearest":
+        steps = n
+    else:
+        raise error(
+            f"{key}: {d:g} s is {x:.6g} sampling periods (dt = {dt:g} s), not a whole number; "
+            f'expected a multiple of dt, or set rounding = "ceil" or "nearest"{ctx}'
+        )
+    if not 1 <= steps <= MAX_DELAY:
+        raise error(
+            f"{key}: {d:g} s is {steps} steps after rounding (dt = {dt:g} s); expected at least "
+            f"one sampling period, 1..{MAX_DELAY:,} steps{ctx}"
+        )
+    return int(steps)
+
+
+def zoh(A_c: Any, B_c: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization of ``dx/dt = A_c x + B_c u`` on the period ``dt``.
+
+    ``expm([[A_c, B_c], [0, 0]] dt) = [[A, B], [0, I]]`` (Van Loan's block exponential):
+    ``A = expm(A_c dt)``, ``B = int_0^dt expm(A_c s) ds B_c``. Exact: under an input held
+    constant over each period, ``x((k+1) dt) = A x(k dt) + B u(k)``; python-control's
+    ``c2d(sys, dt, "zoh")`` computes the same (the tests compare them).
+
+    Examples
+    --------
+    >>> A, B = zoh([[-2.0]], [[2.0]], 0.5)   # first-order lag, time constant 0.5 s
+    >>> float(A[0, 0]), float(B[0, 0])       # exp(-1), 1 - exp(-1)
+    (0.36787944117144233, 0.6321205588285577)
+    """
+    from scipy.linalg import expm
+
+    A_c = np.atleast_2d(np.asarray(A_c, dtype=float))
+    B_c = np.asarray(B_c, dtype=float).reshape(A_c.shape[0], -1)
+    n, m = B_c.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A_c * dt
+    M[:n, n:] = B_c * dt
+    E = expm(M)
+    return E[:n, :n].copy(), E[:n, n:].copy()
+
+
+def discretize_exosystem(
+    S_c: Any, dt: float, *, where: str = "exosystem.S", error: type[PredsyncError] = ScenarioError
+) -> np.ndarray:
+    """``S = expm(S_c dt)`` for a continuous-time exosystem ``dv/dt = S_c v``.
+
+    Refused (one line naming ``where``) when ``rho(S) > 1 + MARGINAL_TOL``: an exosystem
+    with an eigenvalue of positive real part makes every reference grow without bound.
+
+    Examples
+    --------
+    >>> S = discretize_exosystem([[0.0, 1.0], [-1.0, 0.0]], np.pi / 2)   # quarter turn
+    >>> S.round(12).tolist()
+    [[0.0, 1.0], [-1.0, 0.0]]
+    >>> discretize_exosystem([[0.1]], 0.01)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: exosystem.S: expected a marginally stable exosystem ...
+    """
+    from scipy.linalg import expm
+
+    S_c = np.atleast_2d(np.asarray(S_c, dtype=float))
+    S = expm(S_c * dt)
+    rho = float(np.max(np.abs(np.linalg.eigvals(S)))) if S.size else 0.0
+    if not rho <= 1.0 + MARGINAL_TOL:
+        re = float(np.max(np.linalg.eigvals(S_c).real))
+        raise error(
+            f"{where}: expected a marginally stable exosystem (continuous time: every "
+            f"eigenvalue of S with real part <= 0), got rho(expm(S dt)) = {rho:.10g} > 1 "
+            f"(largest real part {re:.4g}; dt = {dt:g} s): the references would grow without "
+            "bound"
+        )
+    return S
+
+
+# --------------------------------------------------------------------------- time axes
+
+
+def time_of(steps: int | np.ndarray, dt: float | None) -> np.ndarray:
+    """The sample times ``k dt`` (seconds) of ``k = 0..steps``, or ``k`` itself without ``dt``.
+
+    Examples
+    --------
+    >>> time_of(3, 0.5).tolist(), time_of(2, None).tolist()
+    ([0.0, 0.5, 1.0, 1.5], [0, 1, 2])
+    """
+    k = np.arange(int(steps) + 1) if np.ndim(steps) == 0 else np.asarray(steps)
+    return k if dt is None else k * float(dt)
+
+
+def time_label(dt: float | None, *, math_text: bool = True) -> str:
+    """The axis label of time: seconds when ``dt`` is set, the step ``k`` otherwise.
+
+    Examples
+    --------
+    >>> time_label(0.01), time_label(None, math_text=False)
+    ('time $t = k\\\\,\\\\Delta t$ (s)', 'time step k')
+    """
+    if dt is None:
+        return "time step $k$" if math_text else "time step k"
+    return "time $t = k\\,\\Delta t$ (s)" if math_text else "time t = k dt (s)"
+
+
+# --------------------------------------------------------------------------- between samples
+
+
+@dataclass(frozen=True, eq=False)
+class Intersample:
+    """A run on ``M`` sub-steps per sampling period (:func:`intersample`).
+
+    Attributes
+    ----------
+    M : int
+        Sub-steps per period; the fine grid is ``t_j = j dt / M``, ``j = 0..K M``.
+    time : (K M + 1,) array
+        Seconds.
+    v : (K M + 1, q) array
+        The exosystem: ``expm(S_c t) v`` between samples when it is continuous, else held.
+    x : list of N arrays (K M + 1, n_i)
+        Continuous agents: the exact state under the held input; discrete agents: ``nan``
+        between the samples (they have no state there).
+    y, e : (K M + 1, N, p) arrays
+        ``C_i x_i(t)`` and ``C_i x_i(t) + F_i v(t)`` (``nan`` where ``x`` is).
+    continuous : (N,) bool array
+        Which agents are continuous.
+    sample_mismatch : float
+        ``max |x_fine(k M) - x(k)|`` over samples and continuous agents: the rebuilt
+        trajectory meets the engine's samples (rounding only, ~1e-12 relative).
+    """
+
+    M: int
+    time: np.ndarray
+    v: np.ndarray
+    x: list[np.ndarray]
+    y: np.ndarray
+    e: np.ndarray
+    continuous: np.ndarray
+    sample_mismatch: float
+
+    def between_samples(self) -> np.ndarray:
+        """Boolean mask of the fine-grid points that are not samples (``j mod M != 0``)."""
+        return (np.arange(self.time.size) % self.M) != 0
+
+    def summary(self) -> dict[str, Any]:
+        """What happens between the samples, in numbers (continuous agents only).
+
+        ``peak_abs_e_samples`` and ``peak_abs_e_between`` are ``max |e_i(t)|`` over the
+        samples and over the points between them; ``max_deviation`` is the largest
+        ``|e_i(t) - e_lin(t)|``, with ``e_lin`` the straight line between the two samples
+        around ``t`` (what a plot of the samples shows), and ``at_time`` where it is;
+        ``sample_mismatch`` as the attribute.
+        """
+        cont = self.continuous
+        if not cont.any():
+            return {"M": self.M, "agents": 0}
+        e = self.e[:, cont]
+        ae = np.linalg.norm(e, axis=2)
+        on = ~self.between_samples()
+        K = (self.time.size - 1) // self.M
+        samples = e[:: self.M]
+        j = np.arange(self.time.size)
+        k0 = np.minimum(j // self.M, max(K - 1, 0))
+        frac = (j - k0 * self.M)[:, None, None] / self.M
+        lin = samples[k0] + frac * (samples[np.minimum(k0 + 1, K)] - samples[k0])
+        dev = np.linalg.norm(e - lin, axis=2).max(axis=1)
+        at = int(np.argmax(dev))
+        return {
+            "M": self.M,
+            "agents": int(cont.sum()),
+            "peak_abs_e_samples": float(ae[on].max()),
+            "peak_abs_e_between": float(ae[~on].max()) if (~on).any() else float("nan"),
+            "max_deviation": float(dev.max()),
+            "at_time": float(self.time[at]),
+            "sample_mismatch": self.sample_mismatch,
+        }
+
+
+def _substep_maps(A_c: np.ndarray, B_c: np.ndarray, h: float, M: int) -> tuple[np.ndarray, ...]:
+    """``Phi_j = expm(A_c j h)``, ``Gamma_j`` (the ZOH input map over ``j h``), ``j = 0..M``.
+
+    Built by the recursion ``Phi_{j+1} = A_h Phi_j``, ``Gamma_{j+1} = A_h Gamma_j + B_h``
+    with ``(A_h, B_h) = zoh(A_c, B_c, h)`` (exact: the held input is the same on every
+    sub-step of a period).
+    """
+    n, m = B_c.shape
+    Ah, Bh = zoh(A_c, B_c, h)
+    Phi = np.empty((M + 1, n, n))
+    Gam = np.empty((M + 1, n, m))
+    Phi[0], Gam[0] = np.eye(n), np.zeros((n, m))
+    for j in range(M):
+        Phi[j + 1] = Ah @ Phi[j]
+        Gam[j + 1] = Ah @ Gam[j] + Bh
+    return Phi, Gam
+
+
+def intersample(result: Any, M: int) -> Intersample:
+    """Each continuous plant of ``result`` on ``M`` sub-steps per period, exactly.
+
+    Over the period ``[k dt, (k+1) dt)`` the input is held at ``u(k)``, so
+    ``x(k dt + j h) = Phi_j x(k) + Gamma_j u(k)`` with ``h = dt / M`` and ``(Phi_j, Gamma_j)``
+    the zero-order-hold discretization over ``j h`` (docs/time.md#between-the-samples). Needs
+    the states recorded (``x`` and ``u``) and a scenario with ``dt``.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    M : int
+        Sub-steps per period, ``1..MAX_INTERSAMPLE``.
+
+    Returns
+    -------
+    Intersample
+
+    Examples
+    --------
+    >>> import control, predsync
+    >>> lag = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]])       # continuous time
+    >>> sc = predsync.from_control([lag], [(0, 1, 0.2)], exosystem=([[0.0]], [[-1.0]]),
+    ...                            v0=[1.0], delay_unit="s", dt=0.1, steps=40)
+    >>> fine = intersample(predsync.simulate(sc), 10)
+    >>> fine.time.size, fine.sample_mismatch < 1e-12
+    (401, True)
+    """
+    from predsync.results import regulated_output
+
+    sc = result.scenario
+    dt = sc.dt
+    if dt is None:
+        raise PredsyncError("intersample: the scenario has no sampling period dt")
+    if isinstance(M, bool) or not isinstance(M, int | np.integer) or not 1 <= M <= MAX_INTERSAMPLE:
+        raise PredsyncError(
+            f"intersample: expected an integer number of sub-steps in 1..{MAX_INTERSAMPLE:,}, "
+            f"got {M!r}"
+        )
+    if result.x is None or result.u is None:
+        raise PredsyncError(
+            "intersample: the states were not recorded (record 'states': x and u are needed)"
+        )
+    M = int(M)
+    K, N = result.steps, sc.N
+    h = dt / M
+    rows = K * M + 1
+    t = np.arange(rows) * h
+    # the exosystem between samples
+    v = np.asarray(result.v, float)
+    exo = sc.exosystem
+    if exo.S_c is not None:
+        from scipy.linalg import expm
+
+        Sh = expm(np.asarray(exo.S_c, float) * h)
+        Pw = np.empty((M, sc.q, sc.q))
+        Pw[0] = np.eye(sc.q)
+        for j in range(1, M):
+            Pw[j] = Sh @ Pw[j - 1]
+        vf = np.einsum("jab,kb->kja", Pw, v[:K]).reshape(K * M, sc.q)
+    else:
+        vf = np.repeat(v[:K], M, axis=0)
+    vf = np.concatenate([vf, v[K:]], axis=0)
+    xs: list[np.ndarray] = []
+    cont = np.zeros(N, dtype=bool)
+    mismatch = 0.0
+    cache: dict[tuple, tuple[np.ndarray, ...]] = {}
+    for i, ag in enumerate(sc.agents, 1):
+        x = np.asarray(result.x[i - 1], float)
+        if ag.A_c is None:
+            xf = np.full((rows, ag.n), np.nan)
+            xf[::M] = x
+            xs.append(xf)
+            continue
+        cont[i - 1] = True
+        key = (ag.A_c.tobytes(), ag.B_c.tobytes(), ag.A_c.shape, ag.B_c.shape)
+        if key not in cache:
+            cache[key] = _substep_maps(ag.A_c, ag.B_c, h, M)
+        Phi, Gam = cache[key]
+        u = np.asarray(result.u[i - 1], float)
+        part = np.einsum("jab,kb->kja", Phi, x[:K]) + np.einsum("jab,kb->kja", Gam, u[:K])
+        # part[k, M] is x(k+1) rebuilt; compare with the engine's sample
+        if K:
+            scale = 1.0 + np.abs(x[1:]).max()
+            mismatch = max(mismatch, float(np.abs(part[:, M] - x[1:]).max() / scale))
+        xf = np.concatenate([part[:, :M].reshape(K * M, ag.n), x[K:]], axis=0)
+        xs.append(xf)
+    y = np.stack([xs[i] @ sc.agents[i].C.T for i in range(N)], axis=1)
+    e = regulated_output(sc, y, vf)
+    return Intersample(M=M, time=t, v=vf, x=xs, y=y, e=e, continuous=cont, sample_mismatch=mismatch)
+
+
+def check_models_dt(systems: Sequence[tuple[str, Any]], dt: float | None) -> float | None:
+    """The common sampling period of python-control systems and a given ``dt``.
+
+    ``systems`` are ``(where, sys)`` pairs; a system's ``dt`` is ``0`` (continuous time),
+    ``True`` (discrete, period unspecified: it takes the scenario's) or a period in seconds.
+    Every period given must agree with ``dt`` and with each other (to ``1e-12`` relative);
+    a continuous system needs a period from somewhere. Raises one line naming the first
+    system that disagrees.
+
+    Examples
+    --------
+    >>> import control
+    >>> a = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.1)
+    >>> b = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.2)
+    >>> check_models_dt([("agents[1]", a)], None)
+    0.1
+    >>> check_models_dt([("agents[1]", a), ("agents[2]", b)], None)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: agents[2]: dt = 0.2 s differs from dt = 0.1 s of agents[1]; ...
+    """
+    source = "the dt argument"
+    for where, sys in systems:
+        sdt = getattr(sys, "dt", None)
+        if sdt is None or sdt is True or isinstance(sdt, bool) or sdt == 0:
+            continue
+        sdt = float(sdt)
+        if dt is None:
+            dt, source = check_dt(sdt, f"{where}.dt"), where
+        elif abs(sdt - dt) > 1e-12 * max(sdt, dt):
+            raise ScenarioError(
+                f"{where}: dt = {sdt:g} s differs from dt = {dt:g} s of {source}; expected every "
+                "discrete-time model on the same sampling period (discretize with control.c2d, "
+                "or give the model in continuous time)"
+            )
+    for where, sys in systems:
+        if getattr(sys, "dt", None) == 0 and not isinstance(sys.dt, bool) and dt is None:
+            raise ScenarioError(
+                f"{where}: a continuous-time system (dt = 0) needs a sampling period: pass "
+                "dt=... (seconds) to discretize it"
+            )
+    return dt
