@@ -491,3 +491,22 @@ def test_reproduce_platoon(tmp_path):
     for name in ("platoon_motion.png", "platoon_string.png", "platoon_intersample.png"):
         assert name in page and (tmp_path / name).stat().st_size > 10_000
     assert "Under jitter and loss" in page and math.isfinite(s["T_max_s"])
+
+
+def test_the_readme_platoon_runs_and_is_the_shipped_scenario():
+    """The few lines of python-control + networkx in the README build scenarios/platoon.toml."""
+    from pathlib import Path
+
+    from predsync.platoon import platoon_scenario
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split("<!-- README platoon: tests/test_time.py runs this block -->")[1]
+    code = block.split("```python\n", 1)[1].split("```", 1)[0]
+    env: dict = {}
+    exec(compile(code, "README.md", "exec"), env)
+    assert scenario_diff(env["sc"], platoon_scenario()) == []
+    ds = env["ds"]
+    assert ds.sizes["observer"] == 4 and ds.time.attrs["units"] == "s"
+    assert list(ds.agent.values) == [f"car{i}" for i in range(1, 9)]
+    err = float(abs(ds.e.sel(observer="exact", agent="car8").sel(time=1.0)).item())
+    assert err < float(abs(ds.e.sel(observer="uncompensated", agent="car8").sel(time=1.0)).item())

@@ -52,7 +52,18 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PlatoonSpec", "vehicle", "leader_exosystem", "platoon_scenario", "motion", "metrics"]
+__all__ = [
+    "PlatoonSpec",
+    "vehicle",
+    "leader_exosystem",
+    "reference_maps",
+    "placed_gains",
+    "platoon_scenario",
+    "platoon_toml",
+    "motion",
+    "metrics",
+    "spacing_table",
+]
 
 
 @dataclass(frozen=True)
@@ -295,14 +306,15 @@ def spacing_table(rows: Sequence[dict[str, Any]]) -> str:
 
     cols = [
         ("method", "method"),
-        ("max_peak_spacing_error", "peak |gap error| (m)"),
-        ("rms_spacing_error", "RMS gap error (m)"),
-        ("string_ratio", "string ratio max peak_i/peak_i-1"),
-        ("last_to_first", "peak_8/peak_1"),
-        ("smallest_gap", "smallest gap (m)"),
+        ("max_peak_spacing_error", "peak |gap - d| (m)"),
+        ("rms_spacing_error", "RMS (m)"),
+        ("string_ratio", "string ratio"),
+        ("last_to_first", "peak_N/peak_1"),
+        ("gap", "smallest gap (m)"),
         ("peak_acceleration", "peak |a| (m/s^2)"),
     ]
-    return format_table(list(rows), cols)
+    shown = [dict(r, gap=f"{r['smallest_gap']:.3f} (car {r['smallest_gap_car']})") for r in rows]
+    return format_table(shown, cols)
 
 
 def platoon_toml(spec: PlatoonSpec | None = None) -> str:

@@ -76,7 +76,7 @@ def _time_attrs(dt: float | None, fine: bool = False) -> dict[str, str]:
     return {"long_name": f"{what}, from the start of the run", "units": "s", "axis": "T"}
 
 
-def _agent_labels(sc: Scenario) -> Array:
+def _agent_coordinate(sc: Scenario) -> Array:
     """The ``agent`` coordinate: the names when every agent has a distinct one, else 1..N."""
     names = [a.name for a in sc.agents]
     if all(isinstance(n, str) for n in names) and len(set(names)) == len(names):
@@ -507,7 +507,7 @@ class SimulationResult:
         coords: dict[str, Any] = {
             "k": ("k", np.arange(K + 1, dtype=np.int32), {"long_name": "time step k"}),
             "time": ("k", self.time.astype(float), _time_attrs(dt)),
-            "agent": ("agent", _agent_labels(sc), {"long_name": "agent (label or number)"}),
+            "agent": ("agent", _agent_coordinate(sc), {"long_name": "agent (label or number)"}),
             "agent_number": (
                 "agent",
                 np.arange(1, N + 1, dtype=np.int32),

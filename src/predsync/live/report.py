@@ -59,20 +59,22 @@ def replay_figure(live, replayed):
 
     fig = new_figure((10, 3.6))
     ax1, ax2 = fig.subplots(1, 2)
-    k = np.arange(live.result.steps + 1)
+    from predsync.timebase import time_label
+
+    k = live.result.time  # t = k dt in seconds when the scenario has dt, else k
     a, b = live.result.abs_e, replayed.result.abs_e
     for n in range(a.shape[1]):
         ax1.plot(k, a[:, n], color=AGENT_COLORS[n % len(AGENT_COLORS)], label=f"agent {n + 1}")
         ax1.plot(k, b[:, n], color="k", ls=":", lw=1)
     ax1.set_yscale("log")
-    ax1.set_xlabel("k")
+    ax1.set_xlabel(time_label(live.result.scenario.dt, math_text=False))
     ax1.set_title("|e_i(k)|: live (colour), replay (dotted)")
     ax1.legend(loc="upper right", ncol=2, fontsize=7)
     diff = np.abs(live.result.xi - replayed.result.xi).reshape(k.size, -1)
     d = np.fmax.reduce(diff, axis=1)  # over the agents that ran (nan rows: a dead process)
     top = float(np.nanmax(d)) if np.isfinite(d).any() else 0.0
     ax2.plot(k, d, color="#aa3333")
-    ax2.set_xlabel("k")
+    ax2.set_xlabel(time_label(live.result.scenario.dt, math_text=False))
     ax2.set_title(f"max_i |xi_i live - replay| where both ran (max {top:.3g})")
     ax2.set_ylim(bottom=min(-1e-16, -0.1 * top), top=max(1e-15, 1.2 * top))
     return fig
