@@ -155,6 +155,13 @@ CASES: dict[str, Case] = {
         {"s.toml": _edit("C = [[1.0, 0.0]]", "C = [[1.0, 0.0]]\nF = [[1.0, 0.0, 0.0]]", CONT)},
         fresh=False,
     ),
+    "continuous-not-stabilizable": Case(
+        ["run", "s.toml"],
+        "s.toml: agents[1]: (A, B) is not stabilizable (PBH test; Assumption 2) (on its "
+        "zero-order-hold discretization, dt = 0.1 s)",
+        {"s.toml": _edit("B = [[0.0], [2.0]]", "B = [[0.0], [0.0]]", CONT)},
+        fresh=False,
+    ),
     "intersample-without-continuous": Case(
         ["run", "s.toml", "--intersample", "10"],
         "s.toml: intersample: expected a scenario with a sampling period dt and an agent given "

@@ -197,6 +197,29 @@ def test_per_agent_references_closed_form():
             np.testing.assert_allclose(res.e[:, i - 1, 0], res.x[i - 1][:, 0] + Fi * res.v[:, 0])
 
 
+@settings(max_examples=12, deadline=None)
+@given(st.integers(2, 9), st.integers(0, 2**31), st.sampled_from(["exact", "propagated"]))
+def test_per_agent_references_on_random_networks(N, seed, method):
+    """Random DAGs, models and F_i: both engines agree, and e_i = C_i x_i + F_i v, recomputed
+    here from the recorded states, holds for every agent at every step."""
+    from dataclasses import replace
+
+    from predsync.generate import random_scenario
+
+    sc = random_scenario(N, seed=seed, steps=40, q=2, p=1)
+    rng = np.random.default_rng(seed)
+    own = [replace(a, F=rng.normal(size=(1, 2))) if rng.random() < 0.6 else a for a in sc.agents]
+    sc = predsync.validate(replace(sc, agents=tuple(own)))
+    d = predsync.design(sc)
+    a = predsync.simulate(sc, method=method, engine="batched", design=d)
+    b = predsync.simulate(sc, method=method, engine="reference", design=d)
+    np.testing.assert_allclose(a.e, b.e, rtol=1e-10, atol=1e-10)
+    for i in range(1, N + 1):
+        ag, Fi = sc.agent(i), sc.reference_map(i)
+        np.testing.assert_allclose(a.e[:, i - 1], a.x[i - 1] @ ag.C.T + a.v @ Fi.T, atol=1e-12)
+        np.testing.assert_allclose(ag.C @ d.agent(i).X + Fi, 0.0, atol=1e-8)  # 0 = C X + F_i
+
+
 def test_a_reference_map_enters_by_superposition():
     """The closed loop is linear in F_i: with and without the platoon's F_i the observers are
     the same, and dx = x_F - x_plain obeys dx+ = (A + B K) dx + B (dU - K dX) xi, with

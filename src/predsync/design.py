@@ -482,6 +482,19 @@ def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
     )
 
 
+def _design_continuous_aware(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
+    """:func:`_design_agent`; a failure of a continuous-time agent says that its checks ran on
+    the zero-order-hold discretization (docs/time.md#continuous)."""
+    try:
+        return _design_agent(i, ag, scenario)
+    except DesignError as exc:
+        if ag.A_c is None or scenario.dt is None:
+            raise
+        raise DesignError(
+            f"{exc} (on its zero-order-hold discretization, dt = {scenario.dt:g} s)"
+        ) from None
+
+
 def _design_stack(
     models: Sequence[tuple[np.ndarray, ...]], given: Sequence[Agent], scenario: Scenario
 ) -> list[AgentDesign | None]:
@@ -676,7 +689,7 @@ def design_models(
                     on_model(len(chunk))
     for u in range(U):  # in agent order: the first failing agent is named
         if out[u] is None:
-            out[u] = _design_agent(first[u], agents[first[u] - 1], scenario)
+            out[u] = _design_continuous_aware(first[u], agents[first[u] - 1], scenario)
             prog.update(1)
     prog.close()
     designs: list[AgentDesign] = out  # type: ignore[assignment]

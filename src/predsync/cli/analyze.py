@@ -215,8 +215,8 @@ def _time_lines(rep: dict[str, Any]) -> list[str]:
         )
         if t["exosystem"] is not None:
             out.append("  exosystem: given in continuous time, discretized S = expm(S_c dt):")
-            out.append(f"    S_c = {_mat(t['exosystem']['S_c'])}")
-            out.append(f"    S   = {_mat(t['exosystem']['S'])}")
+            out.extend(_mat_lines("S_c", t["exosystem"]["S_c"]))
+            out.extend(_mat_lines("S", t["exosystem"]["S"]))
         names = t.get("names", {})
         for a, m in t["agents"].items():
             label = f" ({names[a]})" if a in names else ""
@@ -224,8 +224,8 @@ def _time_lines(rep: dict[str, Any]) -> list[str]:
                 f"  agent {a}{label}: given in continuous time, discretized by zero-order hold "
                 "(A = expm(A_c dt), B = int_0^dt expm(A_c s) ds B_c):"
             )
-            out.append(f"    A_c = {_mat(m['A_c'])}   B_c = {_mat(m['B_c'])}")
-            out.append(f"    A   = {_mat(m['A'])}   B   = {_mat(m['B'])}")
+            for key in ("A_c", "B_c", "A", "B"):
+                out.extend(_mat_lines(key, m[key]))
         if t["exosystem"] is not None or t["agents"]:
             out.append("  every check and design below runs on the discretized models (A, B, S)")
     if t.get("reference_maps"):
@@ -234,6 +234,20 @@ def _time_lines(rep: dict[str, Any]) -> list[str]:
             out.append(f"    F_{a} = {_mat(F)}")
     out.append("")
     return out
+
+
+def _mat_lines(name: str, M) -> list[str]:
+    """``    name = [...]`` on one line, or one row per line when that is too long to read."""
+    one = f"    {name:<3} = {_mat(M)}"
+    if len(one) <= 100:
+        return [one]
+    rows = [_mat([r]) for r in np.atleast_2d(np.asarray(M, dtype=float))]
+    pad = " " * (8 + max(3, len(name)))
+    return (
+        [f"    {name:<3} = [{rows[0]},"]
+        + [f"{pad}{r}," for r in rows[1:-1]]
+        + [f"{pad}{rows[-1]}]"]
+    )
 
 
 def _num(x: float) -> str:
