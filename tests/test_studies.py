@@ -1,7 +1,13 @@
-"""Studies: parsing, case expansion, resume, a worker killed mid-sweep, bad study files."""
+"""Studies: parsing, case expansion, resume (with corrupted parts), a worker killed mid-sweep.
+
+The tests that need Dask share one two-worker cluster (the ``client`` fixture).
+"""
 
 from __future__ import annotations
 
+import json
+import logging
+import math
 import os
 import signal
 import time
@@ -14,17 +20,21 @@ import pytest
 from predsync.cli import main
 from predsync.errors import PredsyncError
 from predsync.scenarios import PAPER_DELAYS, paper_example
+from predsync.simulate import simulate
 from predsync.studies import (
     build_case_scenario,
     case_tasks,
     consolidate,
     draw_params,
     expand_cases,
+    headline_lines,
     load_study,
     loads_study,
     run_case,
     run_study,
     scale_delay,
+    summarize,
+    write_part,
 )
 
 PAPER_GRID = """
@@ -169,7 +179,7 @@ BAD_STUDIES = [
     ('[base]\nscenario = "paper"\n[study]\nmethods = ["exact", "magic"]\n', "study.methods[1]"),
     ('[base]\nscenario = "paper"\n[study]\ncontrollers = ["pid"]\n', "study.controllers[0]"),
     ('[base]\nscenario = "paper"\n[study]\nengine = "gpu"\n', "study.engine"),
-    ('[base]\nscenario = "paper"\n[study]\ncolour = 1\n', "study.colour"),
+    ('[base]\nscenario = "paper"\n[study]\ncolour = 1\n', "'colour'"),
     ('[base]\nscenario = "paper"\n[random]\ndraws = 0\n', "random.draws"),
     (
         '[base]\nscenario = "paper"\n[random]\ndraws = 3\n'
@@ -181,7 +191,7 @@ BAD_STUDIES = [
         "[random.params]\nsteps = {uniform = [1, 9]}\n",
         "random.params.steps.uniform",
     ),
-    ("[base.generator]\nN = 5\nwings = 2\n", "base.generator.wings"),
+    ("[base.generator]\nN = 5\nwings = 2\n", "'wings'"),
     ("[base.generator]\nN = 0\n", "base.generator.N"),
     ("[base\nscenario = 1\n", "invalid TOML"),
 ]
@@ -230,7 +240,11 @@ def client():
 
     with (
         LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.CRITICAL,
         ) as cluster,
         Client(cluster) as c,
     ):
@@ -268,21 +282,140 @@ def test_resume_skips_done_cases(tmp_path: Path, client) -> None:
     csv = pd.read_csv(out / "results.csv")
     assert len(csv) == 30
     assert (out / "summary.png").stat().st_size > 0 and (out / "index.html").exists()
-    # a part file half written by a crash is not a done case
-    victim = out / "parts" / f"{table['case_id'][0]}.json"
-    victim.write_text('{"case_id": "trunc')
-    fourth = run_study(st, out, scheduler=client, resume=True, progress=False, case_fn=counting)
-    assert fourth.executed == 1
+    # a part of the wrong shape is not a done case: it is run again and the reason logged
+    ids = list(dict.fromkeys(table["case_id"]))
+    parts = {cid: out / "parts" / f"{cid}.json" for cid in ids}
+    doc = {cid: json.loads(p.read_text()) for cid, p in parts.items()}
+    bad = {
+        "not valid JSON": parts[ids[0]].read_text()[: len(parts[ids[0]].read_text()) // 2],
+        "expected an object with keys": "{}",
+        "expected an object with keys case_id": json.dumps([1, 2]),
+        "got ['case_id', 'rows']": json.dumps({k: doc[ids[3]][k] for k in ("case_id", "rows")}),
+        "1 rows, expected 2": json.dumps({**doc[ids[4]], "rows": doc[ids[4]]["rows"][:1]}),
+        "it holds case": json.dumps(doc[ids[0]]),  # another case's part under this name
+        "no metrics and no error": json.dumps(
+            {**doc[ids[6]], "rows": [{**r, "ise": None} for r in doc[ids[6]]["rows"]]}
+        ),
+        "missing ise": json.dumps(
+            {
+                **doc[ids[7]],
+                "rows": [{k: v for k, v in r.items() if k != "ise"} for r in doc[ids[7]]["rows"]],
+            }  # fmt: skip
+        ),
+        "ise = nan is not a finite number": json.dumps(
+            {**doc[ids[8]], "rows": [{**r, "ise": float("nan")} for r in doc[ids[8]]["rows"]]}
+        ),
+        "a second row for exact/state": json.dumps(
+            {**doc[ids[9]], "rows": [doc[ids[9]]["rows"][0]] * 2}
+        ),
+        "a row of case": json.dumps(
+            {**doc[ids[10]], "rows": [{**r, "case_id": ids[0]} for r in doc[ids[10]]["rows"]]}
+        ),
+    }
+    victims = {}
+    for k, (reason, text) in enumerate(bad.items()):
+        cid = ids[k]
+        victims[cid] = reason
+        parts[cid].write_text(text)
+    assert len(victims) == len(bad)
+    logged: list[str] = []
+    before = len(list(marks.iterdir()))
+    fourth = run_study(
+        st, out, scheduler=client, resume=True, progress=False, case_fn=counting, log=logged.append
+    )
+    assert fourth.executed == len(bad) and fourth.skipped == 15 - len(bad) and not fourth.failed
+    assert len(list(marks.iterdir())) == before + len(bad)
+    named = [line for line in logged if "/parts/" in line or "parts/" in line]
+    assert len(named) == len(bad)
+    for cid, reason in victims.items():
+        (line,) = [x for x in named if f"parts/{cid}.json" in x]
+        assert reason in line and "runs again" in line and "\n" not in line, (reason, line)
     assert _comparable(fourth.table).equals(_comparable(third.table))
+    assert not (fourth.table["ise"].isna() & fourth.table["error"].isna()).any()
+
+
+def test_a_stub_part_is_never_a_finished_case(tmp_path: Path) -> None:
+    """consolidate() skips a stub and the headline says the table covers 14 of 15 cases."""
+    st = loads_study(paper_grid(steps=30))
+    cases = expand_cases(st)
+    for case, task in zip(cases, case_tasks(st, cases, "reference"), strict=True):
+        write_part(tmp_path, case, run_case(task))
+    stub = tmp_path / "parts" / f"{cases[4].case_id}.json"
+    stub.write_text(
+        json.dumps({"case_id": cases[4].case_id, "params": cases[4].params, "rows": []})
+    )
+    df = consolidate(st, cases, tmp_path)
+    summary = summarize(st, df, n_cases=len(cases))
+    assert summary["cases"] == 14 and summary["missing"] == 1 and 4 not in set(df["case"])
+    assert headline_lines(summary)[0].startswith("t: 14 of 15 cases (1 missing")
+
+
+def test_non_finite_metrics_are_an_error_row(monkeypatch) -> None:
+    import importlib
+
+    module = importlib.import_module("predsync.simulate")  # run_case imports it per call
+    real = module.simulate
+
+    def overflowing(*args, **kwargs):
+        res = real(*args, **kwargs)
+        res.e[-1] = np.inf
+        return res
+
+    monkeypatch.setattr(module, "simulate", overflowing)
+    st = loads_study(paper_grid(steps=30))
+    rows = run_case(case_tasks(st, expand_cases(st, limit=1), "reference")[0])
+    assert all(r["ise"] is None and "non-finite result (ise = inf" in r["error"] for r in rows)
+    assert all(r["n_agents"] == 4 and r["steps"] == 30 and r["runtime_s"] > 0 for r in rows)
+
+
+def test_rows_that_are_not_a_finished_case_are_a_failure(tmp_path: Path, client) -> None:
+    st = loads_study(paper_grid(steps=30))
+
+    def sloppy(task):
+        rows = run_case(task)
+        if task.index == 1:
+            rows[0]["ise"] = float("nan")
+        if task.index == 2:
+            rows = rows[:1]
+        return rows
+
+    res = run_study(st, tmp_path, scheduler=client, limit=4, progress=False, case_fn=sloppy)
+    assert res.executed == 2 and len(res.failed) == 2
+    why = dict(res.failed)
+    ids = [c.case_id for c in expand_cases(st, 4)]
+    assert "ise = nan is not a finite number" in why[ids[1]]
+    assert "1 rows, expected 2" in why[ids[2]]
+    assert sorted(res.table["case"].unique()) == [0, 3]
+    assert res.summary["missing"] == 2
+    assert sorted(p.name for p in (tmp_path / "parts").iterdir()) == sorted(
+        f"{c.case_id}.json" for c in expand_cases(st, 4) if c.index in (0, 3)
+    )
+
+
+def test_grid_over_steps_sweeps(tmp_path: Path, client) -> None:
+    """``[grid] steps = [...]``: one ``steps`` column, each case run to its own horizon."""
+    text = PAPER_GRID.replace("steps = {steps}\n", "").replace(
+        "delay_scale = [0.5, 1.0, 1.5{more}]", "steps = [50, 100]"
+    )
+    st = loads_study(text)
+    res = run_study(st, tmp_path, scheduler=client, progress=False)
+    assert res.executed == 10 and not res.failed
+    df = pd.read_parquet(tmp_path / "results.parquet")
+    assert list(df.columns).count("steps") == 1 and len(df) == 20
+    assert (df["steps"] == df.groupby("case_id")["steps"].transform("first")).all()
+    ex = df[df["method"] == "exact"].set_index(["beta", "steps"])["ise"]
+    direct = simulate(paper_example(steps=100).with_protocol(beta=0.3), method="exact").e
+    assert math.isclose(ex[(0.3, 100)], float(np.sum(direct**2)), rel_tol=1e-9)
+    assert math.isclose(ex[(0.3, 50)], float(np.sum(direct[:51] ** 2)), rel_tol=1e-9)
 
 
 def test_killed_worker_costs_no_case(tmp_path: Path, client) -> None:
-    from distributed import Client, LocalCluster
-
-    text = paper_grid(steps=400, more=", 2.0, 2.5, 3.0")  # 30 cases
+    text = paper_grid(steps=300, more=", 2.0, 2.5, 3.0")  # 30 cases
     st = loads_study(text.replace("[study]\n", '[study]\nengine = "reference"\n'))
-    reference = run_study(st, tmp_path / "ref", scheduler=client, progress=False)
-    assert reference.executed == 30
+    cases = expand_cases(st)  # the reference: the same cases in a plain loop, no Dask
+    for case, task in zip(cases, case_tasks(st, cases, "reference"), strict=True):
+        write_part(tmp_path / "loop", case, run_case(task))
+    reference = consolidate(st, cases, tmp_path / "loop")
 
     killed: list[int] = []
     in_flight: list[int] = []
@@ -295,22 +428,15 @@ def test_killed_worker_costs_no_case(tmp_path: Path, client) -> None:
             os.kill(pid, signal.SIGKILL)
             killed.append(pid)
 
-    with (
-        LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
-        ) as cluster,
-        Client(cluster) as c2,
-    ):
-        res = run_study(
-            st, tmp_path / "killed", scheduler=c2, progress=False, on_case_done=kill_one
-        )
-        assert killed and killed[0] not in c2.run(os.getpid).values()
+    res = run_study(
+        st, tmp_path / "killed", scheduler=client, progress=False, on_case_done=kill_one
+    )
+    assert killed and killed[0] not in client.run(os.getpid).values()
     assert in_flight[0] >= 1  # the killed worker was running a case
     assert res.failed == [] and res.executed == 30
     table = pd.read_parquet(tmp_path / "killed" / "results.parquet")
     assert not table.duplicated(["case_id", "method", "controller"]).any()
-    assert sorted(table["case_id"].unique()) == sorted(reference.table["case_id"].unique())
-    pd.testing.assert_frame_equal(_comparable(table), _comparable(reference.table))
+    pd.testing.assert_frame_equal(_comparable(table), _comparable(reference))
 
 
 def test_cli_sweep_limit_local_cluster(tmp_path: Path, capsys) -> None:

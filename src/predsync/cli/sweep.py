@@ -4,6 +4,10 @@ Options: ``--scheduler ADDRESS`` (an existing Dask cluster; default: an embedded
 ``LocalCluster`` with one worker process per core), ``--workers N`` (size of the
 local cluster), ``--resume`` (skip the cases already in ``DIR/parts``), ``--limit N``
 (only the first ``N`` cases), ``--quiet`` (no progress), ``--json`` (a JSON summary).
+
+Exit codes: 0 every case done; 1 some case failed (rerun with ``--resume``); 2 bad input
+(the study file, an option, the output folder, a case too large for a worker), one line;
+130 on Ctrl-C and 143 on ``SIGTERM``, after one line saying how many cases are done.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from predsync.cli._common import positive_int, print_json, require_out_dir
+from predsync.cli._common import positive_int, print_json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("study", metavar="STUDY.toml", help="study file")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="output directory (created if missing)"
+    )
     p.add_argument(
         "--scheduler",
         metavar="ADDRESS",
@@ -38,7 +44,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="worker processes of the local cluster (default: one per core)",
     )
-    p.add_argument("--resume", action="store_true", help="skip the cases already done in DIR")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip the cases already done in DIR (invalid part files are run again)",
+    )
     p.add_argument(
         "--limit", type=positive_int("--limit"), metavar="N", help="run only the first N cases"
     )
@@ -48,24 +58,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the sweep; exit 0 when every case is done, 1 when some case failed."""
-    from predsync.errors import PredsyncError
-    from predsync.studies import headline_lines, load_study, run_study
+    """Run the sweep; exit 0 when every case is done, 1 when some case failed or is missing."""
+    from predsync.errors import StudyError
+    from predsync.studies import StudyInterrupted, headline_lines, load_study, run_study
 
     if args.scheduler is not None and args.workers is not None:
-        raise PredsyncError("--workers: only for the local cluster, not with --scheduler")
+        raise StudyError("--workers: only for the local cluster, not with --scheduler")
     study = load_study(args.study)  # every study-file error is raised here, before any output
-    out = require_out_dir(args.out)
     quiet = args.quiet or args.json
-    res = run_study(
-        study,
-        out,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        resume=args.resume,
-        limit=args.limit,
-        progress=not quiet,
-    )
+    try:
+        res = run_study(
+            study,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            resume=args.resume,
+            limit=args.limit,
+            progress=not quiet,
+        )
+    except StudyInterrupted as exc:
+        print(f"predsync sweep: {exc}", file=sys.stderr)
+        return 128 + int(exc.signum)
+    out = args.out
     if args.json:
         print_json({**res.summary, "out": str(out), "failed_cases": res.failed})
     else:
@@ -76,11 +90,13 @@ def run(args: argparse.Namespace) -> int:
             f"in {res.wall_s:.1f} s; engine {res.engine}; wrote {out}/results.parquet, "
             f"results.csv, summary.png, index.html"
         )
-    if res.failed:
+    missing = res.summary.get("missing", 0)
+    if res.failed or missing:
         for cid, msg in res.failed[:5]:
             print(f"predsync: case {cid} failed: {msg}", file=sys.stderr)
         print(
-            f"predsync: {len(res.failed)} cases failed; rerun with --resume to retry them",
+            f"predsync: {len(res.failed)} cases failed, {missing} of {res.summary['planned']} "
+            "without results; rerun with --resume to retry them",
             file=sys.stderr,
         )
         return 1

@@ -1,0 +1,269 @@
+"""Cases: the parameter sets of a study, their ids, and the scenario of each.
+
+A study's cases are the grid's product (file order, last key fastest) times the random
+draws; :func:`iter_cases` yields them one at a time, so that loading a study costs nothing
+and ``--limit`` builds only the cases it runs. Each case has a deterministic id (a hash of
+the base, the horizon and the parameters) that names its part file, so that ``--resume``
+recognises finished cases across runs. :func:`build_case_scenario` turns a case's
+parameters into the scenario that its task simulates.
+
+Delay scaling (parameter ``delay_scale = s``) maps every delay ``tau`` to
+``max(1, floor(s * tau + 1/2))``: round half up, never below one step (delays are
+integers ``>= 1``, docs/theory.md#conventions). Per-edge delays (``delay_J_I``) are
+applied after the scaling and replace the delay of the edge ``(J, I)``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from predsync.errors import StudyError
+from predsync.model import Edge, Scenario
+
+from .parameters import GENERATOR_PARAMETERS, edge_of
+from .spec import Study
+
+__all__ = [
+    "Case",
+    "draw_params",
+    "case_id",
+    "iter_cases",
+    "expand_cases",
+    "scale_delay",
+    "build_case_scenario",
+]
+
+#: version of the case-id hash; bump when the meaning of a parameter changes
+CASE_ID_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Case:
+    """One parameter set of a study: its position, id and varied parameters."""
+
+    index: int
+    case_id: str
+    params: dict[str, Any]
+
+
+def _draw(rng: np.random.Generator, dist: str, args: tuple) -> Any:
+    if dist == "uniform":
+        return float(rng.uniform(args[0], args[1]))
+    if dist == "loguniform":
+        return float(np.exp(rng.uniform(np.log(args[0]), np.log(args[1]))))
+    if dist == "int":
+        return int(rng.integers(args[0], args[1], endpoint=True))
+    return args[int(rng.integers(len(args)))]
+
+
+def draw_params(study: Study, k: int) -> dict[str, Any]:
+    """The random parameters of draw ``k``: from ``default_rng([seed, k])``, names sorted.
+
+    Draw ``k`` does not depend on the number of draws, so ``--limit`` and longer
+    studies reuse the same first draws.
+
+    Examples
+    --------
+    >>> from predsync.studies import loads_study
+    >>> st = loads_study('[base]\\nscenario = "paper"\\n[random]\\ndraws = 5\\n'
+    ...                  '[random.params]\\nic_seed = {int = [1, 9]}\\n')
+    >>> [draw_params(st, k)["ic_seed"] for k in range(5)]
+    [8, 5, 9, 5, 5]
+    """
+    if study.random is None:
+        return {}
+    rng = np.random.default_rng([study.seed, k])
+    return {n: _draw(rng, *study.random.params[n]) for n in sorted(study.random.params)}
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def case_id(study: Study, params: dict[str, Any]) -> str:
+    """Deterministic id of a case: SHA-256 of its base, horizon and parameters (16 hex digits).
+
+    The hashed text is the JSON of ``{"v": 1, "base": ..., "steps": ..., "params": ...}``
+    (keys sorted, no spaces): the ids of the cases of a study that ran before stay the
+    same, so that its output folder resumes.
+    """
+    return _IdMaker(study)(params)
+
+
+class _IdMaker:
+    """:func:`case_id` with the constant part of the hashed text serialised once."""
+
+    def __init__(self, study: Study) -> None:
+        # _dumps of {"v", "base", "steps", "params"} with sorted keys, split around params
+        self.head = f'{{"base":{_dumps(study.base_key)},"params":'
+        self.tail = f',"steps":{_dumps(study.steps)},"v":{CASE_ID_VERSION}}}'
+
+    def __call__(self, params: dict[str, Any], dumped: str | None = None) -> str:
+        """The id of ``params`` (``dumped``: their :func:`_dumps`, if already made)."""
+        text = self.head + (_dumps(params) if dumped is None else dumped) + self.tail
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _unique_draws(study: Study) -> Iterator[tuple[dict[str, Any], str]]:
+    """The random draws in order (and their JSON), lazily, each repeated draw left out."""
+    if study.random is None:
+        yield {}, "{}"
+        return
+    seen: set[str] = set()
+    for k in range(study.random.draws):
+        rp = draw_params(study, k)
+        key = _dumps(rp)
+        if key not in seen:
+            seen.add(key)
+            yield rp, key
+
+
+def iter_cases(study: Study, limit: int | None = None) -> Iterator[Case]:
+    """The cases of a study, one at a time: grid product (last key fastest) times draws.
+
+    Random draws are the same for every grid point (common random numbers). A draw
+    that repeats an earlier one (e.g. a repeated random integer) is dropped, so no case
+    appears twice. Nothing is built ahead: the draws are made while the first grid
+    point's cases are yielded (and kept for the other grid points), so that the first
+    ``limit`` cases of a study of 100,000 cost ``limit`` draws.
+
+    Examples
+    --------
+    >>> from predsync.studies import loads_study
+    >>> st = loads_study('[base]\\nscenario = "paper"\\n[grid]\\nbeta = [0.1, 0.2]\\n')
+    >>> [c.params for c in iter_cases(st)]
+    [{'beta': 0.1}, {'beta': 0.2}]
+    """
+    if limit is not None and limit <= 0:
+        return
+    names = list(study.grid)
+    make_id = _IdMaker(study)
+    kept: list[tuple[dict[str, Any], str]] = []
+    stream = _unique_draws(study)
+    index = 0
+    for g, combo in enumerate(itertools.product(*(study.grid[n] for n in names))):
+        fixed = dict(zip(names, combo, strict=True))
+        for rp, dumped in stream if g == 0 else kept:
+            if g == 0:
+                kept.append((rp, dumped))
+            params = {**fixed, **rp}
+            cid = make_id(params, None if fixed else dumped)
+            yield Case(index=index, case_id=cid, params=params)
+            index += 1
+            if limit is not None and index >= limit:
+                return
+
+
+def expand_cases(study: Study, limit: int | None = None) -> list[Case]:
+    """All cases of a study as a list (:func:`iter_cases`).
+
+    Examples
+    --------
+    >>> from predsync.studies import loads_study
+    >>> st = loads_study('[base]\\nscenario = "paper"\\n[grid]\\nbeta = [0.1, 0.2]\\n'
+    ...                  'delay_scale = [1, 2, 3]\\n')
+    >>> cases = expand_cases(st)
+    >>> len(cases), cases[1].params
+    (6, {'beta': 0.1, 'delay_scale': 2.0})
+    """
+    return list(iter_cases(study, limit))
+
+
+def scale_delay(tau: int, scale: float) -> int:
+    """``max(1, floor(scale * tau + 1/2))``: delay scaling, round half up, at least one step.
+
+    Examples
+    --------
+    >>> [scale_delay(t, 0.5) for t in (1, 3, 4, 5, 11)]
+    [1, 2, 2, 3, 6]
+    >>> scale_delay(12, 2.75), scale_delay(3, 0.1)
+    (33, 1)
+    """
+    return max(1, int(math.floor(scale * tau + 0.5)))
+
+
+def _generated(params: dict[str, Any], generator: dict) -> Scenario:
+    from predsync.generate import random_scenario
+
+    kw = dict(generator)
+    for key in ("delay_range", "n_range", "weight_range"):
+        if key in kw:
+            kw[key] = tuple(kw[key])
+    for name in GENERATOR_PARAMETERS:
+        if name in params and name not in ("delay_min", "delay_max", "n_min", "n_max"):
+            kw[name] = params[name]
+    if "delay_min" in params or "delay_max" in params:
+        lo, hi = kw.get("delay_range", (1, 6))
+        kw["delay_range"] = (params.get("delay_min", lo), params.get("delay_max", hi))
+    if "n_min" in params or "n_max" in params:
+        lo, hi = kw.get("n_range", (1, 4))
+        kw["n_range"] = (params.get("n_min", lo), params.get("n_max", hi))
+    if "depth" in kw and "N" in kw:
+        kw["depth"] = min(int(kw["depth"]), int(kw["N"]))
+    return random_scenario(**kw)
+
+
+def build_case_scenario(
+    params: dict[str, Any],
+    base: Scenario | None = None,
+    generator: dict | None = None,
+    steps: int | None = None,
+    redesign_gains: bool = False,
+) -> Scenario:
+    """The scenario of one case: the base (or a generated one) with the parameters applied.
+
+    Order: generate (generator parameters override ``generator``), then the
+    horizon, delay scaling, per-edge delays, protocol fields (``beta``, LQR
+    weights), gains dropped (``redesign_gains``), initial conditions.
+
+    Examples
+    --------
+    >>> from predsync.scenarios import paper_example
+    >>> sc = build_case_scenario({"delay_scale": 0.5, "delay_1_3": 7, "beta": 0.3}, paper_example())
+    >>> sc.delays()[(1, 3)], sc.delays()[(3, 4)], sc.protocol.beta
+    (7, 6, 0.3)
+    """
+    from predsync.generate import random_initial_states
+
+    if generator is not None:
+        sc = _generated(params, generator)
+    elif base is not None:
+        sc = base
+    else:
+        raise StudyError("base: expected a base scenario or a generator")
+    if "steps" in params:
+        sc = sc.with_steps(params["steps"])
+    elif steps is not None:
+        sc = sc.with_steps(steps)
+    edge_delays = {e: int(v) for k, v in params.items() if (e := edge_of(k)) is not None}
+    if "delay_scale" in params or edge_delays:
+        s = float(params.get("delay_scale", 1.0))
+        edges = []
+        for e in sc.edges:
+            tau = scale_delay(e.delay, s) if "delay_scale" in params else e.delay
+            tau = edge_delays.get((e.source, e.target), tau)
+            edges.append(Edge(e.source, e.target, tau, e.weight))
+        sc = sc.with_edges(edges)
+    proto = {k: float(params[k]) for k in ("beta", "q_weight", "r_weight") if k in params}
+    if proto:
+        sc = sc.with_protocol(**proto)
+    agents = sc.agents
+    if redesign_gains:
+        agents = tuple(replace(ag, K=None, L=None) for ag in agents)
+    if agents is not sc.agents:
+        sc = replace(sc, agents=agents)
+    if "x0_std" in params or "ic_seed" in params:
+        seed = np.random.default_rng(int(params.get("ic_seed", 1)))
+        sc = random_initial_states(sc, seed, x_std=float(params.get("x0_std", 1.0)))
+    if "v0_scale" in params:
+        exo = sc.exosystem
+        sc = replace(sc, exosystem=replace(exo, v0=float(params["v0_scale"]) * np.asarray(exo.v0)))
+    return sc
