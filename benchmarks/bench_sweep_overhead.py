@@ -13,10 +13,15 @@ Each is repeated ``--repeats`` times (interleaved); medians are printed. BLAS an
 OpenMP run single-threaded in the loop, as in Dask's workers. Cluster start-up is
 timed separately (it is paid once per sweep, not per case).
 
+``--expansion`` instead times what a sweep does before its first task, for the largest
+study a file may describe (100,000 cases): loading it from a file, building all its
+cases (random draws and a grid), and the first 10 cases alone (``--limit 10``).
+
 Run::
 
     .venv/bin/python benchmarks/bench_sweep_overhead.py            # 1,000 cases, 3 repeats
     .venv/bin/python benchmarks/bench_sweep_overhead.py --cases 200 --repeats 1
+    .venv/bin/python benchmarks/bench_sweep_overhead.py --expansion
 """
 
 from __future__ import annotations
@@ -39,10 +44,12 @@ from distributed import Client, LocalCluster  # noqa: E402
 from predsync.studies import (  # noqa: E402
     case_tasks,
     expand_cases,
+    load_study,
     loads_study,
     run_case,
     run_study,
 )
+from predsync.studies.parameters import MAX_CASES  # noqa: E402
 
 STUDY = """
 [study]
@@ -94,6 +101,39 @@ def _sweep(study, workers: int) -> tuple[float, float, dict]:
     return startup, wall, parts
 
 
+def _expansion() -> None:
+    """Load and expand the largest admissible studies (from files, in this process)."""
+    draws = (
+        '[base]\nscenario = "paper"\n[random]\n'
+        f"draws = {MAX_CASES}\n[random.params]\n"
+        "beta = { uniform = [0.05, 0.6] }\nic_seed = { int = [1, 1000000000] }\n"
+    )
+    nb, ns = 400, MAX_CASES // 400
+    grid = (
+        '[base]\nscenario = "paper"\n[grid]\n'
+        f"beta = [{', '.join(f'{0.6 * (k + 1) / nb:.6f}' for k in range(nb))}]\n"
+        f"delay_scale = [{', '.join(f'{0.5 + 2.5 * k / ns:.6f}' for k in range(ns))}]\n"
+    )
+    with tempfile.TemporaryDirectory() as d:
+        for label, text in (("random draws", draws), ("grid", grid)):
+            path = os.path.join(d, "study.toml")
+            with open(path, "w") as fh:
+                fh.write(text)
+            t0 = time.perf_counter()
+            study = load_study(path)
+            t1 = time.perf_counter()
+            first = expand_cases(study, 10)
+            t2 = time.perf_counter()
+            cases = expand_cases(study)
+            t3 = time.perf_counter()
+            assert len(first) == 10 and len(cases) == study.n_cases == MAX_CASES
+            print(
+                f"{label:>13}: {len(cases):,} cases; load {1e3 * (t1 - t0):.1f} ms, first 10 "
+                f"cases {1e3 * (t2 - t1):.1f} ms, all cases {t3 - t2:.2f} s "
+                f"({1e6 * (t3 - t2) / len(cases):.0f} us/case)"
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", type=int, default=1000)
@@ -101,7 +141,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100, help="horizon K of every case")
     ap.add_argument("--methods", default="exact", help="comma-separated methods per case")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--expansion", action="store_true", help="time loading and case expansion")
     args = ap.parse_args()
+    if args.expansion:
+        _expansion()
+        return
     methods = [m.strip() for m in args.methods.split(",")]
     study = loads_study(
         STUDY.format(methods=methods, steps=args.steps, cases=args.cases).replace("'", '"')

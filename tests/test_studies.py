@@ -464,3 +464,24 @@ def test_cli_sweep_limit_local_cluster(tmp_path: Path, capsys) -> None:
         "runtime_s",
     }
     assert consolidate(load_study(study), expand_cases(load_study(study), 4), out).equals(df)
+
+
+def test_resume_of_a_finished_study_needs_no_cluster(tmp_path: Path, monkeypatch) -> None:
+    """All parts valid: nothing is dispatched; an output error after that is one line."""
+    st = loads_study(paper_grid(steps=30))
+    cases = expand_cases(st, limit=3)
+    for case, task in zip(cases, case_tasks(st, cases, "reference"), strict=True):
+        write_part(tmp_path, case, run_case(task))
+    res = run_study(st, tmp_path, scheduler="tcp://127.0.0.1:1", resume=True, limit=3,
+                    progress=False)  # fmt: skip
+    assert res.executed == 0 and res.skipped == 3 and res.engine == "none"
+    assert len(res.table) == 6 and res.summary["missing"] == 0
+
+    import predsync.studies.runner as runner
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(runner, "consolidate", full)
+    with pytest.raises(PredsyncError, match=r"^--out: cannot write the results to .*No space left"):
+        run_study(st, tmp_path, resume=True, limit=3, progress=False)

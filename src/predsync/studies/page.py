@@ -102,9 +102,15 @@ def write_summary_figure(study: Study, df, path: Path) -> None:
 
 def write_index(study: Study, df, summary: dict, out_dir: Path) -> None:
     """``out_dir/index.html``: the figure, the headline numbers and the table head."""
+    import pandas as pd
+
+    def cell(v: object) -> object:  # empty for a missing value (not <NA>), 4 digits for a float
+        if v is None or v is pd.NA or (isinstance(v, float) and v != v):
+            return ""
+        return f"{v:.4g}" if isinstance(v, float) else v
 
     lines = html.escape("\n".join(headline_lines(summary)))
-    head = df.head(20).to_html(index=False, na_rep="", float_format=lambda v: f"{v:.4g}")
+    head = df.head(20).astype(object).map(cell).to_html(index=False)
     page = f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>predsync study {html.escape(study.name)}</title>
 <style>body{{font-family:sans-serif;max-width:70em;margin:2em auto}}
@@ -116,7 +122,9 @@ pre{{margin:0}}</style></head><body>
 <h2>Headline</h2><pre>{lines}</pre>
 <h2>Results (first 20 of {len(df)} rows; all in <a href="results.csv">results.csv</a>,
 <a href="results.parquet">results.parquet</a>)</h2>
+<div style="overflow-x:auto">
 {head}
+</div>
 </body></html>
 """
     write_atomic(out_dir / "index.html", page)

@@ -15,9 +15,9 @@ What it promises:
   100,000 cases never holds 100,000 futures (or payloads) at once.
 * **A clean stop.** Ctrl-C (``SIGINT``) or ``SIGTERM`` cancels the tasks, closes the
   embedded cluster and raises :class:`StudyInterrupted` (the CLI prints one line and
-  exits with ``128 + signal``). The embedded cluster's workers are started with
-  ``SIGINT`` blocked, so that a Ctrl-C at the terminal, which the kernel sends to the
-  whole process group, reaches only this process and no worker prints a traceback.
+  exits with ``128 + signal``). The embedded cluster's workers ignore ``SIGINT``, so that
+  a Ctrl-C at the terminal, which the kernel sends to the whole process group, is handled
+  by this process alone and no worker prints a traceback.
 * **Private scratch space.** The embedded cluster keeps its files in a fresh temporary
   folder removed at the end; a ``dask-scratch-space`` folder left by another user does
   not matter.
@@ -395,7 +395,7 @@ def run_study(
         raise StudyError(
             f"--scheduler: expected an address such as tcp://host:8786, got {scheduler!r}"
         )
-    if scheduler is not None and not isinstance(scheduler, str) and workers is not None:
+    if scheduler is not None and workers is not None:
         raise StudyError("--workers: only for the local cluster, not with --scheduler")
     if out.exists() and not out.is_dir():
         raise StudyError(f"--out: expected a directory, but {out} is a file")
@@ -489,6 +489,16 @@ class _Run:
             if not self.wrote:
                 self.outdir.discard()
             raise
+        try:
+            return self.finish(engine, timings, t_start)
+        except OSError as exc:  # a full disk, a folder made read-only meanwhile, ...
+            raise StudyError(
+                f"--out: cannot write the results to {out} ({_one_line(exc)})"
+            ) from None
+
+    def finish(self, engine: str, timings: dict, t_start: float) -> StudyResult:
+        """The table, the headline, the figure and the page from the parts on disk."""
+        study, out = self.study, self.out
         t0 = time.perf_counter()
         df = consolidate(study, self.cases, out)
         summary = summarize(study, df, n_cases=len(self.cases))
@@ -535,6 +545,8 @@ class _Run:
                 if scheduler is not None:
                     mem = _worker_memory(client)
                     check_resources(self.study, None if mem is None else 0.9 * mem)
+                    if not client.nthreads():
+                        self.log("predsync sweep: the scheduler has no workers yet; waiting")
                 timings["cluster_s"] = time.perf_counter() - t0
                 self.write_record()
                 if _has_dashboard() or scheduler is not None:
