@@ -67,6 +67,9 @@ __all__ = [
 
 #: how long to try to reach a scheduler given by address
 CONNECT_TIMEOUT_S = 20.0
+#: tasks in flight: at least this many, or this many per worker thread
+_MIN_IN_FLIGHT = 16
+_IN_FLIGHT_PER_THREAD = 4
 #: at most this many part files with problems are named one by one on resume
 _MAX_NAMED_PARTS = 20
 _ADDRESS = re.compile(
@@ -446,8 +449,8 @@ class _Run:
                 bad += 1
                 if bad <= _MAX_NAMED_PARTS:
                     self.log(
-                        f"predsync sweep: parts/{c.case_id}.json: {reason}; case {c.index} "
-                        "runs again"
+                        f"predsync sweep: {self.out / 'parts' / f'{c.case_id}.json'}: {reason}; "
+                        f"case {c.index} runs again"
                     )
         if bad > _MAX_NAMED_PARTS:
             self.log(
@@ -565,7 +568,7 @@ class _Run:
                 )
                 run_hash = hashlib.sha256(what.encode()).hexdigest()[:8]
                 nthreads = sum(client.nthreads().values()) if scheduler is not None else n_local
-                window = max(16, 4 * nthreads)
+                window = max(_MIN_IN_FLIGHT, _IN_FLIGHT_PER_THREAD * nthreads)
                 pending = iter(todo)
                 by_key: dict[str, Case] = {}
                 ac = as_completed(with_results=True, raise_errors=False)
@@ -580,7 +583,7 @@ class _Run:
                         by_key[fut.key] = c
                         ac.add(fut)
 
-                for _ in range(window):
+                for _ in range(min(window, len(todo))):
                     submit_next()
                 timings["submit_s"] = time.perf_counter() - t0 - timings["cluster_s"]
                 bar = _Progress(len(todo), progress, self.log)
