@@ -193,7 +193,7 @@ BAD_STUDIES = [
     ),
     ("[base.generator]\nN = 5\nwings = 2\n", "'wings'"),
     ("[base.generator]\nN = 0\n", "base.generator.N"),
-    ("[base\nscenario = 1\n", "invalid TOML"),
+    ("[base\nscenario = 1\n", "malformed TOML"),
 ]
 
 
@@ -464,6 +464,9 @@ def test_cli_sweep_limit_local_cluster(tmp_path: Path, capsys) -> None:
         "runtime_s",
     }
     assert consolidate(load_study(study), expand_cases(load_study(study), 4), out).equals(df)
+    page = (out / "index.html").read_text()
+    assert "<NA>" not in page and ">nan<" not in page and 'src="summary.png"' in page
+    assert page.count("<tr>") >= 9  # the parameter table and 8 result rows
 
 
 def test_resume_of_a_finished_study_needs_no_cluster(tmp_path: Path, monkeypatch) -> None:

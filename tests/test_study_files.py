@@ -24,12 +24,12 @@ from predsync.simulate import simulate
 from predsync.studies import (
     PARAMETERS,
     build_case_scenario,
-    case_memory,
+    case_estimates,
     case_tasks,
     consolidate,
     expand_cases,
     iter_cases,
-    largest_case,
+    largest_cases,
     load_study,
     loads_study,
     run_case,
@@ -43,36 +43,36 @@ PAPER = '[base]\nscenario = "paper"\n'
 GEN = "[base.generator]\nN = 5\n"
 
 BAD = [
-    (PAPER + "[grid]\ndelay_scale = [1e300]\n", "grid.delay_scale[0]", "(0, 10000]"),
-    (PAPER + "[grid]\ndelay_scale = [1, 900]\n", "grid.delay_scale[1]", "delays <= 10000"),
-    (PAPER + "[study]\nsteps = 1000000000\n", "study.steps", "1..1000000"),
-    (PAPER + "[grid]\nsteps = [0, 10]\n", "grid.steps[0]", "1..1000000"),
+    (PAPER + "[grid]\ndelay_scale = [1e300]\n", "grid.delay_scale[0]", "(0, 1e6]"),
+    (PAPER + "[grid]\ndelay_scale = [1, 90000]\n", "grid.delay_scale[1]", "delays <= 1,000,000"),
+    (PAPER + "[study]\nsteps = 1000000000\n", "study.steps", "1..1,000,000"),
+    (PAPER + "[grid]\nsteps = [0, 10]\n", "grid.steps[0]", "1..1,000,000"),
     (PAPER + "[grid]\nsteps = [50.0]\n", "grid.steps[0]", "write 50"),
-    (PAPER + "[grid]\nic_seed = [-1]\n", "grid.ic_seed[0]", "0..9223372036854775807"),
-    (PAPER + "[grid]\nic_seed = [9223372036854775808]\n", "grid.ic_seed[0]", "0..92233"),
-    (PAPER + "[grid]\nx0_std = [1e300]\n", "grid.x0_std[0]", "[0, 1000000]"),
-    (PAPER + "[grid]\nv0_scale = [-1e7]\n", "grid.v0_scale[0]", "[-1000000, 1000000]"),
+    (PAPER + "[grid]\nic_seed = [-1]\n", "grid.ic_seed[0]", "0..9,223,372,036,854,775,807"),
+    (PAPER + "[grid]\nic_seed = [9223372036854775808]\n", "grid.ic_seed[0]", "0..9,223"),
+    (PAPER + "[grid]\nx0_std = [1e300]\n", "grid.x0_std[0]", "[0, 1e6]"),
+    (PAPER + "[grid]\nv0_scale = [-1e7]\n", "grid.v0_scale[0]", "[-1e6, 1e6]"),
     (PAPER + "redesign_gains = true\n[grid]\nq_weight = [0]\n", "grid.q_weight[0]", "1e-08"),
     (PAPER + "[grid]\nbeta = [" + "1" + "0" * 300 + "]\n", "grid.beta[0]", "301 digits"),
     (PAPER + "[grid]\nbeta = [nan]\n", "grid.beta[0]", "finite"),
     (PAPER + "[grid]\nbeta = [0.1, 'x']\n", "grid.beta[1]", "'x'"),
-    (PAPER + "[grid]\ndelay_1_3 = [0]\n", "grid.delay_1_3[0]", "1..10000"),
-    (PAPER + "[grid]\ndelay_1_3 = [20000]\n", "grid.delay_1_3[0]", "1..10000"),
-    ("[base.generator]\nN = 1000000000\n", "base.generator.N", "1..100000"),
-    ("[base.generator]\nN = 5\nseed = -5\n", "base.generator.seed", "0..9223372036854775807"),
-    ("[base.generator]\nN = 5\ndelay_range = [1, 1000000]\n", "base.generator.delay_range[1]", ""),
+    (PAPER + "[grid]\ndelay_1_3 = [0]\n", "grid.delay_1_3[0]", "1..1,000,000"),
+    (PAPER + "[grid]\ndelay_1_3 = [2000000]\n", "grid.delay_1_3[0]", "1..1,000,000"),
+    ("[base.generator]\nN = 1000000000\n", "base.generator.N", "1..100,000"),
+    ("[base.generator]\nN = 5\nseed = -5\n", "base.generator.seed", "0..9,223,372,036,854,775,807"),
+    ("[base.generator]\nN = 5\ndelay_range = [1, 10000000]\n", "base.generator.delay_range[1]", ""),
     ("[base.generator]\nN = 5\nweight_range = [0, 1]\n", "base.generator.weight_range[0]", "> 0"),
     ("[base.generator]\nN = 5\nq = 500\n", "base.generator.q", "1..100"),
     (GEN + "[grid]\ndelay_min = [2, 8]\n", "grid.delay_min[1]", "exceeds delay_max = 6"),
     (GEN + "[grid]\nn_max = [3]\nn_min = [4]\n", "grid.n_min[0]", "exceeds n_max = 3"),
-    (GEN + "[grid]\ndelay_scale = [5000]\n", "grid.delay_scale[0]", "delays <= 10000"),
+    (GEN + "[grid]\ndelay_scale = [200000]\n", "grid.delay_scale[0]", "delays <= 1,000,000"),
     (GEN + "[grid]\ntopology = ['ring']\n", "grid.topology[0]", '"layered"'),
     ("[base.generator]\nN = 5000\ntopology = 'dense'\n", "base.generator.N", "N <= 2000"),
     (GEN + "[grid]\ntopology = ['dense']\nN = [3000]\n", "grid.N[0]", "N <= 2000"),
     (
         GEN + "[random]\ndraws = 3\n[random.params]\nN = {int = [5, 1000000000]}\n",
         "random.params.N.int[1]",
-        "1..100000",
+        "1..100,000",
     ),  # fmt: skip
     (
         GEN + "[random]\ndraws = 3\n[random.params]\nseed = {int = [-1, 5]}\n",
@@ -99,7 +99,7 @@ BAD = [
         "random.params.beta.choice",
         "distinct",
     ),  # fmt: skip
-    (PAPER + "[random]\ndraws = 1000000\n", "random.draws", "1..100000"),
+    (PAPER + "[random]\ndraws = 1000000\n", "random.draws", "1..100,000"),
     (PAPER + "[random]\n", "random.draws", "missing"),
     (
         PAPER
@@ -116,7 +116,12 @@ BAD = [
     (PAPER + "[study]\nplot = {kind = 'pie'}\n", "study.plot.kind", '"auto"'),
     (PAPER + "[study]\nmethods = []\n", "study.methods", "non-empty"),
     (PAPER + "[study]\nmethods = ['exact', 'exact']\n", "study.methods", "distinct"),
-    (PAPER + "[grid]\nbeta = " + "[" * 3000 + "]" * 3000 + "\n", "study: line 4", "nested deeper"),
+    (PAPER + "[grid]\nbeta = " + "[" * 3000 + "]" * 3000 + "\n", "study: malformed", "nested"),
+    (
+        PAPER + "[grid]\nbeta = " + "[" * 40 + "]" * 40 + "\n",
+        "study: grid.beta[0]",
+        "nested 33 levels deep; expected at most 32",
+    ),
     ("x = {a = {b = {c = 1}}}\n" + PAPER, "study: unknown key 'x'", ""),
 ]
 
@@ -240,7 +245,7 @@ def test_expansion_is_lazy_and_the_case_cap_is_enforced(monkeypatch) -> None:
         big.replace(f"draws = {MAX_CASES}", "draws = 50") + "[grid]\nic_seed = [1, 2, 3]\n"
     )
     assert len(expand_cases(st2)) == 150 and calls == list(range(50))
-    with pytest.raises(StudyError, match=r"^random\.draws: expected an integer in 1\.\.100000"):
+    with pytest.raises(StudyError, match=r"^random\.draws: expected an integer in 1\.\.100,000"):
         loads_study(big.replace(f"draws = {MAX_CASES}", f"draws = {MAX_CASES + 1}"))
 
 
@@ -383,10 +388,10 @@ def test_a_study_that_loads_runs_without_a_traceback(generator, name_index, step
         assert "\n" not in str(exc) and str(exc).startswith(("grid.", "study.", "base."))
         event("refused at load")
         return
-    size = largest_case(study)
+    (big,) = largest_cases(study)
     for case in expand_cases(study):
         assert all(parameter(n).kind == "choice" or np.isfinite(v) for n, v in case.params.items())
-    if size.N > 60 or size.steps > 60 or case_memory(size) > 50 * 2**20:
+    if big.N > 60 or big.steps > 60 or max(case_estimates(study).values()) > 50 * 2**20:
         event("accepted, too large to run here")
         return  # admissible, but too large to run in a unit test
     ran = 0
@@ -426,18 +431,18 @@ def _bad_cli_cases(tmp_path: Path) -> list[tuple[str, list[str], str]]:
     good = PAPER + "[study]\nsteps = 20\n[grid]\nbeta = [0.1]\n"
     return [
         (PAPER + "[grid]\ndelay_scale = [1e300]\n", [], "grid.delay_scale[0]"),
-        (PAPER + "[grid]\nbeta = " + "[" * 5000 + "]" * 5000 + "\n", [], "nested deeper"),
+        (PAPER + "[grid]\nbeta = " + "[" * 5000 + "]" * 5000 + "\n", [], "nested too deeply"),
         (good, ["--scheduler", "notaurl"], "--scheduler: expected an address"),
-        (good, ["--out", "/proc/predsync-test/x"], "--out: cannot create"),
+        (good, ["--out", "/proc/predsync-test/x"], "--out: cannot write"),
         # in-process only (the same code path; fewer interpreter start-ups)
-        ("[base.generator]\nN = 100000\nsteps = 100000\n", [], "the largest case"),
+        ("[base.generator]\nN = 2000\nsteps = 1000000\n", [], "the largest case"),
         (good, ["--out", str(afile)], "--out: expected a directory"),
         (PAPER + "[study]\nsteps = 1000000000\n", [], "study.steps"),
         (PAPER + "[grid]\nic_seed = [-1]\n", [], "grid.ic_seed[0]"),
         ("[base.generator]\nN = 100000000\n", [], "base.generator.N"),
         (PAPER + "[grid]\nbeta = [" + "9" * 400 + "]\n", [], "400 digits"),
         (PAPER + f"[random]\ndraws = {10**7}\n", [], "random.draws"),
-        (good, ["--out", str(afile / "sub")], "is not a directory"),
+        (good, ["--out", str(afile / "sub")], "is not a folder"),
         (good, ["--workers", "0"], "argument --workers"),
         (good, ["--scheduler", "tcp://127.0.0.1:1", "--workers", "2"], "--workers: only for"),
     ]

@@ -82,7 +82,7 @@ def _interrupt(tmp_path: Path, signum: int, group: bool) -> tuple[Path, Path, di
         if p.poll() is None:  # pragma: no cover - only if the sweep hangs
             os.killpg(p.pid, signal.SIGKILL)
             p.communicate()
-    assert p.returncode == 128 + signum, stderr
+    assert p.returncode == (130 if signum == signal.SIGINT else 143), stderr
     assert stdout == ""
     # one line, no worker tracebacks; the count is what is on disk
     m = re.fullmatch(

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -66,7 +65,6 @@ __all__ = [
     "as_choice",
     "as_matrix",
     "as_vector",
-    "check_toml_depth",
 ]
 
 Error = type[PredsyncError]
@@ -535,51 +533,3 @@ def as_vector(
         arr = np.array(arr, dtype=float)
     _finite_array(arr, where, error, max_abs)
     return arr
-
-
-#: one lexical token of TOML that matters for nesting: a string or comment (skipped whole,
-#: so that brackets inside them do not count), a bracket, or a newline (to name the line)
-_TOML_TOKEN = re.compile(
-    r'"""(?:\\.|[^\\])*?"""'  # multi-line basic string
-    r"|'''.*?'''"  # multi-line literal string
-    r'|"(?:\\.|[^"\\\n])*"'  # basic string
-    r"|'[^'\n]*'"  # literal string
-    r"|#[^\n]*|[\[\]{}]|\n",  # comment, bracket, newline
-    re.DOTALL,
-)
-
-
-def check_toml_depth(
-    text: str, where: str, *, max_depth: int = 32, error: Error = PredsyncError
-) -> None:
-    """Refuse TOML whose arrays and inline tables nest deeper than ``max_depth``.
-
-    Python's TOML parser recurses once per level and ends in ``RecursionError`` at about
-    a thousand levels; no predsync file needs more than a few. Call this before
-    ``tomllib.loads``: it scans the text once (strings and comments skipped) and raises
-    one line naming the file and the line where the nesting becomes too deep.
-
-    Examples
-    --------
-    >>> check_toml_depth("a = [[1, 2], [3]]  # [[[ in a comment", "x.toml")
-    >>> check_toml_depth("a = " + "[" * 100 + "]" * 100, "x.toml")  # doctest: +ELLIPSIS
-    Traceback (most recent call last):
-    ...
-    predsync.errors.PredsyncError: x.toml: line 1: arrays or inline tables nested deeper than 32 ...
-    """
-    depth, line = 0, 1
-    for m in _TOML_TOKEN.finditer(text):
-        tok = m.group()
-        if tok in "[{":
-            depth += 1
-            if depth > max_depth:
-                raise error(
-                    f"{where}: line {line}: arrays or inline tables nested deeper than "
-                    f"{max_depth} levels"
-                )
-        elif tok in "]}":
-            depth = max(0, depth - 1)
-        elif tok == "\n":
-            line += 1
-        else:
-            line += tok.count("\n")

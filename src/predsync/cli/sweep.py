@@ -7,12 +7,14 @@ local cluster), ``--resume`` (skip the cases already in ``DIR/parts``), ``--limi
 
 Exit codes: 0 every case done; 1 some case failed (rerun with ``--resume``); 2 bad input
 (the study file, an option, the output folder, a case too large for a worker), one line;
-130 on Ctrl-C and 143 on ``SIGTERM``, after one line saying how many cases are done.
+130 on Ctrl-C and 143 on ``SIGTERM`` or ``SIGHUP``, after one line saying how many cases are
+done.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from predsync.cli._common import positive_int, print_json
@@ -78,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except StudyInterrupted as exc:
         print(f"predsync sweep: {exc}", file=sys.stderr)
-        return 128 + int(exc.signum)
+        return 130 if exc.signum == signal.SIGINT else 143  # as every command (SIGHUP: 143)
     out = args.out
     if args.json:
         print_json({**res.summary, "out": str(out), "failed_cases": res.failed})

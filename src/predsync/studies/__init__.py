@@ -13,7 +13,7 @@ module        job
 parameters    what may vary, and the admissible range of every value
 spec          the study file -> a checked :class:`Study` (every value, at load)
 cases         the study -> its cases (lazily), their ids, the scenario of each
-resources     the memory of the largest case, checked before dispatch
+memory        the memory of the largest case, checked before dispatch
 task          one case on a worker -> one row per ``method x controller``
 runner        the cases on Dask: resume, bounded dispatch, a clean Ctrl-C
 store         part files (checked on resume) -> the results table (Parquet, CSV)
@@ -39,9 +39,9 @@ from .cases import (
     iter_cases,
     scale_delay,
 )
+from .memory import case_estimates, check_resources, largest_cases
 from .page import write_index, write_summary_figure
 from .parameters import GENERATOR_PARAMETERS, PARAMETERS, SCENARIO_PARAMETERS, STUDY_ENGINES
-from .resources import case_memory, check_resources, largest_case
 from .runner import StudyInterrupted, StudyResult, case_tasks, resolve_engine, run_study
 from .spec import RandomSpec, Study, load_study, loads_study
 from .store import consolidate, load_part, table_columns, write_part
@@ -67,8 +67,8 @@ __all__ = [
     "draw_params",
     "case_id",
     "resolve_engine",
-    "largest_case",
-    "case_memory",
+    "largest_cases",
+    "case_estimates",
     "check_resources",
     "write_part",
     "load_part",

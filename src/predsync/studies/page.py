@@ -1,18 +1,18 @@
 """The study's page: the summary figure (``DIR/summary.png``) and ``DIR/index.html``.
 
-Kept apart from the numbers (:mod:`.summary`) so that the page can move onto the shared
-report templates without touching how a study runs. matplotlib is imported only here,
-and only when a figure is drawn.
+Kept apart from the numbers (:mod:`.summary`): the page is the report's template
+``study.html.j2`` (:mod:`predsync.report.html`), so that a study's page has the look and
+navigation of the other pages of an output directory. matplotlib and jinja2 are imported
+only here, and only when a page is drawn.
 """
 
 from __future__ import annotations
 
-import html
 from pathlib import Path
 
 import numpy as np
 
-from predsync.fileio import atomic_path, write_atomic
+from predsync.fileio import atomic_path
 
 from .spec import Study
 from .summary import gain_table, headline_lines, plot_spec
@@ -100,31 +100,90 @@ def write_summary_figure(study: Study, df, path: Path) -> None:
         plt.close(fig)
 
 
+def _parameters(study: Study, summary: dict) -> list[tuple]:
+    """The study's set-up as ``(name, value, meaning)`` rows of the page's parameter table."""
+    base = {"paper": "the paper's example (Section 6.1)", "file": "scenario file",
+            "generator": "random scenarios (generator)"}[study.base_kind]  # fmt: skip
+    if study.base_kind == "file" and study.base_scenario is not None:
+        base = f"scenario file ({study.base_scenario.name})"
+    rows: list[tuple] = [
+        ("cases", summary.get("planned", summary["cases"]), "grid points x random draws"),
+        ("base", base, "redesigned gains" if study.redesign_gains else ""),
+        ("methods", ", ".join(study.methods), ""),
+        ("controllers", ", ".join(study.controllers), ""),
+        ("engine", summary.get("engine", study.engine), f"asked: {study.engine}"),
+    ]
+    if study.steps is not None:
+        rows.append(("steps", study.steps, "horizon K"))
+    if study.generator:
+        gen = ", ".join(f"{k} = {v}" for k, v in study.generator.items())
+        rows.append(("generator", gen, "random_scenario arguments"))
+    for name, values in study.grid.items():
+        shown = ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values[:12])
+        more = f", ... ({len(values)} values)" if len(values) > 12 else ""
+        rows.append((name, shown + more, "grid"))
+    if study.random is not None:
+        for name, (dist, args) in sorted(study.random.params.items()):
+            rows.append(
+                (name, f"{dist} {list(args)}", f"{study.random.draws} draws, seed {study.seed}")
+            )
+    return rows
+
+
+def _caption(study: Study) -> str:
+    kind, x = plot_spec(study)
+    if kind == "line":
+        return f"Median ISE of each method over the cases at each value of {x} (log scale)."
+    if kind == "histogram":
+        return (
+            "Left: ISE(propagated) / ISE(exact) per case (log10; right of 0: exact better). "
+            f"Right: the same ratio against {x}, with its median."
+            if x
+            else "ISE(propagated) / ISE(exact) per case (log10; right of 0: exact better)."
+        )
+    return "ISE of each method and controller over the cases (log scale)."
+
+
 def write_index(study: Study, df, summary: dict, out_dir: Path) -> None:
-    """``out_dir/index.html``: the figure, the headline numbers and the table head."""
-    import pandas as pd
+    """``out_dir/index.html``: headline, figure, set-up and the head of the table.
 
-    def cell(v: object) -> object:  # empty for a missing value (not <NA>), 4 digits for a float
-        if v is None or v is pd.NA or (isinstance(v, float) and v != v):
-            return ""
-        return f"{v:.4g}" if isinstance(v, float) else v
+    The page uses the report's templates (``templates/study.html.j2``): the same look and
+    navigation as the paper reproduction's pages when ``out_dir`` is ``DIR/studies/NAME``.
+    """
+    from predsync.report.html import find_site_root, frame_table, write_page
 
-    lines = html.escape("\n".join(headline_lines(summary)))
-    head = df.head(20).astype(object).map(cell).to_html(index=False)
-    page = f"""<!doctype html>
-<html><head><meta charset="utf-8"><title>predsync study {html.escape(study.name)}</title>
-<style>body{{font-family:sans-serif;max-width:70em;margin:2em auto}}
-table{{border-collapse:collapse;font-size:80%}}td,th{{border:1px solid #ccc;padding:2px 5px}}
-pre{{margin:0}}</style></head><body>
-<h1>Study: {html.escape(study.name)}</h1>
-<p>{html.escape(study.description)}</p>
-<p><img src="summary.png" alt="summary figure" style="max-width:100%"></p>
-<h2>Headline</h2><pre>{lines}</pre>
-<h2>Results (first 20 of {len(df)} rows; all in <a href="results.csv">results.csv</a>,
-<a href="results.parquet">results.parquet</a>)</h2>
-<div style="overflow-x:auto">
-{head}
-</div>
-</body></html>
-"""
-    write_atomic(out_dir / "index.html", page)
+    shown = [
+        c
+        for c in [
+            "case",
+            *study.varied,
+            "method",
+            "controller",
+            "ise",
+            "settling_step",
+            "max_exact_from",
+            "T_max",
+            "error",
+        ]  # fmt: skip
+        if c in df.columns
+    ]
+    columns, rows = frame_table(df, max_rows=20, columns=list(dict.fromkeys(shown)))
+    write_page(
+        out_dir / "index.html",
+        "study.html.j2",
+        f"Study: {study.name}",
+        site_root=find_site_root(out_dir),
+        study={"name": study.name, "description": study.description},
+        parameters=_parameters(study, summary),
+        headline=headline_lines(summary),
+        figure={"src": "summary.png", "caption": _caption(study)}
+        if (out_dir / "summary.png").exists()
+        else None,
+        results={
+            "columns": columns,
+            "rows": rows,
+            "total": len(df),
+            "missing": {"settling_step": "never", "max_exact_from": "never", "error": ""},
+        },
+        files=["results.csv", "results.parquet", "study.json"],
+    )

@@ -6,19 +6,21 @@ value against this table before anything runs, so that a value no case could run
 one line at load, naming the field, instead of a failure inside a Dask worker.
 
 The limits are chosen so that a case that passes them can be built and run in the memory
-of one machine (the memory a case needs is checked before dispatch by :mod:`.resources`):
+of one machine (the memory a case needs is checked before dispatch by :mod:`.memory`):
 
 ======================  =============  ==================================================
 quantity                limit          why
 ======================  =============  ==================================================
 cases of a study        100,000        one part file per case; the table stays in memory
-``steps``               1,000,000      records are ``(K + 1)`` rows per agent
-delays                  10,000         any delay a case ends with, after ``delay_scale``
+``steps``               1,000,000      records are ``(K + 1)`` rows per agent; a longer
+                                       horizon is one run (``predsync run``), not a study
+delays                  1,000,000      any delay a case ends with, after ``delay_scale``
+                                       (the scenario files' ``MAX_DELAY``)
 agents ``N``            100,000        the batched engine's tested scale
 ``n``, ``q``, ``p``     100            state, exosystem, output dimensions of generated agents
 ``mean_in_degree``      100            edges grow as ``N x mean_in_degree``
 dense topology ``N``    2,000          generating it costs ``N^2 / 2`` random draws
-seeds                   0 .. 2^63 - 1  numpy's integer range
+seeds                   0 .. 2^63 - 1  numpy's integer range (``MAX_SEED``)
 ======================  =============  ==================================================
 
 Examples
@@ -28,11 +30,11 @@ Examples
 >>> check_value("steps", 10**9, "study.steps")
 Traceback (most recent call last):
 ...
-predsync.errors.StudyError: study.steps: expected an integer in 1..1000000, got 1000000000
+predsync.errors.StudyError: study.steps: expected an integer in 1..1,000,000, got 1000000000
 >>> check_value("ic_seed", -1, "grid.ic_seed[0]")  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-predsync.errors.StudyError: grid.ic_seed[0]: expected an integer in 0..9223372036854775807, got -1
+predsync.errors.StudyError: grid.ic_seed[0]: expected an integer in 0..9,223,372,...,807, got -1
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from predsync.errors import StudyError
-from predsync.validation import as_choice, as_float, as_int, describe
+from predsync.validation import MAX_DELAY, MAX_SEED, as_choice, as_float, as_int, describe
 from predsync.vocabulary import ENGINES
 
 __all__ = [
@@ -73,14 +75,10 @@ __all__ = [
 MAX_CASES = 100_000
 #: longest horizon ``K`` of a case
 MAX_STEPS = 1_000_000
-#: largest delay of any edge of any case (after ``delay_scale`` and per-edge delays)
-MAX_DELAY = 10_000
 #: most agents of a generated scenario
 MAX_AGENTS = 100_000
 #: largest state, exosystem and output dimension of a generated scenario
 MAX_DIM = 100
-#: largest seed (numpy draws integers up to ``2**63 - 1``)
-MAX_SEED = 2**63 - 1
 #: most agents of a generated ``"dense"`` topology (its generation is quadratic in ``N``)
 MAX_DENSE_AGENTS = 2_000
 
@@ -122,14 +120,17 @@ class Param:
 
     @property
     def range_text(self) -> str:
-        """The admissible range as a reader writes it: ``(0, 10000]``, ``1..1000000``."""
+        """The admissible range as a reader writes it: ``(0, 1e6]``, ``1..1,000,000``."""
         if self.kind == "int":
-            return f"{int(self.lo)}..{int(self.hi)}"
+            return f"{int(self.lo)}..{int(self.hi):,}"
         return f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]"
 
 
 def _num(x: float) -> str:
-    """``10000`` rather than ``1e+04``, ``1e-08`` for small numbers."""
+    """``1e6`` for a power of ten from 1e5 on (as :mod:`predsync.validation` prints bounds),
+    ``10000`` rather than ``1e+04``, ``1e-08`` for small numbers."""
+    if abs(x) >= 1e5 and math.log10(abs(x)) == int(math.log10(abs(x))):
+        return f"{'-' if x < 0 else ''}1e{int(math.log10(abs(x)))}"
     return str(int(x)) if x == int(x) and abs(x) < 1e16 else f"{x:g}"
 
 

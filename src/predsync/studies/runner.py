@@ -2,7 +2,7 @@
 
 :func:`run_study` composes the other modules::
 
-    cases (iter_cases) -> resume scan (store.load_part) -> resource check (resources)
+    cases (iter_cases) -> resume scan (store.load_part) -> memory check (memory)
       -> engine choice -> Dask tasks (task.run_case) -> parts (store.write_part)
       -> table (store.consolidate) -> headline (summary) -> figure and page (page)
 
@@ -45,12 +45,14 @@ from typing import Any
 
 import numpy as np
 
-from predsync.errors import StudyError
-from predsync.fileio import write_atomic
+from predsync._limits import format_bytes
+from predsync.engines.progress import Progress
+from predsync.errors import StudyError, Terminated
+from predsync.fileio import check_output_dir, write_atomic
 
 from .cases import Case, build_case_scenario, expand_cases
+from .memory import check_resources
 from .page import write_index, write_summary_figure
-from .resources import check_resources, format_bytes
 from .spec import Study
 from .store import OutDir, check_rows, consolidate, has_parts, load_part, study_record, write_part
 from .summary import summarize
@@ -67,6 +69,7 @@ __all__ = [
 
 #: how long to try to reach a scheduler given by address
 CONNECT_TIMEOUT_S = 20.0
+_FORCED = "the batched engine's estimate for the largest case does not fit a worker"
 #: tasks in flight: at least this many, or this many per worker thread
 _MIN_IN_FLIGHT = 16
 _IN_FLIGHT_PER_THREAD = 4
@@ -85,7 +88,7 @@ class StudyInterrupted(KeyboardInterrupt):
     done, total : int
         Cases finished (including those found done by ``resume``) and cases of the run.
     signum : int
-        ``signal.SIGINT`` or ``signal.SIGTERM``.
+        ``signal.SIGINT``, ``signal.SIGTERM`` or ``signal.SIGHUP``.
     """
 
     def __init__(self, done: int, total: int, signum: int = signal.SIGINT) -> None:
@@ -94,12 +97,6 @@ class StudyInterrupted(KeyboardInterrupt):
 
     def __str__(self) -> str:
         return f"interrupted; {self.done} of {self.total} cases done, rerun with --resume"
-
-
-class _Terminated(KeyboardInterrupt):
-    """Raised in the main thread by the ``SIGTERM`` handler of :func:`run_study`."""
-
-    signum = signal.SIGTERM
 
 
 @dataclass
@@ -196,54 +193,35 @@ def _has_dashboard() -> bool:
     return importlib.util.find_spec("bokeh") is not None
 
 
-class _Progress:
-    """Cases done: a tqdm bar on a terminal, a plain line every 30 s otherwise."""
-
-    def __init__(self, total: int, enabled: bool, log: Callable[[str], None]) -> None:
-        self.total, self.done, self.log = total, 0, log
-        self.bar = None
-        self.plain = enabled and not sys.stderr.isatty()
-        self.t0 = self.last = time.monotonic()
-        if enabled and not self.plain:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, unit="case", dynamic_ncols=True)
-
-    def update(self) -> None:
-        self.done += 1
-        if self.bar is not None:
-            self.bar.update(1)
-        elif self.plain and (time.monotonic() - self.last >= 30 or self.done == self.total):
-            self.last = time.monotonic()
-            self.log(
-                f"predsync sweep: {self.done} of {self.total} cases run "
-                f"({100 * self.done / max(self.total, 1):.0f} %, {self.last - self.t0:.0f} s)"
-            )
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
 def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
 
 
+_TERMINATING = (signal.SIGTERM, signal.SIGHUP)
+
+
 @contextlib.contextmanager
 def _signals_raise() -> Iterator[None]:
-    """``SIGTERM`` raises :class:`_Terminated` (like Ctrl-C raises ``KeyboardInterrupt``)."""
+    """``SIGTERM`` and ``SIGHUP`` raise :class:`~predsync.errors.Terminated`, as in the CLI.
+
+    Where a handler is installed already (the CLI's), it is kept.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def on_term(signum, frame):  # noqa: ARG001
-        raise _Terminated()
+        raise Terminated(signal.Signals(signum).name)
 
-    old = signal.signal(signal.SIGTERM, on_term)
+    old = {}
+    for sig in _TERMINATING:
+        if signal.getsignal(sig) in (signal.SIG_DFL, None):
+            old[sig] = signal.signal(sig, on_term)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 @contextlib.contextmanager
@@ -252,7 +230,7 @@ def _signals_ignored() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, *_TERMINATING)}
     try:
         yield
     finally:
@@ -400,8 +378,7 @@ def run_study(
         )
     if scheduler is not None and workers is not None:
         raise StudyError("--workers: only for the local cluster, not with --scheduler")
-    if out.exists() and not out.is_dir():
-        raise StudyError(f"--out: expected a directory, but {out} is a file")
+    check_output_dir("--out", out)  # a file, a device, not writable: one line, before anything
     if not resume and out.is_dir() and has_parts(out):
         raise StudyError(
             f"--out: {out} already holds results of a sweep; pass --resume to continue it "
@@ -419,7 +396,9 @@ def run_study(
         try:
             return run.execute(scheduler, workers, resume, progress, on_case_done, case_fn, t_start)
         except KeyboardInterrupt as exc:
-            signum = getattr(exc, "signum", signal.SIGINT)
+            signum = signal.SIGINT
+            if isinstance(exc, Terminated):
+                signum = getattr(signal, str(exc.args[0]) if exc.args else "", signal.SIGTERM)
             raise StudyInterrupted(run.skipped + run.executed, len(cases), signum) from None
 
 
@@ -463,19 +442,21 @@ class _Run:
         study, out = self.study, self.out
         todo = self.scan(resume)
         n_local = workers or os.cpu_count() or 1
+        forced = None
         if todo and scheduler is None:
             mem = _local_worker_memory(n_local)
-            check_resources(
+            forced = check_resources(
                 study, 0.9 * mem, f"a worker of the local cluster has {format_bytes(mem)}"
             )
         self.outdir.create()
-        self.outdir.sweep_temp_files()
         fn = case_fn or run_case
         if case_fn is not None:
             engine = study.engine if study.engine != "auto" else "reference"
             why = "custom case function"
         elif not todo:
             engine, why = "none", "no case to run"
+        elif forced is not None:
+            engine, why = forced, _FORCED
         else:
             engine, why = resolve_engine(study, _task(study, todo[0], "reference"))
         self.log(
@@ -485,7 +466,9 @@ class _Run:
         timings = {"prepare_s": time.perf_counter() - t_start}
         try:
             if todo:
-                self.dispatch(todo, engine, fn, scheduler, n_local, progress, on_case_done, timings)
+                engine = self.dispatch(
+                    todo, engine, fn, scheduler, n_local, progress, on_case_done, timings
+                )
             else:
                 self.write_record()
         except BaseException:
@@ -529,12 +512,12 @@ class _Run:
         self.wrote = True
 
     def dispatch(self, todo, engine, fn, scheduler, n_local, progress, on_case_done, timings):
-        """Run ``todo`` on the cluster, a bounded number of tasks in flight."""
+        """Run ``todo`` on the cluster, a bounded number of tasks in flight; returns the engine."""
         from distributed import as_completed
 
         t0 = time.perf_counter()
         interrupted = False
-        bar: _Progress | None = None
+        bar: Progress | None = None
         ac = None
         client = None
         with contextlib.ExitStack() as stack:
@@ -547,7 +530,10 @@ class _Run:
                     client = scheduler
                 if scheduler is not None:
                     mem = _worker_memory(client)
-                    check_resources(self.study, None if mem is None else 0.9 * mem)
+                    forced = check_resources(self.study, None if mem is None else 0.9 * mem)
+                    if forced is not None and engine != forced and fn is run_case:
+                        engine = forced
+                        self.log(f"predsync sweep: engine {engine} ({_FORCED})")
                     if not client.nthreads():
                         self.log("predsync sweep: the scheduler has no workers yet; waiting")
                 timings["cluster_s"] = time.perf_counter() - t0
@@ -586,7 +572,9 @@ class _Run:
                 for _ in range(min(window, len(todo))):
                     submit_next()
                 timings["submit_s"] = time.perf_counter() - t0 - timings["cluster_s"]
-                bar = _Progress(len(todo), progress, self.log)
+                bar = Progress(
+                    len(todo), f"sweep {self.study.name}", progress, unit="case", interval=30.0
+                )
                 for fut, rows in ac:
                     case = by_key.pop(fut.key)
                     submit_next()
@@ -631,3 +619,4 @@ class _Run:
                     - timings.get("cluster_s", 0.0)
                     - timings.get("submit_s", 0.0)
                 )
+        return engine

@@ -6,7 +6,7 @@ together (the largest delay after ``delay_scale``, ``delay_min <= delay_max`` in
 the size of a dense topology, the number of cases). A bad value is one line naming the
 file and the field::
 
-    monte.toml: random.params.N.int[1]: expected an integer in 1..100000, got 1000000000
+    monte.toml: random.params.N.int[1]: expected an integer in 1..100,000, got 1000000000
 
 Examples
 --------
@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Any
 
 from predsync.errors import PredsyncError, StudyError
 from predsync.model import Scenario
-from predsync.validation import as_choice, as_float, as_int, check_keys, check_toml_depth, describe
+from predsync.validation import as_choice, as_float, as_int, check_keys, describe, parse_toml
 from predsync.vocabulary import CONTROLLERS, METHODS
 
 from .parameters import (
@@ -315,7 +314,7 @@ def _generator(table: Mapping) -> dict:
     def weight(v, w):
         x = as_float(v, w, positive=True, error=StudyError)
         if x > 1e6:
-            raise StudyError(f"{w}: expected a number in (0, 1000000], got {describe(v)}")
+            raise StudyError(f"{w}: expected a number in (0, 1e6], got {describe(v)}")
         return v
 
     for key, conv in (("delay_range", delay), ("n_range", dim), ("weight_range", weight)):
@@ -365,6 +364,11 @@ def _extreme(study: Study, name: str, default: Any, where: str, pick) -> tuple[A
     return pick(vals, key=lambda vw: vw[0]) if vals else (default, where)
 
 
+def _readable(x: float) -> str:
+    """``83,333`` (not ``8.333e+04``), ``833.3``, ``0.5``."""
+    return f"{math.floor(x):,}" if x >= 1000 else f"{x:.4g}"
+
+
 def _check_scaled_delays(study: Study, largest: int) -> None:
     """The largest delay of any case, ``largest`` scaled by the largest ``delay_scale``."""
     from .cases import scale_delay
@@ -376,8 +380,8 @@ def _check_scaled_delays(study: Study, largest: int) -> None:
     if scale_delay(largest, s) > MAX_DELAY:
         raise StudyError(
             f"{where}: delay_scale {s:g} turns the largest delay ({largest}) into "
-            f"{scale_delay(largest, s)} steps; expected delays <= {MAX_DELAY} "
-            f"(delay_scale <= {MAX_DELAY / largest:.4g})"
+            f"{scale_delay(largest, s):,} steps; expected delays <= {MAX_DELAY:,} "
+            f"(delay_scale <= {_readable(MAX_DELAY / largest)})"
         )
 
 
@@ -431,7 +435,7 @@ def loads_study(text: str, base_dir: str | os.PathLike = ".", path: Path | None 
     Raises
     ------
     StudyError
-        One line naming the field, e.g. ``grid.beta[2]: expected a number in (0, 1000000],
+        One line naming the field, e.g. ``grid.beta[2]: expected a number in (0, 1e6],
         got -1.0``.
 
     Examples
@@ -439,7 +443,7 @@ def loads_study(text: str, base_dir: str | os.PathLike = ".", path: Path | None 
     >>> loads_study('[base]\\nscenario = "paper"\\n[grid]\\nbeta = [0.1, -1]\\n')
     Traceback (most recent call last):
     ...
-    predsync.errors.StudyError: grid.beta[1]: expected a number in (0, 1000000], got -1
+    predsync.errors.StudyError: grid.beta[1]: expected a number in (0, 1e6], got -1
     """
     try:
         return _parse(text, Path(base_dir), path)
@@ -452,12 +456,7 @@ def loads_study(text: str, base_dir: str | os.PathLike = ".", path: Path | None 
 
 def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
     where0 = str(path) if path is not None else "study"
-    text = text.removeprefix("\ufeff")
-    check_toml_depth(text, where0, error=StudyError)
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{where0}: invalid TOML ({exc})") from None
+    doc = parse_toml(text, where0, error=StudyError)  # a BOM, nesting, one-line errors
     check_keys(doc, _TOP_KEYS, where0, error=StudyError)
     meta = _table(doc.get("study", {}), "study")
     check_keys(meta, _STUDY_KEYS, "study", error=StudyError)

@@ -21,7 +21,6 @@ import json
 import math
 import os
 import re
-import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from predsync.errors import StudyError
-from predsync.fileio import atomic_path, write_atomic
+from predsync.fileio import atomic_path, check_output_dir, write_atomic
 from predsync.validation import is_integer, is_number
 from predsync.vocabulary import CONTROLLERS, METHODS
 
@@ -53,11 +52,6 @@ __all__ = [
 MAX_PART_BYTES = 2**20
 _PART_KEYS = ("case_id", "params", "rows")
 _PART_NAME = re.compile(r"^[0-9a-f]{16}\.json$")
-#: temporary files of write_atomic (``.<name>.<random><suffix>``) that a SIGKILL left behind
-_TEMP_NAME = re.compile(
-    r"^\.(?:[0-9a-f]{16}\.json|results\.csv|results\.parquet|summary\.png|index\.html"
-    r"|study\.json)\..+$"
-)
 _INT_FIELDS = ("case", "n_agents", "steps", "settling_step", "max_exact_from", "T_max")
 _FLOAT_FIELDS = ("ise", "final_abs_e", "peak_abs_e", "observer_error_final", "runtime_s")
 
@@ -257,7 +251,8 @@ class OutDir:
     :meth:`create` makes the folder and ``parts/`` (with missing parents, like
     ``mkdir -p``) or raises one line naming ``--out``; :meth:`discard` removes what it
     made while nothing was written into it (a sweep that ends before its first result
-    leaves no empty folders behind).
+    leaves no empty folders behind). Temporary files that a killed run left are removed
+    by the first write into each folder (:func:`predsync.fileio.sweep_stale_temps`).
     """
 
     def __init__(self, path: Path) -> None:
@@ -265,10 +260,13 @@ class OutDir:
         self.made: list[Path] = []
 
     def create(self) -> None:
-        """Create the folder and ``parts/``; refuse a path that is not a writable folder."""
+        """Create the folder and ``parts/``; refuse a path that is not a writable folder.
+
+        The path is checked first as every command checks an output folder
+        (:func:`predsync.fileio.check_output_dir`).
+        """
         out = self.path
-        if out.exists() and not out.is_dir():
-            raise StudyError(f"--out: expected a directory, but {out} is a file")
+        check_output_dir("--out", out)
         parts = out / "parts"
         if parts.exists() and not parts.is_dir():
             raise StudyError(f"--out: expected {parts} to be a directory, but it is a file")
@@ -277,8 +275,6 @@ class OutDir:
         while not p.exists() and p != p.parent:
             chain.append(p)
             p = p.parent
-        if not p.is_dir():
-            raise StudyError(f"--out: cannot create {out}: {p} is not a directory")
         for d in reversed(chain):
             try:
                 d.mkdir()
@@ -288,10 +284,6 @@ class OutDir:
                 self.discard()
                 raise StudyError(f"--out: cannot create {d} ({exc.strerror})") from None
             self.made.append(d)
-        for d in (out, parts):
-            if not os.access(d, os.W_OK | os.X_OK):
-                self.discard()
-                raise StudyError(f"--out: cannot write to {d} (permission denied)")
 
     def discard(self) -> None:
         """Remove the folders :meth:`create` made, if they are still empty."""
@@ -301,22 +293,3 @@ class OutDir:
             except OSError:
                 break
         self.made = []
-
-    def sweep_temp_files(self, older_than_s: float = 60.0) -> int:
-        """Remove temporary files of atomic writes that a killed run left (older than a minute)."""
-        n = 0
-        now = time.time()
-        for d in (self.path, self.path / "parts"):
-            try:
-                entries = list(os.scandir(d))
-            except OSError:
-                continue
-            for e in entries:
-                if _TEMP_NAME.match(e.name) and e.is_file(follow_symlinks=False):
-                    try:
-                        if now - e.stat().st_mtime > older_than_s:
-                            os.unlink(e.path)
-                            n += 1
-                    except OSError:
-                        pass
-        return n
