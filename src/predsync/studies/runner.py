@@ -608,6 +608,8 @@ class _Run:
                 cleanup = _signals_ignored() if interrupted else contextlib.nullcontext()
                 with cleanup, _quiet_dask() if interrupted else contextlib.nullcontext():
                     if bar is not None:
+                        if interrupted:
+                            bar.printed = False  # no "N cases in T s" line: it did not finish
                         bar.close()
                     if interrupted and ac is not None and client is not None:
                         with contextlib.suppress(Exception):
