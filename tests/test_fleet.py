@@ -124,7 +124,20 @@ def test_dare_stack_equals_scipy(n, m, seed, qw):
             continue
         ref = solve_discrete_are(A[g], B[g], qw * np.eye(n), np.eye(m))
         assert ok[g]
-        np.testing.assert_allclose(X[g], ref, rtol=0, atol=1e-9 * max(1.0, np.abs(ref).max()))
+        scale = max(1.0, np.abs(ref).max())
+        ours, theirs = _dare_residual(A[g], B[g], qw, X[g]), _dare_residual(A[g], B[g], qw, ref)
+        # never less accurate than scipy (on ill-conditioned draws scipy's own residual is
+        # the larger one: seed 182, n = 4, m = 1 has 6e-8 against scipy's 4e-3 at |X| ~ 2e6)
+        assert ours <= max(theirs, 1e-12 * scale)
+        if theirs <= 1e-12 * scale:  # scipy accurate: the two solutions agree
+            np.testing.assert_allclose(X[g], ref, rtol=0, atol=1e-9 * scale)
+
+
+def _dare_residual(A, B, qw, P) -> float:
+    """Max-norm residual of ``A^T P A - P - A^T P B (I + B^T P B)^{-1} B^T P A + qw I``."""
+    m = B.shape[1]
+    gain = np.linalg.solve(np.eye(m) + B.T @ P @ B, B.T @ P @ A)
+    return float(np.abs(A.T @ P @ A - P - A.T @ P @ B @ gain + qw * np.eye(A.shape[0])).max())
 
 
 @st.composite
