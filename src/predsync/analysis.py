@@ -21,7 +21,7 @@ from __future__ import annotations
 import heapq
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from predsync.errors import ScenarioError
 
@@ -440,9 +440,12 @@ class NetworkAnalysis:
 
 
 def analyze_network(
-    delays: Delays, q: int, N: int | None = None, bounds: Delays | None = None
+    delays: Any, q: int | None = None, N: int | None = None, bounds: Delays | None = None
 ) -> NetworkAnalysis:
     """Compute every graph number for the delays ``{(j, i): tau}`` (nodes ``0..N``).
+
+    ``delays`` may also be a :class:`~predsync.model.Scenario`: its delays, ``q``, ``N`` and
+    design bounds are used (``analyze_network(sc)`` is :func:`scenario_analysis`).
 
     With ``bounds`` ``{(j, i): tau_bar}`` (``>= tau``; docs/networks.md) the horizons
     ``w_i``, ``H_i`` and exactness times ``T_i`` are those of the bounds, and the loads
@@ -458,7 +461,17 @@ def analyze_network(
     >>> under = analyze_network(tau, q=2, bounds=tb)
     >>> under.T[4], under.w[1], under.load["full_window_arrays"], under.load["shift_register"]
     (33, 25, 81, 42)
+    >>> from predsync.scenarios import paper_example
+    >>> analyze_network(paper_example()).T == net.T
+    True
     """
+    if hasattr(delays, "delays") and hasattr(delays, "agents"):  # a Scenario
+        sc = delays
+        if bounds is None:
+            bounds = _scenario_bounds(sc)
+        delays, q, N = sc.delays(), sc.q if q is None else q, sc.N if N is None else N
+    if q is None:
+        raise TypeError("analyze_network: q (the exosystem dimension) is required for delays")
     if bounds is not None and all(int(bounds[e]) == int(t) for e, t in delays.items()):
         bounds = None
     top = delays if bounds is None else {e: int(bounds[e]) for e in delays}
@@ -490,7 +503,15 @@ def scenario_analysis(scenario) -> NetworkAnalysis:
     >>> scenario_analysis(paper_example()).T[4]
     27
     """
+    return analyze_network(
+        scenario.delays(), scenario.q, scenario.N, bounds=_scenario_bounds(scenario)
+    )
+
+
+def _scenario_bounds(scenario) -> dict[tuple[int, int], int] | None:
+    """The scenario's design bounds, ``None`` without channel keys (docs/networks.md)."""
+    if not (any(e.channel for e in scenario.edges) or scenario.network):
+        return None
     from predsync.network import bounds
 
-    b = bounds(scenario) if any(e.channel for e in scenario.edges) or scenario.network else None
-    return analyze_network(scenario.delays(), scenario.q, scenario.N, bounds=b)
+    return bounds(scenario)

@@ -34,6 +34,9 @@ __all__ = [
     "RECEIVE",
     "SEND",
     "LIVE_RECEIVE",
+    "DELAY_ROUNDING",
+    "GAIN_CONVENTIONS",
+    "METHOD_CHOICES",
     "check_choice",
     "check_method",
     "check_controller",
@@ -68,6 +71,14 @@ RECEIVE: tuple[str, ...] = ("freshest", "playout", "nominal")
 SEND: tuple[str, ...] = ("full", "shift")
 #: receive policies of the live runtime (``predsync live --receive``; default ``playout``)
 LIVE_RECEIVE: tuple[str, ...] = ("playout", "freshest", "nominal")
+#: how a delay in seconds that is not a multiple of ``dt`` becomes steps
+#: (:func:`predsync.timebase.delay_steps`): up (never shorter than the real delay) or nearest
+DELAY_ROUNDING: tuple[str, ...] = ("ceil", "nearest")
+#: the sign of a given feedback gain: predsync's ``u = K x`` (the paper) or python-control's
+#: ``u = -K x`` (what ``control.dlqr`` and ``control.place`` return)
+GAIN_CONVENTIONS: tuple[str, ...] = ("predsync", "control")
+#: what ``predsync run --method`` accepts: a method, or ``all`` (the four, one table)
+METHOD_CHOICES: tuple[str, ...] = (*METHODS, "all")
 
 
 def check_choice(value: object, choices: Sequence[str], where: str) -> str:

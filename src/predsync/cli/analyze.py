@@ -156,6 +156,7 @@ def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
             }
             for a, ad in zip(agents, des.agents, strict=True)
         },
+        "time": _time_report(sc),
         "checks": {
             "dag": True,
             "every_path_reaches_agent_N": _paths_reach_last_agent(delays, sc.N),
@@ -258,6 +259,86 @@ def network_report(sc) -> dict[str, Any]:
     return out
 
 
+def _time_report(sc) -> dict[str, Any]:
+    """``dt``, the delays in seconds, the continuous models and their discretizations, and
+    the agents' own reference maps ``F_i`` (docs/time.md)."""
+    dt = sc.dt
+    exo = sc.exosystem
+    return {
+        "dt": dt,
+        "delays_s": None
+        if dt is None
+        else {f"{e.source}->{e.target}": e.delay * dt for e in sc.edges},
+        "exosystem": None
+        if exo.S_c is None
+        else {"S_c": exo.S_c.tolist(), "S": exo.S.tolist(), "method": "expm(S_c dt)"},
+        "agents": {
+            str(i): {
+                "A_c": ag.A_c.tolist(),
+                "B_c": ag.B_c.tolist(),
+                "A": ag.A.tolist(),
+                "B": ag.B.tolist(),
+                "method": "zero-order hold",
+            }
+            for i, ag in enumerate(sc.agents, 1)
+            if ag.A_c is not None
+        },
+        "reference_maps": {
+            str(i): ag.F.tolist() for i, ag in enumerate(sc.agents, 1) if ag.F is not None
+        },
+        "names": {str(i): ag.name for i, ag in enumerate(sc.agents, 1) if ag.name is not None},
+    }
+
+
+def _time_lines(rep: dict[str, Any]) -> list[str]:
+    t = rep.get("time") or {}
+    if t.get("dt") is None and not t.get("reference_maps"):
+        return []
+    out = []
+    if t.get("dt") is not None:
+        dt = t["dt"]
+        out.append("Time (docs/time.md)")
+        out.append(
+            f"  dt = {dt:g} s: K = {rep['steps']} steps = {rep['steps'] * dt:.6g} s; "
+            f"every prediction exact from t = {max(rep['T'].values()) * dt:.6g} s"
+        )
+        if t["exosystem"] is not None:
+            out.append("  exosystem: given in continuous time, discretized S = expm(S_c dt):")
+            out.extend(_mat_lines("S_c", t["exosystem"]["S_c"]))
+            out.extend(_mat_lines("S", t["exosystem"]["S"]))
+        names = t.get("names", {})
+        for a, m in t["agents"].items():
+            label = f" ({names[a]})" if a in names else ""
+            out.append(
+                f"  agent {a}{label}: given in continuous time, discretized by zero-order hold "
+                "(A = expm(A_c dt), B = int_0^dt expm(A_c s) ds B_c):"
+            )
+            for key in ("A_c", "B_c", "A", "B"):
+                out.extend(_mat_lines(key, m[key]))
+        if t["exosystem"] is not None or t["agents"]:
+            out.append("  every check and design below runs on the discretized models (A, B, S)")
+    if t.get("reference_maps"):
+        out.append("  own reference maps (e_i = C_i x_i + F_i v; the others use exosystem.F):")
+        for a, F in t["reference_maps"].items():
+            out.append(f"    F_{a} = {_mat(F)}")
+    out.append("")
+    return out
+
+
+def _mat_lines(name: str, M) -> list[str]:
+    """``    name = [...]`` on one line, or one row per line when that is too long to read."""
+    one = f"    {name:<3} = {_mat(M)}"
+    if len(one) <= 100:
+        return [one]
+    rows = [_mat([r]) for r in np.atleast_2d(np.asarray(M, dtype=float))]
+    pad = " " * (8 + max(3, len(name)))
+    return (
+        [f"    {name:<3} = [{rows[0]},"]
+        + [f"{pad}{r}," for r in rows[1:-1]]
+        + [f"{pad}{rows[-1]}]"]
+    )
+
+
 def _num(x: float) -> str:
     if x == 0:
         return "0"
@@ -284,6 +365,7 @@ def format_report(rep: dict[str, Any]) -> str:
         f"K = {rep['steps']} steps; node 0 is the exosystem, agents are 1..{N}"
     )
     add("")
+    out.extend(_time_lines(rep))
     add("Graph (Assumption 1: a DAG)")
     add("  topological order: " + " ".join(str(n) for n in rep["order"]))
     by_layer: dict[int, list[str]] = {}
@@ -335,24 +417,25 @@ def format_report(rep: dict[str, Any]) -> str:
     add("")
     add("Windows per edge: P_{j,i} = {0..w_i} (eq. (15))")
     bnd = rep.get("bounds") or rep["delays"]
+    secs = (rep.get("time") or {}).get("delays_s")
+    head = "  edge       tau" + ("  (s)     " if secs is not None else "")
     if nw["ideal"]:
-        add("  edge       tau  weight  window")
+        add(head + "  weight  window")
     else:
-        add(
-            "  edge       tau  tau_bar  weight  window   message: Z_j(s, h), h = tau..tau_bar + w_i"
-        )
+        add(head + "  tau_bar  weight  window   message: Z_j(s, h), h = tau..tau_bar + w_i")
     for e, s in rep["windows"].items():
         j, i = e.split("->")
         lbl = f"{j} -> {i}"
         tau, a = rep["delays"][e], rep["weights"][e]
         n = bnd[e] - tau + s + 1
         arrays = f"{n} array{'s' if n > 1 else ''}"
+        sec = "" if secs is None else f"  {secs[e]:<8.4g}"
         if nw["ideal"]:
-            add(f"  {lbl:<9}  {tau:>3}  {a:>6g}  {{0..{s}}}  ({arrays})")
+            add(f"  {lbl:<9}  {tau:>3}{sec}  {a:>6g}  {{0..{s}}}  ({arrays})")
         else:
             win = f"{{0..{s}}}"
             add(
-                f"  {lbl:<9}  {tau:>3}  {bnd[e]:>7}  {a:>6g}  {win:<8} "
+                f"  {lbl:<9}  {tau:>3}{sec}  {bnd[e]:>7}  {a:>6g}  {win:<8} "
                 f"({arrays}, h = {tau}..{bnd[e] + s})"
             )
     add("")

@@ -67,7 +67,7 @@ from predsync.engines.progress import progress as progress_iter
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
 from predsync.network import Realization, clock_offsets, edge_channels, realize, select
-from predsync.results import SimulationResult, nonfinite_error
+from predsync.results import SimulationResult, nonfinite_error, regulated_output
 from predsync.vocabulary import (
     RECEIVE,
     RECOMPUTE,
@@ -602,7 +602,6 @@ class BatchedEngine(NetworkPath):
             kept = kept - {"predictions"}
         sc = self.scenario
         N, q = self.N, self.q
-        F = np.asarray(sc.exosystem.F, dtype=float)
         rec = self._record_arrays(K + 1, kept)
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         exact = self.method == "exact"
@@ -714,7 +713,7 @@ class BatchedEngine(NetworkPath):
             self.freed_at = freed_at
         if exact and self.window_bytes_steady is None:
             self.window_bytes_steady = 0 if self.freed_at is not None else self.window_bytes_peak
-        e_rec = y_rec + (v_rec @ F.T)[:, None, :]
+        e_rec = regulated_output(sc, y_rec, v_rec)  # e_i = C_i x_i + F_i v
         obs, states = "observers" in kept, "states" in kept
         xs = [x_rec[:, i, : self.n_i[i]] for i in range(N)] if states else None
         us = [u_rec[:, i, : self.m_i[i]] for i in range(N)] if states else None

@@ -24,7 +24,7 @@ from predsync.errors import PredsyncError
 from predsync.model import Scenario
 from predsync.network import NetworkRecord, Realization, clock_offsets, edge_channels, realize
 from predsync.nodes import AgentNode, ExosystemNode, InEdge, Message, OutEdge
-from predsync.results import SimulationResult, nonfinite_error
+from predsync.results import SimulationResult, nonfinite_error, regulated_output
 from predsync.vocabulary import RECEIVE, SEND, check_choice, check_controller, check_method
 
 __all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
@@ -308,7 +308,6 @@ def run_reference(
     )
     sc = scenario
     N, q, p = sc.N, sc.q, sc.p
-    F = np.asarray(sc.exosystem.F, dtype=float)
     obs, states = "observers" in kept, "states" in kept
     rows_obs = K + 1 if obs else 1
     rows_st = K + 1 if states else 1
@@ -360,7 +359,7 @@ def run_reference(
                         use_fill[k, e] = used.filled
             if not math.isfinite(total):
                 _raise_nonfinite(k, rec, net.method)
-    e = y + (v @ F.T)[:, None, :]
+    e = regulated_output(sc, y, v)  # e_i = C_i x_i + F_i v
     return SimulationResult(
         scenario=sc,
         design=design,

@@ -1,0 +1,189 @@
+"""The study's page: the summary figure (``DIR/summary.png``) and ``DIR/index.html``.
+
+Kept apart from the numbers (:mod:`.summary`): the page is the report's template
+``study.html.j2`` (:mod:`predsync.report.html`), so that a study's page has the look and
+navigation of the other pages of an output directory. matplotlib and jinja2 are imported
+only here, and only when a page is drawn.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from predsync.fileio import atomic_path
+
+from .spec import Study
+from .summary import gain_table, headline_lines, plot_spec
+
+__all__ = ["write_summary_figure", "write_index"]
+
+
+def write_summary_figure(study: Study, df, path: Path) -> None:
+    """The study's summary figure (ISE vs the swept parameter, or the gain histogram)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kind, x = plot_spec(study)
+    ok = df[df["error"].isna() & df["ise"].notna() & (df["ise"] > 0)]
+    if kind == "histogram":
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        gains = gain_table(study, df)
+        ax = axes[0]
+        if len(gains):
+            lg = np.log10(gains["gain"].to_numpy())
+            ax.hist(lg, bins=40, color="C0")
+            ax.axvline(0, color="k", lw=1)
+            ax.set_xlabel("log10 ISE(propagated) / ISE(exact)")
+            ax.set_ylabel("cases")
+            ax.set_title(f"gain of exact over propagated ({len(gains)} cases)")
+        else:
+            for m, g in ok.groupby("method", sort=False):
+                ax.hist(np.log10(g["ise"]), bins=40, alpha=0.5, label=m)
+            ax.set_xlabel("log10 ISE")
+            ax.legend()
+        ax = axes[1]
+        if x is not None and x in ok and len(gains):
+            xs = ok.drop_duplicates("case").set_index("case")[x]
+            gx = gains.assign(x=gains["case"].map(xs))
+            ax.scatter(gx["x"], gx["gain"], s=8, alpha=0.5, color="C0")
+            med = gx.groupby("x")["gain"].median()
+            ax.plot(med.index, med.to_numpy(), color="C3", lw=1.5, label="median")
+            ax.axhline(1.0, color="k", lw=1)
+            ax.set_xlabel(x)
+            ax.set_ylabel("ISE(propagated) / ISE(exact)")
+            ax.legend(fontsize=8)
+            ax.set_title(f"gain vs {x}")
+        elif x is not None and x in ok:
+            for k, (m, g) in enumerate(ok.groupby("method", sort=False)):
+                ax.scatter(g[x], g["ise"], s=6, alpha=0.5, label=m, color=f"C{k}")
+            ax.set_xlabel(x)
+            ax.set_yscale("log")
+            ax.set_ylabel("ISE")
+            ax.legend(fontsize=8)
+            ax.set_title(f"ISE vs {x}")
+        else:
+            ax.axis("off")
+    elif kind == "line":
+        fig, ax = plt.subplots(figsize=(6.5, 4.2))
+        for k, ((m, c), g) in enumerate(ok.groupby(["method", "controller"], sort=False)):
+            s = g.groupby(x)["ise"].median()
+            ls = "-" if c == "state" else "--"
+            ax.plot(
+                s.index, s.to_numpy(), ls, marker="o", ms=3, label=f"{m} ({c})", color=f"C{k % 10}"
+            )
+        ax.set_yscale("log")
+        ax.set_xlabel(x)
+        ax.set_ylabel("ISE (median over cases)")
+        ax.set_title(f"{study.name}: ISE vs {x}")
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+    else:
+        fig, ax = plt.subplots(figsize=(6.5, 4.2))
+        groups = [
+            (f"{m}\n{c}", g["ise"].to_numpy())
+            for (m, c), g in ok.groupby(["method", "controller"], sort=False)
+        ]
+        if groups:
+            ax.boxplot([g for _, g in groups], tick_labels=[n for n, _ in groups])
+        ax.set_yscale("log")
+        ax.set_ylabel("ISE")
+        ax.set_title(f"{study.name}: ISE per method")
+    fig.tight_layout()
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
+
+
+def _parameters(study: Study, summary: dict) -> list[tuple]:
+    """The study's set-up as ``(name, value, meaning)`` rows of the page's parameter table."""
+    base = {"paper": "the paper's example (Section 6.1)", "file": "scenario file",
+            "generator": "random scenarios (generator)"}[study.base_kind]  # fmt: skip
+    if study.base_kind == "file" and study.base_scenario is not None:
+        base = f"scenario file ({study.base_scenario.name})"
+    rows: list[tuple] = [
+        ("cases", summary.get("planned", summary["cases"]), "grid points x random draws"),
+        ("base", base, "redesigned gains" if study.redesign_gains else ""),
+        ("methods", ", ".join(study.methods), ""),
+        ("controllers", ", ".join(study.controllers), ""),
+        ("engine", summary.get("engine", study.engine), f"asked: {study.engine}"),
+    ]
+    if study.steps is not None:
+        rows.append(("steps", study.steps, "horizon K"))
+    if study.generator:
+        gen = ", ".join(f"{k} = {v}" for k, v in study.generator.items())
+        rows.append(("generator", gen, "random_scenario arguments"))
+    for name, values in study.grid.items():
+        shown = ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values[:12])
+        more = f", ... ({len(values)} values)" if len(values) > 12 else ""
+        rows.append((name, shown + more, "grid"))
+    if study.random is not None:
+        for name, (dist, args) in sorted(study.random.params.items()):
+            rows.append(
+                (name, f"{dist} {list(args)}", f"{study.random.draws} draws, seed {study.seed}")
+            )
+    return rows
+
+
+def _caption(study: Study) -> str:
+    kind, x = plot_spec(study)
+    if kind == "line":
+        return f"Median ISE of each method over the cases at each value of {x} (log scale)."
+    if kind == "histogram":
+        return (
+            "Left: ISE(propagated) / ISE(exact) per case (log10; right of 0: exact better). "
+            f"Right: the same ratio against {x}, with its median."
+            if x
+            else "ISE(propagated) / ISE(exact) per case (log10; right of 0: exact better)."
+        )
+    return "ISE of each method and controller over the cases (log scale)."
+
+
+def write_index(study: Study, df, summary: dict, out_dir: Path) -> None:
+    """``out_dir/index.html``: headline, figure, set-up and the head of the table.
+
+    The page uses the report's templates (``templates/study.html.j2``): the same look and
+    navigation as the paper reproduction's pages when ``out_dir`` is ``DIR/studies/NAME``.
+    """
+    from predsync.report.html import find_site_root, frame_table, write_page
+
+    shown = [
+        c
+        for c in [
+            "case",
+            *study.varied,
+            "method",
+            "controller",
+            "ise",
+            "settling_step",
+            "max_exact_from",
+            "T_max",
+            "error",
+        ]  # fmt: skip
+        if c in df.columns
+    ]
+    columns, rows = frame_table(df, max_rows=20, columns=list(dict.fromkeys(shown)))
+    write_page(
+        out_dir / "index.html",
+        "study.html.j2",
+        f"Study: {study.name}",
+        site_root=find_site_root(out_dir),
+        study={"name": study.name, "description": study.description},
+        parameters=_parameters(study, summary),
+        headline=headline_lines(summary),
+        figure={"src": "summary.png", "caption": _caption(study)}
+        if (out_dir / "summary.png").exists()
+        else None,
+        results={
+            "columns": columns,
+            "rows": rows,
+            "total": len(df),
+            "missing": {"settling_step": "never", "max_exact_from": "never", "error": ""},
+        },
+        files=["results.csv", "results.parquet", "study.json"],
+    )
