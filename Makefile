@@ -22,8 +22,8 @@ test-all: venv
 	$(BIN)/python -m pytest -q src tests
 
 lint: venv
-	$(BIN)/ruff check src tests
-	$(BIN)/ruff format --check src tests
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)

@@ -1,6 +1,6 @@
 """Designing a fleet of distinct models: predsync.design against a bare scipy loop.
 
-    .venv/bin/python benchmarks/bench_design_fleet.py [--models 10000] [--n 3] [--q 4]
+    .venv/bin/python benchmarks/bench_design_fleet.py [--models 10000] [--n 3] [--q 4] [--smoke]
 
 ``--models`` distinct random agents (``predsync.generate.random_agent``: ``n`` states, one
 input, one output; ``A`` scaled to spectral radius in [0.5, 1.3]) on a chain, exosystem of
@@ -19,6 +19,8 @@ It also prints the largest difference of the designed gains from python-control'
 on a sample of the models. The numbers depend on the BLAS threads: OpenBLAS's threads slow
 small calls down badly on a busy 2-core machine; run with ``OPENBLAS_NUM_THREADS=1`` for the
 single-thread numbers (both sides run in the same process, with the same setting).
+``--smoke``: 40 models, one repeat, 10 checked (tests/test_benchmarks.py; the times mean
+nothing).
 """
 
 from __future__ import annotations
@@ -39,7 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sample", type=int, default=200, help="models checked against dlqr")
+    ap.add_argument("--smoke", action="store_true", help="40 models, 1 repeat: does it run")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.models, args.repeats, args.sample = 40, 1, 10
 
     import control
     from scipy.linalg import solve_discrete_are

@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_sir.py [--repeats 5] [--out DIR]
+    .venv/bin/python benchmarks/bench_sir.py [--repeats 5] [--out DIR] [--smoke]
 
 Prints the median (and min / max) wall time of
 
@@ -10,7 +10,8 @@ Prints the median (and min / max) wall time of
   fits, 72 Delta-table combinations, Figs. 7-8, CSV / JSON / HTML;
 * the bulk ``tau``-step rural predictions for all K - tau + 1 start times, per predictor.
 
-Timings live here, never in tests.
+``--smoke``: one repeat of a tiny study (D = 0.5, T = 2, 2 training runs;
+tests/test_benchmarks.py; the times mean nothing). Timings live here, never in tests.
 """
 
 from __future__ import annotations
@@ -46,9 +47,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=None, help="output directory (default: a temp dir)")
+    ap.add_argument("--smoke", action="store_true", help="1 repeat of a tiny study")
     args = ap.parse_args()
+    params = {"D": 0.5, "T": 2.0} if args.smoke else {}
+    options = {**params, "n_traj": 2} if args.smoke else {}
+    if args.smoke:
+        args.repeats = 1
 
-    p = SIRParams()
+    p = SIRParams(**params)
     i_r, r_r = simulate_rural(p)
     m = p.n_steps - p.tau + 1
     km = fit_sir_koopman(training_trajectories(p, "single"))
@@ -58,8 +64,8 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         out = pathlib.Path(args.out or tmp)
-        times = _time(lambda: reproduce_sir(out, quiet=True), args.repeats)
-    _report("reproduce_sir (paper defaults, all outputs)", times)
+        times = _time(lambda: reproduce_sir(out, quiet=True, **options), args.repeats)
+    _report(f"reproduce_sir ({'tiny' if args.smoke else 'paper defaults'}, all outputs)", times)
 
 
 if __name__ == "__main__":

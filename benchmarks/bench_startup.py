@@ -3,7 +3,7 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_startup.py [--repeats 11] [--json]
+    .venv/bin/python benchmarks/bench_startup.py [--repeats 11] [--json] [--smoke]
 
 Each case runs ``--repeats`` times as a fresh process (the Python interpreter of this
 virtual environment, the installed ``predsync`` script); the median, min and max wall
@@ -11,6 +11,8 @@ times are printed beside the target (0.5 s) and the heavy modules that the proce
 imported (``predsync._DEFERRED_MODULES``: python-control, scipy.signal, matplotlib,
 networkx, xarray, pandas, Dask, tqdm, jinja2).
 The first run of each case is a warm-up of the file cache and is not counted.
+``--smoke``: one run per case and no warm-up (tests/test_benchmarks.py; the times mean
+nothing).
 
 Timings live here, never in tests (tests/test_imports.py guards the imports instead).
 """
@@ -74,10 +76,10 @@ def heavy_imports(kind: str, args: list[str]) -> list[str]:
     return line[-1].split()[1:] if line else ["?"]
 
 
-def measure(argv: list[str], repeats: int) -> list[float]:
-    """Wall times of ``repeats`` fresh processes (after one warm-up run)."""
+def measure(argv: list[str], repeats: int, warm_up: bool = True) -> list[float]:
+    """Wall times of ``repeats`` fresh processes (after one warm-up run if ``warm_up``)."""
     times = []
-    for n in range(repeats + 1):
+    for n in range(int(not warm_up), repeats + 1):
         t0 = time.perf_counter()
         proc = subprocess.run(argv, capture_output=True, cwd=ROOT, check=False)
         dt = time.perf_counter() - t0
@@ -92,12 +94,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=11, help="fresh processes per case")
     ap.add_argument("--json", action="store_true", help="print JSON instead of text")
+    ap.add_argument("--smoke", action="store_true", help="1 run per case, no warm-up")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.repeats = 1
     if args.repeats < 1:
         ap.error("--repeats: expected an integer >= 1")
     out = {}
     for name, (kind, case_args) in cases().items():
-        t = measure(command(kind, case_args), args.repeats)
+        t = measure(command(kind, case_args), args.repeats, warm_up=not args.smoke)
         out[name] = {
             "median_s": statistics.median(t),
             "min_s": min(t),

@@ -17,11 +17,16 @@ timed separately (it is paid once per sweep, not per case).
 study a file may describe (100,000 cases): loading it from a file, building all its
 cases (random draws and a grid), and the first 10 cases alone (``--limit 10``).
 
+``--smoke`` runs both with tiny sizes (4 cases of 20 steps, one repeat, one worker; an
+expansion of 400 cases) to check that the script runs (tests/test_benchmarks.py; the times
+mean nothing).
+
 Run::
 
     .venv/bin/python benchmarks/bench_sweep_overhead.py            # 1,000 cases, 3 repeats
     .venv/bin/python benchmarks/bench_sweep_overhead.py --cases 200 --repeats 1
     .venv/bin/python benchmarks/bench_sweep_overhead.py --expansion
+    .venv/bin/python benchmarks/bench_sweep_overhead.py --smoke
 """
 
 from __future__ import annotations
@@ -78,6 +83,11 @@ def _loop(tasks) -> tuple[float, list[float], float]:
     return time.perf_counter() - t0, per_case, sim
 
 
+def _warm_imports() -> None:
+    """Import the simulation on a worker (returns nothing: a module cannot be pickled)."""
+    import predsync.simulate  # noqa: F401
+
+
 def _sweep(study, workers: int) -> tuple[float, float, dict]:
     t0 = time.perf_counter()
     with (
@@ -90,7 +100,7 @@ def _sweep(study, workers: int) -> tuple[float, float, dict]:
         ) as cluster,
         Client(cluster) as client,
     ):
-        client.run(lambda: __import__("predsync.simulate"))  # warm imports on the workers
+        client.run(_warm_imports)
         startup = time.perf_counter() - t0
         with tempfile.TemporaryDirectory() as out:
             t1 = time.perf_counter()
@@ -101,14 +111,15 @@ def _sweep(study, workers: int) -> tuple[float, float, dict]:
     return startup, wall, parts
 
 
-def _expansion() -> None:
-    """Load and expand the largest admissible studies (from files, in this process)."""
+def _expansion(n_cases: int = MAX_CASES) -> None:
+    """Load and expand studies of ``n_cases`` (default: the largest admissible), from files."""
     draws = (
         '[base]\nscenario = "paper"\n[random]\n'
-        f"draws = {MAX_CASES}\n[random.params]\n"
+        f"draws = {n_cases}\n[random.params]\n"
         "beta = { uniform = [0.05, 0.6] }\nic_seed = { int = [1, 1000000000] }\n"
     )
-    nb, ns = 400, MAX_CASES // 400
+    nb = min(400, n_cases)
+    ns = n_cases // nb
     grid = (
         '[base]\nscenario = "paper"\n[grid]\n'
         f"beta = [{', '.join(f'{0.6 * (k + 1) / nb:.6f}' for k in range(nb))}]\n"
@@ -126,7 +137,7 @@ def _expansion() -> None:
             t2 = time.perf_counter()
             cases = expand_cases(study)
             t3 = time.perf_counter()
-            assert len(first) == 10 and len(cases) == study.n_cases == MAX_CASES
+            assert len(first) == 10 and len(cases) == study.n_cases == nb * ns
             print(
                 f"{label:>13}: {len(cases):,} cases; load {1e3 * (t1 - t0):.1f} ms, first 10 "
                 f"cases {1e3 * (t2 - t1):.1f} ms, all cases {t3 - t2:.2f} s "
@@ -142,8 +153,12 @@ def main() -> None:
     ap.add_argument("--methods", default="exact", help="comma-separated methods per case")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--expansion", action="store_true", help="time loading and case expansion")
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes of both: does it run")
     args = ap.parse_args()
-    if args.expansion:
+    if args.smoke:
+        args.cases, args.repeats, args.steps, args.workers = 4, 1, 20, 1
+        _expansion(400)
+    elif args.expansion:
         _expansion()
         return
     methods = [m.strip() for m in args.methods.split(",")]

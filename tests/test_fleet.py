@@ -454,22 +454,6 @@ def test_fast_paths_of_float_and_int_conversions_change_nothing(x, k, positive):
     )
 
 
-def test_the_fleet_design_benchmark_runs():
-    """``benchmarks/bench_design_fleet.py`` on 40 models: it cannot rot."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    script = Path(__file__).parents[1] / "benchmarks" / "bench_design_fleet.py"
-    out = subprocess.run(
-        [sys.executable, str(script), "--models", "40", "--repeats", "1", "--sample", "10"],
-        capture_output=True, text=True, timeout=120, check=True,
-    )  # fmt: skip
-    assert "40 distinct models" in out.stdout and "design / bare loop" in out.stdout
-    diff = float(out.stdout.rsplit("dlqr: ", 1)[1])
-    assert diff < 1e-8
-
-
 def test_design_refuses_regulator_systems_that_do_not_fit(monkeypatch):
     monkeypatch.setattr("predsync._limits.available_bytes", lambda: 1000)
     with pytest.raises(DesignError) as err:

@@ -8,7 +8,7 @@ still in cache. Both start from the same random ring contents and are checked to
 same new slices; then they are timed in blocks of ``B`` observer steps (``B = 1``: with a
 plant step after every observer step; ``B > 1``: the plant steps after the block).
 
-Usage: ``.venv/bin/python benchmarks/prototype_pair_interleaved.py [B ...]`` (``IT`` env:
+Usage: ``.venv/bin/python benchmarks/archive/prototype_pair_interleaved.py [B ...]`` (``IT`` env:
 rounds, default 12)
 """
 

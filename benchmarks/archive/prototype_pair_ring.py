@@ -5,7 +5,7 @@ and times, in a loop that also does the plant/records work (as ``predsync bench 
 the current steady step, the pair-ring steady step and the delay-free step, side by side.
 Also checks that the pair-ring step produces the same slices as the node-ring step.
 
-Usage: ``.venv/bin/python benchmarks/prototype_pair_ring.py [N] [K] [extra]``
+Usage: ``.venv/bin/python benchmarks/archive/prototype_pair_ring.py [N] [K] [extra]``
 """
 
 from __future__ import annotations

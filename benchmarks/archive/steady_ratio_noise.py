@@ -6,7 +6,7 @@ every pair, the ratio of the mean seconds per step after ``T_N`` (what ``predsyn
 reports) and of the median step, with the exact and delay-free step times (mean / median /
 90th percentile).
 
-Usage: ``.venv/bin/python benchmarks/steady_ratio_noise.py [pairs]``
+Usage: ``.venv/bin/python benchmarks/archive/steady_ratio_noise.py [pairs]``
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ Result (N = 10,000, 2026-12-14): the inbox step costs 1.43 ms with the pairs gro
 ~40,000 rows into the future slices costs more than the contiguous read saves. The values
 agree with the engine to 1e-15.
 
-Usage: ``.venv/bin/python benchmarks/prototype_inbox.py [N] [steps]``
+Usage: ``.venv/bin/python benchmarks/archive/prototype_inbox.py [N] [steps]``
 """
 
 from __future__ import annotations

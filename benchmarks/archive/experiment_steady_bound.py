@@ -1,6 +1,6 @@
 """What bounds the exact method's steady step: its access pattern, not the code that runs it.
 
-Issue 5 asks for ``steady_ratio <= 1.5`` at N = 10,000; the batched engine measures ~1.7.
+The bench target is ``steady_ratio <= 1.5`` at N = 10,000; the batched engine measures ~1.7.
 This script runs the steady phase of the exact method (N = 10,000, the bench scenario) in
 the loop context of :meth:`predsync.engines.batched.BatchedEngine.run` (plant, controller,
 records between two observer steps, so the caches hold what they hold in a real run) and
@@ -18,7 +18,7 @@ It prints the medians and the whole-step ratio ``(plant + gather xi + exact obse
 (plant + delay-free observer)`` that each implementation would give. Nothing here is used
 by the library; the kernel is an experiment, checked against scipy to 1e-12.
 
-Usage: ``.venv/bin/python benchmarks/experiment_steady_bound.py [N] [steps]``
+Usage: ``.venv/bin/python benchmarks/archive/experiment_steady_bound.py [N] [steps]``
 """
 
 from __future__ import annotations
