@@ -16,10 +16,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: venv
-	$(BIN)/python -m pytest -q -m "not slow" src tests
+	$(BIN)/python -m pytest -q -m "not slow"
 
 test-all: venv
-	$(BIN)/python -m pytest -q src tests
+	$(BIN)/python -m pytest -q
 
 lint: venv
 	$(BIN)/ruff check src tests benchmarks
