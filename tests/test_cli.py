@@ -43,6 +43,19 @@ def test_input_errors_are_one_line_exit_2(tmp_path, capsys):
     assert "--out: expected a directory" in capsys.readouterr().err
 
 
+def test_generate_refuses_its_output_before_generating(tmp_path, capsys, monkeypatch):
+    def never(**kwargs):
+        raise AssertionError("generated before the output was checked")
+
+    monkeypatch.setattr("predsync.generate.random_scenario", never)
+    argv = ["generate", "layered", "--agents", "2000", "--out"]
+    for out, needle in ((tmp_path, "is a directory"), ("/dev/full", "is a character device")):
+        assert main([*argv, str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith(f"predsync: error: --out: {out} ")
+        assert needle in err
+
+
 def test_written_files_get_the_usual_permissions(tmp_path):
     """Atomic writes go through mkstemp (mode 0600); the result must be as open() makes it."""
     import os

@@ -13,6 +13,7 @@ import sys
 from predsync.cli._common import (
     float_at_least,
     int_range,
+    output_paths,
     positive_int,
     print_json,
     write_atomic,
@@ -137,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
     from predsync.generate import random_scenario
     from predsync.scenario_io import dump_scenario
 
+    output_paths({"--out": args.out})  # refused before anything is generated
     if args.depth is not None and args.depth > args.agents:
         raise PredsyncError(f"--depth: expected at most --agents = {args.agents}, got {args.depth}")
     if not 1 <= args.n[0] <= args.n[1] <= N_MAX:
