@@ -9,6 +9,7 @@ regulator equations, the per-model PBH tests for Assumption 2.
 from __future__ import annotations
 
 import io
+import re
 from dataclasses import replace
 
 import control
@@ -24,7 +25,6 @@ from predsync.design import (
     SCHUR_TOL,
     _design_stack,
     _model_arrays,
-    _Progress,
     design,
     format_interval,
     is_detectable,
@@ -37,6 +37,7 @@ from predsync.generate import random_agent, random_exosystem, random_scenario
 from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
 from predsync.scenario_io import dump_scenario, loads_scenario
 from predsync.scenarios import paper_example
+from predsync.simulate import simulate
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -376,21 +377,33 @@ def test_design_does_not_import_python_control_until_a_model_needs_it():
     assert out.stdout.strip() == "0"
 
 
-def test_progress_lines_when_stderr_is_not_a_terminal(monkeypatch):
+def test_design_progress_is_the_engines_progress(monkeypatch):
+    """``design(progress=True)`` reports through :class:`predsync.engines.progress.Progress`:
+    plain lines when stderr is not a terminal, nothing during the first two seconds."""
+    from predsync.engines.progress import Progress
+
+    class Eager(Progress):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **{**kwargs, "delay": 0.0, "interval": 0.0})
+
+    sc = random_scenario(N=50, seed=1)
     buf = io.StringIO()
     monkeypatch.setattr("sys.stderr", buf)
-    p = _Progress(10, "design", True, delay=0.0, every=0.0)
-    for _ in range(10):
-        p.update(1)
-    p.close()
-    lines = buf.getvalue().splitlines()
-    assert "\r" not in buf.getvalue() and len(lines) == 11
-    assert lines[0].startswith("design: 1/10 models") and lines[-1].startswith("design: 10/10")
-    buf.truncate(0)
-    quiet = _Progress(10, "design", True)  # default delay 2 s: a fast design prints nothing
-    quiet.update(10)
-    quiet.close()
+    design(sc, progress=True)  # the real Progress: a fast design prints nothing
     assert buf.getvalue() == ""
+    monkeypatch.setattr("predsync.engines.progress.Progress", Eager)
+    design(sc, progress=False)
+    assert buf.getvalue() == ""
+    design(sc, progress=True)
+    text = buf.getvalue()
+    lines = text.splitlines()
+    assert "\r" not in text and len(lines) >= 2
+    assert all(ln.startswith("predsync: design: model ") for ln in lines[:-1])
+    assert re.fullmatch(r"predsync: design: \d+ models in \d+ s", lines[-1])
+    buf.truncate(0)
+    buf.seek(0)
+    simulate(sc, steps=5, engine="reference", progress=True)  # designs, and says so
+    assert "predsync: design: model " in buf.getvalue()
 
 
 # --------------------------------------------------------------------------- loading fleets fast

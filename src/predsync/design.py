@@ -23,8 +23,6 @@ Riccati equations, eigenvalues); a model those solvers cannot settle goes the pe
 
 from __future__ import annotations
 
-import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -531,53 +529,6 @@ def _design_stack(
     return out
 
 
-class _Progress:
-    """Progress on stderr for work that takes long: nothing during the first ``delay`` seconds,
-    then a tqdm bar on a terminal, or a plain line every ``every`` seconds when stderr is not
-    one (a log file gets readable lines, not carriage returns)."""
-
-    def __init__(
-        self, total: int, desc: str, enabled: bool, delay: float = 2.0, every: float = 10.0
-    ) -> None:
-        self.total, self.desc, self.enabled = total, desc, enabled
-        self.delay, self.every = delay, every
-        self.n = 0
-        self.t0 = time.perf_counter()
-        self.last: float | None = None
-        self.bar: Any = None
-        if enabled and getattr(sys.stderr, "isatty", lambda: False)():
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc=desc, unit="model", delay=delay, leave=False)
-
-    def update(self, k: int) -> None:
-        if not self.enabled:
-            return
-        self.n += k
-        if self.bar is not None:
-            self.bar.update(k)
-            return
-        now = time.perf_counter()
-        if now - self.t0 >= self.delay and (self.last is None or now - self.last >= self.every):
-            self.last = now
-            print(
-                f"{self.desc}: {self.n}/{self.total} models ({now - self.t0:.0f} s)",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-        elif self.last is not None:
-            secs = time.perf_counter() - self.t0
-            print(
-                f"{self.desc}: {self.n}/{self.total} models in {secs:.1f} s",
-                file=sys.stderr,
-                flush=True,
-            )
-
-
 #: models designed together in one stack, at most, and the memory of one stack's systems
 _CHUNK = 4096
 _STACK_BYTES = 64 * 2**20
@@ -635,7 +586,9 @@ def design_models(
             error=DesignError,
         )
     out: list[AgentDesign | None] = [None] * U
-    prog = _Progress(U, "design", progress)
+    from predsync.engines.progress import Progress
+
+    prog = Progress(U, "design", progress, unit="model")
     if scenario.protocol.gain_method == "lqr":
         groups: dict[tuple, list[int]] = {}
         for u, mdl in enumerate(arrays):

@@ -144,7 +144,7 @@ def simulate(
         recompute=recompute, max_memory=max_memory, analysis=analysis,
     )  # fmt: skip
     if design is None:
-        design = make_design(scenario)
+        design = make_design(scenario, progress=progress)
     kwargs = dict(windows=windows, record=kept, progress=progress)
     if plan.engine == "reference":
         from predsync.engines.reference import run_reference
