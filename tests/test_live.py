@@ -95,6 +95,7 @@ def test_paper_example_live_five_processes(tmp_path):
     ds = xr.open_dataset(out / "live.nc")
     assert ds.attrs["live_processes"] == 5 and ds.attrs["replay_usage_mismatches"] == 0
     assert ds.attrs["replay_max_abs_difference"] <= 1e-12
+    assert ds.attrs["engine"] == "live"  # what ran, as summaries and files say it
     # the realization in the format of docs/networks.md: scenario edge order, k = 0..K
     pairs = list(zip(ds.edge_from.values.tolist(), ds.edge_to.values.tolist(), strict=True))
     assert pairs == [(0, 1), (0, 2), (1, 2), (1, 3), (1, 4), (2, 4), (3, 4)]
@@ -110,6 +111,7 @@ def test_paper_example_live_five_processes(tmp_path):
 
     sc = _paper(150)
     rep = replay(sc, design(sc), "exact", "state", "playout", md)
+    assert rep.result.engine == "replay" and rep.result.summary()["engine"] == "replay"
     assert np.max(np.abs(ds.xi.values - rep.result.xi)) <= 1e-12
     for i in range(1, 5):
         assert np.max(np.abs(ds[f"x_{i}"].values - rep.result.x[i - 1])) <= 1e-12

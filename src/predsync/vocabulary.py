@@ -28,6 +28,7 @@ __all__ = [
     "CONTROLLERS",
     "ENGINES",
     "ENGINE_CHOICES",
+    "RESULT_ENGINES",
     "RECORD",
     "RECOMPUTE",
     "GAIN_METHODS",
@@ -50,6 +51,10 @@ ENGINES: tuple[str, ...] = ("reference", "batched")
 #: ``"auto"`` (the default: batched, unless its memory estimate does not fit and the
 #: reference engine's does; :func:`predsync.resources.plan_run`)
 ENGINE_CHOICES: tuple[str, ...] = ("auto", *ENGINES)
+#: what produced a ``SimulationResult`` (its ``engine``, in summaries and result files): a
+#: simulation engine, a live run of separate processes (:mod:`predsync.live`) or its replay
+#: in one process from the realized message delays (:func:`predsync.live.replay.replay`)
+RESULT_ENGINES: tuple[str, ...] = (*ENGINES, "live", "replay")
 #: what a run records (``predsync run --record``, ``simulate(record=...)``): outputs
 #: ``v, y, e`` (always), states ``x, u, xhat``, observers ``xi``, predictions ``Xi_{i,r}``
 RECORD: tuple[str, ...] = ("outputs", "states", "observers", "predictions", "all")

@@ -214,8 +214,13 @@ def merge(
     controller: str,
     steps: int,
     attrs: dict[str, Any] | None = None,
+    engine: str = "live",
 ) -> LiveResult:
-    """Merge the logs ``{node: arrays}`` of a run of ``scenario`` (:func:`load_logs`)."""
+    """Merge the logs ``{node: arrays}`` of a run of ``scenario`` (:func:`load_logs`).
+
+    ``engine`` is what the result says ran (:data:`predsync.vocabulary.RESULT_ENGINES`):
+    ``"live"``, or ``"replay"`` for the logs of :func:`predsync.live.replay.replay`.
+    """
     from predsync.results import SimulationResult
 
     K, N, q = int(steps), scenario.N, scenario.q
@@ -258,6 +263,7 @@ def merge(
         y=y,
         e=e,
         predictions=preds,
+        engine=engine,
     )
     edges = [(ed.source, ed.target) for ed in scenario.edges]
     E = len(edges)

@@ -100,7 +100,7 @@ def replay(
             proc.step(k, senders[n])
             proc.log.steps_done = k + 1
     logs = {n: p.log.as_dict("done") for n, p in procs.items()}
-    return merge(logs, scenario, design, analysis, method, controller, K)
+    return merge(logs, scenario, design, analysis, method, controller, K, engine="replay")
 
 
 def max_difference(a, b) -> float:
