@@ -68,12 +68,13 @@ def test_help_and_version_import_no_heavy_module_and_no_numpy():
         assert not {m for m in mods if m.startswith("predsync.cli.")}, args
 
 
-def test_analyze_loads_and_analyses_without_networkx_or_the_study_stack():
+def test_analyze_designs_without_python_control_or_any_heavy_module():
     mods = _modules_after(_cli(["analyze", str(ROOT / "scenarios" / "paper_example.toml")]))
-    assert "predsync.cli.analyze" in mods
-    assert _heavy(mods, ("networkx", "xarray", "pandas", "dask", "tqdm", "jinja2")) == set()
-    # matplotlib and scipy.signal come only with python-control (the gain design)
-    assert "control" in mods or _heavy(mods, ("matplotlib", "scipy.signal")) == set()
+    assert "predsync.cli.analyze" in mods and "predsync.design" in mods
+    # the gains are designed by the stacked solvers (predsync.batched_linalg): no
+    # python-control, and so no scipy.signal or matplotlib; no networkx, no study stack
+    assert _heavy(mods, ("control", "scipy.signal", "matplotlib")) == set()
+    assert _heavy(mods) == set()
 
 
 def test_public_names_resolve_and_the_functions_shadow_their_modules():
