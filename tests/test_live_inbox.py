@@ -129,6 +129,8 @@ def test_the_report_page_of_a_run(tmp_path):
     page = write_report(session, tmp_path).read_text()
     assert "Certificate" in page and "1-&gt;3" in page and "11..13" in page
     assert "1 deadline misses" in page and "Paper example" not in page
+    # the site's navigation, with this page under its own label
+    assert '<a href="index.html" class="current">Live run</a>' in page
     for png in ("live_delays.png", "live_replay.png", "live_misses.png"):
         assert (tmp_path / png).stat().st_size > 10_000 and png in page
     from predsync.cli.live import format_text

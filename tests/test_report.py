@@ -449,3 +449,46 @@ def test_sir_page_leads_with_delta_and_shares_the_site(paper, tmp_path):
     assert '"population"' not in (site / "sir.html").read_text()
     assert "<code>population</code>" in (site / "sir.html").read_text()
     _check_site(site)
+
+
+def _nav(path: Path) -> list[tuple[str, str, bool]]:
+    """``(href, label, current)`` of the links in a page's ``<nav>``."""
+    nav = re.search(r"<nav>(.*?)</nav>", path.read_text(), re.S).group(1)
+    links = re.findall(r'<a href="([^"]*)"( class="current")?>([^<]*)</a>', nav)
+    return [(href, label, bool(cur)) for href, cur, label in links]
+
+
+def test_navigation_labels_are_the_pages_own(paper, tmp_path):
+    from predsync.report.html import find_site_root, write_page
+
+    study = {"study": {"name": "demo", "description": ""}, "headline": ["demo"]}
+    study["results"] = {"columns": [], "rows": [], "total": 0}
+    # a study page outside DIR/studies/NAME: its own index.html, under its own label
+    alone = tmp_path / "alone"
+    write_page(alone / "index.html", "study.html.j2", "Study: demo", **study)
+    assert _nav(alone / "index.html") == [("index.html", "Study: demo", True)]
+    assert "Paper example" not in (alone / "index.html").read_text()
+    # a site whose index.html is a live run's page (any page not of the paper reproduction)
+    site = tmp_path / "live"
+    write_page(site / "index.html", "study.html.j2", "Live run: x", nav_label="Live run", **study)
+    sdir = site / "studies" / "demo"
+    write_page(sdir / "index.html", "study.html.j2", "Study: demo", site_root=site, **study)
+    assert _nav(sdir / "index.html") == [
+        ("../../index.html", "Live run", False),
+        ("index.html", "Study: demo", True),
+    ]
+    (site / "sir.html").write_text("<html><title>not ours</title></html>")  # a foreign file
+    write_page(site / "index.html", "study.html.j2", "Live run: x", nav_label="Live run", **study)
+    assert _nav(site / "index.html") == [
+        ("index.html", "Live run", True),
+        ("studies/demo/index.html", "Study: demo", False),
+    ]
+    # the paper reproduction's pages keep their names, and see the study by its label
+    full = _copy_site(paper[0], tmp_path)
+    write_page(
+        full / "studies" / "demo" / "index.html", "study.html.j2", "Study: demo",
+        site_root=find_site_root(full / "studies" / "demo"), **study,
+    )  # fmt: skip
+    write_index(full)
+    assert _nav(full / "index.html")[0] == ("index.html", "Paper example", True)
+    assert ("studies/demo/index.html", "Study: demo", False) in _nav(full / "index.html")

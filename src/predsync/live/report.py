@@ -106,9 +106,8 @@ def misses_figure(live):
 
 def write_report(session, out: str | Path) -> Path:
     """Write ``out/index.html`` (template ``live.html.j2``) and its figures; return the page."""
-    from predsync.fileio import write_atomic
     from predsync.report.figures import save_figure
-    from predsync.report.html import render_page
+    from predsync.report.html import write_page
 
     out = Path(out)
     live, replayed = session.live, session.replayed
@@ -151,10 +150,12 @@ def write_report(session, out: str | Path) -> Path:
     ]
     if crashes:
         headline.append(f"fault: {crashes}")
-    # no site navigation: it would name DIR/index.html "Paper example" (report.html.site_nav)
-    page = render_page(
+    return write_page(
+        out / "index.html",
         "live.html.j2",
         f"Live run: {res.scenario.name}",
+        site_root=out,
+        nav_label="Live run",
         headline=headline,
         certificate={"columns": columns, "rows": rows},
         latency=(
@@ -188,6 +189,3 @@ def write_report(session, out: str | Path) -> Path:
         ],
         files=["live.nc", "live.csv", "logs/"],
     )
-    path = out / "index.html"
-    write_atomic(path, page)
-    return path

@@ -34,14 +34,18 @@ How a study page uses it (``templates/study.html.j2``)::
 
 ``columns`` are ``(key, header)`` pairs and ``rows`` dicts by key; text columns are
 left-aligned, numbers right-aligned. Links in the navigation are to pages that exist
-when the page is rendered.
+when the page is rendered, each under the label the page itself carries (``nav_label``,
+kept in its ``<meta name="predsync-nav">``): ``DIR/index.html`` is "Paper example" when
+the paper reproduction wrote it and "Live run" when ``predsync live --report`` did.
 """
 
 from __future__ import annotations
 
 import functools
+import html
 import math
 import os
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -55,6 +59,7 @@ __all__ = [
     "frame_table",
     "find_site_root",
     "site_nav",
+    "page_label",
     "render_page",
     "write_page",
 ]
@@ -156,25 +161,61 @@ def find_site_root(page_dir: str | os.PathLike) -> Path | None:
     return d.parent.parent if d.parent.name == "studies" else None
 
 
-def site_nav(site_root: Path | None, page: Path) -> list[dict[str, Any]]:
+_NAV_META = re.compile(r'<meta name="predsync-nav" content="([^"]*)">')
+_TITLE = re.compile(r"<title>(.*?) · predsync</title>", re.S)
+
+
+def page_label(path: str | os.PathLike) -> str | None:
+    """The navigation label of the predsync page at ``path``; ``None`` for any other file.
+
+    The label a page was written with (its ``<meta name="predsync-nav">``), else the title
+    of a predsync page written before pages carried one.
+    """
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return None
+    found = _NAV_META.search(head) or _TITLE.search(head)
+    return html.unescape(found.group(1)).strip() if found else None
+
+
+def site_nav(site_root: Path | None, page: Path, label: str | None = None) -> list[dict[str, Any]]:
     """The navigation entries of ``page``: the pages of ``site_root`` that exist.
 
     Each entry is ``{"href", "label", "current"}``; hrefs are relative to ``page``'s
-    directory. The paper reproduction (``index.html``), the SIR study (``sir.html``)
-    and each study ``studies/NAME/index.html``, in that order.
+    directory. The candidates are ``index.html``, ``sir.html`` and each
+    ``studies/NAME/index.html``, in that order; each is listed under the label it carries
+    (:func:`page_label`), ``page`` itself (which need not exist yet) under ``label``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> d = Path(tempfile.mkdtemp())
+    >>> _ = write_page(d / "index.html", "study.html.j2", "Study: demo", study={"name": "demo",
+    ...     "description": ""}, headline=[], results={"columns": [], "rows": [], "total": 0})
+    >>> site_nav(d, d / "sir.html", "SIR study")  # doctest: +NORMALIZE_WHITESPACE
+    [{'href': 'index.html', 'label': 'Study: demo', 'current': False},
+     {'href': 'sir.html', 'label': 'SIR study', 'current': True}]
     """
     page = Path(page)
     root = Path(site_root) if site_root is not None else page.parent
-    candidates = [(root / "index.html", "Paper example"), (root / "sir.html", "SIR study")]
-    candidates += [
-        (idx, f"Study: {idx.parent.name}") for idx in sorted(root.glob("studies/*/index.html"))
+    candidates = [
+        root / "index.html",
+        root / "sir.html",
+        *sorted(root.glob("studies/*/index.html")),
     ]
+    here = page.resolve()
+    if here not in {c.resolve() for c in candidates}:
+        candidates.append(page)
     nav = []
-    for target, label in candidates:
-        if not (target.exists() or target.resolve() == page.resolve()):
+    for target in candidates:
+        current = target.resolve() == here
+        text = (label or page.stem) if current else page_label(target)
+        if text is None:
             continue
         href = Path(os.path.relpath(target, page.parent)).as_posix()
-        nav.append({"href": href, "label": label, "current": target.resolve() == page.resolve()})
+        nav.append({"href": href, "label": text, "current": current})
     return nav
 
 
@@ -202,6 +243,7 @@ def render_page(
     title: str,
     *,
     nav: Sequence[dict[str, Any]] = (),
+    nav_label: str | None = None,
     **context: Any,
 ) -> str:
     """Render ``templates/<template_name>`` (which extends ``base.html.j2``) to a string.
@@ -215,6 +257,8 @@ def render_page(
         The page title (``<title>`` and the header).
     nav : sequence of dict
         Navigation entries (:func:`site_nav`); none by default.
+    nav_label : str, optional
+        The page's label in the navigation of the other pages (default ``title``).
     **context
         The template's variables.
 
@@ -229,7 +273,9 @@ def render_page(
     from predsync import __version__
 
     template = environment().get_template(template_name)
-    return template.render(title=title, nav=list(nav), version=__version__, **context)
+    return template.render(
+        title=title, nav=list(nav), nav_label=nav_label or title, version=__version__, **context
+    )
 
 
 def write_page(
@@ -238,15 +284,18 @@ def write_page(
     title: str,
     *,
     site_root: str | os.PathLike | None = None,
+    nav_label: str | None = None,
     **context: Any,
 ) -> Path:
     """Render a page with the navigation of ``site_root`` and write it atomically to ``path``.
 
     ``site_root`` is the output directory whose pages the navigation links (the page's
-    own directory by default; :func:`find_site_root` for a study page).
+    own directory by default; :func:`find_site_root` for a study page); ``nav_label`` the
+    page's label there (default ``title``).
     """
     path = Path(path)
     root = Path(site_root) if site_root is not None else None
-    nav = site_nav(root, path)
-    write_atomic(path, render_page(template_name, title, nav=nav, **context))
+    label = nav_label or title
+    nav = site_nav(root, path, label)
+    write_atomic(path, render_page(template_name, title, nav=nav, nav_label=label, **context))
     return path

@@ -762,6 +762,7 @@ def write_index(out_dir: Path) -> Path:
         "index.html.j2",
         "Exact delay compensation: the paper's example, reproduced",
         site_root=out,
+        nav_label="Paper example",
         **index_context(out, summary),
     )
     sir = _read_json(out / "sir_summary.json")

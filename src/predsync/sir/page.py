@@ -196,5 +196,6 @@ def write_sir_page(out_dir: str | os.PathLike, summary: dict[str, Any]) -> Path:
         "sir.html.j2",
         "SIR epidemic application (Section 6.2)",
         site_root=out,
+        nav_label="SIR study",
         **ctx,
     )
