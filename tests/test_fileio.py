@@ -156,11 +156,11 @@ def test_sweep_removes_only_our_stale_temporary_files(tmp_path):
 _WRITER = textwrap.dedent(
     """
     import sys, time
-    from predsync.cli import _signals_as_exceptions
+    from predsync.signals import signals_raise
     from predsync.errors import Terminated
     from predsync.fileio import atomic_path
     try:
-        with _signals_as_exceptions(), atomic_path(sys.argv[1]) as tmp:
+        with signals_raise(), atomic_path(sys.argv[1]) as tmp:
             tmp.write_bytes(b"x" * 2**20)
             print(tmp.name, flush=True)
             time.sleep(60)
@@ -207,3 +207,24 @@ def test_after_sigkill_the_next_run_sweeps_the_leftover(tmp_path):
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["other.csv"]
+
+
+def test_signals_raise_keeps_a_handler_only_when_asked():
+    from predsync.errors import Terminated
+    from predsync.signals import signals_raise
+
+    seen = []
+
+    def mine(signum, frame):
+        seen.append(signum)
+
+    old = signal.signal(signal.SIGHUP, mine)
+    try:
+        with signals_raise(keep_installed=True):  # as run_study does: the caller's is kept
+            os.kill(os.getpid(), signal.SIGHUP)
+        assert seen == [signal.SIGHUP]
+        with pytest.raises(Terminated, match="SIGHUP"), signals_raise():  # as the CLI does
+            os.kill(os.getpid(), signal.SIGHUP)
+        assert seen == [signal.SIGHUP] and signal.getsignal(signal.SIGHUP) is mine
+    finally:
+        signal.signal(signal.SIGHUP, old)

@@ -14,17 +14,16 @@ imports none (it lists :data:`SUMMARIES`), so the command answers without numpy.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
 import os
-import signal
 import sys
 import warnings
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from typing import NoReturn
 
 from predsync import __version__
 from predsync.errors import PredsyncError, Terminated
+from predsync.signals import signals_raise
 
 #: sub-command name -> module in this package that implements it
 COMMANDS: dict[str, str] = {
@@ -91,30 +90,6 @@ def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentPars
     return parser
 
 
-def _terminate(signum: int, frame: object) -> NoReturn:
-    raise Terminated(signal.Signals(signum).name)
-
-
-@contextlib.contextmanager
-def _signals_as_exceptions() -> Iterator[None]:
-    """SIGTERM and SIGHUP raise :class:`Terminated` (a ``KeyboardInterrupt``) while a command
-    runs, so that ``finally`` blocks and :func:`predsync.fileio.atomic_path` clean up."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {}
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        with contextlib.suppress(OSError, ValueError):
-            old[sig] = signal.signal(sig, _terminate)
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
 def _error(msg: str) -> int:
     msg = " ".join(str(msg).split("\n"))
     print(f"predsync: error: {msg}", file=sys.stderr)
@@ -131,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     debug = bool(os.environ.get("PREDSYNC_TRACEBACK"))
     try:
-        with _signals_as_exceptions(), warnings.catch_warnings():
+        with signals_raise(), warnings.catch_warnings():
             # numpy's and scipy's overflow/invalid-value warnings would add lines to stderr;
             # predsync checks every number it reports (non-finite runs stop with one line)
             if not debug:

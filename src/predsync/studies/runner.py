@@ -49,6 +49,7 @@ from predsync._limits import format_bytes
 from predsync.engines.progress import Progress
 from predsync.errors import StudyError, Terminated
 from predsync.fileio import check_output_dir, write_atomic
+from predsync.signals import TERMINATING, signals_raise
 
 from .cases import Case, build_case_scenario, expand_cases
 from .memory import check_resources
@@ -197,40 +198,13 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
 
 
-_TERMINATING = (signal.SIGTERM, signal.SIGHUP)
-
-
-@contextlib.contextmanager
-def _signals_raise() -> Iterator[None]:
-    """``SIGTERM`` and ``SIGHUP`` raise :class:`~predsync.errors.Terminated`, as in the CLI.
-
-    Where a handler is installed already (the CLI's), it is kept.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_term(signum, frame):  # noqa: ARG001
-        raise Terminated(signal.Signals(signum).name)
-
-    old = {}
-    for sig in _TERMINATING:
-        if signal.getsignal(sig) in (signal.SIG_DFL, None):
-            old[sig] = signal.signal(sig, on_term)
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
 @contextlib.contextmanager
 def _signals_ignored() -> Iterator[None]:
     """Ignore Ctrl-C and ``SIGTERM`` while shutting down (a second Ctrl-C cannot cut it short)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, *_TERMINATING)}
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, *TERMINATING)}
     try:
         yield
     finally:
@@ -392,7 +366,7 @@ def run_study(
 
     cases = expand_cases(study, limit)
     run = _Run(study, out, cases, log)
-    with _signals_raise():
+    with signals_raise(keep_installed=True):  # the CLI's handler, if any, is kept
         try:
             return run.execute(scheduler, workers, resume, progress, on_case_done, case_fn, t_start)
         except KeyboardInterrupt as exc:
