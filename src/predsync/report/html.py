@@ -184,7 +184,7 @@ def site_nav(site_root: Path | None, page: Path, label: str | None = None) -> li
     """The navigation entries of ``page``: the pages of ``site_root`` that exist.
 
     Each entry is ``{"href", "label", "current"}``; hrefs are relative to ``page``'s
-    directory. The candidates are ``index.html``, ``sir.html`` and each
+    directory. The candidates are ``index.html``, ``sir.html``, ``platoon.html`` and each
     ``studies/NAME/index.html``, in that order; each is listed under the label it carries
     (:func:`page_label`), ``page`` itself (which need not exist yet) under ``label``.
 
@@ -203,6 +203,7 @@ def site_nav(site_root: Path | None, page: Path, label: str | None = None) -> li
     candidates = [
         root / "index.html",
         root / "sir.html",
+        root / "platoon.html",
         *sorted(root.glob("studies/*/index.html")),
     ]
     here = page.resolve()
