@@ -155,7 +155,7 @@ def test_paper_example_numbers_from_brute_force():
     assert net.windows == {e: w_bf[e[1]] for e in PAPER_DELAYS}
     for key in ("full_window_arrays", "C_max", "C_bound", "shift_register", "received", "sent"):
         assert net.load[key] == load_bf[key], key
-    # ... and the enumeration gives the numbers the issue and docs quote
+    # ... and the enumeration gives the numbers the docs quote
     assert {i: w_bf[i] for i in range(1, 5)} == {1: 21, 2: 9, 3: 11, 4: 0}
     assert {i: T_bf[i] for i in range(1, 5)} == {1: 4, 2: 10, 3: 15, 4: 27}
     assert (load_bf["full_window_arrays"], load_bf["C_max"]) == (57, 114)

@@ -1,6 +1,6 @@
 """The batched engine equals the reference engine (1e-10 relative) and the literal paper.
 
-Issue 5 items 1-2: random DAGs with several sinks and heterogeneous agents, all four
+Random DAGs with several sinks and heterogeneous agents, all four
 methods, both controllers, predictions too; ``recompute="always"`` equals ``"auto"``; the
 steady phase holds the history of last entries, not whole windows.
 """
