@@ -450,6 +450,7 @@ def write_platoon_page(out_dir: Path, summary: dict[str, Any]) -> Path:
         "platoon.html.j2",
         "A vehicle platoon over delayed V2V links",
         site_root=out,
+        nav_label="Platoon",
         s=s,
         lead=lead,
         metrics={"columns": METRIC_COLUMNS, "rows": rows},
