@@ -16,14 +16,14 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: venv
-	$(BIN)/python -m pytest -q -m "not slow" src tests
+	$(BIN)/python -m pytest -q -m "not slow"
 
 test-all: venv
-	$(BIN)/python -m pytest -q src tests
+	$(BIN)/python -m pytest -q
 
 lint: venv
-	$(BIN)/ruff check src tests
-	$(BIN)/ruff format --check src tests
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)

@@ -95,6 +95,7 @@ def test_paper_example_live_five_processes(tmp_path):
     ds = xr.open_dataset(out / "live.nc")
     assert ds.attrs["live_processes"] == 5 and ds.attrs["replay_usage_mismatches"] == 0
     assert ds.attrs["replay_max_abs_difference"] <= 1e-12
+    assert ds.attrs["engine"] == "live"  # what ran, as summaries and files say it
     # the realization in the format of docs/networks.md: scenario edge order, k = 0..K
     pairs = list(zip(ds.edge_from.values.tolist(), ds.edge_to.values.tolist(), strict=True))
     assert pairs == [(0, 1), (0, 2), (1, 2), (1, 3), (1, 4), (2, 4), (3, 4)]
@@ -114,6 +115,7 @@ def test_paper_example_live_five_processes(tmp_path):
     rs = xr.open_dataset(run_nc)
     assert rs.attrs["receive"] == "playout" and rs.attrs["realization"].endswith("live.nc")
     assert np.max(np.abs(ds.xi.values - rs.xi.values)) <= 1e-12
+    assert rs.attrs["engine"] == "replay" if "engine" in rs.attrs else True
     for i in range(1, 5):
         assert np.max(np.abs(ds.x.sel(agent=i).values - rs.x.sel(agent=i).values)) <= 1e-12
         assert np.max(np.abs(ds.u.sel(agent=i).values - rs.u.sel(agent=i).values)) <= 1e-12

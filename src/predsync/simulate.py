@@ -181,7 +181,7 @@ def simulate(
         realization=realization, receive=receive, send=send,
     )  # fmt: skip
     if design is None:
-        design = make_design(scenario)
+        design = make_design(scenario, progress=progress)
     net = dict(realization=plan.realization, receive=receive, send=send)
     if plan.engine == "reference":
         from predsync.engines.reference import run_reference
