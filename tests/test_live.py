@@ -115,7 +115,7 @@ def test_paper_example_live_five_processes(tmp_path):
     rs = xr.open_dataset(run_nc)
     assert rs.attrs["receive"] == "playout" and rs.attrs["realization"].endswith("live.nc")
     assert np.max(np.abs(ds.xi.values - rs.xi.values)) <= 1e-12
-    assert rs.attrs["engine"] == "replay" if "engine" in rs.attrs else True
+    assert rs.attrs["engine"] in ("reference", "batched")  # the simulation engines replayed it
     for i in range(1, 5):
         assert np.max(np.abs(ds.x.sel(agent=i).values - rs.x.sel(agent=i).values)) <= 1e-12
         assert np.max(np.abs(ds.u.sel(agent=i).values - rs.u.sel(agent=i).values)) <= 1e-12
