@@ -392,7 +392,10 @@ def test_a_study_that_loads_runs_without_a_traceback(generator, name_index, step
     assert bigs, "a study that loads has at least one largest case"
     for case in expand_cases(study):
         assert all(parameter(n).kind == "choice" or np.isfinite(v) for n, v in case.params.items())
-    if any(big.N > 60 or big.steps > 60 for big in bigs) or max(case_estimates(study).values()) > 50 * 2**20:
+    if (
+        any(big.N > 60 or big.steps > 60 for big in bigs)
+        or max(case_estimates(study).values()) > 50 * 2**20
+    ):
         event("accepted, too large to run here")
         return  # admissible, but too large to run in a unit test
     ran = 0
