@@ -50,6 +50,12 @@ _EXPORTS: dict[str, str] = {
     "Scenario": "model",
     "AgentNode": "nodes",
     "ExosystemNode": "nodes",
+    "Message": "nodes",
+    "Burst": "network",
+    "Channel": "network",
+    "Network": "network",
+    "load_realization": "network",
+    "realize": "network",
     "SimulationResult": "results",
     "dump_scenario": "scenario_io",
     "load_scenario": "scenario_io",
@@ -82,11 +88,15 @@ _DEFERRED_MODULES: tuple[str, ...] = (
 __all__ = [
     "Agent",
     "AgentNode",
+    "Burst",
+    "Channel",
     "Design",
     "DesignError",
     "Edge",
     "Exosystem",
     "ExosystemNode",
+    "Message",
+    "Network",
     "NetworkAnalysis",
     "PredsyncError",
     "Protocol",
@@ -99,11 +109,13 @@ __all__ = [
     "dump_scenario",
     "from_control",
     "intersample",
+    "load_realization",
     "load_scenario",
     "loads_scenario",
     "make_acyclic",
     "paper_example",
     "random_scenario",
+    "realize",
     "scenario_from_arrays",
     "scenario_from_digraph",
     "scenario_from_statespace",
@@ -120,7 +132,8 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.generate import random_scenario
     from predsync.interop import from_control
     from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-    from predsync.nodes import AgentNode, ExosystemNode
+    from predsync.network import Burst, Channel, Network, load_realization, realize
+    from predsync.nodes import AgentNode, ExosystemNode, Message
     from predsync.results import SimulationResult
     from predsync.scenario_io import (
         dump_scenario,

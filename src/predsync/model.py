@@ -24,6 +24,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from predsync.network import Channel, Network
+
 __all__ = ["Agent", "Exosystem", "Edge", "Protocol", "Scenario"]
 
 Array = np.ndarray
@@ -69,12 +71,15 @@ class Agent:
 
     ``K`` and ``L`` are ``None`` when they are to be designed
     (:func:`predsync.design.design`). ``x0``, ``xi0`` and ``xhat0`` default to zeros.
+    ``clock_offset`` ``c_i``: the agent's step counter reads ``k + c_i`` at true step ``k``
+    (docs/networks.md).
 
     ``F`` is the agent's reference map ``F_i`` (``e_i = C_i x_i + F_i v``; ``None``: the
     exosystem's ``F``). ``A_c``, ``B_c`` hold the continuous-time model
     ``dx/dt = A_c x + B_c u`` when the agent was given in continuous time; ``A``, ``B`` are
     then its zero-order-hold discretization on the scenario's ``dt``
     (:func:`predsync.timebase.zoh`), recomputed by :func:`predsync.scenario_io.validate`.
+
     """
 
     A: Array
@@ -89,6 +94,7 @@ class Agent:
     F: Array | None = None
     A_c: Array | None = None
     B_c: Array | None = None
+    clock_offset: int = 0
 
     @property
     def continuous(self) -> bool:
@@ -113,12 +119,17 @@ class Agent:
 
 @dataclass(frozen=True)
 class Edge:
-    """Directed edge ``j -> i`` (agent ``i`` receives from ``j``), ``a_{i,j}``, ``tau_{j,i}``."""
+    """Directed edge ``j -> i`` (agent ``i`` receives from ``j``), ``a_{i,j}``, ``tau_{j,i}``.
+
+    ``channel`` (:class:`predsync.network.Channel`): jitter, loss, mismatch and the design
+    bound of the edge (``None``: the ``[network]`` defaults, else the ideal network).
+    """
 
     source: int
     target: int
     delay: int
     weight: float = 1.0
+    channel: Channel | None = None
 
 
 @dataclass(frozen=True)
@@ -126,6 +137,8 @@ class Protocol:
     """Protocol settings: coupling gain ``beta`` (``None``: chosen), controller type,
     and the LQR weights used when gains are designed (``Q = q_weight I``, ``R = r_weight I``).
     ``gain_method`` is ``"lqr"`` or ``"place"`` (poles at ``poles`` radius, see design).
+    ``receive`` (``freshest``, ``playout``, ``nominal``) and ``send`` (``full``, ``shift``):
+    how agents use and send messages over a real network (docs/networks.md).
     """
 
     beta: float | None = None
@@ -133,6 +146,8 @@ class Protocol:
     q_weight: float = 1.0
     r_weight: float = 1.0
     gain_method: str = "lqr"
+    receive: str = "freshest"
+    send: str = "full"
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,6 +166,8 @@ class Scenario:
     protocol : Protocol
     dt : float or None
         The sampling period in seconds (``None``: time is counted in steps only).
+    network : Network or None
+        The ``[network]`` section: seed and default channel (docs/networks.md).
     """
 
     name: str
@@ -160,6 +177,7 @@ class Scenario:
     edges: tuple[Edge, ...]
     protocol: Protocol = field(default_factory=Protocol)
     dt: float | None = None
+    network: Network | None = None
 
     @property
     def N(self) -> int:

@@ -19,6 +19,7 @@ from predsync.analysis import NetworkAnalysis
 from predsync.design import Design
 from predsync.errors import NonFiniteError
 from predsync.model import Scenario
+from predsync.network import NetworkRecord
 
 __all__ = [
     "EXACT_RTOL",
@@ -212,6 +213,9 @@ class SimulationResult:
         What was recorded: ``outputs`` and any of ``states``, ``observers``, ``predictions``.
     xi_final : (N, q) array or None
         ``xi_i(K)`` (kept when ``xi`` is not recorded, for ``observer_error_final``).
+    network : NetworkRecord or None
+        The realization and what every receiver used (docs/networks.md); ``None`` for
+        ``delay-free`` (no channel).
     intersample : predsync.timebase.Intersample or None
         The continuous plants on ``M`` sub-steps per period (``simulate(..., intersample=M)``).
     """
@@ -233,6 +237,7 @@ class SimulationResult:
     engine: str = ""
     recorded: frozenset[str] = ALL_RECORDED
     xi_final: Array | None = None
+    network: NetworkRecord | None = None
     intersample: Any = None
 
     # -- checks --------------------------------------------------------------------------
@@ -313,14 +318,20 @@ class SimulationResult:
             }
 
     # -- exactness (Lemma 1) -------------------------------------------------------------
-    def prediction_errors(self) -> dict[tuple[int, int], Array]:
-        """``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})|`` per edge, shape ``(K+1,)``.
+    def _horizon_of(self) -> dict[tuple[int, int], int]:
+        """``tau_bar_{i,r}`` per edge: the step the recorded prediction ``Xi_{i,r}(k) =
+        Z_i(k, tau_bar_{i,r})`` looks ahead (``tau_{i,r}`` in the ideal network)."""
+        return self.analysis.bounds or self.scenario.delays()
 
-        Entries with ``k + tau_{i,r} > K`` (target not simulated) are ``nan``.
+    def prediction_errors(self) -> dict[tuple[int, int], Array]:
+        """``|Xi_{i,r}(k) - xi_i(k + tau_bar_{i,r})|`` per edge, shape ``(K+1,)``.
+
+        ``tau_bar = tau`` in the ideal network (docs/networks.md). Entries with
+        ``k + tau_bar_{i,r} > K`` (target not simulated) are ``nan``.
         """
         if self.xi is None:
             return {}
-        tau = self.scenario.delays()
+        tau = self._horizon_of()
         out: dict[tuple[int, int], Array] = {}
         for (i, r), P in self.predictions.items():
             t = tau[(i, r)]
@@ -338,11 +349,12 @@ class SimulationResult:
         ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| <= 1e-9 (1 + |xi_i(k + tau_{i,r})|)`` for every
         ``k0 <= k <= K - tau_{i,r}``; ``None`` if the test fails at ``k = K - tau_{i,r}`` (or
         the run is shorter than ``tau_{i,r}``). Lemma 1: ``<= T_i``. Empty unless ``exact``
-        (with ``predictions`` recorded).
+        (with ``predictions`` recorded). Under design bounds ``tau_bar`` takes the place of
+        ``tau`` (docs/networks.md, "The certificate, extended").
         """
         if self.xi is None:
             return {}
-        tau = self.scenario.delays()
+        tau = self._horizon_of()
         out: dict[tuple[int, int], int | None] = {}
         for (i, r), P in sorted(self.predictions.items()):
             t = tau[(i, r)]
@@ -388,7 +400,7 @@ class SimulationResult:
         if self.method != "exact" or "predictions" not in self.recorded or self.xi is None:
             return None
         T = self.analysis.T
-        tau = self.scenario.delays()
+        tau = self._horizon_of()
         ex = self.exactness()
         by_T = late = never = short = 0
         worst: tuple[int, str] | None = None
@@ -464,7 +476,69 @@ class SimulationResult:
             out["settling_time"] = None if settle is None else settle * self.scenario.dt
         if self.intersample is not None:
             out["intersample"] = self.intersample.summary()
+        out.update(self.network_summary())
         return out
+
+    def guarantee(self) -> str | None:
+        """Which guarantee holds, in one line (docs/networks.md#exactness-under-bounded-jitter).
+
+        Within the bound: predictions are exact from ``T_i`` computed with ``tau_bar`` and no
+        fill is used (the claim; ``prediction_exact_from`` shows from which step). Beyond it:
+        no guarantee, and the reasons. ``None`` for ``delay-free`` (no channel).
+
+        Examples
+        --------
+        >>> from predsync.scenarios import paper_example
+        >>> from predsync.simulate import simulate
+        >>> simulate(paper_example(steps=60)).guarantee()
+        'within the bound: exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)'
+        """
+        net = self.network
+        if net is None:
+            return None
+        if net.within_bound():
+            return (
+                "within the bound: exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)"
+            )
+        return "beyond the bound, no guarantee: " + "; ".join(net.why_not())
+
+    def network_summary(self) -> dict[str, Any]:
+        """The network part of :meth:`summary` (docs/networks.md; empty for ``delay-free``).
+
+        Keys: ``receive``, ``send``, ``realization`` (``ideal``, ``seed N`` or the replayed
+        file), ``lost_messages``, ``within_bound``, ``guarantee`` (:meth:`guarantee`),
+        ``fill_steps`` and ``max_age`` ``{"j->i": int}`` over every edge (``max_age``
+        ``None``: nothing used), ``outside_bound`` ``{"j->i": steps}`` (only edges with some),
+        ``within_bound`` (the claim's hypothesis held: every message used from
+        ``k = tau_bar`` on was ``tau..tau_bar`` old, stamps read without clock offsets, policy
+        ``freshest`` or ``playout``) and ``bounds`` ``{"j->i": tau_bar}`` where it differs
+        from the delay.
+        """
+        net = self.network
+        if net is None:
+            return {}
+        labels = [f"{e.source}->{e.target}" for e in self.scenario.edges]
+        fills = net.fill_steps()
+        ages = net.max_age()
+        outside = net.outside_bound()
+        return {
+            "receive": net.receive,
+            "send": net.send,
+            "realization": net.realization.source,
+            "lost_messages": int(net.realization.lost().sum()),
+            "within_bound": bool(net.within_bound()),
+            "guarantee": self.guarantee(),
+            "fill_steps": {lb: int(n) for lb, n in zip(labels, fills, strict=True)},
+            "max_age": {
+                lb: (int(a) if a >= 0 else None) for lb, a in zip(labels, ages, strict=True)
+            },
+            "outside_bound": {lb: int(n) for lb, n in zip(labels, outside, strict=True) if n},
+            "bounds": {
+                lb: ch.bound
+                for lb, ch in zip(labels, net.channels, strict=True)
+                if ch.bound != ch.delay
+            },
+        }
 
     # -- time ----------------------------------------------------------------------------
     @property
@@ -680,8 +754,51 @@ class SimulationResult:
         return self._network_dataset(ds)
 
     def _network_dataset(self, ds):
-        """The network's variables (``message_delay(edge, k)``, ..., docs/networks.md), added
-        to :meth:`to_dataset`'s Dataset; none for the ideal network."""
+        """The network variables of docs/networks.md added to the run's dataset.
+
+        ``message_delay(edge, k)`` (the realization: arrival step minus send step, ``-1``
+        lost), ``message_age(edge, k)`` (the age the receiver read the message it used at,
+        ``-1``: none) and ``fill(edge, k)``, with coordinates ``edge_from``, ``edge_to`` and
+        ``edge_bound`` (``tau_bar``) in the scenario's edge order; attributes ``receive``,
+        ``send``, ``realization``, ``within_bound``. Over the ideal network (every message
+        ``tau`` late, ``tau_bar = tau``, no clock offsets) only the attributes: the
+        variables would repeat the delays. Nothing for ``delay-free``.
+        """
+        net = self.network
+        if net is None:
+            return ds
+        ds.attrs.update(
+            receive=net.receive,
+            send=net.send,
+            realization=net.realization.source,
+            within_bound=int(net.within_bound()),
+        )
+        if net.ideal():
+            return ds
+        ds["message_delay"] = (
+            ("edge", "k"),
+            net.realization.message_delay,
+            {"long_name": "delay of the message sent at k: arrival step - k (-1: lost)",
+             "units": "steps"},
+        )  # fmt: skip
+        ds["message_age"] = (
+            ("edge", "k"),
+            net.ages().T,
+            {"long_name": "age (receiver's clock - stamp) of the message used at k (-1: none)",
+             "units": "steps"},
+        )  # fmt: skip
+        ds["fill"] = (
+            ("edge", "k"),
+            net.fills().T.astype(np.int8),
+            {"long_name": "1 if the receiver filled entries by S at k", "units": "1"},
+        )
+        ds = ds.assign_coords(
+            edge_bound=(
+                "edge",
+                np.array([ch.bound for ch in net.channels], dtype=np.int32),
+                {"long_name": "design bound tau_bar_{j,i}", "units": "steps"},
+            ),
+        )
         return ds
 
     # -- display -------------------------------------------------------------------------

@@ -13,16 +13,19 @@ from __future__ import annotations
 import operator
 from collections.abc import Iterable, Mapping
 
-from predsync.analysis import analyze_network
+from predsync.analysis import scenario_analysis
 from predsync.design import Design
 from predsync.design import design as make_design
 from predsync.errors import PredsyncError
 from predsync.model import Scenario
+from predsync.network import Realization
 from predsync.results import SimulationResult
 from predsync.validation import MAX_STEPS
 from predsync.vocabulary import (
     ENGINE_CHOICES,
+    RECEIVE,
     RECOMPUTE,
+    SEND,
     check_choice,
     check_controller,
     check_method,
@@ -46,6 +49,9 @@ def simulate(
     record: str | Iterable[str] | None = "all",
     max_memory: int | str | None = None,
     intersample: int | None = None,
+    realization: Realization | None = None,
+    receive: str | None = None,
+    send: str | None = None,
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
 
@@ -93,6 +99,14 @@ def simulate(
         ``M``: also rebuild every continuous-time plant on ``M`` sub-steps per sampling
         period under its held input, exactly (:func:`predsync.timebase.intersample`), into
         ``result.intersample``; needs ``dt``, a continuous agent and the states recorded.
+    realization : Realization, optional
+        The network's behaviour (:mod:`predsync.network`): default
+        :func:`predsync.network.realize` of the scenario's channels and seed (the ideal
+        network without channels); :func:`predsync.network.load_realization` replays one.
+    receive, send : str, optional
+        Receive policy (``freshest``, ``playout``, ``nominal``) and send mode (``full``,
+        ``shift``; ``shift`` runs in the reference engine, which ``engine="auto"`` then
+        takes); default the scenario's ``protocol`` (docs/networks.md).
 
     Returns
     -------
@@ -128,6 +142,8 @@ def simulate(
     check_controller(controller)
     check_choice(engine, ENGINE_CHOICES, "engine")
     check_choice(recompute, RECOMPUTE, "recompute")
+    receive = check_choice(receive or scenario.protocol.receive, RECEIVE, "receive")
+    send = check_choice(send or scenario.protocol.send, SEND, "send")
     K = scenario.steps if steps is None else steps
     try:
         K = operator.index(K)  # ints and numpy integers, not floats or bools
@@ -141,7 +157,20 @@ def simulate(
     if intersample is not None:
         _check_intersample(scenario, intersample, kept, K)
     # raises ScenarioError naming a cycle if the graph is not a DAG
-    analysis = analyze_network(scenario.delays(), scenario.q, scenario.N)
+    analysis = scenario_analysis(scenario)
+    if realization is None:
+        pass  # drawn by plan_run, after the scenario's delays are checked
+    elif not isinstance(realization, Realization):
+        raise PredsyncError(
+            "realization: expected a predsync.network.Realization, got "
+            f"{type(realization).__name__}"
+        )
+    elif realization.edges != tuple((e.source, e.target) for e in scenario.edges):
+        raise PredsyncError("realization: its edges are not the scenario's (in file order)")
+    elif realization.steps != K:
+        raise PredsyncError(
+            f"realization: expected {K + 1} steps (k = 0..{K}), got {realization.steps + 1}"
+        )
     if windows is not None:
         from predsync.engines.reference import resolve_windows
 
@@ -149,18 +178,24 @@ def simulate(
     plan = plan_run(
         scenario, method, controller, K, engine, record=kept, windows=windows,
         recompute=recompute, max_memory=max_memory, analysis=analysis,
+        realization=realization, receive=receive, send=send,
     )  # fmt: skip
     if design is None:
         design = make_design(scenario, progress=progress)
-    kwargs = dict(windows=windows, record=kept, progress=progress)
+    net = dict(realization=plan.realization, receive=receive, send=send)
     if plan.engine == "reference":
         from predsync.engines.reference import run_reference
 
-        res = run_reference(scenario, design, method, controller, K, **kwargs)
+        res = run_reference(
+            scenario, design, method, controller, K, windows=windows, record=kept,
+            progress=progress, analysis=analysis, **net,
+        )  # fmt: skip
     else:
         from predsync.engines.batched import BatchedEngine
 
-        eng = BatchedEngine(scenario, design, method, controller, windows, recompute, analysis)
+        eng = BatchedEngine(
+            scenario, design, method, controller, windows, recompute, analysis, **net
+        )
         res = eng.run(K, record=kept, progress=progress)
     res.check_finite()
     if intersample is not None:
