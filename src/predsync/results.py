@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from predsync.analysis import NetworkAnalysis
+from predsync.certificate import EXACT_RTOL, NEVER, exactness_of_history
 from predsync.design import Design
 from predsync.errors import NonFiniteError
 from predsync.model import Scenario
@@ -31,9 +32,6 @@ __all__ = [
     "regulated_output",
 ]
 
-#: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)``
-#: (docs/theory.md#exactness-test)
-EXACT_RTOL = 1e-9
 #: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays
 SETTLING_TOL = 1e-3
 #: ``predsync run`` prints the per-edge certificate for networks of at most this many edges
@@ -216,6 +214,10 @@ class SimulationResult:
     network : NetworkRecord or None
         The realization and what every receiver used (docs/networks.md); ``None`` for
         ``delay-free`` (no channel).
+    exact_from : dict ``{(i, r): int or None}`` or None
+        ``prediction_exact_from`` tested during the run (:class:`predsync.certificate.
+        Certifier`) when the predictions were not recorded (``simulate(..., certify=True)``);
+        ``None``: not tested during the run (:meth:`exactness` tests the recorded ones).
     intersample : predsync.timebase.Intersample or None
         The continuous plants on ``M`` sub-steps per period (``simulate(..., intersample=M)``).
     """
@@ -239,6 +241,7 @@ class SimulationResult:
     xi_final: Array | None = None
     network: NetworkRecord | None = None
     intersample: Any = None
+    exact_from: dict[tuple[int, int], int | None] | None = None
 
     # -- checks --------------------------------------------------------------------------
     def check_finite(self) -> None:
@@ -349,28 +352,23 @@ class SimulationResult:
         ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| <= 1e-9 (1 + |xi_i(k + tau_{i,r})|)`` for every
         ``k0 <= k <= K - tau_{i,r}``; ``None`` if the test fails at ``k = K - tau_{i,r}`` (or
         the run is shorter than ``tau_{i,r}``). Lemma 1: ``<= T_i``. Empty unless ``exact``
-        (with ``predictions`` recorded). Under design bounds ``tau_bar`` takes the place of
+        with ``predictions`` recorded (:func:`predsync.certificate.exactness_of_history`) or
+        tested during the run (``exact_from``). Under design bounds ``tau_bar`` takes the place of
         ``tau`` (docs/networks.md, "The certificate, extended").
         """
-        if self.xi is None:
+        if self.exact_from is not None:
+            return dict(self.exact_from)
+        if self.xi is None or not self.predictions:
             return {}
         tau = self._horizon_of()
-        out: dict[tuple[int, int], int | None] = {}
-        for (i, r), P in sorted(self.predictions.items()):
-            t = tau[(i, r)]
-            n = self.steps + 1 - t
-            if n <= 0:
-                out[(i, r)] = None
-                continue
-            target = self.xi[t:, i - 1]
-            err = np.linalg.norm(P[:n] - target, axis=1)
-            ok = err <= EXACT_RTOL * (1.0 + np.linalg.norm(target, axis=1))
-            if not ok[-1]:
-                out[(i, r)] = None
-                continue
-            bad = np.nonzero(~ok)[0]
-            out[(i, r)] = int(bad[-1] + 1) if bad.size else 0
-        return out
+        keys = sorted(self.predictions)
+        k0 = exactness_of_history(
+            [self.predictions[key] for key in keys],
+            np.array([tau[key] for key in keys], dtype=np.int64),
+            np.array([i for i, _ in keys], dtype=np.int64),
+            self.xi,
+        )
+        return {key: (None if k == NEVER else int(k)) for key, k in zip(keys, k0, strict=True)}
 
     # -- summary and files ---------------------------------------------------------------
     def certificate(self) -> dict[str, Any] | None:
@@ -378,7 +376,7 @@ class SimulationResult:
 
         For every agent edge ``(i, r)``, ``prediction_exact_from`` ``k0`` is compared with
         ``T_i`` (Lemma 1: ``k0 <= T_i``); the margin is ``T_i - k0``. ``None`` unless the
-        ``exact`` method ran with ``predictions`` recorded.
+        ``exact`` method ran with ``predictions`` recorded or tested during the run.
 
         Returns
         -------
@@ -397,11 +395,23 @@ class SimulationResult:
         >>> c["edges"], c["exact_by_T"], c["late"], c["never"], c["worst_margin"]
         (5, 5, 0, 0, 0)
         """
-        if self.method != "exact" or "predictions" not in self.recorded or self.xi is None:
+        if not self._certified():
             return None
+        return self._certificate_of(self.exactness())
+
+    def _certified(self) -> bool:
+        """Whether the run has Lemma 1's certificate: ``exact``, and its predictions recorded
+        or tested during the run."""
+        if self.method != "exact":
+            return False
+        return self.exact_from is not None or (
+            "predictions" in self.recorded and self.xi is not None
+        )
+
+    def _certificate_of(self, ex: dict[tuple[int, int], int | None]) -> dict[str, Any]:
+        """:meth:`certificate` from :meth:`exactness`'s ``ex``."""
         T = self.analysis.T
         tau = self._horizon_of()
-        ex = self.exactness()
         by_T = late = never = short = 0
         worst: tuple[int, str] | None = None
         kmax = None
@@ -462,12 +472,10 @@ class SimulationResult:
             "recorded": sorted(self.recorded),
         }
         out.update(self.metrics())
-        cert = self.certificate()
-        if cert is not None:
-            out["certificate"] = cert
-            out["prediction_exact_from"] = {
-                f"{i}->{r}": k0 for (i, r), k0 in self.exactness().items()
-            }
+        if self._certified():
+            ex = self.exactness()
+            out["certificate"] = self._certificate_of(ex)
+            out["prediction_exact_from"] = {f"{i}->{r}": k0 for (i, r), k0 in ex.items()}
         out["T"] = {str(i): an.T.get(i) for i in agents}
         out["w"] = {str(i): an.w.get(i) for i in agents}
         if self.scenario.dt is not None:

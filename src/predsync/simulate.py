@@ -52,6 +52,7 @@ def simulate(
     realization: Realization | None = None,
     receive: str | None = None,
     send: str | None = None,
+    certify: bool = False,
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
 
@@ -107,6 +108,10 @@ def simulate(
         Receive policy (``freshest``, ``playout``, ``nominal``) and send mode (``full``,
         ``shift``; ``shift`` runs in the reference engine, which ``engine="auto"`` then
         takes); default the scenario's ``protocol`` (docs/networks.md).
+    certify : bool
+        ``exact`` without ``predictions`` recorded: test Lemma 1's certificate during the
+        run all the same (:class:`predsync.certificate.Certifier`): ``result.certificate()``
+        and ``result.exactness()`` without the prediction history in memory.
 
     Returns
     -------
@@ -186,17 +191,25 @@ def simulate(
     if plan.engine == "reference":
         from predsync.engines.reference import run_reference
 
+        certify = certify and method == "exact" and "predictions" not in kept
         res = run_reference(
-            scenario, design, method, controller, K, windows=windows, record=kept,
+            scenario, design, method, controller, K, windows=windows,
+            record=kept | {"predictions", "observers"} if certify else kept,
             progress=progress, analysis=analysis, **net,
         )  # fmt: skip
+        if certify:  # (the reference engine keeps its messages anyway: small runs)
+            res.exact_from = res.exactness()
+            res.predictions = {}
+            if "observers" not in kept and res.xi is not None:
+                res.xi_final, res.xi = res.xi[-1].copy(), None
+            res.recorded = kept
     else:
         from predsync.engines.batched import BatchedEngine
 
         eng = BatchedEngine(
             scenario, design, method, controller, windows, recompute, analysis, **net
         )
-        res = eng.run(K, record=kept, progress=progress)
+        res = eng.run(K, record=kept, progress=progress, certify=certify)
     res.check_finite()
     if intersample is not None:
         from predsync.timebase import intersample as between_samples

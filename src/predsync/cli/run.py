@@ -81,10 +81,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--record",
-        default="all",
+        default=None,
         metavar="WHAT",
-        help=f"what to record, comma separated: {', '.join(RECORD)} (default all); outputs "
-        "(v, y, e) are always recorded, predictions come with observers",
+        help=f"what to record, comma separated: {', '.join(RECORD)}; default: what the "
+        "output needs (all with --out; else outputs, and states with --intersample); outputs "
+        "(v, y, e) are always recorded, predictions come with observers; the exact method's "
+        "certificate is tested during the run whatever is recorded",
     )
     add_max_memory(p)
     p.add_argument(
@@ -263,13 +265,22 @@ def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
     return "\n".join(lines)
 
 
+def _record_default(args: argparse.Namespace) -> str:
+    """What ``run`` records unless ``--record`` says: what its output needs. The result file
+    (``--out``) holds everything; the summary and ``--csv`` need the outputs only (the
+    certificate is tested during the run), ``--intersample`` the states."""
+    if args.out:
+        return "all"
+    return "outputs,states" if args.intersample is not None else "outputs"
+
+
 def run(args: argparse.Namespace) -> int:
     from predsync.resources import plan_run, record_set
     from predsync.simulate import simulate
     from predsync.validation import MAX_STEPS, as_int
 
     source = args.scenario
-    record = record_set(args.record)
+    record = record_set(_record_default(args) if args.record is None else args.record)
     if args.steps is not None:
         as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
     outs: dict[str, str | Path | None] = {
@@ -323,6 +334,7 @@ def run(args: argparse.Namespace) -> int:
             realization=plan.realization,
             receive=receive,
             send=args.send,
+            certify=True,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
@@ -397,6 +409,7 @@ def _run_all(
             realization=realization,
             receive=net["receive"],
             send=net["send"],
+            certify=True,
         )
     rows = comparison_rows(results)
     files: list[Path] = []

@@ -384,7 +384,7 @@ class BatchedEngine(NetworkPath):
         self.ordS = np.argsort(self.Tfull, kind="stable")  # steady agents (Tfull < k): prefix
         self.TfullS = self.Tfull[self.ordS]
         # predictions: Xi_{i,r}(k) = X_i(k + tau_{i,r}) after step k
-        self.pred_edges = ae[np.lexsort((self.dst[ae], self.src[ae]))]
+        self.pred_edges = self._pred_edge_order()
         self.MS = None if always else self._steady_matrix(a0, w0)
         self._check_ring()
 
@@ -583,11 +583,15 @@ class BatchedEngine(NetworkPath):
         record_predictions: bool = True,
         progress: bool = False,
         record: Iterable[str] | None = None,
+        certify: bool = False,
     ) -> SimulationResult:
         """Simulate ``steps`` steps (states at ``k = 0..K``).
 
         ``record`` (default everything): any of ``outputs`` (always), ``states``,
-        ``observers``, ``predictions`` (:func:`predsync.resources.record_set`). A state that
+        ``observers``, ``predictions`` (:func:`predsync.resources.record_set`). ``certify``
+        (``exact``, predictions not recorded): test the predictions during the run
+        (:class:`predsync.certificate.Certifier`, a ring of ``max tau_bar + 1`` steps) into
+        ``result.exact_from``, so that the certificate needs no prediction history. A state that
         leaves float64's range stops the run with :class:`~predsync.errors.NonFiniteError`
         naming the step and the agent. ``self.step_times[k]`` is the wall time
         (``perf_counter``) at the end of step ``k``.
@@ -606,6 +610,8 @@ class BatchedEngine(NetworkPath):
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         exact = self.method == "exact"
         record_pred = "predictions" in kept and exact
+        cert = self._certifier() if exact and certify and not record_pred else None
+        want_pred = record_pred or cert is not None
         output = self.controller == "output"
         self.step_times = np.empty(K + 1)
         x = self.x0.copy()
@@ -627,7 +633,7 @@ class BatchedEngine(NetworkPath):
         if exact:
             if net:
                 t_sch = time.perf_counter()
-                self._setup_network_exact(K, record_pred)
+                self._setup_network_exact(K, want_pred)
                 self.network_seconds["schedule"] = time.perf_counter() - t_sch
             else:
                 self._setup_exact(K)
@@ -676,7 +682,7 @@ class BatchedEngine(NetworkPath):
                 x, xh = self._plant_step(k, v, xi, x, xh, rec)
                 # --- observers ---
                 if exact and net:
-                    self._network_exact_step(k, preds)
+                    P_k = self._network_exact_step(k, want_pred)
                     buf = self.buf
                 elif exact:
                     nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
@@ -696,8 +702,8 @@ class BatchedEngine(NetworkPath):
                         buf = self.buf
                         self.window_bytes_steady = 0
                         freed_at = k
-                    if record_pred:
-                        preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
+                    if want_pred:
+                        P_k = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
                     self._exo_step(k)
                 else:
                     if net:
@@ -708,6 +714,10 @@ class BatchedEngine(NetworkPath):
                     slot = ((k + 1) % Rh) * (N + 1)
                     hist[slot] = v
                     hist[slot + 1 : slot + N + 1] = xi
+                if record_pred:
+                    preds[k] = P_k
+                elif cert is not None:
+                    cert.step(k, xi, P_k)
                 self.step_times[k] = time.perf_counter()
         if exact and not net:
             self.freed_at = freed_at
@@ -743,7 +753,33 @@ class BatchedEngine(NetworkPath):
             recorded=kept if record_pred else kept - {"predictions"},
             xi_final=None if obs else xi_rec[0].copy(),
             network=self._network_record(),
+            exact_from=None if cert is None else self._exact_from(cert),
         )
+
+    def _certifier(self):
+        """A :class:`~predsync.certificate.Certifier` of the agent edges (``pred_edges``
+        order), horizons ``tau_bar`` as :meth:`SimulationResult.exactness` reads them."""
+        from predsync.certificate import Certifier
+
+        pe = self._pred_edge_order()
+        tau = self.analysis.bounds or self.scenario.delays()
+        horizon = np.array([tau[(int(self.src[e]), int(self.dst[e]))] for e in pe], np.int64)
+        return Certifier(horizon, self.src[pe], self.q)
+
+    def _pred_edge_order(self) -> Array:
+        """Agent edges by (sender, receiver): the order of the recorded predictions."""
+        ae = np.nonzero(self.src > 0)[0]
+        return ae[np.lexsort((self.dst[ae], self.src[ae]))]
+
+    def _exact_from(self, cert) -> dict[tuple[int, int], int | None]:
+        """``{(i, r): k0 or None}`` of a :class:`~predsync.certificate.Certifier`'s result."""
+        from predsync.certificate import NEVER
+
+        pe = self._pred_edge_order()
+        return {
+            (int(self.src[e]), int(self.dst[e])): (None if k0 == NEVER else int(k0))
+            for e, k0 in zip(pe, cert.result(), strict=True)
+        }
 
     def _check_state(self, k: int, v: Array, xi: Array, x: Array, xh: Array | None) -> None:
         """Raise :func:`~predsync.results.nonfinite_error` if ``v(k)``, ``x(k)``, ``xi(k)`` or

@@ -175,7 +175,7 @@ class NetworkPath:
         self.gsize = np.bincount(P_g, minlength=int(goff[-1]))
         self.gp = np.searchsorted(P_g, np.arange(int(goff[-1])))  # first pair of each group
         self.goffA = goff
-        self.pred_edges = ae[np.lexsort((dst[ae], src[ae]))]
+        self.pred_edges = self._pred_edge_order()
         self.MS = None if always else self._network_steady_matrix(lag_e, ever)
         maxpow = 1
         if age.size:
@@ -211,20 +211,21 @@ class NetworkPath:
         return MS
 
     # -- exact method: one step ---------------------------------------------------------
-    def _network_exact_step(self, k: int, preds: Array | None) -> None:
-        """Steady and full agents of step ``k``, the predictions, ``v(k + S0 + 1)``."""
+    def _network_exact_step(self, k: int, predictions: bool) -> Array | None:
+        """Steady and full agents of step ``k``, ``v(k + S0 + 1)``; returns the predictions
+        sent at ``k`` ``(E, q)`` if asked (else ``None``)."""
         if self.MS is not None and self.steady_at[k].any():
             self._network_steady(k)
         if k <= self.last_full and self.full_at[k].any():
             self._network_full(k)
-        if preds is not None:
-            self._network_predictions(k, preds)
+        P = self._network_predictions(k) if predictions else None
         self._exo_step(k)
         if k == self.last_full + 1 and not self.always and self.buf.shape[0] > self.baseZ:
             # no full step any more: keep only the history of last entries
             self.buf.resize((self.baseZ, self.q), refcheck=False)
             self.window_bytes_steady = 0
             self.freed_at = k
+        return P
 
     def _network_steady(self, k: int) -> None:
         buf, W = self.buf, self.W
@@ -325,7 +326,7 @@ class NetworkPath:
                 buf[xr[true]] = Z[true]
                 buf[xr[true] + RW] = Z[true]
 
-    def _network_predictions(self, k: int, preds: Array) -> None:
+    def _network_predictions(self, k: int) -> Array:
         """``Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r})``: from the store for a full agent, else from
         the history (after step ``k``'s writes)."""
         pe = self.pred_edges
@@ -340,7 +341,7 @@ class NetworkPath:
         )
         hist = ((k + tb - self.skew[i + 1]) & self.mask) * self.W + self.col[i + 1]
         full = self.full_at[k, i] if k <= self.last_full else np.zeros(pe.size, dtype=bool)
-        preds[k] = np.take(self.buf, np.where(full, store, hist), axis=0)
+        return np.take(self.buf, np.where(full, store, hist), axis=0)
 
     # -- the other methods --------------------------------------------------------------
     def _setup_plain_network(self) -> None:

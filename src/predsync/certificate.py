@@ -1,0 +1,161 @@
+"""The exactness test of Lemma 1 over all agent edges at once (docs/theory.md#exactness-test).
+
+For an agent edge ``(i, r)`` with horizon ``t = tau_bar_{i,r}`` (``tau_{i,r}`` in the ideal
+network, docs/networks.md), the prediction ``Xi_{i,r}(k)`` sent at ``k`` is *exact* when
+
+    ``|Xi_{i,r}(k) - xi_i(k + t)| <= EXACT_RTOL (1 + |xi_i(k + t)|)``,
+
+and ``prediction_exact_from`` is the smallest ``k0`` with the test passing for every
+``k0 <= k <= K - t`` (``None`` if it fails at ``k = K - t`` or ``K < t``).
+
+Two ways to the same numbers, sharing :func:`passes` and :func:`exact_from`:
+
+* :func:`exactness_of_history`, from recorded predictions (blocks of edges, every step at
+  once), and
+* :class:`Certifier`, fed step by step by an engine (a ring of the last ``max t + 1``
+  predictions): the certificate of a run that does not keep the prediction history.
+
+Examples
+--------
+>>> xi = np.zeros((6, 2, 1)); xi[:, 0, 0] = np.arange(6.0)
+>>> P = np.zeros((6, 1, 1)); P[:, 0, 0] = np.arange(6.0) + 2; P[0, 0, 0] = 9
+>>> exactness_of_history(P, np.array([2]), np.array([1]), xi).tolist()
+[1]
+>>> c = Certifier(np.array([2]), np.array([1]), q=1)
+>>> for k in range(6):
+...     c.step(k, xi[k], P[k])
+>>> c.result().tolist()
+[1]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["EXACT_RTOL", "NEVER", "Certifier", "exact_from", "exactness_of_history", "passes"]
+
+#: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)``
+EXACT_RTOL = 1e-9
+#: ``prediction_exact_from`` of an edge that is not exact at ``k = K - t`` (as an integer)
+NEVER = -1
+
+Array = np.ndarray
+
+
+def passes(P: Array, target: Array) -> Array:
+    """The exactness test on the last axis: ``|P - target| <= EXACT_RTOL (1 + |target|)``.
+
+    A ``nan`` never passes.
+    """
+    err = np.linalg.norm(P - target, axis=-1)
+    return err <= EXACT_RTOL * (1.0 + np.linalg.norm(target, axis=-1))
+
+
+def exact_from(last_bad: Array, last_ok: Array) -> Array:
+    """``k0`` per edge from the last failing step (``-1``: none) and whether the last test
+    (at ``k = K - t``) passed; :data:`NEVER` where it did not (or nothing was tested)."""
+    return np.where(last_ok, last_bad + 1, NEVER)
+
+
+def exactness_of_history(P: Array, horizon: Array, source: Array, xi: Array) -> Array:
+    """``prediction_exact_from`` of every edge from its whole history.
+
+    Parameters
+    ----------
+    P : (K+1, E, q) array, or a sequence of ``E`` arrays ``(K+1, q)``
+        ``Xi_{i,r}(k)`` per edge.
+    horizon : (E,) int array
+        ``t = tau_bar_{i,r}``.
+    source : (E,) int array
+        The sender ``i`` (1-based).
+    xi : (K+1, N, q) array
+        The observers.
+
+    Returns
+    -------
+    (E,) int array
+        ``k0``, :data:`NEVER` for none.
+    """
+    rows = xi.shape[0]
+    K = rows - 1
+    E = len(horizon)
+    horizon = np.asarray(horizon, dtype=np.int64)
+    source = np.asarray(source, dtype=np.int64)
+    out = np.full(E, NEVER, dtype=np.int64)
+    q = xi.shape[2] if xi.ndim == 3 else 1
+    block = max(1, 2**21 // max(1, rows * q))  # edges per block: temporaries stay small
+    k = np.arange(rows)[:, None]
+    for e0 in range(0, E, block):
+        sl = slice(e0, min(E, e0 + block))
+        t, src = horizon[sl], source[sl]
+        if isinstance(P, np.ndarray):
+            Pb = P[:, sl]
+        else:
+            Pb = np.stack([P[n] for n in range(sl.start, sl.stop)], axis=1)
+        tested = k <= K - t  # (rows, b): k + t within the run
+        target = xi[np.minimum(k + t, K), src - 1]  # (rows, b, q)
+        ok = passes(Pb, target)
+        bad = tested & ~ok
+        last_bad = np.where(bad.any(axis=0), K - np.argmax(bad[::-1], axis=0), -1)
+        col = np.arange(t.size)
+        last_k = K - t
+        last_ok = (last_k >= 0) & ok[np.maximum(last_k, 0), col]
+        out[sl] = exact_from(last_bad, last_ok)
+    return out
+
+
+class Certifier:
+    """The exactness test, step by step, without the prediction history.
+
+    At step ``k`` an engine calls :meth:`step` with ``xi(k)`` and the predictions sent at
+    ``k``; the predictions due at ``k`` (sent at ``k - t``, kept in a ring of ``max t + 1``
+    steps, filed by the step they are due) are tested against ``xi_i(k)``. After step
+    ``K``, :meth:`result` gives ``prediction_exact_from`` of every edge, as
+    :func:`exactness_of_history` does.
+
+    Parameters
+    ----------
+    horizon, source : (E,) int arrays
+        ``t >= 1`` and the sender ``i`` (1-based) of every edge.
+    q : int
+    """
+
+    def __init__(self, horizon: Array, source: Array, q: int) -> None:
+        t = np.asarray(horizon, dtype=np.int64)
+        if t.size and t.min() < 1:
+            raise ValueError("Certifier: every horizon must be at least 1")
+        # edges sorted by horizon: the edges tested at k (t <= k) are a prefix, and the
+        # predictions of one horizon are filed into one slot as one contiguous block
+        self.order = np.argsort(t, kind="stable")
+        self.t = t[self.order]
+        self.src0 = np.asarray(source, dtype=np.int64)[self.order] - 1
+        E = t.size
+        values, starts = np.unique(self.t, return_index=True)
+        ends = np.append(starts[1:], E)
+        self.groups = [(int(h), int(a), int(b)) for h, a, b in zip(values, starts, ends)]
+        self.R = int(t.max(initial=0)) + 1
+        self.ring = np.zeros((self.R, E, q))
+        self.last_bad = np.full(E, -1, dtype=np.int64)  # send step of the last failure
+        self.last_ok = np.zeros(E, dtype=bool)
+        #: bytes held (the ring)
+        self.nbytes = self.ring.nbytes
+
+    def step(self, k: int, xi: Array, P: Array) -> None:
+        """Test the predictions due at ``k`` against ``xi(k)`` ``(N, q)``; file ``P``
+        ``(E, q)``, the predictions sent at ``k``, under the step each is due."""
+        n = int(np.searchsorted(self.t, k, side="right"))  # edges with k - t >= 0
+        if n:
+            ok = passes(self.ring[k % self.R, :n], np.take(xi, self.src0[:n], axis=0))
+            self.last_ok[:n] = ok
+            fail = np.nonzero(~ok)[0]
+            self.last_bad[fail] = k - self.t[fail]
+        Ps = np.take(P, self.order, axis=0)
+        for h, a, b in self.groups:
+            self.ring[(k + h) % self.R, a:b] = Ps[a:b]
+
+    def result(self) -> Array:
+        """``prediction_exact_from`` per edge in the order given (:data:`NEVER`: none),
+        after step ``K``."""
+        out = np.empty_like(self.last_bad)
+        out[self.order] = exact_from(self.last_bad, self.last_ok)
+        return out
