@@ -89,7 +89,11 @@ def test_random_dags(seed, N, steps):
 def test_random_histories(data):
     """Random predictions, exact or not at random steps; horizons longer than the run too."""
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
-    K, N, q = data.draw(st.integers(0, 25)), data.draw(st.integers(1, 4)), data.draw(st.integers(1, 3))
+    K, N, q = (
+        data.draw(st.integers(0, 25)),
+        data.draw(st.integers(1, 4)),
+        data.draw(st.integers(1, 3)),
+    )
     E = data.draw(st.integers(0, 8))
     xi = rng.normal(size=(K + 1, N, q)) * 10.0 ** rng.integers(-3, 4)
     t = rng.integers(1, 8, E)

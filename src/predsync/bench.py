@@ -787,14 +787,17 @@ def run_from_file(
        designs it and runs the exact method (what :func:`run_bench` times), and a fresh
        process that does the same from ``load_scenario(FILE)``; each phase is timed, and the
        peak resident memory of each process is read;
-    3. with ``cli_run``: ``predsync run FILE --method exact --steps K --json`` as a user types
-       it (it records every prediction for the exactness certificate: more memory).
+    3. with ``cli_run``, ``repeats`` times: ``predsync run FILE --method exact --steps K
+       --json`` as a user types it (a fresh process: import, load, design, run, the
+       certificate, the JSON summary; it records the outputs and tests the certificate during
+       the run), against the in-memory process: ``ratio_cli_time``, ``ratio_cli_memory``.
 
     Returns
     -------
     dict
         ``generate`` (seconds, peak_rss_mib, file_mib), ``in_memory`` and ``from_file``
-        (median ``seconds`` per phase, ``peak_rss_mib``, ``runs``), ``cli_run`` (or ``None``),
+        (median ``seconds`` per phase, ``peak_rss_mib``, ``runs``), ``cli_run`` (or ``None``:
+        median ``seconds`` and ``peak_rss_mib`` of the fresh processes, each in ``runs``),
         ``same_scenario``, ``ratio_time`` and ``ratio_memory`` (from file / in memory, whole:
         import + scenario + design + run), ``ratio_run`` (the run alone).
     """
@@ -835,9 +838,18 @@ def run_from_file(
         if cli_run:
             argv = [py, "-m", "predsync", "run", path, "--method", "exact",
                     "--steps", str(steps), "--json"]  # fmt: skip
-            c_secs, c_rss, _ = _fresh_process(argv)
-            cli = {"seconds": c_secs, "peak_rss_mib": c_rss, "argv": argv[2:]}
-            say(f"predsync run FILE --json: {c_secs:.2f} s, {c_rss:.0f} MiB")
+            cli_runs = []
+            for rep in range(repeats):
+                c_secs, c_rss, _ = _fresh_process(argv)
+                cli_runs.append({"seconds": c_secs, "peak_rss_mib": c_rss})
+                say(f"repeat {rep + 1}/{repeats} predsync run FILE --json: {c_secs:.2f} s, "
+                    f"{c_rss:.0f} MiB")  # fmt: skip
+            cli = {
+                "seconds": statistics.median(r["seconds"] for r in cli_runs),
+                "peak_rss_mib": statistics.median(r["peak_rss_mib"] for r in cli_runs),
+                "argv": ["predsync", *argv[3:]],
+                "runs": cli_runs,
+            }
 
     def med(mode: str) -> dict[str, Any]:
         rs = runs[mode]

@@ -45,10 +45,13 @@ Array = np.ndarray
 def passes(P: Array, target: Array) -> Array:
     """The exactness test on the last axis: ``|P - target| <= EXACT_RTOL (1 + |target|)``.
 
-    A ``nan`` never passes.
+    A ``nan`` never passes. (Euclidean norms as ``sqrt`` of ``einsum`` sums: several times
+    faster than ``np.linalg.norm`` over a last axis of length ``q``.)
     """
-    err = np.linalg.norm(P - target, axis=-1)
-    return err <= EXACT_RTOL * (1.0 + np.linalg.norm(target, axis=-1))
+    d = P - target
+    sub = "...i,...i->..."
+    err = np.sqrt(np.einsum(sub, d, d))
+    return err <= EXACT_RTOL * (1.0 + np.sqrt(np.einsum(sub, target, target)))
 
 
 def exact_from(last_bad: Array, last_ok: Array) -> Array:
@@ -132,7 +135,9 @@ class Certifier:
         E = t.size
         values, starts = np.unique(self.t, return_index=True)
         ends = np.append(starts[1:], E)
-        self.groups = [(int(h), int(a), int(b)) for h, a, b in zip(values, starts, ends)]
+        self.groups = [
+            (int(h), int(a), int(b)) for h, a, b in zip(values, starts, ends, strict=True)
+        ]
         self.R = int(t.max(initial=0)) + 1
         self.ring = np.zeros((self.R, E, q))
         self.last_bad = np.full(E, -1, dtype=np.int64)  # send step of the last failure

@@ -13,7 +13,7 @@ from __future__ import annotations
 import operator
 from collections.abc import Iterable, Mapping
 
-from predsync.analysis import scenario_analysis
+from predsync.analysis import NetworkAnalysis, scenario_analysis
 from predsync.design import Design
 from predsync.design import design as make_design
 from predsync.errors import PredsyncError
@@ -53,6 +53,7 @@ def simulate(
     receive: str | None = None,
     send: str | None = None,
     certify: bool = False,
+    analysis: NetworkAnalysis | None = None,
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
 
@@ -112,6 +113,9 @@ def simulate(
         ``exact`` without ``predictions`` recorded: test Lemma 1's certificate during the
         run all the same (:class:`predsync.certificate.Certifier`): ``result.certificate()``
         and ``result.exactness()`` without the prediction history in memory.
+    analysis : NetworkAnalysis, optional
+        The scenario's :func:`~predsync.analysis.scenario_analysis`, reused if given (the
+        graph analysed once per run).
 
     Returns
     -------
@@ -162,7 +166,8 @@ def simulate(
     if intersample is not None:
         _check_intersample(scenario, intersample, kept, K)
     # raises ScenarioError naming a cycle if the graph is not a DAG
-    analysis = scenario_analysis(scenario)
+    if analysis is None:
+        analysis = scenario_analysis(scenario)
     if realization is None:
         pass  # drawn by plan_run, after the scenario's delays are checked
     elif not isinstance(realization, Realization):

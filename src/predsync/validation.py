@@ -88,6 +88,20 @@ MAX_COUNT: int = 10_000_000
 MAX_TOML_DEPTH: int = 32
 
 
+def _nested_deeper(data: Any, limit: int) -> bool:
+    """Whether some table or array of parsed TOML (dicts and lists) is nested deeper than
+    ``limit`` (iterative; no key paths: :func:`_depth_path` names the place)."""
+    stack: list[tuple[Any, int]] = [(data, 0)]
+    containers = (dict, list)
+    while stack:
+        value, depth = stack.pop()
+        if depth >= limit:
+            return True
+        children = value.values() if isinstance(value, dict) else value
+        stack.extend((v, depth + 1) for v in children if isinstance(v, containers))
+    return False
+
+
 def _depth_path(data: Any, limit: int) -> tuple[int, str] | None:
     """The first value nested deeper than ``limit`` (its depth and key path), else ``None``.
 
@@ -143,20 +157,23 @@ def parse_toml(
     ...
     predsync.errors.PredsyncError: s.toml: a[0][0]: nested 4 levels deep; expected at most 3
     """
-    import tomllib
+    try:  # the same parser as the standard library's tomllib, compiled (about twice as fast)
+        import tomli as toml
+    except ImportError:  # pragma: no cover - tomli is a dependency
+        import tomllib as toml
 
     if text.startswith("\ufeff"):
         text = text[1:]
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        data = toml.loads(text)
+    except toml.TOMLDecodeError as exc:
         raise error(f"{source}: malformed TOML: {exc}") from None
     except RecursionError:
         raise error(
             f"{source}: malformed TOML: arrays or tables nested too deeply "
             f"(expected at most {max_depth} levels)"
         ) from None
-    deep = _depth_path(data, max_depth)
+    deep = _depth_path(data, max_depth) if _nested_deeper(data, max_depth) else None
     if deep is not None:
         where, depth = deep[1], deep[0]
         raise error(f"{source}: {where}: nested {depth} levels deep; expected at most {max_depth}")

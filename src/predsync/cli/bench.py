@@ -347,12 +347,15 @@ def format_from_file(res: dict) -> str:
     ]
     cli = res.get("cli_run")
     if cli:
-        lines.append(
-            f"  predsync run FILE --method exact --steps {res['steps']} --json (as typed; records "
-            f"every prediction for the certificate): {cli['seconds']:.2f} s, "
-            f"{cli['peak_rss_mib']:.0f} MiB ({res['ratio_cli_time']:.2f}x, "
-            f"{res['ratio_cli_memory']:.2f}x the in-memory process)"
-        )
+        lines += [
+            f"  the user's run, as typed: predsync run FILE --method exact --steps {res['steps']} "
+            "--json",
+            f"    (a fresh process: import, load, design, run, certificate, JSON; median of "
+            f"{len(cli['runs'])})",
+            f"    {cli['seconds']:.2f} s, peak {cli['peak_rss_mib']:.0f} MiB: "
+            f"{res['ratio_cli_time']:.2f}x the time and {res['ratio_cli_memory']:.2f}x the "
+            f"memory of the in-memory process ({m['process_seconds']:.2f} s)",
+        ]
     return "\n".join(lines)
 
 

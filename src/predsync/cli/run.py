@@ -311,9 +311,12 @@ def run(args: argparse.Namespace) -> int:
     if args.method == "all":
         return _run_all(args, sc, source, record, paths, net, delays_csv)
     with with_source(source):
+        from predsync.analysis import scenario_analysis
+
         controller = args.controller or sc.protocol.controller
+        analysis = scenario_analysis(sc)  # once per run (a cycle: one line)
         plan = plan_run(
-            sc, args.method, controller, K, args.engine, record=record,
+            sc, args.method, controller, K, args.engine, record=record, analysis=analysis,
             recompute=args.recompute, max_memory=args.max_memory,
             write_files=bool(paths), cli=True, realization=realization,
             receive=receive or sc.protocol.receive, send=args.send or sc.protocol.send,
@@ -335,6 +338,7 @@ def run(args: argparse.Namespace) -> int:
             receive=receive,
             send=args.send,
             certify=True,
+            analysis=analysis,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
