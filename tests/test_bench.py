@@ -152,10 +152,14 @@ def test_from_file_runs_the_same_scenario_in_fresh_processes(tmp_path):
     # generated in memory: agents share 32 model objects; loaded: shared again by content
     assert res["in_memory"]["distinct_models"] == res["from_file"]["distinct_models"] <= 32
     assert res["cli_run"]["seconds"] > 0 and res["ratio_time"] > 0
+    cli = res["cli_run"]  # the user's command, in as many fresh processes as the others
+    assert len(cli["runs"]) == 1 and 0 < cli["cpu_seconds"] and res["ratio_cli_cpu"] > 0
+    assert cli["argv"][:3] == ["predsync", "run", str(keep)]
     from predsync.cli.bench import format_from_file
 
     text = format_from_file(res)
     assert "same scenario in memory and in the file: yes" in text and "ratio" in text
+    assert "the user's run, as typed: predsync run FILE --method exact --steps 40" in text
 
 
 def test_peer_bench_agrees_with_the_exact_method():

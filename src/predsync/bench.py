@@ -746,8 +746,9 @@ _WORKER = (
 )
 
 
-def _fresh_process(argv: list[str]) -> tuple[float, float, str]:
-    """Run ``argv`` in a new process: wall seconds, its peak RSS in MiB, its stdout."""
+def _fresh_process(argv: list[str]) -> tuple[float, float, str, float]:
+    """Run ``argv`` in a new process: wall seconds, its peak RSS in MiB, its stdout, and its
+    CPU seconds (user + system: on a shared machine, steadier than the wall time)."""
     import os
     import subprocess
     import tempfile
@@ -764,7 +765,7 @@ def _fresh_process(argv: list[str]) -> tuple[float, float, str]:
     if proc.returncode != 0:
         last = (errs.strip().splitlines() or ["(no message)"])[-1]
         raise PredsyncError(f"bench --from-file: {' '.join(argv[:4])} ... failed: {last}")
-    return secs, usage.ru_maxrss / 1024.0, text
+    return secs, usage.ru_maxrss / 1024.0, text, usage.ru_utime + usage.ru_stime
 
 
 def run_from_file(
@@ -790,14 +791,16 @@ def run_from_file(
     3. with ``cli_run``, ``repeats`` times: ``predsync run FILE --method exact --steps K
        --json`` as a user types it (a fresh process: import, load, design, run, the
        certificate, the JSON summary; it records the outputs and tests the certificate during
-       the run), against the in-memory process: ``ratio_cli_time``, ``ratio_cli_memory``.
+       the run), against the in-memory process: ``ratio_cli_time``, ``ratio_cli_cpu`` (CPU
+       seconds, user + system), ``ratio_cli_memory``.
 
     Returns
     -------
     dict
         ``generate`` (seconds, peak_rss_mib, file_mib), ``in_memory`` and ``from_file``
         (median ``seconds`` per phase, ``peak_rss_mib``, ``runs``), ``cli_run`` (or ``None``:
-        median ``seconds`` and ``peak_rss_mib`` of the fresh processes, each in ``runs``),
+        median ``seconds``, ``cpu_seconds``, ``peak_rss_mib`` of the fresh processes, each in
+        ``runs``),
         ``same_scenario``, ``ratio_time`` and ``ratio_memory`` (from file / in memory, whole:
         import + scenario + design + run), ``ratio_run`` (the run alone).
     """
@@ -814,7 +817,7 @@ def run_from_file(
                     "--depth", str(depth), "--in-degree", repr(in_degree),
                     "--delays", f"{delays[0]}:{delays[1]}", "--q", str(q), "--seed", str(seed),
                     "--steps", str(steps), "--out", path, "--json"]  # fmt: skip
-        g_secs, g_rss, g_out = _fresh_process(gen_argv)
+        g_secs, g_rss, g_out, _ = _fresh_process(gen_argv)
         gen = json.loads(g_out)
         file_mib = os.path.getsize(path) / 2**20
         say(f"predsync generate: {g_secs:.2f} s, {g_rss:.0f} MiB, wrote {file_mib:.1f} MiB")
@@ -824,9 +827,10 @@ def run_from_file(
         for rep in range(repeats):
             for mode in ("memory", "file"):
                 spec = dict(base, mode=mode, path=path)
-                secs, rss, out = _fresh_process([py, "-c", _WORKER, json.dumps(spec)])
+                secs, rss, out, cpu = _fresh_process([py, "-c", _WORKER, json.dumps(spec)])
                 res = json.loads(out)
                 res["process_seconds"] = secs
+                res["process_cpu_seconds"] = cpu
                 runs[mode].append(res)
                 s = res["seconds"]
                 say(
@@ -840,12 +844,13 @@ def run_from_file(
                     "--steps", str(steps), "--json"]  # fmt: skip
             cli_runs = []
             for rep in range(repeats):
-                c_secs, c_rss, _ = _fresh_process(argv)
-                cli_runs.append({"seconds": c_secs, "peak_rss_mib": c_rss})
-                say(f"repeat {rep + 1}/{repeats} predsync run FILE --json: {c_secs:.2f} s, "
-                    f"{c_rss:.0f} MiB")  # fmt: skip
+                c_secs, c_rss, _, c_cpu = _fresh_process(argv)
+                cli_runs.append({"seconds": c_secs, "peak_rss_mib": c_rss, "cpu_seconds": c_cpu})
+                say(f"repeat {rep + 1}/{repeats} predsync run FILE --json: {c_secs:.2f} s "
+                    f"(CPU {c_cpu:.2f} s), {c_rss:.0f} MiB")  # fmt: skip
             cli = {
                 "seconds": statistics.median(r["seconds"] for r in cli_runs),
+                "cpu_seconds": statistics.median(r["cpu_seconds"] for r in cli_runs),
                 "peak_rss_mib": statistics.median(r["peak_rss_mib"] for r in cli_runs),
                 "argv": ["predsync", *argv[3:]],
                 "runs": cli_runs,
@@ -857,6 +862,7 @@ def run_from_file(
         return {
             "seconds": {k: statistics.median(r["seconds"][k] for r in rs) for k in keys},
             "process_seconds": statistics.median(r["process_seconds"] for r in rs),
+            "process_cpu_seconds": statistics.median(r["process_cpu_seconds"] for r in rs),
             "peak_rss_mib": statistics.median(r["peak_rss_mib"] for r in rs),
             "distinct_models": rs[0]["distinct_models"],
             "runs": rs,
@@ -893,6 +899,7 @@ def run_from_file(
     }
     if cli is not None:
         out["ratio_cli_time"] = cli["seconds"] / mem["process_seconds"]
+        out["ratio_cli_cpu"] = cli["cpu_seconds"] / mem["process_cpu_seconds"]
         out["ratio_cli_memory"] = cli["peak_rss_mib"] / mem["peak_rss_mib"]
     return out
 

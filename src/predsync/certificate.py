@@ -111,10 +111,9 @@ class Certifier:
     """The exactness test, step by step, without the prediction history.
 
     At step ``k`` an engine calls :meth:`step` with ``xi(k)`` and the predictions sent at
-    ``k``; the predictions due at ``k`` (sent at ``k - t``, kept in a ring of ``max t + 1``
-    steps, filed by the step they are due) are tested against ``xi_i(k)``. After step
-    ``K``, :meth:`result` gives ``prediction_exact_from`` of every edge, as
-    :func:`exactness_of_history` does.
+    ``k``; the predictions due at ``k`` (sent at ``k - t``, kept in a ring of the last
+    ``max t + 1`` steps) are tested against ``xi_i(k)``. After step ``K``, :meth:`result`
+    gives ``prediction_exact_from`` of every edge, as :func:`exactness_of_history` does.
 
     Parameters
     ----------
@@ -124,43 +123,41 @@ class Certifier:
     """
 
     def __init__(self, horizon: Array, source: Array, q: int) -> None:
-        t = np.asarray(horizon, dtype=np.int64)
-        if t.size and t.min() < 1:
+        self.t = np.asarray(horizon, dtype=np.int64)
+        if self.t.size and self.t.min() < 1:
             raise ValueError("Certifier: every horizon must be at least 1")
-        # edges sorted by horizon: the edges tested at k (t <= k) are a prefix, and the
-        # predictions of one horizon are filed into one slot as one contiguous block
-        self.order = np.argsort(t, kind="stable")
-        self.t = t[self.order]
-        self.src0 = np.asarray(source, dtype=np.int64)[self.order] - 1
-        E = t.size
-        values, starts = np.unique(self.t, return_index=True)
-        ends = np.append(starts[1:], E)
-        self.groups = [
-            (int(h), int(a), int(b)) for h, a, b in zip(values, starts, ends, strict=True)
-        ]
-        self.R = int(t.max(initial=0)) + 1
-        self.ring = np.zeros((self.R, E, q))
+        self.src0 = np.asarray(source, dtype=np.int64) - 1
+        E = self.t.size
+        R = self.R = int(self.t.max(initial=0)) + 1
+        # edge-major ring: row e R + (k % R) holds the prediction sent at k on edge e; the
+        # rows read at k, e R + (k - t_e) % R, depend on k % R only (one table per phase)
+        self.ring = np.zeros((E, R, q))
+        base = np.arange(E, dtype=np.int64) * R
+        self.rows = [base + (phase - self.t) % R for phase in range(R)]
         self.last_bad = np.full(E, -1, dtype=np.int64)  # send step of the last failure
         self.last_ok = np.zeros(E, dtype=bool)
-        #: bytes held (the ring)
-        self.nbytes = self.ring.nbytes
+        #: bytes held (the ring and the tables)
+        self.nbytes = self.ring.nbytes + R * E * 8
 
     def step(self, k: int, xi: Array, P: Array) -> None:
-        """Test the predictions due at ``k`` against ``xi(k)`` ``(N, q)``; file ``P``
-        ``(E, q)``, the predictions sent at ``k``, under the step each is due."""
-        n = int(np.searchsorted(self.t, k, side="right"))  # edges with k - t >= 0
-        if n:
-            ok = passes(self.ring[k % self.R, :n], np.take(xi, self.src0[:n], axis=0))
-            self.last_ok[:n] = ok
+        """Test the predictions due at ``k`` against ``xi(k)`` ``(N, q)``; keep ``P``
+        ``(E, q)``, the predictions sent at ``k``."""
+        flat = self.ring.reshape(-1, self.ring.shape[2])
+        if k >= self.R - 1:  # every edge has a prediction due
+            ok = passes(np.take(flat, self.rows[k % self.R], axis=0), np.take(xi, self.src0, 0))
+            self.last_ok[:] = ok
             fail = np.nonzero(~ok)[0]
-            self.last_bad[fail] = k - self.t[fail]
-        Ps = np.take(P, self.order, axis=0)
-        for h, a, b in self.groups:
-            self.ring[(k + h) % self.R, a:b] = Ps[a:b]
+        else:
+            live = np.nonzero(self.t <= k)[0]
+            ok = passes(
+                np.take(flat, self.rows[k % self.R][live], axis=0),
+                np.take(xi, self.src0[live], axis=0),
+            )
+            self.last_ok[live] = ok
+            fail = live[~ok]
+        self.last_bad[fail] = k - self.t[fail]
+        self.ring[:, k % self.R] = P
 
     def result(self) -> Array:
-        """``prediction_exact_from`` per edge in the order given (:data:`NEVER`: none),
-        after step ``K``."""
-        out = np.empty_like(self.last_bad)
-        out[self.order] = exact_from(self.last_bad, self.last_ok)
-        return out
+        """``prediction_exact_from`` per edge (:data:`NEVER`: none), after step ``K``."""
+        return exact_from(self.last_bad, self.last_ok)

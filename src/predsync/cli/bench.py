@@ -355,6 +355,8 @@ def format_from_file(res: dict) -> str:
             f"    {cli['seconds']:.2f} s, peak {cli['peak_rss_mib']:.0f} MiB: "
             f"{res['ratio_cli_time']:.2f}x the time and {res['ratio_cli_memory']:.2f}x the "
             f"memory of the in-memory process ({m['process_seconds']:.2f} s)",
+            f"    CPU time {cli['cpu_seconds']:.2f} s against {m['process_cpu_seconds']:.2f} s: "
+            f"{res['ratio_cli_cpu']:.2f}x (steadier than the wall time on a shared machine)",
         ]
     return "\n".join(lines)
 
