@@ -42,16 +42,19 @@ NEVER = -1
 Array = np.ndarray
 
 
-def passes(P: Array, target: Array) -> Array:
+def norms(a: Array) -> Array:
+    """Euclidean norms over the last axis, as ``sqrt`` of ``einsum`` sums (several times
+    faster than ``np.linalg.norm`` over a last axis of length ``q``)."""
+    return np.sqrt(np.einsum("...i,...i->...", a, a))
+
+
+def passes(P: Array, target: Array, target_norm: Array | None = None) -> Array:
     """The exactness test on the last axis: ``|P - target| <= EXACT_RTOL (1 + |target|)``.
 
-    A ``nan`` never passes. (Euclidean norms as ``sqrt`` of ``einsum`` sums: several times
-    faster than ``np.linalg.norm`` over a last axis of length ``q``.)
+    ``target_norm``: ``|target|`` if known. A ``nan`` never passes.
     """
-    d = P - target
-    sub = "...i,...i->..."
-    err = np.sqrt(np.einsum(sub, d, d))
-    return err <= EXACT_RTOL * (1.0 + np.sqrt(np.einsum(sub, target, target)))
+    tn = norms(target) if target_norm is None else target_norm
+    return norms(P - target) <= EXACT_RTOL * (1.0 + tn)
 
 
 def exact_from(last_bad: Array, last_ok: Array) -> Array:
@@ -123,41 +126,57 @@ class Certifier:
     """
 
     def __init__(self, horizon: Array, source: Array, q: int) -> None:
-        self.t = np.asarray(horizon, dtype=np.int64)
-        if self.t.size and self.t.min() < 1:
+        t = np.asarray(horizon, dtype=np.int64)
+        if t.size and t.min() < 1:
             raise ValueError("Certifier: every horizon must be at least 1")
-        self.src0 = np.asarray(source, dtype=np.int64) - 1
-        E = self.t.size
-        R = self.R = int(self.t.max(initial=0)) + 1
-        # edge-major ring: row e R + (k % R) holds the prediction sent at k on edge e; the
-        # rows read at k, e R + (k - t_e) % R, depend on k % R only (one table per phase)
-        self.ring = np.zeros((E, R, q))
-        base = np.arange(E, dtype=np.int64) * R
-        self.rows = [base + (phase - self.t) % R for phase in range(R)]
-        self.last_bad = np.full(E, -1, dtype=np.int64)  # send step of the last failure
-        self.last_ok = np.zeros(E, dtype=bool)
-        #: bytes held (the ring and the tables)
-        self.nbytes = self.ring.nbytes + R * E * 8
+        # the edges sorted by horizon: those of one horizon are one block of every slot
+        # (read as one slice), and those tested at k (t <= k) are a prefix
+        self.order = np.argsort(t, kind="stable")
+        self.t = t[self.order]
+        self.src0 = np.asarray(source, dtype=np.int64)[self.order] - 1
+        values, starts = np.unique(self.t, return_index=True)
+        ends = np.append(starts[1:], t.size)[: starts.size]
+        self.groups = [
+            (int(h), int(a), int(b)) for h, a, b in zip(values, starts, ends, strict=True)
+        ]
+        self.R = int(t.max(initial=0)) + 1
+        self.ring = np.zeros((self.R, t.size, q))  # slot k % R: sent at k (sorted edges)
+        self.due = np.zeros((t.size, q))
+        self.last_bad = np.full(t.size, -1, dtype=np.int64)  # send step of the last failure
+        self.last_ok = np.zeros(t.size, dtype=bool)
+        #: bytes held (the ring)
+        self.nbytes = self.ring.nbytes + self.due.nbytes
 
     def step(self, k: int, xi: Array, P: Array) -> None:
         """Test the predictions due at ``k`` against ``xi(k)`` ``(N, q)``; keep ``P``
         ``(E, q)``, the predictions sent at ``k``."""
-        flat = self.ring.reshape(-1, self.ring.shape[2])
-        if k >= self.R - 1:  # every edge has a prediction due
-            ok = passes(np.take(flat, self.rows[k % self.R], axis=0), np.take(xi, self.src0, 0))
-            self.last_ok[:] = ok
-            fail = np.nonzero(~ok)[0]
-        else:
-            live = np.nonzero(self.t <= k)[0]
-            ok = passes(
-                np.take(flat, self.rows[k % self.R][live], axis=0),
-                np.take(xi, self.src0[live], axis=0),
-            )
-            self.last_ok[live] = ok
-            fail = live[~ok]
+        self._test(k, xi)
+        np.take(P, self.order, axis=0, out=self.ring[k % self.R])
+
+    def step_rows(self, k: int, xi: Array, buf: Array, rows: Array) -> None:
+        """:meth:`step` with the predictions sent at ``k`` given as rows of ``buf``
+        (``P = buf[rows]``, gathered straight into the ring)."""
+        self._test(k, xi)
+        np.take(buf, rows[self.order], axis=0, out=self.ring[k % self.R])
+
+    def _test(self, k: int, xi: Array) -> None:
+        n = int(np.searchsorted(self.t, k, side="right"))  # edges with k - t >= 0
+        if not n:
+            return
+        due = self.due
+        for h, a, b in self.groups:
+            if a >= n:
+                break
+            due[a:b] = self.ring[(k - h) % self.R, a:b]
+        src = self.src0[:n]
+        ok = passes(due[:n], np.take(xi, src, axis=0), np.take(norms(xi), src))
+        self.last_ok[:n] = ok
+        fail = np.nonzero(~ok)[0]
         self.last_bad[fail] = k - self.t[fail]
-        self.ring[:, k % self.R] = P
 
     def result(self) -> Array:
-        """``prediction_exact_from`` per edge (:data:`NEVER`: none), after step ``K``."""
-        return exact_from(self.last_bad, self.last_ok)
+        """``prediction_exact_from`` per edge in the order given (:data:`NEVER`: none),
+        after step ``K``."""
+        out = np.empty_like(self.last_bad)
+        out[self.order] = exact_from(self.last_bad, self.last_ok)
+        return out

@@ -90,16 +90,19 @@ MAX_TOML_DEPTH: int = 32
 
 def _nested_deeper(data: Any, limit: int) -> bool:
     """Whether some table or array of parsed TOML (dicts and lists) is nested deeper than
-    ``limit`` (iterative; no key paths: :func:`_depth_path` names the place)."""
-    stack: list[tuple[Any, int]] = [(data, 0)]
-    containers = (dict, list)
-    while stack:
-        value, depth = stack.pop()
-        if depth >= limit:
-            return True
-        children = value.values() if isinstance(value, dict) else value
-        stack.extend((v, depth + 1) for v in children if isinstance(v, containers))
-    return False
+    ``limit`` (level by level, no recursion; no key paths: :func:`_depth_path` names the
+    place)."""
+    level = [data]
+    for _ in range(limit):
+        deeper = []
+        for value in level:
+            for v in value.values() if isinstance(value, dict) else value:
+                if isinstance(v, (dict, list)):
+                    deeper.append(v)
+        if not deeper:
+            return False
+        level = deeper
+    return True
 
 
 def _depth_path(data: Any, limit: int) -> tuple[int, str] | None:

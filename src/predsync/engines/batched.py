@@ -682,7 +682,7 @@ class BatchedEngine(NetworkPath):
                 x, xh = self._plant_step(k, v, xi, x, xh, rec)
                 # --- observers ---
                 if exact and net:
-                    P_k = self._network_exact_step(k, want_pred)
+                    P_rows = self._network_exact_step(k, want_pred)
                     buf = self.buf
                 elif exact:
                     nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
@@ -702,8 +702,8 @@ class BatchedEngine(NetworkPath):
                         buf = self.buf
                         self.window_bytes_steady = 0
                         freed_at = k
-                    if want_pred:
-                        P_k = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
+                    if want_pred:  # rows of agents' entries: _exo_step writes node 0's
+                        P_rows = ((k + p_off) & mask) * W + p_col
                     self._exo_step(k)
                 else:
                     if net:
@@ -715,9 +715,9 @@ class BatchedEngine(NetworkPath):
                     hist[slot] = v
                     hist[slot + 1 : slot + N + 1] = xi
                 if record_pred:
-                    preds[k] = P_k
+                    np.take(buf, P_rows, axis=0, out=preds[k])
                 elif cert is not None:
-                    cert.step(k, xi, P_k)
+                    cert.step_rows(k, xi, buf, P_rows)
                 self.step_times[k] = time.perf_counter()
         if exact and not net:
             self.freed_at = freed_at

@@ -212,20 +212,20 @@ class NetworkPath:
 
     # -- exact method: one step ---------------------------------------------------------
     def _network_exact_step(self, k: int, predictions: bool) -> Array | None:
-        """Steady and full agents of step ``k``, ``v(k + S0 + 1)``; returns the predictions
-        sent at ``k`` ``(E, q)`` if asked (else ``None``)."""
+        """Steady and full agents of step ``k``, ``v(k + S0 + 1)``; returns the rows of
+        ``self.buf`` holding the predictions sent at ``k`` if asked (else ``None``)."""
         if self.MS is not None and self.steady_at[k].any():
             self._network_steady(k)
         if k <= self.last_full and self.full_at[k].any():
             self._network_full(k)
-        P = self._network_predictions(k) if predictions else None
+        rows = self._network_prediction_rows(k) if predictions else None
         self._exo_step(k)
         if k == self.last_full + 1 and not self.always and self.buf.shape[0] > self.baseZ:
             # no full step any more: keep only the history of last entries
             self.buf.resize((self.baseZ, self.q), refcheck=False)
             self.window_bytes_steady = 0
             self.freed_at = k
-        return P
+        return rows
 
     def _network_steady(self, k: int) -> None:
         buf, W = self.buf, self.W
@@ -326,9 +326,10 @@ class NetworkPath:
                 buf[xr[true]] = Z[true]
                 buf[xr[true] + RW] = Z[true]
 
-    def _network_predictions(self, k: int) -> Array:
-        """``Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r})``: from the store for a full agent, else from
-        the history (after step ``k``'s writes)."""
+    def _network_prediction_rows(self, k: int) -> Array:
+        """Rows of ``self.buf`` holding ``Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r})``: the store
+        for a full agent, else the history (after step ``k``'s writes; read them before
+        the buffer shrinks)."""
         pe = self.pred_edges
         i = self.src[pe] - 1
         tb = self.tb[pe]
@@ -341,7 +342,7 @@ class NetworkPath:
         )
         hist = ((k + tb - self.skew[i + 1]) & self.mask) * self.W + self.col[i + 1]
         full = self.full_at[k, i] if k <= self.last_full else np.zeros(pe.size, dtype=bool)
-        return np.take(self.buf, np.where(full, store, hist), axis=0)
+        return np.where(full, store, hist)
 
     # -- the other methods --------------------------------------------------------------
     def _setup_plain_network(self) -> None:
