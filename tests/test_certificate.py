@@ -12,7 +12,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync.certificate import EXACT_RTOL, NEVER, Certifier, exactness_of_history
+from predsync.certificate import (
+    EXACT_RTOL,
+    NEVER,
+    Certifier,
+    errors_of_history,
+    exactness_of_history,
+)
 from predsync.cli import main
 from predsync.generate import random_initial_states, random_scenario
 from predsync.network import Burst, Channel, Network
@@ -116,6 +122,12 @@ def test_random_histories(data):
     for k in range(K + 1):
         c.step(k, xi[k], P[k])
     assert c.result().tolist() == expect.tolist()
+    err = errors_of_history(P, t, src, xi)  # the errors, as written to result files
+    for e in range(E):
+        n = max(0, K + 1 - t[e])
+        lit = [np.linalg.norm(P[k, e] - xi[k + t[e], src[e] - 1]) for k in range(n)]
+        assert np.allclose(err[:n, e], lit, rtol=1e-14, atol=0, equal_nan=True)
+        assert np.isnan(err[n:, e]).all()
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])

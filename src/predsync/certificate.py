@@ -30,9 +30,20 @@ Examples
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-__all__ = ["EXACT_RTOL", "NEVER", "Certifier", "exact_from", "exactness_of_history", "passes"]
+__all__ = [
+    "EXACT_RTOL",
+    "NEVER",
+    "Certifier",
+    "errors_of_history",
+    "exact_from",
+    "exactness_of_history",
+    "norms",
+    "passes",
+]
 
 #: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)``
 EXACT_RTOL = 1e-9
@@ -63,7 +74,25 @@ def exact_from(last_bad: Array, last_ok: Array) -> Array:
     return np.where(last_ok, last_bad + 1, NEVER)
 
 
-def exactness_of_history(P: Array, horizon: Array, source: Array, xi: Array) -> Array:
+def _history_blocks(P: Any, horizon: Array, source: Array, xi: Array):
+    """Blocks of edges of a recorded history: ``(slice, P, target, tested)`` with ``P`` and
+    ``target = xi_i(min(k + t, K))`` ``(K+1, b, q)`` and ``tested = k <= K - t``."""
+    rows = xi.shape[0]
+    K = rows - 1
+    q = xi.shape[2] if xi.ndim == 3 else 1
+    block = max(1, 2**21 // max(1, rows * q))  # edges per block: temporaries stay small
+    k = np.arange(rows)[:, None]
+    for e0 in range(0, len(horizon), block):
+        sl = slice(e0, min(len(horizon), e0 + block))
+        t, src = horizon[sl], source[sl]
+        if isinstance(P, np.ndarray):
+            Pb = P[:, sl]
+        else:
+            Pb = np.stack([P[n] for n in range(sl.start, sl.stop)], axis=1)
+        yield sl, Pb, xi[np.minimum(k + t, K), src - 1], k <= K - t
+
+
+def exactness_of_history(P: Any, horizon: Array, source: Array, xi: Array) -> Array:
     """``prediction_exact_from`` of every edge from its whole history.
 
     Parameters
@@ -82,31 +111,28 @@ def exactness_of_history(P: Array, horizon: Array, source: Array, xi: Array) -> 
     (E,) int array
         ``k0``, :data:`NEVER` for none.
     """
-    rows = xi.shape[0]
-    K = rows - 1
-    E = len(horizon)
     horizon = np.asarray(horizon, dtype=np.int64)
     source = np.asarray(source, dtype=np.int64)
-    out = np.full(E, NEVER, dtype=np.int64)
-    q = xi.shape[2] if xi.ndim == 3 else 1
-    block = max(1, 2**21 // max(1, rows * q))  # edges per block: temporaries stay small
-    k = np.arange(rows)[:, None]
-    for e0 in range(0, E, block):
-        sl = slice(e0, min(E, e0 + block))
-        t, src = horizon[sl], source[sl]
-        if isinstance(P, np.ndarray):
-            Pb = P[:, sl]
-        else:
-            Pb = np.stack([P[n] for n in range(sl.start, sl.stop)], axis=1)
-        tested = k <= K - t  # (rows, b): k + t within the run
-        target = xi[np.minimum(k + t, K), src - 1]  # (rows, b, q)
+    K = xi.shape[0] - 1
+    out = np.full(horizon.size, NEVER, dtype=np.int64)
+    for sl, Pb, target, tested in _history_blocks(P, horizon, source, xi):
         ok = passes(Pb, target)
         bad = tested & ~ok
         last_bad = np.where(bad.any(axis=0), K - np.argmax(bad[::-1], axis=0), -1)
-        col = np.arange(t.size)
-        last_k = K - t
-        last_ok = (last_k >= 0) & ok[np.maximum(last_k, 0), col]
+        last_k = K - horizon[sl]
+        last_ok = (last_k >= 0) & ok[np.maximum(last_k, 0), np.arange(last_k.size)]
         out[sl] = exact_from(last_bad, last_ok)
+    return out
+
+
+def errors_of_history(P: Any, horizon: Array, source: Array, xi: Array) -> Array:
+    """``|Xi_{i,r}(k) - xi_i(k + t)|`` ``(K+1, E)``; ``nan`` where ``k + t > K`` (arguments
+    as for :func:`exactness_of_history`)."""
+    horizon = np.asarray(horizon, dtype=np.int64)
+    source = np.asarray(source, dtype=np.int64)
+    out = np.full((xi.shape[0], horizon.size), np.nan)
+    for sl, Pb, target, tested in _history_blocks(P, horizon, source, xi):
+        out[:, sl] = np.where(tested, np.linalg.norm(Pb - target, axis=-1), np.nan)
     return out
 
 

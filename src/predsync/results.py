@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from predsync.analysis import NetworkAnalysis
-from predsync.certificate import EXACT_RTOL, NEVER, exactness_of_history
+from predsync.certificate import EXACT_RTOL, NEVER, errors_of_history, exactness_of_history
 from predsync.design import Design
 from predsync.errors import NonFiniteError
 from predsync.model import Scenario
@@ -332,18 +332,18 @@ class SimulationResult:
         ``tau_bar = tau`` in the ideal network (docs/networks.md). Entries with
         ``k + tau_bar_{i,r} > K`` (target not simulated) are ``nan``.
         """
-        if self.xi is None:
+        if self.xi is None or not self.predictions:
             return {}
+        keys, horizon, source = self._history_edges()
+        err = errors_of_history([self.predictions[key] for key in keys], horizon, source, self.xi)
+        return {key: err[:, n] for n, key in enumerate(keys)}
+
+    def _history_edges(self) -> tuple[list[tuple[int, int]], Array, Array]:
+        """The edges of the recorded predictions (sorted), their horizons and senders."""
         tau = self._horizon_of()
-        out: dict[tuple[int, int], Array] = {}
-        for (i, r), P in self.predictions.items():
-            t = tau[(i, r)]
-            err = np.full(self.steps + 1, np.nan)
-            n = self.steps + 1 - t
-            if n > 0:
-                err[:n] = np.linalg.norm(P[:n] - self.xi[t:, i - 1], axis=1)
-            out[(i, r)] = err
-        return out
+        keys = sorted(self.predictions)
+        horizon = np.array([tau[key] for key in keys], dtype=np.int64)
+        return keys, horizon, np.array([i for i, _ in keys], dtype=np.int64)
 
     def exactness(self) -> dict[tuple[int, int], int | None]:
         """``prediction_exact_from`` on every agent edge ``(i, r)`` (docs/theory.md#exactness-test).
@@ -360,14 +360,8 @@ class SimulationResult:
             return dict(self.exact_from)
         if self.xi is None or not self.predictions:
             return {}
-        tau = self._horizon_of()
-        keys = sorted(self.predictions)
-        k0 = exactness_of_history(
-            [self.predictions[key] for key in keys],
-            np.array([tau[key] for key in keys], dtype=np.int64),
-            np.array([i for i, _ in keys], dtype=np.int64),
-            self.xi,
-        )
+        keys, horizon, source = self._history_edges()
+        k0 = exactness_of_history([self.predictions[key] for key in keys], horizon, source, self.xi)
         return {key: (None if k == NEVER else int(k)) for key, k in zip(keys, k0, strict=True)}
 
     # -- summary and files ---------------------------------------------------------------
