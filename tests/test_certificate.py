@@ -88,6 +88,13 @@ def test_random_dags(seed, N, steps):
     full, lean = _both_ways(sc)
     assert full.exactness() == reference_exactness(full) == lean.exactness()
     assert lean.certificate() == full.certificate()
+    # what lets the batched engine skip the steady phase's tests (Certifier stored_after):
+    # a prediction sent at k > T_i is the entry xi_i(k + tau) is read from, bit for bit
+    tau, K = sc.delays(), full.steps
+    for (i, r), P in full.predictions.items():
+        T_i, t = full.analysis.T.get(i, -1), tau[(i, r)]
+        if 0 <= T_i < K - t:
+            assert np.array_equal(P[T_i + 1 : K - t + 1], full.xi[T_i + 1 + t :, i - 1])
 
 
 @settings(max_examples=60, deadline=None)
@@ -114,14 +121,19 @@ def test_random_histories(data):
         P[wrong, e] += scale * (1 + np.linalg.norm(xi[0, src[e] - 1]))
         if rng.random() < 0.1:
             P[rng.integers(0, K + 1), e] = np.nan
+    F = rng.integers(-1, K + 2, E)  # sent after F_e: the target itself (stored_after)
+    for e in range(E):
+        for k in range(max(0, F[e] + 1), K + 1 - t[e]):
+            P[k, e] = xi[k + t[e], src[e] - 1]
     ref = [per_edge(P[:, e], int(t[e]), xi[:, src[e] - 1]) for e in range(E)]
     expect = np.array([NEVER if k is None else k for k in ref], dtype=np.int64)
     assert exactness_of_history(P, t, src, xi).tolist() == expect.tolist()
     assert exactness_of_history(list(P.transpose(1, 0, 2)), t, src, xi).tolist() == expect.tolist()
-    c = Certifier(t, src, q)
-    for k in range(K + 1):
-        c.step(k, xi[k], P[k])
-    assert c.result().tolist() == expect.tolist()
+    for after in (None, F):
+        c = Certifier(t, src, q, stored_after=after)
+        for k in range(K + 1):
+            c.step(k, xi[k], P[k])
+        assert c.result().tolist() == expect.tolist()
     err = errors_of_history(P, t, src, xi)  # the errors, as written to result files
     for e in range(E):
         n = max(0, K + 1 - t[e])

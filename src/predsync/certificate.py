@@ -141,17 +141,27 @@ class Certifier:
 
     At step ``k`` an engine calls :meth:`step` with ``xi(k)`` and the predictions sent at
     ``k``; the predictions due at ``k`` (sent at ``k - t``, kept in a ring of the last
-    ``max t + 1`` steps) are tested against ``xi_i(k)``. After step ``K``, :meth:`result`
-    gives ``prediction_exact_from`` of every edge, as :func:`exactness_of_history` does.
+    ``max t + 1`` steps) are tested against ``xi_i(k)``. After the last step,
+    :meth:`result` gives ``prediction_exact_from`` of every edge, as
+    :func:`exactness_of_history` does.
 
     Parameters
     ----------
     horizon, source : (E,) int arrays
         ``t >= 1`` and the sender ``i`` (1-based) of every edge.
     q : int
+    stored_after : (E,) int array, optional
+        Per edge, the step after which a prediction sent *is* the stored entry its target
+        will be read from, bit for bit (the batched engine's steady phase over the ideal
+        network, ``k > T_i``: ``Xi_{i,r}(k)`` is read from the history entry
+        ``X_i(k + tau_{i,r})``, which no later step rewrites before ``xi_i(k + tau_{i,r})``
+        is read from it; docs/theory.md#steady-phase). Those predictions pass without being
+        stored or compared (``|Xi - xi| = 0``); default: every prediction is compared.
     """
 
-    def __init__(self, horizon: Array, source: Array, q: int) -> None:
+    def __init__(
+        self, horizon: Array, source: Array, q: int, stored_after: Array | None = None
+    ) -> None:
         t = np.asarray(horizon, dtype=np.int64)
         if t.size and t.min() < 1:
             raise ValueError("Certifier: every horizon must be at least 1")
@@ -160,6 +170,10 @@ class Certifier:
         self.order = np.argsort(t, kind="stable")
         self.t = t[self.order]
         self.src0 = np.asarray(source, dtype=np.int64)[self.order] - 1
+        big = np.iinfo(np.int64).max // 4
+        F = np.full(t.size, big) if stored_after is None else np.asarray(stored_after)
+        self.F = np.minimum(F.astype(np.int64), big)[self.order]
+        self.last_sent = int(self.F.max(initial=-1))  # no prediction to keep after it
         values, starts = np.unique(self.t, return_index=True)
         ends = np.append(starts[1:], t.size)[: starts.size]
         self.groups = [
@@ -169,7 +183,8 @@ class Certifier:
         self.ring = np.zeros((self.R, t.size, q))  # slot k % R: sent at k (sorted edges)
         self.due = np.zeros((t.size, q))
         self.last_bad = np.full(t.size, -1, dtype=np.int64)  # send step of the last failure
-        self.last_ok = np.zeros(t.size, dtype=bool)
+        self.last_ok = np.zeros(t.size, dtype=bool)  # the last test passed
+        self.k = -1  # the last step seen
         #: bytes held (the ring)
         self.nbytes = self.ring.nbytes + self.due.nbytes
 
@@ -177,17 +192,20 @@ class Certifier:
         """Test the predictions due at ``k`` against ``xi(k)`` ``(N, q)``; keep ``P``
         ``(E, q)``, the predictions sent at ``k``."""
         self._test(k, xi)
-        np.take(P, self.order, axis=0, out=self.ring[k % self.R])
+        if k <= self.last_sent:
+            np.take(P, self.order, axis=0, out=self.ring[k % self.R])
 
     def step_rows(self, k: int, xi: Array, buf: Array, rows: Array) -> None:
         """:meth:`step` with the predictions sent at ``k`` given as rows of ``buf``
         (``P = buf[rows]``, gathered straight into the ring)."""
         self._test(k, xi)
-        np.take(buf, rows[self.order], axis=0, out=self.ring[k % self.R])
+        if k <= self.last_sent:
+            np.take(buf, rows[self.order], axis=0, out=self.ring[k % self.R])
 
     def _test(self, k: int, xi: Array) -> None:
+        self.k = k
         n = int(np.searchsorted(self.t, k, side="right"))  # edges with k - t >= 0
-        if not n:
+        if not n or k - int(self.t[n - 1]) > self.last_sent:  # every due one was stored
             return
         due = self.due
         for h, a, b in self.groups:
@@ -196,13 +214,16 @@ class Certifier:
             due[a:b] = self.ring[(k - h) % self.R, a:b]
         src = self.src0[:n]
         ok = passes(due[:n], np.take(xi, src, axis=0), np.take(norms(xi), src))
+        ok |= k - self.t[:n] > self.F[:n]  # stored entries: passed without a test
         self.last_ok[:n] = ok
         fail = np.nonzero(~ok)[0]
         self.last_bad[fail] = k - self.t[fail]
 
     def result(self) -> Array:
         """``prediction_exact_from`` per edge in the order given (:data:`NEVER`: none),
-        after step ``K``."""
+        after the last step."""
+        last = self.k - self.t  # the send step of the last test (K - t)
+        ok = np.where(last > self.F, True, self.last_ok) & (last >= 0)
         out = np.empty_like(self.last_bad)
-        out[self.order] = exact_from(self.last_bad, self.last_ok)
+        out[self.order] = exact_from(self.last_bad, ok)
         return out

@@ -610,8 +610,8 @@ class BatchedEngine(NetworkPath):
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         exact = self.method == "exact"
         record_pred = "predictions" in kept and exact
-        cert = self._certifier() if exact and certify and not record_pred else None
-        want_pred = record_pred or cert is not None
+        want_pred = exact and (record_pred or certify)
+        cert = None
         output = self.controller == "output"
         self.step_times = np.empty(K + 1)
         x = self.x0.copy()
@@ -637,6 +637,8 @@ class BatchedEngine(NetworkPath):
                 self.network_seconds["schedule"] = time.perf_counter() - t_sch
             else:
                 self._setup_exact(K)
+            if want_pred and not record_pred:
+                cert = self._certifier(net)
             buf, mask, W, RW = self.buf, self.mask, self.W, self.RW
             # v(t), t = 0..skew_0: slices t - skew_0 (node 0's skew), and the mirror
             V = v.copy()
@@ -756,15 +758,22 @@ class BatchedEngine(NetworkPath):
             exact_from=None if cert is None else self._exact_from(cert),
         )
 
-    def _certifier(self):
+    def _certifier(self, network: bool):
         """A :class:`~predsync.certificate.Certifier` of the agent edges (``pred_edges``
-        order), horizons ``tau_bar`` as :meth:`SimulationResult.exactness` reads them."""
+        order), horizons ``tau_bar`` as :meth:`SimulationResult.exactness` reads them.
+
+        Over the ideal network a sender ``i`` steady at ``k > Tfull_i`` sends the history
+        entry ``X_i(k + tau)`` itself (module docstring), which stays unchanged until
+        ``xi_i(k + tau)`` is read from it: those predictions are not stored
+        (``stored_after``). Over a real network every prediction is compared.
+        """
         from predsync.certificate import Certifier
 
-        pe = self._pred_edge_order()
+        pe = self.pred_edges
         tau = self.analysis.bounds or self.scenario.delays()
         horizon = np.array([tau[(int(self.src[e]), int(self.dst[e]))] for e in pe], np.int64)
-        return Certifier(horizon, self.src[pe], self.q)
+        after = None if network else self.Tfull[self.src[pe] - 1]
+        return Certifier(horizon, self.src[pe], self.q, stored_after=after)
 
     def _pred_edge_order(self) -> Array:
         """Agent edges by (sender, receiver): the order of the recorded predictions."""
@@ -775,7 +784,7 @@ class BatchedEngine(NetworkPath):
         """``{(i, r): k0 or None}`` of a :class:`~predsync.certificate.Certifier`'s result."""
         from predsync.certificate import NEVER
 
-        pe = self._pred_edge_order()
+        pe = self.pred_edges
         return {
             (int(self.src[e]), int(self.dst[e])): (None if k0 == NEVER else int(k0))
             for e, k0 in zip(pe, cert.result(), strict=True)
