@@ -222,11 +222,14 @@ def _network_lines(s: dict) -> list[str]:
     return lines
 
 
-def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
+def format_text(
+    s: dict, files: list[Path], verbose: bool = False, chosen_record: bool = True
+) -> str:
     """A readable text summary of :meth:`SimulationResult.summary`.
 
     Short whatever the network's size: the per-edge table only for at most 20 edges (or
-    with ``verbose``).
+    with ``verbose``). ``chosen_record``: the user chose what to record (``--record``), so a
+    partial record is named.
     """
     settle = s["settling_step"]
     dt = s.get("dt")
@@ -256,7 +259,7 @@ def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
             f"samples| {fine['max_deviation']:.3g} (t = {fine['at_time']:.4g} s); rebuilt "
             f"states meet the samples to {fine['sample_mismatch']:.1g}"
         )
-    if sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
+    if chosen_record and sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
         lines.append(f"  recorded             {', '.join(s['recorded'])}")
     lines.extend(_network_lines(s))
     lines.extend(_certificate_lines(s, verbose))
@@ -356,7 +359,7 @@ def run(args: argparse.Namespace) -> int:
             summary["files"] = [str(f) for f in files]
         print_json(summary)
     elif not args.quiet:
-        print(format_text(summary, files, verbose=args.verbose))
+        print(format_text(summary, files, verbose=args.verbose, chosen_record=bool(args.record)))
     return 0
 
 
