@@ -37,6 +37,11 @@ gaps, so ``e_i = s_i - s_L + i d_1 (1 - g_c)``: ``F_i = [-1, 0, 0, 0, 0, -i d_1,
 growing along the string) and its predecessor (38..100 ms); the delays are given in
 seconds and rounded up to whole sampling periods of ``dt = 10 ms``.
 
+**Real V2V networks** (docs/platoon.md#networks): :data:`V2V_NETWORKS` are the platoon's
+jitter and loss variants (:class:`V2VNetwork`, times in seconds, whole periods of ``dt``);
+``platoon_scenario(network=...)`` puts one on every link, and ``scenarios/platoon_v2v.toml``
+is the first of them as a file.
+
 Examples
 --------
 >>> sc = platoon_scenario()
@@ -54,6 +59,8 @@ import numpy as np
 
 __all__ = [
     "PlatoonSpec",
+    "V2VNetwork",
+    "V2V_NETWORKS",
     "vehicle",
     "leader_exosystem",
     "reference_maps",
@@ -119,6 +126,99 @@ class PlatoonSpec:
         return out
 
 
+def _periods(seconds: float, dt: float, where: str) -> int:
+    """``seconds`` as a whole number of periods ``dt`` (0 stays 0; else the exact-multiple rule
+    of :func:`predsync.timebase.delay_steps`, no rounding)."""
+    from predsync.timebase import delay_steps
+
+    return 0 if seconds == 0 else delay_steps(seconds, dt, where=where, key=where)
+
+
+@dataclass(frozen=True)
+class V2VNetwork:
+    """One real V2V network on every link of the platoon (docs/platoon.md#networks).
+
+    Times in seconds, whole sampling periods: ``jitter_s`` is the largest extra delay (uniform
+    over ``0, dt, ..., jitter_s``, per message), ``loss`` the Bernoulli loss probability per
+    message, ``burst`` the Gilbert--Elliott chain ``(p_good_to_bad, p_bad_to_good)`` per
+    message, ``margin_s`` the design's slack for lost messages. The design bound is
+    ``tau_bar = tau + jitter + margin``; with ``design_jitter_s`` the design assumes that much
+    jitter instead (``tau_bar = tau + design_jitter + margin``, a bound the channel exceeds).
+
+    Examples
+    --------
+    >>> net = V2V_NETWORKS[0]
+    >>> net.channel(0.01)
+    Channel(jitter=3, loss=0.1, burst=None, true_delay=None, margin=6, bound=None)
+    >>> sc = platoon_scenario(network=net)
+    >>> [e.delay for e in sc.edges[:2]], sc.network.seed
+    ([7, 8], 0)
+    """
+
+    key: str
+    title: str
+    jitter_s: float
+    loss: float = 0.0
+    margin_s: float = 0.0
+    burst: tuple[float, float] | None = None
+    design_jitter_s: float | None = None
+    seed: int = 0
+
+    def channel(self, dt: float) -> Any:
+        """The ``[network]`` default channel (steps of ``dt``)."""
+        from predsync.network import Burst, Channel
+
+        return Channel(
+            jitter=_periods(self.jitter_s, dt, "jitter") or None,
+            loss=self.loss or None,
+            burst=None if self.burst is None else Burst(*self.burst),
+            margin=_periods(self.margin_s, dt, "margin") or None,
+        )
+
+    def bound_spread(self, dt: float) -> int | None:
+        """``tau_bar - tau`` of every link when the design assumes ``design_jitter_s``
+        (``None``: the bound covers the channel's jitter)."""
+        if self.design_jitter_s is None:
+            return None
+        return _periods(self.design_jitter_s, dt, "design_jitter") + _periods(
+            self.margin_s, dt, "margin"
+        )
+
+
+#: the platoon's real-network variants (docs/platoon.md#networks): illustrative V2V figures
+#: at dt = 10 ms; the first two within the design bound, the last two beyond it
+V2V_NETWORKS: tuple[V2VNetwork, ...] = (
+    V2VNetwork(
+        "v2v10",
+        "jitter 0–30 ms, 10 % loss; bound covers 6 losses in a row",
+        jitter_s=0.03,
+        loss=0.1,
+        margin_s=0.06,
+    ),
+    V2VNetwork(
+        "v2v20",
+        "jitter 0–30 ms, 20 % loss; bound covers 8 losses in a row",
+        jitter_s=0.03,
+        loss=0.2,
+        margin_s=0.08,
+    ),
+    V2VNetwork(
+        "burst",
+        "Gilbert–Elliott bursts (mean 100 ms) + 5 % loss, jitter 0–30 ms; bound covers 3 losses",
+        jitter_s=0.03,
+        loss=0.05,
+        margin_s=0.03,
+        burst=(0.02, 0.1),
+    ),
+    V2VNetwork(
+        "jitter50",
+        "jitter 0–50 ms against a design for 0–20 ms",
+        jitter_s=0.05,
+        design_jitter_s=0.02,
+    ),
+)
+
+
 def vehicle(lag: float, mass: float, name: str | None = None) -> Any:
     """The third-order longitudinal model as a continuous-time ``control.StateSpace``.
 
@@ -163,13 +263,15 @@ def reference_maps(spec: PlatoonSpec | None = None) -> list[list[list[float]]]:
     return [[[-1.0, 0.0, 0.0, 0.0, 0.0, -i * d1, 0.0, i * d1]] for i in range(1, spec.N + 1)]
 
 
-def platoon_scenario(spec: PlatoonSpec | None = None) -> Any:
+def platoon_scenario(spec: PlatoonSpec | None = None, network: V2VNetwork | None = None) -> Any:
     """The platoon as a :class:`~predsync.model.Scenario`, from python-control and networkx.
 
     Parameters
     ----------
     spec : PlatoonSpec, optional
         Default: the example of docs/platoon.md.
+    network : V2VNetwork, optional
+        A real V2V network on every link (default: the ideal network of the paper).
     """
     import networkx as nx
 
@@ -185,7 +287,7 @@ def platoon_scenario(spec: PlatoonSpec | None = None) -> Any:
     leader, v0 = leader_exosystem(spec)
     F = reference_maps(spec)
     K = placed_gains(spec)
-    return from_control(
+    sc = from_control(
         cars,
         G,
         exosystem=leader,
@@ -198,7 +300,27 @@ def platoon_scenario(spec: PlatoonSpec | None = None) -> Any:
         options={f"car{i}": {"F": F[i - 1], "K": K[i - 1]} for i in range(1, spec.N + 1)},
         gain_convention="control",
         steps=spec.steps,
-        name="platoon",
+        name="platoon" if network is None else f"platoon-{network.key}",
+    )
+    return sc if network is None else with_network(sc, network)
+
+
+def with_network(scenario: Any, network: V2VNetwork) -> Any:
+    """``scenario`` with ``network`` on every link: the ``[network]`` defaults and seed, and a
+    per-edge ``bound`` when the design assumes less jitter than the channel has."""
+    from dataclasses import replace
+
+    from predsync.network import Channel, Network
+
+    dt = scenario.dt
+    spread = network.bound_spread(dt)
+    edges = scenario.edges
+    if spread is not None:
+        edges = tuple(replace(e, channel=Channel(bound=e.delay + spread)) for e in edges)
+    return replace(
+        scenario,
+        edges=edges,
+        network=Network(seed=network.seed, defaults=network.channel(dt)),
     )
 
 
@@ -317,28 +439,32 @@ def spacing_table(rows: Sequence[dict[str, Any]]) -> str:
     return format_table(shown, cols)
 
 
-def platoon_toml(spec: PlatoonSpec | None = None) -> str:
+def platoon_toml(spec: PlatoonSpec | None = None, network: V2VNetwork | None = None) -> str:
     """``scenarios/platoon.toml``: the scenario of :func:`platoon_scenario` as a commented file,
-    with the delays in seconds (``delay_s``, ``rounding``) as they were given.
+    with the delays in seconds (``delay_s``, ``rounding``) as they were given; with
+    ``network`` (``scenarios/platoon_v2v.toml``: ``V2V_NETWORKS[0]``) also its ``[network]``
+    section and per-edge bounds.
 
     ``loads_scenario(platoon_toml())`` equals :func:`platoon_scenario` exactly (a test checks
-    it, and that the shipped file is this text).
+    it, and that the shipped files are this text).
     """
+    from predsync.network import channel_to_toml
     from predsync.scenario_io import _fmt_float, _fmt_matrix, _fmt_vector
 
     spec = spec or PlatoonSpec()
-    sc = platoon_scenario(spec)
+    sc = platoon_scenario(spec, network)
     exo = sc.exosystem
     w1, w2, wg = spec.omegas()
+    what = "delayed V2V links" if network is None else "jittery, lossy V2V links"
     out = [
-        "# A platoon of 8 heterogeneous cars in continuous time over delayed V2V links",
+        f"# A platoon of 8 heterogeneous cars in continuous time over {what}",
         "# (docs/platoon.md). Generated by predsync.platoon.platoon_toml(); the same scenario as",
         "# predsync.platoon.platoon_scenario(), which builds it from python-control systems and a",
         "# networkx graph. Vehicle model (Ploeg et al.; Rajamani): p' = v, v' = a,",
         "# a' = (u / m - a) / tau: u the force command (kN), m the mass (t), tau the lag (s).",
         "# Positions from each car's place at engagement, speeds from the cruise speed 25 m/s.",
         "version = 1",
-        'name = "platoon"',
+        f'name = "{sc.name}"',
         f"steps = {sc.steps}                    # {spec.duration:g} s",
         f"dt = {_fmt_float(sc.dt)}                     # sampling period, seconds",
         f'rounding = "{spec.rounding}"               # delays in seconds round up to whole periods',
@@ -383,5 +509,29 @@ def platoon_toml(spec: PlatoonSpec | None = None) -> str:
             f"from = {e.source}",
             f"to = {e.target}",
             f"delay_s = {_fmt_float(d)}",
+            *channel_to_toml(e.channel),
         ]
+    if network is not None:
+        ch = sc.network.defaults
+        ms = round(spec.dt * 1e3, 9)
+        rule = (
+            "tau_bar = delay + jitter + margin"
+            if network.design_jitter_s is None
+            else "each edge's bound (the design's jitter, less than the channel's)"
+        )
+        out += [
+            "",
+            "[network]",
+            f"# {network.title}",
+            "# (illustrative V2V figures: docs/platoon.md#networks). Keys in periods of",
+            f"# dt = {ms:g} ms; the design bound is {rule}.",
+            f"seed = {sc.network.seed}",
+        ]
+        notes = {
+            "jitter": f"  # extra delay uniform in 0..{ch.jitter} periods: 0-{ch.jitter * ms:g} ms",
+            "loss": "  # Bernoulli loss per message",
+            "margin": f"  # the bound tolerates {ch.margin} lost messages in a row",
+            "burst": "  # Gilbert-Elliott, stepped per message",
+        }
+        out += [ln + notes.get(ln.split(" ")[0], "") for ln in channel_to_toml(ch)]
     return "\n".join(out) + "\n"

@@ -13,12 +13,18 @@ observer protocols (one design, ``M`` sub-steps between the samples) and writes 
 ``platoon_metrics.csv``         per method: spacing errors, string ratio, smallest gap, ...
 ``platoon_summary.json``        everything on the page as numbers
 ``platoon.nc``                  the four runs in one netCDF file (dimension ``observer``)
+``platoon_network.png``         under each real V2V network: the gaps against the ideal
+                                network's, and the worst spacing error over time
+``platoon_network.csv``         per network and run: spacing errors, string ratio, smallest
+                                gap, exact from / T(tau_bar), fills, lost messages
+``platoon_<key>.nc``            the runs under network ``key`` (with ``message_delay``)
 ``platoon.html``                the page (templates ``platoon.html.j2``)
 ==============================  ==========================================================
 
-The same platoon under jitter and loss (the real-network channels of docs/networks.md)
-gets its place in :data:`NETWORK_VARIANTS`: each entry adds a set of runs, a row group in
-the metrics and a figure to the page.
+The same platoon under jitter and loss (the channels of docs/networks.md):
+:data:`NETWORK_VARIANTS` (:data:`predsync.platoon.V2V_NETWORKS`), each run with the four
+methods under one realization (receive ``freshest``) and the exact method once more with
+``nominal`` (no stamps), :func:`network_runs`.
 """
 
 from __future__ import annotations
@@ -30,10 +36,14 @@ from typing import Any
 import numpy as np
 
 from predsync.fileio import write_atomic
+from predsync.platoon import V2V_NETWORKS, V2VNetwork
 from predsync.vocabulary import FIGURE_ORDER
 
 __all__ = [
     "NETWORK_VARIANTS",
+    "NOMINAL",
+    "network_runs",
+    "network_rows",
     "INTERSAMPLE",
     "platoon_runs",
     "control_crosscheck",
@@ -43,10 +53,10 @@ __all__ = [
 
 #: sub-steps per sampling period of the inter-sample reconstruction
 INTERSAMPLE = 10
-#: the platoon under non-ideal networks: ``(key, title, channel settings)``; empty until the
-#: channels of docs/networks.md are part of scenarios (then: jitter and Bernoulli loss, and
-#: Gilbert-Elliott bursts, on the V2V links)
-NETWORK_VARIANTS: tuple[tuple[str, str, dict[str, Any]], ...] = ()
+#: the platoon under real V2V networks (docs/platoon.md#networks)
+NETWORK_VARIANTS: tuple[V2VNetwork, ...] = V2V_NETWORKS
+#: the label of the exact method read without stamps (receive ``nominal``)
+NOMINAL = "exact-nominal"
 
 _TITLES = {
     "delay-free": "(a) no delays",
@@ -62,6 +72,58 @@ def platoon_runs(spec: Any = None, *, M: int = INTERSAMPLE) -> dict[str, Any]:
     from predsync.platoon import platoon_scenario
 
     return compare_results(platoon_scenario(spec), FIGURE_ORDER, intersample=M)
+
+
+def network_runs(network: V2VNetwork, spec: Any = None) -> dict[str, Any]:
+    """The platoon under ``network``: ``{method: SimulationResult}`` of the four methods
+    (receive ``freshest``) and :data:`NOMINAL` (the exact method, receive ``nominal``), one
+    design and one realization (the scenario's seed)."""
+    from predsync.comparison import compare_results
+    from predsync.platoon import platoon_scenario
+    from predsync.simulate import simulate
+
+    sc = platoon_scenario(spec, network)
+    runs = compare_results(sc, FIGURE_ORDER, receive="freshest")
+    runs[NOMINAL] = simulate(sc, method="exact", receive="nominal", design=runs["exact"].design)
+    return runs
+
+
+def network_rows(runs: dict[str, Any], spec: Any = None) -> list[dict[str, Any]]:
+    """One row per run of :func:`network_runs`: the platoon's metrics
+    (:func:`predsync.platoon.metrics`) and, for the exact method, the certificate: the latest
+    ``prediction_exact_from`` over the agent edges against ``T_max(tau_bar)`` (steps and
+    seconds), the agent edges exact by their ``T_i``, fill steps over all edges, whether the
+    realization stayed within the bound."""
+    from predsync.platoon import metrics
+
+    rows = []
+    for label, res in runs.items():
+        m = metrics(res, spec)
+        s = res.summary()
+        dt = res.scenario.dt
+        row: dict[str, Any] = {
+            "method": "exact" if label == NOMINAL else label,
+            "receive": s.get("receive") if label != "delay-free" else None,
+            **{k: v for k, v in m.items() if not isinstance(v, list)},
+            "peak_spacing_error": m["peak_spacing_error"],
+            "ise": res.metrics()["ise"],
+            "lost_messages": s.get("lost_messages") if label != "delay-free" else None,
+            "_class": "hl" if label == "exact" else "",
+        }
+        if res.method == "exact":
+            cert = s["certificate"]
+            row |= {
+                "exact_from": cert["max_exact_from"],
+                "T_max": max(res.analysis.T.values()),
+                "exact_by_T": f"{cert['exact_by_T']} of {cert['edges']}",
+                "fill_steps": sum(s["fill_steps"].values()),
+                "within_bound": bool(s["within_bound"]),
+            }
+            if row["exact_from"] is not None:
+                row["exact_from_s"] = row["exact_from"] * dt
+            row["T_max_s"] = row["T_max"] * dt
+        rows.append(row)
+    return rows
 
 
 def control_crosscheck(result: Any, car: int, periods: int = 200) -> dict[str, Any]:
@@ -271,11 +333,88 @@ def intersample_figure(res: Any, spec: Any, car: int, window: float = 0.2) -> An
     return fig
 
 
+_NET_STYLES = {
+    "exact": ("exact, freshest", "tab:blue", "-", 1.3),
+    NOMINAL: ("exact, nominal (no stamps)", "tab:red", "-", 1.0),
+    "propagated": ("propagated, freshest", "tab:green", "--", 1.0),
+    "uncompensated": ("uncompensated, freshest", "tab:orange", "-", 0.9),
+}
+
+
+def network_figure(ideal: Any, nets: list[tuple[V2VNetwork, dict[str, Any]]], spec: Any) -> Any:
+    """One row per network: the gaps of every car (exact method) under the network against
+    the ideal network's, and the worst spacing error over the cars against time (log)."""
+    import matplotlib as mpl
+
+    from predsync.platoon import motion
+    from predsync.report.figures import RC, _color, new_figure
+
+    ref = motion(ideal, spec)
+    t = ref["time"]
+    worst_ideal = np.abs(ref["spacing_error"]).max(axis=1)
+    with mpl.rc_context(RC):
+        fig = new_figure((13.0, 2.9 * len(nets) + 1.2))
+        axes = fig.subplots(len(nets), 2, sharex=True, squeeze=False)
+        handles: dict[str, Any] = {}
+        for row, (net, runs) in enumerate(nets):
+            ax_g, ax_e = axes[row]
+            mo = motion(runs["exact"], spec)
+            for i in range(1, spec.N + 1):
+                h = ax_g.plot(t, mo["gap"][:, i - 1], color=_color(i), lw=1.0)[0]
+                handles.setdefault(f"car {i}", h)
+                ax_g.plot(t, ref["gap"][:, i - 1], color="black", lw=0.6, ls=(0, (1, 2)))
+            handles.setdefault("ideal network", ax_g.lines[-1])
+            ax_g.set_ylabel("gap (m)")
+            ax_g.set_title(f"{net.title}: gaps, exact method", fontsize=9, loc="left")
+            ax_e.semilogy(t, np.maximum(worst_ideal, 1e-9), color="black", lw=1.2, ls=":",
+                          label="exact, ideal network")  # fmt: skip
+            for label, (name, c, ls, lw) in _NET_STYLES.items():
+                worst = np.abs(motion(runs[label], spec)["spacing_error"]).max(axis=1)
+                ax_e.semilogy(t, np.maximum(worst, 1e-9), color=c, ls=ls, lw=lw, label=name)
+            T = max(runs["exact"].analysis.T.values()) * runs["exact"].scenario.dt
+            ax_e.axvline(T, color="crimson", ls=":", lw=1.0)
+            ax_e.text(T, 2e-6, f" T_max(τ̄) = {T:.2f} s", color="crimson", fontsize=8)
+            ax_e.set_ylim(1e-6, 1.0)
+            ax_e.set_ylabel("max over cars\n|gap − d(t)| (m)")
+            ax_e.set_title("worst spacing error under the network", fontsize=9, loc="left")
+            for ax in (ax_g, ax_e):
+                ax.grid(alpha=0.3)
+        for ax in axes[-1]:
+            ax.set_xlabel("time t (s)")
+            ax.set_xlim(0, t[-1])
+        axes[0, 1].legend(fontsize=7.5, loc="upper right", ncols=2)
+        order = [f"car {i}" for i in range(1, spec.N + 1)] + ["ideal network"]
+        fig.legend([handles[k] for k in order], order, loc="outside lower left",
+                   ncols=len(order), frameon=False, fontsize=8)  # fmt: skip
+        fig.suptitle(
+            f"The platoon under real V2V networks (one realization, seed "
+            f"{nets[0][0].seed}; dt = {spec.dt * 1e3:g} ms)",
+            fontsize=12,
+        )
+    return fig
+
+
 # --------------------------------------------------------------------------- the study
 
 
-def reproduce_platoon(out_dir: Path, quiet: bool = False) -> dict[str, Any]:
-    """Run the platoon with the four methods and write figures, tables and the page.
+def reproduce_platoon(
+    out_dir: Path,
+    quiet: bool = False,
+    *,
+    spec: Any = None,
+    networks: tuple[V2VNetwork, ...] = NETWORK_VARIANTS,
+) -> dict[str, Any]:
+    """Run the platoon with the four methods, ideal and under ``networks``, and write
+    figures, tables and the page.
+
+    Parameters
+    ----------
+    out_dir : Path
+    quiet : bool
+    spec : PlatoonSpec, optional
+        Default: the example of docs/platoon.md (a shorter ``duration`` for quick checks).
+    networks : tuple of V2VNetwork
+        Default :data:`NETWORK_VARIANTS`.
 
     Returns
     -------
@@ -287,7 +426,7 @@ def reproduce_platoon(out_dir: Path, quiet: bool = False) -> dict[str, Any]:
     from predsync.platoon import PlatoonSpec, spacing_table
     from predsync.report.figures import save_figure
 
-    spec = PlatoonSpec()
+    spec = spec or PlatoonSpec()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if not quiet:
@@ -318,18 +457,33 @@ def reproduce_platoon(out_dir: Path, quiet: bool = False) -> dict[str, Any]:
             f"departs from the line through its samples by at most {fine['max_deviation']:.2g} m.",
         ),
     }
+    nets = [(net, network_runs(net, spec)) for net in networks]
+    net_rows = [(net, network_rows(nruns, spec)) for net, nruns in nets]
+    if nets:
+        figures["platoon_network.png"] = (
+            network_figure(exact, nets, spec),
+            "Under each real V2V network (one row each, the same realization for every "
+            "method): left, the gaps of the eight cars with the exact method (colours) against "
+            "the ideal network's (black dotted); right, the worst spacing error over the cars "
+            "(log) for the ideal network and, under the network, the exact method read by "
+            "stamps (freshest) and without them (nominal), propagated and uncompensated; "
+            "T_max(τ̄) is the exactness time of the design bound.",
+        )
     for name, (fig, _cap) in figures.items():
         save_figure(fig, out / name)
         if not quiet:
             print(f"  wrote {name}")
     with atomic_path(out / "platoon.nc") as tmp:
         dataset_of(runs).to_netcdf(tmp, engine="scipy")
-    csv_cols = [k for k in rows[0] if not k.startswith("_") and not isinstance(rows[0][k], list)]
-    lines = [",".join(csv_cols)] + [
-        ",".join(repr(r[k]) if isinstance(r[k], float) else str(r[k]) for k in csv_cols)
-        for r in rows
-    ]
-    write_atomic(out / "platoon_metrics.csv", "\n".join(lines) + "\n")
+    nc_files = []
+    for net, nruns in nets:
+        nc_files.append(f"platoon_{net.key}.nc")
+        with atomic_path(out / nc_files[-1]) as tmp:
+            dataset_of(nruns).to_netcdf(tmp, engine="scipy")
+    write_atomic(out / "platoon_metrics.csv", _csv(rows))
+    if nets:
+        flat = [{"network": net.key, **r} for net, nrows in net_rows for r in nrows]
+        write_atomic(out / "platoon_network.csv", _csv(flat))
     summary = {
         "scenario": sc.name,
         "N": sc.N,
@@ -361,14 +515,37 @@ def reproduce_platoon(out_dir: Path, quiet: bool = False) -> dict[str, Any]:
         ],
         "intersample": fine,
         "crosscheck": check,
+        "networks": [
+            {
+                "key": net.key,
+                "title": net.title,
+                "jitter_ms": net.jitter_s * 1e3,
+                "loss": net.loss,
+                "burst": None if net.burst is None else list(net.burst),
+                "margin_ms": net.margin_s * 1e3,
+                "design_jitter_ms": None
+                if net.design_jitter_s is None
+                else net.design_jitter_s * 1e3,
+                "seed": net.seed,
+                "file": f"platoon_{net.key}.nc",
+                "rows": [{k: v for k, v in r.items() if not k.startswith("_")} for r in nrows],
+            }
+            for net, nrows in net_rows
+        ],
         "figures": {name: cap for name, (_f, cap) in figures.items()},
-        "files": sorted([*figures, "platoon_metrics.csv", "platoon.nc", "platoon_summary.json"]),
+        "files": sorted(
+            [*figures, "platoon_metrics.csv", "platoon.nc", "platoon_summary.json", *nc_files]
+            + (["platoon_network.csv"] if nets else [])
+        ),
     }
     write_atomic(out / "platoon_summary.json", json.dumps(summary, indent=2) + "\n")
     write_platoon_page(out, summary)
     if not quiet:
         print()
         print(spacing_table(rows))
+        for net, nrows in net_rows:
+            print(f"\n  under {net.key}: {net.title} (seed {net.seed})")
+            print(network_table(nrows))
         print(
             f"\n  between the samples (exact, M = {fine['M']}): largest |e(t) - line through the "
             f"samples| = {fine['max_deviation']:.3g} m at t = {fine['at_time']:.3f} s; peak |e| "
@@ -383,6 +560,46 @@ def reproduce_platoon(out_dir: Path, quiet: bool = False) -> dict[str, Any]:
         )
         print(f"  wrote {out / 'platoon.html'}")
     return summary
+
+
+def _csv(rows: list[dict[str, Any]]) -> str:
+    """The scalar columns of ``rows`` (the keys of the first row) as CSV text."""
+    cols = [k for k in rows[0] if not k.startswith("_") and not isinstance(rows[0][k], list)]
+    lines = [",".join(cols)] + [
+        ",".join(repr(r.get(k)) if isinstance(r.get(k), float) else str(r.get(k)) for k in cols)
+        for r in rows
+    ]
+    return "\n".join(lines) + "\n"
+
+
+#: the columns of the per-network tables (text and page)
+NETWORK_COLUMNS = [
+    ("method", "method"),
+    ("receive", "receive"),
+    ("max_peak_spacing_error", "peak |gap - d| (m)"),
+    ("string_ratio", "string ratio"),
+    ("smallest_gap", "smallest gap (m)"),
+    ("exact_from", "exact from (k)"),
+    ("T_max", "T_max(tau_bar)"),
+    ("exact_by_T", "exact by T_i"),
+    ("fill_steps", "fills"),
+    ("within_bound", "within bound"),
+]
+
+
+def network_table(rows: list[dict[str, Any]]) -> str:
+    """The per-network table that ``predsync reproduce platoon`` prints."""
+    from predsync.report.paper import format_table
+
+    shown = [
+        {k: ("-" if r.get(k) is None and k != "exact_from" else r.get(k)) for k, _ in NETWORK_COLUMNS}
+        | {"within_bound": {True: "yes", False: "no"}.get(r.get("within_bound"), "-")}
+        for r in rows
+    ]
+    for r, src in zip(shown, rows, strict=True):
+        if src.get("T_max") is None:
+            r["exact_from"] = "-"
+    return format_table(shown, NETWORK_COLUMNS)
 
 
 def fine_car(result: Any) -> int:
@@ -418,6 +635,21 @@ METRIC_COLUMNS = [
     ("smallest_gap_car", "car"),
     ("peak_acceleration", "peak |a| (m/s²)"),
     ("ise", "ISE"),
+]
+
+
+PAGE_NETWORK_COLUMNS = [
+    ("method", "method"),
+    ("receive", "receive"),
+    ("max_peak_spacing_error", "peak |gap − d| (m)"),
+    ("string_ratio", "string ratio"),
+    ("smallest_gap", "smallest gap (m)"),
+    ("exact_from_s", "exact from (s)"),
+    ("T_max_s", "T_max(τ̄) (s)"),
+    ("exact_by_T", "agent edges exact by Tᵢ"),
+    ("fill_steps", "fill steps"),
+    ("within_bound", "within the bound"),
+    ("lost_messages", "lost messages"),
 ]
 
 
@@ -476,7 +708,21 @@ def write_platoon_page(out_dir: Path, summary: dict[str, Any]) -> Path:
             ],  # fmt: skip
             "rows": s["edges"],
         },
-        figures=figs,
-        variants=[],
+        figures=[f for f in figs if f["src"] != "platoon_network.png"],
+        network_figure=next((f for f in figs if f["src"] == "platoon_network.png"), None),
+        variants=[
+            {
+                "title": n["title"],
+                "key": n["key"],
+                "file": n["file"],
+                "columns": PAGE_NETWORK_COLUMNS,
+                "rows": [
+                    dict(r, _class="hl" if r["method"] == "exact" and r["receive"] == "freshest"
+                         else "")  # fmt: skip
+                    for r in n["rows"]
+                ],
+            }
+            for n in s.get("networks", [])
+        ],
         files=[f for f in s["files"] if (out / f).exists() and not f.endswith(".png")],
     )
