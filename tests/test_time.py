@@ -499,7 +499,10 @@ def test_the_platoon_physics():
                                                   / m["peak_spacing_error"][:-1]))  # fmt: skip
 
 
+@pytest.mark.slow
 def test_reproduce_platoon(tmp_path):
+    """The whole study as users run it, ideal and under every shipped V2V network (about a
+    minute; tests/test_platoon_network.py checks a short one in the fast suite)."""
     from predsync.cli import main
 
     assert main(["reproduce", "platoon", "--out", str(tmp_path), "--quiet"]) == 0
@@ -514,6 +517,13 @@ def test_reproduce_platoon(tmp_path):
     for name in ("platoon_motion.png", "platoon_string.png", "platoon_intersample.png"):
         assert name in page and (tmp_path / name).stat().st_size > 10_000
     assert "Under jitter and loss" in page and math.isfinite(s["T_max_s"])
+    # under every shipped network: no collision; within the bound where the design covers it
+    for net in s["networks"]:
+        assert all(r["smallest_gap"] > 7.9 for r in net["rows"]), net["key"]
+        exact = next(r for r in net["rows"] if r["method"] == "exact")
+        assert exact["exact_from"] <= exact["T_max"]
+        assert exact["within_bound"] == (net["key"] in ("v2v10", "v2v20"))
+        assert (exact["fill_steps"] == 0) == exact["within_bound"]
 
 
 def test_the_readme_platoon_runs_and_is_the_shipped_scenario():

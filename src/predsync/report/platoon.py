@@ -360,12 +360,12 @@ def network_figure(ideal: Any, nets: list[tuple[V2VNetwork, dict[str, Any]]], sp
             ax_g, ax_e = axes[row]
             mo = motion(runs["exact"], spec)
             for i in range(1, spec.N + 1):
-                h = ax_g.plot(t, mo["gap"][:, i - 1], color=_color(i), lw=1.0)[0]
+                diff = (mo["gap"][:, i - 1] - ref["gap"][:, i - 1]) * 1e3
+                h = ax_g.plot(t, diff, color=_color(i), lw=1.0)[0]
                 handles.setdefault(f"car {i}", h)
-                ax_g.plot(t, ref["gap"][:, i - 1], color="black", lw=0.6, ls=(0, (1, 2)))
-            handles.setdefault("ideal network", ax_g.lines[-1])
-            ax_g.set_ylabel("gap (m)")
-            ax_g.set_title(f"{net.title}: gaps, exact method", fontsize=9, loc="left")
+            ax_g.axhline(0.0, color="black", lw=0.8)
+            ax_g.set_ylabel("gap − ideal network's\ngap (mm)")
+            ax_g.set_title(net.title, fontsize=9.5, loc="left", fontweight="bold")
             ax_e.semilogy(t, np.maximum(worst_ideal, 1e-9), color="black", lw=1.2, ls=":",
                           label="exact, ideal network")  # fmt: skip
             for label, (name, c, ls, lw) in _NET_STYLES.items():
@@ -376,14 +376,14 @@ def network_figure(ideal: Any, nets: list[tuple[V2VNetwork, dict[str, Any]]], sp
             ax_e.text(T, 2e-6, f" T_max(τ̄) = {T:.2f} s", color="crimson", fontsize=8)
             ax_e.set_ylim(1e-6, 1.0)
             ax_e.set_ylabel("max over cars\n|gap − d(t)| (m)")
-            ax_e.set_title("worst spacing error under the network", fontsize=9, loc="left")
+            ax_e.set_title("worst spacing error over the cars", fontsize=9, loc="right")
             for ax in (ax_g, ax_e):
                 ax.grid(alpha=0.3)
         for ax in axes[-1]:
             ax.set_xlabel("time t (s)")
             ax.set_xlim(0, t[-1])
         axes[0, 1].legend(fontsize=7.5, loc="upper right", ncols=2)
-        order = [f"car {i}" for i in range(1, spec.N + 1)] + ["ideal network"]
+        order = [f"car {i}" for i in range(1, spec.N + 1)]
         fig.legend([handles[k] for k in order], order, loc="outside lower left",
                    ncols=len(order), frameon=False, fontsize=8)  # fmt: skip
         fig.suptitle(
@@ -463,8 +463,9 @@ def reproduce_platoon(
         figures["platoon_network.png"] = (
             network_figure(exact, nets, spec),
             "Under each real V2V network (one row each, the same realization for every "
-            "method): left, the gaps of the eight cars with the exact method (colours) against "
-            "the ideal network's (black dotted); right, the worst spacing error over the cars "
+            "method): left, how far each car's gap under the network departs from its gap "
+            "over the ideal network, exact method (mm); right, the worst spacing error over the "
+            "cars "
             "(log) for the ideal network and, under the network, the exact method read by "
             "stamps (freshest) and without them (nominal), propagated and uncompensated; "
             "T_max(τ̄) is the exactness time of the design bound.",
@@ -592,7 +593,10 @@ def network_table(rows: list[dict[str, Any]]) -> str:
     from predsync.report.paper import format_table
 
     shown = [
-        {k: ("-" if r.get(k) is None and k != "exact_from" else r.get(k)) for k, _ in NETWORK_COLUMNS}
+        {
+            k: ("-" if r.get(k) is None and k != "exact_from" else r.get(k))
+            for k, _ in NETWORK_COLUMNS
+        }
         | {"within_bound": {True: "yes", False: "no"}.get(r.get("within_bound"), "-")}
         for r in rows
     ]
@@ -717,8 +721,13 @@ def write_platoon_page(out_dir: Path, summary: dict[str, Any]) -> Path:
                 "file": n["file"],
                 "columns": PAGE_NETWORK_COLUMNS,
                 "rows": [
-                    dict(r, _class="hl" if r["method"] == "exact" and r["receive"] == "freshest"
-                         else "")  # fmt: skip
+                    dict(
+                        r,
+                        exact_from_s=r.get("exact_from_s", "never" if "T_max" in r else None),
+                        _class="hl"
+                        if r["method"] == "exact" and r["receive"] == "freshest"
+                        else "",
+                    )
                     for r in n["rows"]
                 ],
             }
