@@ -11,6 +11,14 @@ Delay scaling (parameter ``delay_scale = s``) maps every delay ``tau`` to
 ``max(1, floor(s * tau + 1/2))``: round half up, never below one step (delays are
 integers ``>= 1``, docs/theory.md#conventions). Per-edge delays (``delay_J_I``) are
 applied after the scaling and replace the delay of the edge ``(J, I)``.
+
+The network parameters (docs/networks.md, docs/studies.md) set the channel keys of every
+edge, exosystem edges included, over what the base says (``jitter``, ``loss``, ``burst``
+from ``burst_p_good_to_bad`` and ``burst_p_bad_to_good``, ``margin``;
+``delay_mismatch = d`` sets ``true_delay = max(1, tau + d)``: a channel never delivers in
+less than one step; ``bound_offset = b`` sets ``tau_bar = tau + jitter + b``), the
+``[network]`` seed (``network_seed``), the receive policy and the agents' clock offsets
+(``clock_offset`` for every agent, ``clock_offset_I`` for agent ``I``, which wins).
 """
 
 from __future__ import annotations
@@ -26,9 +34,10 @@ from typing import Any
 import numpy as np
 
 from predsync.errors import StudyError
-from predsync.model import Edge, Scenario
+from predsync.model import Scenario
+from predsync.network import Burst, Channel, Network, edge_channels
 
-from .parameters import GENERATOR_PARAMETERS, edge_of
+from .parameters import EDGE_NETWORK_PARAMETERS, GENERATOR_PARAMETERS, agent_of, edge_of
 from .spec import Study
 
 __all__ = [
@@ -221,8 +230,9 @@ def build_case_scenario(
     """The scenario of one case: the base (or a generated one) with the parameters applied.
 
     Order: generate (generator parameters override ``generator``), then the
-    horizon, delay scaling, per-edge delays, protocol fields (``beta``, LQR
-    weights), gains dropped (``redesign_gains``), initial conditions.
+    horizon, delay scaling, per-edge delays, the channels and the network seed,
+    protocol fields (``beta``, LQR weights, ``receive``), gains dropped
+    (``redesign_gains``), clock offsets, initial conditions.
 
     Examples
     --------
@@ -230,6 +240,12 @@ def build_case_scenario(
     >>> sc = build_case_scenario({"delay_scale": 0.5, "delay_1_3": 7, "beta": 0.3}, paper_example())
     >>> sc.delays()[(1, 3)], sc.delays()[(3, 4)], sc.protocol.beta
     (7, 6, 0.3)
+    >>> from predsync.network import edge_channels
+    >>> net = build_case_scenario({"jitter": 2, "delay_mismatch": -4, "bound_offset": 1,
+    ...                            "network_seed": 5, "clock_offset_2": 1}, paper_example())
+    >>> ch = edge_channels(net)[4]                   # the edge 1 -> 4, delay 3
+    >>> ch.jitter, ch.true_delay, ch.bound, net.network.seed, net.agents[1].clock_offset
+    (2, 1, 6, 5, 1)
     """
     from predsync.generate import random_initial_states
 
@@ -250,14 +266,25 @@ def build_case_scenario(
         for e in sc.edges:
             tau = scale_delay(e.delay, s) if "delay_scale" in params else e.delay
             tau = edge_delays.get((e.source, e.target), tau)
-            edges.append(Edge(e.source, e.target, tau, e.weight))
+            edges.append(replace(e, delay=tau))
         sc = sc.with_edges(edges)
-    proto = {k: float(params[k]) for k in ("beta", "q_weight", "r_weight") if k in params}
+    sc = _with_channels(sc, params)
+    proto: dict[str, Any] = {
+        k: float(params[k]) for k in ("beta", "q_weight", "r_weight") if k in params
+    }
+    if "receive" in params:
+        proto["receive"] = str(params["receive"])
     if proto:
         sc = sc.with_protocol(**proto)
     agents = sc.agents
     if redesign_gains:
         agents = tuple(replace(ag, K=None, L=None) for ag in agents)
+    offsets = _clock_offsets(params, sc.N)
+    if offsets:
+        agents = tuple(
+            replace(ag, clock_offset=offsets[i]) if i in offsets else ag
+            for i, ag in enumerate(agents, start=1)
+        )
     if agents is not sc.agents:
         sc = replace(sc, agents=agents)
     if "x0_std" in params or "ic_seed" in params:
@@ -267,3 +294,70 @@ def build_case_scenario(
         exo = sc.exosystem
         sc = replace(sc, exosystem=replace(exo, v0=float(params["v0_scale"]) * np.asarray(exo.v0)))
     return sc
+
+
+def _with_channels(sc: Scenario, params: dict[str, Any]) -> Scenario:
+    """The network parameters applied to every edge's channel and to the ``[network]`` seed.
+
+    A study's value wins over the base's key of the edge (and over its ``[network]``
+    default). ``delay_mismatch = d`` gives ``true_delay = max(1, tau + d)``;
+    ``bound_offset = b`` gives ``bound = tau + jitter + b`` with the edge's resolved jitter,
+    and a bound below the delay is refused (one line naming the edge).
+    """
+    given = [k for k in EDGE_NETWORK_PARAMETERS if k in params]
+    if given:
+        burst = [k in params for k in ("burst_p_good_to_bad", "burst_p_bad_to_good")]
+        if any(burst) and not all(burst):
+            raise StudyError(
+                "burst_p_good_to_bad, burst_p_bad_to_good: a Gilbert-Elliott burst needs both"
+            )
+        if "bound_offset" in params and "margin" in params:
+            raise StudyError("bound_offset, margin: both set the design bound; give one")
+        edges = []
+        for e, ch in zip(sc.edges, edge_channels(sc), strict=True):
+            own = e.channel or Channel()
+            upd: dict[str, Any] = {}
+            if "jitter" in params:
+                upd["jitter"] = int(params["jitter"])
+            if "loss" in params:
+                upd["loss"] = float(params["loss"])
+            if all(burst):
+                upd["burst"] = Burst(
+                    float(params["burst_p_good_to_bad"]), float(params["burst_p_bad_to_good"])
+                )
+            if "delay_mismatch" in params:
+                upd["true_delay"] = max(1, e.delay + int(params["delay_mismatch"]))
+            if "margin" in params:
+                upd["margin"] = int(params["margin"])
+            if "bound_offset" in params:
+                jitter = upd.get("jitter", ch.jitter)
+                bound = e.delay + jitter + int(params["bound_offset"])
+                if bound < e.delay:
+                    raise StudyError(
+                        f"bound_offset: {params['bound_offset']} gives the edge "
+                        f"{e.source} -> {e.target} the bound {bound} below its delay "
+                        f"{e.delay} (jitter {jitter}); expected bound_offset >= -jitter"
+                    )
+                upd["bound"] = bound
+            edges.append(replace(e, channel=replace(own, **upd)))
+        sc = sc.with_edges(edges)
+    if "network_seed" in params:
+        net = sc.network if sc.network is not None else Network()
+        sc = replace(sc, network=replace(net, seed=int(params["network_seed"])))
+    return sc
+
+
+def _clock_offsets(params: dict[str, Any], n_agents: int) -> dict[int, int]:
+    """``{agent: clock offset}`` from ``clock_offset`` (every agent) and ``clock_offset_I``."""
+    out = (
+        dict.fromkeys(range(1, n_agents + 1), int(params["clock_offset"]))
+        if ("clock_offset" in params)
+        else {}
+    )
+    for k, v in params.items():
+        i = agent_of(k)
+        if i is not None:
+            if not 1 <= i <= n_agents:
+                raise StudyError(f"{k}: the scenario has agents 1..{n_agents}, not {i}")
+            out[i] = int(v)
+    return out

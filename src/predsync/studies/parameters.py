@@ -46,7 +46,7 @@ from typing import Any
 
 from predsync.errors import StudyError
 from predsync.validation import MAX_DELAY, MAX_SEED, as_choice, as_float, as_int, describe
-from predsync.vocabulary import ENGINES
+from predsync.vocabulary import ENGINES, RECEIVE
 
 __all__ = [
     "MAX_CASES",
@@ -58,6 +58,9 @@ __all__ = [
     "MAX_DENSE_AGENTS",
     "Param",
     "SCENARIO_PARAMETERS",
+    "NETWORK_PARAMETERS",
+    "EDGE_NETWORK_PARAMETERS",
+    "BAND_METRICS",
     "GENERATOR_PARAMETERS",
     "PARAMETERS",
     "DESIGN_PARAMETERS",
@@ -66,7 +69,9 @@ __all__ = [
     "DISTRIBUTIONS",
     "PLOT_KINDS",
     "EDGE_PARAM",
+    "AGENT_PARAM",
     "edge_of",
+    "agent_of",
     "parameter",
     "check_value",
 ]
@@ -89,9 +94,19 @@ TOPOLOGIES: tuple[str, ...] = ("layered", "chain", "dense")
 #: distributions of ``[random.params]``
 DISTRIBUTIONS: tuple[str, ...] = ("uniform", "loguniform", "int", "choice")
 #: kinds of the study's summary figure
-PLOT_KINDS: tuple[str, ...] = ("auto", "line", "histogram", "box")
+PLOT_KINDS: tuple[str, ...] = ("auto", "line", "histogram", "box", "band")
+#: metrics a ``"band"`` figure may show (``study.plot.y``): columns of the results table
+BAND_METRICS: tuple[str, ...] = (
+    "ise",
+    "max_exact_from",
+    "settling_step",
+    "peak_abs_e",
+    "final_abs_e",
+)
 #: a per-edge delay parameter ``delay_J_I`` (the edge ``(J, I)``: agent ``I`` receives from ``J``)
 EDGE_PARAM = re.compile(r"^delay_(\d+)_(\d+)$")
+#: a per-agent clock offset ``clock_offset_I`` (agent ``I``'s step counter runs ``c_I`` off)
+AGENT_PARAM = re.compile(r"^clock_offset_(\d+)$")
 
 
 @dataclass(frozen=True)
@@ -104,9 +119,12 @@ class Param:
         ``"int"``, ``"float"`` or ``"choice"``.
     description : str
     lo, hi : float
-        The admissible range (inclusive, except ``lo`` when ``lo_open``).
+        The admissible range (inclusive, except ``lo`` when ``lo_open``, ``hi`` when
+        ``hi_open``).
     lo_open : bool
         ``lo`` itself is not admissible (``(0, hi]``).
+    hi_open : bool
+        ``hi`` itself is not admissible (``[0, 1)``).
     choices : tuple of str
         The admissible names of a ``"choice"`` parameter.
     """
@@ -117,13 +135,17 @@ class Param:
     hi: float = math.inf
     lo_open: bool = False
     choices: tuple[str, ...] = ()
+    hi_open: bool = False
 
     @property
     def range_text(self) -> str:
         """The admissible range as a reader writes it: ``(0, 1e6]``, ``1..1,000,000``."""
         if self.kind == "int":
-            return f"{int(self.lo)}..{int(self.hi):,}"
-        return f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]"
+            return f"{int(self.lo):,}..{int(self.hi):,}"
+        return (
+            f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}"
+            f"{')' if self.hi_open else ']'}"
+        )
 
 
 def _num(x: float) -> str:
@@ -134,6 +156,56 @@ def _num(x: float) -> str:
     return str(int(x)) if x == int(x) and abs(x) < 1e16 else f"{x:g}"
 
 
+#: the network's parameters (docs/networks.md), applied to every edge (every agent for
+#: ``clock_offset``; ``clock_offset_I`` for agent ``I``) by ``build_case_scenario``
+NETWORK_PARAMETERS: dict[str, Param] = {
+    "jitter": Param(
+        "int", "jitter J: extra delay uniform in 0..J per message, every edge", 0, MAX_DELAY
+    ),
+    "loss": Param(
+        "float", "Bernoulli loss probability per message, every edge", 0, 1, hi_open=True
+    ),
+    "burst_p_good_to_bad": Param(
+        "float",
+        "Gilbert-Elliott burst: P(good -> bad) per message, every edge",
+        0,
+        1,
+        lo_open=True,
+    ),
+    "burst_p_bad_to_good": Param(
+        "float",
+        "Gilbert-Elliott burst: P(bad -> good) per message (mean burst 1/p)",
+        0,
+        1,
+        lo_open=True,
+    ),
+    "delay_mismatch": Param(
+        "int",
+        "true_delay - delay on every edge (true_delay = max(1, delay + d))",
+        -MAX_DELAY,
+        MAX_DELAY,
+    ),
+    "margin": Param("int", "design margin for lost messages (steps), every edge", 0, MAX_DELAY),
+    "bound_offset": Param(
+        "int",
+        "design bound tau_bar = delay + jitter + bound_offset (>= delay), every edge",
+        -MAX_DELAY,
+        MAX_DELAY,
+    ),
+    "clock_offset": Param("int", "clock offset c_i of every agent (steps)", -MAX_DELAY, MAX_DELAY),
+    "receive": Param("choice", "receive policy (protocol.receive)", choices=RECEIVE),
+    "network_seed": Param("int", "seed of the network realization ([network] seed)", 0, MAX_SEED),
+}
+#: the network parameters that set a key of every edge's channel
+EDGE_NETWORK_PARAMETERS: tuple[str, ...] = (
+    "jitter",
+    "loss",
+    "burst_p_good_to_bad",
+    "burst_p_bad_to_good",
+    "delay_mismatch",
+    "margin",
+    "bound_offset",
+)
 #: parameters that apply to every base: name -> Param
 SCENARIO_PARAMETERS: dict[str, Param] = {
     "delay_scale": Param(
@@ -154,6 +226,7 @@ SCENARIO_PARAMETERS: dict[str, Param] = {
     ),
     "v0_scale": Param("float", "exosystem initial state v0 multiplied by this factor", -1e6, 1e6),
     "steps": Param("int", "horizon K (states at k = 0..K)", 1, MAX_STEPS),
+    **NETWORK_PARAMETERS,
 }
 #: parameters of a generator base (keyword arguments of random_scenario): name -> Param
 GENERATOR_PARAMETERS: dict[str, Param] = {
@@ -175,6 +248,7 @@ PARAMETERS: dict[str, Param] = {**SCENARIO_PARAMETERS, **GENERATOR_PARAMETERS}
 #: parameters a user tunes (a study over one of them reports its best value)
 DESIGN_PARAMETERS: tuple[str, ...] = ("beta", "q_weight", "r_weight")
 _EDGE = Param("int", "the delay of one edge", 1, MAX_DELAY)
+_AGENT = Param("int", "the clock offset of one agent (steps)", -MAX_DELAY, MAX_DELAY)
 
 
 def edge_of(name: str) -> tuple[int, int] | None:
@@ -189,9 +263,26 @@ def edge_of(name: str) -> tuple[int, int] | None:
     return (int(m.group(1)), int(m.group(2))) if m else None
 
 
+def agent_of(name: str) -> int | None:
+    """The agent ``I`` of a parameter ``clock_offset_I``, else ``None``.
+
+    Examples
+    --------
+    >>> agent_of("clock_offset_2"), agent_of("clock_offset")
+    (2, None)
+    """
+    m = AGENT_PARAM.match(name)
+    return int(m.group(1)) if m else None
+
+
 def parameter(name: str) -> Param:
-    """The :class:`Param` of a parameter name (``delay_J_I`` included); ``KeyError`` if unknown."""
-    return _EDGE if edge_of(name) is not None else PARAMETERS[name]
+    """The :class:`Param` of a parameter name (``delay_J_I``, ``clock_offset_I`` included);
+    ``KeyError`` if unknown."""
+    if edge_of(name) is not None:
+        return _EDGE
+    if agent_of(name) is not None:
+        return _AGENT
+    return PARAMETERS[name]
 
 
 def check_value(name: str, value: Any, where: str) -> int | float | str:
@@ -211,6 +302,11 @@ def check_value(name: str, value: Any, where: str) -> int | float | str:
     if spec.kind == "int":
         return as_int(value, where, minimum=int(spec.lo), maximum=int(spec.hi), error=StudyError)
     x = as_float(value, where, error=StudyError)
-    if x > spec.hi or x < spec.lo or (spec.lo_open and x == spec.lo):
+    if (
+        x > spec.hi
+        or x < spec.lo
+        or (spec.lo_open and x == spec.lo)
+        or (spec.hi_open and x == spec.hi)
+    ):
         raise StudyError(f"{where}: expected a number in {spec.range_text}, got {describe(value)}")
     return x

@@ -31,6 +31,7 @@ from predsync.validation import as_choice, as_float, as_int, check_keys, describ
 from predsync.vocabulary import CONTROLLERS, METHODS
 
 from .parameters import (
+    BAND_METRICS,
     DISTRIBUTIONS,
     GENERATOR_PARAMETERS,
     MAX_AGENTS,
@@ -44,6 +45,7 @@ from .parameters import (
     PLOT_KINDS,
     SCENARIO_PARAMETERS,
     STUDY_ENGINES,
+    agent_of,
     check_value,
     edge_of,
     parameter,
@@ -217,12 +219,22 @@ def _check_param_name(name: str, where: str, base_kind: str, base: Scenario | No
                 f"{where}: the base scenario has no edge {edge} (edges: {sorted(base.delays())})"
             )
         return
+    agent = agent_of(name)
+    if agent is not None:
+        if base_kind == "generator":
+            raise StudyError(
+                f"{where}: per-agent clock offsets need a fixed base scenario, not a generator "
+                "(clock_offset sets every agent's)"
+            )
+        if base is not None and not 1 <= agent <= base.N:
+            raise StudyError(f"{where}: the base scenario has agents 1..{base.N}, not {agent}")
+        return
     if name in GENERATOR_PARAMETERS:
         if base_kind != "generator":
             raise StudyError(f"{where}: a generator parameter needs a [base.generator] base")
         return
     if name not in SCENARIO_PARAMETERS:
-        known = ", ".join([*PARAMETERS, "delay_J_I"])
+        known = ", ".join([*PARAMETERS, "delay_J_I", "clock_offset_I"])
         raise StudyError(f"{where}: unknown parameter (expected one of {known})")
 
 
@@ -385,8 +397,52 @@ def _check_scaled_delays(study: Study, largest: int) -> None:
         )
 
 
+def _field(study: Study, name: str) -> str | None:
+    """``grid.NAME`` or ``random.params.NAME`` where ``name`` is varied, else ``None``."""
+    if name in study.grid:
+        return f"grid.{name}"
+    return f"random.params.{name}" if study.values_of(name) else None
+
+
+def _check_network(study: Study) -> None:
+    """The network parameters that go together: both burst probabilities, one way to set
+    the design bound, and ``bound_offset >= -jitter`` in every case."""
+    gb, bg = (_field(study, n) for n in ("burst_p_good_to_bad", "burst_p_bad_to_good"))
+    if (gb is None) != (bg is None):
+        need = "burst_p_bad_to_good" if gb else "burst_p_good_to_bad"
+        raise StudyError(
+            f"{gb or bg}: a Gilbert-Elliott burst needs {need} too (vary it, or fix it with a "
+            "grid of one value)"
+        )
+    off = study.values_of("bound_offset")
+    if not off:
+        return
+    if study.values_of("margin"):
+        raise StudyError(
+            f"{_field(study, 'bound_offset')}: bound_offset and margin both set the design "
+            "bound tau_bar; vary one"
+        )
+    lo, where = min(off, key=lambda vw: vw[0])
+    jit = study.values_of("jitter")
+    if jit:
+        j, jwhere = min(jit, key=lambda vw: vw[0])
+        src = f"jitter = {j} ({jwhere})"
+    else:
+        from predsync.network import edge_channels
+
+        chans = edge_channels(study.base_scenario) if study.base_scenario is not None else ()
+        j = min((ch.jitter for ch in chans), default=0)
+        src = f"the base's smallest jitter {j}"
+    if lo + j < 0:
+        raise StudyError(
+            f"{where}: bound_offset {lo} makes tau_bar = delay + jitter + bound_offset smaller "
+            f"than the delay with {src}; expected bound_offset >= -jitter"
+        )
+
+
 def _check_derived(study: Study) -> None:
-    """Checks that involve several values: delays after scaling, ranges, sizes."""
+    """Checks that involve several values: delays after scaling, ranges, sizes, the network."""
+    _check_network(study)
     if study.base_scenario is not None:
         _check_scaled_delays(study, max(study.base_scenario.delays().values(), default=1))
         return
@@ -485,10 +541,12 @@ def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
     if steps is not None:
         steps = check_value("steps", steps, "study.steps")
     plot = dict(_table(meta.get("plot", {}), "study.plot"))
-    check_keys(plot, ("kind", "x"), "study.plot", error=StudyError)
+    check_keys(plot, ("kind", "x", "y", "panels"), "study.plot", error=StudyError)
     plot["kind"] = as_choice(
         plot.get("kind", "auto"), PLOT_KINDS, "study.plot.kind", error=StudyError
     )
+    if "y" in plot:
+        plot["y"] = list(_names(plot["y"], BAND_METRICS, "study.plot.y"))
 
     grid: dict[str, list] = {}
     for pname, values in _table(doc.get("grid", {}), "grid").items():
@@ -532,6 +590,19 @@ def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
     plot_x = plot.get("x")
     if plot_x is not None and plot_x not in grid and not (random and plot_x in random.params):
         raise StudyError(f"study.plot.x: expected a varied parameter, got {describe(plot_x)}")
+    if plot["kind"] == "band":
+        if plot_x not in grid or parameter(plot_x).kind == "choice":
+            raise StudyError(
+                "study.plot.x: a band figure needs a numeric [grid] parameter as x, got "
+                f"{describe(plot_x)}"
+            )
+    panels = plot.get("panels")
+    if panels is not None and (panels not in grid or panels == plot_x):
+        raise StudyError(
+            f"study.plot.panels: expected a [grid] parameter other than x, got {describe(panels)}"
+        )
+    if ("y" in plot or panels is not None) and plot["kind"] != "band":
+        raise StudyError('study.plot: y and panels are keys of kind = "band"')
     study = Study(
         name=name,
         description=description,

@@ -128,10 +128,11 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
     except PredsyncError as exc:
         return error_rows(str(exc))
     from predsync.analysis import analyze_network
+    from predsync.network import bounds
 
     known: dict[str, Any] = {"n_agents": sc.N, "steps": int(sc.steps)}
-    try:
-        known["T_max"] = int(analyze_network(sc.delays(), sc.q, sc.N).T_max)
+    try:  # T_i with the design bounds tau_bar (the delays over the ideal network)
+        known["T_max"] = int(analyze_network(bounds(sc), sc.q, sc.N).T_max)
     except PredsyncError as exc:
         return error_rows(str(exc), **known)
     from predsync.design import design
