@@ -14,10 +14,81 @@ import numpy as np
 
 from predsync.fileio import atomic_path
 
+from .parameters import parameter
 from .spec import Study
-from .summary import gain_table, headline_lines, plot_spec
+from .summary import band_table, gain_table, headline_lines, plot_spec
 
 __all__ = ["write_summary_figure", "write_index"]
+
+#: axis labels of the swept parameters and metrics of a band figure (else the name)
+_LABELS = {
+    "jitter": "jitter bound J (steps)",
+    "loss": "loss probability p per message",
+    "burst_p_good_to_bad": "Gilbert-Elliott p_good_to_bad",
+    "burst_p_bad_to_good": "Gilbert-Elliott p_bad_to_good",
+    "delay_mismatch": "delay mismatch true_delay - delay (steps)",
+    "bound_offset": "design bound tau_bar - (delay + jitter) (steps)",
+    "margin": "design margin (steps)",
+    "clock_offset": "clock offset of every agent (steps)",
+    "ise": "ISE",
+    "max_exact_from": "exact from (max over agent edges)",
+    "settling_step": "settling step (|e| < 1e-3 from)",
+    "peak_abs_e": "peak |e|",
+    "final_abs_e": "final |e|",
+}
+
+
+def _band_figure(study: Study, df):
+    """Median line and 5-95 % band per method against x; a row per metric, a column per
+    value of ``study.plot.panels``."""
+    import matplotlib.pyplot as plt
+
+    _, x = plot_spec(study)
+    panels = study.plot.get("panels")
+    ys = study.plot.get("y", ["ise"])
+    pvals = study.grid[panels] if panels else [None]
+    fig, axes = plt.subplots(
+        len(ys),
+        len(pvals),
+        figsize=(1.0 + 5.0 * len(pvals), 0.8 + 3.3 * len(ys)),
+        squeeze=False,
+        sharex=True,
+    )
+    colors = {m: f"C{k}" for k, m in enumerate(study.methods)}
+    styles = {c: ls for c, ls in zip(study.controllers, ("-", "--"), strict=False)}
+    draws = study.random.draws if study.random is not None else 1
+    for r, metric in enumerate(ys):
+        bt = band_table(study, df, metric)
+        for c, pv in enumerate(pvals):
+            ax = axes[r][c]
+            sub = bt if pv is None else bt[bt["panel"] == pv]
+            for (m, ctrl), g in sub.groupby(["method", "controller"], sort=False):
+                label = m if len(study.controllers) == 1 else f"{m} ({ctrl})"
+                col = colors.get(m, "k")
+                ax.plot(g[x], g["median"], styles.get(ctrl, "-"), marker="o", ms=3,
+                        color=col, label=label)  # fmt: skip
+                if draws > 1:
+                    ax.fill_between(g[x], g["p05"], g["p95"], color=col, alpha=0.18, lw=0)
+            if metric == "max_exact_from" and "T_max" in df:
+                ok = df[df["error"].isna()]
+                if pv is not None:
+                    ok = ok[ok[panels] == pv]
+                t = ok.groupby(x)["T_max"].median()
+                ax.plot(t.index, t.to_numpy(), ":", color="k", lw=1.2,
+                        label="T_max(tau_bar), Lemma 1")  # fmt: skip
+            if metric in ("ise", "peak_abs_e", "final_abs_e") and (sub["p05"] > 0).all():
+                ax.set_yscale("log")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.set_ylabel(_LABELS.get(metric, metric))
+            if r == len(ys) - 1:
+                ax.set_xlabel(_LABELS.get(x, x))
+            if pv is not None and r == 0:
+                ax.set_title(f"{panels} = {pv}")
+            if r == 0 and c == 0 or metric == "max_exact_from" and c == 0:
+                ax.legend(fontsize=8)
+    band = f"median and 5-95 % over {draws} draws" if draws > 1 else "one realization"
+    fig.suptitle(f"{study.name}: {band} per value", fontsize=10)
+    return fig
 
 
 def write_summary_figure(study: Study, df, path: Path) -> None:
@@ -29,7 +100,9 @@ def write_summary_figure(study: Study, df, path: Path) -> None:
 
     kind, x = plot_spec(study)
     ok = df[df["error"].isna() & df["ise"].notna() & (df["ise"] > 0)]
-    if kind == "histogram":
+    if kind == "band":
+        fig = _band_figure(study, df)
+    elif kind == "histogram":
         fig, axes = plt.subplots(1, 2, figsize=(10, 4))
         gains = gain_table(study, df)
         ax = axes[0]
@@ -132,6 +205,20 @@ def _parameters(study: Study, summary: dict) -> list[tuple]:
 
 def _caption(study: Study) -> str:
     kind, x = plot_spec(study)
+    if kind == "band":
+        what = ", ".join(_LABELS.get(m, m) for m in study.plot.get("y", ["ise"]))
+        spread = (
+            f"the median (line) and the 5-95 % band (shaded) over the {study.random.draws} "
+            "random draws at each value"
+            if study.random is not None
+            else "one deterministic case per value"
+        )
+        panels = study.plot.get("panels")
+        cols = f"; one column per {panels}" if panels else ""
+        return (
+            f"{what} of each method against {_LABELS.get(x, x)}: {spread}{cols}. "
+            f"{parameter(x).description}."
+        )
     if kind == "line":
         return f"Median ISE of each method over the cases at each value of {x} (log scale)."
     if kind == "histogram":

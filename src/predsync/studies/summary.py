@@ -16,7 +16,10 @@ import numpy as np
 from .parameters import DESIGN_PARAMETERS
 from .spec import Study
 
-__all__ = ["plot_spec", "gain_table", "summarize", "headline_lines"]
+__all__ = ["plot_spec", "gain_table", "band_table", "summarize", "headline_lines"]
+
+#: the quantiles of a band: 5 %, median, 95 % over the cases at one value of x
+BAND_QUANTILES: tuple[float, float, float] = (0.05, 0.5, 0.95)
 
 
 def plot_spec(study: Study) -> tuple[str, str | None]:
@@ -38,6 +41,53 @@ def plot_spec(study: Study) -> tuple[str, str | None]:
         else:
             kind = "box"
     return kind, x
+
+
+def _key(x: Any) -> str:
+    """A value of the swept parameter as a table key: ``'nominal'``, ``2``, ``0.05``."""
+    return repr(x) if isinstance(x, str) else f"{x:g}"
+
+
+def band_table(study: Study, df, metric: str = "ise"):
+    """The band of ``metric`` per series and value of x: 5 %, median and 95 % over cases.
+
+    A series is a method and controller (and the value of ``study.plot.panels``, when
+    given); its name is ``"exact/state"`` or ``"exact/state receive='nominal'"``. Rows
+    without the metric (an error, ``settling_step`` of a run that never settles) are left
+    out; ``n`` counts the cases that have it.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``series``, ``panel``, ``method``, ``controller``, x, ``p05``, ``median``,
+        ``p95``, ``n``; ordered by panel, the study's methods and controllers, x.
+    """
+    import pandas as pd
+
+    _, x = plot_spec(study)
+    panels = study.plot.get("panels")
+    ok = df[df["error"].isna() & df[metric].notna()]
+    keys = [*([panels] if panels else []), "method", "controller", x]
+    rows = []
+    for key, g in ok.groupby(keys, sort=True):
+        *pv, m, c, xv = key if panels else (None, *key)
+        v = g[metric].to_numpy(dtype=float)
+        lo, med, hi = np.quantile(v, BAND_QUANTILES)
+        name = f"{m}/{c}" + (f" {panels}={_key(pv[0])}" if panels else "")
+        rows.append((name, pv[0], m, c, xv, float(lo), float(med), float(hi), len(v)))
+    out = pd.DataFrame(
+        rows, columns=["series", "panel", "method", "controller", x, "p05", "median", "p95", "n"]
+    )
+    order = {m: k for k, m in enumerate(study.methods)}
+    corder = {c: k for k, c in enumerate(study.controllers)}
+    if panels:
+        porder = {v: k for k, v in enumerate(study.grid[panels])}
+        out["_p"] = out["panel"].map(porder)
+    else:
+        out["_p"] = 0
+    out["_m"], out["_c"] = out["method"].map(order), out["controller"].map(corder)
+    out = out.sort_values(["_p", "_m", "_c", x], kind="stable")
+    return out.drop(columns=["_p", "_m", "_c"]).reset_index(drop=True)
 
 
 def gain_table(study: Study, df):
@@ -105,15 +155,28 @@ def summarize(study: Study, df, n_cases: int | None = None) -> dict[str, Any]:
             "exact_better": int((gv > 1).sum()),
             "n": len(gv),
         }
-    if kind == "line" and x is not None and len(ok):
+    if kind == "band" and len(ok):
+        out["x"] = x
+        out["draws"] = study.random.draws if study.random is not None else 1
+        for metric in ["ise", *(m for m in study.plot.get("y", []) if m != "ise")]:
+            bt = band_table(study, df, metric)
+            med: dict[str, dict[str, float]] = {}
+            band: dict[str, dict[str, list[float]]] = {}
+            for r in bt.itertuples(index=False):
+                xv = _key(getattr(r, x))
+                med.setdefault(r.series, {})[xv] = r.median
+                band.setdefault(r.series, {})[xv] = [r.p05, r.p95]
+            if metric == "ise":
+                out["by_x"], out["band_x"] = med, band
+            else:
+                out.setdefault("metrics_by_x", {})[metric] = med
+    elif kind == "line" and x is not None and len(ok):
         by = ok.groupby([x, "method", "controller"], sort=True)["ise"].median()
         table: dict[str, dict[str, float]] = {
             f"{m}/{c}": {} for c in study.controllers for m in study.methods
         }
         for (xv, m, c), v in by.items():
-            table.setdefault(f"{m}/{c}", {})[repr(xv) if isinstance(xv, str) else f"{xv:g}"] = (
-                float(v)
-            )
+            table.setdefault(f"{m}/{c}", {})[_key(xv)] = float(v)
         out["x"] = x
         out["by_x"] = table
         ex = ok[ok["method"] == "exact"]
@@ -139,14 +202,32 @@ def headline_lines(summary: dict[str, Any]) -> list[str]:
     if "by_x" in summary:
         x = summary["x"]
         series = summary["by_x"]
-        xs = list(next(iter(series.values())).keys()) if series else []
-        width = max(len(k) for k in series) if series else 10
-        lines.append(f"median ISE by {x}:")
+        xs = list(dict.fromkeys(v for vals in series.values() for v in vals))
+        bands = summary.get("band_x") if summary.get("draws", 1) > 1 else None
+        extra = summary.get("metrics_by_x", {})
+        names = [*series, *(f"{n} {m}" for m, t in extra.items() for n in t)]
+        width = max(len(k) for k in names) if names else 10
+
+        def row(name: str, vals: dict) -> str:
+            return f"  {name:<{width}} " + " ".join(f"{vals.get(v, float('nan')):9.3g}" for v in xs)
+
+        if bands:
+            lines.append(
+                f"median ISE by {x} (5% and 95% over the {summary['draws']} draws at each value):"
+            )
+        else:
+            lines.append(f"median ISE by {x}:")
         lines.append(f"  {'':<{width}} " + " ".join(f"{v:>9}" for v in xs))
         for name, vals in series.items():
-            lines.append(
-                f"  {name:<{width}} " + " ".join(f"{vals.get(v, float('nan')):9.3g}" for v in xs)
-            )
+            lines.append(row(name, vals))
+            if bands:
+                b = bands.get(name, {})
+                for q, label in ((0, "5%"), (1, "95%")):
+                    lines.append(row(f"{label:>{width}}", {v: b[v][q] for v in b}))
+        for metric, table in extra.items():
+            lines.append(f"median {metric} by {x}:")
+            for name, vals in table.items():
+                lines.append(row(f"{name} {metric}", vals))
         if "best_x" in summary:
             lines.append(
                 f"exact method: smallest median ISE at {x} = {summary['best_x']['exact']:g}"
