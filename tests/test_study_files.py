@@ -36,7 +36,7 @@ from predsync.studies import (
     write_part,
 )
 from predsync.studies import cases as cases_module
-from predsync.studies.parameters import MAX_CASES, parameter
+from predsync.studies.parameters import GENERATOR_PARAMETERS, MAX_CASES, parameter
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = '[base]\nscenario = "paper"\n'
@@ -282,26 +282,40 @@ AXES = {
     "seed": [0, 1],
     "n_types": [1, 2],
     "delay_1_3": [1, 9],
+    "jitter": [0, 3],
+    "loss": [0.0, 0.3],
+    "burst_p_good_to_bad": [0.1, 0.5],
+    "burst_p_bad_to_good": [0.2, 1.0],
+    "delay_mismatch": [-5, 2],
+    "margin": [0, 2],
+    "bound_offset": [0, 3],
+    "clock_offset": [-2, 1],
+    "clock_offset_2": [0, 3],
+    "receive": ["playout", "nominal"],
+    "network_seed": [0, 7],
+}
+#: the partner a parameter needs in every case (a grid of one value)
+PARTNER = {
+    "burst_p_good_to_bad": "burst_p_bad_to_good = [0.5]\n",
+    "burst_p_bad_to_good": "burst_p_good_to_bad = [0.1]\n",
 }
 
 
 def test_every_parameter_has_an_axis_here() -> None:
-    assert set(AXES) == {*PARAMETERS, "delay_1_3"}
+    assert set(AXES) == {*PARAMETERS, "delay_1_3", "clock_offset_2"}
 
 
 @pytest.mark.parametrize("name", sorted(AXES))
 def test_every_parameter_works_as_a_grid_axis(name: str, tmp_path: Path) -> None:
     """Each parameter as a grid axis: a table with one column per name and the values."""
-    generator = name in PARAMETERS and name not in (
-        "delay_scale", "beta", "q_weight", "r_weight", "x0_std", "ic_seed", "v0_scale", "steps"
-    )  # fmt: skip
+    generator = name in GENERATOR_PARAMETERS
     base = (
         "[base.generator]\nN = 4\nsteps = 20\n" if generator else PAPER + "redesign_gains = true\n"
     )
     vals = ", ".join(repr(v) if not isinstance(v, str) else f'"{v}"' for v in AXES[name])
     steps = "" if name == "steps" or generator else "steps = 20\n"
     text = f'[study]\nmethods = ["exact", "propagated"]\n{steps}{base}[grid]\n{name} = [{vals}]\n'
-    study = loads_study(text)
+    study = loads_study(text + PARTNER.get(name, ""))
     cases = expand_cases(study)
     for case, task in zip(cases, case_tasks(study, cases, "reference"), strict=True):
         rows = run_case(task)
@@ -326,7 +340,8 @@ def test_steps_axis_matches_an_independent_run() -> None:
 
 # --------------------------------------------------------------------------- property
 
-SCENARIO_KEYS = ["delay_scale", "beta", "q_weight", "x0_std", "ic_seed", "v0_scale", "steps"]
+SCENARIO_KEYS = ["delay_scale", "beta", "q_weight", "x0_std", "ic_seed", "v0_scale", "steps",
+                 "jitter", "loss", "margin", "receive", "network_seed"]  # fmt: skip
 GENERATOR_KEYS = ["N", "depth", "mean_in_degree", "delay_min", "delay_max", "n_max", "q", "p",
                   "topology", "seed", "n_types", "delay_scale", "steps"]  # fmt: skip
 

@@ -75,7 +75,7 @@ def _band_figure(study: Study, df):
                     ok = ok[ok[panels] == pv]
                 t = ok.groupby(x)["T_max"].median()
                 ax.plot(t.index, t.to_numpy(), ":", color="k", lw=1.2,
-                        label="T_max(tau_bar), Lemma 1")  # fmt: skip
+                        label="max_i T_i(tau_bar), Lemma 1")  # fmt: skip
             if metric in ("ise", "peak_abs_e", "final_abs_e") and (sub["p05"] > 0).all():
                 ax.set_yscale("log")
             ax.grid(True, which="both", alpha=0.3)
@@ -83,10 +83,17 @@ def _band_figure(study: Study, df):
             if r == len(ys) - 1:
                 ax.set_xlabel(_LABELS.get(x, x))
             if pv is not None and r == 0:
-                ax.set_title(f"{panels} = {pv}")
+                burst = (
+                    f" (mean burst {1 / pv:g} messages)" if panels == "burst_p_bad_to_good" else ""
+                )
+                ax.set_title(f"{panels} = {pv}{burst}")
             if r == 0 and c == 0 or metric == "max_exact_from" and c == 0:
                 ax.legend(fontsize=8)
-    band = f"median and 5-95 % over {draws} draws" if draws > 1 else "one realization"
+    band = (
+        f"median and 5-95 % over {draws} draws"
+        if draws > 1
+        else "one deterministic case (no random channel)"
+    )
     fig.suptitle(f"{study.name}: {band} per value", fontsize=10)
     return fig
 
