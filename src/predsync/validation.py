@@ -376,7 +376,7 @@ def as_int(
         return value  # fast path for the common case; every other value is checked below
     expected = f"an integer >= {minimum}{what}"
     if maximum is not None:
-        expected = f"an integer in {minimum}..{maximum:,}{what}"
+        expected = f"an integer in {minimum:,}..{maximum:,}{what}"
     ctx = f" ({context})" if context else ""
     if is_integer(value):
         v = int(value)
