@@ -28,9 +28,12 @@ lint: venv
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)
 
-# The three shipped studies on an embedded Dask cluster (a few minutes on 2 cores); reruns
+# The shipped studies on an embedded Dask cluster (about six minutes on 2 cores: the three
+# paper studies, then the robustness studies over real networks, docs/networks.md); reruns
 # skip the cases already done. `make reproduce` afterwards links them from out/index.html.
-STUDIES := delay_scale beta_range monte_carlo
+STUDIES := delay_scale beta_range monte_carlo \
+           net_jitter net_loss net_burst net_mismatch net_clock net_tradeoff \
+           net_dag_jitter net_dag_loss
 studies: venv
 	for s in $(STUDIES); do \
 	  $(BIN)/predsync sweep studies/$$s.toml --out $(OUT)/studies/$$s --resume || exit 1; \

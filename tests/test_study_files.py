@@ -126,7 +126,59 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize(("text", "field", "needle"), BAD)
+#: network parameters refused at load (docs/studies.md#parameters-a-study-may-vary)
+NETWORK_BAD = [
+    (PAPER + "[grid]\njitter = [-1]\n", "grid.jitter[0]", "0..1,000,000"),
+    (PAPER + "[grid]\njitter = [1.5]\n", "grid.jitter[0]", "integer"),
+    (PAPER + "[grid]\nloss = [0.1, 1.0]\n", "grid.loss[1]", "[0, 1)"),
+    (PAPER + "[grid]\nloss = [-0.1]\n", "grid.loss[0]", "[0, 1)"),
+    (
+        PAPER + "[grid]\nburst_p_good_to_bad = [0.0]\nburst_p_bad_to_good = [0.5]\n",
+        "grid.burst_p_good_to_bad[0]",
+        "(0, 1]",
+    ),
+    (PAPER + "[grid]\nburst_p_good_to_bad = [0.1]\n", "grid.burst_p_good_to_bad", "needs"),
+    (
+        PAPER
+        + "[random]\ndraws = 2\n[random.params]\nburst_p_bad_to_good = {uniform = [0.1, 1]}\n",
+        "random.params.burst_p_bad_to_good",
+        "burst_p_good_to_bad",
+    ),
+    (PAPER + "[grid]\ndelay_mismatch = [0.5]\n", "grid.delay_mismatch[0]", "integer"),
+    (PAPER + "[grid]\nmargin = [-1]\n", "grid.margin[0]", "0..1,000,000"),
+    (PAPER + "[grid]\nbound_offset = [-1, 2]\n", "grid.bound_offset[0]", ">= -jitter"),
+    (
+        PAPER + "[grid]\njitter = [2, 4]\nbound_offset = [-3]\n",
+        "grid.bound_offset[0]",
+        "jitter = 2 (grid.jitter[0])",
+    ),
+    (PAPER + "[grid]\nbound_offset = [1]\nmargin = [1]\n", "grid.bound_offset", "vary one"),
+    (PAPER + "[grid]\nclock_offset_5 = [1]\n", "grid.clock_offset_5", "agents 1..4"),
+    (GEN + "[grid]\nclock_offset_1 = [1]\n", "grid.clock_offset_1", "fixed base"),
+    (PAPER + "[grid]\nclock_offset = [2000000]\n", "grid.clock_offset[0]", "-1,000,000"),
+    (PAPER + '[grid]\nreceive = ["stamps"]\n', "grid.receive[0]", '"freshest"'),
+    (PAPER + "[grid]\nnetwork_seed = [-1]\n", "grid.network_seed[0]", "0..9,223"),
+    (
+        PAPER + '[study]\nplot = {kind = "band", x = "receive"}\n[grid]\nreceive = ["nominal"]\n',
+        "study.plot.x",
+        "numeric [grid] parameter",
+    ),
+    (
+        PAPER
+        + '[study]\nplot = {kind = "band", x = "jitter", y = ["lag"]}\n[grid]\njitter = [1]\n',
+        "study.plot.y[0]",
+        '"ise"',
+    ),
+    (
+        PAPER + '[study]\nplot = {kind = "line", x = "jitter", panels = "loss"}\n'
+        "[grid]\njitter = [1]\nloss = [0.1]\n",
+        "study.plot",
+        'kind = "band"',
+    ),
+]
+
+
+@pytest.mark.parametrize(("text", "field", "needle"), BAD + NETWORK_BAD)
 def test_bad_value_is_one_line_naming_the_field(text: str, field: str, needle: str) -> None:
     with pytest.raises(StudyError) as info:
         loads_study(text)

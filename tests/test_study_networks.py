@@ -1,6 +1,7 @@
 """Robustness studies: the network parameters of a study file (docs/studies.md).
 
-Checked at load (one line naming the field), a case's channels against a scenario file
+Checked at load (one line naming the field; the values refused are ``NETWORK_BAD`` of
+``test_study_files.py``), a case's channels against a scenario file
 written by hand with the same keys, and a tiny robustness study end-to-end on the embedded
 cluster, whose bands are checked against the table and whose exact runs are checked against
 the claim of docs/networks.md: ``playout`` within the bound is the ideal network with delays
@@ -25,71 +26,12 @@ from predsync.network import edge_channels, realize
 from predsync.scenario_io import load_scenario
 from predsync.scenarios import paper_example
 from predsync.simulate import simulate
-from predsync.studies import build_case_scenario, load_study, loads_study
+from predsync.studies import build_case_scenario, load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = '[base]\nscenario = "paper"\n'
-GEN = "[base.generator]\nN = 5\n"
 #: the paper's edges (j, i, tau_{j,i}), Section 6.1, in file order
 PAPER_EDGES = [(0, 1, 4), (0, 2, 5), (1, 2, 6), (1, 3, 11), (1, 4, 3), (2, 4, 10), (3, 4, 12)]
-
-BAD = [
-    (PAPER + "[grid]\njitter = [-1]\n", "grid.jitter[0]", "0..1,000,000"),
-    (PAPER + "[grid]\njitter = [1.5]\n", "grid.jitter[0]", "integer"),
-    (PAPER + "[grid]\nloss = [0.1, 1.0]\n", "grid.loss[1]", "[0, 1)"),
-    (PAPER + "[grid]\nloss = [-0.1]\n", "grid.loss[0]", "[0, 1)"),
-    (
-        PAPER + "[grid]\nburst_p_good_to_bad = [0.0]\nburst_p_bad_to_good = [0.5]\n",
-        "grid.burst_p_good_to_bad[0]",
-        "(0, 1]",
-    ),
-    (PAPER + "[grid]\nburst_p_good_to_bad = [0.1]\n", "grid.burst_p_good_to_bad", "needs"),
-    (
-        PAPER
-        + "[random]\ndraws = 2\n[random.params]\nburst_p_bad_to_good = {uniform = [0.1, 1]}\n",
-        "random.params.burst_p_bad_to_good",
-        "burst_p_good_to_bad",
-    ),
-    (PAPER + "[grid]\ndelay_mismatch = [0.5]\n", "grid.delay_mismatch[0]", "integer"),
-    (PAPER + "[grid]\nmargin = [-1]\n", "grid.margin[0]", "0..1,000,000"),
-    (PAPER + "[grid]\nbound_offset = [-1, 2]\n", "grid.bound_offset[0]", ">= -jitter"),
-    (
-        PAPER + "[grid]\njitter = [2, 4]\nbound_offset = [-3]\n",
-        "grid.bound_offset[0]",
-        "jitter = 2 (grid.jitter[0])",
-    ),
-    (PAPER + "[grid]\nbound_offset = [1]\nmargin = [1]\n", "grid.bound_offset", "vary one"),
-    (PAPER + "[grid]\nclock_offset_5 = [1]\n", "grid.clock_offset_5", "agents 1..4"),
-    (GEN + "[grid]\nclock_offset_1 = [1]\n", "grid.clock_offset_1", "fixed base"),
-    (PAPER + "[grid]\nclock_offset = [2000000]\n", "grid.clock_offset[0]", "-1,000,000"),
-    (PAPER + '[grid]\nreceive = ["stamps"]\n', "grid.receive[0]", '"freshest"'),
-    (PAPER + "[grid]\nnetwork_seed = [-1]\n", "grid.network_seed[0]", "0..9,223"),
-    (
-        PAPER + '[study]\nplot = {kind = "band", x = "receive"}\n[grid]\nreceive = ["nominal"]\n',
-        "study.plot.x",
-        "numeric [grid] parameter",
-    ),
-    (
-        PAPER
-        + '[study]\nplot = {kind = "band", x = "jitter", y = ["lag"]}\n[grid]\njitter = [1]\n',
-        "study.plot.y[0]",
-        '"ise"',
-    ),
-    (
-        PAPER + '[study]\nplot = {kind = "line", x = "jitter", panels = "loss"}\n'
-        "[grid]\njitter = [1]\nloss = [0.1]\n",
-        "study.plot",
-        'kind = "band"',
-    ),
-]
-
-
-@pytest.mark.parametrize(("text", "field", "needle"), BAD)
-def test_bad_network_value_is_one_line_naming_the_field(text: str, field: str, needle: str) -> None:
-    with pytest.raises(StudyError) as info:
-        loads_study(text)
-    msg = str(info.value)
-    assert "\n" not in msg and msg.startswith(field) and needle in msg, msg
 
 
 def test_cli_bad_network_value_exit_2_nothing_written(tmp_path: Path, capsys) -> None:

@@ -224,7 +224,7 @@ def _caption(study: Study) -> str:
         cols = f"; one column per {panels}" if panels else ""
         return (
             f"{what} of each method against {_LABELS.get(x, x)}: {spread}{cols}. "
-            f"{parameter(x).description}."
+            f"{x}: {parameter(x).description}."
         )
     if kind == "line":
         return f"Median ISE of each method over the cases at each value of {x} (log scale)."

@@ -213,15 +213,16 @@ def headline_lines(summary: dict[str, Any]) -> list[str]:
 
         if bands:
             lines.append(
-                f"median ISE by {x} (5% and 95% over the {summary['draws']} draws at each value):"
+                f"median ISE by {x}; below it the 5% and 95% over the {summary['draws']} draws "
+                "at each value (where the draws differ):"
             )
         else:
             lines.append(f"median ISE by {x}:")
         lines.append(f"  {'':<{width}} " + " ".join(f"{v:>9}" for v in xs))
         for name, vals in series.items():
             lines.append(row(name, vals))
-            if bands:
-                b = bands.get(name, {})
+            b = bands.get(name, {}) if bands else {}
+            if any(lo != hi for lo, hi in b.values()):  # a band of one value is left out
                 for q, label in ((0, "5%"), (1, "95%")):
                     lines.append(row(f"{label:>{width}}", {v: b[v][q] for v in b}))
         for metric, table in extra.items():
