@@ -126,7 +126,7 @@ name = "tiny_net"
 methods = ["exact"]
 steps = 60
 seed = 3
-plot = { kind = "band", x = "jitter", panels = "receive", y = ["ise", "max_exact_from"] }
+plot = {kind = "band", x = "jitter", panels = "receive", y = ["ise", "ise_ratio", "max_exact_from"]}
 [base]
 scenario = "paper"
 [grid]
@@ -170,6 +170,14 @@ def test_tiny_robustness_study_end_to_end(tmp_path: Path, capsys) -> None:
             assert len(ise) == 3 and math.isclose(v, float(np.median(ise)), rel_tol=1e-12)
             assert math.isclose(lo, float(np.percentile(ise, 5)), rel_tol=1e-12)
             assert math.isclose(hi, float(np.percentile(ise, 95)), rel_tol=1e-12)
+    # the ratio to the same draw without jitter, by hand from the table
+    ratio = summary["metrics_by_x"]["ise_ratio"]
+    for r in ("freshest", "playout"):
+        ex = df[(df["method"] == "exact") & (df["receive"] == r)]
+        by_seed = ex.pivot_table(index="network_seed", columns="jitter", values="ise")
+        assert ratio[f"exact/state receive='{r}'"]["0"] == 1.0
+        want = float(np.median(by_seed[2] / by_seed[0]))
+        assert math.isclose(ratio[f"exact/state receive='{r}'"]["2"], want, rel_tol=1e-12)
     # within the bound (tau_bar = delay + jitter): playout is the ideal network with delays
     # tau_bar, for every realization; freshest is exact from T_i(tau_bar) on every edge
     exact = df[df["method"] == "exact"]

@@ -31,6 +31,7 @@ _LABELS = {
     "margin": "design margin (steps)",
     "clock_offset": "clock offset of every agent (steps)",
     "ise": "ISE",
+    "ise_ratio": "ISE ratio to the first x",
     "max_exact_from": "exact from (max over agent edges)",
     "settling_step": "settling step (|e| < 1e-3 from)",
     "peak_abs_e": "peak |e|",
@@ -67,7 +68,7 @@ def _band_figure(study: Study, df):
                 col = colors.get(m, "k")
                 ax.plot(g[x], g["median"], styles.get(ctrl, "-"), marker="o", ms=3,
                         color=col, label=label)  # fmt: skip
-                if draws > 1:
+                if draws > 1 and not (metric == "ise" and "ise_ratio" in ys):
                     ax.fill_between(g[x], g["p05"], g["p95"], color=col, alpha=0.18, lw=0)
             if metric == "max_exact_from" and "T_max" in df:
                 ok = df[df["error"].isna()]
@@ -78,8 +79,14 @@ def _band_figure(study: Study, df):
                         label="max_i T_i(tau_bar), Lemma 1")  # fmt: skip
             if metric in ("ise", "peak_abs_e", "final_abs_e") and (sub["p05"] > 0).all():
                 ax.set_yscale("log")
+            if metric == "ise_ratio":
+                ax.axhline(1.0, color="k", lw=0.8)
             ax.grid(True, which="both", alpha=0.3)
-            ax.set_ylabel(_LABELS.get(metric, metric))
+            ax.set_ylabel(
+                f"ISE / ISE at {x} = {study.grid[x][0]:g} (same draw)"
+                if metric == "ise_ratio"
+                else _LABELS.get(metric, metric)
+            )
             if r == len(ys) - 1:
                 ax.set_xlabel(_LABELS.get(x, x))
             if pv is not None and r == 0:
@@ -222,6 +229,12 @@ def _caption(study: Study) -> str:
         )
         panels = study.plot.get("panels")
         cols = f"; one column per {panels}" if panels else ""
+        if "ise_ratio" in study.plot.get("y", []):
+            cols += (
+                f"; the ratio divides each case's ISE by that of the same draw (network and "
+                f"seed) at {x} = {study.grid[x][0]:g}, and the ISE axes show medians only "
+                "(their bands would mix different networks)"
+            )
         return (
             f"{what} of each method against {_LABELS.get(x, x)}: {spread}{cols}. "
             f"{x}: {parameter(x).description}."

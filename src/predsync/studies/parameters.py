@@ -96,8 +96,11 @@ DISTRIBUTIONS: tuple[str, ...] = ("uniform", "loguniform", "int", "choice")
 #: kinds of the study's summary figure
 PLOT_KINDS: tuple[str, ...] = ("auto", "line", "histogram", "box", "band")
 #: metrics a ``"band"`` figure may show (``study.plot.y``): columns of the results table
+#: (``ise_ratio``: a case's ISE over the ISE of its twin at the first value of x, the case
+#: with the same draws and other grid values, e.g. the same network without jitter)
 BAND_METRICS: tuple[str, ...] = (
     "ise",
+    "ise_ratio",
     "max_exact_from",
     "settling_step",
     "peak_abs_e",

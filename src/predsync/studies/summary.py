@@ -16,7 +16,14 @@ import numpy as np
 from .parameters import DESIGN_PARAMETERS
 from .spec import Study
 
-__all__ = ["plot_spec", "gain_table", "band_table", "summarize", "headline_lines"]
+__all__ = [
+    "plot_spec",
+    "gain_table",
+    "with_ise_ratio",
+    "band_table",
+    "summarize",
+    "headline_lines",
+]
 
 #: the quantiles of a band: 5 %, median, 95 % over the cases at one value of x
 BAND_QUANTILES: tuple[float, float, float] = (0.05, 0.5, 0.95)
@@ -48,6 +55,18 @@ def _key(x: Any) -> str:
     return repr(x) if isinstance(x, str) else f"{x:g}"
 
 
+def with_ise_ratio(study: Study, df):
+    """``df`` with the column ``ise_ratio``: each row's ISE over that of its twin at the
+    first value of x (the same method, controller, random draws and other grid values: for
+    a jitter study, the same network and seed without jitter); empty without a twin."""
+    _, x = plot_spec(study)
+    keys = [*(n for n in study.varied if n != x), "method", "controller"]
+    ok = df[df["error"].isna() & df["ise"].notna()]
+    base = ok[ok[x] == study.grid[x][0]].set_index(keys)["ise"].rename("_twin")
+    out = df.join(base, on=keys)
+    return out.assign(ise_ratio=out["ise"] / out["_twin"]).drop(columns="_twin")
+
+
 def band_table(study: Study, df, metric: str = "ise"):
     """The band of ``metric`` per series and value of x: 5 %, median and 95 % over cases.
 
@@ -66,6 +85,8 @@ def band_table(study: Study, df, metric: str = "ise"):
 
     _, x = plot_spec(study)
     panels = study.plot.get("panels")
+    if metric == "ise_ratio":
+        df = with_ise_ratio(study, df)
     ok = df[df["error"].isna() & df[metric].notna()]
     keys = [*([panels] if panels else []), "method", "controller", x]
     rows = []
