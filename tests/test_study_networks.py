@@ -114,6 +114,9 @@ def test_mismatch_never_below_one_step_and_study_values_win(tmp_path: Path) -> N
     assert [ch.jitter for ch in edge_channels(case)] == [1] * 7
     arrival = realize(case).message_delay
     assert arrival.min() >= 1 and arrival[4].max() <= 2  # edge 1 -> 4: true delay 1, jitter 1
+    scaled = build_case_scenario({"delay_scale": 2.0, "delay_1_3": 9}, base)
+    assert [ch.jitter for ch in edge_channels(scaled)] == [5] * 7  # kept under delay changes
+    assert [ch.bound for ch in edge_channels(scaled)] == [13, 15, 17, 14, 11, 25, 29]
     with pytest.raises(StudyError, match="bound_offset.*below its delay"):
         build_case_scenario({"bound_offset": -2}, paper_example())
 
