@@ -44,7 +44,7 @@ array([-1,  5,  6,  4,  5,  6,  5,  4], dtype=int32)
 from __future__ import annotations
 
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -947,7 +947,7 @@ class NetworkRecord:
     send: str
     realization: Realization
     age: Array | None
-    fill: Array | None
+    fill: Array | Callable[[], Array] | None
     channels: tuple[EdgeChannel, ...]
     offsets: Array
 

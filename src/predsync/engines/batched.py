@@ -173,6 +173,8 @@ class BatchedEngine(NetworkPath):
     ((61, 4, 2), 0)
     """
 
+    _V_next: Array  # the exosystem's next slice (exact method)
+
     def __init__(
         self,
         scenario: Scenario,
@@ -368,7 +370,7 @@ class BatchedEngine(NetworkPath):
         P_g, P_s, P_j, P_tau, P_a, is_exo = (
             arr[srt] for arr in (P_g, P_s, P_j, P_tau, P_a, is_exo)
         )
-        self.indptr = np.searchsorted(P_g, np.arange(G + 1)).astype(idt)
+        self.indptr: Array = np.searchsorted(P_g, np.arange(G + 1)).astype(idt)
         jz = np.maximum(P_j - 1, 0)
         # read Z_j(k - tau, tau + s) while the sender was in its full phase, else X_j(k + s)
         z_until = np.where(is_exo, -(10**9), self.Tfull[jz] + P_tau)
@@ -503,6 +505,7 @@ class BatchedEngine(NetworkPath):
         """New last entries ``X_i(k + w_i + 1)`` (slice ``k + 1``), first ``nS`` of ``ordS``."""
         buf, W = self.buf, self.W
         base = ((k + 1) & self.mask) * W
+        assert self.MS is not None  # set up unless every step recomputes
         new = (self.MS @ buf[base : base + self.RW]) @ self.S.T
         if nS < self.N:
             dest = self.colA[self.ordS[:nS]]
@@ -641,9 +644,9 @@ class BatchedEngine(NetworkPath):
                 V = self.S @ V
             self._V_next = V  # v(skew_0 + 1)
             nodesA = np.arange(1, N + 1)
-            r0 = self.hist_row(nodesA, 0)  # xi_i(0): slice -w_i
-            buf[r0] = self.xi0
-            buf[r0 + RW] = self.xi0
+            rA = self.hist_row(nodesA, 0)  # xi_i(0): slice -w_i
+            buf[rA] = self.xi0
+            buf[rA + RW] = self.xi0
             pe = self.pred_edges
             n_pred = pe.size
             preds = _touched((K + 1, n_pred, q)) if record_pred else None
@@ -696,7 +699,7 @@ class BatchedEngine(NetworkPath):
                         buf = self.buf
                         self.window_bytes_steady = 0
                         freed_at = k
-                    if record_pred:
+                    if preds is not None:
                         preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
                     self._exo_step(k)
                 else:
@@ -721,7 +724,7 @@ class BatchedEngine(NetworkPath):
         if xh_rec is not None and states:
             xhs = [xh_rec[:, i, : self.n_i[i]] for i in range(N)]
         predictions: dict[tuple[int, int], Array] = {}
-        if record_pred:
+        if preds is not None:
             for n, e in enumerate(self.pred_edges):
                 predictions[(int(self.src[e]), int(self.dst[e]))] = preds[:, n]
         return SimulationResult(

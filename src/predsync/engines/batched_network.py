@@ -33,12 +33,18 @@ vectorized (the reference engine runs it).
 from __future__ import annotations
 
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 
 from predsync.engines.schedule import exactness_schedule
 from predsync.network import NetworkRecord, edge_channels
+
+if TYPE_CHECKING:
+    from predsync.analysis import NetworkAnalysis
+    from predsync.model import Scenario
+    from predsync.network import Realization, Selection
 
 __all__ = ["NetworkPath"]
 
@@ -61,6 +67,39 @@ def _ranges(starts: Array, lengths: Array) -> Array:
 
 class NetworkPath:
     """Set-up and steps of the batched engine over a real network (module docstring)."""
+
+    # set by the host engine (:class:`predsync.engines.batched.BatchedEngine`)
+    scenario: Scenario
+    method: str
+    recompute: str
+    receive: str
+    send: str
+    realization: Realization | None
+    selection: Selection
+    N: int
+    q: int
+    S: Array
+    beta: float
+    src: Array
+    dst: Array
+    a: Array
+    c: Array
+    tb: Array
+    win: Array
+    offsets: Array
+    general: bool
+    overridden: bool
+    Hp: Array
+    Hmax: int
+    freed_at: int | None
+    window_bytes_steady: int | None
+
+    if TYPE_CHECKING:
+
+        @property
+        def analysis(self) -> NetworkAnalysis: ...
+
+        def _exo_step(self, k: int) -> None: ...
 
     # -- exact method: static structures ------------------------------------------------
     def _setup_network_exact(self, K: int, predictions: bool = True) -> None:
@@ -113,7 +152,7 @@ class NetworkPath:
                 a0 = np.minimum(age[ks][:, ch], hi[ch].astype(np.int32))
                 lag = kks + 1 - (st + a0 - skew[src[ch]])
                 maxlag = max(maxlag, int(lag[frm].max()))
-        ever = steady.any(axis=0)
+        ever = np.asarray(steady.any(axis=0))
         # steady reads X_j(k + b_e + H'_i - 1) (v(k + c_i + H'_i - 1) for j = 0)
         lag_e = 2 + skew[src] - Hp[dst - 1] - b
         on = ever[dst - 1]
@@ -229,6 +268,7 @@ class NetworkPath:
     def _network_steady(self, k: int) -> None:
         buf, W = self.buf, self.W
         base = ((k + 1) & self.mask) * W
+        assert self.MS is not None  # set up unless every step recomputes
         new = (self.MS @ buf[base : base + self.RW]) @ self.S.T
         on = self.steady_at[k]
         if on.all():  # row r of the product is the agent at position r + 1 of a slice
@@ -376,6 +416,7 @@ class NetworkPath:
         if self.method == "delay-free":
             return None
         real = self.realization
+        assert real is not None  # drawn by run()
         chans = edge_channels(self.scenario)
         if not self.general:
             return NetworkRecord(self.receive, self.send, real, None, None, chans, self.offsets)

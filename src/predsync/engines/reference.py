@@ -322,8 +322,8 @@ def run_reference(
     )
     y = np.empty((K + 1, N, p))
     agent_edges = [(e.source, e.target) for e in sc.edges if e.source != 0]
-    record = "predictions" in kept and net.method == "exact"
-    preds = {key: np.empty((K + 1, q)) for key in sorted(agent_edges)} if record else {}
+    record_pred = "predictions" in kept and net.method == "exact"
+    preds = {key: np.empty((K + 1, q)) for key in sorted(agent_edges)} if record_pred else {}
     E = len(sc.edges)
     use_age = np.full((K + 1, E), -1, dtype=np.int32)
     use_fill = np.zeros((K + 1, E), dtype=bool)
@@ -348,8 +348,9 @@ def run_reference(
                 if xhats is not None:
                     xhats[i - 1][ks] = ra["xhat"]
                     total += _add(ra["xhat"], None)
-                if record:  # Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r}) (docs/networks.md)
+                if record_pred:  # Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r}) (docs/networks.md)
                     Z = net.agents[i].Z
+                    assert Z is not None  # the exact method computes Z at every step
                     for r in ra["outbox"]:
                         preds[(i, r)][k] = Z[tb[(i, r)]]
                 for j, e in in_index[i]:
@@ -359,7 +360,7 @@ def run_reference(
                         use_fill[k, e] = used.filled
             if not math.isfinite(total):
                 _raise_nonfinite(k, rec, net.method)
-    e = regulated_output(sc, y, v)  # e_i = C_i x_i + F_i v
+    e_rec = regulated_output(sc, y, v)  # e_i = C_i x_i + F_i v
     return SimulationResult(
         scenario=sc,
         design=design,
@@ -373,10 +374,10 @@ def run_reference(
         xhat=xhats if states else None,
         u=us if states else None,
         y=y,
-        e=e,
+        e=e_rec,
         predictions=preds,
         engine="reference",
-        recorded=kept if record else kept - {"predictions"},
+        recorded=kept if record_pred else kept - {"predictions"},
         xi_final=None if obs else xi[0].copy(),
         network=None
         if net.method == "delay-free"
