@@ -34,10 +34,17 @@ import sys
 import time
 import traceback
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from predsync.errors import PredsyncError
+from predsync.nodes import AgentNode
+
+if TYPE_CHECKING:
+    from predsync.live.inbox import Receiver
+    from predsync.live.plant import Plant
+    from predsync.live.transport import Transport
 
 __all__ = ["NodeProcess", "main"]
 
@@ -115,8 +122,8 @@ class NodeProcess:
         self.node = build_node(node, run.get("receive"))
         self.is_agent = node["kind"] == "agent"
         self.out_bounds = {int(r): int(b) for r, _, _, b, _ in node["out_edges"]}
-        self.receiver = None
-        self.plant = None
+        self.receiver: Receiver | None = None
+        self.plant: Plant | None = None
         self.in_bounds: dict[int, int] = {}
         self.in_rows: dict[int, int] = {}
         if self.is_agent:
@@ -127,7 +134,7 @@ class NodeProcess:
             self.plant = build_plant(node, plant_factory(run.get("plant")))
         self.log = NodeLog(Path(run["log_dir"]) / f"node_{self.id}.npz", self.id, self.K)
         self.log.meta["period_ns"] = self.period_ns
-        self.transport = None
+        self.transport: Transport | None = None
         self._k = 0
 
     # -- DDS -------------------------------------------------------------------------
@@ -136,8 +143,10 @@ class NodeProcess:
         from predsync.live.transport import Transport
 
         run = self.run_spec
-        self.transport = Transport(int(run["domain"]), self.id, self.out_bounds, self.in_bounds)
-        self.transport.wait_matched(float(run.get("discovery_timeout", 60.0)))
+        self.transport = transport = Transport(
+            int(run["domain"]), self.id, self.out_bounds, self.in_bounds
+        )
+        transport.wait_matched(float(run.get("discovery_timeout", 60.0)))
 
     def close(self) -> None:
         """Leave the domain."""
@@ -147,44 +156,50 @@ class NodeProcess:
 
     # -- one step ----------------------------------------------------------------------
     def _deliver(self, received, k: int) -> None:
+        assert self.receiver is not None  # agents only
         for r in received:
             self.receiver.deliver(r.source, r.stamp, r.payload, arrival=k)
             self.log.received(r.source, r.stamp, k, r.recv_ns, r.src_ns)
 
     def _poll(self, timeout_ns: int) -> None:
+        assert self.transport is not None  # joined
         self._deliver(self.transport.poll(timeout_ns), self._k)
 
     def step(self, k: int, send=None) -> None:
         """Step ``k``: inbox, node, publish (``send``), actuate, record."""
         log = self.log
-        if not self.is_agent:
-            log.array("v", self.node.v.shape)[k] = self.node.v
-            outbox = self.node.step(k)
+        node = self.node
+        if not isinstance(node, AgentNode):
+            log.array("v", node.v.shape)[k] = node.v
+            outbox = node.step(k)
             if send is not None:
                 send(k, outbox)
             return
+        plant = self.plant
+        assert self.receiver is not None and plant is not None  # every agent has both
         arrivals = self.receiver.take()
-        meas = self.plant.measure()
-        node = self.node
+        meas = plant.measure()
         xi = node.xi.copy()
         xhat = None if node.xhat is None else node.xhat.copy()
         u, outbox = node.step(k, arrivals, meas)
         use = node.last_use
         if send is not None:
             send(k, outbox)
-        state = getattr(self.plant, "state", None)
+        state = getattr(plant, "state", None)
         if state is not None:
             x = state()
             log.array("x", x.shape)[k] = x
-        self.plant.actuate(u)
+        plant.actuate(u)
         log.array("meas", meas.shape)[k] = meas
         log.array("u", u.shape)[k] = u
         log.array("xi", xi.shape)[k] = xi
         if xhat is not None:
             log.array("xhat", xhat.shape)[k] = xhat
         if node.method == "exact":  # Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r}) (docs/networks.md)
+            Z = node.Z
+            assert Z is not None  # computed by every exact step
             for r, oe in node.out_edges.items():
-                log.array(f"pred_{r}", node.Z.shape[1:])[k] = node.Z[oe.tau_bar]
+                log.array(f"pred_{r}", Z.shape[1:])[k] = Z[oe.tau_bar]
         for j, us in use.items():
             log.array(f"used_{j}", (), np.int64, fill=-1)[k] = -1 if us.stamp is None else us.stamp
             log.array(f"miss_{j}", (), np.int8, fill=0)[k] = us.missed
@@ -235,6 +250,7 @@ class NodeProcess:
         lateness, compute = log.arrays["lateness_ns"], log.arrays["compute_ns"]
         sent = log.array("sent_ns", (), np.int64, fill=-1)
         transport = self.transport
+        assert transport is not None  # joined
 
         def send(k: int, outbox) -> None:
             sent[k] = time.time_ns()
@@ -250,7 +266,7 @@ class NodeProcess:
             due = clock.deadline(k)
             start = clock.wait_until(due, poll)
             if self.is_agent:
-                self._deliver(self.transport.take(), k)
+                self._deliver(transport.take(), k)
                 log.commit()
             self.step(k, send)
             compute[k] = time.monotonic_ns() - start

@@ -39,6 +39,7 @@ def realtime_offset_ns(samples: int = 5) -> int:
         m1 = time.monotonic_ns()
         if best is None or m1 - m0 < best[0]:
             best = (m1 - m0, r - (m0 + m1) // 2)
+    assert best is not None  # samples >= 1
     return best[1]
 
 

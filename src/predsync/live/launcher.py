@@ -29,8 +29,11 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
+from typing import IO, Any, cast
 
 from predsync.errors import PredsyncError
 from predsync.fileio import write_atomic
@@ -118,11 +121,11 @@ class LiveRun:
         self.specs = specs
         self.cfg = config
         self.procs: dict[int, subprocess.Popen] = {}
-        self._err: dict[int, object] = {}
+        self._err: dict[int, IO[bytes]] = {}
         self._interrupted: int | None = None
         #: nodes the launcher itself asked to stop (their exit is no crash)
         self.signaled: set[int] = set()
-        self._old_handlers: dict[int, object] = {}
+        self._old_handlers: dict[int, Callable[[int, FrameType | None], Any] | int | None] = {}
 
     # -- processes ---------------------------------------------------------------------
     def _run_spec(self) -> dict:
@@ -187,10 +190,11 @@ class LiveRun:
         self.close()
 
     def _send(self, n: int, line: str) -> None:
-        p = self.procs[n]
+        stdin = self.procs[n].stdin
+        assert stdin is not None  # opened with PIPE
         with contextlib.suppress(BrokenPipeError, OSError, ValueError):
-            p.stdin.write((line + "\n").encode())
-            p.stdin.flush()
+            stdin.write((line + "\n").encode())
+            stdin.flush()
 
     def stop(self, nodes=None, grace_s: float = STOP_GRACE_S) -> None:
         """``SIGTERM`` to ``nodes`` (default all), ``SIGKILL`` to those left after ``grace_s``."""
@@ -213,7 +217,7 @@ class LiveRun:
         """Stop and reap every process; restore the signal handlers."""
         self.stop()
         for p in self.procs.values():
-            for f in (p.stdin, p.stdout):
+            for f in filter(None, (p.stdin, p.stdout)):
                 with contextlib.suppress(Exception):
                     f.close()
         for f in self._err.values():
@@ -225,10 +229,10 @@ class LiveRun:
     # -- protocol ----------------------------------------------------------------------
     def _lines(self, sel: selectors.BaseSelector, timeout: float):
         """``(node, line)`` pairs read within ``timeout`` s; ``(node, None)`` at EOF."""
-        out = []
+        out: list[tuple[int, str | None]] = []
         for key, _ in sel.select(timeout):
             n = key.data
-            line = key.fileobj.readline()
+            line = cast(IO[bytes], key.fileobj).readline()  # a stdout registered below
             if not line:
                 sel.unregister(key.fileobj)
                 out.append((n, None))
@@ -239,6 +243,7 @@ class LiveRun:
     def _selector(self) -> selectors.BaseSelector:
         sel = selectors.DefaultSelector()
         for n, p in self.procs.items():
+            assert p.stdout is not None  # opened with PIPE
             sel.register(p.stdout, selectors.EVENT_READ, n)
         return sel
 
@@ -284,7 +289,7 @@ class LiveRun:
         t_start = time.monotonic()
         step_ns = self.wait_ready()
         discovery_s = time.monotonic() - t_start
-        slowest = max(step_ns, key=step_ns.get)
+        slowest = max(step_ns, key=lambda n: step_ns[n])
         if step_ns[slowest] >= c.period_ns:
             who = "the exosystem" if slowest == 0 else f"agent {slowest}"
             raise PredsyncError(
@@ -324,7 +329,7 @@ class LiveRun:
             for n, p in self.procs.items():
                 if rcs[n] is not None and n not in finished:  # read what it said last
                     with contextlib.suppress(OSError, ValueError):
-                        lines += [(n, ln.decode(errors="replace").strip()) for ln in p.stdout]
+                        lines += [(n, ln.decode(errors="replace").strip()) for ln in p.stdout or ()]
             for n, line in lines:
                 if line in ("DONE", "STOPPED"):
                     finished[n] = line

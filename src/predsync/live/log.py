@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -106,7 +107,7 @@ class NodeLog:
             os.close(self._journal)
             self._journal = None
 
-    def as_dict(self, status: str = "running") -> dict[str, np.ndarray]:
+    def as_dict(self, status: str = "running") -> dict[str, Any]:
         """Everything so far, as :func:`load_log` returns it."""
         return {
             "node": np.int64(self.node),

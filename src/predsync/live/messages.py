@@ -23,6 +23,7 @@ Examples
 """
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from cyclonedds.idl import IdlStruct
@@ -44,8 +45,12 @@ class Window(IdlStruct, typename=f"{ROS_PACKAGE}::msg::dds_::Window_"):
     sender: uint32
     receiver: uint32
     stamp: int64
-    shape: sequence[uint32]
-    data: sequence[float64]
+    if TYPE_CHECKING:  # what the fields hold (cyclonedds' IDL annotations are not generics)
+        shape: list[int]
+        data: list[float]
+    else:
+        shape: sequence[uint32]
+        data: sequence[float64]
 
 
 def topic_name(j: int, i: int) -> str:

@@ -94,7 +94,9 @@ def replay(
     senders = {n: sender(n) for n in procs}
     for k in range(K + 1):
         for n, r, s, arrival, value in pending.pop(k, []):
-            procs[r].receiver.deliver(n, s, value, arrival=arrival)
+            receiver = procs[r].receiver
+            assert receiver is not None  # messages go to agents, which all have one
+            receiver.deliver(n, s, value, arrival=arrival)
             procs[r].log.received(n, s, arrival, 0, 0)
         for n, proc in procs.items():
             proc.step(k, senders[n])

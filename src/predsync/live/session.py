@@ -8,8 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from predsync.errors import PredsyncError
+
+if TYPE_CHECKING:
+    from predsync.live.launcher import LiveOutcome
+    from predsync.live.merge import LiveResult
+    from predsync.live.transport import Domain
 
 __all__ = ["LiveSession", "run_live"]
 
@@ -34,9 +40,9 @@ class LiveSession:
     domain : int
     """
 
-    outcome: object
-    live: object | None
-    replayed: object | None
+    outcome: LiveOutcome
+    live: LiveResult | None
+    replayed: LiveResult | None
     replay_difference: float | None
     files: list[Path]
     domain: int
@@ -107,6 +113,7 @@ def run_live(
     des = make_design(scenario)
     analysis = scenario_analysis(scenario)
     processes = scenario.N + 1
+    dom: Domain | None
     if domain is None:
         dom = pick_domain()
     else:

@@ -24,11 +24,15 @@ Examples
 from __future__ import annotations
 
 import json
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
+
+if TYPE_CHECKING:
+    from predsync.live.plant import Plant
 
 __all__ = ["node_specs", "build_node", "in_bounds", "build_plant", "dumps", "loads"]
 
@@ -59,9 +63,10 @@ def node_specs(
             "out_edges": [_out(oe, r) for r, oe in exo.out_edges.items()],
         }
     }
+    nodes: list[tuple[int, ExosystemNode | AgentNode]] = [(0, exo), *net.agents.items()]
     rows = {
         (j, r): (oe.rows.stop - oe.delay if method == "exact" else 1)
-        for j, node in [(0, exo), *net.agents.items()]
+        for j, node in nodes
         for r, oe in node.out_edges.items()
     }
     for i, ag in net.agents.items():
@@ -123,15 +128,14 @@ def in_bounds(spec: dict) -> dict[int, tuple[int, int]]:
     return {int(j): (int(b), int(r)) for j, _, _, r, b, _ in spec["in_edges"]}
 
 
-def build_plant(spec: dict, factory=None):
+def build_plant(spec: dict, factory: Callable[..., Plant] | None = None) -> Plant:
     """The agent's plant: ``factory(agent, A, B, C, x0, controller)`` (default linear)."""
     from predsync.live.plant import LinearPlant
 
-    factory = factory or LinearPlant
-    args = [np.array(spec[k]) for k in ("A", "B", "C", "x0")]
-    if factory is LinearPlant:
-        return LinearPlant(*args, spec["controller"])
-    return factory(spec["id"], *args, spec["controller"])
+    A, B, C, x0 = (np.array(spec[k]) for k in ("A", "B", "C", "x0"))
+    if factory is None or factory is LinearPlant:
+        return LinearPlant(A, B, C, x0, spec["controller"])
+    return factory(spec["id"], A, B, C, x0, spec["controller"])
 
 
 def dumps(obj: Any) -> str:

@@ -297,10 +297,10 @@ class Transport:
         dp = getattr(self, "participant", None)
         if dp is None:
             return
-        self.waitset = self._matched = None
+        del self.waitset, self._matched
         self._conds.clear()
         self.readers.clear()
         self.writers.clear()
         with contextlib.suppress(Exception):
             dp.__del__()  # deletes the participant and every entity in it, now
-        self.participant = None
+        del self.participant
