@@ -60,7 +60,7 @@ def delay_graph(delays: Delays, nodes: Iterable[int] | None = None) -> nx.DiGrap
     """
     import networkx as nx
 
-    g = nx.DiGraph()
+    g: nx.DiGraph[int] = nx.DiGraph()
     if nodes is not None:
         g.add_nodes_from(nodes)
     for (j, i), tau in delays.items():

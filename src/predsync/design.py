@@ -88,7 +88,7 @@ def _pbh_rank_ok(A: np.ndarray, M: np.ndarray, side: str) -> bool:
             continue
         blk = A - lam * np.eye(n)
         test = np.hstack([blk, M]) if side == "right" else np.vstack([blk, M])
-        if np.linalg.matrix_rank(test, tol=1e-9 * max(1.0, np.linalg.norm(test))) < n:
+        if np.linalg.matrix_rank(test, tol=1e-9 * max(1.0, float(np.linalg.norm(test)))) < n:
             return False
     return True
 
@@ -537,7 +537,7 @@ def _design_stack(
         ok &= (rho_cl < 1.0 - SCHUR_TOL) & (rho_ob < 1.0 - SCHUR_TOL)
         K_xi = U - K @ X
     out: list[AgentDesign | None] = [None] * G
-    for g in np.flatnonzero(ok):
+    for g in np.flatnonzero(ok).tolist():
         out[g] = AgentDesign(
             X=X[g].copy(),
             U=U[g].copy(),

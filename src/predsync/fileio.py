@@ -86,7 +86,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def sweep_stale_temps(folder: str | os.PathLike) -> list[Path]:
+def sweep_stale_temps(folder: str | os.PathLike[str]) -> list[Path]:
     """Remove the temporary files a killed predsync process left in ``folder``.
 
     Only files named by :data:`TEMP_PATTERN` whose suffix matches their target's, whose

@@ -13,6 +13,8 @@ LQR solves, not 100,000.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from predsync.errors import PredsyncError
@@ -264,7 +266,7 @@ def random_initial_states(
     rng = _rng(seed)
     agents = []
     for ag in scenario.agents:
-        changes = {}
+        changes: dict[str, Any] = {}
         if x_std:
             changes["x0"] = x_std * rng.standard_normal(ag.n)
         if xi_std:

@@ -132,16 +132,14 @@ def _exosystem(exo: Any) -> tuple[Any, Any, Any, Any]:
 
 def _graph_edges(graph: Any) -> tuple[list[tuple[Hashable, Hashable, Mapping]], list | None]:
     """The edges ``(u, w, attributes)`` and the nodes of a DiGraph, or of an edge list."""
-    try:
-        import networkx as nx
-    except ImportError:  # pragma: no cover
-        nx = None
-    if nx is not None and isinstance(graph, nx.Graph):
+    import networkx as nx
+
+    if isinstance(graph, nx.Graph):
         if not isinstance(graph, nx.DiGraph) or graph.is_multigraph():
             raise _fail(f"graph: expected a networkx.DiGraph, got {type(graph).__name__}")
         return list(graph.edges(data=True)), list(graph.nodes)
     if isinstance(graph, Iterable) and not isinstance(graph, str | bytes | Mapping):
-        out = []
+        out: list[tuple[Hashable, Hashable, Mapping]] = []
         for k, e in enumerate(graph):
             if isinstance(e, Edge):
                 out.append((e.source, e.target, {"delay": e.delay, "weight": e.weight}))
@@ -200,7 +198,7 @@ def _agent_labels(
         )
     by_name = {_label(n): n for n in others}
     if all(isinstance(s, str) and s in by_name for s in names) and len(set(names)) == N:
-        return [by_name[s] for s in names], objs, False
+        return [by_name[str(s)] for s in names], objs, False
     shown = ", ".join(repr(n) for n in others[:3]) + (", ..." if len(others) > 3 else "")
     raise _fail(
         f"agents: the graph's agent nodes are labelled {shown}; pass agents as a dict "
@@ -210,7 +208,7 @@ def _agent_labels(
 
 
 def from_control(
-    agents: Mapping[Hashable, Any] | Sequence[Any],
+    agents: Mapping[Any, Any] | Sequence[Any],
     graph: Any,
     *,
     exosystem: Any,
@@ -222,7 +220,7 @@ def from_control(
     dt: float | None = None,
     rounding: str | None = None,
     gain_convention: str = "predsync",
-    options: Mapping[Hashable, Mapping] | Sequence[Mapping | None] | None = None,
+    options: Mapping[Any, Mapping] | Sequence[Mapping | None] | None = None,
     steps: int | None = None,
     beta: float | None = None,
     controller: str = "state",

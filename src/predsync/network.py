@@ -505,6 +505,7 @@ class Realization:
         """``(E, K+1)``: arrival step minus send step, ``-1`` for a lost message."""
         if self.table is not None:
             return self.table
+        assert self.delays is not None  # the ideal network keeps its delays
         return np.repeat(self.delays[:, None], self.K + 1, axis=1)
 
     @property
@@ -558,15 +559,15 @@ def realize(scenario: Scenario, steps: int | None = None) -> Realization:
     out = np.empty((len(chans), K + 1), dtype=np.int32)
     for n, ch in enumerate(chans):
         out[n] = ch.base
-    bursty = [n for n in noisy if chans[n].burst is not None]
+    bursty = {n: b for n in noisy if (b := chans[n].burst) is not None}
     rows = max(1, _ELEMENTS // (K + 1))  # bursty edges whose chains are stepped together
-    ub = np.empty((min(rows, len(bursty)), K + 1)) if bursty else None
+    ub = np.empty((min(rows, len(bursty)), K + 1))
     pending: list[int] = []
 
     def chains() -> None:  # the Gilbert-Elliott chains of the pending edges, vectorized
         n_b = len(pending)
-        pgb = np.array([chans[n].burst.p_good_to_bad for n in pending])
-        pbg = np.array([chans[n].burst.p_bad_to_good for n in pending])
+        pgb = np.array([bursty[n].p_good_to_bad for n in pending])
+        pbg = np.array([bursty[n].p_bad_to_good for n in pending])
         u = ub[:n_b]
         lost = np.zeros((n_b, K + 1), dtype=bool)
         bad = np.zeros(n_b, dtype=bool)  # the chain starts in the good state

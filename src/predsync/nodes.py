@@ -476,7 +476,7 @@ class AgentNode:
         if self.controller == "output":
             if L is None:
                 raise PredsyncError("L: output feedback needs an observer gain L")
-            self.L = np.atleast_2d(np.asarray(L, dtype=float))
+            self.L: Array | None = np.atleast_2d(np.asarray(L, dtype=float))
         else:
             self.L = None if L is None else np.atleast_2d(np.asarray(L, dtype=float))
         self.xi = np.zeros(q) if xi0 is None else np.array(xi0, dtype=float).reshape(q)
@@ -595,9 +595,11 @@ class AgentNode:
         if self.controller == "state":
             u = self.K @ meas + self.K_xi @ self.xi
         else:
-            u = self.K @ self.xhat + self.K_xi @ self.xi
+            xhat, L = self.xhat, self.L
+            assert xhat is not None and L is not None  # output feedback has both (__init__)
+            u = self.K @ xhat + self.K_xi @ self.xi
             # xhat(k+1) = A xhat + B u + L (y - C xhat)  (Theorem 2's observer)
-            self.xhat = self.A @ self.xhat + self.B @ u + self.L @ (meas - self.C @ self.xhat)
+            self.xhat = self.A @ xhat + self.B @ u + L @ (meas - self.C @ xhat)
         self.xi = xi_next
         self.last_outbox = outbox
         return u, outbox

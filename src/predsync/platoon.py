@@ -177,7 +177,7 @@ def platoon_scenario(spec: PlatoonSpec | None = None) -> Any:
 
     spec = spec or PlatoonSpec()
     cars = {f"car{i}": vehicle(spec.lags[i - 1], spec.masses[i - 1]) for i in range(1, spec.N + 1)}
-    G = nx.DiGraph()
+    G: nx.DiGraph[str] = nx.DiGraph()
     for i in range(1, spec.N + 1):
         G.add_edge("leader", f"car{i}", latency=spec.leader_delays[i - 1], link="V2V")
         if i > 1:

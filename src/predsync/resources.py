@@ -294,9 +294,9 @@ def _graph_arrays(
     if windows:
         pos = {(int(j), int(i)): k for k, (j, i) in enumerate(zip(src, dst, strict=True))}
         for key, val in windows.items():
-            k = pos.get((int(key[0]), int(key[1])))
-            if k is not None:
-                win[k] = int(val)
+            at = pos.get((int(key[0]), int(key[1])))
+            if at is not None:
+                win[at] = int(val)
     H = np.zeros(N + 1, dtype=np.int64)
     np.maximum.at(H, src, tb + win)
     return {"src": src, "dst": dst, "tau": tau, "win": win, "H": H, "T": T, "tb": tb}

@@ -89,10 +89,30 @@ FORMAT_VERSION = 1
 #: ``steps`` when a file or constructor does not give it
 DEFAULT_STEPS = 300
 
-_TOP_KEYS = ("version", "name", "steps", "exosystem", "agents", "edges", "protocol", "network")
-_EXO_KEYS = ("S", "F", "v0")
-_AGENT_KEYS = ("name", "A", "B", "C", "K", "L", "x0", "xi0", "xhat0", "clock_offset")
-_EDGE_KEYS = ("from", "to", "delay", "weight", *_net.CHANNEL_KEYS)
+_TOP_KEYS: tuple[str, ...] = (
+    "version",
+    "name",
+    "steps",
+    "exosystem",
+    "agents",
+    "edges",
+    "protocol",
+    "network",
+)
+_EXO_KEYS: tuple[str, ...] = ("S", "F", "v0")
+_AGENT_KEYS: tuple[str, ...] = (
+    "name",
+    "A",
+    "B",
+    "C",
+    "K",
+    "L",
+    "x0",
+    "xi0",
+    "xhat0",
+    "clock_offset",
+)
+_EDGE_KEYS: tuple[str, ...] = ("from", "to", "delay", "weight", *_net.CHANNEL_KEYS)
 _PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method", "receive", "send")
 # time and per-agent references (docs/time.md): parsed by the functions of the section
 # "time, continuous models and references" below
@@ -185,7 +205,7 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) 
                 f"{where}.L: expected shape {n}x{p} (n x p: A is {_shape(A)}, C is {_shape(C)}), "
                 f"got {_shape(L)}"
             )
-    vecs = {}
+    vecs: dict[str, Any] = {}  # x0, xi0, xhat0: arrays or None
     for key, size, why in (
         ("x0", n, f"n = {n}: A is {_shape(A)}"),
         ("xi0", q, f"q = {q}: S is {q}x{q}"),
@@ -528,7 +548,7 @@ def _agent_from_table(t: Mapping, where: str) -> Agent:
     for key in ("A", "B", "C"):
         if t.get(key) is None:
             raise _fail(f"{where}.{key}: required key is missing")
-    kw = {k: t.get(k) for k in _AGENT_KEYS if k != "continuous"}
+    kw: dict[str, Any] = {k: t.get(k) for k in _AGENT_KEYS if k != "continuous"}
     if _flag(t.get("continuous", False), f"{where}.continuous"):
         kw["A_c"], kw["B_c"] = kw["A"], kw["B"]
         kw["A"] = kw["B"] = None
@@ -1138,9 +1158,9 @@ def scenario_diff(a: Scenario, b: Scenario, *, atol: float = 0.0) -> list[str]:
     if len(ea) != len(eb):
         diffs.append(f"edges: {len(ea)} != {len(eb)}")
     else:
-        for k, (x, y) in enumerate(zip(ea, eb, strict=True)):
-            if x[:3] != y[:3] or abs(x[3] - y[3]) > atol:
-                diffs.append(f"edges[{k}]: {x} != {y}")
+        for k, (ex, ey) in enumerate(zip(ea, eb, strict=True)):
+            if ex[:3] != ey[:3] or abs(ex[3] - ey[3]) > atol:
+                diffs.append(f"edges[{k}]: {ex} != {ey}")
     pa, pb = a.protocol, b.protocol
     for key in ("controller", "gain_method"):
         if getattr(pa, key) != getattr(pb, key):

@@ -144,9 +144,8 @@ def simulate(
     check_choice(recompute, RECOMPUTE, "recompute")
     receive = check_choice(receive or scenario.protocol.receive, RECEIVE, "receive")
     send = check_choice(send or scenario.protocol.send, SEND, "send")
-    K = scenario.steps if steps is None else steps
-    try:
-        K = operator.index(K)  # ints and numpy integers, not floats or bools
+    try:  # ints and numpy integers, not floats or bools
+        K: int | None = operator.index(scenario.steps if steps is None else steps)
     except TypeError:
         K = None
     if K is None or isinstance(steps, bool) or not 0 <= K <= MAX_STEPS:

@@ -15,13 +15,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from predsync.fileio import atomic_path
+
+if TYPE_CHECKING:
+    from matplotlib.lines import Line2D
+    from matplotlib.typing import RcKeyType
 
 __all__ = [
     "AGENT_COLORS",
@@ -43,7 +47,7 @@ REFERENCE_STYLE: dict[str, Any] = {"color": "black", "ls": "--", "lw": 1.6, "zor
 LOG_FLOOR = 1e-17
 
 #: font sizes of every report figure (applied with ``matplotlib.rc_context``)
-RC = {
+RC: dict[RcKeyType, Any] = {
     "font.size": 10,
     "axes.titlesize": 11,
     "axes.labelsize": 10,
@@ -436,7 +440,7 @@ def observer_error_figure(
     with mpl.rc_context(RC):
         fig = new_figure((14.0, 3.9))
         axes = fig.subplots(1, len(results), sharey=True, squeeze=False)[0]
-        handles = []
+        handles: list[Line2D] = []
         for ax, res, title in zip(axes, results, titles, strict=True):
             kk = _krange(res.steps, k_max)
             dt, tlabel = _scale(res)

@@ -109,12 +109,12 @@ def format_cell(value: Any, spec: str = ".4g", missing: str = MISSING) -> str:
         v = int(value)
         return f"{v:,}" if abs(v) >= 10_000 else str(v)
     if isinstance(value, float) or type(value).__name__.startswith("float"):
-        v = float(value)
-        if not math.isfinite(v):
-            return "inf" if v > 0 else "-inf"
-        if spec.endswith("g") and v.is_integer() and 1e4 <= abs(v) < 1e15:
-            return f"{v:,.0f}"
-        return format(v, spec)
+        x = float(value)
+        if not math.isfinite(x):
+            return "inf" if x > 0 else "-inf"
+        if spec.endswith("g") and x.is_integer() and 1e4 <= abs(x) < 1e15:
+            return f"{x:,.0f}"
+        return format(x, spec)
     return str(value)
 
 

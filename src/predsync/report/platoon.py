@@ -429,7 +429,7 @@ def write_platoon_page(out_dir: Path, summary: dict[str, Any]) -> Path:
     s = summary
     rows = [dict(r, _class="hl" if r["method"] == "exact" else "") for r in s["metrics"]]
     by = {r["method"]: r for r in rows}
-    ex, un = by.get("exact"), by.get("uncompensated")
+    ex, un = by["exact"], by["uncompensated"]
     lead = (
         f"With V2V delays of {min(e['given_s'] for e in s['edges']) * 1e3:.0f}–"
         f"{max(e['given_s'] for e in s['edges']) * 1e3:.0f} ms the exact outflow predictor keeps "
