@@ -24,6 +24,7 @@ test-all: venv
 lint: venv
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/mypy
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)

@@ -43,6 +43,11 @@ PAPER = '[base]\nscenario = "paper"\n'
 GEN = "[base.generator]\nN = 5\n"
 
 BAD = [
+    (  # a line over no numeric parameter: refused at load, not a traceback at the end
+        GEN + '[study]\nplot = { kind = "line" }\n[grid]\ntopology = ["chain", "layered"]\n',
+        "study.plot.kind",
+        "numeric varied parameter",
+    ),
     (PAPER + "[grid]\ndelay_scale = [1e300]\n", "grid.delay_scale[0]", "(0, 1e6]"),
     (PAPER + "[grid]\ndelay_scale = [1, 90000]\n", "grid.delay_scale[1]", "delays <= 1,000,000"),
     (PAPER + "[study]\nsteps = 1000000000\n", "study.steps", "1..1,000,000"),

@@ -27,6 +27,7 @@ from __future__ import annotations
 import resource
 import statistics
 import time
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -117,7 +118,7 @@ def literal_exact(scenario: Scenario, design, steps: int, progress: bool = False
     }
     xi_rec = np.empty((K + 1, N, q))
     x_rec = [np.empty((K + 1, sc.agent(i).n)) for i in ins]
-    it = range(K + 1)
+    it: Iterable[int] = range(K + 1)
     if progress:
         from tqdm.auto import tqdm
 
@@ -248,7 +249,7 @@ def profile_engines(exact: BatchedEngine, floor: BatchedEngine, samples: int) ->
         t = clock()
         v, xi = e._ring_v_xi(k)
         t1 = clock()
-        x, _ = e._plant_step(r, v, xi, x, None, rec)
+        x, _ = e._plant_step(r, v, xi, x, e.xh0, rec)  # state feedback: xhat unused
         t2 = clock()
         if r % 2:  # timed: the lag-1 product; the real step below runs untimed
             base = ((k + 1) & e.mask) * W
@@ -392,7 +393,10 @@ def run_bench(
     res["T_N"] = T_N
     res["H_max"] = int(eng_probe.Hmax)
     del eng_probe
-    df_runs, ex_runs, df_steady, ex_steady = [], [], [], []
+    df_runs: list[float] = []
+    ex_runs: list[float] = []
+    df_steady: list[float] = []
+    ex_steady: list[float] = []
     for rep in range(repeats):
         for method in ("delay-free", "exact"):
             t_start = time.perf_counter()  # whole run: engine set-up and all steps
@@ -410,10 +414,8 @@ def run_bench(
             )
             del eng
     ratios = [e / d for e, d in zip(ex_steady, df_steady, strict=True)]
-    seconds: dict[str, float | None] = {
-        "delay_free": statistics.median(df_runs),
-        "exact": statistics.median(ex_runs),
-    }
+    t_df, t_ex = statistics.median(df_runs), statistics.median(ex_runs)
+    seconds: dict[str, float | None] = {"delay_free": t_df, "exact": t_ex}
     if skip_recompute:
         seconds["exact_recompute"] = None
     else:
@@ -433,7 +435,7 @@ def run_bench(
     }
     res["steady_ratio"] = statistics.median(ratios)
     res["steady_ratios"] = ratios
-    res["ratio_exact_to_delay_free"] = seconds["exact"] / seconds["delay_free"]
+    res["ratio_exact_to_delay_free"] = t_ex / t_df
     res["peak_rss_mib_main"] = peak_rss_mib()
     if not reference:
         seconds["reference"] = seconds["literal"] = None
@@ -619,6 +621,7 @@ def run_network(
             f"(realize {t_real:.2f} s, select {eng.network_seconds['select']:.2f} s, schedule "
             f"{eng.network_seconds['schedule']:.2f} s)"
         )
+    assert eng is not None  # repeats >= 1
     full = eng.full_at
     busy = np.nonzero(full.any(axis=1))[0]
     calm = int(np.argmax(~full.any(axis=1))) if (~full.any(axis=1)).any() else steps + 1
@@ -681,8 +684,8 @@ def _scenario_signature(sc: Scenario) -> str:
     for M in (sc.exosystem.S, sc.exosystem.F, sc.exosystem.v0):
         h.update(np.ascontiguousarray(M, dtype=float).tobytes())
     for ag in sc.agents:
-        for M in (ag.A, ag.B, ag.C, ag.K, ag.L, ag.x0, ag.xi0, ag.xhat0, ag.F):
-            h.update(b"-" if M is None else np.ascontiguousarray(M, dtype=float).tobytes())
+        for M_i in (ag.A, ag.B, ag.C, ag.K, ag.L, ag.x0, ag.xi0, ag.xhat0, ag.F):
+            h.update(b"-" if M_i is None else np.ascontiguousarray(M_i, dtype=float).tobytes())
     edges = np.array([(e.source, e.target, e.delay, e.weight) for e in sc.edges], dtype=float)
     h.update(edges.tobytes())
     return h.hexdigest()[:16]
@@ -821,8 +824,8 @@ def run_from_file(
         for rep in range(repeats):
             for mode in ("memory", "file"):
                 spec = dict(base, mode=mode, path=path)
-                secs, rss, out = _fresh_process([py, "-c", _WORKER, json.dumps(spec)])
-                res = json.loads(out)
+                secs, rss, w_out = _fresh_process([py, "-c", _WORKER, json.dumps(spec)])
+                res = json.loads(w_out)
                 res["process_seconds"] = secs
                 runs[mode].append(res)
                 s = res["seconds"]
@@ -856,7 +859,7 @@ def run_from_file(
         s = m["seconds"]
         return s["import"] + s["whole"]
 
-    out = {
+    out: dict[str, Any] = {
         "agents": agents,
         "edges": runs["file"][0]["edges"],
         "depth": depth,

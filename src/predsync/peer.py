@@ -84,7 +84,7 @@ class _Triplets:
         self.c.append(cc + cols.start)
         self.v.append(block[rr, cc])
 
-    def sparse(self, rows: slice, block: sp.spmatrix) -> None:
+    def sparse(self, rows: slice, block: sp.csr_matrix | sp.coo_matrix) -> None:
         """``block`` (``rows x n``) as the rows ``rows`` (every column)."""
         co = sp.coo_matrix(block)
         self.r.append(co.row + rows.start)

@@ -254,8 +254,8 @@ class Plan:
         ``"batched"`` or ``"reference"``.
     estimate : Estimate
         Of the chosen engine.
-    limit : int or None
-        The memory limit in bytes (``None``: unknown, nothing refused).
+    limit : int
+        The memory limit in bytes.
     note : str
         Why ``auto`` chose the reference engine (empty otherwise).
     realization : Realization or None
@@ -264,7 +264,7 @@ class Plan:
 
     engine: str
     estimate: Estimate
-    limit: int | None
+    limit: int
     note: str = ""
     realization: Any = None
 
@@ -572,8 +572,9 @@ def plan_run(
     >>> plan_run(paper_example(), "exact", "state", 300).engine
     'batched'
     """
-    if max_memory is None and _DEFAULT_LIMIT[0] is not None:
-        limit = _DEFAULT_LIMIT[0]
+    default = _DEFAULT_LIMIT[0]
+    if max_memory is None and default is not None:
+        limit = default
         limit_text = "--max-memory"
     elif max_memory is None:
         limit = available_memory()
@@ -624,7 +625,6 @@ def plan_run(
                 f"{format_bytes(e.bytes)}"
             )
         return Plan(engine=chosen, estimate=e, limit=limit, note=note, realization=realization)
-    assert limit is not None
     # --- refuse, with the ways out ---
     ways: list[str] = []
     other = "reference" if chosen == "batched" else "batched"

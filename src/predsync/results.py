@@ -646,7 +646,7 @@ class SimulationResult:
             )
         if self.x is not None or self.u is not None:
             n = np.array([a.n for a in sc.agents])
-            m = np.array([a.m for a in sc.agents])
+            m_i = np.array([a.m for a in sc.agents])
             data["state_mask"] = (
                 ("agent", "state"),
                 np.arange(max(n)) < n[:, None],
@@ -654,7 +654,7 @@ class SimulationResult:
             )
             data["input_mask"] = (
                 ("agent", "input"),
-                np.arange(max(m)) < m[:, None],
+                np.arange(max(m_i)) < m_i[:, None],
                 {"long_name": "true where input entry j exists (j < m_i)"},
             )
         if self.predictions:
@@ -665,12 +665,12 @@ class SimulationResult:
             errs = self.prediction_errors()
             exact = self.exactness()
             for n_e, e in enumerate(sc.edges):
-                key = (e.source, e.target)
-                if key in self.predictions:
-                    P[:, n_e] = self.predictions[key]
-                    if key in errs:
-                        err[:, n_e] = errs[key]
-                    k0 = exact.get(key)
+                edge = (e.source, e.target)
+                if edge in self.predictions:
+                    P[:, n_e] = self.predictions[edge]
+                    if edge in errs:
+                        err[:, n_e] = errs[edge]
+                    k0 = exact.get(edge)
                     k0s[n_e] = -1 if k0 is None else int(k0)
             data["prediction"] = (
                 ("k", "edge", "exo_state"),

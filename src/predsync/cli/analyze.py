@@ -238,7 +238,8 @@ def network_report(sc) -> dict[str, Any]:
             f"{ch.base + ch.jitter} > tau_bar = {ch.bound}"
         )
     elif lossy:
-        tol = min(chans[list(edges).index(lb)].losses_tolerated for lb in lossy)
+        tols = [chans[list(edges).index(lb)].losses_tolerated for lb in lossy]
+        tol = min(t for t in tols if t is not None)  # all of them: no edge is late here
         losses = sorted({chans[list(edges).index(lb)].loss for lb in lossy})
         what = ", ".join(f"{p:g}" for p in losses)
         burst = any(chans[list(edges).index(lb)].burst for lb in lossy)

@@ -829,7 +829,7 @@ def run_batched(
     scenario: Scenario,
     design: Design,
     method: str,
-    controller: str,
+    controller: str | None,
     steps: int,
     *,
     windows: Mapping[tuple[int, int], int] | None = None,
@@ -850,8 +850,8 @@ def run_batched(
         The scenario and its :func:`predsync.design.design`.
     method : str
         ``exact`` (eqs. (17)-(22)), ``delay-free``, ``uncompensated`` or ``propagated``.
-    controller : str
-        ``state`` (Theorem 1) or ``output`` (Theorem 2).
+    controller : str or None
+        ``state`` (Theorem 1) or ``output`` (Theorem 2); ``None``: the scenario's.
     steps : int
         ``K``.
     windows : mapping, optional

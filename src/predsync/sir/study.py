@@ -300,7 +300,7 @@ def delta_table(
     >>> len(rows) == len(PRE_ARRIVAL) * len(PEAK_SPAN) * 1 * len(PREDICTORS)
     True
     """
-    rows = []
+    rows: list[dict[str, Any]] = []
     for run in runs:
         for span in spans:
             v_unc, k_unc = peak(run.i_u_uncompensated, p.tau, span)

@@ -243,7 +243,7 @@ def build_case_scenario(
         sc = sc.with_steps(params["steps"])
     elif steps is not None:
         sc = sc.with_steps(steps)
-    edge_delays = {e: int(v) for k, v in params.items() if (e := edge_of(k)) is not None}
+    edge_delays = {ij: int(v) for k, v in params.items() if (ij := edge_of(k)) is not None}
     if "delay_scale" in params or edge_delays:
         s = float(params.get("delay_scale", 1.0))
         edges = []

@@ -67,7 +67,7 @@ def write_summary_figure(study: Study, df, path: Path) -> None:
             ax.set_title(f"ISE vs {x}")
         else:
             ax.axis("off")
-    elif kind == "line":
+    elif kind == "line" and x is not None:  # load_study refuses "line" without an x
         fig, ax = plt.subplots(figsize=(6.5, 4.2))
         for k, ((m, c), g) in enumerate(ok.groupby(["method", "controller"], sort=False)):
             s = g.groupby(x)["ise"].median()

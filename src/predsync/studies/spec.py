@@ -257,6 +257,7 @@ def _parse_distribution(name: str, spec: Any, where: str) -> tuple[str, tuple]:
     if len(args) != 2:
         raise StudyError(f"{w}: expected [low, high], got {describe(args)}")
     lo, hi = (check_value(name, v, f"{w}[{k}]") for k, v in enumerate(args))
+    assert not isinstance(lo, str) and not isinstance(hi, str)  # names are refused above
     if hi < lo:
         raise StudyError(f"{w}: expected low <= high, got [{lo}, {hi}]")
     if dist == "loguniform" and lo <= 0:
@@ -483,7 +484,7 @@ def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
     engine = as_choice(meta.get("engine", "auto"), STUDY_ENGINES, "study.engine", error=StudyError)
     steps = meta.get("steps")
     if steps is not None:
-        steps = check_value("steps", steps, "study.steps")
+        steps = int(check_value("steps", steps, "study.steps"))  # an "int" parameter
     plot = dict(_table(meta.get("plot", {}), "study.plot"))
     check_keys(plot, ("kind", "x"), "study.plot", error=StudyError)
     plot["kind"] = as_choice(
@@ -559,6 +560,14 @@ def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
             f"{'random.draws' if random else 'grid'}: expected at most {MAX_CASES:,} cases, "
             f"got {sizes} = {study.n_cases:,}; split the study (e.g. by seed)"
         )
+    if plot["kind"] == "line":
+        from predsync.studies.summary import plot_spec
+
+        if plot_spec(study)[1] is None:
+            raise StudyError(
+                'study.plot.kind: "line" needs a numeric varied parameter as its x '
+                "(study.plot.x), got none"
+            )
     _check_derived(study)
     return study
 

@@ -166,8 +166,8 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
                 continue
             mx = None
             if m == "exact" and exact_from:
-                vals = list(exact_from.values())
-                mx = None if any(v is None for v in vals) else int(max(vals))
+                vals = [v for v in exact_from.values() if v is not None]
+                mx = int(max(vals)) if len(vals) == len(exact_from) else None
             settle = met.get("settling_step")
             rows.append(
                 {
