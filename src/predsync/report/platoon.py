@@ -597,7 +597,7 @@ def network_table(rows: list[dict[str, Any]]) -> str:
             k: ("-" if r.get(k) is None and k != "exact_from" else r.get(k))
             for k, _ in NETWORK_COLUMNS
         }
-        | {"within_bound": {True: "yes", False: "no"}.get(r.get("within_bound"), "-")}
+        | {"within_bound": {True: "yes", False: "no", None: "-"}.get(r.get("within_bound"), "-")}
         for r in rows
     ]
     for r, src in zip(shown, rows, strict=True):
@@ -665,7 +665,7 @@ def write_platoon_page(out_dir: Path, summary: dict[str, Any]) -> Path:
     s = summary
     rows = [dict(r, _class="hl" if r["method"] == "exact" else "") for r in s["metrics"]]
     by = {r["method"]: r for r in rows}
-    ex, un = by.get("exact"), by.get("uncompensated")
+    ex, un = by["exact"], by["uncompensated"]
     lead = (
         f"With V2V delays of {min(e['given_s'] for e in s['edges']) * 1e3:.0f}–"
         f"{max(e['given_s'] for e in s['edges']) * 1e3:.0f} ms the exact outflow predictor keeps "
