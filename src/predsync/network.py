@@ -787,12 +787,23 @@ class Selection:
         (``nominal``: ``tau``); ``-1`` where ``stamp`` is ``-1``.
     offset : (E,) int64 array
         ``b_e = c_i - c_j``.
+    stamp_by_edge, age_by_edge : (E, K+1) int32 arrays
+        ``stamp`` and ``age`` edge by edge (what :func:`select` computes; the schedule reads
+        them so, one edge's steps in a row).
     """
 
     receive: str
     stamp: Array
     age: Array
     offset: Array
+    stamp_by_edge: Array | None = None
+    age_by_edge: Array | None = None
+
+    def by_edge(self) -> tuple[Array, Array]:
+        """``(stamp, age)`` as ``(E, K+1)`` arrays (the stored ones, else transposed)."""
+        if self.stamp_by_edge is not None and self.age_by_edge is not None:
+            return self.stamp_by_edge, self.age_by_edge
+        return np.ascontiguousarray(self.stamp.T), np.ascontiguousarray(self.age.T)
 
     def max_age(self) -> Array:
         """The largest age read per edge (``-1``: nothing used)."""
@@ -802,29 +813,36 @@ class Selection:
 def _count_le(m: Array, K: int) -> Array:
     """Per row of the nondecreasing ``m`` ``(n, K+1)``: ``#{s : m[s] <= k}``, ``k = 0..K``."""
     n = m.shape[0]
-    idx = np.minimum(m, K + 1) + (K + 2) * np.arange(n)[:, None]
+    idx = np.minimum(m, K + 1).astype(np.intp)
+    idx += (K + 2) * np.arange(n, dtype=np.intp)[:, None]
     hist = np.bincount(idx.ravel(), minlength=n * (K + 2)).reshape(n, K + 2)
-    return np.cumsum(hist[:, : K + 1], axis=1)
+    return np.cumsum(hist[:, : K + 1], axis=1, dtype=np.int32)
 
 
 def _newest_eligible(eligible_from: Array, K: int) -> Array:
     """``max {s : eligible_from[s] <= k}`` per row and ``k`` (``-1``: none)."""
     m = np.minimum.accumulate(eligible_from[:, ::-1], axis=1)[:, ::-1]
-    return (_count_le(m, K) - 1).astype(np.int32)
+    out = _count_le(m, K)
+    out -= 1
+    return out
 
 
 def _select_chunk(
     d: Array, tau: Array, tau_bar: Array, b: Array, c_recv: Array, receive: str
 ) -> tuple[Array, Array]:
-    """Stamp and age ``(n, K+1)`` of one chunk of edges (see :func:`select`)."""
+    """Stamp and age ``(n, K+1)`` int32 of one chunk of edges (see :func:`select`)."""
     n, K1 = d.shape
     K = K1 - 1
-    big = np.int64(4 * (K + 1) + 4)
-    s = np.arange(K1, dtype=np.int64)[None, :]
-    arr = np.where(d >= 0, s + d, big)  # arrival step (true time)
+    i32 = np.int32
+    big = i32(4 * (K + 1) + 4)
+    tau, tau_bar, b = tau.astype(i32), tau_bar.astype(i32), b.astype(i32)
+    s = np.arange(K1, dtype=i32)[None, :]
+    # arrival step (true time); any arrival after K is "never" (clipped: no overflow)
+    arr = np.where(d >= 0, s + np.minimum(d, big), big)
     k = s
     if receive == "nominal":
         # the latest arrival (of several in one step, the larger stamp), read as tau old
+        s = s.astype(np.int64)
         best = np.full((n, K1), -1, dtype=np.int64)
         rows = np.broadcast_to(np.arange(n)[:, None], (n, K1))
         ok = arr <= K
@@ -832,17 +850,17 @@ def _select_chunk(
         last = np.maximum.accumulate(np.where(best >= 0, k, -1), axis=1)
         stamp = np.where(last >= 0, np.take_along_axis(best, np.maximum(last, 0), axis=1), -1)
         age = np.where(stamp >= 0, tau[:, None], -1)
-        return stamp.astype(np.int32), age.astype(np.int32)
+        return stamp.astype(i32), age.astype(i32)
     bb = b[:, None]
     if receive == "freshest":
         # arrived, and at least tau old by the receiver's clock: (k - s) + b >= tau
-        stamp = _newest_eligible(np.maximum(arr, s + tau[:, None] - bb), K).astype(np.int64)
+        stamp = _newest_eligible(np.maximum(arr, s + (tau[:, None] - bb)), K)
     else:  # playout: the message stamped tau_bar old; else the nearest newer usable; else older
         t = k + bb - tau_bar[:, None]  # the target's true send step
         tc = np.clip(t, 0, K)
         tgt = (t >= 0) & (t <= K) & (np.take_along_axis(arr, tc, axis=1) <= k)
         spread = (tau_bar - tau)[:, None]
-        newer = np.full((n, K1), -1, dtype=np.int64)
+        newer = np.full((n, K1), -1, dtype=i32)
         for dd in range(1, int(spread.max(initial=0)) + 1):
             cand = t + dd
             cc = np.clip(cand, 0, K)
@@ -854,12 +872,12 @@ def _select_chunk(
                 & (np.take_along_axis(arr, cc, axis=1) <= k)
             )
             newer[hit] = cand[hit]
-        older = _newest_eligible(np.maximum(arr, s + tau_bar[:, None] + 1 - bb), K)
+        older = _newest_eligible(np.maximum(arr, s + (tau_bar[:, None] + 1 - bb)), K)
         g = np.where(tgt, t, np.where(newer >= 0, newer, older))
         g[k + c_recv[:, None] < tau_bar[:, None]] = -1  # zeros while k < tau_bar (eq. (22))
         stamp = np.maximum.accumulate(g, axis=1)  # a receiver never goes back to an older one
-    age = np.where(stamp >= 0, k - stamp + bb, -1)
-    return stamp.astype(np.int32), age.astype(np.int32)
+    age = np.where(stamp >= 0, k - stamp + bb, i32(-1))
+    return stamp, age
 
 
 def select(
@@ -906,18 +924,22 @@ def select(
     chans = edge_channels(scenario)
     tau = np.array([ch.delay for ch in chans], dtype=np.int64)
     tau_bar = np.array([ch.bound for ch in chans], dtype=np.int64)
-    stamp = np.empty((K + 1, E), dtype=np.int32)
-    age = np.empty((K + 1, E), dtype=np.int32)
+    stamp_e = np.empty((E, K + 1), dtype=np.int32)  # computed edge by edge
+    age_e = np.empty((E, K + 1), dtype=np.int32)
     d = realization.message_delay
     chunk = max(1, _ELEMENTS // (4 * (K + 1)))
     for c0 in range(0, E, chunk):
         sl = slice(c0, min(E, c0 + chunk))
-        st, ag = _select_chunk(
-            d[sl].astype(np.int64), tau[sl], tau_bar[sl], b[sl], c[dst[sl]], receive
+        stamp_e[sl], age_e[sl] = _select_chunk(
+            d[sl], tau[sl], tau_bar[sl], b[sl], c[dst[sl]], receive
         )
-        stamp[:, sl] = st.T
-        age[:, sl] = ag.T
-    return Selection(receive, stamp, age, b)
+    stamp = np.empty((K + 1, E), dtype=np.int32)  # and step by step, for the engines
+    age = np.empty((K + 1, E), dtype=np.int32)
+    for c0 in range(0, E, 256):  # transposed in blocks of edges (cache-sized)
+        sl = slice(c0, min(E, c0 + 256))
+        stamp[:, sl] = stamp_e[sl].T
+        age[:, sl] = age_e[sl].T
+    return Selection(receive, stamp, age, b, stamp_e, age_e)
 
 
 # --------------------------------------------------------------------------- the record

@@ -100,8 +100,8 @@ class NetworkPath:
         sflat = steady.reshape(-1)
         for c0 in range(0, ae.size, 4096):
             ch = ae[c0 : c0 + 4096]
-            st = stamp[ks][:, ch]
-            read = full[ks][:, dst[ch] - 1] & (st >= 0)
+            st = stamp[np.ix_(ks, ch)]
+            read = full[np.ix_(ks, dst[ch] - 1)] & (st >= 0)
             if not read.any():
                 continue
             hist = np.take(sflat, np.maximum(st, 0).astype(np.int64) * N + (src[ch] - 1))
@@ -110,7 +110,7 @@ class NetworkPath:
                 Rz = max(Rz, int((kks - st)[store].max()) + 1)
             frm = read & hist
             if frm.any():
-                a0 = np.minimum(age[ks][:, ch], hi[ch].astype(np.int32))
+                a0 = np.minimum(age[np.ix_(ks, ch)], hi[ch].astype(np.int32))
                 lag = kks + 1 - (st + a0 - skew[src[ch]])
                 maxlag = max(maxlag, int(lag[frm].max()))
         ever = steady.any(axis=0)

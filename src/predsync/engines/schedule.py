@@ -137,53 +137,54 @@ def exactness_schedule(
     b = selection.offset.astype(np.int32)
     stamp, age = selection.stamp, selection.age
     kk = np.arange(K1, dtype=np.int32)[:, None]
-    E = np.ones((K1, N), dtype=np.int32)
-    exact = np.zeros((K1, N), dtype=bool)
-    Eflat = E.reshape(-1)
+    # edge by edge, agent by agent (one edge's or agent's steps in a row): E^T, exact^T
+    st_e, ag_e = selection.by_edge()
+    kr = kk.reshape(1, -1)
+    ET = np.ones((N, K1), dtype=np.int32)
+    exactT = np.zeros((N, K1), dtype=bool)
     by_dst = _grouped(dst, N)
     layers = _parts(_layers(an, N), by_dst, K1)
+    hi32 = hi.astype(np.int32)
+    nominal = selection.receive == "nominal"
     for layer in layers:
         ed = np.concatenate([by_dst[int(i)] for i in layer])
-        st = stamp[:, ed]
-        ag = age[:, ed]
-        if selection.receive == "nominal":  # ages read as tau: true only when they are
-            consistent = (st >= 0) & (st + ag == kk + b[ed])
-        else:  # the age is the receiver's clock minus the stamp: consistent by definition
-            consistent = st >= 0
-        j = src[ed]
-        G = np.where(consistent, _BIG, np.int32(0))
-        agent = np.nonzero(j > 0)[0]
-        if agent.size:
-            sa = np.maximum(st[:, agent], 0).astype(np.int64)
-            Ej = np.take(Eflat, sa * N + (j[agent] - 1))
-            Ga = np.minimum(hi[ed][agent].astype(np.int32), Ej) - ag[:, agent] + 1
-            G[:, agent] = np.where(consistent[:, agent], np.maximum(Ga, 0), 0)
+        G = _true_prefix(st_e[ed], ag_e[ed], ET, src[ed], hi32[ed], b[ed], kr, nominal)
         # D_e(k): steps to the next t >= k whose first entry is not true (none: _BIG)
-        nb = np.where(G < 1, kk, _BIG)
-        nxt = np.minimum.accumulate(nb[::-1], axis=0)[::-1]
-        cap = np.minimum(G, nxt - kk)
+        nb = np.where(G < 1, kr, _BIG)
+        nxt = np.minimum.accumulate(nb[:, ::-1], axis=1)[:, ::-1]
+        nxt -= kr
+        cap = np.minimum(G, nxt, out=G)
         # min over the in-edges of each receiver: edges are grouped by receiver
         bounds = np.concatenate([[0], np.cumsum([by_dst[int(i)].size for i in layer])])
-        mins = np.minimum.reduceat(cap, bounds[:-1], axis=1)
+        mins = np.minimum.reduceat(cap, bounds[:-1], axis=0)
         cols = dst[ed][bounds[:-1]] - 1
-        raw = np.minimum(Hp[cols].astype(np.int32), mins)
-        exact[:, cols] = raw >= Hp[cols]  # every entry, and the readings of the last one
-        E[:, cols] = np.maximum(1, raw)
-    steady = np.zeros((K1, N), dtype=bool)
+        raw = np.minimum(Hp[cols].astype(np.int32)[:, None], mins)
+        exactT[cols] = raw >= Hp[cols][:, None]  # every entry, and the readings of the last one
+        ET[cols] = np.maximum(1, raw)
+    E = np.ascontiguousarray(ET.T)
     if always or K1 < 2:
+        steady = np.zeros((K1, N), dtype=bool)
         return Schedule(
             E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions)
         )
-    steady[1:] = exact[1:] & exact[:-1]
+    steadyT = np.zeros((N, K1), dtype=bool)
+    steadyT[:, 1:] = exactT[:, 1:] & exactT[:, :-1]
     # steady reads X_j(k + b_e + H'_i - 1) must have been written by a step before k:
     # reach_j(t) = max over t' <= t of (t' + E_j(t'))
-    reach = np.maximum.accumulate(kk + E, axis=0)
+    reachT = np.maximum.accumulate(ET + kr, axis=1)
+    slackT = reachT[:, :-1] - kr[:, 1:]  # reach_j(k - 1) - k, k = 1..K
     ae = np.nonzero(src > 0)[0]
-    if ae.size:
-        slack = reach[:-1] - kk[1:]  # reach_j(k - 1) - k, k = 1..K
-        need = (b[ae] + Hp[dst[ae] - 1] - 1).astype(np.int32)
-        bad_rows, bad_cols = np.nonzero(np.take(slack, src[ae] - 1, axis=1) < need)
-        steady[1 + bad_rows, dst[ae][bad_cols] - 1] = False
+    ae = ae[np.argsort(dst[ae], kind="stable")]  # grouped by receiver
+    need = (b + Hp[dst - 1] - 1).astype(np.int32)
+    part = max(1, 2**20 // K1)
+    for c0 in range(0, ae.size, part):
+        ch = ae[c0 : c0 + part]
+        bad = np.take(slackT, src[ch] - 1, axis=0) < need[ch][:, None]
+        starts = np.flatnonzero(np.r_[True, dst[ch][1:] != dst[ch][:-1]])
+        recv = dst[ch][starts] - 1
+        steadyT[recv, 1:] &= ~np.logical_or.reduceat(bad, starts, axis=0)
+    steady = np.ascontiguousarray(steadyT.T)
+    reach = np.ascontiguousarray(reachT.T)
     # full steps that would read a steady stamp where the history is not valid: the sender
     # recomputes at that stamp instead (reverse topological order: receivers first)
     st0 = steady.reshape(-1).copy()
@@ -198,16 +199,46 @@ def exactness_schedule(
         ks = np.nonzero(~steady[:, np.unique(recv)].all(axis=1))[0]  # steps with full steps
         if ks.size == 0:
             continue
-        st = stamp[ks][:, ed]
+        st = stamp[np.ix_(ks, ed)]
         sj = np.maximum(st, 0).astype(np.int64)
-        from_hist = ~steady[ks][:, recv] & (st >= 0) & np.take(st0, sj * N + j)
+        from_hist = ~steady[np.ix_(ks, recv)] & (st >= 0) & np.take(st0, sj * N + j)
         if not from_hist.any():
             continue
-        top = np.minimum(age[ks][:, ed] + (Hp[recv] - 1).astype(np.int32), hi[ed].astype(np.int32))
-        bad = from_hist & (np.take(reach_prev[ks], j, axis=1) < st + top)
+        top = np.minimum(
+            age[np.ix_(ks, ed)] + (Hp[recv] - 1).astype(np.int32), hi[ed].astype(np.int32)
+        )
+        bad = from_hist & (reach_prev[np.ix_(ks, j)] < st + top)
         rows, cols = np.nonzero(bad)
         steady[st[rows, cols], j[cols]] = False
     return Schedule(E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions))
+
+
+def _true_prefix(
+    st: Array, ag: Array, ET: Array, j: Array, hi: Array, b: Array, kr: Array, nominal: bool
+) -> Array:
+    """``G_e(k)``, ``(len(j), K+1)`` int32: the leading true entries of the readings of
+    edges with stamps ``st`` and ages ``ag`` (edge by edge), senders ``j``, windows ``hi``
+    and biases ``b``, given the exact prefixes ``ET[j - 1, s]`` (module docstring)."""
+    if nominal:  # ages read as tau: true only when they are
+        consistent = (st >= 0) & (st + ag == kr + b[:, None])
+    else:  # the age is the receiver's clock minus the stamp: consistent by definition
+        consistent = st >= 0
+    agent = j > 0
+    if not agent.any():
+        return np.where(consistent, _BIG, np.int32(0))
+    K1 = ET.shape[1]
+    # E_j(s) at the stamp read (s = 0 where there is none: masked below)
+    idx = np.maximum(st, 0, dtype=np.intp)
+    idx += (np.maximum(j - 1, 0) * K1)[:, None]
+    G = np.take(ET.reshape(-1), idx)
+    np.minimum(G, hi[:, None], out=G)
+    G -= ag
+    G += 1
+    np.maximum(G, 0, out=G)
+    if not agent.all():  # exosystem readings are exact at any entry
+        G[~agent] = _BIG
+    G[~consistent] = 0
+    return G
 
 
 def _parts(layers: list[Array], edges_of: dict[int, Array], K1: int) -> list[Array]:
@@ -259,10 +290,10 @@ def _lengths(sc, selection, E, steady, Hp, hi, layers, predictions) -> Array:
         ks = np.nonzero(full[:, np.unique(r)].any(axis=1))[0]  # steps with full receivers
         if ks.size == 0:
             continue
-        st = selection.stamp[ks][:, ed]
+        st = selection.stamp[np.ix_(ks, ed)]
         sj = np.maximum(st, 0).astype(np.int64)
         # reads of the stored trajectory: a full receiver, a sender that was full at s
-        read = full[ks][:, r] & (st >= 0) & np.take(fflat, sj * N + j)
+        read = full[np.ix_(ks, r)] & (st >= 0) & np.take(fflat, sj * N + j)
         t_loc, c_idx = np.nonzero(read)
         if t_loc.size == 0:
             continue
