@@ -173,7 +173,8 @@ class NetworkPath:
         P_g = grp[srt]
         self.P_w = self.beta * self.a[self.P_e]
         self.gsize = np.bincount(P_g, minlength=int(goff[-1]))
-        self.gp = np.searchsorted(P_g, np.arange(int(goff[-1])))  # first pair of each group
+        # first pair of each group (and the number of pairs, after the last group)
+        self.gp = np.searchsorted(P_g, np.arange(int(goff[-1]) + 1))
         self.goffA = goff
         self.pred_edges = ae[np.lexsort((dst[ae], src[ae]))]
         self.MS = None if always else self._network_steady_matrix(lag_e, ever)
@@ -272,8 +273,8 @@ class NetworkPath:
 
     def _network_full(self, k: int) -> None:
         """Full steps of step ``k``: entries ``h = 1..L_i(k)`` of every full agent's
-        trajectory; groups ``(i, m)`` ordered by ``m``, then by decreasing ``L_i(k)``, so that
-        the inputs of entry ``h`` are one block of the product and its agents a prefix."""
+        trajectory; agents by decreasing ``L_i(k)``, so that those computing entry ``h`` are a
+        prefix; their groups ``(i, m)`` agent by agent (one run of the static pairs each)."""
         buf, S_T, mask, W, RW = self.buf, self.S.T, self.mask, self.W, self.RW
         F = np.nonzero(self.full_at[k])[0]
         Lf = self.L_at[k, F].astype(np.int64)
@@ -283,9 +284,14 @@ class NetworkPath:
         Lmax = int(Ls[0])
         n_m = np.searchsorted(-Ls, -np.arange(1, Lmax + 1), side="right")  # L > m
         uoff = np.concatenate([[0], np.cumsum(n_m)])
-        g = self.goffA[ag[_ranges(np.zeros(Lmax, np.int64), n_m)]] + np.repeat(np.arange(Lmax), n_m)
+        # the groups (i, m), m < L_i(k), agent by agent: agent p's are rows uo[p] + m of U,
+        # and its pairs one run of the static (agent, m)-ordered pairs
+        g0 = self.goffA[ag]
+        g = _ranges(g0, Ls)
         gs = self.gsize[g]
-        pidx = _ranges(self.gp[g], gs)
+        p0 = self.gp[g0]
+        pidx = _ranges(p0, self.gp[g0 + Ls] - p0)
+        uo = np.cumsum(Ls) - Ls
         pe, pm, pw = np.take(self.P_e, pidx), np.take(self.P_m, pidx), np.take(self.P_w, pidx)
         base, toff, lim, pow0 = self._edge_rows(k)
         mm = np.minimum(pm, np.take(lim, pe))
@@ -314,7 +320,7 @@ class NetworkPath:
         Z = np.take(buf, (t0 & mask) * W + cl, axis=0)  # xi_i(k)
         for h in range(1, Lmax + 1):
             n = int(n_m[h - 1])
-            Z = (cp[:n] * Z[:n] + U[uoff[h - 1] : uoff[h - 1] + n]) @ S_T
+            Z = (cp[:n] * Z[:n] + np.take(U, uo[:n] + (h - 1), axis=0)) @ S_T
             buf[zo + uoff[h - 1] : zo + uoff[h - 1] + n] = Z
             xr = ((t0[:n] + h) & mask) * W + cl[:n]
             true = Ek[:n] >= h  # only true values enter the history of last entries
