@@ -163,7 +163,8 @@ class NetworkPath:
         # --- the pairs of the full step: (receiver i, entry m, in-edge), by receiver ---
         # within a receiver by entry m, then exosystem edge first, then edges in file order
         eorder = np.lexsort((np.arange(src.size), src > 0, dst))
-        cnt = np.minimum(win[eorder], Hp[dst[eorder] - 1] - 1) + 1
+        self.m_top = np.minimum(win, Hp[dst - 1] - 1)  # the largest entry m read per edge
+        cnt = self.m_top[eorder] + 1
         rep_e = np.repeat(eorder, cnt)
         rep_m = np.arange(rep_e.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         goff = np.concatenate([[0], np.cumsum(Hp)])
@@ -294,10 +295,14 @@ class NetworkPath:
         uo = np.cumsum(Ls) - Ls
         pe, pm, pw = np.take(self.P_e, pidx), np.take(self.P_m, pidx), np.take(self.P_w, pidx)
         base, toff, lim, pow0 = self._edge_rows(k)
-        mm = np.minimum(pm, np.take(lim, pe))
-        row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + mm)
-        powp = np.take(pow0, pe) + (pm - mm)
-        fill = np.nonzero(powp > 0)[0]
+        if (lim >= self.m_top).all() and not pow0.any():  # every entry inside its window
+            row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + pm)
+            fill = pe[:0]
+        else:
+            mm = np.minimum(pm, np.take(lim, pe))
+            row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + mm)
+            powp = np.take(pow0, pe) + (pm - mm)
+            fill = np.nonzero(powp > 0)[0]
         if fill.size:
             frows = row[fill]
             row[fill] = self.zero_row
@@ -322,14 +327,15 @@ class NetworkPath:
             n = int(n_m[h - 1])
             Z = (cp[:n] * Z[:n] + np.take(U, uo[:n] + (h - 1), axis=0)) @ S_T
             buf[zo + uoff[h - 1] : zo + uoff[h - 1] + n] = Z
-            xr = ((t0[:n] + h) & mask) * W + cl[:n]
-            true = Ek[:n] >= h  # only true values enter the history of last entries
-            if true.all():
-                buf[xr] = Z
-                buf[xr + RW] = Z
-            elif true.any():
-                buf[xr[true]] = Z[true]
-                buf[xr[true] + RW] = Z[true]
+        # only true values enter the history of last entries: Z_i(k, h), h <= E_i(k), copied
+        # from the store in one go (nothing in the loop above reads the history)
+        e = np.minimum(Ek, Ls)
+        hh = _ranges(np.ones(ag.size, np.int64), e)
+        pp = np.repeat(np.arange(ag.size), e)
+        vals = np.take(buf, zo + uoff[hh - 1] + pp, axis=0)
+        xr = ((t0[pp] + hh) & mask) * W + cl[pp]
+        buf[xr] = vals
+        buf[xr + RW] = vals
 
     def _network_predictions(self, k: int, preds: Array) -> None:
         """``Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r})``: from the store for a full agent, else from
