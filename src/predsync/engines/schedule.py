@@ -66,6 +66,9 @@ Array = np.ndarray
 #: "as many as needed" (entries, steps): larger than any horizon or run
 _BIG = np.int32(2**30)
 
+#: elements of the ``(edges, K + 1)`` temporaries of one part of a layer (cache-sized)
+_PART = 2**17
+
 
 @dataclass(frozen=True, eq=False)
 class Schedule:
@@ -176,7 +179,7 @@ def exactness_schedule(
     ae = np.nonzero(src > 0)[0]
     ae = ae[np.argsort(dst[ae], kind="stable")]  # grouped by receiver
     need = (b + Hp[dst - 1] - 1).astype(np.int32)
-    part = max(1, 2**20 // K1)
+    part = max(1, _PART // K1)
     for c0 in range(0, ae.size, part):
         ch = ae[c0 : c0 + part]
         bad = np.take(slackT, src[ch] - 1, axis=0) < need[ch][:, None]
@@ -242,9 +245,9 @@ def _true_prefix(
 
 
 def _parts(layers: list[Array], edges_of: dict[int, Array], K1: int) -> list[Array]:
-    """The layers cut into parts of at most about ``2**20 / (K + 1)`` edges (temporaries
-    of ``(K + 1, edges)`` stay near 8 MB each); a part keeps an agent's edges together."""
-    limit = max(1, 2**20 // K1)
+    """The layers cut into parts of at most about ``_PART / (K + 1)`` edges (temporaries
+    of ``(edges, K + 1)`` stay near 0.5 MB each); a part keeps an agent's edges together."""
+    limit = max(1, _PART // K1)
     out = []
     for layer in layers:
         sizes = np.array([edges_of[int(n)].size for n in layer])
@@ -301,9 +304,7 @@ def _lengths(sc, selection, E, steady, Hp, hi, layers, predictions) -> Array:
         s_read = st[t_loc, c_idx].astype(np.int64)
         a = selection.age[t_idx, ed[c_idx]].astype(np.int64)
         top = np.minimum(a + L[t_idx, r[c_idx]].astype(np.int64) - 1, hi[ed[c_idx]])
-        cols, local = np.unique(j, return_inverse=True)  # the senders of this layer
-        best = np.zeros(K1 * cols.size, dtype=np.int64)
-        np.maximum.at(best, s_read * cols.size + local[c_idx], top)
-        best = best.reshape(K1, cols.size)
-        L[:, cols] = np.where(full[:, cols], np.maximum(L[:, cols], best), 0)
+        # every (s, j) read was a full step (so L_j(s) >= 1 is there to raise); the receivers
+        # are in later layers, their L final
+        np.maximum.at(L.reshape(-1), s_read * N + j[c_idx], top.astype(np.int32))
     return L
