@@ -805,6 +805,10 @@ class Selection:
             return self.stamp_by_edge, self.age_by_edge
         return np.ascontiguousarray(self.stamp.T), np.ascontiguousarray(self.age.T)
 
+    def step_major(self) -> Selection:
+        """The same selection without the edge-by-edge copies (their memory freed)."""
+        return Selection(self.receive, self.stamp, self.age, self.offset)
+
     def max_age(self) -> Array:
         """The largest age read per edge (``-1``: nothing used)."""
         return self.age.max(axis=0, initial=-1)

@@ -69,6 +69,7 @@ class NetworkPath:
         always = self.recompute == "always" or self.overridden
         self.always = always
         sch = exactness_schedule(self.scenario, sel, self.analysis, always, predictions)
+        self.selection = sel = sel.step_major()  # the edge-major copies were the schedule's
         steady = sch.steady
         full = ~steady
         self.steady_at, self.full_at, self.E_at, self.L_at = steady, full, sch.E, sch.L
@@ -358,7 +359,7 @@ class NetworkPath:
     def _setup_plain_network(self) -> None:
         """A ring of past ``[v, xi]`` as long as the oldest message read, and ``S^a``."""
         N, W = self.N, self.N + 1
-        sel = self.selection
+        self.selection = sel = self.selection.step_major()
         K1 = sel.stamp.shape[0]
         kk = np.arange(K1, dtype=np.int64)[:, None]
         st = sel.stamp
