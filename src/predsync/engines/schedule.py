@@ -199,7 +199,8 @@ def exactness_schedule(
             continue
         recv = dst[ed] - 1
         j = src[ed] - 1
-        ks = np.nonzero(~steady[:, np.unique(recv)].all(axis=1))[0]  # steps with full steps
+        # steps with full steps (from the agent-by-agent copy: rows, not columns)
+        ks = np.nonzero(~steadyT[np.unique(recv)].all(axis=0))[0]
         if ks.size == 0:
             continue
         st = stamp[np.ix_(ks, ed)]
@@ -213,7 +214,10 @@ def exactness_schedule(
         bad = from_hist & (reach_prev[np.ix_(ks, j)] < st + top)
         rows, cols = np.nonzero(bad)
         steady[st[rows, cols], j[cols]] = False
-    return Schedule(E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions))
+        steadyT[j[cols], st[rows, cols]] = False
+    return Schedule(
+        E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions, steadyT)
+    )
 
 
 def _true_prefix(
@@ -268,14 +272,16 @@ def _grouped(key: Array, N: int) -> dict[int, Array]:
     return {n: order[starts[n] : starts[n + 1]] for n in range(1, N + 1)}
 
 
-def _lengths(sc, selection, E, steady, Hp, hi, layers, predictions) -> Array:
-    """``L_i(k)`` of the module docstring, in reverse topological order."""
+def _lengths(sc, selection, E, steady, Hp, hi, layers, predictions, steadyT=None) -> Array:
+    """``L_i(k)`` of the module docstring, in reverse topological order (``steadyT``:
+    ``steady`` agent by agent, if at hand)."""
     N = sc.N
     K1 = E.shape[0]
     src = np.array([e.source for e in sc.edges], dtype=np.int64)
     dst = np.array([e.target for e in sc.edges], dtype=np.int64)
     full = ~steady
     fflat = full.reshape(-1)
+    fullT = ~(steadyT if steadyT is not None else np.ascontiguousarray(steady.T))
     own = np.ones(N, dtype=np.int64)
     if predictions:
         tb = np.array([ch.bound for ch in edge_channels(sc)], dtype=np.int64)
@@ -290,7 +296,7 @@ def _lengths(sc, selection, E, steady, Hp, hi, layers, predictions) -> Array:
             continue
         r = dst[ed] - 1
         j = src[ed] - 1
-        ks = np.nonzero(full[:, np.unique(r)].any(axis=1))[0]  # steps with full receivers
+        ks = np.nonzero(fullT[np.unique(r)].any(axis=0))[0]  # steps with full receivers
         if ks.size == 0:
             continue
         st = selection.stamp[np.ix_(ks, ed)]
