@@ -481,8 +481,10 @@ def _network_parts(
 
     What stays for the run (the realization, the selection, the fills, the schedule) plus
     the largest temporaries of the set-up phases, which run one after the other (measured
-    with ``tracemalloc``: about 50 bytes per message and step drawing the realization, 100
-    selecting, 64 scheduling, in chunks of about 2**21, 2**19 and 2**20 of them).
+    with ``tracemalloc``: about 50 bytes per message and step drawing the realization, in
+    chunks of about 2**21 / 3 of them; selecting, 28 per message and step in chunks of 2**19
+    and the selection's edge-by-edge copy, 8; scheduling, that copy, 40 per message and step
+    in parts of 2**17 and 32 per agent and step).
     """
     if ideal and not general:
         return {}
@@ -492,10 +494,10 @@ def _network_parts(
     if not batched:
         return {"network": stay + temp + 5 * EK}  # ages (int32) and fills (bool) per edge, step
     stay += 8 * EK  # the selection: stamp, age (int32)
-    temp = max(temp, 100 * min(EK, 2**19))
+    temp = max(temp, 28 * min(EK, 2**19) + 8 * EK)
     if exact:
         stay += EK + 9 * N * K1  # the fills; E, L (int32) and the steady steps
-        temp = max(temp, 64 * min(EK, 2**20) + 14 * N * K1)
+        temp = max(temp, 8 * EK + 40 * min(EK, 2**17) + 32 * N * K1)
     return {"network": stay + temp}
 
 
