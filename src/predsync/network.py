@@ -800,7 +800,17 @@ class Selection:
     age_by_edge: Array | None = None
 
     def by_edge(self) -> tuple[Array, Array]:
-        """``(stamp, age)`` as ``(E, K+1)`` arrays (the stored ones, else transposed)."""
+        """``(stamp, age)`` as ``(E, K+1)`` arrays (the stored ones, else transposed).
+
+        Examples
+        --------
+        >>> from predsync.scenarios import paper_example
+        >>> sc = paper_example(steps=8)
+        >>> sel = select(sc, realize(sc), "freshest")
+        >>> st, ag = sel.by_edge()
+        >>> bool((st == sel.stamp.T).all()), bool((sel.step_major().by_edge()[1] == ag).all())
+        (True, True)
+        """
         if self.stamp_by_edge is not None and self.age_by_edge is not None:
             return self.stamp_by_edge, self.age_by_edge
         return np.ascontiguousarray(self.stamp.T), np.ascontiguousarray(self.age.T)
