@@ -338,7 +338,7 @@ class NetworkPath:
         base, toff, lim, pow0 = self._edge_rows(k)
         if (lim >= self.m_top).all() and not pow0.any():  # every entry inside its window
             row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + pm)
-            fill = pe[:0]
+            fill = np.zeros(0, dtype=np.intp)  # no entry to fill
         else:
             mm = np.minimum(pm, np.take(lim, pe))
             row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + mm)

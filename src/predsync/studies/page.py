@@ -16,7 +16,7 @@ from predsync.fileio import atomic_path
 
 from .parameters import parameter
 from .spec import Study
-from .summary import band_table, gain_table, headline_lines, plot_spec
+from .summary import band_table, band_x, gain_table, headline_lines, plot_spec
 
 __all__ = ["write_summary_figure", "write_index"]
 
@@ -44,7 +44,7 @@ def _band_figure(study: Study, df):
     value of ``study.plot.panels``."""
     import matplotlib.pyplot as plt
 
-    _, x = plot_spec(study)
+    x = band_x(study)
     panels = study.plot.get("panels")
     ys = study.plot.get("y", ["ise"])
     pvals = study.grid[panels] if panels else [None]
@@ -220,6 +220,7 @@ def _parameters(study: Study, summary: dict) -> list[tuple]:
 def _caption(study: Study) -> str:
     kind, x = plot_spec(study)
     if kind == "band":
+        x = band_x(study)
         what = ", ".join(_LABELS.get(m, m) for m in study.plot.get("y", ["ise"]))
         spread = (
             f"the median (line) and the 5-95 % band (shaded) over the {study.random.draws} "

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import StudyError
 from .parameters import DESIGN_PARAMETERS
 from .spec import Study
 
@@ -50,6 +51,14 @@ def plot_spec(study: Study) -> tuple[str, str | None]:
     return kind, x
 
 
+def band_x(study: Study) -> str:
+    """The x parameter of a band figure: a numeric ``[grid]`` parameter (checked at load)."""
+    _, x = plot_spec(study)
+    if x is None:
+        raise StudyError("study.plot.x: a band figure needs a numeric [grid] parameter as x")
+    return x
+
+
 def _key(x: Any) -> str:
     """A value of the swept parameter as a table key: ``'nominal'``, ``2``, ``0.05``."""
     return repr(x) if isinstance(x, str) else f"{x:g}"
@@ -59,7 +68,7 @@ def with_ise_ratio(study: Study, df):
     """``df`` with the column ``ise_ratio``: each row's ISE over that of its twin at the
     first value of x (the same method, controller, random draws and other grid values: for
     a jitter study, the same network and seed without jitter); empty without a twin."""
-    _, x = plot_spec(study)
+    x = band_x(study)
     keys = [*(n for n in study.varied if n != x), "method", "controller"]
     ok = df[df["error"].isna() & df["ise"].notna()]
     base = ok[ok[x] == study.grid[x][0]].set_index(keys)["ise"].rename("_twin")
@@ -83,7 +92,7 @@ def band_table(study: Study, df, metric: str = "ise"):
     """
     import pandas as pd
 
-    _, x = plot_spec(study)
+    x = band_x(study)
     panels = study.plot.get("panels")
     if metric == "ise_ratio":
         df = with_ise_ratio(study, df)
@@ -177,6 +186,7 @@ def summarize(study: Study, df, n_cases: int | None = None) -> dict[str, Any]:
             "n": len(gv),
         }
     if kind == "band" and len(ok):
+        x = band_x(study)
         out["x"] = x
         out["draws"] = study.random.draws if study.random is not None else 1
         for metric in ["ise", *(m for m in study.plot.get("y", []) if m != "ise")]:
