@@ -36,13 +36,18 @@ from predsync.studies import (
     write_part,
 )
 from predsync.studies import cases as cases_module
-from predsync.studies.parameters import MAX_CASES, parameter
+from predsync.studies.parameters import GENERATOR_PARAMETERS, MAX_CASES, parameter
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = '[base]\nscenario = "paper"\n'
 GEN = "[base.generator]\nN = 5\n"
 
 BAD = [
+    (  # a line over no numeric parameter: refused at load, not a traceback at the end
+        GEN + '[study]\nplot = { kind = "line" }\n[grid]\ntopology = ["chain", "layered"]\n',
+        "study.plot.kind",
+        "numeric varied parameter",
+    ),
     (PAPER + "[grid]\ndelay_scale = [1e300]\n", "grid.delay_scale[0]", "(0, 1e6]"),
     (PAPER + "[grid]\ndelay_scale = [1, 90000]\n", "grid.delay_scale[1]", "delays <= 1,000,000"),
     (PAPER + "[study]\nsteps = 1000000000\n", "study.steps", "1..1,000,000"),
@@ -126,7 +131,59 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize(("text", "field", "needle"), BAD)
+#: network parameters refused at load (docs/studies.md#parameters-a-study-may-vary)
+NETWORK_BAD = [
+    (PAPER + "[grid]\njitter = [-1]\n", "grid.jitter[0]", "0..1,000,000"),
+    (PAPER + "[grid]\njitter = [1.5]\n", "grid.jitter[0]", "integer"),
+    (PAPER + "[grid]\nloss = [0.1, 1.0]\n", "grid.loss[1]", "[0, 1)"),
+    (PAPER + "[grid]\nloss = [-0.1]\n", "grid.loss[0]", "[0, 1)"),
+    (
+        PAPER + "[grid]\nburst_p_good_to_bad = [0.0]\nburst_p_bad_to_good = [0.5]\n",
+        "grid.burst_p_good_to_bad[0]",
+        "(0, 1]",
+    ),
+    (PAPER + "[grid]\nburst_p_good_to_bad = [0.1]\n", "grid.burst_p_good_to_bad", "needs"),
+    (
+        PAPER
+        + "[random]\ndraws = 2\n[random.params]\nburst_p_bad_to_good = {uniform = [0.1, 1]}\n",
+        "random.params.burst_p_bad_to_good",
+        "burst_p_good_to_bad",
+    ),
+    (PAPER + "[grid]\ndelay_mismatch = [0.5]\n", "grid.delay_mismatch[0]", "integer"),
+    (PAPER + "[grid]\nmargin = [-1]\n", "grid.margin[0]", "0..1,000,000"),
+    (PAPER + "[grid]\nbound_offset = [-1, 2]\n", "grid.bound_offset[0]", ">= -jitter"),
+    (
+        PAPER + "[grid]\njitter = [2, 4]\nbound_offset = [-3]\n",
+        "grid.bound_offset[0]",
+        "jitter = 2 (grid.jitter[0])",
+    ),
+    (PAPER + "[grid]\nbound_offset = [1]\nmargin = [1]\n", "grid.bound_offset", "vary one"),
+    (PAPER + "[grid]\nclock_offset_5 = [1]\n", "grid.clock_offset_5", "agents 1..4"),
+    (GEN + "[grid]\nclock_offset_1 = [1]\n", "grid.clock_offset_1", "fixed base"),
+    (PAPER + "[grid]\nclock_offset = [2000000]\n", "grid.clock_offset[0]", "-1,000,000"),
+    (PAPER + '[grid]\nreceive = ["stamps"]\n', "grid.receive[0]", '"freshest"'),
+    (PAPER + "[grid]\nnetwork_seed = [-1]\n", "grid.network_seed[0]", "0..9,223"),
+    (
+        PAPER + '[study]\nplot = {kind = "band", x = "receive"}\n[grid]\nreceive = ["nominal"]\n',
+        "study.plot.x",
+        "numeric [grid] parameter",
+    ),
+    (
+        PAPER
+        + '[study]\nplot = {kind = "band", x = "jitter", y = ["lag"]}\n[grid]\njitter = [1]\n',
+        "study.plot.y[0]",
+        '"ise"',
+    ),
+    (
+        PAPER + '[study]\nplot = {kind = "line", x = "jitter", panels = "loss"}\n'
+        "[grid]\njitter = [1]\nloss = [0.1]\n",
+        "study.plot",
+        'kind = "band"',
+    ),
+]
+
+
+@pytest.mark.parametrize(("text", "field", "needle"), BAD + NETWORK_BAD)
 def test_bad_value_is_one_line_naming_the_field(text: str, field: str, needle: str) -> None:
     with pytest.raises(StudyError) as info:
         loads_study(text)
@@ -282,26 +339,40 @@ AXES = {
     "seed": [0, 1],
     "n_types": [1, 2],
     "delay_1_3": [1, 9],
+    "jitter": [0, 3],
+    "loss": [0.0, 0.3],
+    "burst_p_good_to_bad": [0.1, 0.5],
+    "burst_p_bad_to_good": [0.2, 1.0],
+    "delay_mismatch": [-5, 2],
+    "margin": [0, 2],
+    "bound_offset": [0, 3],
+    "clock_offset": [-2, 1],
+    "clock_offset_2": [0, 3],
+    "receive": ["playout", "nominal"],
+    "network_seed": [0, 7],
+}
+#: the partner a parameter needs in every case (a grid of one value)
+PARTNER = {
+    "burst_p_good_to_bad": "burst_p_bad_to_good = [0.5]\n",
+    "burst_p_bad_to_good": "burst_p_good_to_bad = [0.1]\n",
 }
 
 
 def test_every_parameter_has_an_axis_here() -> None:
-    assert set(AXES) == {*PARAMETERS, "delay_1_3"}
+    assert set(AXES) == {*PARAMETERS, "delay_1_3", "clock_offset_2"}
 
 
 @pytest.mark.parametrize("name", sorted(AXES))
 def test_every_parameter_works_as_a_grid_axis(name: str, tmp_path: Path) -> None:
     """Each parameter as a grid axis: a table with one column per name and the values."""
-    generator = name in PARAMETERS and name not in (
-        "delay_scale", "beta", "q_weight", "r_weight", "x0_std", "ic_seed", "v0_scale", "steps"
-    )  # fmt: skip
+    generator = name in GENERATOR_PARAMETERS
     base = (
         "[base.generator]\nN = 4\nsteps = 20\n" if generator else PAPER + "redesign_gains = true\n"
     )
     vals = ", ".join(repr(v) if not isinstance(v, str) else f'"{v}"' for v in AXES[name])
     steps = "" if name == "steps" or generator else "steps = 20\n"
     text = f'[study]\nmethods = ["exact", "propagated"]\n{steps}{base}[grid]\n{name} = [{vals}]\n'
-    study = loads_study(text)
+    study = loads_study(text + PARTNER.get(name, ""))
     cases = expand_cases(study)
     for case, task in zip(cases, case_tasks(study, cases, "reference"), strict=True):
         rows = run_case(task)
@@ -326,7 +397,8 @@ def test_steps_axis_matches_an_independent_run() -> None:
 
 # --------------------------------------------------------------------------- property
 
-SCENARIO_KEYS = ["delay_scale", "beta", "q_weight", "x0_std", "ic_seed", "v0_scale", "steps"]
+SCENARIO_KEYS = ["delay_scale", "beta", "q_weight", "x0_std", "ic_seed", "v0_scale", "steps",
+                 "jitter", "loss", "margin", "receive", "network_seed"]  # fmt: skip
 GENERATOR_KEYS = ["N", "depth", "mean_in_degree", "delay_min", "delay_max", "n_max", "q", "p",
                   "topology", "seed", "n_types", "delay_scale", "steps"]  # fmt: skip
 

@@ -254,8 +254,8 @@ class Plan:
         ``"batched"`` or ``"reference"``.
     estimate : Estimate
         Of the chosen engine.
-    limit : int or None
-        The memory limit in bytes (``None``: unknown, nothing refused).
+    limit : int
+        The memory limit in bytes.
     note : str
         Why ``auto`` chose the reference engine (empty otherwise).
     realization : Realization or None
@@ -264,7 +264,7 @@ class Plan:
 
     engine: str
     estimate: Estimate
-    limit: int | None
+    limit: int
     note: str = ""
     realization: Any = None
 
@@ -294,9 +294,9 @@ def _graph_arrays(
     if windows:
         pos = {(int(j), int(i)): k for k, (j, i) in enumerate(zip(src, dst, strict=True))}
         for key, val in windows.items():
-            k = pos.get((int(key[0]), int(key[1])))
-            if k is not None:
-                win[k] = int(val)
+            at = pos.get((int(key[0]), int(key[1])))
+            if at is not None:
+                win[at] = int(val)
     H = np.zeros(N + 1, dtype=np.int64)
     np.maximum.at(H, src, tb + win)
     return {"src": src, "dst": dst, "tau": tau, "win": win, "H": H, "T": T, "tb": tb}
@@ -481,8 +481,10 @@ def _network_parts(
 
     What stays for the run (the realization, the selection, the fills, the schedule) plus
     the largest temporaries of the set-up phases, which run one after the other (measured
-    with ``tracemalloc``: about 50 bytes per message and step drawing the realization, 100
-    selecting, 64 scheduling, in chunks of about 2**21, 2**19 and 2**20 of them).
+    with ``tracemalloc``: about 50 bytes per message and step drawing the realization, in
+    chunks of about 2**21 / 3 of them; selecting, 28 per message and step in chunks of 2**19
+    and the selection's edge-by-edge copy, 8; scheduling, that copy, 40 per message and step
+    in parts of 2**17 and 32 per agent and step).
     """
     if ideal and not general:
         return {}
@@ -492,10 +494,10 @@ def _network_parts(
     if not batched:
         return {"network": stay + temp + 5 * EK}  # ages (int32) and fills (bool) per edge, step
     stay += 8 * EK  # the selection: stamp, age (int32)
-    temp = max(temp, 100 * min(EK, 2**19))
+    temp = max(temp, 28 * min(EK, 2**19) + 8 * EK)
     if exact:
         stay += EK + 9 * N * K1  # the fills; E, L (int32) and the steady steps
-        temp = max(temp, 64 * min(EK, 2**20) + 14 * N * K1)
+        temp = max(temp, 8 * EK + 40 * min(EK, 2**17) + 32 * N * K1)
     return {"network": stay + temp}
 
 
@@ -572,8 +574,9 @@ def plan_run(
     >>> plan_run(paper_example(), "exact", "state", 300).engine
     'batched'
     """
-    if max_memory is None and _DEFAULT_LIMIT[0] is not None:
-        limit = _DEFAULT_LIMIT[0]
+    default = _DEFAULT_LIMIT[0]
+    if max_memory is None and default is not None:
+        limit = default
         limit_text = "--max-memory"
     elif max_memory is None:
         limit = available_memory()
@@ -624,7 +627,6 @@ def plan_run(
                 f"{format_bytes(e.bytes)}"
             )
         return Plan(engine=chosen, estimate=e, limit=limit, note=note, realization=realization)
-    assert limit is not None
     # --- refuse, with the ways out ---
     ways: list[str] = []
     other = "reference" if chosen == "batched" else "batched"

@@ -160,10 +160,7 @@ def parse_toml(
     ...
     predsync.errors.PredsyncError: s.toml: a[0][0]: nested 4 levels deep; expected at most 3
     """
-    try:  # the same parser as the standard library's tomllib, compiled (about twice as fast)
-        import tomli as toml
-    except ImportError:  # pragma: no cover - tomli is a dependency
-        import tomllib as toml
+    import tomli as toml  # the standard library's tomllib, compiled (about twice as fast)
 
     if text.startswith("\ufeff"):
         text = text[1:]
@@ -396,7 +393,7 @@ def as_int(
         return value  # fast path for the common case; every other value is checked below
     expected = f"an integer >= {minimum}{what}"
     if maximum is not None:
-        expected = f"an integer in {minimum}..{maximum:,}{what}"
+        expected = f"an integer in {minimum:,}..{maximum:,}{what}"
     ctx = f" ({context})" if context else ""
     if is_integer(value):
         v = int(value)

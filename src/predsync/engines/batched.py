@@ -61,6 +61,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from predsync.analysis import NetworkAnalysis, scenario_analysis
+from predsync.certificate import NEVER, Certifier
 from predsync.design import Design
 from predsync.engines.batched_network import NetworkPath
 from predsync.engines.progress import progress as progress_iter
@@ -172,6 +173,8 @@ class BatchedEngine(NetworkPath):
     >>> res.xi.shape, eng.memory_report()["window_bytes_steady"]
     ((61, 4, 2), 0)
     """
+
+    _V_next: Array  # the exosystem's next slice (exact method)
 
     def __init__(
         self,
@@ -368,7 +371,7 @@ class BatchedEngine(NetworkPath):
         P_g, P_s, P_j, P_tau, P_a, is_exo = (
             arr[srt] for arr in (P_g, P_s, P_j, P_tau, P_a, is_exo)
         )
-        self.indptr = np.searchsorted(P_g, np.arange(G + 1)).astype(idt)
+        self.indptr: Array = np.searchsorted(P_g, np.arange(G + 1)).astype(idt)
         jz = np.maximum(P_j - 1, 0)
         # read Z_j(k - tau, tau + s) while the sender was in its full phase, else X_j(k + s)
         z_until = np.where(is_exo, -(10**9), self.Tfull[jz] + P_tau)
@@ -503,6 +506,7 @@ class BatchedEngine(NetworkPath):
         """New last entries ``X_i(k + w_i + 1)`` (slice ``k + 1``), first ``nS`` of ``ordS``."""
         buf, W = self.buf, self.W
         base = ((k + 1) & self.mask) * W
+        assert self.MS is not None  # set up unless every step recomputes
         new = (self.MS @ buf[base : base + self.RW]) @ self.S.T
         if nS < self.N:
             dest = self.colA[self.ordS[:nS]]
@@ -611,7 +615,7 @@ class BatchedEngine(NetworkPath):
         exact = self.method == "exact"
         record_pred = "predictions" in kept and exact
         want_pred = exact and (record_pred or certify)
-        cert = None
+        cert: Certifier | None = None
         output = self.controller == "output"
         self.step_times = np.empty(K + 1)
         x = self.x0.copy()
@@ -649,9 +653,9 @@ class BatchedEngine(NetworkPath):
                 V = self.S @ V
             self._V_next = V  # v(skew_0 + 1)
             nodesA = np.arange(1, N + 1)
-            r0 = self.hist_row(nodesA, 0)  # xi_i(0): slice -w_i
-            buf[r0] = self.xi0
-            buf[r0 + RW] = self.xi0
+            rA = self.hist_row(nodesA, 0)  # xi_i(0): slice -w_i
+            buf[rA] = self.xi0
+            buf[rA + RW] = self.xi0
             pe = self.pred_edges
             n_pred = pe.size
             preds = _touched((K + 1, n_pred, q)) if record_pred else None
@@ -684,7 +688,9 @@ class BatchedEngine(NetworkPath):
                 x, xh = self._plant_step(k, v, xi, x, xh, rec)
                 # --- observers ---
                 if exact and net:
-                    P_rows = self._network_exact_step(k, want_pred)
+                    rows = self._network_exact_step(k, want_pred)
+                    if rows is not None:
+                        P_rows = rows
                     buf = self.buf
                 elif exact:
                     nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
@@ -716,7 +722,7 @@ class BatchedEngine(NetworkPath):
                     slot = ((k + 1) % Rh) * (N + 1)
                     hist[slot] = v
                     hist[slot + 1 : slot + N + 1] = xi
-                if record_pred:
+                if preds is not None:
                     np.take(buf, P_rows, axis=0, out=preds[k])
                 elif cert is not None:
                     cert.step_rows(k, xi, buf, P_rows)
@@ -733,7 +739,7 @@ class BatchedEngine(NetworkPath):
         if xh_rec is not None and states:
             xhs = [xh_rec[:, i, : self.n_i[i]] for i in range(N)]
         predictions: dict[tuple[int, int], Array] = {}
-        if record_pred:
+        if preds is not None:
             for n, e in enumerate(self.pred_edges):
                 predictions[(int(self.src[e]), int(self.dst[e]))] = preds[:, n]
         return SimulationResult(
@@ -758,7 +764,7 @@ class BatchedEngine(NetworkPath):
             exact_from=None if cert is None else self._exact_from(cert),
         )
 
-    def _certifier(self, network: bool):
+    def _certifier(self, network: bool) -> Certifier:
         """A :class:`~predsync.certificate.Certifier` of the agent edges (``pred_edges``
         order), horizons ``tau_bar`` as :meth:`SimulationResult.exactness` reads them.
 
@@ -767,8 +773,6 @@ class BatchedEngine(NetworkPath):
         ``xi_i(k + tau)`` is read from it: those predictions are not stored
         (``stored_after``). Over a real network every prediction is compared.
         """
-        from predsync.certificate import Certifier
-
         pe = self.pred_edges
         tau = self.analysis.bounds or self.scenario.delays()
         horizon = np.array([tau[(int(self.src[e]), int(self.dst[e]))] for e in pe], np.int64)
@@ -780,10 +784,8 @@ class BatchedEngine(NetworkPath):
         ae = np.nonzero(self.src > 0)[0]
         return ae[np.lexsort((self.dst[ae], self.src[ae]))]
 
-    def _exact_from(self, cert) -> dict[tuple[int, int], int | None]:
+    def _exact_from(self, cert: Certifier) -> dict[tuple[int, int], int | None]:
         """``{(i, r): k0 or None}`` of a :class:`~predsync.certificate.Certifier`'s result."""
-        from predsync.certificate import NEVER
-
         pe = self.pred_edges
         return {
             (int(self.src[e]), int(self.dst[e])): (None if k0 == NEVER else int(k0))
@@ -871,7 +873,7 @@ def run_batched(
     scenario: Scenario,
     design: Design,
     method: str,
-    controller: str,
+    controller: str | None,
     steps: int,
     *,
     windows: Mapping[tuple[int, int], int] | None = None,
@@ -892,8 +894,8 @@ def run_batched(
         The scenario and its :func:`predsync.design.design`.
     method : str
         ``exact`` (eqs. (17)-(22)), ``delay-free``, ``uncompensated`` or ``propagated``.
-    controller : str
-        ``state`` (Theorem 1) or ``output`` (Theorem 2).
+    controller : str or None
+        ``state`` (Theorem 1) or ``output`` (Theorem 2); ``None``: the scenario's.
     steps : int
         ``K``.
     windows : mapping, optional

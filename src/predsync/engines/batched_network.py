@@ -33,12 +33,18 @@ vectorized (the reference engine runs it).
 from __future__ import annotations
 
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 
 from predsync.engines.schedule import exactness_schedule
 from predsync.network import NetworkRecord, edge_channels
+
+if TYPE_CHECKING:
+    from predsync.analysis import NetworkAnalysis
+    from predsync.model import Scenario
+    from predsync.network import Realization, Selection
 
 __all__ = ["NetworkPath"]
 
@@ -62,6 +68,39 @@ def _ranges(starts: Array, lengths: Array) -> Array:
 class NetworkPath:
     """Set-up and steps of the batched engine over a real network (module docstring)."""
 
+    # set by the host engine (:class:`predsync.engines.batched.BatchedEngine`)
+    scenario: Scenario
+    method: str
+    recompute: str
+    receive: str
+    send: str
+    realization: Realization | None
+    selection: Selection
+    N: int
+    q: int
+    S: Array
+    beta: float
+    src: Array
+    dst: Array
+    a: Array
+    c: Array
+    tb: Array
+    win: Array
+    offsets: Array
+    general: bool
+    overridden: bool
+    Hp: Array
+    Hmax: int
+    freed_at: int | None
+    window_bytes_steady: int | None
+
+    if TYPE_CHECKING:
+
+        @property
+        def analysis(self) -> NetworkAnalysis: ...
+
+        def _exo_step(self, k: int) -> None: ...
+
     # -- exact method: static structures ------------------------------------------------
     def _setup_network_exact(self, K: int, predictions: bool = True) -> None:
         N, q = self.N, self.q
@@ -69,6 +108,7 @@ class NetworkPath:
         always = self.recompute == "always" or self.overridden
         self.always = always
         sch = exactness_schedule(self.scenario, sel, self.analysis, always, predictions)
+        self.selection = sel = sel.step_major()  # the edge-major copies were the schedule's
         steady = sch.steady
         full = ~steady
         self.steady_at, self.full_at, self.E_at, self.L_at = steady, full, sch.E, sch.L
@@ -100,8 +140,8 @@ class NetworkPath:
         sflat = steady.reshape(-1)
         for c0 in range(0, ae.size, 4096):
             ch = ae[c0 : c0 + 4096]
-            st = stamp[ks][:, ch]
-            read = full[ks][:, dst[ch] - 1] & (st >= 0)
+            st = stamp[np.ix_(ks, ch)]
+            read = full[np.ix_(ks, dst[ch] - 1)] & (st >= 0)
             if not read.any():
                 continue
             hist = np.take(sflat, np.maximum(st, 0).astype(np.int64) * N + (src[ch] - 1))
@@ -110,10 +150,10 @@ class NetworkPath:
                 Rz = max(Rz, int((kks - st)[store].max()) + 1)
             frm = read & hist
             if frm.any():
-                a0 = np.minimum(age[ks][:, ch], hi[ch].astype(np.int32))
+                a0 = np.minimum(age[np.ix_(ks, ch)], hi[ch].astype(np.int32))
                 lag = kks + 1 - (st + a0 - skew[src[ch]])
                 maxlag = max(maxlag, int(lag[frm].max()))
-        ever = steady.any(axis=0)
+        ever = np.asarray(steady.any(axis=0))
         # steady reads X_j(k + b_e + H'_i - 1) (v(k + c_i + H'_i - 1) for j = 0)
         lag_e = 2 + skew[src] - Hp[dst - 1] - b
         on = ever[dst - 1]
@@ -163,7 +203,8 @@ class NetworkPath:
         # --- the pairs of the full step: (receiver i, entry m, in-edge), by receiver ---
         # within a receiver by entry m, then exosystem edge first, then edges in file order
         eorder = np.lexsort((np.arange(src.size), src > 0, dst))
-        cnt = np.minimum(win[eorder], Hp[dst[eorder] - 1] - 1) + 1
+        self.m_top = np.minimum(win, Hp[dst - 1] - 1)  # the largest entry m read per edge
+        cnt = self.m_top[eorder] + 1
         rep_e = np.repeat(eorder, cnt)
         rep_m = np.arange(rep_e.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         goff = np.concatenate([[0], np.cumsum(Hp)])
@@ -173,9 +214,10 @@ class NetworkPath:
         P_g = grp[srt]
         self.P_w = self.beta * self.a[self.P_e]
         self.gsize = np.bincount(P_g, minlength=int(goff[-1]))
-        self.gp = np.searchsorted(P_g, np.arange(int(goff[-1])))  # first pair of each group
+        # first pair of each group (and the number of pairs, after the last group)
+        self.gp = np.searchsorted(P_g, np.arange(int(goff[-1]) + 1))
         self.goffA = goff
-        self.pred_edges = self._pred_edge_order()
+        self.pred_edges = ae[np.lexsort((dst[ae], src[ae]))]  # (sender, receiver) order
         self.MS = None if always else self._network_steady_matrix(lag_e, ever)
         maxpow = 1
         if age.size:
@@ -230,6 +272,7 @@ class NetworkPath:
     def _network_steady(self, k: int) -> None:
         buf, W = self.buf, self.W
         base = ((k + 1) & self.mask) * W
+        assert self.MS is not None  # set up unless every step recomputes
         new = (self.MS @ buf[base : base + self.RW]) @ self.S.T
         on = self.steady_at[k]
         if on.all():  # row r of the product is the agent at position r + 1 of a slice
@@ -273,8 +316,8 @@ class NetworkPath:
 
     def _network_full(self, k: int) -> None:
         """Full steps of step ``k``: entries ``h = 1..L_i(k)`` of every full agent's
-        trajectory; groups ``(i, m)`` ordered by ``m``, then by decreasing ``L_i(k)``, so that
-        the inputs of entry ``h`` are one block of the product and its agents a prefix."""
+        trajectory; agents by decreasing ``L_i(k)``, so that those computing entry ``h`` are a
+        prefix; their groups ``(i, m)`` agent by agent (one run of the static pairs each)."""
         buf, S_T, mask, W, RW = self.buf, self.S.T, self.mask, self.W, self.RW
         F = np.nonzero(self.full_at[k])[0]
         Lf = self.L_at[k, F].astype(np.int64)
@@ -284,15 +327,24 @@ class NetworkPath:
         Lmax = int(Ls[0])
         n_m = np.searchsorted(-Ls, -np.arange(1, Lmax + 1), side="right")  # L > m
         uoff = np.concatenate([[0], np.cumsum(n_m)])
-        g = self.goffA[ag[_ranges(np.zeros(Lmax, np.int64), n_m)]] + np.repeat(np.arange(Lmax), n_m)
+        # the groups (i, m), m < L_i(k), agent by agent: agent p's are rows uo[p] + m of U,
+        # and its pairs one run of the static (agent, m)-ordered pairs
+        g0 = self.goffA[ag]
+        g = _ranges(g0, Ls)
         gs = self.gsize[g]
-        pidx = _ranges(self.gp[g], gs)
+        p0 = self.gp[g0]
+        pidx = _ranges(p0, self.gp[g0 + Ls] - p0)
+        uo = np.cumsum(Ls) - Ls
         pe, pm, pw = np.take(self.P_e, pidx), np.take(self.P_m, pidx), np.take(self.P_w, pidx)
         base, toff, lim, pow0 = self._edge_rows(k)
-        mm = np.minimum(pm, np.take(lim, pe))
-        row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + mm)
-        powp = np.take(pow0, pe) + (pm - mm)
-        fill = np.nonzero(powp > 0)[0]
+        if (lim >= self.m_top).all() and not pow0.any():  # every entry inside its window
+            row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + pm)
+            fill = np.zeros(0, dtype=np.intp)  # no entry to fill
+        else:
+            mm = np.minimum(pm, np.take(lim, pe))
+            row = np.take(base, pe) + np.take(self.T_tab, np.take(toff, pe) + mm)
+            powp = np.take(pow0, pe) + (pm - mm)
+            fill = np.nonzero(powp > 0)[0]
         if fill.size:
             frows = row[fill]
             row[fill] = self.zero_row
@@ -315,16 +367,17 @@ class NetworkPath:
         Z = np.take(buf, (t0 & mask) * W + cl, axis=0)  # xi_i(k)
         for h in range(1, Lmax + 1):
             n = int(n_m[h - 1])
-            Z = (cp[:n] * Z[:n] + U[uoff[h - 1] : uoff[h - 1] + n]) @ S_T
+            Z = (cp[:n] * Z[:n] + np.take(U, uo[:n] + (h - 1), axis=0)) @ S_T
             buf[zo + uoff[h - 1] : zo + uoff[h - 1] + n] = Z
-            xr = ((t0[:n] + h) & mask) * W + cl[:n]
-            true = Ek[:n] >= h  # only true values enter the history of last entries
-            if true.all():
-                buf[xr] = Z
-                buf[xr + RW] = Z
-            elif true.any():
-                buf[xr[true]] = Z[true]
-                buf[xr[true] + RW] = Z[true]
+        # only true values enter the history of last entries: Z_i(k, h), h <= E_i(k), copied
+        # from the store in one go (nothing in the loop above reads the history)
+        e = np.minimum(Ek, Ls)
+        hh = _ranges(np.ones(ag.size, np.int64), e)
+        pp = np.repeat(np.arange(ag.size), e)
+        vals = np.take(buf, zo + uoff[hh - 1] + pp, axis=0)
+        xr = ((t0[pp] + hh) & mask) * W + cl[pp]
+        buf[xr] = vals
+        buf[xr + RW] = vals
 
     def _network_prediction_rows(self, k: int) -> Array:
         """Rows of ``self.buf`` holding ``Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r})``: the store
@@ -348,7 +401,7 @@ class NetworkPath:
     def _setup_plain_network(self) -> None:
         """A ring of past ``[v, xi]`` as long as the oldest message read, and ``S^a``."""
         N, W = self.N, self.N + 1
-        sel = self.selection
+        self.selection = sel = self.selection.step_major()
         K1 = sel.stamp.shape[0]
         kk = np.arange(K1, dtype=np.int64)[:, None]
         st = sel.stamp
@@ -378,6 +431,7 @@ class NetworkPath:
         if self.method == "delay-free":
             return None
         real = self.realization
+        assert real is not None  # drawn by run()
         chans = edge_channels(self.scenario)
         if not self.general:
             return NetworkRecord(self.receive, self.send, real, None, None, chans, self.offsets)

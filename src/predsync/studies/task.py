@@ -128,10 +128,11 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
     except PredsyncError as exc:
         return error_rows(str(exc))
     from predsync.analysis import analyze_network
+    from predsync.network import bounds
 
     known: dict[str, Any] = {"n_agents": sc.N, "steps": int(sc.steps)}
-    try:
-        known["T_max"] = int(analyze_network(sc.delays(), sc.q, sc.N).T_max)
+    try:  # T_i with the design bounds tau_bar (the delays over the ideal network)
+        known["T_max"] = int(analyze_network(bounds(sc), sc.q, sc.N).T_max)
     except PredsyncError as exc:
         return error_rows(str(exc), **known)
     from predsync.design import design
@@ -166,8 +167,8 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
                 continue
             mx = None
             if m == "exact" and exact_from:
-                vals = list(exact_from.values())
-                mx = None if any(v is None for v in vals) else int(max(vals))
+                vals = [v for v in exact_from.values() if v is not None]
+                mx = int(max(vals)) if len(vals) == len(exact_from) else None
             settle = met.get("settling_step")
             rows.append(
                 {
