@@ -749,8 +749,9 @@ _WORKER = (
 )
 
 
-def _fresh_process(argv: list[str]) -> tuple[float, float, str]:
-    """Run ``argv`` in a new process: wall seconds, its peak RSS in MiB, its stdout."""
+def _fresh_process(argv: list[str]) -> tuple[float, float, str, float]:
+    """Run ``argv`` in a new process: wall seconds, its peak RSS in MiB, its stdout, and its
+    CPU seconds (user + system: on a shared machine, steadier than the wall time)."""
     import os
     import subprocess
     import tempfile
@@ -767,7 +768,7 @@ def _fresh_process(argv: list[str]) -> tuple[float, float, str]:
     if proc.returncode != 0:
         last = (errs.strip().splitlines() or ["(no message)"])[-1]
         raise PredsyncError(f"bench --from-file: {' '.join(argv[:4])} ... failed: {last}")
-    return secs, usage.ru_maxrss / 1024.0, text
+    return secs, usage.ru_maxrss / 1024.0, text, usage.ru_utime + usage.ru_stime
 
 
 def run_from_file(
@@ -790,14 +791,19 @@ def run_from_file(
        designs it and runs the exact method (what :func:`run_bench` times), and a fresh
        process that does the same from ``load_scenario(FILE)``; each phase is timed, and the
        peak resident memory of each process is read;
-    3. with ``cli_run``: ``predsync run FILE --method exact --steps K --json`` as a user types
-       it (it records every prediction for the exactness certificate: more memory).
+    3. with ``cli_run``, ``repeats`` times: ``predsync run FILE --method exact --steps K
+       --json`` as a user types it (a fresh process: import, load, design, run, the
+       certificate, the JSON summary; it records the outputs and tests the certificate during
+       the run), against the in-memory process: ``ratio_cli_time``, ``ratio_cli_cpu`` (CPU
+       seconds, user + system), ``ratio_cli_memory``.
 
     Returns
     -------
     dict
         ``generate`` (seconds, peak_rss_mib, file_mib), ``in_memory`` and ``from_file``
-        (median ``seconds`` per phase, ``peak_rss_mib``, ``runs``), ``cli_run`` (or ``None``),
+        (median ``seconds`` per phase, ``peak_rss_mib``, ``runs``), ``cli_run`` (or ``None``:
+        median ``seconds``, ``cpu_seconds``, ``peak_rss_mib`` of the fresh processes, each in
+        ``runs``),
         ``same_scenario``, ``ratio_time`` and ``ratio_memory`` (from file / in memory, whole:
         import + scenario + design + run), ``ratio_run`` (the run alone).
     """
@@ -814,7 +820,7 @@ def run_from_file(
                     "--depth", str(depth), "--in-degree", repr(in_degree),
                     "--delays", f"{delays[0]}:{delays[1]}", "--q", str(q), "--seed", str(seed),
                     "--steps", str(steps), "--out", path, "--json"]  # fmt: skip
-        g_secs, g_rss, g_out = _fresh_process(gen_argv)
+        g_secs, g_rss, g_out, _ = _fresh_process(gen_argv)
         gen = json.loads(g_out)
         file_mib = os.path.getsize(path) / 2**20
         say(f"predsync generate: {g_secs:.2f} s, {g_rss:.0f} MiB, wrote {file_mib:.1f} MiB")
@@ -824,9 +830,10 @@ def run_from_file(
         for rep in range(repeats):
             for mode in ("memory", "file"):
                 spec = dict(base, mode=mode, path=path)
-                secs, rss, w_out = _fresh_process([py, "-c", _WORKER, json.dumps(spec)])
+                secs, rss, w_out, cpu = _fresh_process([py, "-c", _WORKER, json.dumps(spec)])
                 res = json.loads(w_out)
                 res["process_seconds"] = secs
+                res["process_cpu_seconds"] = cpu
                 runs[mode].append(res)
                 s = res["seconds"]
                 say(
@@ -838,9 +845,19 @@ def run_from_file(
         if cli_run:
             argv = [py, "-m", "predsync", "run", path, "--method", "exact",
                     "--steps", str(steps), "--json"]  # fmt: skip
-            c_secs, c_rss, _ = _fresh_process(argv)
-            cli = {"seconds": c_secs, "peak_rss_mib": c_rss, "argv": argv[2:]}
-            say(f"predsync run FILE --json: {c_secs:.2f} s, {c_rss:.0f} MiB")
+            cli_runs = []
+            for rep in range(repeats):
+                c_secs, c_rss, _, c_cpu = _fresh_process(argv)
+                cli_runs.append({"seconds": c_secs, "peak_rss_mib": c_rss, "cpu_seconds": c_cpu})
+                say(f"repeat {rep + 1}/{repeats} predsync run FILE --json: {c_secs:.2f} s "
+                    f"(CPU {c_cpu:.2f} s), {c_rss:.0f} MiB")  # fmt: skip
+            cli = {
+                "seconds": statistics.median(r["seconds"] for r in cli_runs),
+                "cpu_seconds": statistics.median(r["cpu_seconds"] for r in cli_runs),
+                "peak_rss_mib": statistics.median(r["peak_rss_mib"] for r in cli_runs),
+                "argv": ["predsync", *argv[3:]],
+                "runs": cli_runs,
+            }
 
     def med(mode: str) -> dict[str, Any]:
         rs = runs[mode]
@@ -848,6 +865,7 @@ def run_from_file(
         return {
             "seconds": {k: statistics.median(r["seconds"][k] for r in rs) for k in keys},
             "process_seconds": statistics.median(r["process_seconds"] for r in rs),
+            "process_cpu_seconds": statistics.median(r["process_cpu_seconds"] for r in rs),
             "peak_rss_mib": statistics.median(r["peak_rss_mib"] for r in rs),
             "distinct_models": rs[0]["distinct_models"],
             "runs": rs,
@@ -884,6 +902,7 @@ def run_from_file(
     }
     if cli is not None:
         out["ratio_cli_time"] = cli["seconds"] / mem["process_seconds"]
+        out["ratio_cli_cpu"] = cli["cpu_seconds"] / mem["process_cpu_seconds"]
         out["ratio_cli_memory"] = cli["peak_rss_mib"] / mem["peak_rss_mib"]
     return out
 

@@ -81,10 +81,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--record",
-        default="all",
+        default=None,
         metavar="WHAT",
-        help=f"what to record, comma separated: {', '.join(RECORD)} (default all); outputs "
-        "(v, y, e) are always recorded, predictions come with observers",
+        help=f"what to record, comma separated: {', '.join(RECORD)}; default: what the "
+        "output needs (all with --out; else outputs, and states with --intersample); outputs "
+        "(v, y, e) are always recorded, predictions come with observers; the exact method's "
+        "certificate is tested during the run whatever is recorded",
     )
     add_max_memory(p)
     p.add_argument(
@@ -220,11 +222,14 @@ def _network_lines(s: dict) -> list[str]:
     return lines
 
 
-def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
+def format_text(
+    s: dict, files: list[Path], verbose: bool = False, chosen_record: bool = True
+) -> str:
     """A readable text summary of :meth:`SimulationResult.summary`.
 
     Short whatever the network's size: the per-edge table only for at most 20 edges (or
-    with ``verbose``).
+    with ``verbose``). ``chosen_record``: the user chose what to record (``--record``), so a
+    partial record is named.
     """
     settle = s["settling_step"]
     dt = s.get("dt")
@@ -254,7 +259,7 @@ def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
             f"samples| {fine['max_deviation']:.3g} (t = {fine['at_time']:.4g} s); rebuilt "
             f"states meet the samples to {fine['sample_mismatch']:.1g}"
         )
-    if sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
+    if chosen_record and sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
         lines.append(f"  recorded             {', '.join(s['recorded'])}")
     lines.extend(_network_lines(s))
     lines.extend(_certificate_lines(s, verbose))
@@ -263,13 +268,22 @@ def format_text(s: dict, files: list[Path], verbose: bool = False) -> str:
     return "\n".join(lines)
 
 
+def _record_default(args: argparse.Namespace) -> str:
+    """What ``run`` records unless ``--record`` says: what its output needs. The result file
+    (``--out``) holds everything; the summary and ``--csv`` need the outputs only (the
+    certificate is tested during the run), ``--intersample`` the states."""
+    if args.out:
+        return "all"
+    return "outputs,states" if args.intersample is not None else "outputs"
+
+
 def run(args: argparse.Namespace) -> int:
     from predsync.resources import plan_run, record_set
     from predsync.simulate import simulate
     from predsync.validation import MAX_STEPS, as_int
 
     source = args.scenario
-    record = record_set(args.record)
+    record = record_set(_record_default(args) if args.record is None else args.record)
     if args.steps is not None:
         as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
     outs: dict[str, str | Path | None] = {
@@ -300,9 +314,12 @@ def run(args: argparse.Namespace) -> int:
     if args.method == "all":
         return _run_all(args, sc, source, record, paths, net, delays_csv)
     with with_source(source):
+        from predsync.analysis import scenario_analysis
+
         controller = args.controller or sc.protocol.controller
+        analysis = scenario_analysis(sc)  # once per run (a cycle: one line)
         plan = plan_run(
-            sc, args.method, controller, K, args.engine, record=record,
+            sc, args.method, controller, K, args.engine, record=record, analysis=analysis,
             recompute=args.recompute, max_memory=args.max_memory,
             write_files=bool(paths), cli=True, realization=realization,
             receive=receive or sc.protocol.receive, send=args.send or sc.protocol.send,
@@ -323,6 +340,8 @@ def run(args: argparse.Namespace) -> int:
             realization=plan.realization,
             receive=receive,
             send=args.send,
+            certify=True,
+            analysis=analysis,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
@@ -340,7 +359,7 @@ def run(args: argparse.Namespace) -> int:
             summary["files"] = [str(f) for f in files]
         print_json(summary)
     elif not args.quiet:
-        print(format_text(summary, files, verbose=args.verbose))
+        print(format_text(summary, files, verbose=args.verbose, chosen_record=bool(args.record)))
     return 0
 
 
@@ -397,6 +416,7 @@ def _run_all(
             realization=realization,
             receive=net["receive"],
             send=net["send"],
+            certify=True,
         )
     rows = comparison_rows(results)
     files: list[Path] = []

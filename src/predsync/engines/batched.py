@@ -61,6 +61,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from predsync.analysis import NetworkAnalysis, scenario_analysis
+from predsync.certificate import NEVER, Certifier
 from predsync.design import Design
 from predsync.engines.batched_network import NetworkPath
 from predsync.engines.progress import progress as progress_iter
@@ -386,7 +387,7 @@ class BatchedEngine(NetworkPath):
         self.ordS = np.argsort(self.Tfull, kind="stable")  # steady agents (Tfull < k): prefix
         self.TfullS = self.Tfull[self.ordS]
         # predictions: Xi_{i,r}(k) = X_i(k + tau_{i,r}) after step k
-        self.pred_edges = ae[np.lexsort((self.dst[ae], self.src[ae]))]
+        self.pred_edges = self._pred_edge_order()
         self.MS = None if always else self._steady_matrix(a0, w0)
         self._check_ring()
 
@@ -586,11 +587,15 @@ class BatchedEngine(NetworkPath):
         record_predictions: bool = True,
         progress: bool = False,
         record: Iterable[str] | None = None,
+        certify: bool = False,
     ) -> SimulationResult:
         """Simulate ``steps`` steps (states at ``k = 0..K``).
 
         ``record`` (default everything): any of ``outputs`` (always), ``states``,
-        ``observers``, ``predictions`` (:func:`predsync.resources.record_set`). A state that
+        ``observers``, ``predictions`` (:func:`predsync.resources.record_set`). ``certify``
+        (``exact``, predictions not recorded): test the predictions during the run
+        (:class:`predsync.certificate.Certifier`, a ring of ``max tau_bar + 1`` steps) into
+        ``result.exact_from``, so that the certificate needs no prediction history. A state that
         leaves float64's range stops the run with :class:`~predsync.errors.NonFiniteError`
         naming the step and the agent. ``self.step_times[k]`` is the wall time
         (``perf_counter``) at the end of step ``k``.
@@ -609,6 +614,8 @@ class BatchedEngine(NetworkPath):
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
         exact = self.method == "exact"
         record_pred = "predictions" in kept and exact
+        want_pred = exact and (record_pred or certify)
+        cert: Certifier | None = None
         output = self.controller == "output"
         self.step_times = np.empty(K + 1)
         x = self.x0.copy()
@@ -630,10 +637,12 @@ class BatchedEngine(NetworkPath):
         if exact:
             if net:
                 t_sch = time.perf_counter()
-                self._setup_network_exact(K, record_pred)
+                self._setup_network_exact(K, want_pred)
                 self.network_seconds["schedule"] = time.perf_counter() - t_sch
             else:
                 self._setup_exact(K)
+            if want_pred and not record_pred:
+                cert = self._certifier(net)
             buf, mask, W, RW = self.buf, self.mask, self.W, self.RW
             # v(t), t = 0..skew_0: slices t - skew_0 (node 0's skew), and the mirror
             V = v.copy()
@@ -679,7 +688,9 @@ class BatchedEngine(NetworkPath):
                 x, xh = self._plant_step(k, v, xi, x, xh, rec)
                 # --- observers ---
                 if exact and net:
-                    self._network_exact_step(k, preds)
+                    rows = self._network_exact_step(k, want_pred)
+                    if rows is not None:
+                        P_rows = rows
                     buf = self.buf
                 elif exact:
                     nF = int(np.searchsorted(negTF, -k, side="right"))  # Tfull >= k
@@ -699,8 +710,8 @@ class BatchedEngine(NetworkPath):
                         buf = self.buf
                         self.window_bytes_steady = 0
                         freed_at = k
-                    if preds is not None:
-                        preds[k] = np.take(buf, ((k + p_off) & mask) * W + p_col, axis=0)
+                    if want_pred:  # rows of agents' entries: _exo_step writes node 0's
+                        P_rows = ((k + p_off) & mask) * W + p_col
                     self._exo_step(k)
                 else:
                     if net:
@@ -711,6 +722,10 @@ class BatchedEngine(NetworkPath):
                     slot = ((k + 1) % Rh) * (N + 1)
                     hist[slot] = v
                     hist[slot + 1 : slot + N + 1] = xi
+                if preds is not None:
+                    np.take(buf, P_rows, axis=0, out=preds[k])
+                elif cert is not None:
+                    cert.step_rows(k, xi, buf, P_rows)
                 self.step_times[k] = time.perf_counter()
         if exact and not net:
             self.freed_at = freed_at
@@ -746,7 +761,36 @@ class BatchedEngine(NetworkPath):
             recorded=kept if record_pred else kept - {"predictions"},
             xi_final=None if obs else xi_rec[0].copy(),
             network=self._network_record(),
+            exact_from=None if cert is None else self._exact_from(cert),
         )
+
+    def _certifier(self, network: bool) -> Certifier:
+        """A :class:`~predsync.certificate.Certifier` of the agent edges (``pred_edges``
+        order), horizons ``tau_bar`` as :meth:`SimulationResult.exactness` reads them.
+
+        Over the ideal network a sender ``i`` steady at ``k > Tfull_i`` sends the history
+        entry ``X_i(k + tau)`` itself (module docstring), which stays unchanged until
+        ``xi_i(k + tau)`` is read from it: those predictions are not stored
+        (``stored_after``). Over a real network every prediction is compared.
+        """
+        pe = self.pred_edges
+        tau = self.analysis.bounds or self.scenario.delays()
+        horizon = np.array([tau[(int(self.src[e]), int(self.dst[e]))] for e in pe], np.int64)
+        after = None if network else self.Tfull[self.src[pe] - 1]
+        return Certifier(horizon, self.src[pe], self.q, stored_after=after)
+
+    def _pred_edge_order(self) -> Array:
+        """Agent edges by (sender, receiver): the order of the recorded predictions."""
+        ae = np.nonzero(self.src > 0)[0]
+        return ae[np.lexsort((self.dst[ae], self.src[ae]))]
+
+    def _exact_from(self, cert: Certifier) -> dict[tuple[int, int], int | None]:
+        """``{(i, r): k0 or None}`` of a :class:`~predsync.certificate.Certifier`'s result."""
+        pe = self.pred_edges
+        return {
+            (int(self.src[e]), int(self.dst[e])): (None if k0 == NEVER else int(k0))
+            for e, k0 in zip(pe, cert.result(), strict=True)
+        }
 
     def _check_state(self, k: int, v: Array, xi: Array, x: Array, xh: Array | None) -> None:
         """Raise :func:`~predsync.results.nonfinite_error` if ``v(k)``, ``x(k)``, ``xi(k)`` or
