@@ -347,7 +347,9 @@ def from_control(
         elif isinstance(obj, Agent):
             ag = obj
         elif isinstance(obj, Mapping):
-            ag = _agent_from_table(obj, where)
+            ag = _agent_from_table(
+                obj, where, timebase.check_dt(dt) if dt is not None else None, rounding
+            )
         else:
             raise _fail(
                 f"{where} ({_label(lab)}): expected a control.StateSpace, a dict with A, B, C or "

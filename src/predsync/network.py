@@ -60,6 +60,8 @@ if TYPE_CHECKING:  # the scenario classes import this module
 
 __all__ = [
     "CHANNEL_KEYS",
+    "CHANNEL_STEP_MINIMUM",
+    "CHANNEL_SECONDS_KEYS",
     "BURST_KEYS",
     "NETWORK_KEYS",
     "Burst",
@@ -91,8 +93,13 @@ __all__ = [
 CHANNEL_KEYS: tuple[str, ...] = ("jitter", "loss", "burst", "true_delay", "margin", "bound")
 #: the keys of a ``burst`` table (Gilbert--Elliott loss)
 BURST_KEYS: tuple[str, ...] = ("p_good_to_bad", "p_bad_to_good")
+#: the channel keys in steps that may be given in seconds instead (``jitter_s`` for
+#: ``jitter``, ...; docs/time.md#keys-in-seconds), with the fewest steps each accepts
+CHANNEL_STEP_MINIMUM: dict[str, int] = {"jitter": 0, "true_delay": 1, "margin": 0, "bound": 1}
+#: their keys in seconds
+CHANNEL_SECONDS_KEYS: tuple[str, ...] = tuple(f"{k}_s" for k in CHANNEL_STEP_MINIMUM)
 #: the keys of the ``[network]`` section
-NETWORK_KEYS: tuple[str, ...] = ("seed", *CHANNEL_KEYS)
+NETWORK_KEYS: tuple[str, ...] = ("seed", *CHANNEL_KEYS, *CHANNEL_SECONDS_KEYS)
 #: elements of the temporaries of :func:`realize` and :func:`select` (about 8 bytes each)
 _ELEMENTS = 2**21
 
@@ -334,23 +341,39 @@ def _burst_from_table(t: Any, where: str) -> Burst:
     return Burst(t["p_good_to_bad"], t["p_bad_to_good"])
 
 
-def channel_from_table(t: Mapping, where: str) -> Channel:
+def channel_from_table(
+    t: Mapping,
+    where: str,
+    dt: float | None = None,
+    rounding: str | None = None,
+    context: str = "",
+) -> Channel:
     """The channel keys of a TOML table (an ``[[edges]]`` table or ``[network]``), unchecked.
 
-    Only :data:`CHANNEL_KEYS` are read; the caller checks the table's other keys.
+    Only :data:`CHANNEL_KEYS` and :data:`CHANNEL_SECONDS_KEYS` are read; the caller checks the
+    table's other keys. A key in seconds (``jitter_s``, ...) becomes steps of ``dt`` by
+    :func:`predsync.timebase.steps_of_key` with ``rounding`` (the rule of ``delay_s``).
     """
+    from predsync.timebase import steps_of_key
+
     vals = {key: t[key] for key in CHANNEL_KEYS if key in t}
+    for key, low in CHANNEL_STEP_MINIMUM.items():
+        if f"{key}_s" in t:
+            vals[key] = steps_of_key(
+                t, key, dt, rounding=rounding, where=where, context=context, minimum=low
+            )
     if "burst" in vals:
         vals["burst"] = _burst_from_table(vals["burst"], f"{where}.burst")
     return Channel(**vals)
 
 
-def network_from_table(t: Any) -> Network:
-    """The ``[network]`` section of a scenario file (unchecked: :func:`check_network`)."""
+def network_from_table(t: Any, dt: float | None = None, rounding: str | None = None) -> Network:
+    """The ``[network]`` section of a scenario file (unchecked: :func:`check_network`); its
+    keys in seconds become steps of ``dt`` with the scenario's ``rounding``."""
     if not isinstance(t, Mapping):
         raise ScenarioError(f"network: expected a table ([network]), got {validation.describe(t)}")
     validation.check_keys(t, NETWORK_KEYS, "network", error=ScenarioError)
-    return Network(seed=t.get("seed", 0), defaults=channel_from_table(t, "network"))
+    return Network(seed=t.get("seed", 0), defaults=channel_from_table(t, "network", dt, rounding))
 
 
 def channel_to_toml(ch: Channel | None) -> list[str]:

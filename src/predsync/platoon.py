@@ -127,11 +127,12 @@ class PlatoonSpec:
 
 
 def _periods(seconds: float, dt: float, where: str) -> int:
-    """``seconds`` as a whole number of periods ``dt`` (0 stays 0; else the exact-multiple rule
-    of :func:`predsync.timebase.delay_steps`, no rounding)."""
+    """``seconds`` (``>= 0``) as a whole number of periods ``dt``: the rule of every key in
+    seconds, :func:`predsync.timebase.delay_steps` with ``minimum=0``, no rounding."""
     from predsync.timebase import delay_steps
 
-    return 0 if seconds == 0 else delay_steps(seconds, dt, where=where, key=where)
+    what = where.replace("_", " ")
+    return delay_steps(seconds, dt, key=where, minimum=0, what=what, steps_key=where)
 
 
 @dataclass(frozen=True)
@@ -523,15 +524,21 @@ def platoon_toml(spec: PlatoonSpec | None = None, network: V2VNetwork | None = N
             "",
             "[network]",
             f"# {network.title}",
-            "# (illustrative V2V figures: docs/platoon.md#networks). Keys in periods of",
-            f"# dt = {ms:g} ms; the design bound is {rule}.",
+            "# (illustrative V2V figures: docs/platoon.md#networks). Times in seconds, whole",
+            f"# periods of dt = {ms:g} ms; the design bound is {rule}.",
             f"seed = {sc.network.seed}",
         ]
+        seconds = {  # the keys in steps written as the seconds they were given in
+            "jitter": f"jitter_s = {_fmt_float(network.jitter_s)}",
+            "margin": f"margin_s = {_fmt_float(network.margin_s)}",
+        }
         notes = {
             "jitter": f"  # extra delay uniform in 0..{ch.jitter} periods: 0-{ch.jitter * ms:g} ms",
             "loss": "  # Bernoulli loss per message",
             "margin": f"  # the bound tolerates {ch.margin} lost messages in a row",
             "burst": "  # Gilbert-Elliott, stepped per message",
         }
-        out += [ln + notes.get(ln.split(" ")[0], "") for ln in channel_to_toml(ch)]
+        for ln in channel_to_toml(ch):
+            key = ln.split(" ")[0]
+            out.append(seconds.get(key, ln) + notes.get(key, ""))
     return "\n".join(out) + "\n"

@@ -118,8 +118,9 @@ _PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method", "
 # "time, continuous models and references" below
 _TOP_KEYS += ("dt", "rounding")
 _EXO_KEYS += ("continuous",)
-_AGENT_KEYS += ("F", "continuous")
-_EDGE_KEYS += ("delay_s", "rounding")
+_AGENT_KEYS += ("F", "continuous", "clock_offset_s")
+_EDGE_SECONDS_KEYS: tuple[str, ...] = ("delay_s", *_net.CHANNEL_SECONDS_KEYS)
+_EDGE_KEYS += (*_EDGE_SECONDS_KEYS, "rounding")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -464,13 +465,10 @@ def _validate_network_use(sc: Scenario) -> None:
         )
 
 
-def _edge_channel_from_table(t: Mapping, where: str) -> _net.Channel | None:
-    ch = _net.channel_from_table(t, where)
-    return ch if ch.given() else None
-
-
-def _network_from_dict(data: Mapping) -> _net.Network | None:
-    return None if "network" not in data else _net.network_from_table(data["network"])
+def _network_from_dict(
+    data: Mapping, dt: float | None = None, rounding: str | None = None
+) -> _net.Network | None:
+    return None if "network" not in data else _net.network_from_table(data["network"], dt, rounding)
 
 
 def _network_lines(sc: Scenario) -> list[str]:
@@ -528,8 +526,8 @@ def _time_from_table(data: Mapping) -> tuple[float | None, str | None]:
     rounding = _rounding(data.get("rounding"), "rounding")
     if rounding is not None and dt is None:
         raise _fail(
-            "rounding: applies to delays in seconds (delay_s), which need the sampling period "
-            "dt; expected a top-level dt = ... (seconds)"
+            "rounding: applies to times in seconds (delay_s, jitter_s, ...), which need the "
+            "sampling period dt; expected a top-level dt = ... (seconds)"
         )
     return dt, rounding
 
@@ -541,14 +539,19 @@ def _exosystem_from_table(t: Mapping) -> Exosystem:
     return Exosystem(S=t["S"], F=t["F"], v0=t["v0"])
 
 
-def _agent_from_table(t: Mapping, where: str) -> Agent:
+def _agent_from_table(
+    t: Mapping, where: str, dt: float | None = None, rounding: str | None = None
+) -> Agent:
     """One ``[[agents]]`` table (or dict); with ``continuous = true`` its ``A``, ``B`` are
-    ``A_c``, ``B_c``."""
+    ``A_c``, ``B_c``; ``clock_offset_s`` (seconds) becomes ``clock_offset`` (steps of ``dt``)."""
     _check_keys(t, _AGENT_KEYS, where)
     for key in ("A", "B", "C"):
         if t.get(key) is None:
             raise _fail(f"{where}.{key}: required key is missing")
-    kw: dict[str, Any] = {k: t.get(k) for k in _AGENT_KEYS if k != "continuous"}
+    kw: dict[str, Any] = {
+        k: t.get(k) for k in _AGENT_KEYS if k not in ("continuous", "clock_offset_s")
+    }
+    kw["clock_offset"] = _clock_offset_from_table(t, where, dt, rounding)
     if _flag(t.get("continuous", False), f"{where}.continuous"):
         kw["A_c"], kw["B_c"] = kw["A"], kw["B"]
         kw["A"] = kw["B"] = None
@@ -556,31 +559,31 @@ def _agent_from_table(t: Mapping, where: str) -> Agent:
 
 
 def _edge_from_table(t: Mapping, where: str, dt: float | None, rounding: str | None) -> Edge:
-    """One ``[[edges]]`` table (or dict): ``delay`` in steps or ``delay_s`` in seconds."""
+    """One ``[[edges]]`` table (or dict): ``delay`` in steps or ``delay_s`` in seconds, and
+    the channel keys, each in steps or in seconds (``jitter_s``, ...; docs/time.md)."""
     _check_keys(t, _EDGE_KEYS, where)
     for key in ("from", "to"):
         if key not in t:
             raise _fail(f"{where}.{key}: required key is missing")
-    if "delay" in t and "delay_s" in t:
+    context = f"edge {t['from']!s} -> {t['to']!s}"
+    if "rounding" in t and not any(k in t for k in _EDGE_SECONDS_KEYS):
         raise _fail(
-            f"{where}: expected one of delay (steps) and delay_s (seconds), got both "
-            f"(edge {t['from']!s} -> {t['to']!s})"
+            f"{where}.rounding: applies to the keys in seconds ({', '.join(_EDGE_SECONDS_KEYS)}), "
+            "not to keys in steps"
         )
-    if "delay_s" in t:
-        delay = timebase.delay_steps(
-            t["delay_s"],
-            dt,
-            rounding=_rounding(t.get("rounding"), f"{where}.rounding") or rounding,
-            where=where,
-            context=f"edge {t['from']!s} -> {t['to']!s}",
-        )
-    elif "delay" in t:
-        if "rounding" in t:
-            raise _fail(f"{where}.rounding: applies to delay_s (seconds), not to delay (steps)")
-        delay = t["delay"]
-    else:
+    rounding = _rounding(t.get("rounding"), f"{where}.rounding") or rounding
+    delay = timebase.steps_of_key(t, "delay", dt, rounding=rounding, where=where, context=context)
+    if delay is None:
         raise _fail(f"{where}.delay: required key is missing")
-    return Edge(t["from"], t["to"], delay, t.get("weight", 1.0), _edge_channel_from_table(t, where))
+    ch = _net.channel_from_table(t, where, dt, rounding, context)
+    return Edge(t["from"], t["to"], delay, t.get("weight", 1.0), ch if ch.given() else None)
+
+
+def _clock_offset_from_table(t: Mapping, where: str, dt: float | None, rounding: str | None) -> Any:
+    """``clock_offset`` (steps) or ``clock_offset_s`` (seconds) of an ``[[agents]]`` table."""
+    return timebase.steps_of_key(
+        t, "clock_offset", dt, rounding=rounding, where=where, minimum=-validation.MAX_DELAY
+    )
 
 
 @functools.lru_cache(maxsize=4096)
@@ -689,7 +692,7 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         raise _fail("agents: expected at least one agent ([[agents]] table with A, B, C)")
     agents = []
     for i, t in enumerate(_array_of_tables(data["agents"], "agents"), 1):
-        agents.append(_agent_from_table(t, f"agents[{i}]"))
+        agents.append(_agent_from_table(t, f"agents[{i}]", dt, rounding))
     if "edges" not in data:
         raise _fail("edges: expected at least one edge ([[edges]] table with from, to, delay)")
     edges = []
@@ -706,7 +709,7 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         edges=tuple(edges),
         protocol=protocol,
         dt=dt,
-        network=_network_from_dict(data),
+        network=_network_from_dict(data, dt, rounding),
     )
     return validate(sc, allow_cycles=allow_cycles)
 
@@ -882,7 +885,7 @@ def dump_scenario(sc: Scenario, *, comment: str | None = None) -> str:
 # --------------------------------------------------------------------------- constructors
 
 
-def _agent_from_any(obj: Any, i: int) -> Agent:
+def _agent_from_any(obj: Any, i: int, dt: float | None = None) -> Agent:
     where = f"agents[{i}]"
     if isinstance(obj, Agent):
         return obj
@@ -891,7 +894,7 @@ def _agent_from_any(obj: Any, i: int) -> Agent:
     if is_statespace(obj):
         return agent_from_statespace(obj, where)
     if isinstance(obj, Mapping):
-        return _agent_from_table(obj, where)
+        return _agent_from_table(obj, where, _time_dt(dt))
     raise _fail(
         f"{where}: expected a dict with A, B, C (and optional K, L, x0, xi0, xhat0, name, F, "
         "continuous), an "
@@ -982,7 +985,7 @@ def scenario_from_arrays(
     >>> sc.delays(), sc.weights()
     ({(0, 1): 2, (1, 2): 3}, {(0, 1): 1.0, (1, 2): 0.5})
     """
-    ags = [_agent_from_any(a, i) for i, a in enumerate(agents, 1)]
+    ags = [_agent_from_any(a, i, dt) for i, a in enumerate(agents, 1)]
     eds = [_edge_from_any(e, k, dt) for k, e in enumerate(edges)]
     return _build(
         S, F, v0, ags, eds, steps=steps, beta=beta, controller=controller, q_weight=q_weight,

@@ -34,7 +34,7 @@ predsync.errors.ScenarioError: edges[0].delay_s: 0.045 s is 4.5 sampling periods
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +50,7 @@ __all__ = [
     "MAX_INTERSAMPLE",
     "check_dt",
     "delay_steps",
+    "steps_of_key",
     "zoh",
     "discretize_exosystem",
     "time_of",
@@ -99,23 +100,29 @@ def delay_steps(
     where: str = "edges[0]",
     context: str = "",
     key: str | None = None,
+    minimum: int = 1,
+    what: str = "delay",
+    steps_key: str = "delay",
     error: type[PredsyncError] = ScenarioError,
 ) -> int:
-    """The delay ``delay_s`` (seconds) in sampling periods: ``tau = delay_s / dt`` steps.
+    """The time ``delay_s`` (seconds) in sampling periods: ``tau = delay_s / dt`` steps.
 
     The rule (docs/time.md#delays-in-seconds): with ``x = delay_s / dt`` and ``n`` the integer
-    nearest to ``x``, a delay with ``|x - n| <= MULTIPLE_RTOL max(1, x)`` is an exact multiple
-    and gives ``n`` whatever ``rounding`` says. Any other delay needs ``rounding``:
+    nearest to ``x``, a time with ``|x - n| <= MULTIPLE_RTOL max(1, |x|)`` is an exact multiple
+    and gives ``n`` whatever ``rounding`` says. Any other time needs ``rounding``:
     ``"ceil"`` gives ``ceil(x)`` (never shorter than the real delay: what a receiver that
     waits for the message sees), ``"nearest"`` gives ``floor(x + 1/2)``. The result must be
-    in ``1..MAX_DELAY``.
+    in ``minimum..MAX_DELAY``. The same rule converts every key in seconds of a scenario
+    (``delay_s``, and the channel keys ``jitter_s``, ``true_delay_s``, ``margin_s``,
+    ``bound_s`` and the agents' ``clock_offset_s``, :func:`steps_of_key`).
 
     Parameters
     ----------
     delay_s : float
-        The delay in seconds, ``> 0``.
+        The time in seconds: ``> 0`` when ``minimum >= 1``, ``>= 0`` when ``minimum == 0``,
+        any finite number when ``minimum < 0``.
     dt : float or None
-        The sampling period; ``None`` refuses the delay (seconds need a ``dt``).
+        The sampling period; ``None`` refuses the time (seconds need a ``dt``).
     rounding : {None, "ceil", "nearest"}
     where : str
         The edge, as in messages (``edges[3]``); the key ``delay_s`` is appended.
@@ -123,11 +130,18 @@ def delay_steps(
         Shown in parentheses (``edge 2 -> 3``).
     key : str, optional
         The whole field name instead of ``<where>.delay_s``.
+    minimum : int, default 1
+        The smallest number of steps accepted (``1`` for a delay, ``0`` for a jitter or a
+        margin, ``-MAX_DELAY`` for a clock offset).
+    what, steps_key : str
+        The quantity and its key in steps, as named in messages (``"delay"``, ``"delay"``).
 
     Examples
     --------
     >>> delay_steps(0.2, 0.02), delay_steps(0.049, 0.01, rounding="nearest")
     (10, 5)
+    >>> delay_steps(0.0, 0.01, minimum=0), delay_steps(-0.03, 0.01, minimum=-MAX_DELAY)
+    (0, -3)
     >>> delay_steps(0.1, None)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
@@ -139,27 +153,27 @@ def delay_steps(
     ctx = f" ({context})" if context else ""
     if dt is None:
         raise error(
-            f"{key}: a delay in seconds needs the sampling period dt (top-level dt = ... in "
-            f"seconds), or give the delay in steps (delay = ...){ctx}"
+            f"{key}: a {what} in seconds needs the sampling period dt (top-level dt = ... in "
+            f"seconds), or give the {what} in steps ({steps_key} = ...){ctx}"
         )
     if rounding is not None and rounding not in DELAY_ROUNDING:
         opts = " or ".join(f'"{r}"' for r in DELAY_ROUNDING)
         raise error(f"{where}.rounding: expected {opts}, got {describe(rounding)}{ctx}")
+    sign = " > 0" if minimum >= 1 else " >= 0" if minimum == 0 else ""
+    expected = f"expected a {what} in seconds, a{' finite' if not sign else ''} number{sign}"
     if not is_number(delay_s):
-        raise error(
-            f"{key}: expected a delay in seconds, a number > 0, got {describe(delay_s)}{ctx}"
-        )
+        raise error(f"{key}: {expected}, got {describe(delay_s)}{ctx}")
     d = to_float(delay_s)
-    if not (math.isfinite(d) and d > 0):
-        raise error(f"{key}: expected a delay in seconds, a number > 0, got {delay_s}{ctx}")
+    if not (math.isfinite(d) and (d > 0 if minimum >= 1 else d >= 0 if minimum == 0 else True)):
+        raise error(f"{key}: {expected}, got {delay_s}{ctx}")
     x = d / dt
-    if not x <= MAX_DELAY + 1:
+    if not minimum - 1 <= x <= MAX_DELAY + 1:
+        bound = f"at least {minimum:,}" if x < 0 else f"at most {MAX_DELAY:,}"
         raise error(
-            f"{key}: {d:g} s is {x:.4g} sampling periods (dt = {dt:g} s); expected at most "
-            f"{MAX_DELAY:,}{ctx}"
+            f"{key}: {d:g} s is {x:.4g} sampling periods (dt = {dt:g} s); expected {bound}{ctx}"
         )
     n = math.floor(x + 0.5)
-    if abs(x - n) <= MULTIPLE_RTOL * max(1.0, x):
+    if abs(x - n) <= MULTIPLE_RTOL * max(1.0, abs(x)):
         steps = n
     elif rounding == "ceil":
         steps = math.ceil(x)
@@ -170,12 +184,68 @@ def delay_steps(
             f"{key}: {d:g} s is {x:.6g} sampling periods (dt = {dt:g} s), not a whole number; "
             f'expected a multiple of dt, or set rounding = "ceil" or "nearest"{ctx}'
         )
-    if not 1 <= steps <= MAX_DELAY:
+    if not minimum <= steps <= MAX_DELAY:
+        span = (
+            f"at least one sampling period, 1..{MAX_DELAY:,}"
+            if minimum == 1
+            else f"{minimum:,}..{MAX_DELAY:,}"
+        )
         raise error(
-            f"{key}: {d:g} s is {steps} steps after rounding (dt = {dt:g} s); expected at least "
-            f"one sampling period, 1..{MAX_DELAY:,} steps{ctx}"
+            f"{key}: {d:g} s is {steps} steps after rounding (dt = {dt:g} s); expected "
+            f"{span} steps{ctx}"
         )
     return int(steps)
+
+
+def steps_of_key(
+    t: Mapping,
+    key: str,
+    dt: float | None,
+    *,
+    rounding: str | None,
+    where: str,
+    context: str = "",
+    minimum: int = 1,
+    what: str | None = None,
+    error: type[PredsyncError] = ScenarioError,
+) -> Any:
+    """The value of the step key ``key`` of a table, or of its twin in seconds ``key_s``
+    converted by :func:`delay_steps`; ``None`` when neither is given.
+
+    Both keys at once are refused in one line naming both. The value of ``key`` itself is
+    returned unchecked (the scenario's validation checks it).
+
+    Examples
+    --------
+    >>> steps_of_key({"jitter_s": 0.03}, "jitter", 0.01, rounding=None, where="network",
+    ...              minimum=0)
+    3
+    >>> steps_of_key({"margin": 2}, "margin", None, rounding=None, where="network")
+    2
+    >>> steps_of_key({"bound": 4, "bound_s": 0.04}, "bound", 0.01, rounding=None,
+    ...              where="edges[1]")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.errors.ScenarioError: edges[1]: expected one of bound (steps) and bound_s ...
+    """
+    skey = f"{key}_s"
+    ctx = f" ({context})" if context else ""
+    if key in t and skey in t:
+        raise error(f"{where}: expected one of {key} (steps) and {skey} (seconds), got both{ctx}")
+    if skey not in t:
+        return t.get(key)
+    return delay_steps(
+        t[skey],
+        dt,
+        rounding=rounding,
+        where=where,
+        context=context,
+        key=f"{where}.{skey}",
+        minimum=minimum,
+        what=key.replace("_", " ") if what is None else what,
+        steps_key=key,
+        error=error,
+    )
 
 
 def zoh(A_c: Any, B_c: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
