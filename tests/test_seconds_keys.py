@@ -319,3 +319,72 @@ def test_n_periods_in_seconds_load_as_n(kn, dt):
     if table == "network" and key == "bound":
         body = body.replace("delay = 3", "delay = 1", 1).replace("delay = 2", "delay = 1", 1)
     assert _value(loads_scenario(body, "x.toml"), table, key) == n
+
+
+#: the rows of docs/scenario-format.md (error messages of the keys in seconds), exactly
+DOCUMENTED = [
+    (dict(edge0="jitter = 1\njitter_s = 0.01"),
+     "edges[0]: expected one of jitter (steps) and jitter_s (seconds), got both (edge 0 -> 1)"),
+    (dict(network="margin = 1\nmargin_s = 0.01"),
+     "network: expected one of margin (steps) and margin_s (seconds), got both"),
+    (dict(agent1="clock_offset = 1\nclock_offset_s = 0.01"),
+     "agents[1]: expected one of clock_offset (steps) and clock_offset_s (seconds), got both"),
+    (dict(edge0="jitter_s = 0.02", dt=None),
+     "edges[0].jitter_s: a jitter in seconds needs the sampling period dt (top-level dt = ... "
+     "in seconds), or give the jitter in steps (jitter = ...) (edge 0 -> 1)"),
+    (dict(network="margin_s = 0.064"),
+     "network.margin_s: 0.064 s is 6.4 sampling periods (dt = 0.01 s), not a whole number; "
+     'expected a multiple of dt, or set rounding = "ceil" or "nearest"'),
+    (dict(edge0="jitter_s = -0.01"),
+     "edges[0].jitter_s: expected a jitter in seconds, a number >= 0, got -0.01 (edge 0 -> 1)"),
+    (dict(edge0="true_delay_s = 0"),
+     "edges[0].true_delay_s: expected a true delay in seconds, a number > 0, got 0 (edge 0 -> 1)"),
+    (dict(edge1='jitter = 1\nrounding = "ceil"'),
+     "edges[1].rounding: applies to the keys in seconds (delay_s, jitter_s, true_delay_s, "
+     "margin_s, bound_s), not to keys in steps"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("kw", "expected"), DOCUMENTED)
+def test_the_documented_messages(kw, expected, tmp_path, capsys):
+    body = text(**kw)
+    if kw.get("dt", DT) is None:
+        body = body.replace("dt = ", "# dt = ")
+    assert (
+        _cli_error(body, tmp_path, capsys) == f"predsync: error: {tmp_path / 's.toml'}: {expected}"
+    )
+
+
+def _doc_section() -> str:
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "time.md").read_text()
+    return doc.split("{#keys-in-seconds}")[1].split("\n## ")[0]
+
+
+def test_the_example_of_the_docs_is_what_analyze_prints(tmp_path):
+    sec = _doc_section()
+    toml = sec.split("```toml\n")[1].split("```")[0]
+    quoted = sec.split("```text\n")[1].split("```")[0].splitlines()
+    (tmp_path / "v2v.toml").write_text(toml)
+    res = subprocess.run(
+        [sys.executable, "-m", "predsync", "analyze", "v2v.toml"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    printed = res.stdout.splitlines()
+    assert printed[:5] == quoted[:5]
+    start = printed.index(quoted[6])
+    assert printed[start : start + len(quoted) - 6] == quoted[6:]
+    # and the keys in steps the text says it stands for give the same scenario
+    steps = (
+        toml.replace("clock_offset_s = 0.02", "clock_offset = 2")
+        .replace("delay_s = 0.045", "delay = 5")
+        .replace("jitter_s = 0.02", "jitter = 2")
+        .replace("true_delay_s = 0.06", "true_delay = 6")
+        .replace("bound_s = 0.09", "bound = 9")
+        .replace("jitter_s = 0.01", "jitter = 1")
+        .replace("margin_s = 0.02", "margin = 2")
+        .replace("delay_s = 0.03", "delay = 3")
+        .replace("delay_s = 0.05", "delay = 5")
+    )
+    assert "_s =" not in steps
+    assert scenario_diff(loads_scenario(toml, "v2v.toml"), loads_scenario(steps, "v2v.toml")) == []
