@@ -34,7 +34,6 @@ __all__ = [
     "GAIN_METHODS",
     "RECEIVE",
     "SEND",
-    "LIVE_RECEIVE",
     "DELAY_ROUNDING",
     "GAIN_CONVENTIONS",
     "METHOD_CHOICES",
@@ -74,8 +73,6 @@ RECEIVE: tuple[str, ...] = ("freshest", "playout", "nominal")
 #: send modes of the exact method: the full window every step, or after exactness only the
 #: last entries (the loss-tolerant shift register, docs/networks.md#load-under-bounds)
 SEND: tuple[str, ...] = ("full", "shift")
-#: receive policies of the live runtime (``predsync live --receive``; default ``playout``)
-LIVE_RECEIVE: tuple[str, ...] = ("playout", "freshest", "nominal")
 #: how a delay in seconds that is not a multiple of ``dt`` becomes steps
 #: (:func:`predsync.timebase.delay_steps`): up (never shorter than the real delay) or nearest
 DELAY_ROUNDING: tuple[str, ...] = ("ceil", "nearest")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from predsync.cli._common import positive_int, print_json
 from predsync.errors import PredsyncError
-from predsync.vocabulary import CONTROLLERS, LIVE_RECEIVE, METHODS
+from predsync.vocabulary import CONTROLLERS, METHODS, RECEIVE
 
 
 def _duration(text: str) -> int:
@@ -75,11 +75,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=CONTROLLERS, default=None, help="state or output")
     p.add_argument(
         "--receive",
-        choices=LIVE_RECEIVE,
+        choices=RECEIVE,
         default="playout",
         help=(
-            "playout: use the message stamped k - tau_bar, else the freshest older (default); "
-            "freshest: the newest message at least tau old"
+            "receive policy (docs/networks.md), over messages held until their stamp plus the "
+            "nominal delay: playout (default: the message stamped k - tau_bar, else the "
+            "freshest older), freshest (the newest, read by its age), nominal (the latest "
+            "arrival read as tau old)"
         ),
     )
     p.add_argument("--out", metavar="DIR", help="output directory (live.nc, logs/, index.html)")

@@ -93,13 +93,13 @@ def run_live(
     from predsync.live.replay import max_difference, replay, usage_mismatches
     from predsync.live.spec import node_specs
     from predsync.live.transport import MAX_DOMAIN, check_config, claim_domain, pick_domain
-    from predsync.vocabulary import LIVE_RECEIVE, check_choice, check_controller, check_method
+    from predsync.vocabulary import RECEIVE, check_choice, check_controller, check_method
 
     check_method(method)
     if method == "delay-free":
         raise PredsyncError("--method delay-free: has no channel (delay 0); a live run needs one")
     controller = check_controller(controller or scenario.protocol.controller)
-    check_choice(receive, LIVE_RECEIVE, "--receive")
+    check_choice(receive, RECEIVE, "--receive")
     check_choice(on_crash, ("stop", "continue"), "--on-crash")
     from predsync.live.plant import plant_factory
 
