@@ -1,14 +1,14 @@
-"""Designing a fleet of distinct models: predsync.design against a bare scipy loop.
+"""Designing a fleet of distinct models: predsync.theory.design against a bare scipy loop.
 
     .venv/bin/python benchmarks/bench_design_fleet.py [--models 10000] [--n 3] [--q 4] [--smoke]
 
-``--models`` distinct random agents (``predsync.generate.random_agent``: ``n`` states, one
+``--models`` distinct random agents (``predsync.scenario.generate.random_agent``: ``n`` states, one
 input, one output; ``A`` scaled to spectral radius in [0.5, 1.3]) on a chain, exosystem of
 dimension ``q``. Timed, in this process, alternating, medians of ``--repeats``:
 
 * ``predsync.design(scenario)``: everything (PBH tests of Assumption 2, regulator equations
   (4), the controller and the observer Riccati equations, Schur checks, Lemma 2), the models
-  designed in stacks (predsync.batched_linalg);
+  designed in stacks (predsync.theory.batched_linalg);
 * the bare loop ``scipy.linalg.solve_discrete_are(A_i, B_i, I, I)`` over the same models:
   one Riccati equation per model, nothing else (the yardstick of the target: design in at
   most half its time);
@@ -49,9 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     import control
     from scipy.linalg import solve_discrete_are
 
-    from predsync.design import design
-    from predsync.generate import random_agent, random_exosystem
-    from predsync.model import Edge, Scenario
+    from predsync.scenario.generate import random_agent, random_exosystem
+    from predsync.scenario.model import Edge, Scenario
+    from predsync.theory.design import design
 
     rng = np.random.default_rng(args.seed)
     agents = tuple(random_agent(args.n, 1, rng) for _ in range(args.models))
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.models} distinct models, n = {args.n}, m = p = 1, q = {args.q} "
         f"(medians of {args.repeats}; OPENBLAS_NUM_THREADS={threads})"
     )
-    print(f"  predsync.design (everything)              {med['design']:8.2f} s")
+    print(f"  predsync.theory.design (everything)              {med['design']:8.2f} s")
     print(f"  bare scipy solve_discrete_are, 1 / model  {med['bare_scipy_1']:8.2f} s")
     print(f"  bare scipy solve_discrete_are, 2 / model  {med['bare_scipy_2']:8.2f} s")
     print(

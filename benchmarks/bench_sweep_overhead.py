@@ -85,7 +85,7 @@ def _loop(tasks) -> tuple[float, list[float], float]:
 
 def _warm_imports() -> None:
     """Import the simulation on a worker (returns nothing: a module cannot be pickled)."""
-    import predsync.simulate  # noqa: F401
+    import predsync.simulation.simulate  # noqa: F401
 
 
 def _sweep(study, workers: int) -> tuple[float, float, dict]:

@@ -1,7 +1,7 @@
 """Network numbers (Definition 1, Lemma 1, Table 1) against brute-force path enumeration.
 
 Every expected number here comes from enumerating all directed paths with a plain
-depth-first search written in this file, never from predsync.analysis itself.
+depth-first search written in this file, never from predsync.theory.analysis itself.
 """
 
 from __future__ import annotations
@@ -12,10 +12,12 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from predsync import analysis
-from predsync.design import coupling_rho, spectral_radius, weighted_in_degrees
-from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-from predsync.scenarios import PAPER_DELAYS
+from predsync.core.errors import ScenarioError
+from predsync.scenario import graph
+from predsync.scenario.builtin import PAPER_DELAYS
+from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
+from predsync.theory import analysis
+from predsync.theory.design import coupling_rho, spectral_radius, weighted_in_degrees
 
 # --------------------------------------------------------------------------- brute force
 
@@ -295,17 +297,17 @@ def test_definition1_is_short_or_undefined_when_paths_miss_N():
 
 def test_find_cycle_and_refusal():
     cyc = {(0, 1): 1, (1, 2): 1, (2, 3): 1, (3, 1): 1}
-    found = analysis.find_cycle(cyc)
+    found = graph.find_cycle(cyc)
     assert found is not None and sorted(found) == [1, 2, 3]
-    with pytest.raises(analysis.ScenarioError, match="--make-acyclic"):
+    with pytest.raises(ScenarioError, match="--make-acyclic"):
         analysis.horizons(cyc)
 
 
 @SETTINGS
 @given(random_digraphs())
-def test_acyclic_subgraph_is_dag_and_keeps_reachability(graph):
-    N, delays = graph
-    kept, dropped = analysis.acyclic_subgraph(delays, range(N + 1))
+def test_acyclic_subgraph_is_dag_and_keeps_reachability(digraph):
+    N, delays = digraph
+    kept, dropped = graph.acyclic_subgraph(delays, range(N + 1))
     g = nx.DiGraph(list(delays))
     g.add_nodes_from(range(N + 1))
     h = nx.DiGraph(list(kept))

@@ -12,12 +12,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync.design import design
-from predsync.engines.batched import BatchedEngine, run_batched
-from predsync.engines.reference import run_reference
-from predsync.generate import random_scenario
-from predsync.scenarios import paper_example
-from predsync.vocabulary import METHODS
+from predsync.core.vocabulary import METHODS
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.generate import random_scenario
+from predsync.simulation.engines.batched import BatchedEngine, run_batched
+from predsync.simulation.engines.reference import run_reference
+from predsync.theory.design import design
 
 RTOL = 1e-10
 
@@ -153,7 +153,7 @@ def test_steady_phase_holds_last_entry_histories():
 def literal_observers(sc, d, K):
     """xi_i(k) from eqs. (17)-(22) written out per edge and per window entry."""
     N, q, S, beta = sc.N, sc.q, sc.exosystem.S, d.beta
-    from predsync.analysis import analyze_network
+    from predsync.theory.analysis import analyze_network
 
     w = analyze_network(sc.delays(), q, N).w
     ins = {i: sc.in_edges(i) for i in range(1, N + 1)}

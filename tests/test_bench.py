@@ -1,15 +1,16 @@
-"""``predsync.bench``: the steady-phase profile continues the simulation it times, exactly."""
+"""``predsync.bench.engines``: the steady-phase profile continues the simulation it times,
+exactly."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from predsync.bench import profile_engines, profile_steady
-from predsync.design import design
-from predsync.engines.batched import BatchedEngine
-from predsync.errors import PredsyncError
-from predsync.generate import random_scenario
+from predsync.bench.engines import profile_engines, profile_steady
+from predsync.core.errors import PredsyncError
+from predsync.scenario.generate import random_scenario
+from predsync.simulation.engines.batched import BatchedEngine
+from predsync.theory.design import design
 
 
 def _steady_engines(N: int = 30, seed: int = 3):
@@ -85,7 +86,7 @@ def test_profile_steady_on_a_generated_scenario():
 
 def test_bench_estimate_covers_what_a_run_holds():
     """The estimate against the engine's own buffers and records on a generated scenario."""
-    from predsync.bench import _bench_scenario, bench_memory_bytes
+    from predsync.bench.engines import _bench_scenario, bench_memory_bytes
 
     N, K, depth, q, delays = 400, 120, 8, 3, (1, 6)
     sc = _bench_scenario(N, depth, q, 3.0, delays, 0, K)
@@ -135,8 +136,8 @@ def test_absurd_sizes_are_refused_in_one_line_before_allocating(argv, tmp_path):
 
 
 def test_from_file_runs_the_same_scenario_in_fresh_processes(tmp_path):
-    from predsync.bench import run_from_file
-    from predsync.scenario_io import load_scenario
+    from predsync.bench.engines import run_from_file
+    from predsync.scenario.files import load_scenario
 
     keep = tmp_path / "fleet.toml"
     res = run_from_file(
@@ -163,7 +164,7 @@ def test_from_file_runs_the_same_scenario_in_fresh_processes(tmp_path):
 
 
 def test_peer_bench_agrees_with_the_exact_method():
-    from predsync.bench import run_peer
+    from predsync.bench.engines import run_peer
     from predsync.cli.bench import format_peer
 
     res = run_peer(sizes=(6, 12), steps=40, repeats=1)
@@ -176,7 +177,7 @@ def test_peer_bench_agrees_with_the_exact_method():
 
 
 def test_peer_bench_refuses_a_system_that_does_not_fit():
-    from predsync.bench import run_peer
+    from predsync.bench.engines import run_peer
 
     with pytest.raises(PredsyncError, match=r"^bench --peer control: N = 12: .* need about"):
         run_peer(sizes=(12,), steps=10, repeats=1, limit=1000)

@@ -1,6 +1,6 @@
-"""Lemma 1's certificate over all edges at once (predsync.certificate) against the test written
-edge by edge, as in docs/theory.md#exactness-test: from a recorded history and during the run
-without one, on the paper example, random DAGs, random arrays and real networks."""
+"""Lemma 1's certificate over all edges at once (predsync.theory.certificate) against the test
+written edge by edge, as in docs/theory.md#exactness-test: from a recorded history and during
+the run without one, on the paper example, random DAGs, random arrays and real networks."""
 
 from __future__ import annotations
 
@@ -12,18 +12,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync.certificate import (
+from predsync.cli import main
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.channels import Burst, Channel, Network
+from predsync.scenario.generate import random_initial_states, random_scenario
+from predsync.simulation.simulate import simulate
+from predsync.theory.certificate import (
     EXACT_RTOL,
     NEVER,
     Certifier,
     errors_of_history,
     exactness_of_history,
 )
-from predsync.cli import main
-from predsync.generate import random_initial_states, random_scenario
-from predsync.network import Burst, Channel, Network
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
 
 
 def per_edge(P: np.ndarray, t: int, xi_i: np.ndarray) -> int | None:
@@ -168,7 +168,7 @@ def test_real_networks(seed, N, jitter, loss, margin, burst):
 def test_cli_summary_is_the_full_records(tmp_path, capsys):
     """``predsync run`` keeps no prediction history unless --out: the same certificate."""
     sc = random_initial_states(random_scenario(N=12, depth=4, seed=3, steps=80), 3)
-    from predsync.scenario_io import dump_scenario
+    from predsync.scenario.files import dump_scenario
 
     path = tmp_path / "s.toml"
     path.write_text(dump_scenario(sc))

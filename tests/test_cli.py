@@ -47,7 +47,7 @@ def test_generate_refuses_its_output_before_generating(tmp_path, capsys, monkeyp
     def never(**kwargs):
         raise AssertionError("generated before the output was checked")
 
-    monkeypatch.setattr("predsync.generate.random_scenario", never)
+    monkeypatch.setattr("predsync.scenario.generate.random_scenario", never)
     argv = ["generate", "layered", "--agents", "2000", "--out"]
     for out, needle in ((tmp_path, "is a directory"), ("/dev/full", "is a character device")):
         assert main([*argv, str(out)]) == 2
@@ -60,7 +60,7 @@ def test_written_files_get_the_usual_permissions(tmp_path):
     """Atomic writes go through mkstemp (mode 0600); the result must be as open() makes it."""
     import os
 
-    from predsync.fileio import write_atomic
+    from predsync.core.fileio import write_atomic
 
     old = os.umask(0o022)
     try:
@@ -91,8 +91,8 @@ def test_run_output_scales_with_the_network(tmp_path, capsys):
     """A summary of a few lines for any N; the per-edge table only for <= 20 edges or --verbose."""
     import re
 
-    from predsync.generate import random_scenario
-    from predsync.simulate import simulate
+    from predsync.scenario.generate import random_scenario
+    from predsync.simulation.simulate import simulate
 
     sc = random_scenario(
         N=40, depth=5, mean_in_degree=2.0, delay_range=(1, 6), q=2, p=1, n_range=(1, 3),

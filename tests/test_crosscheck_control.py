@@ -3,11 +3,11 @@
 The closed loop of every observer protocol is linear and time-invariant once every delayed
 signal gets an explicit delay line (a shift register ``r_1(k+1) = s(k)``,
 ``r_l(k+1) = r_{l-1}(k)``, so ``r_tau(k) = s(k - tau)`` with zero prehistory). The library
-builds that one big matrix in :mod:`predsync.peer` from the scenario and the design only (no
+builds that one big matrix in :mod:`predsync.bench.peer` from the scenario and the design only (no
 node or engine code); the tests simulate it with ``control.initial_response`` and compare
 ``x, xi, xhat, u, e`` with both engines to 1e-9. The library's builder is itself checked
 against the builder this file keeps (written apart, for the comparison protocols) and, for
-the exact method, against :func:`predsync.bench.literal_exact`, the per-edge, per-window
+the exact method, against :func:`predsync.bench.engines.literal_exact`, the per-edge, per-window
 evaluation of eqs. (20)-(21).
 """
 
@@ -17,14 +17,14 @@ import control
 import numpy as np
 import pytest
 
-from predsync.bench import literal_exact
-from predsync.design import design
-from predsync.generate import random_initial_states, random_scenario
-from predsync.peer import augmented_system as library_system
-from predsync.peer import simulate_peer
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
-from predsync.vocabulary import ENGINES
+from predsync.bench.engines import literal_exact
+from predsync.bench.peer import augmented_system as library_system
+from predsync.bench.peer import simulate_peer
+from predsync.core.vocabulary import ENGINES
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.generate import random_initial_states, random_scenario
+from predsync.simulation.simulate import simulate
+from predsync.theory.design import design
 
 RTOL = 1e-9
 
@@ -45,7 +45,7 @@ class Layout:
 
 def augmented_system(sc, des, method: str, controller: str):
     """``(sys, x0, layout)``: the closed loop as ``control.ss(A, B, C, D, dt=1)``, written
-    apart from :func:`predsync.peer.augmented_system` (comparison protocols only)."""
+    apart from :func:`predsync.bench.peer.augmented_system` (comparison protocols only)."""
     S = np.asarray(sc.exosystem.S, float)
     F = np.asarray(sc.exosystem.F, float)
     q, N = sc.q, sc.N

@@ -9,7 +9,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync.design import (
+from predsync.core.errors import DesignError
+from predsync.scenario.builtin import (
+    OMEGA,
+    PAPER_ALPHAS,
+    PAPER_K,
+    PAPER_K_XI,
+    paper_agent_matrices,
+    paper_example,
+)
+from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
+from predsync.theory.design import (
     beta_range,
     choose_beta,
     coupling_rho,
@@ -20,16 +30,6 @@ from predsync.design import (
     observer_gain,
     solve_regulator,
     spectral_radius,
-)
-from predsync.errors import DesignError
-from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-from predsync.scenarios import (
-    OMEGA,
-    PAPER_ALPHAS,
-    PAPER_K,
-    PAPER_K_XI,
-    paper_agent_matrices,
-    paper_example,
 )
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -1,6 +1,6 @@
 """The exact method against a literal, per-edge evaluation of eqs. (17)-(22); Lemmas 1-2.
 
-``literal_exact`` below is written from the paper, independently of predsync.nodes
+``literal_exact`` below is written from the paper, independently of predsync.simulation.nodes
 (which keeps one prediction trajectory per agent, docs/theory.md#trajectory): every edge ``(i, r)``
 gets its own closed form (20) with matrix powers of ``S_hat_i`` and its own recursion
 (21) over ``s = 1..w_r``; the exosystem windows are (17)-(18); the observer is (19);
@@ -14,14 +14,14 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from predsync.analysis import analyze_network
-from predsync.design import design
-from predsync.engines.reference import ReferenceNetwork
-from predsync.errors import DesignError
-from predsync.generate import random_initial_states, random_scenario
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
-from predsync.vocabulary import ENGINES
+from predsync.core.errors import DesignError
+from predsync.core.vocabulary import ENGINES
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.generate import random_initial_states, random_scenario
+from predsync.simulation.engines.reference import ReferenceNetwork
+from predsync.simulation.simulate import simulate
+from predsync.theory.analysis import analyze_network
+from predsync.theory.design import design
 
 mpow = np.linalg.matrix_power
 

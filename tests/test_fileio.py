@@ -1,6 +1,6 @@
 """Output files: checked before a run, written atomically, never left half written.
 
-Unit tests of :mod:`predsync.fileio` (in process); the same guarantees through the CLI in
+Unit tests of :mod:`predsync.core.fileio` (in process); the same guarantees through the CLI in
 fresh processes are in ``tests/test_hardening.py``.
 """
 
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from predsync.errors import OutputError
-from predsync.fileio import (
+from predsync.core.errors import OutputError
+from predsync.core.fileio import (
     TEMP_PATTERN,
     atomic_path,
     check_output_dir,
@@ -120,7 +120,7 @@ def test_an_interrupted_write_leaves_the_target_and_no_temporary_file(tmp_path, 
 
 
 def test_oserror_of_a_write_is_one_line_naming_the_path(tmp_path, monkeypatch):
-    import predsync.fileio as fileio
+    import predsync.core.fileio as fileio
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -156,9 +156,9 @@ def test_sweep_removes_only_our_stale_temporary_files(tmp_path):
 _WRITER = textwrap.dedent(
     """
     import sys, time
-    from predsync.signals import signals_raise
-    from predsync.errors import Terminated
-    from predsync.fileio import atomic_path
+    from predsync.core.signals import signals_raise
+    from predsync.core.errors import Terminated
+    from predsync.core.fileio import atomic_path
     try:
         with signals_raise(), atomic_path(sys.argv[1]) as tmp:
             tmp.write_bytes(b"x" * 2**20)
@@ -201,7 +201,7 @@ def test_after_sigkill_the_next_run_sweeps_the_leftover(tmp_path):
     assert (tmp_path / tmp_name).exists()  # SIGKILL cannot be caught
     time.sleep(0.05)  # the next run starts after the leftover's last write
     res = subprocess.run(
-        [sys.executable, "-c", "from predsync.fileio import write_atomic; import sys; "
+        [sys.executable, "-c", "from predsync.core.fileio import write_atomic; import sys; "
          "write_atomic(sys.argv[1], 'k\\n')", str(tmp_path / "other.csv")],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
@@ -210,8 +210,8 @@ def test_after_sigkill_the_next_run_sweeps_the_leftover(tmp_path):
 
 
 def test_signals_raise_keeps_a_handler_only_when_asked():
-    from predsync.errors import Terminated
-    from predsync.signals import signals_raise
+    from predsync.core.errors import Terminated
+    from predsync.core.signals import signals_raise
 
     seen = []
 

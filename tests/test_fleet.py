@@ -1,8 +1,8 @@
 """Design of fleets: sharing by content, stacked solvers against python-control, hardening.
 
-The stacked solvers (:mod:`predsync.batched_linalg`) are checked against independent per-model
-computations: python-control's ``dlqr`` for the gains, scipy's ``solve_discrete_are`` for the
-Riccati solutions, numpy's ``lstsq`` (:func:`predsync.design.solve_regulator`) for the
+The stacked solvers (:mod:`predsync.theory.batched_linalg`) are checked against independent
+per-model computations: python-control's ``dlqr`` for the gains, scipy's ``solve_discrete_are`` for
+the Riccati solutions, numpy's ``lstsq`` (:func:`predsync.theory.design.solve_regulator`) for the
 regulator equations, the per-model PBH tests for Assumption 2.
 """
 
@@ -19,8 +19,14 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_discrete_are
 
-from predsync import batched_linalg as bl
-from predsync.design import (
+from predsync.core.errors import DesignError
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.files import dump_scenario, loads_scenario
+from predsync.scenario.generate import random_agent, random_exosystem, random_scenario
+from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
+from predsync.simulation.simulate import simulate
+from predsync.theory import batched_linalg as bl
+from predsync.theory.design import (
     LEMMA2_EPS,
     SCHUR_TOL,
     _design_stack,
@@ -32,12 +38,6 @@ from predsync.design import (
     observer_gain,
     solve_regulator,
 )
-from predsync.errors import DesignError
-from predsync.generate import random_agent, random_exosystem, random_scenario
-from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-from predsync.scenario_io import dump_scenario, loads_scenario
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -240,7 +240,7 @@ def test_a_model_designs_the_same_bits_alone_and_in_a_fleet():
 
 def test_distinct_models_match_the_per_model_design():
     """The whole path (stacks + fallback) against the per-model design on 300 distinct models."""
-    from predsync.design import _design_agent
+    from predsync.theory.design import _design_agent
 
     sc = random_scenario(N=300, depth=10, q=4, n_range=(1, 4), n_types=300, seed=2)
     d = design(sc)
@@ -307,7 +307,7 @@ def _paper_text(**subs) -> str:
 def test_nan_residual_does_not_pass_assumption_3():
     # a file refuses |F| > 1e12 at load (scenario-format.md#ranges); the design's own check
     # is for scenarios built in Python without the loader
-    from predsync.errors import ScenarioError
+    from predsync.core.errors import ScenarioError
 
     with pytest.raises(ScenarioError, match="exosystem.F: row 1, column 1: expected a number"):
         loads_scenario(_paper_text(F="[[1e308, -1e308]]"), source="f.toml")
@@ -373,7 +373,7 @@ def test_design_does_not_import_python_control_until_a_model_needs_it():
     import sys
 
     code = (
-        "import sys, predsync; from predsync.generate import random_scenario; "
+        "import sys, predsync; from predsync.scenario.generate import random_scenario; "
         "predsync.design(random_scenario(N=50, seed=1)); "
         "print(int('control' in sys.modules))"
     )
@@ -382,9 +382,9 @@ def test_design_does_not_import_python_control_until_a_model_needs_it():
 
 
 def test_design_progress_is_the_engines_progress(monkeypatch):
-    """``design(progress=True)`` reports through :class:`predsync.engines.progress.Progress`:
+    """``design(progress=True)`` reports through :class:`predsync.core.progress.Progress`:
     plain lines when stderr is not a terminal, nothing during the first two seconds."""
-    from predsync.engines.progress import Progress
+    from predsync.core.progress import Progress
 
     class Eager(Progress):
         def __init__(self, *args, **kwargs):
@@ -395,7 +395,7 @@ def test_design_progress_is_the_engines_progress(monkeypatch):
     monkeypatch.setattr("sys.stderr", buf)
     design(sc, progress=True)  # the real Progress: a fast design prints nothing
     assert buf.getvalue() == ""
-    monkeypatch.setattr("predsync.engines.progress.Progress", Eager)
+    monkeypatch.setattr("predsync.core.progress.Progress", Eager)
     design(sc, progress=False)
     assert buf.getvalue() == ""
     design(sc, progress=True)
@@ -432,7 +432,7 @@ _entries = st.one_of(
 def test_fast_paths_of_the_checked_conversions_change_nothing(value, max_abs):
     """A list goes the fast path, the same entries as a tuple the entry-by-entry checks: same
     array or same message."""
-    from predsync import validation as v
+    from predsync.core import validation as v
 
     def outcome(fn, x):
         try:
@@ -455,7 +455,7 @@ class _Int(int):
 @settings(max_examples=200, deadline=None)
 @given(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 10**30), st.booleans())
 def test_fast_paths_of_float_and_int_conversions_change_nothing(x, k, positive):
-    from predsync import validation as v
+    from predsync.core import validation as v
 
     def outcome(fn):
         try:
@@ -472,7 +472,7 @@ def test_fast_paths_of_float_and_int_conversions_change_nothing(x, k, positive):
 
 
 def test_design_refuses_regulator_systems_that_do_not_fit(monkeypatch):
-    monkeypatch.setattr("predsync._limits.available_bytes", lambda: 1000)
+    monkeypatch.setattr("predsync.core.limits.available_bytes", lambda: 1000)
     with pytest.raises(DesignError) as err:
         design(paper_example())
     msg = str(err.value)

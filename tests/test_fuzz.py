@@ -1,7 +1,7 @@
 """The fuzz suite: every input either works or is refused with one line naming the field.
 
 Four sources of input, each asserting for every example: success, or a
-:class:`~predsync.errors.PredsyncError` (exit 2 through the CLI) whose message is a single
+:class:`~predsync.core.errors.PredsyncError` (exit 2 through the CLI) whose message is a single
 line that names a field, within a time bound, under a memory bound (``RLIMIT_AS`` of this
 process is lowered to its current size plus 2 GiB while the suite runs, so a runaway
 allocation fails the test instead of the machine):
@@ -40,8 +40,8 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync.errors import PredsyncError
-from predsync.scenario_io import load_scenario, loads_scenario
+from predsync.core.errors import PredsyncError
+from predsync.scenario.files import load_scenario, loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_FILES = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -186,8 +186,8 @@ def scenario_dicts(draw) -> dict:
 
 
 def _run_scenario(text: str) -> str:
-    from predsync.resources import estimate_run
-    from predsync.simulate import simulate
+    from predsync.simulation.resources import estimate_run
+    from predsync.simulation.simulate import simulate
 
     sc = loads_scenario(text, source=SRC)
     steps = min(sc.steps, 60)

@@ -2,7 +2,7 @@
 
 Every check runs in a fresh interpreter (``sys.modules`` of the test process is full of
 everything). Times are measured by ``benchmarks/bench_startup.py``, not here. The
-plain-Python topological order of :mod:`predsync.analysis` (which keeps networkx off the
+plain-Python topological order of :mod:`predsync.theory.analysis` (which keeps networkx off the
 load-and-analyse path) is checked against networkx on random graphs.
 """
 
@@ -19,8 +19,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import predsync
-from predsync.analysis import find_cycle, topological_order
-from predsync.errors import ScenarioError
+from predsync.core.errors import ScenarioError
+from predsync.scenario.graph import find_cycle
+from predsync.theory.analysis import topological_order
 
 ROOT = Path(__file__).resolve().parents[1]
 #: never imported by ``import predsync`` or ``predsync --help``
@@ -70,8 +71,8 @@ def test_help_and_version_import_no_heavy_module_and_no_numpy():
 
 def test_analyze_designs_without_python_control_or_any_heavy_module():
     mods = _modules_after(_cli(["analyze", str(ROOT / "scenarios" / "paper_example.toml")]))
-    assert "predsync.cli.analyze" in mods and "predsync.design" in mods
-    # the gains are designed by the stacked solvers (predsync.batched_linalg): no
+    assert "predsync.cli.analyze" in mods and "predsync.theory.design" in mods
+    # the gains are designed by the stacked solvers (predsync.theory.batched_linalg): no
     # python-control, and so no scipy.signal or matplotlib; no networkx, no study stack
     assert _heavy(mods, ("control", "scipy.signal", "matplotlib")) == set()
     assert _heavy(mods) == set()
@@ -83,11 +84,14 @@ def test_public_names_resolve_and_the_functions_shadow_their_modules():
     for name in predsync.__all__:
         assert getattr(predsync, name) is not None, name
     code = (
-        "from predsync.design import solve_regulator\nimport predsync.simulate\n"
+        "import warnings; warnings.simplefilter('ignore', DeprecationWarning)\n"
+        "from predsync.theory.design import solve_regulator\nimport predsync.simulation.simulate\n"
+        "from predsync.design import solve_regulator as old\nimport predsync.simulate\n"
         "import predsync, inspect\n"
+        "assert old is solve_regulator\n"
         "assert inspect.isfunction(predsync.design), predsync.design\n"
         "assert inspect.isfunction(predsync.simulate), predsync.simulate\n"
-        "assert predsync.design.__module__ == 'predsync.design'\n"
+        "assert predsync.design.__module__ == 'predsync.theory.design'\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr

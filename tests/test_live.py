@@ -82,7 +82,7 @@ def test_a_node_process_imports_no_scientific_stack():
 def test_paper_example_live_five_processes(tmp_path):
     import xarray as xr
 
-    from predsync.simulate import simulate
+    from predsync.simulation.simulate import simulate
 
     out = tmp_path / "live"
     cmd = [*PREDSYNC, "live", str(PAPER), "--period", "20ms", "--steps", "150", "--out", str(out)]
@@ -136,7 +136,7 @@ def test_paper_example_live_five_processes(tmp_path):
 
 
 def _paper(steps):
-    from predsync.scenarios import paper_example
+    from predsync.scenario.builtin import paper_example
 
     return paper_example(steps=steps)
 

@@ -12,13 +12,13 @@ import pytest
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
-from predsync.design import design
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 from predsync.live.clock import parse_duration_ns
 from predsync.live.replay import max_difference, replay, usage_mismatches
-from predsync.nodes import AgentNode, InEdge, Message
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
+from predsync.scenario.builtin import paper_example
+from predsync.simulation.nodes import AgentNode, InEdge, Message
+from predsync.simulation.simulate import simulate
+from predsync.theory.design import design
 
 K = 60
 SC = paper_example(steps=K)

@@ -1,11 +1,12 @@
 """The network path's vectorized pieces against their first formulations, bit for bit.
 
-:func:`predsync.network.select`, :func:`predsync.engines.schedule.exactness_schedule` and the
-batched engine's full step over a real network were restructured for speed (int32, edge by
-edge, one run of pairs per agent, history writes in one go). The formulations they replaced
-are kept below, verbatim but for their names, as the references: on random networks, random
-channels, clock offsets and every receive policy the new code must give the same integers
-and the same floating-point numbers, not merely close ones.
+:func:`predsync.simulation.selection.select`,
+:func:`predsync.simulation.engines.schedule.exactness_schedule` and the batched engine's full step
+over a real network were restructured for speed (int32, edge by edge, one run of pairs per agent,
+history writes in one go). The formulations they replaced are kept below, verbatim but for their
+names, as the references: on random networks, random channels, clock offsets and every receive
+policy the new code must give the same integers and the same floating-point numbers, not merely
+close ones.
 """
 
 from __future__ import annotations
@@ -19,13 +20,15 @@ import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync import network as network_module
-from predsync.analysis import NetworkAnalysis, scenario_analysis
-from predsync.design import design
-from predsync.engines import schedule as schedule_module
-from predsync.engines.batched import BatchedEngine
-from predsync.engines.batched_network import _ranges
-from predsync.engines.schedule import (
+from predsync.core.vocabulary import RECEIVE, check_choice
+from predsync.scenario.channels import Burst, Channel, Network, clock_offsets, edge_channels
+from predsync.scenario.generate import random_initial_states, random_scenario
+from predsync.scenario.model import Scenario
+from predsync.simulation import selection as selection_module
+from predsync.simulation.engines import schedule as schedule_module
+from predsync.simulation.engines.batched import BatchedEngine
+from predsync.simulation.engines.batched_network import _ranges
+from predsync.simulation.engines.schedule import (
     _BIG,
     Schedule,
     _grouped,
@@ -33,21 +36,10 @@ from predsync.engines.schedule import (
     _parts,
     exactness_schedule,
 )
-from predsync.generate import random_initial_states, random_scenario
-from predsync.model import Scenario
-from predsync.network import (
-    _ELEMENTS,
-    Burst,
-    Channel,
-    Network,
-    Realization,
-    Selection,
-    clock_offsets,
-    edge_channels,
-    realize,
-    select,
-)
-from predsync.vocabulary import RECEIVE, check_choice
+from predsync.simulation.realization import _ELEMENTS, Realization, realize
+from predsync.simulation.selection import Selection, select
+from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
+from predsync.theory.design import design
 
 Array = np.ndarray
 
@@ -94,7 +86,7 @@ def networks(draw):
 def test_select_is_its_first_formulation(sc, receive):
     real = realize(sc)
     new, old = select(sc, real, receive), old_select(sc, real, receive)
-    with patch.object(network_module, "_ELEMENTS", 4 * 81 * 3):  # chunks of 3 edges
+    with patch.object(selection_module, "_ELEMENTS", 4 * 81 * 3):  # chunks of 3 edges
         small = select(sc, real, receive)
     assert np.array_equal(small.stamp, new.stamp) and np.array_equal(small.age, new.age)
     assert np.array_equal(new.stamp, old.stamp) and np.array_equal(new.age, old.age)
@@ -149,8 +141,8 @@ def test_the_full_step_is_its_first_formulation(receive, seed):
 
 
 # --------------------------------------------------------------------------- the references
-# (as first written in predsync.network, predsync.engines.schedule and
-# predsync.engines.batched_network)
+# (as first written in predsync.scenario.channels, predsync.simulation.engines.schedule and
+# predsync.simulation.engines.batched_network)
 
 
 def old_count_le(m: Array, K: int) -> Array:
@@ -219,7 +211,7 @@ def old_select_chunk(
 def old_select(
     scenario: Scenario, realization: Realization, receive: str, method: str = "exact"
 ) -> Selection:
-    """:func:`predsync.network.select` as first written."""
+    """:func:`predsync.simulation.selection.select` as first written."""
     check_choice(receive, RECEIVE, "receive")
     E = len(scenario.edges)
     K = realization.steps
@@ -255,7 +247,7 @@ def old_exactness_schedule(
     always: bool = False,
     predictions: bool = True,
 ) -> Schedule:
-    """:func:`predsync.engines.schedule.exactness_schedule` as first written."""
+    """:func:`predsync.simulation.engines.schedule.exactness_schedule` as first written."""
     sc = scenario
     an = analysis or scenario_analysis(sc)
     N = sc.N

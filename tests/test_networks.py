@@ -1,8 +1,8 @@
 """Real networks (docs/networks.md): channels, the realization, receive policies, the claim.
 
 Independent checks: the per-agent node's receiver against the vectorized selection of
-:func:`predsync.network.select` (two implementations of the receive policies); the reference
-engine against the batched one on the same realization; the claim of
+:func:`predsync.simulation.selection.select` (two implementations of the receive policies); the
+reference engine against the batched one on the same realization; the claim of
 docs/networks.md#exactness-under-bounded-jitter against the simulated predictions and the
 nodes' own trajectories; ``playout`` against an ideal network with delays ``tau_bar``; the
 shift register against full windows; the realization's statistics against the binomial and
@@ -18,24 +18,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync.analysis import analyze_network, scenario_analysis
-from predsync.design import design
-from predsync.engines.batched import BatchedEngine, run_batched
-from predsync.engines.reference import ReferenceNetwork, run_reference
-from predsync.errors import PredsyncError, ScenarioError
-from predsync.generate import random_initial_states, random_scenario
-from predsync.model import Edge
-from predsync.network import (
-    Burst,
-    Channel,
-    Network,
-    edge_channels,
-    realization_from_delays,
-    realize,
-    select,
-)
-from predsync.scenario_io import dump_scenario, loads_scenario, scenario_diff
-from predsync.scenarios import paper_example
+from predsync.core.errors import PredsyncError, ScenarioError
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.channels import Burst, Channel, Network, edge_channels
+from predsync.scenario.files import dump_scenario, loads_scenario, scenario_diff
+from predsync.scenario.generate import random_initial_states, random_scenario
+from predsync.scenario.model import Edge
+from predsync.simulation.engines.batched import BatchedEngine, run_batched
+from predsync.simulation.engines.reference import ReferenceNetwork, run_reference
+from predsync.simulation.realization import realization_from_delays, realize
+from predsync.simulation.selection import select
+from predsync.theory.analysis import analyze_network, scenario_analysis
+from predsync.theory.design import design
 
 SETTINGS = settings(
     max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
@@ -503,7 +497,7 @@ def test_the_shift_register_equals_full_windows_within_margin_losses_in_a_row():
 
 def test_shift_needs_the_reference_engine_and_auto_takes_it():
     sc = with_network(paper_example(steps=40), 0, jitter=1, margin=1)
-    from predsync.simulate import simulate
+    from predsync.simulation.simulate import simulate
 
     with pytest.raises(PredsyncError, match=r'^send: "shift" .* reference engine only'):
         simulate(sc, engine="batched", send="shift")
@@ -615,7 +609,7 @@ def test_the_live_step_code_replays_a_realization_as_the_engines_run_it():
     """predsync.live's NodeProcess (the node, the arrivals, the log) against both engines on
     one realization with late, lost and reordered messages."""
     from predsync.live.replay import replay
-    from predsync.simulate import simulate
+    from predsync.simulation.simulate import simulate
 
     sc = with_network(paper_example(steps=100), 3, jitter=2, loss=0.2, margin=1)
     real = realize(sc)

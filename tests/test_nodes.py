@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from predsync.design import design
-from predsync.engines.reference import ReferenceNetwork
-from predsync.errors import PredsyncError
-from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
-from predsync.scenarios import PAPER_DELAYS, paper_example
-from predsync.simulate import simulate
+from predsync.core.errors import PredsyncError
+from predsync.scenario.builtin import PAPER_DELAYS, paper_example
+from predsync.simulation.engines.reference import ReferenceNetwork
+from predsync.simulation.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
+from predsync.simulation.simulate import simulate
+from predsync.theory.design import design
 
 LOCAL_DATA = {
     "A",

@@ -18,18 +18,18 @@ import pytest
 import xarray as xr
 
 import predsync
-from predsync.analysis import scenario_analysis
-from predsync.comparison import dataset_of
-from predsync.network import edge_channels
-from predsync.platoon import (
+from predsync.platoon.model import (
     V2V_NETWORKS,
     PlatoonSpec,
     V2VNetwork,
     platoon_scenario,
     platoon_toml,
 )
-from predsync.report.platoon import NOMINAL, network_rows, network_runs, reproduce_platoon
-from predsync.scenario_io import scenario_diff
+from predsync.platoon.report import NOMINAL, network_rows, network_runs, reproduce_platoon
+from predsync.scenario.channels import edge_channels
+from predsync.scenario.files import scenario_diff
+from predsync.simulation.comparison import dataset_of
+from predsync.theory.analysis import scenario_analysis
 
 SHORT = PlatoonSpec(duration=2.0)
 

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from predsync.report.paper import X0_EXTRA, reproduce_paper, write_index
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
-from predsync.vocabulary import FIGURE_ORDER as METHODS
+from predsync.core.vocabulary import FIGURE_ORDER as METHODS
+from predsync.paper.reproduce import X0_EXTRA, reproduce_paper
+from predsync.paper.site import write_index
+from predsync.scenario.builtin import paper_example
+from predsync.simulation.simulate import simulate
 
 PNGS = {
     # name: minimal (width, height) in pixels; fig3_output.png is drawn only where output
@@ -338,7 +339,7 @@ def test_output_feedback_is_one_line_with_the_measured_difference(paper):
 
 
 def test_the_output_feedback_figure_is_drawn_where_it_differs(tmp_path, monkeypatch):
-    import predsync.report.paper as rp
+    import predsync.paper.reproduce as rp
 
     monkeypatch.setattr(rp, "_max_diff", lambda a, b: 0.125)
     s = reproduce_paper(tmp_path, quiet=True, steps=40)

@@ -1,4 +1,4 @@
-"""Resource limits (predsync.resources), partial records and non-finite runs.
+"""Resource limits (predsync.simulation.resources), partial records and non-finite runs.
 
 The memory estimates are checked against the allocations ``tracemalloc`` measures while the
 run happens (numpy reports its buffers to tracemalloc): an independent measurement, not a
@@ -14,11 +14,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from predsync.design import design
-from predsync.errors import NonFiniteError, PredsyncError, ResourceError
-from predsync.model import Edge
-from predsync.network import Channel, Network
-from predsync.resources import (
+from predsync.core.errors import NonFiniteError, PredsyncError, ResourceError
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.channels import Channel, Network
+from predsync.scenario.interop import scenario_from_arrays
+from predsync.scenario.model import Edge
+from predsync.simulation.resources import (
     available_memory,
     estimate_run,
     format_bytes,
@@ -26,9 +27,8 @@ from predsync.resources import (
     plan_run,
     record_set,
 )
-from predsync.scenario_io import scenario_from_arrays
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
+from predsync.simulation.simulate import simulate
+from predsync.theory.design import design
 
 
 def _with_delay(sc, edge, delay):
@@ -229,7 +229,7 @@ def test_an_overflowing_ise_is_not_reported_as_success():
 
 def test_a_scenario_built_by_hand_is_checked_before_its_arrays():
     """``Scenario`` dataclasses filled without ``validate``: the delay is still checked."""
-    from predsync.errors import ScenarioError
+    from predsync.core.errors import ScenarioError
 
     bad = PAPER.with_edges([Edge(0, 1, 2**63, 1.0), *PAPER.edges[1:]])
     with pytest.raises(ScenarioError, match=r"^edges\[0\]\.delay: expected an integer in 1\.\."):

@@ -17,26 +17,22 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from predsync.cli import main
-from predsync.errors import ScenarioError
-from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-from predsync.scenario_io import (
-    dump_scenario,
-    load_scenario,
-    loads_scenario,
-    make_acyclic,
-    scenario_diff,
-    scenario_from_arrays,
-    scenario_from_digraph,
-    scenario_from_statespace,
-    validate,
-)
-from predsync.scenarios import (
+from predsync.core.errors import ScenarioError
+from predsync.scenario.builtin import (
     PAPER_ALPHAS,
     PAPER_DELAYS,
     PAPER_K,
     paper_agent_matrices,
     paper_example,
 )
+from predsync.scenario.checks import make_acyclic, validate
+from predsync.scenario.files import dump_scenario, load_scenario, loads_scenario, scenario_diff
+from predsync.scenario.interop import (
+    scenario_from_arrays,
+    scenario_from_digraph,
+    scenario_from_statespace,
+)
+from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TOML = ROOT / "scenarios" / "paper_example.toml"

@@ -21,16 +21,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from predsync.errors import ScenarioError
-from predsync.network import realize
-from predsync.scenario_io import (
-    dump_scenario,
-    load_scenario,
-    loads_scenario,
-    scenario_diff,
-    scenario_from_arrays,
-)
-from predsync.validation import MAX_DELAY
+from predsync.core.errors import ScenarioError
+from predsync.core.validation import MAX_DELAY
+from predsync.scenario.files import dump_scenario, load_scenario, loads_scenario, scenario_diff
+from predsync.scenario.interop import scenario_from_arrays
+from predsync.simulation.realization import realize
 
 DT = "0.01"
 

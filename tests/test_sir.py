@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 from predsync.sir.edmd import (
     FIT_DATA,
     PREDICTORS,

@@ -18,9 +18,9 @@ import pandas as pd
 import pytest
 
 from predsync.cli import main
-from predsync.errors import PredsyncError
-from predsync.scenarios import PAPER_DELAYS, paper_example
-from predsync.simulate import simulate
+from predsync.core.errors import PredsyncError
+from predsync.scenario.builtin import PAPER_DELAYS, paper_example
+from predsync.simulation.simulate import simulate
 from predsync.studies import (
     build_case_scenario,
     case_tasks,
@@ -353,7 +353,7 @@ def test_a_stub_part_is_never_a_finished_case(tmp_path: Path) -> None:
 def test_non_finite_metrics_are_an_error_row(monkeypatch) -> None:
     import importlib
 
-    module = importlib.import_module("predsync.simulate")  # run_case imports it per call
+    module = importlib.import_module("predsync.simulation.simulate")  # run_case imports it per call
     real = module.simulate
 
     def overflowing(*args, **kwargs):

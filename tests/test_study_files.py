@@ -18,9 +18,9 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from predsync.errors import PredsyncError, StudyError
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
+from predsync.core.errors import PredsyncError, StudyError
+from predsync.scenario.builtin import paper_example
+from predsync.simulation.simulate import simulate
 from predsync.studies import (
     PARAMETERS,
     build_case_scenario,

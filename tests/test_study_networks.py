@@ -20,12 +20,13 @@ import pandas as pd
 import pytest
 
 from predsync.cli import main
-from predsync.errors import StudyError
-from predsync.model import Edge
-from predsync.network import edge_channels, realize
-from predsync.scenario_io import load_scenario
-from predsync.scenarios import paper_example
-from predsync.simulate import simulate
+from predsync.core.errors import StudyError
+from predsync.scenario.builtin import paper_example
+from predsync.scenario.channels import edge_channels
+from predsync.scenario.files import load_scenario
+from predsync.scenario.model import Edge
+from predsync.simulation.realization import realize
+from predsync.simulation.simulate import simulate
 from predsync.studies import build_case_scenario, load_study
 
 ROOT = Path(__file__).resolve().parents[1]

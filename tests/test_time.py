@@ -2,7 +2,7 @@
 
 Every result is checked against an independent computation: python-control's ``c2d`` and
 ``forced_response``, scipy's ``expm``, closed forms (a rotation, a scalar regulator), a
-second formulation (shifted coordinates, the augmented LTI system of ``predsync.peer``),
+second formulation (shifted coordinates, the augmented LTI system of ``predsync.bench.peer``),
 the other engine.
 """
 
@@ -21,9 +21,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import predsync
-from predsync.errors import PredsyncError, ScenarioError
-from predsync.scenario_io import loads_scenario, scenario_diff
-from predsync.timebase import delay_steps, discretize_exosystem, intersample, zoh
+from predsync.core.errors import PredsyncError, ScenarioError
+from predsync.scenario.files import loads_scenario, scenario_diff
+from predsync.scenario.timebase import delay_steps, discretize_exosystem, zoh
+from predsync.simulation.intersample import intersample
 
 # --------------------------------------------------------------------------- delays in seconds
 
@@ -116,7 +117,7 @@ def test_a_continuous_scenario_round_trips_through_toml():
 
 
 def _vehicle_scenario(steps: int = 150):
-    from predsync.platoon import PlatoonSpec, platoon_scenario
+    from predsync.platoon.model import PlatoonSpec, platoon_scenario
 
     spec = PlatoonSpec(duration=steps * 0.01)
     return platoon_scenario(spec), spec
@@ -162,7 +163,7 @@ def test_intersample_grids_nest_and_meet_the_samples():
 
 
 def test_intersample_needs_dt_a_continuous_agent_and_states():
-    from predsync.scenarios import paper_example
+    from predsync.scenario.builtin import paper_example
 
     with pytest.raises(PredsyncError, match="intersample: expected a scenario with a sampling"):
         predsync.simulate(paper_example(steps=5), intersample=4)
@@ -204,7 +205,7 @@ def test_per_agent_references_on_random_networks(N, seed, method):
     here from the recorded states, holds for every agent at every step."""
     from dataclasses import replace
 
-    from predsync.generate import random_scenario
+    from predsync.scenario.generate import random_scenario
 
     sc = random_scenario(N, seed=seed, steps=40, q=2, p=1)
     rng = np.random.default_rng(seed)
@@ -248,8 +249,8 @@ def test_a_reference_map_enters_by_superposition():
 
 
 def test_per_agent_references_in_the_augmented_lti_system():
-    """predsync.peer's closed loop as one LTI system uses F_i: same e as the engine."""
-    from predsync.peer import augmented_system
+    """predsync.bench.peer's closed loop as one LTI system uses F_i: same e as the engine."""
+    from predsync.bench.peer import augmented_system
 
     sc, _ = _vehicle_scenario(80)
     d = predsync.design(sc)
@@ -266,7 +267,7 @@ def test_per_agent_references_in_the_augmented_lti_system():
 
 
 def _car(lag=0.3, mass=1.5, name=None):
-    from predsync.platoon import vehicle
+    from predsync.platoon.model import vehicle
 
     return vehicle(lag, mass, name)
 
@@ -373,7 +374,7 @@ def test_from_control_bad_input_is_one_line(kwargs, needle):
 
 
 def test_the_dataset_is_compact_whatever_n():
-    from predsync.generate import random_scenario
+    from predsync.scenario.generate import random_scenario
 
     sc = random_scenario(300, depth=4, seed=3, steps=20)
     res = predsync.simulate(sc, method="exact")
@@ -410,7 +411,7 @@ def test_netcdf_with_names_masks_and_seconds(tmp_path):
 
 
 def test_compare_is_one_dataset_with_an_observer_dimension():
-    from predsync.scenarios import paper_example
+    from predsync.scenario.builtin import paper_example
 
     sc = paper_example(steps=60)
     ds = predsync.compare(sc)
@@ -431,7 +432,7 @@ def test_run_method_all_prints_the_four_rows(tmp_path):
     assert proc.returncode == 0, proc.stderr
     rows = [ln.split() for ln in proc.stdout.splitlines()[3:7]]
     assert [r[0] for r in rows] == ["delay-free", "uncompensated", "exact", "propagated"]
-    from predsync.scenarios import paper_example
+    from predsync.scenario.builtin import paper_example
 
     ise = predsync.simulate(paper_example(steps=100), method="exact").metrics()["ise"]
     assert float(rows[2][1]) == pytest.approx(ise, rel=1e-3)
@@ -465,7 +466,7 @@ def test_cli_intersample_and_analyze_say_discretized(tmp_path):
 def test_the_platoon_file_is_the_python_control_scenario():
     from pathlib import Path
 
-    from predsync.platoon import platoon_scenario, platoon_toml
+    from predsync.platoon.model import platoon_scenario, platoon_toml
 
     path = Path(__file__).resolve().parents[1] / "scenarios" / "platoon.toml"
     # the gains come from control.place: equal up to the last bits of another machine's LAPACK
@@ -476,7 +477,7 @@ def test_the_platoon_file_is_the_python_control_scenario():
 
 def test_the_platoon_physics():
     """Gaps, speeds and references from the states; spacing error = e_{i-1} - e_i."""
-    from predsync.platoon import metrics, motion
+    from predsync.platoon.model import metrics, motion
 
     sc, spec = _vehicle_scenario(600)
     res = predsync.simulate(sc, method="exact")
@@ -530,7 +531,7 @@ def test_the_readme_platoon_runs_and_is_the_shipped_scenario():
     """The few lines of python-control + networkx in the README build scenarios/platoon.toml."""
     from pathlib import Path
 
-    from predsync.platoon import platoon_scenario
+    from predsync.platoon.model import platoon_scenario
 
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     block = text.split("<!-- README platoon: tests/test_time.py runs this block -->")[1]

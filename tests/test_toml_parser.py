@@ -1,4 +1,4 @@
-"""The TOML parser of every input file (predsync.validation.parse_toml): tomli, compiled,
+"""The TOML parser of every input file (predsync.core.validation.parse_toml): tomli, compiled,
 reading TOML 1.0 exactly as the standard library's tomllib."""
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ def test_the_toml_parser_is_the_standard_librarys(text):
     """Files are read by tomli (compiled); it accepts what tomllib accepts, no TOML 1.1."""
     import tomllib
 
-    from predsync.errors import PredsyncError
-    from predsync.validation import parse_toml
+    from predsync.core.errors import PredsyncError
+    from predsync.core.validation import parse_toml
 
     try:
         expect = tomllib.loads(text)

@@ -3,8 +3,8 @@
 ``steady_setup`` builds the scenario of ``predsync bench`` (layered DAG, depth 20, mean
 in-degree 3, delays 1-10, q = 4), runs the exact batched engine to ``K`` (every agent
 steady, trajectories freed) and sets up the delay-free engine. :class:`Plant` runs the plant
-part of :meth:`predsync.engines.batched.BatchedEngine.run` (``_plant_step``, state feedback:
-the records of ``v``, ``xi``, ``x``, ``y``, ``u`` and the batched products), so that a
+part of :meth:`predsync.simulation.engines.batched.BatchedEngine.run` (``_plant_step``, state
+feedback: the records of ``v``, ``xi``, ``x``, ``y``, ``u`` and the batched products), so that a
 prototype's loop has the engine's cache traffic between two observer steps.
 """
 
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from predsync.design import design
-from predsync.engines.batched import BatchedEngine
-from predsync.generate import random_scenario
+from predsync.scenario.generate import random_scenario
+from predsync.simulation.engines.batched import BatchedEngine
+from predsync.theory.design import design
 
 
 def bench_scenario(N: int = 10_000, K: int = 1000):

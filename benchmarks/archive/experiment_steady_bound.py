@@ -2,8 +2,8 @@
 
 The bench target is ``steady_ratio <= 1.5`` at N = 10,000; the batched engine measures ~1.7.
 This script runs the steady phase of the exact method (N = 10,000, the bench scenario) in
-the loop context of :meth:`predsync.engines.batched.BatchedEngine.run` (plant, controller,
-records between two observer steps, so the caches hold what they hold in a real run) and
+the loop context of :meth:`predsync.simulation.engines.batched.BatchedEngine.run` (plant,
+controller, records between two observer steps, so the caches hold what they hold in a real run) and
 times, interleaved step by step:
 
 1. the engine's steady step (scipy CSR over the skewed history ring) and the same product

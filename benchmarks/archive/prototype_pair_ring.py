@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 from _loop import Plant, steady_setup
 
-from predsync.engines.batched import BatchedEngine
+from predsync.simulation.engines.batched import BatchedEngine
 
 
 def build_pairs(e: BatchedEngine):

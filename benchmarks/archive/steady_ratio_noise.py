@@ -16,8 +16,8 @@ import sys
 import numpy as np
 from _loop import bench_scenario
 
-from predsync.analysis import analyze_network
-from predsync.engines.batched import BatchedEngine
+from predsync.simulation.engines.batched import BatchedEngine
+from predsync.theory.analysis import analyze_network
 
 
 def main(pairs: int = 4, N: int = 10_000, K: int = 1000) -> None:

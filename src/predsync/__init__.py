@@ -15,10 +15,16 @@ The data flow is scenario -> design -> nodes -> engine -> results -> report::
 
 The names below are imported on first use (PEP 562), so ``import predsync`` and the
 ``predsync`` command start without python-control, scipy.signal, matplotlib or Dask.
-As before, the attributes ``predsync.design`` and ``predsync.simulate`` are the
-*functions* :func:`predsync.design.design` and :func:`predsync.simulate.simulate`, also
-after their modules were imported (``from predsync.design import solve_regulator``
-reaches the module as usual).
+The attributes ``predsync.design`` and ``predsync.simulate`` are the *functions*
+:func:`predsync.theory.design.design` and :func:`predsync.simulation.simulate.simulate`.
+
+The package is layered (docs/architecture.md): ``core`` (errors, vocabulary, checked input,
+files, text), ``scenario`` (the model and its channels, time, files, the python-control and
+networkx way in), ``theory`` (graph numbers, design, certificate), ``simulation`` (nodes,
+realization, engines, results), ``report`` (figures, pages), the applications ``platoon``,
+``sir``, ``studies``, ``live``, ``paper`` and ``bench``, and the ``cli`` on top. Modules moved
+from the top of the package in version 0.2 still import from their old paths, with a
+``DeprecationWarning`` (:mod:`predsync._moved`).
 """
 
 from __future__ import annotations
@@ -28,45 +34,47 @@ import sys
 import types
 from typing import TYPE_CHECKING, Any
 
+from predsync import _moved
+
 __version__ = "0.1.0"
 
 #: public name -> module of this package that defines it
 _EXPORTS: dict[str, str] = {
-    "NetworkAnalysis": "analysis",
-    "analyze_network": "analysis",
-    "Design": "design",
-    "design": "design",
-    "DesignError": "errors",
-    "PredsyncError": "errors",
-    "ScenarioError": "errors",
-    "random_scenario": "generate",
-    "from_control": "interop",
-    "compare": "comparison",
-    "intersample": "timebase",
-    "Agent": "model",
-    "Edge": "model",
-    "Exosystem": "model",
-    "Protocol": "model",
-    "Scenario": "model",
-    "AgentNode": "nodes",
-    "ExosystemNode": "nodes",
-    "Message": "nodes",
-    "Burst": "network",
-    "Channel": "network",
-    "Network": "network",
-    "load_realization": "network",
-    "realize": "network",
-    "SimulationResult": "results",
-    "dump_scenario": "scenario_io",
-    "load_scenario": "scenario_io",
-    "loads_scenario": "scenario_io",
-    "make_acyclic": "scenario_io",
-    "scenario_from_arrays": "scenario_io",
-    "scenario_from_digraph": "scenario_io",
-    "scenario_from_statespace": "scenario_io",
-    "validate": "scenario_io",
-    "paper_example": "scenarios",
-    "simulate": "simulate",
+    "NetworkAnalysis": "theory.analysis",
+    "analyze_network": "theory.analysis",
+    "Design": "theory.design",
+    "design": "theory.design",
+    "DesignError": "core.errors",
+    "PredsyncError": "core.errors",
+    "ScenarioError": "core.errors",
+    "random_scenario": "scenario.generate",
+    "from_control": "scenario.interop",
+    "compare": "simulation.comparison",
+    "intersample": "simulation.intersample",
+    "Agent": "scenario.model",
+    "Edge": "scenario.model",
+    "Exosystem": "scenario.model",
+    "Protocol": "scenario.model",
+    "Scenario": "scenario.model",
+    "AgentNode": "simulation.nodes",
+    "ExosystemNode": "simulation.nodes",
+    "Message": "simulation.nodes",
+    "Burst": "scenario.channels",
+    "Channel": "scenario.channels",
+    "Network": "scenario.channels",
+    "load_realization": "simulation.realization",
+    "realize": "simulation.realization",
+    "SimulationResult": "simulation.results",
+    "dump_scenario": "scenario.files",
+    "load_scenario": "scenario.files",
+    "loads_scenario": "scenario.files",
+    "make_acyclic": "scenario.checks",
+    "scenario_from_arrays": "scenario.interop",
+    "scenario_from_digraph": "scenario.interop",
+    "scenario_from_statespace": "scenario.interop",
+    "validate": "scenario.checks",
+    "paper_example": "scenario.builtin",
+    "simulate": "simulation.simulate",
 }
 
 #: the names of :data:`_EXPORTS` and ``__version__`` (tests/test_imports.py checks it)
@@ -125,29 +133,27 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
-    from predsync.analysis import NetworkAnalysis, analyze_network
-    from predsync.comparison import compare
-    from predsync.design import Design, design
-    from predsync.errors import DesignError, PredsyncError, ScenarioError
-    from predsync.generate import random_scenario
-    from predsync.interop import from_control
-    from predsync.model import Agent, Edge, Exosystem, Protocol, Scenario
-    from predsync.network import Burst, Channel, Network, load_realization, realize
-    from predsync.nodes import AgentNode, ExosystemNode, Message
-    from predsync.results import SimulationResult
-    from predsync.scenario_io import (
-        dump_scenario,
-        load_scenario,
-        loads_scenario,
-        make_acyclic,
+    from predsync.core.errors import DesignError, PredsyncError, ScenarioError
+    from predsync.scenario.builtin import paper_example
+    from predsync.scenario.channels import Burst, Channel, Network
+    from predsync.scenario.checks import make_acyclic, validate
+    from predsync.scenario.files import dump_scenario, load_scenario, loads_scenario
+    from predsync.scenario.generate import random_scenario
+    from predsync.scenario.interop import (
+        from_control,
         scenario_from_arrays,
         scenario_from_digraph,
         scenario_from_statespace,
-        validate,
     )
-    from predsync.scenarios import paper_example
-    from predsync.simulate import simulate
-    from predsync.timebase import intersample
+    from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
+    from predsync.simulation.comparison import compare
+    from predsync.simulation.intersample import intersample
+    from predsync.simulation.nodes import AgentNode, ExosystemNode, Message
+    from predsync.simulation.realization import load_realization, realize
+    from predsync.simulation.results import SimulationResult
+    from predsync.simulation.simulate import simulate
+    from predsync.theory.analysis import NetworkAnalysis, analyze_network
+    from predsync.theory.design import Design, design
 
 
 def __getattr__(name: str) -> Any:
@@ -165,12 +171,12 @@ def __dir__() -> list[str]:
 
 
 #: public functions named like the module that defines them
-_SHADOWED = frozenset(n for n, mod in _EXPORTS.items() if n == mod)
+_SHADOWED = frozenset(n for n, mod in _EXPORTS.items() if mod.rsplit(".", 1)[-1] == n)
 
 
 class _Package(types.ModuleType):
-    """The package module: importing ``predsync.design`` (or ``predsync.simulate``) binds
-    the submodule as an attribute of the package; keep the function of that name instead."""
+    """The package module: importing an old path ``predsync.design`` (or ``predsync.simulate``)
+    binds the submodule as an attribute of the package; keep the function of that name."""
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in _SHADOWED and isinstance(value, types.ModuleType):
@@ -179,3 +185,5 @@ class _Package(types.ModuleType):
 
 
 sys.modules[__name__].__class__ = _Package
+
+_moved.install()

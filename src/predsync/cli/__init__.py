@@ -2,7 +2,7 @@
 
 The CLI only composes: each sub-command lives in its own module of this package
 with ``add_parser(subparsers)`` and ``run(args) -> int``. Errors of input
-(:class:`predsync.errors.PredsyncError`) become one line on stderr and exit code 2; so do
+(:class:`predsync.core.errors.PredsyncError`) become one line on stderr and exit code 2; so do
 an ``OSError`` (a file the OS refuses) and a ``MemoryError`` that escape a command
 (set ``PREDSYNC_TRACEBACK=1`` to see their traceback instead). Ctrl-C exits 130 and
 SIGTERM/SIGHUP 143, after every temporary file was removed (docs/guarantees.md).
@@ -22,8 +22,8 @@ from collections.abc import Iterable, Sequence
 from typing import NoReturn
 
 from predsync import __version__
-from predsync.errors import PredsyncError, Terminated
-from predsync.signals import signals_raise
+from predsync.core.errors import PredsyncError, Terminated
+from predsync.core.signals import signals_raise
 
 #: sub-command name -> module in this package that implements it
 COMMANDS: dict[str, str] = {
@@ -127,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         if debug:
             raise
-        from predsync.fileio import describe_os_error
+        from predsync.core.fileio import describe_os_error
 
         return _error(describe_os_error(exc))
     except MemoryError:

@@ -2,7 +2,7 @@
 
 Every command checks its output paths *before* it starts working, in one place:
 :func:`output_paths` for files and :func:`require_out_dir` for folders (both call
-:mod:`predsync.fileio`, which also writes the files atomically). Refused with one line
+:mod:`predsync.core.fileio`, which also writes the files atomically). Refused with one line
 naming the option: an output that is an input, two outputs on one path, an existing path
 that is not a regular file (a directory, a device such as ``/dev/full``), a read-only
 file, a folder that cannot be written.
@@ -18,8 +18,8 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from predsync.errors import PredsyncError
-from predsync.fileio import check_output_dir, check_output_paths, write_atomic
+from predsync.core.errors import PredsyncError
+from predsync.core.fileio import check_output_dir, check_output_paths, write_atomic
 
 __all__ = [
     "int_range",
@@ -128,7 +128,8 @@ def output_paths(
     outputs: Mapping[str, str | os.PathLike | None],
     inputs: Mapping[str, str | os.PathLike | None] | None = None,
 ) -> dict[str, Path]:
-    """Check a command's output files before it starts: :func:`predsync.fileio.check_output_paths`.
+    """Check a command's output files before it starts
+    (:func:`predsync.core.fileio.check_output_paths`).
 
     ``outputs`` maps an option (``"--out"``) to its path or ``None``; ``inputs`` maps a name
     (``"SCENARIO"``) to a file the command reads. Returns the given outputs as ``Path``.
@@ -138,7 +139,7 @@ def output_paths(
     >>> output_paths({"--out": "a.nc", "--csv": "a.nc"})  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    predsync.errors.OutputError: --csv: a.nc is also the path of --out; expected a different ...
+    predsync.core.errors.OutputError: --csv: a.nc is also the path of --out; expected a ...
     """
     return check_output_paths(outputs, inputs)
 
@@ -156,7 +157,7 @@ def with_source(source: str | os.PathLike) -> Iterator[None]:
     ...     raise PredsyncError("agents[1]: (A, B) is not stabilizable")
     Traceback (most recent call last):
     ...
-    predsync.errors.PredsyncError: s.toml: agents[1]: (A, B) is not stabilizable
+    predsync.core.errors.PredsyncError: s.toml: agents[1]: (A, B) is not stabilizable
     """
     prefix = f"{source}: "
     try:
@@ -172,7 +173,7 @@ def memory_size(name: str):
     """An argparse ``type=`` for memory sizes (``4G``, ``512M``, bytes): :func:`parse_memory`."""
 
     def parse(text: str) -> int:
-        from predsync.resources import parse_memory
+        from predsync.simulation.resources import parse_memory
 
         try:
             return parse_memory(text, name)
@@ -186,7 +187,8 @@ def memory_size(name: str):
 
 
 def add_max_memory(parser: argparse.ArgumentParser) -> None:
-    """The ``--max-memory SIZE`` option (``run``, ``reproduce``): :mod:`predsync.resources`."""
+    """The ``--max-memory SIZE`` option (``run``, ``reproduce``):
+    :mod:`predsync.simulation.resources`."""
     parser.add_argument(
         "--max-memory",
         type=memory_size("--max-memory"),

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from predsync.cli._common import output_paths, print_json, with_source, write_atomic
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 
 __all__ = ["add_parser", "run", "analyze_scenario", "format_report"]
 
@@ -52,7 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _check_agents(sc) -> list[dict]:
     """Per-agent Assumption 2 results (PBH), recorded before the design may refuse."""
-    from predsync.design import is_detectable, is_stabilizable
+    from predsync.theory.design import is_detectable, is_stabilizable
 
     return [
         {
@@ -80,21 +80,21 @@ def _clean(x: float) -> float:
 def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
     """Everything ``predsync analyze`` reports, as plain JSON-able data.
 
-    Raises :class:`~predsync.errors.ScenarioError` for a cyclic graph and
-    :class:`~predsync.errors.DesignError` when an assumption fails.
+    Raises :class:`~predsync.core.errors.ScenarioError` for a cyclic graph and
+    :class:`~predsync.core.errors.DesignError` when an assumption fails.
 
     Examples
     --------
-    >>> from predsync.scenarios import paper_example
+    >>> from predsync.scenario.builtin import paper_example
     >>> rep = analyze_scenario(paper_example())
     >>> rep["w"], rep["T"]
     ({'1': 21, '2': 9, '3': 11, '4': 0}, {'1': 4, '2': 10, '3': 15, '4': 27})
     >>> rep["comm_load"]["C_max"], rep["beta"], round(rep["rho"], 12)
     (114, 0.25, 0.75)
     """
-    from predsync.analysis import longest_path_edges, scenario_analysis
-    from predsync.design import choose_beta, design
-    from predsync.scenario_io import validate
+    from predsync.scenario.checks import validate
+    from predsync.theory.analysis import longest_path_edges, scenario_analysis
+    from predsync.theory.design import choose_beta, design
 
     sc = validate(sc)
     delays = sc.delays()
@@ -185,8 +185,8 @@ def network_report(sc) -> dict[str, Any]:
     Examples
     --------
     >>> from dataclasses import replace
-    >>> from predsync.network import Channel, Network
-    >>> from predsync.scenarios import paper_example
+    >>> from predsync.scenario.channels import Channel, Network
+    >>> from predsync.scenario.builtin import paper_example
     >>> net = Network(defaults=Channel(jitter=2, loss=0.1, margin=1))
     >>> sc = replace(paper_example(), network=net)
     >>> rep = network_report(sc)
@@ -196,7 +196,7 @@ def network_report(sc) -> dict[str, Any]:
     exact from T_i(tau_bar) whenever no edge loses more than 1 message in a row (loss 0.1 per
     message on 7 edges)
     """
-    from predsync.network import clock_offsets, edge_channels, is_ideal
+    from predsync.scenario.channels import clock_offsets, edge_channels, is_ideal
 
     chans = edge_channels(sc)
     offsets = clock_offsets(sc)
@@ -468,7 +468,7 @@ def format_report(rep: dict[str, Any]) -> str:
     given = "given" if rep["beta_given"] else "chosen: 2 / (d_min + d_max)"
     add(f"  beta = {rep['beta']:g} ({given})")
     rng = rep["beta_range"]
-    from predsync.design import format_interval
+    from predsync.theory.design import format_interval
 
     rng_txt = "empty" if rng is None else format_interval(rng[0], rng[1], digits=6)
     add(f"  admissible beta: {rng_txt}; best beta = 2 / (d_min + d_max) = {rep['beta_best']:.6g}")
@@ -513,7 +513,8 @@ def _default_out(path: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from predsync.scenario_io import dump_scenario, load_scenario, make_acyclic
+    from predsync.scenario.checks import make_acyclic
+    from predsync.scenario.files import dump_scenario, load_scenario
 
     if args.out is not None and not args.make_acyclic:
         raise PredsyncError("--out: only used with --make-acyclic")

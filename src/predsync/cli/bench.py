@@ -7,7 +7,7 @@ import sys
 
 from predsync.cli._common import float_at_least, int_range, positive_int, print_json
 from predsync.cli.generate import seed_int
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 
 #: the generated scenario's defaults: the bench (10,000 agents) and the peer (augmented LTI)
 DEFAULTS = {"steps": 1000, "q": 4, "in_degree": 3.0, "delays": (1, 10)}
@@ -186,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
         return _peer(args)
     if args.network:
         return _network(args)
-    from predsync.bench import check_bench_size
+    from predsync.bench.engines import check_bench_size
 
     steps = args.steps if not args.profile else 1
     check_bench_size(args.agents, steps, args.q, min(args.depth, args.agents), args.delays)
@@ -194,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
         return _profile(args)
     if args.from_file:
         return _from_file(args)
-    from predsync.bench import run_bench
+    from predsync.bench.engines import run_bench
 
     quiet = args.quiet or args.json
     log = None if quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -246,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _profile(args: argparse.Namespace) -> int:
-    from predsync.bench import profile_steady
+    from predsync.bench.engines import profile_steady
 
     prof = profile_steady(**_scenario_args(args), samples=args.samples)
     if args.json:
@@ -276,7 +276,7 @@ def _profile(args: argparse.Namespace) -> int:
 
 
 def _network(args: argparse.Namespace) -> int:
-    from predsync.bench import check_bench_size, format_network, run_network
+    from predsync.bench.engines import check_bench_size, format_network, run_network
 
     if args.jitter < 0 or args.margin < 0 or not args.loss < 1:
         raise PredsyncError(
@@ -310,7 +310,7 @@ def _log(args: argparse.Namespace):
 
 
 def _from_file(args: argparse.Namespace) -> int:
-    from predsync.bench import run_from_file
+    from predsync.bench.engines import run_from_file
 
     res = run_from_file(
         **_scenario_args(args),
@@ -362,7 +362,7 @@ def format_from_file(res: dict) -> str:
 
 
 def _peer(args: argparse.Namespace) -> int:
-    from predsync.bench import run_peer
+    from predsync.bench.engines import run_peer
 
     res = run_peer(
         sizes=args.peer_sizes,
@@ -379,7 +379,7 @@ def _peer(args: argparse.Namespace) -> int:
 
 def format_peer(res: dict) -> str:
     """The table of ``bench --peer control``."""
-    from predsync._limits import format_bytes
+    from predsync.core.limits import format_bytes
 
     lo, hi = res["delays"]
     lines = [

@@ -1,7 +1,7 @@
 """``predsync generate {layered,chain,dense} --agents N ... --out FILE.toml``: random scenarios.
 
-The generated scenario is designed right away (:func:`predsync.design.design`: Assumptions 2-3,
-Lemma 2); if the design fails the scenario is redrawn with the next seed (up to
+The generated scenario is designed right away (:func:`predsync.theory.design.design`: Assumptions
+2-3, Lemma 2); if the design fails the scenario is redrawn with the next seed (up to
 ``--attempts`` times) and each failure is reported on stderr.
 """
 
@@ -18,7 +18,7 @@ from predsync.cli._common import (
     print_json,
     write_atomic,
 )
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 
 #: numpy's generators take seeds in 0..2^64 - 1 here (SeedSequence: non-negative integers)
 SEED_MAX = 2**64 - 1
@@ -132,11 +132,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from predsync._limits import check_bytes
-    from predsync.analysis import analyze_network
-    from predsync.design import design
-    from predsync.generate import random_scenario
-    from predsync.scenario_io import dump_scenario
+    from predsync.core.limits import check_bytes
+    from predsync.scenario.files import dump_scenario
+    from predsync.scenario.generate import random_scenario
+    from predsync.theory.analysis import analyze_network
+    from predsync.theory.design import design
 
     output_paths({"--out": args.out})  # refused before anything is generated
     if args.depth is not None and args.depth > args.agents:

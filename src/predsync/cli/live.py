@@ -12,9 +12,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from predsync.cli._common import positive_int, print_json
-from predsync.errors import PredsyncError
-from predsync.vocabulary import CONTROLLERS, METHODS, RECEIVE
+from predsync.cli._common import positive_int, print_json, write_atomic
+from predsync.core.errors import PredsyncError
+from predsync.core.vocabulary import CONTROLLERS, METHODS, RECEIVE
 
 
 def _duration(text: str) -> int:
@@ -235,9 +235,7 @@ def summary(session) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     if args.bench:
-        from predsync.live.bench import run_bench_cli
-
-        return run_bench_cli(args)
+        return _run_bench(args)
     if args.scenario is None:
         raise PredsyncError("SCENARIO: expected a scenario file (or --bench)")
     if args.out is None:
@@ -282,4 +280,60 @@ def run(args: argparse.Namespace) -> int:
             f"live run: {what}; its receivers fell back ({args.receive}: the freshest older "
             f"message, read by age and filled by S) and the result marks its rows nan"
         )
+    return 0
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    """``predsync live --bench [--agents 4,8,..] [--period 20ms] [--steps K] [--out FILE]``."""
+    from predsync.live.bench import HEADER, bench_live
+
+    try:
+        counts = sorted({int(x) for x in args.agents.split(",") if x.strip()})
+    except ValueError:
+        raise PredsyncError(
+            f"--agents: expected agent counts like 4,8,16, got {args.agents!r}"
+        ) from None
+    if not counts or counts[0] < 1:
+        raise PredsyncError(f"--agents: expected agent counts >= 1, got {args.agents!r}")
+    steps = args.steps or 500
+    quiet = args.json or args.quiet
+    if not quiet:
+        print(
+            f"predsync live --bench: random layered scenarios (mean in-degree 3, delays 1..10, "
+            f"q = 2), {steps} steps at {args.period / 1e6:g} ms, loopback Cyclone DDS, "
+            f"{'normal scheduling' if args.priority is None else f'SCHED_FIFO {args.priority}'}"
+        )
+        print(HEADER)
+    result = bench_live(
+        counts,
+        args.period,
+        steps,
+        report=(lambda s: None) if quiet else print,
+        priority=args.priority,
+    )
+    best = result["best"]
+    if args.out:
+        import json
+
+        write_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print_json(result)
+    elif not args.quiet:
+        for label, b in (
+            ("", best),
+            (" outside machine-wide stalls", result["best_outside_stalls"]),
+        ):
+            if b is None:
+                print(
+                    f"  no agent count held {args.period / 1e6:g} ms with < 0.1% deadline "
+                    f"misses{label}"
+                )
+            else:
+                print(
+                    f"  largest N holding {args.period / 1e6:g} ms with < 0.1% deadline misses"
+                    f"{label}: {b['agents']} agents ({b['processes']} processes), latency p50 "
+                    f"{b['latency_p50_ms']:.2f} ms, p99 {b['latency_p99_ms']:.2f} ms"
+                )
+        if args.out:
+            print(f"  wrote {args.out}")
     return 0

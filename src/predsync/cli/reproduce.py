@@ -55,7 +55,7 @@ _SIR_OPTIONS = ("pre_arrival", "peak_span", "fit_data", "predictor", "D", "h", "
 
 
 def run(args: argparse.Namespace) -> int:
-    from predsync.resources import memory_limit
+    from predsync.simulation.resources import memory_limit
 
     out = require_out_dir(args.out)  # checked before any work: a folder that can be written
     with memory_limit(args.max_memory):
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace, out) -> dict:
     summary: dict = {}
     if args.target in ("paper", "all"):
-        from predsync.report.paper import reproduce_paper
+        from predsync.paper.reproduce import reproduce_paper
 
         summary["paper"] = reproduce_paper(out, quiet=args.quiet or args.json)
     if args.target in ("sir", "all"):
@@ -83,11 +83,11 @@ def _reproduce(args: argparse.Namespace, out) -> dict:
         options = {k: getattr(args, k) for k in _SIR_OPTIONS if getattr(args, k) is not None}
         summary["sir"] = reproduce_sir(out, quiet=args.quiet or args.json, **options)
     if args.target in ("platoon", "all"):
-        from predsync.report.platoon import reproduce_platoon
+        from predsync.platoon.report import reproduce_platoon
 
         summary["platoon"] = reproduce_platoon(out, quiet=args.quiet or args.json)
     if args.target == "all" or (out / "index.html").exists():
-        from predsync.report.paper import write_index
+        from predsync.paper.site import write_index
 
         write_index(out)  # links every study present in DIR
     return summary

@@ -6,8 +6,8 @@ error and, for ``exact``, Lemma 1's certificate (how many edges are exact by ``T
 tightest edge); the per-edge ``prediction_exact_from`` table beside ``T_i`` for networks of
 at most 20 edges or with ``--verbose``.
 
-Before anything is computed the output paths are checked (:mod:`predsync.fileio`) and
-the run's memory is estimated (:mod:`predsync.resources`): a run that does not fit is
+Before anything is computed the output paths are checked (:mod:`predsync.core.fileio`) and
+the run's memory is estimated (:mod:`predsync.simulation.resources`): a run that does not fit is
 refused with its estimate, the limit and the ways out; ``--engine auto`` (the default)
 takes the reference engine, and says so on stderr, when only that one fits.
 
@@ -23,8 +23,8 @@ import sys
 from pathlib import Path
 
 from predsync.cli._common import output_paths, print_json, with_source
-from predsync.errors import PredsyncError
-from predsync.vocabulary import (
+from predsync.core.errors import PredsyncError
+from predsync.core.vocabulary import (
     CONTROLLERS,
     ENGINE_CHOICES,
     METHOD_CHOICES,
@@ -138,16 +138,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def load(path: str):
     """Load a scenario file, or a built-in scenario by name."""
     if path in BUILTIN and not Path(path).exists():
-        from predsync.scenarios import paper_example
+        from predsync.scenario.builtin import paper_example
 
         return paper_example()
-    from predsync.scenario_io import load_scenario
+    from predsync.scenario.files import load_scenario
 
     return load_scenario(path)
 
 
 def _certificate_lines(s: dict, verbose: bool) -> list[str]:
-    from predsync.results import SMALL_NETWORK_EDGES
+    from predsync.simulation.results import SMALL_NETWORK_EDGES
 
     c = s.get("certificate")
     if c is None:
@@ -278,9 +278,9 @@ def _record_default(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from predsync.resources import plan_run, record_set
-    from predsync.simulate import simulate
-    from predsync.validation import MAX_STEPS, as_int
+    from predsync.core.validation import MAX_STEPS, as_int
+    from predsync.simulation.resources import plan_run, record_set
+    from predsync.simulation.simulate import simulate
 
     source = args.scenario
     record = record_set(_record_default(args) if args.record is None else args.record)
@@ -304,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
     K = sc.steps if args.steps is None else args.steps
     realization, receive = None, args.receive
     if args.replay_delays:
-        from predsync.network import load_realization, recorded_receive
+        from predsync.simulation.realization import load_realization, recorded_receive
 
         if args.method == "delay-free":  # (--method all: the others replay it)
             raise PredsyncError("--replay-delays: method delay-free has no channel to replay")
@@ -314,7 +314,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method == "all":
         return _run_all(args, sc, source, record, paths, net, delays_csv)
     with with_source(source):
-        from predsync.analysis import scenario_analysis
+        from predsync.theory.analysis import scenario_analysis
 
         controller = args.controller or sc.protocol.controller
         analysis = scenario_analysis(sc)  # once per run (a cycle: one line)
@@ -348,7 +348,7 @@ def run(args: argparse.Namespace) -> int:
         with with_source(opt.split(" ")[0]):
             files.append(res.to_netcdf(path) if opt == "--out" else res.to_csv(path))
     if delays_csv is not None:
-        from predsync.network import write_realization_csv
+        from predsync.simulation.realization import write_realization_csv
 
         with with_source("--delays-csv"):
             files.append(write_realization_csv(plan.realization, delays_csv))
@@ -368,15 +368,15 @@ def _run_all(
 ) -> int:
     """``--method all``: the four observer protocols, one design, one table (and one file),
     over the same realization of the network (``net``: realization, receive, send)."""
-    from predsync.comparison import (
+    from predsync.core.fileio import atomic_path
+    from predsync.core.vocabulary import FIGURE_ORDER
+    from predsync.simulation.comparison import (
         compare_results,
         comparison_rows,
         dataset_of,
         format_comparison,
     )
-    from predsync.fileio import atomic_path
-    from predsync.resources import plan_run
-    from predsync.vocabulary import FIGURE_ORDER
+    from predsync.simulation.resources import plan_run
 
     with with_source(source):
         K = sc.steps if args.steps is None else args.steps
@@ -432,7 +432,7 @@ def _run_all(
                     pd.DataFrame(rows).to_csv(tmp, index=False, float_format="%.17g")
             files.append(Path(path))
     if delays_csv is not None:
-        from predsync.network import write_realization_csv
+        from predsync.simulation.realization import write_realization_csv
 
         with with_source("--delays-csv"):
             files.append(write_realization_csv(realization, delays_csv))

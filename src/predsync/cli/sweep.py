@@ -61,7 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the sweep; exit 0 when every case is done, 1 when some case failed or is missing."""
-    from predsync.errors import StudyError
+    from predsync.core.errors import StudyError
     from predsync.studies import StudyInterrupted, headline_lines, load_study, run_study
 
     if args.scheduler is not None and args.workers is not None:

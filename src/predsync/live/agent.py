@@ -38,8 +38,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from predsync.errors import PredsyncError
-from predsync.nodes import AgentNode
+from predsync.core.errors import PredsyncError
+from predsync.simulation.nodes import AgentNode
 
 if TYPE_CHECKING:
     from predsync.live.inbox import Receiver

@@ -1,11 +1,11 @@
 """``predsync live --bench``: how many agents hold a period on this machine.
 
-For each agent count ``N`` a random layered scenario (:func:`predsync.generate.random_scenario`,
-mean in-degree 3, delays 1..10, ``q = 2``, seed ``N``) runs live -- ``N + 1`` processes
-over loopback Cyclone DDS -- for ``--steps`` steps at ``--period``. Printed per ``N``:
-the deadline-miss rate (misses over the messages due, i.e. over edges and steps
-``k >= tau``), steps begun a whole period late, message latency p50/p99, discovery time
-and how busy the machine's cores were (every process on the host, from ``/proc/stat``).
+For each agent count ``N`` a random layered scenario
+(:func:`predsync.scenario.generate.random_scenario`, mean in-degree 3, delays 1..10, ``q = 2``,
+seed ``N``) runs live -- ``N + 1`` processes over loopback Cyclone DDS -- for ``--steps`` steps at
+``--period``. Printed per ``N``: the deadline-miss rate (misses over the messages due, i.e. over
+edges and steps ``k >= tau``), steps begun a whole period late, message latency p50/p99, discovery
+time and how busy the machine's cores were (every process on the host, from ``/proc/stat``).
 The answer is the largest ``N`` whose miss rate is below 0.1 %. A shared or virtual machine
 also stalls *every* process at once now and then (on the development VM a lone
 ``SCHED_FIFO`` process sleeping 1 ms in a loop overslept once by 101 ms in 10 s); the steps
@@ -17,16 +17,13 @@ runs every process under ``SCHED_FIFO``.
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from predsync.errors import PredsyncError
-
-__all__ = ["bench_live", "run_bench_cli"]
+__all__ = ["HEADER", "bench_live"]
 
 #: the miss rate a period is "held" with
 MISS_TARGET = 0.001
@@ -43,8 +40,8 @@ def bench_one(
     N: int, period_ns: int, steps: int, out: Path, seed: int | None = None, priority=None
 ) -> dict:
     """One live run of a random ``N``-agent scenario; its numbers."""
-    from predsync.generate import random_scenario
     from predsync.live.session import run_live
+    from predsync.scenario.generate import random_scenario
 
     sc = random_scenario(
         N=N,
@@ -158,59 +155,3 @@ def _format_row(r: dict) -> str:
         f"{lat:>17}  {r['step_time_p99_ms']:>6.2f} ms  "
         f"{r['discovery_s']:>7.1f} s  {100 * r['cpu_busy']:>7.0f}%"
     )
-
-
-def run_bench_cli(args: argparse.Namespace) -> int:
-    """``predsync live --bench [--agents 4,8,..] [--period 20ms] [--steps K] [--out FILE]``."""
-    from predsync.cli._common import print_json, write_atomic
-
-    try:
-        counts = sorted({int(x) for x in args.agents.split(",") if x.strip()})
-    except ValueError:
-        raise PredsyncError(
-            f"--agents: expected agent counts like 4,8,16, got {args.agents!r}"
-        ) from None
-    if not counts or counts[0] < 1:
-        raise PredsyncError(f"--agents: expected agent counts >= 1, got {args.agents!r}")
-    steps = args.steps or 500
-    quiet = args.json or args.quiet
-    if not quiet:
-        print(
-            f"predsync live --bench: random layered scenarios (mean in-degree 3, delays 1..10, "
-            f"q = 2), {steps} steps at {args.period / 1e6:g} ms, loopback Cyclone DDS, "
-            f"{'normal scheduling' if args.priority is None else f'SCHED_FIFO {args.priority}'}"
-        )
-        print(HEADER)
-    result = bench_live(
-        counts,
-        args.period,
-        steps,
-        report=(lambda s: None) if quiet else print,
-        priority=args.priority,
-    )
-    best = result["best"]
-    if args.out:
-        import json
-
-        write_atomic(args.out, json.dumps(result, indent=2) + "\n")
-    if args.json:
-        print_json(result)
-    elif not args.quiet:
-        for label, b in (
-            ("", best),
-            (" outside machine-wide stalls", result["best_outside_stalls"]),
-        ):
-            if b is None:
-                print(
-                    f"  no agent count held {args.period / 1e6:g} ms with < 0.1% deadline "
-                    f"misses{label}"
-                )
-            else:
-                print(
-                    f"  largest N holding {args.period / 1e6:g} ms with < 0.1% deadline misses"
-                    f"{label}: {b['agents']} agents ({b['processes']} processes), latency p50 "
-                    f"{b['latency_p50_ms']:.2f} ms, p99 {b['latency_p99_ms']:.2f} ms"
-                )
-        if args.out:
-            print(f"  wrote {args.out}")
-    return 0

@@ -1,11 +1,12 @@
 """The receiver side of a live agent: the stamped messages that arrived since the last step.
 
-A live agent hands its node (:class:`predsync.nodes.AgentNode`) exactly what the node
+A live agent hands its node (:class:`predsync.simulation.nodes.AgentNode`) exactly what the node
 interface of docs/networks.md ("For implementers: the node's interface") takes: per
-in-neighbour ``j`` the list of :class:`~predsync.nodes.Message` objects that arrived since
-the previous step. The node itself keeps the messages it may still use, applies its receive
-policy, reads them by age, fills by ``S`` and counts (its :attr:`~predsync.nodes.AgentNode.
-last_use`, ``fill_steps`` and ``max_age``); this module only collects the arrivals.
+in-neighbour ``j`` the list of :class:`~predsync.simulation.nodes.Message` objects that arrived
+since the previous step. The node itself keeps the messages it may still use, applies its receive
+policy, reads them by age, fills by ``S`` and counts (its
+:attr:`~predsync.simulation.nodes.AgentNode. last_use`, ``fill_steps`` and ``max_age``); this
+module only collects the arrivals.
 
 Examples
 --------
@@ -24,7 +25,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from predsync.nodes import Message
+from predsync.simulation.nodes import Message
 
 __all__ = ["Receiver"]
 

@@ -35,8 +35,8 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any, cast
 
-from predsync.errors import PredsyncError
-from predsync.fileio import write_atomic
+from predsync.core.errors import PredsyncError
+from predsync.core.fileio import write_atomic
 
 __all__ = ["LiveConfig", "Crash", "LiveOutcome", "LiveRun", "agent_command"]
 

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from predsync.fileio import atomic_path
+from predsync.core.fileio import atomic_path
 
 __all__ = ["NodeLog", "load_log", "load_journal", "log_path"]
 

@@ -2,7 +2,7 @@
 
 :func:`merge_logs` reads every process's log (:mod:`predsync.live.log`) and builds
 
-* a :class:`predsync.results.SimulationResult` from the logged trajectories, so the
+* a :class:`predsync.simulation.results.SimulationResult` from the logged trajectories, so the
   result file has the variables and metrics of a simulated run (``y = C x`` and
   ``e = C x + F v`` are formed from the logged ``x`` and ``v`` as the engines do);
 * per edge, in the scenario's edge order (exosystem edges included) and per send step
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 from predsync.live.log import load_log, log_path
 
 __all__ = ["LiveResult", "merge", "merge_logs", "load_logs"]
@@ -176,8 +176,8 @@ class LiveResult:
         return ds
 
     def to_netcdf(self, path: str | Path) -> Path:
-        """Write :meth:`to_dataset` as netCDF, atomically (:mod:`predsync.fileio`)."""
-        from predsync.fileio import write_atomic
+        """Write :meth:`to_dataset` as netCDF, atomically (:mod:`predsync.core.fileio`)."""
+        from predsync.core.fileio import write_atomic
 
         path = Path(path)
         write_atomic(path, bytes(self.to_dataset().to_netcdf(engine="scipy")))
@@ -218,10 +218,10 @@ def merge(
 ) -> LiveResult:
     """Merge the logs ``{node: arrays}`` of a run of ``scenario`` (:func:`load_logs`).
 
-    ``engine`` is what the result says ran (:data:`predsync.vocabulary.RESULT_ENGINES`):
+    ``engine`` is what the result says ran (:data:`predsync.core.vocabulary.RESULT_ENGINES`):
     ``"live"``, or ``"replay"`` for the logs of :func:`predsync.live.replay.replay`.
     """
-    from predsync.results import SimulationResult, regulated_output
+    from predsync.simulation.results import SimulationResult, regulated_output
 
     K, N, q = int(steps), scenario.N, scenario.q
 

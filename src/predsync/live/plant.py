@@ -30,7 +30,7 @@ from typing import Protocol
 
 import numpy as np
 
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 
 __all__ = ["Plant", "LinearPlant", "PlaybackPlant", "plant_factory"]
 
@@ -110,7 +110,7 @@ def plant_factory(name: str | None) -> Callable[..., Plant]:
     >>> plant_factory("nosuchmodule:make")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    predsync.errors.PredsyncError: --plant: cannot import module 'nosuchmodule' ...
+    predsync.core.errors.PredsyncError: --plant: cannot import module 'nosuchmodule' ...
     """
     if name is None:
         return LinearPlant

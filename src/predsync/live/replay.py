@@ -10,10 +10,10 @@ wherever the live run ran.
 
 Examples
 --------
->>> from predsync.scenarios import paper_example
->>> from predsync.design import design
->>> from predsync.analysis import analyze_network
->>> from predsync.simulate import simulate
+>>> from predsync.scenario.builtin import paper_example
+>>> from predsync.theory.design import design
+>>> from predsync.theory.analysis import analyze_network
+>>> from predsync.simulation.simulate import simulate
 >>> sc = paper_example(steps=60)
 >>> E = len(sc.edges)
 >>> nominal = np.array([[e.delay] * 61 for e in sc.edges])   # the ideal network
@@ -63,9 +63,9 @@ def replay(
     -------
     LiveResult
     """
-    from predsync.analysis import scenario_analysis
     from predsync.live.agent import NodeProcess
     from predsync.live.spec import node_specs
+    from predsync.theory.analysis import scenario_analysis
 
     delay = np.asarray(message_delay)
     K = delay.shape[1] - 1
@@ -108,7 +108,8 @@ def replay(
 def max_difference(a, b) -> float:
     """``max |a - b|`` over ``v``, ``xi``, ``x``, ``u`` (and ``xhat``) where both are finite.
 
-    ``a`` and ``b`` are :class:`~predsync.results.SimulationResult` objects of one scenario.
+    ``a`` and ``b`` are :class:`~predsync.simulation.results.SimulationResult` objects of one
+    scenario.
     """
     pairs = [(a.v, b.v), (a.xi, b.xi)]
     pairs += list(zip(a.x, b.x, strict=True)) + list(zip(a.u, b.u, strict=True))

@@ -59,7 +59,7 @@ def replay_figure(live, replayed):
 
     fig = new_figure((10, 3.6))
     ax1, ax2 = fig.subplots(1, 2)
-    from predsync.timebase import time_label
+    from predsync.scenario.timebase import time_label
 
     k = live.result.time  # t = k dt in seconds when the scenario has dt, else k
     a, b = live.result.abs_e, replayed.result.abs_e

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 
 if TYPE_CHECKING:
     from predsync.live.launcher import LiveOutcome
@@ -86,14 +86,14 @@ def run_live(
         One line: bad option, unusable DDS configuration or domain, a period shorter than
         the measured step time, a node that could not start. Nothing is left running.
     """
-    from predsync.analysis import scenario_analysis
-    from predsync.design import design as make_design
+    from predsync.core.vocabulary import RECEIVE, check_choice, check_controller, check_method
     from predsync.live.launcher import LiveConfig, LiveRun
     from predsync.live.merge import merge_logs
     from predsync.live.replay import max_difference, replay, usage_mismatches
     from predsync.live.spec import node_specs
     from predsync.live.transport import MAX_DOMAIN, check_config, claim_domain, pick_domain
-    from predsync.vocabulary import RECEIVE, check_choice, check_controller, check_method
+    from predsync.theory.analysis import scenario_analysis
+    from predsync.theory.design import design as make_design
 
     check_method(method)
     if method == "delay-free":

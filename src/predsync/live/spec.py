@@ -4,14 +4,14 @@ A node's spec holds only its local data (the paper's information structure): its
 model and gains, ``S``, ``beta``, its in-edges (weight, delay, window rows, bound, window)
 and out-edges (delay, window, bound, first shift-register stamp), the method, controller
 and receive policy. The specs are taken from the nodes the
-reference engine builds (:class:`predsync.engines.reference.ReferenceNetwork`), so a
+reference engine builds (:class:`predsync.simulation.engines.reference.ReferenceNetwork`), so a
 live node is constructed exactly as the simulated one. They travel as JSON (floats
 round-trip exactly).
 
 Examples
 --------
->>> from predsync.scenarios import paper_example
->>> from predsync.design import design
+>>> from predsync.scenario.builtin import paper_example
+>>> from predsync.theory.design import design
 >>> sc = paper_example()
 >>> specs = node_specs(sc, design(sc), "exact", "state")
 >>> sorted(specs), specs[4]["in_edges"][0]
@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from predsync.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
+from predsync.simulation.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
 
 if TYPE_CHECKING:
     from predsync.live.plant import Plant
@@ -49,7 +49,7 @@ def node_specs(
     scenario, design, method: str, controller: str, receive: str | None = None
 ) -> dict[int, dict]:
     """``{node: spec}`` for the exosystem (0) and every agent ``1..N``."""
-    from predsync.engines.reference import ReferenceNetwork
+    from predsync.simulation.engines.reference import ReferenceNetwork
 
     net = ReferenceNetwork(scenario, design, method, controller, receive=receive)
     exo = net.exosystem

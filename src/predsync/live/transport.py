@@ -17,7 +17,7 @@ A loopback round trip in one process (domain chosen free by :func:`pick_domain`)
 >>> a = Transport(dom.id, node=0, out_edges={1: 4}, in_edges={})
 >>> b = Transport(dom.id, node=1, out_edges={}, in_edges={0: 4})
 >>> a.wait_matched(10.0); b.wait_matched(10.0)
->>> from predsync.nodes import Message
+>>> from predsync.simulation.nodes import Message
 >>> a.send(5, {1: Message(5, np.ones((2, 2)))})
 >>> got = []
 >>> while not got:
@@ -56,7 +56,7 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 from predsync.live.messages import Window, edge_qos, payload, to_window, topic_name
 
 __all__ = [
@@ -264,8 +264,8 @@ class Transport:
             self._matched.wait(int(min(left, 0.5) * 1e9))
 
     def send(self, k: int, outbox: Mapping) -> None:
-        """Publish the messages of step ``k`` (:class:`predsync.nodes.Message`, stamp ``k``)
-        on the out-edges."""
+        """Publish the messages of step ``k`` on the out-edges
+        (:class:`predsync.simulation.nodes.Message`, stamp ``k``)."""
         for r, msg in outbox.items():
             self.writers[r].write(to_window(self.node, r, msg.stamp, msg.payload))
 

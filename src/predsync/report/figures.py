@@ -1,6 +1,6 @@
 """Figures of the paper's numerical example (Section 6.1, Figs. 2-3) and of the exactness.
 
-Every function takes :class:`predsync.results.SimulationResult` objects and returns a
+Every function takes :class:`predsync.simulation.results.SimulationResult` objects and returns a
 :class:`matplotlib.figure.Figure`. The figures are built on the object-oriented API
 (``matplotlib.figure.Figure`` with the Agg canvas), so nothing here touches pyplot's
 global state or the user's interactive backend; :func:`save_figure` writes a PNG.
@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from predsync.fileio import atomic_path
+from predsync.core.fileio import atomic_path
 
 if TYPE_CHECKING:
     from matplotlib.lines import Line2D
@@ -74,8 +74,8 @@ def _color(i: int) -> str:
 
 def _scale(result: Any) -> tuple[float, str]:
     """``(dt, label)``: the time axis of a run in seconds when its scenario has ``dt``, else
-    in steps (``dt = 1``) (:func:`predsync.timebase.time_label`)."""
-    from predsync.timebase import time_label
+    in steps (``dt = 1``) (:func:`predsync.scenario.timebase.time_label`)."""
+    from predsync.scenario.timebase import time_label
 
     dt = result.scenario.dt
     return (1.0 if dt is None else float(dt)), time_label(dt)
@@ -166,8 +166,8 @@ def default_output_agents(result: Any) -> tuple[int, ...]:
 
     Examples
     --------
-    >>> from predsync.scenarios import paper_example
-    >>> from predsync.simulate import simulate
+    >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.simulation.simulate import simulate
     >>> default_output_agents(simulate(paper_example(steps=5), method="exact"))
     (1, 4)
     """

@@ -41,21 +41,18 @@ the paper reproduction wrote it and "Live run" when ``predsync live --report`` d
 
 from __future__ import annotations
 
-import functools
 import html
-import math
 import os
 import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from predsync.fileio import write_atomic
+from predsync.core import templates
+from predsync.core.fileio import write_atomic
 
 __all__ = [
     "environment",
-    "format_cell",
-    "is_missing",
     "frame_table",
     "find_site_root",
     "site_nav",
@@ -63,64 +60,6 @@ __all__ = [
     "render_page",
     "write_page",
 ]
-
-#: what a missing value prints as
-MISSING = "\u2013"
-
-
-def is_missing(value: Any) -> bool:
-    """Whether ``value`` is ``None``, a float NaN or pandas' ``NA`` / ``NaT``.
-
-    Examples
-    --------
-    >>> is_missing(None), is_missing(float("nan")), is_missing(0.0), is_missing("")
-    (True, True, False, False)
-    """
-    if value is None:
-        return True
-    if isinstance(value, str | bytes | bool):
-        return False
-    try:
-        return bool(value != value)  # NaN; pandas' NA raises TypeError in bool()
-    except (TypeError, ValueError):
-        return type(value).__name__ in ("NAType", "NaTType")
-
-
-def format_cell(value: Any, spec: str = ".4g", missing: str = MISSING) -> str:
-    """One table cell as text: numbers with ``spec``, booleans yes/no, missing as a dash.
-
-    Whole numbers of 10,000 and more print in full with thousands separators (also as
-    floats, where ``spec`` ends in ``g``), the way a person reads a population.
-
-    Examples
-    --------
-    >>> format_cell(28.076330402733113), format_cell(43), format_cell(None)
-    ('28.08', '43', '–')
-    >>> format_cell(float("nan"), missing="never"), format_cell(True), format_cell(1e-16)
-    ('never', 'yes', '1e-16')
-    >>> format_cell(4e6), format_cell(215735), format_cell(0.0539, ".4f")
-    ('4,000,000', '215,735', '0.0539')
-    """
-    if is_missing(value):
-        return missing
-    if isinstance(value, bool) or type(value).__name__ == "bool_":
-        return "yes" if value else "no"
-    if isinstance(value, int) or type(value).__name__.startswith(("int", "uint")):
-        v = int(value)
-        return f"{v:,}" if abs(v) >= 10_000 else str(v)
-    if isinstance(value, float) or type(value).__name__.startswith("float"):
-        x = float(value)
-        if not math.isfinite(x):
-            return "inf" if x > 0 else "-inf"
-        if spec.endswith("g") and x.is_integer() and 1e4 <= abs(x) < 1e15:
-            return f"{x:,.0f}"
-        return format(x, spec)
-    return str(value)
-
-
-def _is_text_column(rows: Sequence[dict[str, Any]], key: str) -> bool:
-    vals = [r.get(key) for r in rows if not is_missing(r.get(key))]
-    return bool(vals) and all(isinstance(v, str) for v in vals)
 
 
 def frame_table(
@@ -139,6 +78,7 @@ def frame_table(
     Examples
     --------
     >>> import pandas as pd
+    >>> from predsync.core.text import format_cell
     >>> cols, rows = frame_table(pd.DataFrame({"a": [1.5, None], "b": ["x", pd.NA]}))
     >>> cols, [format_cell(r["b"]) for r in rows]
     ([('a', 'a'), ('b', 'b')], ['x', '–'])
@@ -220,23 +160,9 @@ def site_nav(site_root: Path | None, page: Path, label: str | None = None) -> li
     return nav
 
 
-@functools.lru_cache(maxsize=1)
 def environment() -> Any:
-    """The jinja2 environment of the report templates (autoescaped, strict undefined)."""
-    import jinja2
-
-    env = jinja2.Environment(
-        loader=jinja2.PackageLoader("predsync.report", "templates"),
-        autoescape=True,
-        undefined=jinja2.StrictUndefined,
-        trim_blocks=True,
-        lstrip_blocks=True,
-        keep_trailing_newline=True,
-    )
-    env.filters["cell"] = format_cell
-    env.tests["missing"] = is_missing
-    env.globals["is_text_column"] = _is_text_column
-    return env
+    """The jinja2 environment of the report's templates (``predsync/report/templates``)."""
+    return templates.environment("predsync.report")
 
 
 def render_page(

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 from predsync.sir.model import (
     SIRParams,
     SIRTrajectory,

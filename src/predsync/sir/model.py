@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from predsync.errors import PredsyncError
+from predsync.core.errors import PredsyncError
 
 __all__ = [
     "SIRParams",
@@ -84,7 +84,7 @@ class SIRParams:
     >>> SIRParams(D=10.005)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
         ...
-    predsync.errors.PredsyncError: sir.D: expected D / h to be an integer, got ... = 1000.5
+    predsync.core.errors.PredsyncError: sir.D: expected D / h to be an integer, got ... = 1000.5
     """
 
     h: float = 0.01

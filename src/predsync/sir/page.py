@@ -3,7 +3,7 @@
 :func:`sir_context` turns the summary of :func:`predsync.sir.study.reproduce_sir` (the
 contents of ``sir_summary.json``) into the variables of ``templates/sir.html.j2``;
 :func:`write_sir_page` writes the page with the navigation of its output directory
-(:mod:`predsync.report.html`). :func:`predsync.report.paper.write_index` calls it again
+(:mod:`predsync.report.html`). :func:`predsync.paper.site.write_index` calls it again
 so that the page links the same pages as the index.
 """
 

@@ -55,8 +55,8 @@ from typing import Any
 
 import numpy as np
 
-from predsync.errors import PredsyncError
-from predsync.fileio import write_atomic
+from predsync.core.errors import PredsyncError
+from predsync.core.fileio import write_atomic
 from predsync.sir.edmd import (
     FIT_DATA,
     PREDICTORS,

@@ -37,11 +37,16 @@ from .cases import (
     draw_params,
     expand_cases,
     iter_cases,
-    scale_delay,
 )
 from .memory import case_estimates, check_resources, largest_cases
 from .page import write_index, write_summary_figure
-from .parameters import GENERATOR_PARAMETERS, PARAMETERS, SCENARIO_PARAMETERS, STUDY_ENGINES
+from .parameters import (
+    GENERATOR_PARAMETERS,
+    PARAMETERS,
+    SCENARIO_PARAMETERS,
+    STUDY_ENGINES,
+    scale_delay,
+)
 from .runner import StudyInterrupted, StudyResult, case_tasks, resolve_engine, run_study
 from .spec import RandomSpec, Study, load_study, loads_study
 from .store import consolidate, load_part, table_columns, write_part

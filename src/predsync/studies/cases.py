@@ -26,18 +26,23 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from predsync.errors import StudyError
-from predsync.model import Scenario
-from predsync.network import Burst, Channel, Network, edge_channels
+from predsync.core.errors import StudyError
+from predsync.scenario.channels import Burst, Channel, Network, edge_channels
+from predsync.scenario.model import Scenario
 
-from .parameters import EDGE_NETWORK_PARAMETERS, GENERATOR_PARAMETERS, agent_of, edge_of
+from .parameters import (
+    EDGE_NETWORK_PARAMETERS,
+    GENERATOR_PARAMETERS,
+    agent_of,
+    edge_of,
+    scale_delay,
+)
 from .spec import Study
 
 __all__ = [
@@ -46,7 +51,6 @@ __all__ = [
     "case_id",
     "iter_cases",
     "expand_cases",
-    "scale_delay",
     "build_case_scenario",
 ]
 
@@ -186,21 +190,8 @@ def expand_cases(study: Study, limit: int | None = None) -> list[Case]:
     return list(iter_cases(study, limit))
 
 
-def scale_delay(tau: int, scale: float) -> int:
-    """``max(1, floor(scale * tau + 1/2))``: delay scaling, round half up, at least one step.
-
-    Examples
-    --------
-    >>> [scale_delay(t, 0.5) for t in (1, 3, 4, 5, 11)]
-    [1, 2, 2, 3, 6]
-    >>> scale_delay(12, 2.75), scale_delay(3, 0.1)
-    (33, 1)
-    """
-    return max(1, int(math.floor(scale * tau + 0.5)))
-
-
 def _generated(params: dict[str, Any], generator: dict) -> Scenario:
-    from predsync.generate import random_scenario
+    from predsync.scenario.generate import random_scenario
 
     kw = dict(generator)
     for key in ("delay_range", "n_range", "weight_range"):
@@ -236,18 +227,18 @@ def build_case_scenario(
 
     Examples
     --------
-    >>> from predsync.scenarios import paper_example
+    >>> from predsync.scenario.builtin import paper_example
     >>> sc = build_case_scenario({"delay_scale": 0.5, "delay_1_3": 7, "beta": 0.3}, paper_example())
     >>> sc.delays()[(1, 3)], sc.delays()[(3, 4)], sc.protocol.beta
     (7, 6, 0.3)
-    >>> from predsync.network import edge_channels
+    >>> from predsync.scenario.channels import edge_channels
     >>> net = build_case_scenario({"jitter": 2, "delay_mismatch": -4, "bound_offset": 1,
     ...                            "network_seed": 5, "clock_offset_2": 1}, paper_example())
     >>> ch = edge_channels(net)[4]                   # the edge 1 -> 4, delay 3
     >>> ch.jitter, ch.true_delay, ch.bound, net.network.seed, net.agents[1].clock_offset
     (2, 1, 6, 5, 1)
     """
-    from predsync.generate import random_initial_states
+    from predsync.scenario.generate import random_initial_states
 
     if generator is not None:
         sc = _generated(params, generator)

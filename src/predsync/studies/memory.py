@@ -4,7 +4,7 @@ The largest case is the study's base with every varied size at its largest value
 largest ``steps``, ``delay_scale`` and per-edge delays of a fixed base; for a generator
 base, the scenario generated with the largest ``N``, state, exosystem and output
 dimensions, mean in-degree and delays (once per topology the study uses). Its memory is
-the run estimate of :func:`predsync.resources.estimate_run` (records, the batched
+the run estimate of :func:`predsync.simulation.resources.estimate_run` (records, the batched
 engine's prediction trajectories, messages in flight, ...), the largest over the study's
 methods and controllers, for each engine.
 
@@ -19,16 +19,16 @@ Examples
 >>> check_resources(st, 8 * 2**30)  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-predsync.errors.StudyError: the largest case (N = 2000 agents, K = 1,000,000 steps) needs ...
+predsync.core.errors.StudyError: the largest case (N = 2000 agents, K = 1,000,000 steps) needs ...
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from predsync._limits import format_bytes
-from predsync.errors import StudyError
-from predsync.model import Scenario
+from predsync.core.errors import StudyError
+from predsync.core.limits import format_bytes
+from predsync.scenario.model import Scenario
 
 from .cases import build_case_scenario
 from .parameters import edge_of
@@ -79,7 +79,7 @@ def largest_cases(study: Study) -> list[Scenario]:
 
 def case_estimates(study: Study) -> dict[str, int]:
     """Estimated peak bytes of the largest case, per engine: ``{"batched": b, "reference": r}``."""
-    from predsync.resources import estimate_run
+    from predsync.simulation.resources import estimate_run
 
     need = {"batched": 0, "reference": 0}
     for sc in largest_cases(study):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from predsync.fileio import atomic_path
+from predsync.core.fileio import atomic_path
 
 from .parameters import parameter
 from .spec import Study

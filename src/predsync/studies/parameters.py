@@ -30,11 +30,11 @@ Examples
 >>> check_value("steps", 10**9, "study.steps")
 Traceback (most recent call last):
 ...
-predsync.errors.StudyError: study.steps: expected an integer in 1..1,000,000, got 1000000000
+predsync.core.errors.StudyError: study.steps: expected an integer in 1..1,000,000, got 1000000000
 >>> check_value("ic_seed", -1, "grid.ic_seed[0]")  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-predsync.errors.StudyError: grid.ic_seed[0]: expected an integer in 0..9,223,372,...,807, got -1
+predsync.core.errors.StudyError: grid.ic_seed[0]: expected an integer in 0..9,223,372,...,807, ...
 """
 
 from __future__ import annotations
@@ -44,11 +44,12 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from predsync.errors import StudyError
-from predsync.validation import MAX_DELAY, MAX_SEED, as_choice, as_float, as_int, describe
-from predsync.vocabulary import ENGINES, RECEIVE
+from predsync.core.errors import StudyError
+from predsync.core.validation import MAX_DELAY, MAX_SEED, as_choice, as_float, as_int, describe
+from predsync.core.vocabulary import ENGINES, RECEIVE
 
 __all__ = [
+    "scale_delay",
     "MAX_CASES",
     "MAX_STEPS",
     "MAX_DELAY",
@@ -89,7 +90,7 @@ MAX_DENSE_AGENTS = 2_000
 
 #: engines a study may ask for; ``"auto"``: batched when it exists and agrees with reference
 STUDY_ENGINES: tuple[str, ...] = ("auto", *ENGINES)
-#: topologies of a generated scenario (:func:`predsync.generate.random_scenario`)
+#: topologies of a generated scenario (:func:`predsync.scenario.generate.random_scenario`)
 TOPOLOGIES: tuple[str, ...] = ("layered", "chain", "dense")
 #: distributions of ``[random.params]``
 DISTRIBUTIONS: tuple[str, ...] = ("uniform", "loguniform", "int", "choice")
@@ -152,7 +153,7 @@ class Param:
 
 
 def _num(x: float) -> str:
-    """``1e6`` for a power of ten from 1e5 on (as :mod:`predsync.validation` prints bounds),
+    """``1e6`` for a power of ten from 1e5 on (as :mod:`predsync.core.validation` prints bounds),
     ``10000`` rather than ``1e+04``, ``1e-08`` for small numbers."""
     if abs(x) >= 1e5 and math.log10(abs(x)) == int(math.log10(abs(x))):
         return f"{'-' if x < 0 else ''}1e{int(math.log10(abs(x)))}"
@@ -313,3 +314,16 @@ def check_value(name: str, value: Any, where: str) -> int | float | str:
     ):
         raise StudyError(f"{where}: expected a number in {spec.range_text}, got {describe(value)}")
     return x
+
+
+def scale_delay(tau: int, scale: float) -> int:
+    """``max(1, floor(scale * tau + 1/2))``: delay scaling, round half up, at least one step.
+
+    Examples
+    --------
+    >>> [scale_delay(t, 0.5) for t in (1, 3, 4, 5, 11)]
+    [1, 2, 2, 3, 6]
+    >>> scale_delay(12, 2.75), scale_delay(3, 0.1)
+    (33, 1)
+    """
+    return max(1, int(math.floor(scale * tau + 0.5)))

@@ -45,11 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from predsync._limits import format_bytes
-from predsync.engines.progress import Progress
-from predsync.errors import StudyError, Terminated
-from predsync.fileio import check_output_dir, write_atomic
-from predsync.signals import TERMINATING, signals_raise
+from predsync.core.errors import StudyError, Terminated
+from predsync.core.fileio import check_output_dir, write_atomic
+from predsync.core.limits import format_bytes
+from predsync.core.progress import Progress
+from predsync.core.signals import TERMINATING, signals_raise
 
 from .cases import Case, build_case_scenario, expand_cases
 from .memory import check_resources
@@ -158,13 +158,13 @@ def resolve_engine(study: Study, first: CaseTask | None) -> tuple[str, str]:
     if study.engine != "auto":
         return study.engine, "as the study asks"
     try:
-        import predsync.engines.batched  # noqa: F401
+        import predsync.simulation.engines.batched  # noqa: F401
     except ImportError:
         return "reference", "batched engine not available"
     if first is None:
         return "reference", "no case"
-    from predsync.design import design
-    from predsync.simulate import simulate
+    from predsync.simulation.simulate import simulate
+    from predsync.theory.design import design
 
     try:
         sc = build_case_scenario(

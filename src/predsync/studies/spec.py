@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from predsync.errors import PredsyncError, StudyError
-from predsync.model import Scenario
-from predsync.validation import as_choice, as_float, as_int, check_keys, describe, parse_toml
-from predsync.vocabulary import CONTROLLERS, METHODS
+from predsync.core.errors import PredsyncError, StudyError
+from predsync.core.validation import as_choice, as_float, as_int, check_keys, describe, parse_toml
+from predsync.core.vocabulary import CONTROLLERS, METHODS
+from predsync.scenario.model import Scenario
 
 from .parameters import (
     BAND_METRICS,
@@ -49,9 +49,10 @@ from .parameters import (
     check_value,
     edge_of,
     parameter,
+    scale_delay,
 )
 
-__all__ = ["RandomSpec", "Study", "loads_study", "load_study"]
+__all__ = ["RandomSpec", "Study", "loads_study", "load_study", "plot_spec"]
 
 _TOP_KEYS = ("study", "base", "grid", "random")
 _STUDY_KEYS = ("name", "description", "seed", "methods", "controllers", "engine", "steps", "plot")
@@ -110,7 +111,7 @@ class Study:
         What identifies the base in case ids (``"paper"``, the file's SHA-256, or the
         generator spec).
     generator : dict or None
-        Keyword arguments of :func:`predsync.generate.random_scenario` (generator base).
+        Keyword arguments of :func:`predsync.scenario.generate.random_scenario` (generator base).
     redesign_gains : bool
         Drop the base's given gains ``K``, ``L`` so that they are designed (LQR with
         ``q_weight``, ``r_weight``).
@@ -350,13 +351,13 @@ def _load_base(base: Mapping, base_dir: Path) -> tuple[str, Scenario | None, dic
             f'base.scenario: expected "paper" or a path to a scenario file, got {describe(ref)}'
         )
     if ref == "paper":
-        from predsync.scenarios import paper_example
+        from predsync.scenario.builtin import paper_example
 
         return "paper", paper_example(), {"scenario": "paper"}, None
     path = (base_dir / ref).resolve()
     if not path.is_file():
         raise StudyError(f"base.scenario: no scenario file {path}")
-    from predsync.scenario_io import load_scenario
+    from predsync.scenario.files import load_scenario
 
     try:
         sc = load_scenario(path)
@@ -384,8 +385,6 @@ def _readable(x: float) -> str:
 
 def _check_scaled_delays(study: Study, largest: int) -> None:
     """The largest delay of any case, ``largest`` scaled by the largest ``delay_scale``."""
-    from .cases import scale_delay
-
     scales = study.values_of("delay_scale")
     if not scales:
         return
@@ -429,7 +428,7 @@ def _check_network(study: Study) -> None:
         j, jwhere = min(jit, key=lambda vw: vw[0])
         src = f"jitter = {j} ({jwhere})"
     else:
-        from predsync.network import edge_channels
+        from predsync.scenario.channels import edge_channels
 
         chans = edge_channels(study.base_scenario) if study.base_scenario is not None else ()
         j = min((ch.jitter for ch in chans), default=0)
@@ -500,7 +499,7 @@ def loads_study(text: str, base_dir: str | os.PathLike = ".", path: Path | None 
     >>> loads_study('[base]\\nscenario = "paper"\\n[grid]\\nbeta = [0.1, -1]\\n')
     Traceback (most recent call last):
     ...
-    predsync.errors.StudyError: grid.beta[1]: expected a number in (0, 1e6], got -1
+    predsync.core.errors.StudyError: grid.beta[1]: expected a number in (0, 1e6], got -1
     """
     try:
         return _parse(text, Path(base_dir), path)
@@ -632,8 +631,6 @@ def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
             f"got {sizes} = {study.n_cases:,}; split the study (e.g. by seed)"
         )
     if plot["kind"] == "line":
-        from predsync.studies.summary import plot_spec
-
         if plot_spec(study)[1] is None:
             raise StudyError(
                 'study.plot.kind: "line" needs a numeric varied parameter as its x '
@@ -656,7 +653,7 @@ def load_study(path: str | os.PathLike) -> Study:
     >>> load_study("no/such/study.toml")
     Traceback (most recent call last):
     ...
-    predsync.errors.StudyError: no/such/study.toml: no such study file
+    predsync.core.errors.StudyError: no/such/study.toml: no such study file
     """
     p = Path(path)
     if not p.exists():
@@ -674,3 +671,24 @@ def load_study(path: str | os.PathLike) -> Study:
     except OSError as exc:
         raise StudyError(f"{p}: cannot read ({exc.strerror})") from None
     return loads_study(text, base_dir=p.parent, path=p)
+
+
+def plot_spec(study: Study) -> tuple[str, str | None]:
+    """The kind of the summary figure and its x parameter (``study.plot``, resolved)."""
+    kind, x = study.plot.get("kind", "auto"), study.plot.get("x")
+    numeric = [
+        n
+        for n in study.varied
+        if n != "topology"
+        and not (study.random and study.random.params.get(n, ("",))[0] == "choice")
+    ]
+    if x is None and numeric:
+        x = numeric[0]
+    if kind == "auto":
+        if study.random is not None:
+            kind = "histogram"
+        elif len(study.grid) == 1 and x is not None:
+            kind = "line"
+        else:
+            kind = "box"
+    return kind, x

@@ -12,7 +12,7 @@ Every part is checked before it counts as a finished case (:func:`load_part`): i
 row's columns), its identity (the case id and the parameters of the case it is named
 after) and its values (a row either has finite metrics or says in ``error`` why not). A
 part that fails is not a finished case: ``--resume`` runs the case again and says why,
-and the table never counts it. Writing is atomic (:func:`predsync.fileio.write_atomic`).
+and the table never counts it. Writing is atomic (:func:`predsync.core.fileio.write_atomic`).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from predsync.errors import StudyError
-from predsync.fileio import atomic_path, check_output_dir, write_atomic
-from predsync.validation import is_integer, is_number
-from predsync.vocabulary import CONTROLLERS, METHODS
+from predsync.core.errors import StudyError
+from predsync.core.fileio import atomic_path, check_output_dir, write_atomic
+from predsync.core.validation import is_integer, is_number
+from predsync.core.vocabulary import CONTROLLERS, METHODS
 
 from .cases import Case
 from .spec import Study
@@ -252,7 +252,7 @@ class OutDir:
     ``mkdir -p``) or raises one line naming ``--out``; :meth:`discard` removes what it
     made while nothing was written into it (a sweep that ends before its first result
     leaves no empty folders behind). Temporary files that a killed run left are removed
-    by the first write into each folder (:func:`predsync.fileio.sweep_stale_temps`).
+    by the first write into each folder (:func:`predsync.core.fileio.sweep_stale_temps`).
     """
 
     def __init__(self, path: Path) -> None:
@@ -263,7 +263,7 @@ class OutDir:
         """Create the folder and ``parts/``; refuse a path that is not a writable folder.
 
         The path is checked first as every command checks an output folder
-        (:func:`predsync.fileio.check_output_dir`).
+        (:func:`predsync.core.fileio.check_output_dir`).
         """
         out = self.path
         check_output_dir("--out", out)

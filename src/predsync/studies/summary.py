@@ -13,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import StudyError
+from predsync.core.errors import StudyError
+
 from .parameters import DESIGN_PARAMETERS
-from .spec import Study
+from .spec import Study, plot_spec
 
 __all__ = [
     "plot_spec",
@@ -28,27 +29,6 @@ __all__ = [
 
 #: the quantiles of a band: 5 %, median, 95 % over the cases at one value of x
 BAND_QUANTILES: tuple[float, float, float] = (0.05, 0.5, 0.95)
-
-
-def plot_spec(study: Study) -> tuple[str, str | None]:
-    """The kind of the summary figure and its x parameter (``study.plot``, resolved)."""
-    kind, x = study.plot.get("kind", "auto"), study.plot.get("x")
-    numeric = [
-        n
-        for n in study.varied
-        if n != "topology"
-        and not (study.random and study.random.params.get(n, ("",))[0] == "choice")
-    ]
-    if x is None and numeric:
-        x = numeric[0]
-    if kind == "auto":
-        if study.random is not None:
-            kind = "histogram"
-        elif len(study.grid) == 1 and x is not None:
-            kind = "line"
-        else:
-            kind = "box"
-    return kind, x
 
 
 def band_x(study: Study) -> str:

@@ -16,8 +16,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from predsync.errors import PredsyncError
-from predsync.model import Scenario
+from predsync.core.errors import PredsyncError
+from predsync.scenario.model import Scenario
 
 from .cases import build_case_scenario
 
@@ -91,7 +91,7 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
 
     Examples
     --------
-    >>> from predsync.scenarios import paper_example
+    >>> from predsync.scenario.builtin import paper_example
     >>> t = CaseTask("c0", 0, {"beta": 0.9}, ("exact",), ("state",), "reference",
     ...              base=paper_example(), steps=40)
     >>> row = run_case(t)[0]
@@ -127,16 +127,16 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
         )
     except PredsyncError as exc:
         return error_rows(str(exc))
-    from predsync.analysis import analyze_network
-    from predsync.network import bounds
+    from predsync.scenario.channels import bounds
+    from predsync.theory.analysis import analyze_network
 
     known: dict[str, Any] = {"n_agents": sc.N, "steps": int(sc.steps)}
     try:  # T_i with the design bounds tau_bar (the delays over the ideal network)
         known["T_max"] = int(analyze_network(bounds(sc), sc.q, sc.N).T_max)
     except PredsyncError as exc:
         return error_rows(str(exc), **known)
-    from predsync.design import design
-    from predsync.simulate import simulate
+    from predsync.simulation.simulate import simulate
+    from predsync.theory.design import design
 
     try:
         des = design(sc)

@@ -1,0 +1,457 @@
+"""Channels: what the scenario says about its network (docs/networks.md).
+
+Every edge ``(j, i)`` -- edges out of the exosystem included -- has a *channel*. A scenario
+without channel keys is the paper's ideal network: every message arrives exactly
+``tau_{j,i}`` steps after it was sent, and the numbers are those of an ideal run, bit for bit.
+
+* :class:`Channel` -- the per-edge keys ``jitter``, ``loss``, ``burst``, ``true_delay``,
+  ``margin``, ``bound``; :class:`Network` -- the ``[network]`` section (``seed`` and a
+  default :class:`Channel` for every edge, an edge's own key winning);
+* :func:`edge_channels` resolves them into one :class:`EdgeChannel` per edge, whose
+  ``bound`` is the design bound ``tau_bar = delay + jitter + margin`` unless given.
+
+What a run does with them -- the realization of every message's delay and which message a
+receiver uses -- is the simulation's (:mod:`predsync.simulation.realization`,
+:mod:`predsync.simulation.selection`).
+
+Clock offsets: agent ``i``'s step counter reads ``k + c_i`` at true step ``k`` (``c_0 = 0``;
+:func:`clock_offsets`).
+
+Examples
+--------
+>>> from dataclasses import replace
+>>> from predsync.scenario.builtin import paper_example
+>>> sc = paper_example(steps=20)
+>>> noisy = replace(sc, network=Network(seed=7, defaults=Channel(jitter=2, loss=0.1)))
+>>> [ch.bound for ch in edge_channels(noisy)][:3]   # tau_bar = tau + jitter + margin
+[6, 7, 8]
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from predsync.core import validation
+from predsync.core.errors import ScenarioError
+from predsync.scenario.timebase import steps_of_key
+
+if TYPE_CHECKING:  # the scenario classes import this module
+    from predsync.scenario.model import Scenario
+
+__all__ = [
+    "CHANNEL_KEYS",
+    "CHANNEL_STEP_MINIMUM",
+    "CHANNEL_SECONDS_KEYS",
+    "BURST_KEYS",
+    "NETWORK_KEYS",
+    "Burst",
+    "Channel",
+    "Network",
+    "EdgeChannel",
+    "channel_from_table",
+    "network_from_table",
+    "check_channel",
+    "check_network",
+    "check_clock_offset",
+    "channel_to_toml",
+    "edge_channels",
+    "bounds",
+    "clock_offsets",
+    "is_ideal",
+]
+
+#: the per-edge channel keys (also the defaults of the ``[network]`` section)
+CHANNEL_KEYS: tuple[str, ...] = ("jitter", "loss", "burst", "true_delay", "margin", "bound")
+#: the keys of a ``burst`` table (Gilbert--Elliott loss)
+BURST_KEYS: tuple[str, ...] = ("p_good_to_bad", "p_bad_to_good")
+#: the channel keys in steps that may be given in seconds instead (``jitter_s`` for
+#: ``jitter``, ...; docs/time.md#keys-in-seconds), with the fewest steps each accepts
+CHANNEL_STEP_MINIMUM: dict[str, int] = {"jitter": 0, "true_delay": 1, "margin": 0, "bound": 1}
+#: their keys in seconds
+CHANNEL_SECONDS_KEYS: tuple[str, ...] = tuple(f"{k}_s" for k in CHANNEL_STEP_MINIMUM)
+#: the keys of the ``[network]`` section
+NETWORK_KEYS: tuple[str, ...] = ("seed", *CHANNEL_KEYS, *CHANNEL_SECONDS_KEYS)
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class Burst:
+    """Gilbert--Elliott loss: a two-state Markov chain per edge, stepped once per message.
+
+    In the bad state every message is lost; in the good state a message is lost with the
+    edge's ``loss`` probability. The chain starts in the good state.
+    """
+
+    p_good_to_bad: float
+    p_bad_to_good: float
+
+
+@dataclass(frozen=True)
+class Channel:
+    """The channel keys of one edge (``None``: not given, the ``[network]`` default applies).
+
+    Attributes
+    ----------
+    jitter : int
+        Extra integer delay, uniform in ``0..jitter``, drawn per message (steps).
+    loss : float
+        Bernoulli loss probability per message, ``0 <= loss < 1``.
+    burst : Burst
+        Gilbert--Elliott loss on top of ``loss``.
+    true_delay : int
+        The delay the channel really has (``>= 1``), unknown to the agents: delay mismatch.
+    margin : int
+        The design's extra slack, in steps, for lost messages.
+    bound : int
+        The design bound ``tau_bar`` itself (``>= delay``), overriding
+        ``delay + jitter + margin``.
+    """
+
+    jitter: int | None = None
+    loss: float | None = None
+    burst: Burst | None = None
+    true_delay: int | None = None
+    margin: int | None = None
+    bound: int | None = None
+
+    def given(self) -> dict[str, Any]:
+        """The keys that are set."""
+        return {
+            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None
+        }
+
+
+@dataclass(frozen=True)
+class Network:
+    """The ``[network]`` section: the realization's ``seed`` and the default channel."""
+
+    seed: int = 0
+    defaults: Channel = field(default_factory=Channel)
+
+
+@dataclass(frozen=True)
+class EdgeChannel:
+    """The resolved channel of one edge (edge keys over ``[network]`` defaults over none).
+
+    ``bound`` is ``tau_bar_{j,i}``: the given ``bound`` or ``delay + jitter + margin``.
+    """
+
+    delay: int
+    jitter: int = 0
+    loss: float = 0.0
+    burst: Burst | None = None
+    true_delay: int | None = None
+    margin: int = 0
+    bound: int = 0
+
+    @property
+    def base(self) -> int:
+        """The delay every message has before its jitter: ``true_delay`` or ``delay``."""
+        return self.delay if self.true_delay is None else self.true_delay
+
+    @property
+    def spread(self) -> int:
+        """``tau_bar - tau``: the extra entries a window carries beyond the paper's."""
+        return self.bound - self.delay
+
+    @property
+    def ideal(self) -> bool:
+        """Every message arrives after exactly ``delay`` steps."""
+        return (
+            self.jitter == 0 and self.loss == 0 and self.burst is None and self.base == self.delay
+        )
+
+    @property
+    def losses_tolerated(self) -> int | None:
+        """Consecutive losses after which the freshest message is still within the bound
+        (``None``: not even without losses, ``base + jitter > bound``)."""
+        slack = self.bound - self.base - self.jitter
+        return None if slack < 0 else slack
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _int(value: Any, where: str, minimum: int, what: str = "", context: str = "") -> int:
+    return validation.as_int(
+        value,
+        where,
+        minimum=minimum,
+        maximum=validation.MAX_DELAY,
+        what=what,
+        context=context,
+        error=ScenarioError,
+    )
+
+
+def check_channel(ch: Any, where: str, context: str = "") -> Channel:
+    """A :class:`Channel` with every given key checked (one line naming the key).
+
+    Ranges: ``jitter`` and ``margin`` integers ``>= 0``, ``loss`` in ``[0, 1)``, burst
+    probabilities in ``(0, 1]``, ``true_delay`` an integer ``>= 1``, ``bound`` an integer
+    ``>= 1`` (``>= delay`` is checked per edge, :func:`edge_channels`).
+
+    Examples
+    --------
+    >>> check_channel(Channel(jitter=2, loss=0.1), "edges[0]")
+    Channel(jitter=2, loss=0.1, burst=None, true_delay=None, margin=None, bound=None)
+    >>> check_channel(Channel(jitter=-1), "edges[3]")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: edges[3].jitter: expected an integer in 0..1,000,000 ...
+    >>> check_channel(Channel(burst=Burst(0.1, 0.0)), "network")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: network.burst.p_bad_to_good: expected a probability in ...
+    """
+    if ch is None:
+        return Channel()
+    if not isinstance(ch, Channel):
+        raise ScenarioError(
+            f"{where}: expected a predsync.scenario.channels.Channel, got {type(ch).__name__}"
+        )
+    out: dict[str, Any] = {}
+    steps = " (steps)"
+    if ch.jitter is not None:
+        out["jitter"] = _int(ch.jitter, f"{where}.jitter", 0, steps, context)
+    if ch.margin is not None:
+        out["margin"] = _int(ch.margin, f"{where}.margin", 0, steps, context)
+    if ch.true_delay is not None:
+        out["true_delay"] = _int(ch.true_delay, f"{where}.true_delay", 1, steps, context)
+    if ch.bound is not None:
+        out["bound"] = _int(ch.bound, f"{where}.bound", 1, steps, context)
+    if ch.loss is not None:
+        out["loss"] = validation.as_probability(
+            ch.loss, f"{where}.loss", context=context, error=ScenarioError
+        )
+    if ch.burst is not None:
+        b = ch.burst
+        if isinstance(b, Mapping):
+            b = _burst_from_table(b, f"{where}.burst")
+        if not isinstance(b, Burst):
+            raise ScenarioError(
+                f"{where}.burst: expected a table {{p_good_to_bad, p_bad_to_good}} or a "
+                f"predsync.scenario.channels.Burst, got {validation.describe(b)}"
+            )
+        out["burst"] = Burst(
+            *(
+                validation.as_probability(
+                    getattr(b, key),
+                    f"{where}.burst.{key}",
+                    low_open=True,
+                    high_open=False,
+                    context=context,
+                    error=ScenarioError,
+                )
+                for key in BURST_KEYS
+            )
+        )
+    return Channel(**out)
+
+
+def check_network(net: Any) -> Network | None:
+    """The ``[network]`` section checked: ``seed`` an integer in ``0..2**63 - 1``, defaults
+    as :func:`check_channel` (``bound`` may not be a default: it is per edge).
+
+    Examples
+    --------
+    >>> check_network(Network(seed=-1))  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: network.seed: expected an integer in 0..9,223,...,807, ...
+    """
+    if net is None:
+        return None
+    if not isinstance(net, Network):
+        raise ScenarioError(
+            f"network: expected a predsync.scenario.channels.Network, got {type(net).__name__}"
+        )
+    seed = validation.as_int(
+        net.seed, "network.seed", minimum=0, maximum=validation.MAX_SEED, error=ScenarioError
+    )
+    return Network(seed=seed, defaults=check_channel(net.defaults, "network"))
+
+
+def check_clock_offset(value: Any, where: str) -> int:
+    """An agent's ``clock_offset``: an integer of magnitude at most ``MAX_DELAY`` (steps).
+
+    Examples
+    --------
+    >>> check_clock_offset(-3, "agents[2].clock_offset")
+    -3
+    >>> check_clock_offset(0.5, "agents[2].clock_offset")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: agents[2].clock_offset: expected an integer (steps) of ...
+    """
+    m = validation.MAX_DELAY
+    if validation.is_integer(value) and abs(int(value)) <= m:
+        return int(value)
+    raise ScenarioError(
+        f"{where}: expected an integer (steps) of magnitude at most {m:,}, got "
+        f"{validation.describe(value)}"
+    )
+
+
+# --------------------------------------------------------------------------- TOML tables
+
+
+def _burst_from_table(t: Any, where: str) -> Burst:
+    if not isinstance(t, Mapping):
+        raise ScenarioError(
+            f"{where}: expected a table {{p_good_to_bad = ..., p_bad_to_good = ...}}, got "
+            f"{validation.describe(t)}"
+        )
+    validation.check_keys(t, BURST_KEYS, where, error=ScenarioError)
+    for key in BURST_KEYS:
+        if key not in t:
+            raise ScenarioError(f"{where}.{key}: required key is missing")
+    return Burst(t["p_good_to_bad"], t["p_bad_to_good"])
+
+
+def channel_from_table(
+    t: Mapping,
+    where: str,
+    dt: float | None = None,
+    rounding: str | None = None,
+    context: str = "",
+) -> Channel:
+    """The channel keys of a TOML table (an ``[[edges]]`` table or ``[network]``), unchecked.
+
+    Only :data:`CHANNEL_KEYS` and :data:`CHANNEL_SECONDS_KEYS` are read; the caller checks the
+    table's other keys. A key in seconds (``jitter_s``, ...) becomes steps of ``dt`` by
+    :func:`predsync.scenario.timebase.steps_of_key` with ``rounding`` (the rule of ``delay_s``).
+    """
+
+    vals = {key: t[key] for key in CHANNEL_KEYS if key in t}
+    for key, low in CHANNEL_STEP_MINIMUM.items():
+        if f"{key}_s" in t:
+            vals[key] = steps_of_key(
+                t, key, dt, rounding=rounding, where=where, context=context, minimum=low
+            )
+    if "burst" in vals:
+        vals["burst"] = _burst_from_table(vals["burst"], f"{where}.burst")
+    return Channel(**vals)
+
+
+def network_from_table(t: Any, dt: float | None = None, rounding: str | None = None) -> Network:
+    """The ``[network]`` section of a scenario file (unchecked: :func:`check_network`); its
+    keys in seconds become steps of ``dt`` with the scenario's ``rounding``."""
+    if not isinstance(t, Mapping):
+        raise ScenarioError(f"network: expected a table ([network]), got {validation.describe(t)}")
+    validation.check_keys(t, NETWORK_KEYS, "network", error=ScenarioError)
+    return Network(seed=t.get("seed", 0), defaults=channel_from_table(t, "network", dt, rounding))
+
+
+def channel_to_toml(ch: Channel | None) -> list[str]:
+    """The given keys of a channel as TOML lines (``burst`` as an inline table; floats with
+    ``repr`` precision, so that they read back exactly).
+
+    Examples
+    --------
+    >>> channel_to_toml(Channel(jitter=2, burst=Burst(0.05, 0.5)))
+    ['jitter = 2', 'burst = {p_good_to_bad = 0.05, p_bad_to_good = 0.5}']
+    """
+    if ch is None:
+        return []
+    out = []
+    for key, val in ch.given().items():
+        if key == "burst":
+            inner = ", ".join(f"{k} = {float(getattr(val, k))!r}" for k in BURST_KEYS)
+            out.append(f"burst = {{{inner}}}")
+        elif key == "loss":
+            out.append(f"loss = {float(val)!r}")
+        else:
+            out.append(f"{key} = {int(val)}")
+    return out
+
+
+# --------------------------------------------------------------------------- resolution
+
+
+#: resolved channels per scenario object (scenarios are immutable)
+_RESOLVED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def edge_channels(scenario: Scenario) -> tuple[EdgeChannel, ...]:
+    """One :class:`EdgeChannel` per edge, in the scenario's edge order.
+
+    An edge's own key wins over the ``[network]`` default. Raises a one-line
+    :class:`ScenarioError` for a ``bound`` smaller than the edge's delay.
+
+    Examples
+    --------
+    >>> from predsync.scenario.builtin import paper_example
+    >>> edge_channels(paper_example())[0]
+    EdgeChannel(delay=4, jitter=0, loss=0.0, burst=None, true_delay=None, margin=0, bound=4)
+    """
+    got = _RESOLVED.get(scenario)
+    if got is not None and got[0] is scenario.edges and got[1] is scenario.network:
+        return got[2]
+    out = _resolve(scenario)
+    try:
+        _RESOLVED[scenario] = (scenario.edges, scenario.network, out)
+    except TypeError:  # not weak-referenceable: no cache
+        pass
+    return out
+
+
+def _resolve(scenario: Scenario) -> tuple[EdgeChannel, ...]:
+    net = scenario.network
+    dflt = net.defaults if net is not None else Channel()
+    out = []
+    for k, e in enumerate(scenario.edges):
+        own = e.channel or Channel()
+        val = {key: getattr(own, key) if getattr(own, key) is not None else getattr(dflt, key)
+               for key in CHANNEL_KEYS}  # fmt: skip
+        jitter = val["jitter"] or 0
+        margin = val["margin"] or 0
+        bound = val["bound"]
+        if bound is None:
+            bound = e.delay + jitter + margin
+        elif bound < e.delay:
+            src = f"edges[{k}].bound" if own.bound is not None else f"network.bound (edges[{k}])"
+            raise ScenarioError(
+                f"{src}: expected an integer >= delay = {e.delay} (the design bound tau_bar "
+                f"covers at least the nominal delay), got {bound} (edge {e.source} -> {e.target})"
+            )
+        out.append(
+            EdgeChannel(
+                delay=int(e.delay),
+                jitter=int(jitter),
+                loss=float(val["loss"] or 0.0),
+                burst=val["burst"],
+                true_delay=None if val["true_delay"] is None else int(val["true_delay"]),
+                margin=int(margin),
+                bound=int(bound),
+            )
+        )
+    return tuple(out)
+
+
+def bounds(scenario: Scenario) -> dict[tuple[int, int], int]:
+    """``{(j, i): tau_bar_{j,i}}``: the design bounds (the delays without channel keys)."""
+    return {
+        (e.source, e.target): ch.bound
+        for e, ch in zip(scenario.edges, edge_channels(scenario), strict=True)
+    }
+
+
+def clock_offsets(scenario: Scenario) -> Array:
+    """``c_0..c_N`` (``c_0 = 0``: the exosystem's clock is the reference)."""
+    return np.array([0, *(int(ag.clock_offset) for ag in scenario.agents)], dtype=np.int64)
+
+
+def is_ideal(scenario: Scenario) -> bool:
+    """Whether the scenario is the paper's network: no channel alters a delay, no clock
+    offsets, and every bound is the delay (so the design is the paper's too)."""
+    chans = edge_channels(scenario)
+    return (
+        all(ch.ideal and ch.bound == ch.delay for ch in chans) and not clock_offsets(scenario).any()
+    )

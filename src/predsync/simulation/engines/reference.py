@@ -1,0 +1,409 @@
+"""Reference engine: the nodes of :mod:`predsync.simulation.nodes` wired by channels.
+
+Clear and strictly causal, meant as the definition the faster engines are tested
+against. Every edge ``(j, i)`` is a channel that delivers the message sent at ``k`` at its
+realized arrival step ``k + message_delay[e, k]`` (:mod:`predsync.scenario.channels`; in the ideal
+network exactly ``k + tau_{j,i}``), or never if it is lost (``delay-free``: at ``k``, within
+the step, nodes being stepped in topological order). Agent ``i`` is stepped with its own
+clock ``k + c_i``; it learns ages only from the stamps of what arrives. No node reads
+another node's state or the channel; the engine owns the plants
+``x_i(k+1) = A_i x_i(k) + B_i u_i(k)`` (eq. (1)) and only *records* node states.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+from predsync.core.errors import PredsyncError
+from predsync.core.progress import progress as progress_iter
+from predsync.core.vocabulary import RECEIVE, SEND, check_choice, check_controller, check_method
+from predsync.scenario.channels import clock_offsets, edge_channels
+from predsync.scenario.model import Scenario
+from predsync.simulation.nodes import AgentNode, ExosystemNode, InEdge, Message, OutEdge
+from predsync.simulation.realization import Realization, realize
+from predsync.simulation.record import NetworkRecord
+from predsync.simulation.results import SimulationResult, nonfinite_error, regulated_output
+from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
+from predsync.theory.design import Design
+
+__all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
+
+Array = np.ndarray
+
+
+def resolve_windows(
+    scenario: Scenario,
+    analysis: NetworkAnalysis,
+    windows: Mapping[tuple[int, int], int] | None = None,
+) -> dict[tuple[int, int], int]:
+    """Window sizes ``{(j, i): w}`` per edge: ``analysis.windows`` with ``windows`` overriding.
+
+    Raises :class:`PredsyncError` for an override on a non-edge or a negative size.
+
+    Examples
+    --------
+    >>> from predsync.scenario.builtin import paper_example
+    >>> sc = paper_example()
+    >>> an = scenario_analysis(sc)
+    >>> resolve_windows(sc, an, {(0, 1): 14})[(0, 1)], resolve_windows(sc, an)[(0, 1)]
+    (14, 21)
+    """
+    from predsync.core.validation import MAX_STEPS, as_int, is_integer
+
+    out = dict(analysis.windows)
+    if windows is None:
+        return out
+    if not isinstance(windows, Mapping):
+        raise PredsyncError(
+            f"windows: expected a mapping {{(j, i): w}}, got {type(windows).__name__}"
+        )
+    for key, w in windows.items():
+        if not (isinstance(key, tuple) and len(key) == 2 and all(map(is_integer, key))):
+            raise PredsyncError(f"windows: expected keys (j, i) of integers, got {key!r}")
+        key = (int(key[0]), int(key[1]))
+        if key not in out:
+            raise PredsyncError(f"windows: {key[0]}->{key[1]} is not an edge of the scenario")
+        out[key] = as_int(w, f"windows[{key[0]}->{key[1]}]", minimum=0, maximum=MAX_STEPS)
+    return out
+
+
+class ReferenceNetwork:
+    """The exosystem node, the agent nodes and the channels of one scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    design : Design
+    method : str
+        ``exact``, ``delay-free``, ``uncompensated`` or ``propagated``.
+    controller : str
+        ``state`` or ``output``.
+    windows : mapping, optional
+        Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``,
+        docs/theory.md#horizon).
+    analysis : NetworkAnalysis, optional
+        Default :func:`predsync.theory.analysis.scenario_analysis` (under the design bounds).
+    realization : Realization, optional
+        The channels' behaviour (default: the ideal network if the scenario has no
+        channel, else :func:`predsync.simulation.realization.realize` for ``scenario.steps``).
+    receive, send : str, optional
+        Receive policy and send mode (default: the scenario's ``protocol``).
+
+    Attributes
+    ----------
+    exosystem : ExosystemNode
+    agents : dict ``{i: AgentNode}``
+    x : dict ``{i: (n_i,) array}``
+        Plant states (owned by the engine).
+    order : list of int
+        Agents in topological order (the stepping order).
+
+    Examples
+    --------
+    >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.theory.design import design
+    >>> sc = paper_example()
+    >>> net = ReferenceNetwork(sc, design(sc), "exact", "state")
+    >>> rec = net.step(0)
+    >>> {r: m.payload.shape for r, m in net.agents[1].last_outbox.items()}
+    {2: (10, 2), 3: (12, 2), 4: (1, 2)}
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        design: Design,
+        method: str,
+        controller: str,
+        windows: Mapping[tuple[int, int], int] | None = None,
+        analysis: NetworkAnalysis | None = None,
+        realization: Realization | None = None,
+        receive: str | None = None,
+        send: str | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.method = check_method(method)
+        self.controller = check_controller(controller)
+        self.receive = check_choice(receive or scenario.protocol.receive, RECEIVE, "receive")
+        self.send = check_choice(send or scenario.protocol.send, SEND, "send")
+        self.analysis = analysis or scenario_analysis(scenario)
+        self.windows = resolve_windows(scenario, self.analysis, windows)
+        S = scenario.exosystem.S
+        chans = edge_channels(scenario)
+        self.bound = {
+            (e.source, e.target): ch.bound for e, ch in zip(scenario.edges, chans, strict=True)
+        }
+        self.edge_index = {(e.source, e.target): n for n, e in enumerate(scenario.edges)}
+        if realization is None and not all(ch.ideal for ch in chans):
+            realization = realize(scenario)
+        self.realization = realization
+        self.offsets = clock_offsets(scenario)
+        self.delay = {
+            (e.source, e.target): (0 if self.method == "delay-free" else e.delay)
+            for e in scenario.edges
+        }
+        shift = self.send == "shift" and self.method == "exact"
+        T = self.analysis.T
+
+        def out_edge(e) -> OutEdge:
+            key = (e.source, e.target)
+            tb = self.bound[key]
+            start = T.get(e.source, 0) + tb - e.delay + 1 if shift else None
+            return OutEdge(e.delay, self.windows[key], tb, start)
+
+        self.exosystem = ExosystemNode(
+            S, scenario.exosystem.v0, {e.target: out_edge(e) for e in scenario.out_edges(0)}, method
+        )
+        self.agents: dict[int, AgentNode] = {}
+        self.x: dict[int, Array] = {}
+        for i in range(1, scenario.N + 1):
+            ag, ad = scenario.agent(i), design.agent(i)
+            self.agents[i] = AgentNode(
+                A=ag.A,
+                B=ag.B,
+                C=ag.C,
+                K=ad.K,
+                K_xi=ad.K_xi,
+                S=S,
+                beta=design.beta,
+                in_edges={
+                    e.source: InEdge(
+                        e.weight,
+                        e.delay,
+                        self.bound[(e.source, i)],
+                        self.windows[(e.source, i)] if shift else None,
+                    )
+                    for e in scenario.in_edges(i)
+                },
+                out_edges={e.target: out_edge(e) for e in scenario.out_edges(i)},
+                method=method,
+                controller=controller,
+                L=ad.L,
+                xi0=ag.xi0,
+                xhat0=ag.xhat0,
+                receive=self.receive,
+            )
+            self.x[i] = np.zeros(ag.n) if ag.x0 is None else np.array(ag.x0, dtype=float)
+        self.order = [n for n in self.analysis.order if n != 0]
+        # per receiver: {arrival step: {sender: [messages]}}
+        self._mail: dict[int, dict[int, dict[int, list[Message]]]] = {i: {} for i in self.agents}
+
+    def _send(self, j: int, k: int, outbox: Mapping[int, Message]) -> None:
+        """Hand the messages sent by ``j`` at ``k`` to the channels (lost ones vanish)."""
+        md = None if self.realization is None else self.realization.table  # None: ideal
+        for i, msg in outbox.items():
+            key = (j, i)
+            if self.method == "delay-free":
+                d = 0
+            elif md is not None and k < md.shape[1]:
+                d = int(md[self.edge_index[key], k])
+            else:
+                d = self.delay[key]
+            if d >= 0:
+                self._mail[i].setdefault(k + d, {}).setdefault(j, []).append(msg)
+
+    def step(self, k: int) -> dict:
+        """Advance every node and plant by one step; return what was at time ``k``.
+
+        Returns
+        -------
+        dict
+            ``v``, and per agent ``x``, ``xi``, ``xhat`` (or ``None``), ``u``,
+            ``outbox``, ``use`` (:attr:`predsync.simulation.nodes.AgentNode.last_use`): the values
+            at time ``k`` before the update.
+        """
+        rec: dict = {"v": self.exosystem.v.copy(), "agents": {}}
+        self._send(0, k, self.exosystem.step(k))
+        for i in self.order:
+            node = self.agents[i]
+            ag = self.scenario.agent(i)
+            arrivals = self._mail[i].pop(k, {})
+            x = self.x[i]
+            meas = x if self.controller == "state" else ag.C @ x
+            xi = node.xi.copy()
+            xhat = None if node.xhat is None else node.xhat.copy()
+            u, outbox = node.step(k + int(self.offsets[i]), arrivals, meas)
+            self._send(i, k, outbox)
+            rec["agents"][i] = {
+                "x": x, "xi": xi, "xhat": xhat, "u": u, "outbox": outbox, "use": node.last_use
+            }  # fmt: skip
+            self.x[i] = ag.A @ x + ag.B @ u
+        return rec
+
+
+def run_reference(
+    scenario: Scenario,
+    design: Design,
+    method: str,
+    controller: str,
+    steps: int,
+    *,
+    windows: Mapping[tuple[int, int], int] | None = None,
+    record_predictions: bool = True,
+    progress: bool = False,
+    record: Iterable[str] | None = None,
+    realization: Realization | None = None,
+    receive: str | None = None,
+    send: str | None = None,
+    analysis: NetworkAnalysis | None = None,
+) -> SimulationResult:
+    """Simulate ``steps`` steps (states at ``k = 0..K``) with nodes and channels.
+
+    Parameters
+    ----------
+    scenario, design
+        The scenario and its :func:`predsync.theory.design.design`.
+    method : str
+        ``exact`` (eqs. (17)-(22)), ``delay-free``, ``uncompensated`` or ``propagated``.
+    controller : str
+        ``state`` (Theorem 1) or ``output`` (Theorem 2).
+    steps : int
+        ``K``.
+    windows : mapping, optional
+        Window-size overrides ``{(j, i): w}`` (``exact``).
+    record_predictions : bool
+        Record ``Xi_{i,r}(k)`` on agent edges (``exact`` only).
+    progress : bool
+        Show progress (:func:`predsync.core.progress.progress`, after two seconds).
+    record : iterable of str, optional
+        What to record (:func:`predsync.simulation.resources.record_set`; default everything).
+    realization : Realization, optional
+        Default :func:`predsync.simulation.realization.realize` of the scenario for ``steps`` steps.
+    receive, send : str, optional
+        Receive policy and send mode (default: the scenario's ``protocol``).
+    analysis : NetworkAnalysis, optional
+        Reused if given (:func:`predsync.theory.analysis.scenario_analysis`).
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    NonFiniteError
+        A state left float64's range; names the step and the agent.
+
+    Examples
+    --------
+    >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.theory.design import design
+    >>> sc = paper_example()
+    >>> res = run_reference(sc, design(sc), "exact", "state", 40)
+    >>> res.xi.shape, res.x[0].shape, sorted(res.predictions)[:2], res.engine
+    ((41, 4, 2), (41, 3), [(1, 2), (1, 3)], 'reference')
+    """
+    from predsync.simulation.resources import record_set
+
+    K = int(steps)
+    if K < 0:
+        raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+    kept = record_set(record)
+    if not record_predictions:
+        kept = kept - {"predictions"}
+    if realization is None:
+        realization = realize(scenario, K)
+    net = ReferenceNetwork(
+        scenario, design, method, controller, windows, analysis, realization, receive, send
+    )
+    sc = scenario
+    N, q, p = sc.N, sc.q, sc.p
+    obs, states = "observers" in kept, "states" in kept
+    rows_obs = K + 1 if obs else 1
+    rows_st = K + 1 if states else 1
+    v = np.empty((K + 1, q))
+    xi = np.empty((rows_obs, N, q))
+    xs = [np.empty((rows_st, sc.agent(i).n)) for i in range(1, N + 1)]
+    us = [np.empty((rows_st, sc.agent(i).m)) for i in range(1, N + 1)]
+    xhats = (
+        [np.empty((rows_st, sc.agent(i).n)) for i in range(1, N + 1)]
+        if net.controller == "output"
+        else None
+    )
+    y = np.empty((K + 1, N, p))
+    agent_edges = [(e.source, e.target) for e in sc.edges if e.source != 0]
+    record_pred = "predictions" in kept and net.method == "exact"
+    preds = {key: np.empty((K + 1, q)) for key in sorted(agent_edges)} if record_pred else {}
+    E = len(sc.edges)
+    use_age = np.full((K + 1, E), -1, dtype=np.int32)
+    use_fill = np.zeros((K + 1, E), dtype=bool)
+    in_index = {
+        i: [(j, net.edge_index[(j, i)]) for j in net.agents[i].in_edges] for i in net.agents
+    }
+    tb = net.bound
+
+    steps_iter = progress_iter(range(K + 1), K + 1, f"{sc.name} {method}", progress)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in steps_iter:
+            rec = net.step(k)
+            v[k] = rec["v"]
+            ko, ks = k % rows_obs, k % rows_st
+            total = _add(rec["v"], None)
+            for i, ra in rec["agents"].items():
+                xs[i - 1][ks] = ra["x"]
+                us[i - 1][ks] = ra["u"]
+                xi[ko, i - 1] = ra["xi"]
+                y[k, i - 1] = sc.agent(i).C @ ra["x"]
+                total += _add(ra["x"], None) + _add(ra["xi"], None)
+                if xhats is not None:
+                    xhats[i - 1][ks] = ra["xhat"]
+                    total += _add(ra["xhat"], None)
+                if record_pred:  # Xi_{i,r}(k) = Z_i(k, tau_bar_{i,r}) (docs/networks.md)
+                    Z = net.agents[i].Z
+                    assert Z is not None  # the exact method computes Z at every step
+                    for r in ra["outbox"]:
+                        preds[(i, r)][k] = Z[tb[(i, r)]]
+                for j, e in in_index[i]:
+                    used = ra["use"][j]
+                    if used.age is not None:
+                        use_age[k, e] = used.age
+                        use_fill[k, e] = used.filled
+            if not math.isfinite(total):
+                _raise_nonfinite(k, rec, net.method)
+    e_rec = regulated_output(sc, y, v)  # e_i = C_i x_i + F_i v
+    return SimulationResult(
+        scenario=sc,
+        design=design,
+        analysis=net.analysis,
+        method=net.method,
+        controller=net.controller,
+        steps=K,
+        v=v,
+        xi=xi if obs else None,
+        x=xs if states else None,
+        xhat=xhats if states else None,
+        u=us if states else None,
+        y=y,
+        e=e_rec,
+        predictions=preds,
+        engine="reference",
+        recorded=kept if record_pred else kept - {"predictions"},
+        xi_final=None if obs else xi[0].copy(),
+        network=None
+        if net.method == "delay-free"
+        else NetworkRecord(
+            net.receive,
+            net.send,
+            realization,
+            use_age,
+            use_fill,
+            edge_channels(sc),
+            net.offsets,
+        ),
+    )
+
+
+_add = np.add.reduce
+
+
+def _raise_nonfinite(k: int, rec: dict, method: str) -> None:
+    """Name the first non-finite state of step ``k`` (a sum overflowed: check each value)."""
+    if not np.isfinite(rec["v"]).all():
+        raise nonfinite_error(k, None, "v", method)
+    for i, ra in sorted(rec["agents"].items()):
+        for name in ("x", "xi", "xhat"):
+            val = ra[name]
+            if val is not None and not np.isfinite(val).all():
+                raise nonfinite_error(k, i, name, method)

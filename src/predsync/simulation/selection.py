@@ -1,0 +1,231 @@
+"""Which message every receiver uses, from the realization alone (docs/networks.md).
+
+:func:`select` -- from the realization (not from any value), which message each receiver
+uses at each step under a receive policy, and the age it reads it at: the vectorized twin of
+the per-agent node's receiver (:class:`predsync.simulation.nodes.AgentNode`).
+
+Clock offsets: agent ``i``'s step counter reads ``k + c_i`` at true step ``k`` (``c_0 = 0``),
+so a receiver computes the age of a message sent at true step ``s`` as
+``(k + c_i) - (s + c_j) = (k - s) + b_e`` with ``b_e = c_i - c_j``.
+
+Examples
+--------
+>>> from dataclasses import replace
+>>> from predsync.scenario.builtin import paper_example
+>>> from predsync.scenario.channels import Channel, Network
+>>> from predsync.simulation.realization import realize
+>>> net = Network(seed=7, defaults=Channel(jitter=2, loss=0.1))
+>>> noisy = replace(paper_example(steps=20), network=net)
+>>> sel = select(noisy, realize(noisy), "freshest", "exact")
+>>> sel.stamp[4:12, 0]                          # the newest message at least tau = 4 old
+array([-1,  0,  0,  3,  3,  3,  5,  7], dtype=int32)
+>>> sel.age[4:12, 0]                            # read at its age
+array([-1,  5,  6,  4,  5,  6,  5,  4], dtype=int32)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from predsync.core.vocabulary import RECEIVE, check_choice
+from predsync.scenario.channels import clock_offsets, edge_channels
+from predsync.simulation.realization import Realization
+
+if TYPE_CHECKING:
+    from predsync.scenario.model import Scenario
+
+Array = np.ndarray
+
+#: elements of the temporaries of :func:`select` (about 8 bytes each)
+_ELEMENTS = 2**21
+
+__all__ = ["Selection", "select"]
+
+
+@dataclass(frozen=True, eq=False)
+class Selection:
+    """The message each receiver uses at each step, from the realization alone.
+
+    Attributes
+    ----------
+    receive : str
+        The receive policy.
+    stamp : (K+1, E) int32 array
+        True send step of the message used on edge ``e`` at step ``k`` (``-1``: none yet).
+    age : (K+1, E) int32 array
+        The age the receiver reads it at: its clock minus the stamp, ``(k - s) + b_e``
+        (``nominal``: ``tau``); ``-1`` where ``stamp`` is ``-1``.
+    offset : (E,) int64 array
+        ``b_e = c_i - c_j``.
+    stamp_by_edge, age_by_edge : (E, K+1) int32 arrays
+        ``stamp`` and ``age`` edge by edge (what :func:`select` computes; the schedule reads
+        them so, one edge's steps in a row).
+    """
+
+    receive: str
+    stamp: Array
+    age: Array
+    offset: Array
+    stamp_by_edge: Array | None = None
+    age_by_edge: Array | None = None
+
+    def by_edge(self) -> tuple[Array, Array]:
+        """``(stamp, age)`` as ``(E, K+1)`` arrays (the stored ones, else transposed).
+
+        Examples
+        --------
+        >>> from predsync.scenario.builtin import paper_example
+        >>> from predsync.simulation.realization import realize
+        >>> sc = paper_example(steps=8)
+        >>> sel = select(sc, realize(sc), "freshest")
+        >>> st, ag = sel.by_edge()
+        >>> bool((st == sel.stamp.T).all()), bool((sel.step_major().by_edge()[1] == ag).all())
+        (True, True)
+        """
+        if self.stamp_by_edge is not None and self.age_by_edge is not None:
+            return self.stamp_by_edge, self.age_by_edge
+        return np.ascontiguousarray(self.stamp.T), np.ascontiguousarray(self.age.T)
+
+    def step_major(self) -> Selection:
+        """The same selection without the edge-by-edge copies (their memory freed)."""
+        return Selection(self.receive, self.stamp, self.age, self.offset)
+
+    def max_age(self) -> Array:
+        """The largest age read per edge (``-1``: nothing used)."""
+        return self.age.max(axis=0, initial=-1)
+
+
+def _count_le(m: Array, K: int) -> Array:
+    """Per row of the nondecreasing ``m`` ``(n, K+1)``: ``#{s : m[s] <= k}``, ``k = 0..K``."""
+    n = m.shape[0]
+    idx = np.minimum(m, K + 1).astype(np.intp)
+    idx += (K + 2) * np.arange(n, dtype=np.intp)[:, None]
+    hist = np.bincount(idx.ravel(), minlength=n * (K + 2)).reshape(n, K + 2)
+    return np.cumsum(hist[:, : K + 1], axis=1, dtype=np.int32)
+
+
+def _newest_eligible(eligible_from: Array, K: int) -> Array:
+    """``max {s : eligible_from[s] <= k}`` per row and ``k`` (``-1``: none)."""
+    m = np.minimum.accumulate(eligible_from[:, ::-1], axis=1)[:, ::-1]
+    out = _count_le(m, K)
+    out -= 1
+    return out
+
+
+def _select_chunk(
+    d: Array, tau: Array, tau_bar: Array, b: Array, c_recv: Array, receive: str
+) -> tuple[Array, Array]:
+    """Stamp and age ``(n, K+1)`` int32 of one chunk of edges (see :func:`select`)."""
+    n, K1 = d.shape
+    K = K1 - 1
+    i32 = np.int32
+    big = i32(4 * (K + 1) + 4)
+    tau, tau_bar, b = tau.astype(i32), tau_bar.astype(i32), b.astype(i32)
+    s = np.arange(K1, dtype=i32)[None, :]
+    # arrival step (true time); any arrival after K is "never" (clipped: no overflow)
+    arr = np.where(d >= 0, s + np.minimum(d, big), big)
+    k = s
+    if receive == "nominal":
+        # the latest arrival (of several in one step, the larger stamp), read as tau old
+        s = s.astype(np.int64)
+        best = np.full((n, K1), -1, dtype=np.int64)
+        rows = np.broadcast_to(np.arange(n)[:, None], (n, K1))
+        ok = arr <= K
+        np.maximum.at(best, (rows[ok], arr[ok]), np.broadcast_to(s, (n, K1))[ok])
+        last = np.maximum.accumulate(np.where(best >= 0, k, -1), axis=1)
+        stamp = np.where(last >= 0, np.take_along_axis(best, np.maximum(last, 0), axis=1), -1)
+        age = np.where(stamp >= 0, tau[:, None], -1)
+        return stamp.astype(i32), age.astype(i32)
+    bb = b[:, None]
+    if receive == "freshest":
+        # arrived, and at least tau old by the receiver's clock: (k - s) + b >= tau
+        stamp = _newest_eligible(np.maximum(arr, s + (tau[:, None] - bb)), K)
+    else:  # playout: the message stamped tau_bar old; else the nearest newer usable; else older
+        t = k + bb - tau_bar[:, None]  # the target's true send step
+        tc = np.clip(t, 0, K)
+        tgt = (t >= 0) & (t <= K) & (np.take_along_axis(arr, tc, axis=1) <= k)
+        spread = (tau_bar - tau)[:, None]
+        newer = np.full((n, K1), -1, dtype=i32)
+        for dd in range(1, int(spread.max(initial=0)) + 1):
+            cand = t + dd
+            cc = np.clip(cand, 0, K)
+            hit = (
+                (newer < 0)
+                & (dd <= spread)
+                & (cand >= 0)
+                & (cand <= K)
+                & (np.take_along_axis(arr, cc, axis=1) <= k)
+            )
+            newer[hit] = cand[hit]
+        older = _newest_eligible(np.maximum(arr, s + (tau_bar[:, None] + 1 - bb)), K)
+        g = np.where(tgt, t, np.where(newer >= 0, newer, older))
+        g[k + c_recv[:, None] < tau_bar[:, None]] = -1  # zeros while k < tau_bar (eq. (22))
+        stamp = np.maximum.accumulate(g, axis=1)  # a receiver never goes back to an older one
+    age = np.where(stamp >= 0, k - stamp + bb, i32(-1))
+    return stamp, age
+
+
+def select(
+    scenario: Scenario, realization: Realization, receive: str, method: str = "exact"
+) -> Selection:
+    """Which message every receiver uses at every step, and the age it reads it at.
+
+    The vectorized twin of the receiver in :class:`predsync.simulation.nodes.AgentNode` (the tests
+    hold the two to each other on random realizations), for the policies of
+    docs/networks.md:
+
+    * ``freshest`` -- the newest message that has arrived and whose age (by the
+      receiver's clock) is at least ``tau``;
+    * ``playout`` -- zeros while the receiver's clock is below ``tau_bar`` (eq. (22)); then
+      the message of age ``tau_bar`` if it has arrived, else the oldest newer one that has
+      arrived and is at least ``tau`` old, else the newest older one; never an older
+      message than the one used the step before;
+    * ``nominal`` -- the latest arrival (of several in one step, the larger stamp), read as
+      if it were exactly ``tau`` old.
+
+    ``delay-free`` has no channel: the message of the same step, age 0.
+
+    Examples
+    --------
+    >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.simulation.realization import realize
+    >>> sc = paper_example(steps=8)
+    >>> sel = select(sc, realize(sc), "freshest")
+    >>> sel.stamp[:, 0]      # edge 0 -> 1, tau = 4
+    array([-1, -1, -1, -1,  0,  1,  2,  3,  4], dtype=int32)
+    >>> sel.age[:, 0]
+    array([-1, -1, -1, -1,  4,  4,  4,  4,  4], dtype=int32)
+    """
+    check_choice(receive, RECEIVE, "receive")
+    E = len(scenario.edges)
+    K = realization.steps
+    c = clock_offsets(scenario)
+    src = np.array([e.source for e in scenario.edges], dtype=np.int64)
+    dst = np.array([e.target for e in scenario.edges], dtype=np.int64)
+    b = c[dst] - c[src]
+    if method == "delay-free":
+        k = np.arange(K + 1, dtype=np.int32)
+        stamp = np.repeat(k[:, None], E, axis=1)
+        return Selection(receive, stamp, np.zeros_like(stamp), np.zeros(E, np.int64))
+    chans = edge_channels(scenario)
+    tau = np.array([ch.delay for ch in chans], dtype=np.int64)
+    tau_bar = np.array([ch.bound for ch in chans], dtype=np.int64)
+    stamp_e = np.empty((E, K + 1), dtype=np.int32)  # computed edge by edge
+    age_e = np.empty((E, K + 1), dtype=np.int32)
+    d = realization.message_delay
+    chunk = max(1, _ELEMENTS // (4 * (K + 1)))
+    for c0 in range(0, E, chunk):
+        sl = slice(c0, min(E, c0 + chunk))
+        stamp_e[sl], age_e[sl] = _select_chunk(
+            d[sl], tau[sl], tau_bar[sl], b[sl], c[dst[sl]], receive
+        )
+    stamp = np.empty((K + 1, E), dtype=np.int32)  # and step by step, for the engines
+    age = np.empty((K + 1, E), dtype=np.int32)
+    for c0 in range(0, E, 256):  # transposed in blocks of edges (cache-sized)
+        sl = slice(c0, min(E, c0 + 256))
+        stamp[:, sl] = stamp_e[sl].T
+        age[:, sl] = age_e[sl].T
+    return Selection(receive, stamp, age, b, stamp_e, age_e)
