@@ -25,6 +25,7 @@ lint: venv
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)

@@ -428,7 +428,8 @@ def as_probability(
     Traceback (most recent call last):
     ...
     predsync.core.errors.PredsyncError: edges[0].loss: expected a probability in [0, 1), got 1
-    >>> as_probability(0.0, "burst.p_bad_to_good", low_open=True, high_open=False)  # doctest: +ELLIPSIS
+    >>> as_probability(0.0, "burst.p_bad_to_good", low_open=True, high_open=False)
+    ... # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
     predsync.core.errors.PredsyncError: burst.p_bad_to_good: expected a probability in (0, 1], ...

@@ -113,7 +113,7 @@ class LiveRun:
     Parameters
     ----------
     specs : dict ``{node: spec}``
-        From :func:`predsync.live.spec.node_specs`.
+        From :func:`predsync.live.node_specs.node_specs`.
     config : LiveConfig
     """
 

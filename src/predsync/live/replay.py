@@ -64,7 +64,7 @@ def replay(
     LiveResult
     """
     from predsync.live.agent import NodeProcess
-    from predsync.live.spec import node_specs
+    from predsync.live.node_specs import node_specs
     from predsync.theory.analysis import scenario_analysis
 
     delay = np.asarray(message_delay)

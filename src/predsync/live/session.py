@@ -89,8 +89,8 @@ def run_live(
     from predsync.core.vocabulary import RECEIVE, check_choice, check_controller, check_method
     from predsync.live.launcher import LiveConfig, LiveRun
     from predsync.live.merge import merge_logs
+    from predsync.live.node_specs import node_specs
     from predsync.live.replay import max_difference, replay, usage_mismatches
-    from predsync.live.spec import node_specs
     from predsync.live.transport import MAX_DOMAIN, check_config, claim_domain, pick_domain
     from predsync.theory.analysis import scenario_analysis
     from predsync.theory.design import design as make_design

@@ -1,0 +1,82 @@
+"""Deployment specs: what each process of a live run gets, and nothing more.
+
+A node's spec holds only its local data (the paper's information structure): its own
+model and gains, ``S``, ``beta``, its in-edges (weight, delay, window rows, bound, window)
+and out-edges (delay, window, bound, first shift-register stamp), the method, controller
+and receive policy. The specs are taken from the nodes the reference engine builds
+(:class:`predsync.simulation.engines.reference.ReferenceNetwork`), so a live node is
+constructed exactly as the simulated one (:func:`predsync.live.spec.build_node`). The
+launcher writes them; a node process never imports this module.
+
+Examples
+--------
+>>> from predsync.scenario.builtin import paper_example
+>>> from predsync.theory.design import design
+>>> sc = paper_example()
+>>> specs = node_specs(sc, design(sc), "exact", "state")
+>>> sorted(specs), specs[4]["in_edges"][0]
+([0, 1, 2, 3, 4], [1, 1.0, 3, 1, 3, None])
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from predsync.simulation.engines.reference import ReferenceNetwork
+from predsync.simulation.nodes import AgentNode, ExosystemNode, OutEdge
+
+__all__ = ["node_specs"]
+
+
+def _list(a: Any) -> Any:
+    return None if a is None else np.asarray(a, dtype=float).tolist()
+
+
+def _out(oe: OutEdge, r: int) -> list:
+    return [r, oe.delay, oe.window, oe.tau_bar, oe.shift_from]
+
+
+def node_specs(
+    scenario, design, method: str, controller: str, receive: str | None = None
+) -> dict[int, dict]:
+    """``{node: spec}`` for the exosystem (0) and every agent ``1..N``."""
+    net = ReferenceNetwork(scenario, design, method, controller, receive=receive)
+    exo = net.exosystem
+    specs: dict[int, dict] = {
+        0: {
+            "id": 0,
+            "kind": "exosystem",
+            "S": _list(exo.S),
+            "v0": _list(exo.v),
+            "method": exo.method,
+            "out_edges": [_out(oe, r) for r, oe in exo.out_edges.items()],
+        }
+    }
+    nodes: list[tuple[int, ExosystemNode | AgentNode]] = [(0, exo), *net.agents.items()]
+    rows = {
+        (j, r): (oe.rows.stop - oe.delay if method == "exact" else 1)
+        for j, node in nodes
+        for r, oe in node.out_edges.items()
+    }
+    for i, ag in net.agents.items():
+        specs[i] = {
+            "id": i,
+            "kind": "agent",
+            **{name: _list(getattr(ag, name)) for name in ("A", "B", "C", "K", "K_xi", "S")},
+            "L": _list(ag.L),
+            "beta": ag.beta,
+            "method": ag.method,
+            "controller": ag.controller,
+            "xi0": _list(ag.xi),
+            "xhat0": _list(ag.xhat),
+            "x0": _list(net.x[i]),
+            "receive": ag.receive,
+            "in_edges": [
+                [j, e.weight, e.delay, rows[(j, i)], e.tau_bar, e.window]
+                for j, e in ag.in_edges.items()
+            ],
+            "out_edges": [_out(oe, r) for r, oe in ag.out_edges.items()],
+        }
+    return specs
