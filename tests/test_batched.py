@@ -17,6 +17,7 @@ from predsync.scenario.builtin import paper_example
 from predsync.scenario.generate import random_scenario
 from predsync.simulation.engines.batched import BatchedEngine, run_batched
 from predsync.simulation.engines.reference import run_reference
+from predsync.simulation.prepared import prepare
 from predsync.theory.design import design
 
 RTOL = 1e-10
@@ -75,8 +76,8 @@ def test_batched_equals_reference(topology, method, controller):
     sc = scenario(topology, seed=11)
     d = design(sc)
     K = 60
-    ref = run_reference(sc, d, method, controller, K)
-    res = run_batched(sc, d, method, controller, K)
+    ref = run_reference(prepare(sc, K, design=d), method, controller)
+    res = run_batched(prepare(sc, K, design=d), method, controller)
     assert_same(res, ref)
     if method == "exact":
         assert res.predictions
@@ -93,7 +94,8 @@ def test_paper_example_all_methods():
     d = design(sc)
     for method in METHODS:
         assert_same(
-            run_batched(sc, d, method, "state", 120), run_reference(sc, d, method, "state", 120)
+            run_batched(prepare(sc, 120, design=d), method, "state"),
+            run_reference(prepare(sc, 120, design=d), method, "state"),
         )
 
 
@@ -101,8 +103,8 @@ def test_window_overrides_follow_reference():
     sc = paper_example(80)
     d = design(sc)
     win = {(0, 1): 14, (1, 3): 3}
-    ref = run_reference(sc, d, "exact", "state", 80, windows=win)
-    res = run_batched(sc, d, "exact", "state", 80, windows=win)
+    ref = run_reference(prepare(sc, 80, design=d, windows=win), "exact", "state")
+    res = run_batched(prepare(sc, 80, design=d, windows=win), "exact", "state")
     assert_same(res, ref)
 
 
@@ -116,7 +118,8 @@ def test_hypothesis_exact_equals_reference(seed, topology, controller):
     sc = scenario(topology, seed, N=8)
     d = design(sc)
     assert_same(
-        run_batched(sc, d, "exact", controller, 50), run_reference(sc, d, "exact", controller, 50)
+        run_batched(prepare(sc, 50, design=d), "exact", controller),
+        run_reference(prepare(sc, 50, design=d), "exact", controller),
     )
 
 
@@ -126,8 +129,8 @@ def test_recompute_always_equals_auto(seed, topology):
     sc = scenario(topology, seed, N=12)
     d = design(sc)
     K = 80
-    auto = run_batched(sc, d, "exact", "state", K, recompute="auto")
-    full = run_batched(sc, d, "exact", "state", K, recompute="always")
+    auto = run_batched(prepare(sc, K, design=d), "exact", "state", recompute="auto")
+    full = run_batched(prepare(sc, K, design=d), "exact", "state", recompute="always")
     assert_same(auto, full)
 
 
@@ -135,8 +138,8 @@ def test_steady_phase_holds_last_entry_histories():
     sc = random_scenario(N=40, depth=6, mean_in_degree=3, delay_range=(1, 6), q=2, seed=5)
     d = design(sc)
     K = 150
-    auto = BatchedEngine(sc, d, "exact", "state")
-    auto.run(K, record_predictions=False)
+    auto = BatchedEngine(prepare(sc, K, design=d), "exact", "state")
+    auto.run(record_predictions=False)
     rep = auto.memory_report()
     T_max = int(auto.T.max())
     assert rep["window_bytes_peak"] > 0
@@ -145,8 +148,8 @@ def test_steady_phase_holds_last_entry_histories():
     # what is left: one ring of last entries per node, shorter than a whole window set
     assert rep["buffer_rows_now"] == 2 * rep["history_slots"] * (sc.N + 1)
     assert rep["history_bytes"] < rep["window_bytes_peak"]
-    full = BatchedEngine(sc, d, "exact", "state", recompute="always")
-    full.run(K, record_predictions=False)
+    full = BatchedEngine(prepare(sc, K, design=d), "exact", "state", recompute="always")
+    full.run(record_predictions=False)
     assert full.memory_report()["window_bytes_steady"] == full.memory_report()["window_bytes_peak"]
 
 
@@ -197,7 +200,7 @@ def test_exact_equals_literal_evaluation(seed):
     d = design(sc)
     K = 30
     lit = literal_observers(sc, d, K)
-    res = run_batched(sc, d, "exact", "state", K)
+    res = run_batched(prepare(sc, K, design=d), "exact", "state")
     assert rel(res.xi, lit) <= RTOL
 
 
@@ -206,8 +209,8 @@ def test_batched_equals_reference_larger():
     sc = random_scenario(N=60, depth=8, mean_in_degree=3, delay_range=(1, 8), q=4, seed=3)
     d = design(sc)
     for controller in ("state", "output"):
-        ref = run_reference(sc, d, "exact", controller, 200)
-        assert_same(run_batched(sc, d, "exact", controller, 200), ref)
+        ref = run_reference(prepare(sc, 200, design=d), "exact", controller)
+        assert_same(run_batched(prepare(sc, 200, design=d), "exact", controller), ref)
 
 
 @settings(max_examples=10, deadline=None)
@@ -216,8 +219,8 @@ def test_history_ring_reads_stay_inside_the_ring(seed, topology):
     """Time-major skewed ring: every read is 1..R-1 slices behind the slice being written."""
     sc = scenario(topology, seed, N=15)
     assert sinks(sc) >= 1
-    eng = BatchedEngine(sc, design(sc), "exact", "state")
-    eng.run(5, record_predictions=False)
+    eng = BatchedEngine(prepare(sc, 5), "exact", "state")
+    eng.run(record_predictions=False)
     R, W = eng.R, eng.W
     lags = eng.ring_lags()
     for key in ("steady", "full", "controller"):

@@ -10,17 +10,18 @@ from predsync.bench.engines import profile_engines, profile_steady
 from predsync.core.errors import PredsyncError
 from predsync.scenario.generate import random_scenario
 from predsync.simulation.engines.batched import BatchedEngine
+from predsync.simulation.prepared import prepare
 from predsync.theory.design import design
 
 
 def _steady_engines(N: int = 30, seed: int = 3):
     sc = random_scenario(N=N, depth=5, mean_in_degree=3, delay_range=(1, 6), q=3, seed=seed)
     d = design(sc)
-    e = BatchedEngine(sc, d, "exact", "state")
-    K = int(e.T.max()) + 2
-    e.run(K, record_predictions=False)
-    f = BatchedEngine(sc, d, "delay-free", "state")
-    f.run(0, record_predictions=False)
+    K = int(prepare(sc, 0).T.max()) + 2
+    e = BatchedEngine(prepare(sc, K, design=d), "exact", "state")
+    e.run(record_predictions=False)
+    f = BatchedEngine(prepare(sc, 0, design=d), "delay-free", "state")
+    f.run(record_predictions=False)
     return sc, d, e, f, K
 
 
@@ -32,7 +33,9 @@ def test_profile_steps_are_the_simulation(seed):
     prof = profile_engines(e, f, samples)
     k_end = prof["k_end"]
     assert k_end == K + 1 + samples
-    fresh = BatchedEngine(sc, d, "exact", "state").run(k_end, record_predictions=False)
+    fresh = BatchedEngine(prepare(sc, k_end, design=d), "exact", "state").run(
+        record_predictions=False
+    )
     v, xi = e._ring_v_xi(k_end)
     scale = max(1.0, float(np.abs(fresh.xi).max()))
     assert np.abs(xi - fresh.xi[k_end]).max() / scale < 1e-10
@@ -66,10 +69,10 @@ def test_profile_lags_follow_the_skews():
 def test_profile_needs_a_steady_exact_engine():
     sc = random_scenario(N=12, depth=3, mean_in_degree=2, delay_range=(1, 4), q=2, seed=1)
     d = design(sc)
-    e = BatchedEngine(sc, d, "exact", "state")
-    e.run(2, record_predictions=False)  # still in the full phase
-    f = BatchedEngine(sc, d, "delay-free", "state")
-    f.run(0)
+    e = BatchedEngine(prepare(sc, 2, design=d), "exact", "state")
+    e.run(record_predictions=False)  # still in the full phase
+    f = BatchedEngine(prepare(sc, 0, design=d), "delay-free", "state")
+    f.run()
     with pytest.raises(PredsyncError, match="past T_max"):
         profile_engines(e, f, 3)
 
@@ -90,8 +93,8 @@ def test_bench_estimate_covers_what_a_run_holds():
 
     N, K, depth, q, delays = 400, 120, 8, 3, (1, 6)
     sc = _bench_scenario(N, depth, q, 3.0, delays, 0, K)
-    e = BatchedEngine(sc, design(sc), "exact", "state")
-    e.run(K, record_predictions=False)
+    e = BatchedEngine(prepare(sc, K), "exact", "state")
+    e.run(record_predictions=False)
     mem = e.memory_report()
     est = bench_memory_bytes(N, K, q, depth, delays)
     assert est["ring"] >= mem["history_bytes"]

@@ -19,6 +19,7 @@ from predsync.core.vocabulary import ENGINES
 from predsync.scenario.builtin import paper_example
 from predsync.scenario.generate import random_initial_states, random_scenario
 from predsync.simulation.engines.reference import ReferenceNetwork
+from predsync.simulation.prepared import prepare
 from predsync.simulation.simulate import simulate
 from predsync.theory.analysis import analyze_network
 from predsync.theory.design import design
@@ -130,7 +131,7 @@ def check_against_literal(sc, K, controller):
         for (i, r), P in res.predictions.items():
             close(P, np.array([lit["sent"][(i, r)][k][0] for k in range(K + 1)]))
     # every window entry of every message, exosystem included, through the node network
-    net = ReferenceNetwork(sc, des, "exact", controller)
+    net = ReferenceNetwork(prepare(sc, design=des), "exact", controller)
     for k in range(min(K, 45) + 1):
         net.step(k)
         for i, node in net.agents.items():
@@ -243,7 +244,7 @@ def test_paper_window_14_is_too_short():
     T = analyze_network(sc.delays(), sc.q, sc.N).T
 
     def window_errors(windows):
-        net = ReferenceNetwork(sc, des, "exact", "state", windows=windows)
+        net = ReferenceNetwork(prepare(sc, design=des, windows=windows), "exact", "state")
         sent, xi1 = [], []
         for k in range(sc.steps + 1):
             xi1.append(net.agents[1].xi.copy())

@@ -42,6 +42,7 @@ from hypothesis import strategies as st
 
 from predsync.core.errors import PredsyncError
 from predsync.scenario.files import load_scenario, loads_scenario
+from predsync.simulation.prepared import prepare
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_FILES = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -192,7 +193,10 @@ def _run_scenario(text: str) -> str:
     sc = loads_scenario(text, source=SRC)
     steps = min(sc.steps, 60)
     for method in ("exact", "uncompensated"):
-        if estimate_run(sc, method, sc.protocol.controller, steps, "reference").work > 10**6:
+        if (
+            estimate_run(prepare(sc, steps), method, sc.protocol.controller, "reference").work
+            > 10**6
+        ):
             return "loaded (run too long for the fuzz bound)"
     try:
         res = simulate(sc, method="exact", steps=steps, max_memory="512M")

@@ -17,6 +17,7 @@ from predsync.live.clock import parse_duration_ns
 from predsync.live.replay import max_difference, replay, usage_mismatches
 from predsync.scenario.builtin import paper_example
 from predsync.simulation.nodes import AgentNode, InEdge, Message
+from predsync.simulation.prepared import prepare
 from predsync.simulation.simulate import simulate
 from predsync.theory.design import design
 
@@ -34,7 +35,12 @@ def nominal() -> np.ndarray:
     [("exact", "state"), ("exact", "output"), ("propagated", "state"), ("uncompensated", "state")],
 )
 def test_replay_of_the_ideal_network_is_the_reference_engine(method, controller):
-    live = replay(SC, DES, method, controller, "playout", nominal())
+    live = replay(
+        prepare(SC, np.shape(nominal())[1] - 1, design=DES, receive="playout"),
+        method,
+        controller,
+        nominal(),
+    )
     ref = simulate(SC, method=method, controller=controller, engine="reference")
     assert max_difference(live.result, ref) == 0.0
     assert live.result.exactness() == ref.exactness()
@@ -56,7 +62,9 @@ def test_exosystem_messages_read_by_age_are_exact_whatever_they_wait(data):
         delay[e] += extra
         delay[e, 1:][np.array(lost[1:])] = -1
     policy = data.draw(st.sampled_from(["playout", "freshest"]))
-    live = replay(SC, DES, "exact", "state", policy, delay)
+    live = replay(
+        prepare(SC, np.shape(delay)[1] - 1, design=DES, receive=policy), "exact", "state", delay
+    )
     ref = simulate(SC, method="exact", engine="reference")
     assert max_difference(live.result, ref) < 1e-12
     first = [e for e, edge in enumerate(SC.edges) if edge.source == 0]
@@ -68,8 +76,15 @@ def test_a_late_agent_message_changes_what_is_used_and_the_replay_sees_it():
     delay = nominal()
     e13 = [(e.source, e.target) for e in SC.edges].index((1, 3))
     delay[e13, 30] += 2
-    late = replay(SC, DES, "exact", "state", "playout", delay)
-    ideal = replay(SC, DES, "exact", "state", "playout", nominal())
+    late = replay(
+        prepare(SC, np.shape(delay)[1] - 1, design=DES, receive="playout"), "exact", "state", delay
+    )
+    ideal = replay(
+        prepare(SC, np.shape(nominal())[1] - 1, design=DES, receive="playout"),
+        "exact",
+        "state",
+        nominal(),
+    )
     assert late.deadline_miss[e13, 41] == 1 and late.fill[e13, 41] == 1
     assert late.message_age[e13, 41] == 12 and ideal.message_age[e13, 41] == 11
     assert usage_mismatches(late, ideal) == 3  # message_age, deadline_miss, fill at 41
@@ -123,7 +138,9 @@ def test_the_report_page_of_a_run(tmp_path):
 
     delay = nominal()
     delay[3, 30] += 2  # edge 1->3
-    run = replay(SC, DES, "exact", "state", "playout", delay)
+    run = replay(
+        prepare(SC, np.shape(delay)[1] - 1, design=DES, receive="playout"), "exact", "state", delay
+    )
     run.arrival_latency[:] = 1e-3
     run.attrs.update(
         live_period_s=0.02,

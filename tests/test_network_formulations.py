@@ -36,6 +36,7 @@ from predsync.simulation.engines.schedule import (
     _parts,
     exactness_schedule,
 )
+from predsync.simulation.prepared import prepare
 from predsync.simulation.realization import _ELEMENTS, Realization, realize
 from predsync.simulation.selection import Selection, select
 from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
@@ -100,16 +101,16 @@ def test_select_is_its_first_formulation(sc, receive):
 def test_the_schedule_is_its_first_formulation(sc, receive, always, predictions):
     sel = select(sc, realize(sc), receive)
     an = scenario_analysis(sc)
-    new = exactness_schedule(sc, sel, an, always, predictions)
+    new = exactness_schedule(prepare(sc, analysis=an), sel, always, predictions)
     old = old_exactness_schedule(sc, old_select(sc, realize(sc), receive), an, always, predictions)
     with patch.object(schedule_module, "_PART", 2 * 81):  # layers cut into parts of 2 edges
-        parts = exactness_schedule(sc, sel, an, always, predictions)
+        parts = exactness_schedule(prepare(sc, analysis=an), sel, always, predictions)
     for f in ("E", "steady", "Hp", "L"):
         assert np.array_equal(getattr(new, f), getattr(old, f)), f
         assert np.array_equal(getattr(parts, f), getattr(old, f)), f
     # the step-major arrays alone (no edge-major copies) give the same schedule
     bare = Selection(sel.receive, sel.stamp, sel.age, sel.offset)
-    again = exactness_schedule(sc, bare, an, always, predictions)
+    again = exactness_schedule(prepare(sc, analysis=an), bare, always, predictions)
     assert np.array_equal(again.L, new.L) and np.array_equal(again.steady, new.steady)
 
 
@@ -131,8 +132,8 @@ def test_the_full_step_is_its_first_formulation(receive, seed):
     an = scenario_analysis(sc)
     runs = []
     for cls in (BatchedEngine, _FirstFullStep):
-        eng = cls(sc, des, "exact", "state", analysis=an, receive=receive)
-        runs.append(eng.run(sc.steps))
+        eng = cls(prepare(sc, design=des, analysis=an, receive=receive), "exact", "state")
+        runs.append(eng.run())
     a, b = runs
     assert eng.full_at[40:].any()  # full steps after the first exactness (beyond the bound)
     assert np.array_equal(a.e, b.e) and np.array_equal(a.xi, b.xi)

@@ -26,6 +26,7 @@ from predsync.scenario.generate import random_initial_states, random_scenario
 from predsync.scenario.model import Edge
 from predsync.simulation.engines.batched import BatchedEngine, run_batched
 from predsync.simulation.engines.reference import ReferenceNetwork, run_reference
+from predsync.simulation.prepared import prepare
 from predsync.simulation.realization import realization_from_delays, realize
 from predsync.simulation.selection import select
 from predsync.theory.analysis import analyze_network, scenario_analysis
@@ -199,11 +200,11 @@ def test_the_ideal_network_is_the_same_under_every_policy_and_an_explicit_zero_c
     sc = random_initial_states(paper_example(steps=80), 3, x_std=1.0, xi_std=1.0)
     des = design(sc)
     run = run_reference if engine == "reference" else run_batched
-    base = run(sc, des, "exact", "output", 80)
+    base = run(prepare(sc, 80, design=des), "exact", "output")
     zero = with_network(sc, 4, jitter=0, loss=0.0, margin=0)
     for policy in ("freshest", "playout", "nominal"):
         for s in (sc, zero):
-            res = run(s, des, "exact", "output", 80, receive=policy)
+            res = run(prepare(s, 80, design=des, receive=policy), "exact", "output")
             assert np.array_equal(res.xi, base.xi) and np.array_equal(res.y, base.y)
             assert all(
                 np.array_equal(res.predictions[e], base.predictions[e]) for e in base.predictions
@@ -214,13 +215,13 @@ def test_the_ideal_network_is_the_same_under_every_policy_and_an_explicit_zero_c
 def test_the_batched_network_path_on_the_ideal_network_is_the_ideal_path_bit_for_bit():
     sc = random_scenario(N=30, depth=4, delay_range=(1, 6), seed=4, steps=120)
     des = design(sc)
-    ideal = BatchedEngine(sc, des, "exact", "state").run(120)
-    forced = BatchedEngine(sc, des, "exact", "state")
+    ideal = BatchedEngine(prepare(sc, 120, design=des), "exact", "state").run()
+    forced = BatchedEngine(prepare(sc, 120, design=des), "exact", "state")
     forced.general = True
-    res = forced.run(120)
+    res = forced.run()
     assert np.array_equal(ideal.xi, res.xi) and np.array_equal(ideal.y, res.y)
     assert all(np.array_equal(ideal.predictions[e], res.predictions[e]) for e in ideal.predictions)
-    assert forced.freed_at == BatchedEngine(sc, des, "exact", "state").analysis.T_max + 1
+    assert forced.freed_at == prepare(sc).analysis.T_max + 1
 
 
 # --------------------------------------------------------------------------- realization
@@ -299,13 +300,9 @@ def test_the_nodes_receivers_are_the_vectorized_selection(data):
     des = design(sc)
     for policy in ("freshest", "playout", "nominal"):
         res = run_reference(
-            sc,
-            des,
+            prepare(sc, K, design=des, realization=real, receive=policy),
             data.draw(st.sampled_from(["exact", "propagated"])),
             "state",
-            K,
-            realization=real,
-            receive=policy,
         )
         sel = select(sc, real, policy)
         assert np.array_equal(res.network.age, sel.age), policy
@@ -325,16 +322,20 @@ def test_both_engines_agree_on_the_same_realization(sc, policy, controller):
     real = realize(sc)
     kw = dict(realization=real, receive=policy)
     for method in ("exact", "uncompensated", "propagated", "delay-free"):
-        a = run_reference(sc, des, method, controller, sc.steps, **kw)
-        b = run_batched(sc, des, method, controller, sc.steps, **kw)
+        a = run_reference(prepare(sc, sc.steps, design=des, **kw), method, controller)
+        b = run_batched(prepare(sc, sc.steps, design=des, **kw), method, controller)
         assert rel_diff(a, b) <= 1e-10, method
         if method == "exact":
             ref = a
         if method != "delay-free":
             assert np.array_equal(a.network.fill_steps(), b.network.fill_steps())
             assert np.array_equal(a.network.max_age(), b.network.max_age())
-    c = run_batched(sc, des, "exact", controller, sc.steps, recompute="always", **kw)
-    d = run_batched(sc, des, "exact", controller, sc.steps, record_predictions=False, **kw)
+    c = run_batched(
+        prepare(sc, sc.steps, design=des, **kw), "exact", controller, recompute="always"
+    )
+    d = run_batched(
+        prepare(sc, sc.steps, design=des, **kw), "exact", controller, record_predictions=False
+    )
     assert rel_diff(ref, c) <= 1e-10 and np.abs(ref.xi - d.xi).max() <= 1e-10 * (
         1 + np.abs(ref.xi).max()
     )
@@ -351,8 +352,12 @@ def test_the_engines_agree_beyond_the_bound_and_nothing_crashes():
     s2 = with_network(sc, 0, [1, -2, 0, 3])
     real = realization_from_delays(s2, md, 120)
     for policy in ("freshest", "playout", "nominal"):
-        a = run_reference(s2, des, "exact", "state", 120, realization=real, receive=policy)
-        b = run_batched(s2, des, "exact", "state", 120, realization=real, receive=policy)
+        a = run_reference(
+            prepare(s2, 120, design=des, realization=real, receive=policy), "exact", "state"
+        )
+        b = run_batched(
+            prepare(s2, 120, design=des, realization=real, receive=policy), "exact", "state"
+        )
         assert rel_diff(a, b) <= 1e-10
         s = b.summary()
         assert not s["within_bound"] and s["guarantee"].startswith("beyond the bound")
@@ -408,7 +413,7 @@ def test_within_the_bound_predictions_are_exact_from_T_i_of_tau_bar_with_no_fill
 ):
     sc, real = case
     run = run_reference if engine == "reference" else run_batched
-    res = run(sc, design(sc), "exact", "state", sc.steps, realization=real, receive=policy)
+    res = run(prepare(sc, realization=real, receive=policy), "exact", "state")
     T = scenario_analysis(sc).T
     assert res.network.within_bound()
     assert not res.network.fill_steps().any()
@@ -429,7 +434,7 @@ def test_within_the_bound_every_trajectory_entry_is_exact_from_T_i():
         real = realize(sc)
         K = sc.steps
         net = ReferenceNetwork(
-            sc, design(sc), "exact", "state", realization=real, receive="freshest"
+            prepare(sc, design=design(sc), realization=real, receive="freshest"), "exact", "state"
         )
         Z, xi = {}, []
         for k in range(K + 1):
@@ -459,8 +464,8 @@ def test_playout_without_loss_is_the_ideal_network_with_delays_tau_bar(engine):
         [replace(e, delay=ch.bound) for e, ch in zip(sc.edges, edge_channels(bounded), strict=True)]
     )
     run = run_reference if engine == "reference" else run_batched
-    a = run(bounded, design(bounded), "exact", "state", 150, receive="playout")
-    b = run(slow, design(slow), "exact", "state", 150)
+    a = run(prepare(bounded, 150, receive="playout"), "exact", "state")
+    b = run(prepare(slow, 150), "exact", "state")
     tb = np.array([ch.bound for ch in a.network.channels])
     assert np.array_equal(a.network.ages()[150], tb)  # every message read tau_bar old
     # equal to rounding: the exosystem's S^h v(s) are products in another order
@@ -484,13 +489,19 @@ def test_the_shift_register_equals_full_windows_within_margin_losses_in_a_row():
         md[lost] = -1
         real = realization_from_delays(s, md, 200)
         des = design(s)
-        full = run_reference(s, des, "exact", "state", 200, realization=real, send="full")
-        shift = run_reference(s, des, "exact", "state", 200, realization=real, send="shift")
+        full = run_reference(
+            prepare(s, 200, design=des, realization=real, send="full"), "exact", "state"
+        )
+        shift = run_reference(
+            prepare(s, 200, design=des, realization=real, send="shift"), "exact", "state"
+        )
         assert rel_diff(full, shift) <= 1e-10 and not shift.network.fill_steps().any()
     # more losses in a row than the margin: the shift register fills, and says so
     md[3, 100:106] = -1
     worse = run_reference(
-        s, des, "exact", "state", 200, realization=realization_from_delays(s, md, 200), send="shift"
+        prepare(s, 200, design=des, realization=realization_from_delays(s, md, 200), send="shift"),
+        "exact",
+        "state",
     )
     assert worse.network.fill_steps()[3] > 0
 
@@ -615,7 +626,12 @@ def test_the_live_step_code_replays_a_realization_as_the_engines_run_it():
     real = realize(sc)
     des = design(sc)
     for policy in ("playout", "freshest", "nominal"):
-        live = replay(sc, des, "exact", "state", policy, real.message_delay)
+        live = replay(
+            prepare(sc, np.shape(real.message_delay)[1] - 1, design=des, receive=policy),
+            "exact",
+            "state",
+            real.message_delay,
+        )
         for engine in ("reference", "batched"):
             res = simulate(sc, engine=engine, realization=real, receive=policy, design=des)
             assert np.abs(live.result.xi - res.xi).max() <= 1e-12

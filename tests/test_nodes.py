@@ -14,6 +14,7 @@ from predsync.core.errors import PredsyncError
 from predsync.scenario.builtin import PAPER_DELAYS, paper_example
 from predsync.simulation.engines.reference import ReferenceNetwork
 from predsync.simulation.nodes import AgentNode, ExosystemNode, InEdge, OutEdge
+from predsync.simulation.prepared import prepare
 from predsync.simulation.simulate import simulate
 from predsync.theory.design import design
 
@@ -48,7 +49,7 @@ def test_agent_node_from_local_data_reproduces_network_run():
     receives in the network, computes the same u, xi and outgoing windows."""
     sc = paper_example(steps=40)
     des = design(sc)
-    net = ReferenceNetwork(sc, des, "exact", "state")
+    net = ReferenceNetwork(prepare(sc, design=des), "exact", "state")
     ag, ad = sc.agent(3), des.agent(3)
     mine = AgentNode(
         A=ag.A,
@@ -78,7 +79,7 @@ def test_agent_node_from_local_data_reproduces_network_run():
 
 def test_message_window_sizes_match_table_1():
     sc = paper_example()
-    net = ReferenceNetwork(sc, design(sc), "exact", "state")
+    net = ReferenceNetwork(prepare(sc, design=design(sc)), "exact", "state")
     net.step(0)
     # exosystem: one window per out-edge, captured by re-stepping a copy at k = 0
     exo = ExosystemNode(

@@ -19,6 +19,7 @@ from predsync.scenario.builtin import paper_example
 from predsync.scenario.channels import Channel, Network
 from predsync.scenario.interop import scenario_from_arrays
 from predsync.scenario.model import Edge
+from predsync.simulation.prepared import prepare
 from predsync.simulation.resources import (
     available_memory,
     estimate_run,
@@ -72,7 +73,7 @@ CASES = [
 def test_estimate_bounds_the_measured_peak(case):
     _label, sc, K, engine, method, controller, record = case
     des = design(sc)
-    est = estimate_run(sc, method, controller, K, engine, record=record)
+    est = estimate_run(prepare(sc, K), method, controller, engine, record=record)
     peak = _measured_peak(
         lambda: simulate(
             sc, method=method, controller=controller, steps=K, engine=engine, design=des,
@@ -85,13 +86,13 @@ def test_estimate_bounds_the_measured_peak(case):
 
 def test_batched_trajectories_grow_with_the_square_of_a_delay_on_a_path():
     est = {
-        d: estimate_run(_with_delay(PAPER, (1, 3), d), "exact", "state", 300, "batched")
+        d: estimate_run(prepare(_with_delay(PAPER, (1, 3), d), 300), "exact", "state", "batched")
         for d in (1000, 2000)
     }
     ratio = est[2000].parts["trajectories"] / est[1000].parts["trajectories"]
     assert 3.9 < ratio < 4.1
     ref = {
-        d: estimate_run(_with_delay(PAPER, (1, 3), d), "exact", "state", 300, "reference")
+        d: estimate_run(prepare(_with_delay(PAPER, (1, 3), d), 300), "exact", "state", "reference")
         for d in (1000, 2000)
     }
     assert ref[2000].bytes < 2.2 * ref[1000].bytes  # the reference engine: linear
@@ -99,12 +100,12 @@ def test_batched_trajectories_grow_with_the_square_of_a_delay_on_a_path():
 
 def test_auto_takes_the_reference_engine_only_when_batched_does_not_fit(capsys):
     big = _with_delay(PAPER, (1, 3), 3000)
-    b = estimate_run(big, "exact", "state", 40, "batched")
-    r = estimate_run(big, "exact", "state", 40, "reference")
+    b = estimate_run(prepare(big, 40), "exact", "state", "batched")
+    r = estimate_run(prepare(big, 40), "exact", "state", "reference")
     assert r.bytes < b.bytes
-    assert plan_run(big, "exact", "state", 40).engine == "batched"  # fits this machine
+    assert plan_run(prepare(big, 40), "exact", "state").engine == "batched"  # fits this machine
     limit = (r.bytes + b.bytes) // 2
-    plan = plan_run(big, "exact", "state", 40, "auto", max_memory=limit)
+    plan = plan_run(prepare(big, 40), "exact", "state", "auto", max_memory=limit)
     assert plan.engine == "reference" and "batched engine would need" in plan.note
     res = simulate(big, steps=40, max_memory=limit)
     assert res.engine == "reference" and res.summary()["engine"] == "reference"
@@ -119,13 +120,13 @@ def test_auto_takes_the_reference_engine_only_when_batched_does_not_fit(capsys):
 def test_refusal_names_steps_that_fit_and_they_do():
     limit = 64 * 2**20
     with pytest.raises(ResourceError) as info:
-        plan_run(PAPER, "exact", "state", 10**7, "auto", max_memory=limit, cli=True)
+        plan_run(prepare(PAPER, 10**7), "exact", "state", "auto", max_memory=limit, cli=True)
     msg = str(info.value)
     assert msg.startswith("memory: a run of K = 10,000,000 steps needs an estimated")
     assert "(--max-memory)" in msg and "--record outputs" in msg
     kmax = int(msg.split("fewer --steps (at most ")[1].split(" fit")[0].replace(",", ""))
-    assert estimate_run(PAPER, "exact", "state", kmax, "batched").bytes <= limit
-    assert estimate_run(PAPER, "exact", "state", kmax + 1, "batched").bytes > limit
+    assert estimate_run(prepare(PAPER, kmax), "exact", "state", "batched").bytes <= limit
+    assert estimate_run(prepare(PAPER, kmax + 1), "exact", "state", "batched").bytes > limit
 
 
 def test_huge_steps_through_the_api_are_refused_before_allocating():

@@ -14,6 +14,7 @@ import numpy as np
 
 from predsync.scenario.generate import random_scenario
 from predsync.simulation.engines.batched import BatchedEngine
+from predsync.simulation.prepared import prepare
 from predsync.theory.design import design
 
 
@@ -28,10 +29,10 @@ def bench_scenario(N: int = 10_000, K: int = 1000):
 def steady_setup(N: int = 10_000, K: int = 300):
     """``(sc, d, e, f)``: scenario, design, exact engine run to ``K``, delay-free engine."""
     sc, d = bench_scenario(N, K)
-    e = BatchedEngine(sc, d, "exact", "state")
-    e.run(K, record_predictions=False)
-    f = BatchedEngine(sc, d, "delay-free", "state")
-    f.run(2, record_predictions=False)
+    e = BatchedEngine(prepare(sc, K, design=d), "exact", "state")
+    e.run(record_predictions=False)
+    f = BatchedEngine(prepare(sc, 2, design=d), "delay-free", "state")
+    f.run(record_predictions=False)
     return sc, d, e, f
 
 

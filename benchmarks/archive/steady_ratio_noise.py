@@ -17,6 +17,7 @@ import numpy as np
 from _loop import bench_scenario
 
 from predsync.simulation.engines.batched import BatchedEngine
+from predsync.simulation.prepared import prepare
 from predsync.theory.analysis import analyze_network
 
 
@@ -27,8 +28,8 @@ def main(pairs: int = 4, N: int = 10_000, K: int = 1000) -> None:
     for _ in range(pairs):
         per = {}
         for m in ("delay-free", "exact"):
-            e = BatchedEngine(sc, d, m, "state", analysis=an)
-            e.run(K, record_predictions=False)
+            e = BatchedEngine(prepare(sc, K, design=d, analysis=an), m, "state")
+            e.run(record_predictions=False)
             dt = np.diff(e.step_times[TN:])
             per[m] = np.array([dt.mean(), np.median(dt), np.percentile(dt, 90)]) * 1e3
         ex, df = per["exact"], per["delay-free"]

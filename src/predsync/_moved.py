@@ -62,7 +62,10 @@ MOVED: dict[str, tuple[str, ...]] = {
     "predsync.certificate": ("predsync.theory.certificate",),
     "predsync.nodes": ("predsync.simulation.nodes",),
     "predsync.engines": ("predsync.simulation.engines",),
-    "predsync.engines.reference": ("predsync.simulation.engines.reference",),
+    "predsync.engines.reference": (
+        "predsync.simulation.engines.reference",
+        "predsync.simulation.prepared",
+    ),
     "predsync.engines.batched": ("predsync.simulation.engines.batched",),
     "predsync.engines.batched_network": ("predsync.simulation.engines.batched_network",),
     "predsync.engines.schedule": ("predsync.simulation.engines.schedule",),

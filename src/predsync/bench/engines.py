@@ -37,6 +37,7 @@ from predsync.core.errors import PredsyncError
 from predsync.scenario.generate import random_scenario
 from predsync.scenario.model import Scenario
 from predsync.simulation.engines.batched import BatchedEngine
+from predsync.simulation.prepared import prepare
 from predsync.theory.analysis import analyze_network
 from predsync.theory.design import design as design_scenario
 
@@ -309,11 +310,11 @@ def profile_steady(
     sc = _bench_scenario(agents, depth, q, in_degree, delays, seed, 1)
     des = design_scenario(sc)
     net = analyze_network(sc.delays(), sc.q, sc.N)
-    e = BatchedEngine(sc, des, "exact", "state", analysis=net)
-    T_max = int(e.T.max())
-    e.run(T_max + 2, record_predictions=False)
-    f = BatchedEngine(sc, des, "delay-free", "state", analysis=net)
-    f.run(0, record_predictions=False)
+    T_max = int(net.T_max)
+    e = BatchedEngine(prepare(sc, T_max + 2, design=des, analysis=net), "exact", "state")
+    e.run(record_predictions=False)
+    f = BatchedEngine(prepare(sc, 0, design=des, analysis=net), "delay-free", "state")
+    f.run(record_predictions=False)
     out = profile_engines(e, f, samples)
     out.update(depth=depth, q=q, edges=len(sc.edges), T_N=T_max)
     return out
@@ -388,7 +389,8 @@ def run_bench(
     t_an = time.perf_counter()
     net = analyze_network(sc.delays(), sc.q, sc.N)
     res["analysis_seconds"] = time.perf_counter() - t_an
-    eng_probe = BatchedEngine(sc, des, "exact", "state", analysis=net)
+    run = prepare(sc, steps, design=des, analysis=net)
+    eng_probe = BatchedEngine(run, "exact", "state")
     T_N = int(eng_probe.T.max())
     res["T_N"] = T_N
     res["H_max"] = int(eng_probe.Hmax)
@@ -400,8 +402,8 @@ def run_bench(
     for rep in range(repeats):
         for method in ("delay-free", "exact"):
             t_start = time.perf_counter()  # whole run: engine set-up and all steps
-            eng = BatchedEngine(sc, des, method, "state", analysis=net)
-            eng.run(steps, record_predictions=False, progress=progress)
+            eng = BatchedEngine(prepare(sc, steps, design=des, analysis=net), method, "state")
+            eng.run(record_predictions=False, progress=progress)
             secs = time.perf_counter() - t_start
             per = _steady_per_step(eng.step_times, t_start, T_N)
             (df_runs if method == "delay-free" else ex_runs).append(secs)
@@ -421,10 +423,8 @@ def run_bench(
     else:
         rc = []
         for _ in range(recompute_repeats):
-            eng = BatchedEngine(sc, des, "exact", "state", recompute="always")
-            secs, _ = _time(
-                lambda eng=eng: eng.run(steps, record_predictions=False, progress=progress)
-            )
+            eng = BatchedEngine(run, "exact", "state", recompute="always")
+            secs, _ = _time(lambda eng=eng: eng.run(record_predictions=False, progress=progress))
             rc.append(secs)
             del eng
         seconds["exact_recompute"] = statistics.median(rc)
@@ -455,13 +455,12 @@ def run_bench(
     from predsync.simulation.engines.reference import run_reference
 
     ex_small = []
+    small_run = prepare(small, lsteps, design=sdes)
     for _ in range(max(3, repeats)):
-        eng = BatchedEngine(small, sdes, "exact", "state")
-        secs, out_b = _time(lambda eng=eng: eng.run(lsteps, record_predictions=False))
+        eng = BatchedEngine(small_run, "exact", "state")
+        secs, out_b = _time(lambda eng=eng: eng.run(record_predictions=False))
         ex_small.append(secs)
-    ref_s, out_r = _time(
-        lambda: run_reference(small, sdes, "exact", "state", lsteps, progress=progress)
-    )
+    ref_s, out_r = _time(lambda: run_reference(small_run, "exact", "state", progress=progress))
     say(f"reference engine on N={literal_agents}: {ref_s:.2f}s")
     lit_s, out_l = _time(lambda: literal_exact(small, sdes, lsteps, progress=progress))
     say(f"literal eqs. (20)-(21) on N={literal_agents}: {lit_s:.2f}s")
@@ -591,7 +590,6 @@ def run_network(
     from dataclasses import replace
 
     from predsync.scenario.channels import Channel, Network
-    from predsync.simulation.realization import realize
     from predsync.theory.analysis import scenario_analysis
 
     say = log or (lambda *_: None)
@@ -606,15 +604,15 @@ def run_network(
     eng = None
     for rep in range(repeats):
         t0 = time.perf_counter()
-        BatchedEngine(sc, des, "exact", "state", analysis=an0).run(steps, record_predictions=False)
+        ideal = prepare(sc, steps, design=des, analysis=an0)
+        BatchedEngine(ideal, "exact", "state").run(record_predictions=False)
         ideal_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        real = realize(noisy, steps)
+        run = prepare(noisy, steps, design=des, analysis=an1, receive=receive)
+        run.realization  # noqa: B018 - drawn here, to time it
         t_real = time.perf_counter() - t0
-        eng = BatchedEngine(
-            noisy, des, "exact", "state", analysis=an1, realization=real, receive=receive
-        )
-        eng.run(steps, record_predictions=False)
+        eng = BatchedEngine(run, "exact", "state")
+        eng.run(record_predictions=False)
         net_s.append(time.perf_counter() - t0)
         phases.append({"realize": t_real, **eng.network_seconds})
         say(
@@ -642,7 +640,7 @@ def run_network(
         "phases": {k: statistics.median(p[k] for p in phases) for k in phases[0]},
         "T_max": int(an0.T_max),
         "T_max_bound": int(an1.T_max),
-        "lost_messages": int(real.lost().sum()),
+        "lost_messages": int(run.realization.lost().sum()),
         "messages": int(len(sc.edges) * (steps + 1)),
         "all_shift_from": calm,
         "later_full_steps": int((busy >= calm).sum()),
@@ -721,8 +719,8 @@ def _phase_worker(spec: dict[str, Any], import_seconds: float) -> dict[str, Any]
     t2 = clock()
     rss_design = peak_rss_mib()
     net = analyze_network(sc.delays(), sc.q, sc.N)
-    eng = BatchedEngine(sc, des, "exact", "state", analysis=net)
-    eng.run(spec["steps"], record_predictions=False)
+    eng = BatchedEngine(prepare(sc, spec["steps"], design=des, analysis=net), "exact", "state")
+    eng.run(record_predictions=False)
     t3 = clock()
     return {
         "mode": spec["mode"],

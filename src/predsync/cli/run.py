@@ -279,6 +279,7 @@ def _record_default(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from predsync.core.validation import MAX_STEPS, as_int
+    from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run, record_set
     from predsync.simulation.simulate import simulate
 
@@ -310,38 +311,31 @@ def run(args: argparse.Namespace) -> int:
             raise PredsyncError("--replay-delays: method delay-free has no channel to replay")
         realization = load_realization(args.replay_delays, sc, K)
         receive = receive or recorded_receive(args.replay_delays)
-    net = dict(realization=realization, receive=receive, send=args.send)
     if args.method == "all":
-        return _run_all(args, sc, source, record, paths, net, delays_csv)
+        return _run_all(args, sc, source, record, paths, realization, receive, delays_csv)
     with with_source(source):
-        from predsync.theory.analysis import scenario_analysis
-
         controller = args.controller or sc.protocol.controller
-        analysis = scenario_analysis(sc)  # once per run (a cycle: one line)
+        # the scenario resolved once (a cycle, a bad bound: one line), planned with the
+        # command's options named, then run
+        run = prepare(sc, K, realization=realization, receive=receive, send=args.send)
         plan = plan_run(
-            sc, args.method, controller, K, args.engine, record=record, analysis=analysis,
-            recompute=args.recompute, max_memory=args.max_memory,
-            write_files=bool(paths), cli=True, realization=realization,
-            receive=receive or sc.protocol.receive, send=args.send or sc.protocol.send,
+            run, args.method, controller, args.engine, record=record,
+            recompute=args.recompute, max_memory=args.max_memory, write_files=bool(paths),
+            cli=True,
         )  # fmt: skip
         if plan.note and not args.quiet:
             print(f"predsync run: {plan.note}", file=sys.stderr)
         res = simulate(
-            sc,
+            run,
             method=args.method,
             controller=args.controller,
-            steps=args.steps,
             engine=plan.engine,
             recompute=args.recompute,
             progress=not (args.json or args.quiet),
             record=record,
             max_memory=plan.limit,
             intersample=args.intersample,
-            realization=plan.realization,
-            receive=receive,
-            send=args.send,
             certify=True,
-            analysis=analysis,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
@@ -351,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
         from predsync.simulation.realization import write_realization_csv
 
         with with_source("--delays-csv"):
-            files.append(write_realization_csv(plan.realization, delays_csv))
+            files.append(write_realization_csv(run.realization, delays_csv))
     summary = res.summary()
     summary["delays"] = {f"{e.source}->{e.target}": e.delay for e in sc.edges}
     if args.json:
@@ -364,10 +358,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_all(
-    args: argparse.Namespace, sc, source: str, record, paths: dict, net: dict, delays_csv
-) -> int:
+    args: argparse.Namespace, sc, source: str, record, paths: dict, realization, receive,
+    delays_csv,
+) -> int:  # fmt: skip
     """``--method all``: the four observer protocols, one design, one table (and one file),
-    over the same realization of the network (``net``: realization, receive, send)."""
+    over the same prepared run: one realization of the network (given or drawn)."""
     from predsync.core.fileio import atomic_path
     from predsync.core.vocabulary import FIGURE_ORDER
     from predsync.simulation.comparison import (
@@ -376,46 +371,39 @@ def _run_all(
         dataset_of,
         format_comparison,
     )
+    from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run
 
     with with_source(source):
         K = sc.steps if args.steps is None else args.steps
         controller = args.controller or sc.protocol.controller
+        run = prepare(sc, K, realization=realization, receive=receive, send=args.send)
         # every protocol planned (exact needs the most); the four results are held together
         plans = [
             plan_run(
-                sc,
+                run,
                 m,
                 controller,
-                K,
                 args.engine,
                 record=record,
                 recompute=args.recompute,
                 max_memory=args.max_memory,
                 write_files=bool(paths),
                 cli=True,
-                realization=net["realization"],
-                receive=net["receive"] or sc.protocol.receive,
-                send=net["send"] or sc.protocol.send,
             )  # fmt: skip
             for m in FIGURE_ORDER
         ]
-        realization = net["realization"] or plans[0].realization
         engine = "reference" if any(pl.engine == "reference" for pl in plans) else plans[0].engine
         results = compare_results(
-            sc,
+            run,
             FIGURE_ORDER,
             controller=args.controller,
-            steps=args.steps,
             engine=engine,
             recompute=args.recompute,
             progress=not (args.json or args.quiet),
             record=record,
             max_memory=max(pl.limit for pl in plans),
             intersample=args.intersample,
-            realization=realization,
-            receive=net["receive"],
-            send=net["send"],
             certify=True,
         )
     rows = comparison_rows(results)
@@ -435,7 +423,7 @@ def _run_all(
         from predsync.simulation.realization import write_realization_csv
 
         with with_source("--delays-csv"):
-            files.append(write_realization_csv(realization, delays_csv))
+            files.append(write_realization_csv(run.realization, delays_csv))
     if args.json:
         out = {"scenario": sc.name, "dt": sc.dt, "observers": rows}
         out["summaries"] = {m: r.summary() for m, r in results.items()}

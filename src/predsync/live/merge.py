@@ -22,12 +22,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from predsync.core.errors import PredsyncError
 from predsync.live.log import load_log, log_path
+
+if TYPE_CHECKING:
+    from predsync.simulation.prepared import PreparedRun
 
 __all__ = ["LiveResult", "merge", "merge_logs", "load_logs"]
 
@@ -200,30 +203,30 @@ def load_logs(log_dir: str | Path, N: int) -> dict[int, dict[str, np.ndarray]]:
     return logs
 
 
-def merge_logs(log_dir: str | Path, scenario, *args, **kwargs) -> LiveResult:
+def merge_logs(log_dir: str | Path, run: PreparedRun, *args: Any, **kwargs: Any) -> LiveResult:
     """:func:`merge` of the logs in ``log_dir``."""
-    return merge(load_logs(log_dir, scenario.N), scenario, *args, **kwargs)
+    return merge(load_logs(log_dir, run.scenario.N), run, *args, **kwargs)
 
 
 def merge(
     logs: dict[int, dict[str, np.ndarray]],
-    scenario,
-    design,
-    analysis,
+    run: PreparedRun,
     method: str,
     controller: str,
-    steps: int,
     attrs: dict[str, Any] | None = None,
     engine: str = "live",
 ) -> LiveResult:
-    """Merge the logs ``{node: arrays}`` of a run of ``scenario`` (:func:`load_logs`).
+    """Merge the logs ``{node: arrays}`` of a live run of ``run`` (:func:`load_logs`).
 
+    ``run`` is the scenario as the launcher prepared it
+    (:func:`predsync.simulation.prepared.prepare`: its steps, design and analysis).
     ``engine`` is what the result says ran (:data:`predsync.core.vocabulary.RESULT_ENGINES`):
     ``"live"``, or ``"replay"`` for the logs of :func:`predsync.live.replay.replay`.
     """
     from predsync.simulation.results import SimulationResult, regulated_output
 
-    K, N, q = int(steps), scenario.N, scenario.q
+    scenario, design, analysis = run.scenario, run.design, run.analysis
+    K, N, q = run.steps, scenario.N, scenario.q
 
     def rows(arr: np.ndarray | None, n: int, shape: tuple) -> np.ndarray:
         out = np.full((K + 1, *shape), np.nan)

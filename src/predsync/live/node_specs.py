@@ -11,9 +11,8 @@ launcher writes them; a node process never imports this module.
 Examples
 --------
 >>> from predsync.scenario.builtin import paper_example
->>> from predsync.theory.design import design
->>> sc = paper_example()
->>> specs = node_specs(sc, design(sc), "exact", "state")
+>>> from predsync.simulation.prepared import prepare
+>>> specs = node_specs(prepare(paper_example()), "exact", "state")
 >>> sorted(specs), specs[4]["in_edges"][0]
 ([0, 1, 2, 3, 4], [1, 1.0, 3, 1, 3, None])
 """
@@ -26,6 +25,7 @@ import numpy as np
 
 from predsync.simulation.engines.reference import ReferenceNetwork
 from predsync.simulation.nodes import AgentNode, ExosystemNode, OutEdge
+from predsync.simulation.prepared import PreparedRun
 
 __all__ = ["node_specs"]
 
@@ -38,11 +38,10 @@ def _out(oe: OutEdge, r: int) -> list:
     return [r, oe.delay, oe.window, oe.tau_bar, oe.shift_from]
 
 
-def node_specs(
-    scenario, design, method: str, controller: str, receive: str | None = None
-) -> dict[int, dict]:
-    """``{node: spec}`` for the exosystem (0) and every agent ``1..N``."""
-    net = ReferenceNetwork(scenario, design, method, controller, receive=receive)
+def node_specs(run: PreparedRun, method: str, controller: str) -> dict[int, dict]:
+    """``{node: spec}`` for the exosystem (0) and every agent ``1..N`` of the prepared run
+    (:func:`predsync.simulation.prepared.prepare`: its design and receive policy)."""
+    net = ReferenceNetwork(run, method, controller)
     exo = net.exosystem
     specs: dict[int, dict] = {
         0: {

@@ -11,13 +11,11 @@ wherever the live run ran.
 Examples
 --------
 >>> from predsync.scenario.builtin import paper_example
->>> from predsync.theory.design import design
->>> from predsync.theory.analysis import analyze_network
+>>> from predsync.simulation.prepared import prepare
 >>> from predsync.simulation.simulate import simulate
 >>> sc = paper_example(steps=60)
->>> E = len(sc.edges)
 >>> nominal = np.array([[e.delay] * 61 for e in sc.edges])   # the ideal network
->>> live = replay(sc, design(sc), "exact", "state", "playout", nominal)
+>>> live = replay(prepare(sc, receive="playout"), "exact", "state", nominal)
 >>> ref = simulate(sc, method="exact", engine="reference")
 >>> float(np.max(np.abs(live.result.xi - ref.xi)))
 0.0
@@ -26,34 +24,36 @@ Examples
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from predsync.live.merge import LiveResult, merge
 
+if TYPE_CHECKING:
+    from predsync.simulation.prepared import PreparedRun
+
 __all__ = ["replay", "max_difference", "usage_mismatches"]
 
 
 def replay(
-    scenario,
-    design,
+    run: PreparedRun,
     method: str,
     controller: str,
-    receive: str,
     message_delay: np.ndarray,
-    analysis=None,
     measurements: dict[int, tuple[np.ndarray, np.ndarray | None]] | None = None,
 ) -> LiveResult:
-    """Run the nodes of ``scenario`` in one process with arrivals from ``message_delay``.
+    """Run the nodes of ``run`` in one process with arrivals from ``message_delay``.
 
     Parameters
     ----------
-    scenario, design
-    method, controller, receive : str
+    run : PreparedRun
+        The scenario as the live run had it (:func:`predsync.simulation.prepared.prepare`:
+        ``K = run.steps``, its design and receive policy).
+    method, controller : str
     message_delay : (E, K+1) int array
         Per edge (scenario order) and send step: arrival step minus send step, ``-1``
         for a message that never arrived.
-    analysis : NetworkAnalysis, optional
     measurements : dict ``{agent: (measurements, states or None)}``, optional
         Recorded rows ``k = 0..K`` to play back (:class:`~predsync.live.plant.PlaybackPlant`)
         instead of simulating ``x(k+1) = A x + B u`` -- for a run whose plants were the
@@ -63,16 +63,21 @@ def replay(
     -------
     LiveResult
     """
+    from predsync.core.errors import PredsyncError
     from predsync.live.agent import NodeProcess
     from predsync.live.node_specs import node_specs
-    from predsync.theory.analysis import scenario_analysis
 
+    scenario = run.scenario
     delay = np.asarray(message_delay)
     K = delay.shape[1] - 1
-    analysis = analysis or scenario_analysis(scenario)
-    specs = node_specs(scenario, design, method, controller, receive)
-    run = {"steps": K, "period_ns": 1, "receive": receive, "log_dir": ".", "plant": None}
-    procs = {n: NodeProcess({"run": run, "node": spec}) for n, spec in specs.items()}
+    if K != run.steps or delay.shape[0] != len(scenario.edges):
+        raise PredsyncError(
+            f"message_delay: expected {len(scenario.edges)} edges x {run.steps + 1} steps, "
+            f"got {delay.shape[0]} x {delay.shape[1]}"
+        )
+    specs = node_specs(run, method, controller)
+    spec_run = {"steps": K, "period_ns": 1, "receive": run.receive, "log_dir": ".", "plant": None}
+    procs = {n: NodeProcess({"run": spec_run, "node": spec}) for n, spec in specs.items()}
     if measurements is not None:
         from predsync.live.plant import PlaybackPlant
 
@@ -102,7 +107,7 @@ def replay(
             proc.step(k, senders[n])
             proc.log.steps_done = k + 1
     logs = {n: p.log.as_dict("done") for n, p in procs.items()}
-    return merge(logs, scenario, design, analysis, method, controller, K, engine="replay")
+    return merge(logs, run, method, controller, engine="replay")
 
 
 def max_difference(a, b) -> float:

@@ -92,8 +92,7 @@ def run_live(
     from predsync.live.node_specs import node_specs
     from predsync.live.replay import max_difference, replay, usage_mismatches
     from predsync.live.transport import MAX_DOMAIN, check_config, claim_domain, pick_domain
-    from predsync.theory.analysis import scenario_analysis
-    from predsync.theory.design import design as make_design
+    from predsync.simulation.prepared import prepare
 
     check_method(method)
     if method == "delay-free":
@@ -110,8 +109,8 @@ def run_live(
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise PredsyncError(f"--out: expected a directory, but {out} is a file")
-    des = make_design(scenario)
-    analysis = scenario_analysis(scenario)
+    run = prepare(scenario, K, receive=receive)  # resolved once: specs, merge, replay
+    run.design  # noqa: B018 - designed before any process starts
     processes = scenario.N + 1
     dom: Domain | None
     if domain is None:
@@ -132,7 +131,7 @@ def run_live(
         except PredsyncError as exc:
             where = f"--dds-config {dds_config}" if dds_config else f"--domain {dom.id}"
             raise PredsyncError(f"{where}: {exc}") from None
-        specs = node_specs(scenario, des, method, controller, receive)
+        specs = node_specs(run, method, controller)
         cfg = LiveConfig(
             method=method,
             controller=controller,
@@ -148,8 +147,8 @@ def run_live(
             crash=dict(crash or {}),
             priority=priority,
         )
-        with LiveRun(specs, cfg) as run:
-            outcome = run.run()
+        with LiveRun(specs, cfg) as launched:
+            outcome = launched.run()
     finally:
         dom.release()
     if outcome.status == "interrupted":
@@ -170,15 +169,13 @@ def run_live(
         "live_crashes": "; ".join(c.describe() for c in outcome.crashes) or "none",
         "live_scheduling": "normal" if priority is None else f"SCHED_FIFO {priority}",
     }
-    live = merge_logs(cfg.log_dir, scenario, des, analysis, method, controller, K, attrs)
+    live = merge_logs(cfg.log_dir, run, method, controller, attrs)
     # a user's plant (maybe real hardware) is never driven by the replay: its recorded
     # measurements are played back; the default plant is simulated anew
     played = None
     if plant is not None:
         played = {i: (live.measurements[i], live.result.x[i - 1]) for i in live.measurements}
-    replayed = replay(
-        scenario, des, method, controller, receive, live.message_delay, analysis, played
-    )
+    replayed = replay(run, method, controller, live.message_delay, played)
     diff = max_difference(live.result, replayed.result)
     mismatches = usage_mismatches(live, replayed)
     live.attrs["replay_max_abs_difference"] = diff

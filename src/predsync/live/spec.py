@@ -8,10 +8,10 @@ engines. Specs travel as JSON (floats round-trip exactly).
 Examples
 --------
 >>> from predsync.scenario.builtin import paper_example
->>> from predsync.theory.design import design
+>>> from predsync.simulation.prepared import prepare
 >>> from predsync.live.node_specs import node_specs
->>> sc = paper_example()
->>> node = build_node(json.loads(json.dumps(node_specs(sc, design(sc), "exact", "state")[1])))
+>>> spec = node_specs(prepare(paper_example()), "exact", "state")[1]
+>>> node = build_node(json.loads(json.dumps(spec)))
 >>> type(node).__name__, node.H
 ('AgentNode', 22)
 """

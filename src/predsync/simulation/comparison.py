@@ -25,6 +25,7 @@ import numpy as np
 from predsync.core.errors import PredsyncError
 from predsync.core.vocabulary import FIGURE_ORDER, check_method
 from predsync.scenario.model import Scenario
+from predsync.simulation.prepared import PREPARE_KEYS, PreparedRun, prepare
 
 __all__ = [
     "METRIC_VARIABLES",
@@ -58,23 +59,27 @@ def _observers(observers: Iterable[str] | None) -> list[str]:
 
 
 def compare_results(
-    scenario: Scenario, observers: Iterable[str] | None = None, **kwargs: Any
+    scenario: Scenario | PreparedRun, observers: Iterable[str] | None = None, **kwargs: Any
 ) -> dict[str, Any]:
     """``{observer: SimulationResult}``: :func:`~predsync.simulation.simulate.simulate` once per
-    protocol, with one design (``kwargs`` go to ``simulate``; ``method`` is not one of them).
+    protocol, over one prepared run: one design, one realization of the network (``kwargs``
+    go to :func:`~predsync.simulation.prepared.prepare` and ``simulate``; ``method`` is not
+    one of them).
 
     ``observers`` default: the four, in the order of the paper's Fig. 3 (delay-free,
     uncompensated, exact, propagated).
     """
     from predsync.simulation.simulate import simulate
-    from predsync.theory.design import design
 
     if "method" in kwargs:
         raise PredsyncError("method: compare runs the observers= it is given; drop method=")
     names = _observers(observers)
-    if kwargs.get("design") is None:
-        kwargs["design"] = design(scenario)
-    return {m: simulate(scenario, method=m, **kwargs) for m in names}
+    if isinstance(scenario, PreparedRun):
+        run = scenario
+    else:
+        inputs = {k: kwargs.pop(k) for k in PREPARE_KEYS if k in kwargs}
+        run = prepare(scenario, inputs.pop("steps", None), **inputs)
+    return {m: simulate(run, method=m, **kwargs) for m in names}
 
 
 def compare(scenario: Scenario, observers: Iterable[str] | None = None, **kwargs: Any) -> Any:

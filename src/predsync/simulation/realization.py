@@ -30,7 +30,7 @@ import numpy as np
 from predsync.core import validation
 from predsync.core.errors import ScenarioError
 from predsync.core.vocabulary import RECEIVE
-from predsync.scenario.channels import edge_channels
+from predsync.scenario.channels import EdgeChannel, edge_channels
 
 if TYPE_CHECKING:
     from predsync.scenario.model import Scenario
@@ -106,7 +106,12 @@ class Realization:
         return (self.table < 0).sum(axis=1)
 
 
-def realize(scenario: Scenario, steps: int | None = None) -> Realization:
+def realize(
+    scenario: Scenario,
+    steps: int | None = None,
+    *,
+    channels: Sequence[EdgeChannel] | None = None,
+) -> Realization:
     """Draw the realization of ``scenario`` for ``steps`` steps (default ``scenario.steps``).
 
     A deterministic function of the scenario and ``[network] seed``: every edge ``j -> i``
@@ -117,7 +122,8 @@ def realize(scenario: Scenario, steps: int | None = None) -> Realization:
     the chain (bad with probability ``p_good_to_bad`` after a good message, good again
     with ``p_bad_to_good``) steps on ``u_burst``. So a longer run extends the shorter one's
     realization, an edge's draws do not depend on the other edges, and an edge without
-    channel keys draws nothing (the ideal network needs no seed).
+    channel keys draws nothing (the ideal network needs no seed). ``channels``: the
+    scenario's resolved channels, if at hand (:func:`predsync.scenario.channels.edge_channels`).
 
     Returns
     -------
@@ -136,7 +142,7 @@ def realize(scenario: Scenario, steps: int | None = None) -> Realization:
            [12, 12, 12, 12]], dtype=int32)
     """
     K = int(scenario.steps if steps is None else steps)
-    chans = edge_channels(scenario)
+    chans = edge_channels(scenario) if channels is None else channels
     edges = tuple((e.source, e.target) for e in scenario.edges)
     noisy = [n for n, ch in enumerate(chans) if not ch.ideal]
     if not noisy:

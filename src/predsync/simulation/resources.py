@@ -1,6 +1,7 @@
 """Resource limits decided before allocating: what a run needs, and whether it fits.
 
-:func:`estimate_run` computes, from the scenario alone (``N``, ``K``, the state sizes, the
+:func:`estimate_run` computes, from a prepared run alone
+(:class:`~predsync.simulation.prepared.PreparedRun`: ``N``, ``K``, the state sizes, the
 delays, the horizons ``w_i`` and ``H_i`` of docs/theory.md#horizon, the recorded variables,
 the engine and the method), the peak memory of a run and its work, mirroring what the
 engines allocate:
@@ -42,10 +43,11 @@ killed by the kernel for its own allocations. The estimates are checked against 
 Examples
 --------
 >>> from predsync.scenario.builtin import paper_example
->>> est = estimate_run(paper_example(), "exact", "state", 300, "batched")
+>>> from predsync.simulation.prepared import prepare
+>>> est = estimate_run(prepare(paper_example(), 300), "exact", "state", "batched")
 >>> est.engine, est.bytes < 2**20, sorted(est.parts)[:3]
 ('batched', True, ['history', 'other', 'pairs'])
->>> plan_run(paper_example(), "exact", "state", 10**8, "auto", max_memory=2**30)
+>>> plan_run(prepare(paper_example(), 10**8), "exact", "state", "auto", max_memory=2**30)
 ... # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
@@ -57,15 +59,18 @@ from __future__ import annotations
 import contextlib
 import math
 import re
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from predsync.core.errors import PredsyncError, ResourceError, ScenarioError
+from predsync.core.errors import PredsyncError, ResourceError
 from predsync.core.limits import available_bytes, format_bytes
 from predsync.core.vocabulary import ENGINE_CHOICES, RECORD
+
+if TYPE_CHECKING:
+    from predsync.simulation.prepared import PreparedRun
 
 __all__ = [
     "Estimate",
@@ -104,8 +109,9 @@ def memory_limit(limit: int | str | None) -> Iterator[None]:
     Examples
     --------
     >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.simulation.prepared import prepare
     >>> with memory_limit("1M"):  # doctest: +ELLIPSIS
-    ...     plan_run(paper_example(), "exact", "state", 10**6)  # doctest: +ELLIPSIS
+    ...     plan_run(prepare(paper_example(), 10**6), "exact", "state")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
     predsync.core.errors.ResourceError: memory: a run of K = 1,000,000 steps needs ... ...
@@ -259,49 +265,12 @@ class Plan:
         The memory limit in bytes.
     note : str
         Why ``auto`` chose the reference engine (empty otherwise).
-    realization : Realization or None
-        The run's realization (drawn here when not given;
-        :func:`predsync.simulation.realization.realize`).
     """
 
     engine: str
     estimate: Estimate
     limit: int
     note: str = ""
-    realization: Any = None
-
-
-def _graph_arrays(
-    scenario: Any, windows: Mapping | None, analysis: Any = None
-) -> dict[str, np.ndarray]:
-    """Per-edge and per-agent integer arrays (int64: delays are at most 1e6 after load);
-    horizons under the design bounds ``tau_bar`` (docs/networks.md)."""
-    from predsync.core.validation import MAX_DELAY, as_int
-    from predsync.scenario.channels import edge_channels
-    from predsync.theory.analysis import scenario_analysis
-
-    sc = scenario
-    N = sc.N
-    for k, e in enumerate(sc.edges):  # a Scenario built by hand skips scenario_io.validate
-        if not (type(e.delay) is int and 1 <= e.delay <= MAX_DELAY):
-            as_int(e.delay, f"edges[{k}].delay", minimum=1, maximum=MAX_DELAY, error=ScenarioError)
-    src = np.fromiter((int(e.source) for e in sc.edges), np.int64, len(sc.edges))
-    dst = np.fromiter((int(e.target) for e in sc.edges), np.int64, len(sc.edges))
-    tau = np.fromiter((int(e.delay) for e in sc.edges), np.int64, len(sc.edges))
-    tb = np.fromiter((ch.bound for ch in edge_channels(sc)), np.int64, len(sc.edges))
-    an = analysis if analysis is not None else scenario_analysis(sc)
-    w = np.array([an.w.get(v, 0) for v in range(N + 1)], dtype=np.int64)
-    T = np.array([an.T.get(v, -1) for v in range(N + 1)], dtype=np.int64)
-    win = w[dst].copy()
-    if windows:
-        pos = {(int(j), int(i)): k for k, (j, i) in enumerate(zip(src, dst, strict=True))}
-        for key, val in windows.items():
-            at = pos.get((int(key[0]), int(key[1])))
-            if at is not None:
-                win[at] = int(val)
-    H = np.zeros(N + 1, dtype=np.int64)
-    np.maximum.at(H, src, tb + win)
-    return {"src": src, "dst": dst, "tau": tau, "win": win, "H": H, "T": T, "tb": tb}
 
 
 def _oldest_age(realization: Any, tb: np.ndarray) -> int:
@@ -322,41 +291,35 @@ def _oldest_age(realization: Any, tb: np.ndarray) -> int:
 
 
 def estimate_run(
-    scenario: Any,
+    run: PreparedRun,
     method: str,
     controller: str,
-    steps: int,
     engine: str,
     *,
+    steps: int | None = None,
     record: str | Iterable[str] | None = "all",
-    windows: Mapping[tuple[int, int], int] | None = None,
     recompute: str = "auto",
     write_files: bool = False,
-    graph: Mapping[str, np.ndarray] | None = None,
-    realization: Any = None,
     oldest: int | None = None,
 ) -> Estimate:
-    """Peak memory and work of one run, from the scenario alone (nothing is allocated).
+    """Peak memory and work of one run, from its inputs alone (nothing is allocated).
 
     Parameters
     ----------
-    scenario : Scenario
+    run : PreparedRun
+        The scenario resolved (:func:`predsync.simulation.prepared.prepare`); its realization
+        is used if it was drawn, else the channels say whether the network is ideal.
     method, controller : str
-    steps : int
-        ``K``.
     engine : {"batched", "reference"}
+    steps : int, optional
+        ``K`` (default ``run.steps``).
     record : str or iterable, optional
         :func:`record_set`.
-    windows : mapping, optional
-        Window-size overrides.
     recompute : {"auto", "always"}
     write_files : bool
         Count the output table of ``to_csv`` / ``to_netcdf``.
-    realization : Realization, optional
-        The run's realization (:func:`predsync.simulation.realization.realize`; default: the
-        scenario's channels decide whether the network is ideal).
     oldest : int, optional
-        The oldest message a receiver may use (default: estimated from ``realization``).
+        The oldest message a receiver may use (default: estimated from the realization).
 
     Returns
     -------
@@ -367,35 +330,29 @@ def estimate_run(
     The batched engine's trajectories grow with the square of a delay on a path:
 
     >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.simulation.prepared import prepare
     >>> sc = paper_example()
-    >>> big = sc.with_edges([e if (e.source, e.target) != (1, 3) else
-    ...                      type(e)(1, 3, 12000, 1.0) for e in sc.edges])
-    >>> format_bytes(estimate_run(big, "exact", "state", 300, "batched").parts["trajectories"])
+    >>> big = prepare(sc.with_edges([e if (e.source, e.target) != (1, 3) else
+    ...                              type(e)(1, 3, 12000, 1.0) for e in sc.edges]), 300)
+    >>> format_bytes(estimate_run(big, "exact", "state", "batched").parts["trajectories"])
     '4.3 GiB'
-    >>> estimate_run(big, "exact", "state", 300, "reference").bytes < 2**26
+    >>> estimate_run(big, "exact", "state", "reference").bytes < 2**26
     True
     """
-    sc = scenario
+    sc = run.scenario
     rec = record_set(record)
-    g = graph if graph is not None else _graph_arrays(sc, windows)
     N, q, p = int(sc.N), int(sc.q), int(sc.p)
-    K1 = int(steps) + 1
+    K1 = int(run.steps if steps is None else steps) + 1
     n = np.array([ag.A.shape[0] for ag in sc.agents], dtype=np.int64)
     m = np.array([ag.B.shape[1] for ag in sc.agents], dtype=np.int64)
-    src, dst, tau, win, H, T = g["src"], g["dst"], g["tau"], g["win"], g["H"], g["T"]
-    tb = g.get("tb", tau)
+    src, dst, tau, win, T, tb = run.src, run.dst, run.tau, run.win, run.T, run.tau_bar
+    H = np.zeros(N + 1, dtype=np.int64)
+    np.maximum.at(H, src, tb + win)
     exact = method == "exact"
     E = len(src)
-    from predsync.scenario.channels import clock_offsets, edge_channels
-
-    if realization is None:
-        ideal_real = all(ch.ideal for ch in edge_channels(sc))
-    else:
-        ideal_real = realization.ideal
-    offsets = clock_offsets(sc).any()
-    general = method != "delay-free" and not (
-        ideal_real and not offsets and np.array_equal(tb, tau)
-    )
+    realization = run.realization if run.realization_drawn else None
+    ideal_real = run.channels_ideal if realization is None else realization.ideal
+    general = method != "delay-free" and not run.ideal()
     age_max = _oldest_age(realization, tb) if oldest is None else int(oldest)
     output = controller == "output"
     agent_e = src > 0
@@ -438,7 +395,7 @@ def estimate_run(
         cnt = np.minimum(win, Hp[dst - 1] - 1) + 1
         pairs = int(cnt.sum())
         parts["pairs"] = 40 * pairs + _PAIR_BYTES * min(pairs, 2**22) + _F * q * 2 * Ltot
-        always = recompute == "always" or bool(windows)
+        always = recompute == "always" or run.overridden
         Tf = np.where(T[1:] < 0, K1, T[1:]) if not always else np.full(N, K1)
         work = int((Hp * np.minimum(Tf + 1, K1)).sum()) + K1 * (N + len(src))
     elif batched and exact:
@@ -451,7 +408,7 @@ def estimate_run(
         cnt = np.minimum(win[agent_e], Hp[dst[agent_e] - 1] - 1) + 1
         pairs = Ltot + int(cnt.sum())
         parts["pairs"] = _PAIR_BYTES * pairs + _F * q * 2 * Ltot
-        always = recompute == "always" or bool(windows)
+        always = recompute == "always" or run.overridden
         Tf = np.where(T[1:] < 0, K1, T[1:]) if not always else np.full(N, K1)
         work = int((Hp * np.minimum(Tf + 1, K1)).sum()) + K1 * (N + len(src))
     elif batched:
@@ -522,44 +479,36 @@ def _max_steps(fn, limit: int, hi: int) -> int:
 
 
 def plan_run(
-    scenario: Any,
+    run: PreparedRun,
     method: str,
     controller: str,
-    steps: int,
     engine: str = "auto",
     *,
     record: str | Iterable[str] | None = "all",
-    windows: Mapping[tuple[int, int], int] | None = None,
     recompute: str = "auto",
     max_memory: int | str | None = None,
     write_files: bool = False,
     cli: bool = False,
-    analysis: Any = None,
-    realization: Any = None,
-    receive: str = "freshest",
-    send: str = "full",
 ) -> Plan:
     """Choose the engine of a run and refuse it, before allocating, if it does not fit.
 
     Parameters
     ----------
-    scenario, method, controller, steps, record, windows, recompute, write_files
+    run : PreparedRun
+        The scenario resolved (:func:`predsync.simulation.prepared.prepare`); its realization
+        is drawn here if it was not (the memory of a real network depends on it), its design
+        is not.
+    method, controller, record, recompute, write_files
         As for :func:`estimate_run`.
     engine : {"auto", "batched", "reference"}
         ``"auto"``: batched, unless its estimate does not fit and the reference engine's
-        does.
+        does. ``run.send == "shift"`` (exact method) runs in the reference engine only,
+        which ``"auto"`` then takes.
     max_memory : int or str, optional
         The limit in bytes (or ``"4G"``); default :func:`available_memory`.
     cli : bool
         Name the ways out as command-line options (``--record``, ``--steps``, ``--engine``)
         instead of :func:`predsync.simulation.simulate.simulate`'s arguments.
-    analysis : NetworkAnalysis, optional
-        Reused if given.
-    realization : Realization, optional
-        The run's realization (memory of a real network).
-    receive, send : str
-        The receive policy and send mode: ``send="shift"`` (exact method) runs in the
-        reference engine only, which ``"auto"`` then takes.
 
     Returns
     -------
@@ -573,7 +522,8 @@ def plan_run(
     Examples
     --------
     >>> from predsync.scenario.builtin import paper_example
-    >>> plan_run(paper_example(), "exact", "state", 300).engine
+    >>> from predsync.simulation.prepared import prepare
+    >>> plan_run(prepare(paper_example(), 300), "exact", "state").engine
     'batched'
     """
     default = _DEFAULT_LIMIT[0]
@@ -586,23 +536,18 @@ def plan_run(
     else:
         limit = parse_memory(max_memory, "--max-memory" if cli else "max_memory")
         limit_text = "--max-memory" if cli else "max_memory="
-    g = _graph_arrays(scenario, windows, analysis)  # checks the delays of a hand-built one
-    if realization is None:
-        from predsync.simulation.realization import realize
-
-        realization = realize(scenario, steps)
-    oldest = _oldest_age(realization, g["tb"])
+    steps = run.steps
+    oldest = _oldest_age(run.realization, run.tau_bar)
 
     def est(eng: str, K: int = steps, rec: Any = record) -> Estimate:
         return estimate_run(
-            scenario, method, controller, K, eng, record=rec, windows=windows,
-            recompute=recompute, write_files=write_files, graph=g, realization=realization,
-            oldest=oldest,
+            run, method, controller, eng, steps=K, record=rec, recompute=recompute,
+            write_files=write_files, oldest=oldest,
         )  # fmt: skip
 
     if engine not in ENGINE_CHOICES:
         raise PredsyncError(f"engine: expected one of {', '.join(ENGINE_CHOICES)}, got {engine!r}")
-    shift = send == "shift" and method == "exact"
+    shift = run.send == "shift" and method == "exact"
     if shift and engine == "batched":
         raise PredsyncError(
             'send: "shift" (the loss-tolerant shift register) runs in the reference engine '
@@ -628,7 +573,7 @@ def plan_run(
                 f"than the limit of {format_bytes(limit or 0)}; the reference engine needs "
                 f"{format_bytes(e.bytes)}"
             )
-        return Plan(engine=chosen, estimate=e, limit=limit, note=note, realization=realization)
+        return Plan(engine=chosen, estimate=e, limit=limit, note=note)
     # --- refuse, with the ways out ---
     ways: list[str] = []
     other = "reference" if chosen == "batched" else "batched"
@@ -653,6 +598,6 @@ def plan_run(
     label = f"a run of K = {int(steps):,} steps" if steps >= 10**6 else f"the {chosen} engine"
     raise ResourceError(
         f"memory: {label} needs an estimated {format_bytes(e.bytes)} ({e.breakdown()}; "
-        f"{chosen} engine, method {method}, N = {scenario.N:,}), more than the limit of "
+        f"{chosen} engine, method {method}, N = {run.scenario.N:,}), more than the limit of "
         f"{format_bytes(limit)} ({limit_text}); ways out: " + "; ".join(ways)
     )

@@ -25,13 +25,14 @@ array([-1,  5,  6,  4,  5,  6,  5,  4], dtype=int32)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from predsync.core.vocabulary import RECEIVE, check_choice
-from predsync.scenario.channels import clock_offsets, edge_channels
+from predsync.scenario.channels import EdgeChannel, clock_offsets, edge_channels
 from predsync.simulation.realization import Realization
 
 if TYPE_CHECKING:
@@ -169,7 +170,13 @@ def _select_chunk(
 
 
 def select(
-    scenario: Scenario, realization: Realization, receive: str, method: str = "exact"
+    scenario: Scenario,
+    realization: Realization,
+    receive: str,
+    method: str = "exact",
+    *,
+    channels: Sequence[EdgeChannel] | None = None,
+    offsets: Array | None = None,
 ) -> Selection:
     """Which message every receiver uses at every step, and the age it reads it at.
 
@@ -186,7 +193,9 @@ def select(
     * ``nominal`` -- the latest arrival (of several in one step, the larger stamp), read as
       if it were exactly ``tau`` old.
 
-    ``delay-free`` has no channel: the message of the same step, age 0.
+    ``delay-free`` has no channel: the message of the same step, age 0. ``channels`` and
+    ``offsets``: the scenario's resolved channels and clock offsets, if at hand
+    (:class:`predsync.simulation.prepared.PreparedRun` passes its own).
 
     Examples
     --------
@@ -202,7 +211,7 @@ def select(
     check_choice(receive, RECEIVE, "receive")
     E = len(scenario.edges)
     K = realization.steps
-    c = clock_offsets(scenario)
+    c = clock_offsets(scenario) if offsets is None else offsets
     src = np.array([e.source for e in scenario.edges], dtype=np.int64)
     dst = np.array([e.target for e in scenario.edges], dtype=np.int64)
     b = c[dst] - c[src]
@@ -210,7 +219,7 @@ def select(
         k = np.arange(K + 1, dtype=np.int32)
         stamp = np.repeat(k[:, None], E, axis=1)
         return Selection(receive, stamp, np.zeros_like(stamp), np.zeros(E, np.int64))
-    chans = edge_channels(scenario)
+    chans = edge_channels(scenario) if channels is None else channels
     tau = np.array([ch.delay for ch in chans], dtype=np.int64)
     tau_bar = np.array([ch.bound for ch in chans], dtype=np.int64)
     stamp_e = np.empty((E, K + 1), dtype=np.int32)  # computed edge by edge

@@ -10,24 +10,21 @@ Examples
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Iterable, Mapping
 
 from predsync.core.errors import PredsyncError
-from predsync.core.validation import MAX_STEPS
 from predsync.core.vocabulary import (
     ENGINE_CHOICES,
-    RECEIVE,
     RECOMPUTE,
-    SEND,
     check_choice,
     check_controller,
     check_method,
 )
 from predsync.scenario.model import Scenario
+from predsync.simulation.prepared import PREPARE_KEYS, PreparedRun, prepare
 from predsync.simulation.realization import Realization
 from predsync.simulation.results import SimulationResult
-from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
+from predsync.theory.analysis import NetworkAnalysis
 from predsync.theory.design import Design
 from predsync.theory.design import design as make_design
 
@@ -35,7 +32,7 @@ __all__ = ["simulate"]
 
 
 def simulate(
-    scenario: Scenario,
+    scenario: Scenario | PreparedRun,
     method: str = "exact",
     controller: str | None = None,
     steps: int | None = None,
@@ -57,6 +54,10 @@ def simulate(
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
 
+    ``scenario`` may be a :class:`~predsync.simulation.prepared.PreparedRun`
+    (:func:`~predsync.simulation.prepared.prepare`): then its steps, design, realization,
+    receive policy, send mode and windows are the run's, and those arguments stay unset.
+
     Before anything is allocated (or designed), the run's memory is estimated
     (:func:`predsync.simulation.resources.plan_run`) and a run that does not fit ``max_memory`` is
     refused; a run whose state leaves float64's range stops with one line naming the step
@@ -64,7 +65,7 @@ def simulate(
 
     Parameters
     ----------
-    scenario : Scenario
+    scenario : Scenario or PreparedRun
     method : str
         ``"exact"`` (the paper, eqs. (17)-(22)), ``"delay-free"`` (Fig. 3a),
         ``"uncompensated"`` (Fig. 3b) or ``"propagated"`` (Xu et al. 2017, Fig. 3d).
@@ -143,7 +144,19 @@ def simulate(
     """
     from predsync.simulation.resources import plan_run, record_set
 
-    if not isinstance(scenario, Scenario):
+    if isinstance(scenario, PreparedRun):
+        run = scenario
+        given = (steps, design, realization, receive, send, windows, analysis)
+        for name, value in zip(PREPARE_KEYS, given, strict=True):
+            if value is not None:
+                raise PredsyncError(
+                    f"{name}: the prepared run fixes it (prepare(..., {name}=...)); "
+                    "expected it unset here"
+                )
+        scenario = run.scenario
+    elif isinstance(scenario, Scenario):
+        run = None
+    else:
         raise PredsyncError(
             f"scenario: expected a predsync Scenario, got {type(scenario).__name__}"
         )
@@ -152,55 +165,30 @@ def simulate(
     check_controller(controller)
     check_choice(engine, ENGINE_CHOICES, "engine")
     check_choice(recompute, RECOMPUTE, "recompute")
-    receive = check_choice(receive or scenario.protocol.receive, RECEIVE, "receive")
-    send = check_choice(send or scenario.protocol.send, SEND, "send")
-    try:  # ints and numpy integers, not floats or bools
-        K: int | None = operator.index(scenario.steps if steps is None else steps)
-    except TypeError:
-        K = None
-    if K is None or isinstance(steps, bool) or not 0 <= K <= MAX_STEPS:
-        raise PredsyncError(f"steps: expected an integer in 0..{MAX_STEPS:,}, got {steps!r}")
     kept = record_set(record)
     if not record_predictions:
         kept = kept - {"predictions"}
+    if run is None:
+        run = prepare(
+            scenario, steps, design=design, realization=realization, receive=receive,
+            send=send, windows=windows, analysis=analysis,
+        )  # fmt: skip
+    K = run.steps
     if intersample is not None:
         _check_intersample(scenario, intersample, kept, K)
-    # raises ScenarioError naming a cycle if the graph is not a DAG
-    if analysis is None:
-        analysis = scenario_analysis(scenario)
-    if realization is None:
-        pass  # drawn by plan_run, after the scenario's delays are checked
-    elif not isinstance(realization, Realization):
-        raise PredsyncError(
-            "realization: expected a predsync.simulation.realization.Realization, got "
-            f"{type(realization).__name__}"
-        )
-    elif realization.edges != tuple((e.source, e.target) for e in scenario.edges):
-        raise PredsyncError("realization: its edges are not the scenario's (in file order)")
-    elif realization.steps != K:
-        raise PredsyncError(
-            f"realization: expected {K + 1} steps (k = 0..{K}), got {realization.steps + 1}"
-        )
-    if windows is not None:
-        from predsync.simulation.engines.reference import resolve_windows
-
-        resolve_windows(scenario, analysis, windows)  # one-line errors before the estimate
     plan = plan_run(
-        scenario, method, controller, K, engine, record=kept, windows=windows,
-        recompute=recompute, max_memory=max_memory, analysis=analysis,
-        realization=realization, receive=receive, send=send,
+        run, method, controller, engine, record=kept, recompute=recompute,
+        max_memory=max_memory,
     )  # fmt: skip
-    if design is None:
-        design = make_design(scenario, progress=progress)
-    net = dict(realization=plan.realization, receive=receive, send=send)
+    if not run.designed:  # designed once, here (with progress if asked)
+        run.with_design(make_design(scenario, progress=progress))
     if plan.engine == "reference":
         from predsync.simulation.engines.reference import run_reference
 
         certify = certify and method == "exact" and "predictions" not in kept
         res = run_reference(
-            scenario, design, method, controller, K, windows=windows,
-            record=kept | {"predictions", "observers"} if certify else kept,
-            progress=progress, analysis=analysis, **net,
+            run, method, controller,
+            record=kept | {"predictions", "observers"} if certify else kept, progress=progress,
         )  # fmt: skip
         if certify:  # (the reference engine keeps its messages anyway: small runs)
             res.exact_from = res.exactness()
@@ -211,10 +199,8 @@ def simulate(
     else:
         from predsync.simulation.engines.batched import BatchedEngine
 
-        eng = BatchedEngine(
-            scenario, design, method, controller, windows, recompute, analysis, **net
-        )
-        res = eng.run(K, record=kept, progress=progress, certify=certify)
+        eng = BatchedEngine(run, method, controller, recompute)
+        res = eng.run(record=kept, progress=progress, certify=certify)
     res.check_finite()
     if intersample is not None:
         from predsync.simulation.intersample import intersample as between_samples

@@ -79,14 +79,16 @@ def largest_cases(study: Study) -> list[Scenario]:
 
 def case_estimates(study: Study) -> dict[str, int]:
     """Estimated peak bytes of the largest case, per engine: ``{"batched": b, "reference": r}``."""
+    from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import estimate_run
 
     need = {"batched": 0, "reference": 0}
     for sc in largest_cases(study):
+        run = prepare(sc)  # nothing drawn or designed: the estimate needs neither
         for c in study.controllers:
             for m in study.methods:
                 for eng in need:
-                    est = estimate_run(sc, m, c, sc.steps, eng)
+                    est = estimate_run(run, m, c, eng)
                     need[eng] = max(need[eng], est.bytes)
     return need
 

@@ -163,19 +163,17 @@ def resolve_engine(study: Study, first: CaseTask | None) -> tuple[str, str]:
         return "reference", "batched engine not available"
     if first is None:
         return "reference", "no case"
+    from predsync.simulation.prepared import prepare
     from predsync.simulation.simulate import simulate
-    from predsync.theory.design import design
 
     try:
         sc = build_case_scenario(
             first.params, first.base, first.generator, first.steps, first.redesign_gains
         )
-        des = design(sc)
+        run = prepare(sc)
         c = study.controllers[0]
         a, b = (
-            simulate(
-                sc, method="exact", controller=c, engine=eng, design=des, record_predictions=False
-            )
+            simulate(run, method="exact", controller=c, engine=eng, record_predictions=False)
             for eng in ("reference", "batched")
         )
         dev = float(np.max(np.abs(np.asarray(a.e) - np.asarray(b.e))))

@@ -127,19 +127,17 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
         )
     except PredsyncError as exc:
         return error_rows(str(exc))
-    from predsync.scenario.channels import bounds
-    from predsync.theory.analysis import analyze_network
+    from predsync.simulation.prepared import prepare
+    from predsync.simulation.simulate import simulate
 
     known: dict[str, Any] = {"n_agents": sc.N, "steps": int(sc.steps)}
-    try:  # T_i with the design bounds tau_bar (the delays over the ideal network)
-        known["T_max"] = int(analyze_network(bounds(sc), sc.q, sc.N).T_max)
+    try:  # the case resolved once; T_i with the design bounds tau_bar (docs/networks.md)
+        run = prepare(sc)
+        known["T_max"] = int(run.analysis.T_max)
     except PredsyncError as exc:
         return error_rows(str(exc), **known)
-    from predsync.simulation.simulate import simulate
-    from predsync.theory.design import design
-
     try:
-        des = design(sc)
+        run.design  # noqa: B018 - designed once for every method and controller
     except PredsyncError as exc:
         return error_rows(str(exc), **known)
     for c in task.controllers:
@@ -147,11 +145,10 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
             t0 = time.perf_counter()
             try:
                 res = simulate(
-                    sc,
+                    run,
                     method=m,
                     controller=c,
                     engine=task.engine,
-                    design=des,
                     record_predictions=(m == "exact"),
                 )
                 met = res.metrics()

@@ -18,11 +18,11 @@ bounds ``tau_bar_{j,i}`` in place of the delays (:func:`analyze_network` with ``
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from predsync.scenario.channels import bounds as channel_bounds
+from predsync.scenario.channels import EdgeChannel, edge_channels
 from predsync.scenario.graph import Delays, dag_order
 
 __all__ = [
@@ -305,7 +305,7 @@ def analyze_network(
     if hasattr(delays, "delays") and hasattr(delays, "agents"):  # a Scenario
         sc = delays
         if bounds is None:
-            bounds = _scenario_bounds(sc)
+            bounds = _scenario_bounds(sc, None)
         delays, q, N = sc.delays(), sc.q if q is None else q, sc.N if N is None else N
     if q is None:
         raise TypeError("analyze_network: q (the exosystem dimension) is required for delays")
@@ -331,8 +331,11 @@ def analyze_network(
     )
 
 
-def scenario_analysis(scenario) -> NetworkAnalysis:
+def scenario_analysis(scenario, channels: Sequence[EdgeChannel] | None = None) -> NetworkAnalysis:
     """:func:`analyze_network` of a scenario, under its design bounds (docs/networks.md).
+
+    ``channels``: the scenario's resolved channels, if at hand
+    (:func:`predsync.scenario.channels.edge_channels`).
 
     Examples
     --------
@@ -341,12 +344,15 @@ def scenario_analysis(scenario) -> NetworkAnalysis:
     27
     """
     return analyze_network(
-        scenario.delays(), scenario.q, scenario.N, bounds=_scenario_bounds(scenario)
+        scenario.delays(), scenario.q, scenario.N, bounds=_scenario_bounds(scenario, channels)
     )
 
 
-def _scenario_bounds(scenario) -> dict[tuple[int, int], int] | None:
+def _scenario_bounds(
+    scenario, channels: Sequence[EdgeChannel] | None
+) -> dict[tuple[int, int], int] | None:
     """The scenario's design bounds, ``None`` without channel keys (docs/networks.md)."""
     if not (any(e.channel for e in scenario.edges) or scenario.network):
         return None
-    return channel_bounds(scenario)
+    chans = edge_channels(scenario) if channels is None else channels
+    return {(e.source, e.target): ch.bound for e, ch in zip(scenario.edges, chans, strict=True)}

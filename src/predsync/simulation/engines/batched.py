@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -63,22 +63,15 @@ import scipy.sparse as sp
 from predsync.core.errors import PredsyncError
 from predsync.core.progress import progress as progress_iter
 from predsync.core.vocabulary import (
-    RECEIVE,
     RECOMPUTE,
-    SEND,
     check_choice,
     check_controller,
     check_method,
 )
-from predsync.scenario.channels import clock_offsets, edge_channels
-from predsync.scenario.model import Scenario
 from predsync.simulation.engines.batched_network import NetworkPath
-from predsync.simulation.realization import Realization, realize
+from predsync.simulation.prepared import PreparedRun
 from predsync.simulation.results import SimulationResult, nonfinite_error, regulated_output
-from predsync.simulation.selection import select
-from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
 from predsync.theory.certificate import NEVER, Certifier
-from predsync.theory.design import Design
 
 __all__ = ["BatchedEngine", "run_batched"]
 
@@ -150,29 +143,22 @@ class BatchedEngine(NetworkPath):
 
     Parameters
     ----------
-    scenario, design, method, controller
+    run : PreparedRun
+        The scenario resolved once (:func:`predsync.simulation.prepared.prepare`): its design,
+        analysis under the design bounds, channels, windows (with overrides the steady-phase
+        shortcut is off: predictions need not be exact then), realization, receive policy and
+        send mode (``send = "shift"`` is refused: the reference engine runs it).
+    method, controller
         As for :func:`run_batched`.
-    windows : mapping, optional
-        Window-size overrides ``{(j, i): w}``; with overrides the steady-phase shortcut
-        is off (predictions need not be exact then).
     recompute : {"auto", "always"}
         ``"always"`` recomputes every trajectory in full at every step (the paper).
-    analysis : NetworkAnalysis, optional
-        Reused if given (:func:`predsync.theory.analysis.scenario_analysis`).
-    realization : Realization, optional
-        The channels' behaviour (default :func:`predsync.simulation.realization.realize` for the
-        run).
-    receive, send : str, optional
-        Receive policy and send mode (default: the scenario's ``protocol``); ``send =
-        "shift"`` is refused (the reference engine runs it).
 
     Examples
     --------
     >>> from predsync.scenario.builtin import paper_example
-    >>> from predsync.theory.design import design
-    >>> sc = paper_example()
-    >>> eng = BatchedEngine(sc, design(sc), "exact", "state")
-    >>> res = eng.run(60)
+    >>> from predsync.simulation.prepared import prepare
+    >>> eng = BatchedEngine(prepare(paper_example(), 60), "exact", "state")
+    >>> res = eng.run()
     >>> res.xi.shape, eng.memory_report()["window_bytes_steady"]
     ((61, 4, 2), 0)
     """
@@ -180,66 +166,34 @@ class BatchedEngine(NetworkPath):
     _V_next: Array  # the exosystem's next slice (exact method)
 
     def __init__(
-        self,
-        scenario: Scenario,
-        design: Design,
-        method: str,
-        controller: str,
-        windows: Mapping[tuple[int, int], int] | None = None,
-        recompute: str = "auto",
-        analysis: NetworkAnalysis | None = None,
-        realization: Realization | None = None,
-        receive: str | None = None,
-        send: str | None = None,
+        self, run: PreparedRun, method: str, controller: str, recompute: str = "auto"
     ) -> None:
-        self.scenario = sc = scenario
-        self.design = design
+        self.prepared = run
+        self.scenario = sc = run.scenario
+        self.design = design = run.design
         self.method = check_method(method)
         self.controller = check_controller(controller)
         self.recompute = check_choice(recompute, RECOMPUTE, "recompute")
-        self.receive = check_choice(receive or sc.protocol.receive, RECEIVE, "receive")
-        self.send = check_choice(send or sc.protocol.send, SEND, "send")
+        self.receive, self.send = run.receive, run.send
         if self.send == "shift" and self.method == "exact":
             raise PredsyncError(
                 'send: "shift" (the loss-tolerant shift register) runs in the reference engine '
                 "only; use engine='reference' (--engine reference)"
             )
-        self._analysis = analysis
-        self.realization = realization
+        self.analysis = run.analysis
         N, q = sc.N, sc.q
         self.N, self.q = N, q
         self.S = np.asarray(sc.exosystem.S, dtype=float)
         self.beta = float(design.beta)
-        edges = sc.edges
-        self.src = np.fromiter((e.source for e in edges), dtype=np.int64, count=len(edges))
-        self.dst = np.fromiter((e.target for e in edges), dtype=np.int64, count=len(edges))
-        self.tau = np.fromiter((e.delay for e in edges), dtype=np.int64, count=len(edges))
-        self.a = np.fromiter((e.weight for e in edges), dtype=float, count=len(edges))
-        chans = edge_channels(sc)
-        self.tb = np.fromiter((ch.bound for ch in chans), dtype=np.int64, count=len(edges))
-        self.offsets = clock_offsets(sc)
-        ideal_real = all(ch.ideal for ch in chans) if realization is None else realization.ideal
-        self.general = self.method != "delay-free" and not (
-            ideal_real and not self.offsets.any() and np.array_equal(self.tb, self.tau)
-        )
+        self.src, self.dst, self.tau, self.a = run.src, run.dst, run.tau, run.weight
+        self.tb = run.tau_bar
+        self.offsets = run.offsets
+        self.general = self.method != "delay-free" and not run.ideal()
         # w_i (Definition 1, F1) and T_i (Lemma 1) of nodes 0..N; -1: not reachable from 0
-        net = self.analysis
-        self.w_graph = np.array([net.w[v] for v in range(N + 1)], dtype=np.int64)
-        self.T = np.array([net.T.get(v, -1) for v in range(N + 1)], dtype=np.int64)
+        self.w_graph, self.T = run.w, run.T
         # per-edge windows: w_i of the receiver (F1), or the overrides
-        win = self.w_graph[self.dst].copy()
-        self.overridden = False
-        if windows:
-            from predsync.simulation.engines.reference import resolve_windows
-
-            full = resolve_windows(sc, net, windows)  # checked: edges, integers >= 0
-            given = np.array(
-                [full[(int(j), int(i))] for j, i in zip(self.src, self.dst, strict=True)],
-                dtype=np.int64,
-            )
-            self.overridden = bool((given != win).any())
-            win = given
-        self.win = win
+        self.overridden = run.overridden
+        self.win = win = run.win
         # H_i = max_r (tau_{i,r} + w_r) over out-edges; H'_i = max(1, H_i) (nodes 0..N)
         H = np.zeros(N + 1, dtype=np.int64)
         np.maximum.at(H, self.src, self.tb + win)  # tau_bar = tau in the ideal network
@@ -276,13 +230,6 @@ class BatchedEngine(NetworkPath):
                 self.xi0[i] = np.asarray(ag.xi0, dtype=float).reshape(q)
             if ag.xhat0 is not None:
                 self.xh0[i, : ag.n] = np.asarray(ag.xhat0, dtype=float).reshape(-1)
-
-    @property
-    def analysis(self) -> NetworkAnalysis:
-        """The scenario's :class:`NetworkAnalysis` (computed on first use)."""
-        if self._analysis is None:
-            self._analysis = scenario_analysis(self.scenario)
-        return self._analysis
 
     # -- exact: static structures ------------------------------------------------------
     def _setup_exact(self, K: int) -> None:
@@ -585,14 +532,13 @@ class BatchedEngine(NetworkPath):
     # -- the run -----------------------------------------------------------------------
     def run(
         self,
-        steps: int,
         *,
         record_predictions: bool = True,
         progress: bool = False,
         record: Iterable[str] | None = None,
         certify: bool = False,
     ) -> SimulationResult:
-        """Simulate ``steps`` steps (states at ``k = 0..K``).
+        """Simulate the prepared run's ``K`` steps (states at ``k = 0..K``).
 
         ``record`` (default everything): any of ``outputs`` (always), ``states``,
         ``observers``, ``predictions`` (:func:`predsync.simulation.resources.record_set`).
@@ -605,9 +551,7 @@ class BatchedEngine(NetworkPath):
         """
         from predsync.simulation.resources import record_set
 
-        K = int(steps)
-        if K < 0:
-            raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+        K = self.prepared.steps
         kept = record_set(record)
         if not record_predictions:
             kept = kept - {"predictions"}
@@ -624,14 +568,13 @@ class BatchedEngine(NetworkPath):
         x = self.x0.copy()
         xh = self.xh0.copy()
         v = np.asarray(sc.exosystem.v0, dtype=float).copy()
-        if self.realization is None or self.realization.steps != K:
-            self.realization = realize(sc, K)
+        self.realization = self.prepared.realization
         net = self.general
         #: seconds of the set-up over a real network: ``select``, ``schedule``
         self.network_seconds: dict[str, float] = {}
         if net:  # which message every receiver uses: from the realization alone
             t_sel = time.perf_counter()
-            self.selection = select(sc, self.realization, self.receive, self.method)
+            self.selection = self.prepared.selection(self.method)
             self.network_seconds["select"] = time.perf_counter() - t_sel
         self.freed_at = None
         self.window_bytes_steady = None
@@ -777,8 +720,7 @@ class BatchedEngine(NetworkPath):
         (``stored_after``). Over a real network every prediction is compared.
         """
         pe = self.pred_edges
-        tau = self.analysis.bounds or self.scenario.delays()
-        horizon = np.array([tau[(int(self.src[e]), int(self.dst[e]))] for e in pe], np.int64)
+        horizon = self.tb[pe]
         after = None if network else self.Tfull[self.src[pe] - 1]
         return Certifier(horizon, self.src[pe], self.q, stored_after=after)
 
@@ -875,36 +817,25 @@ class BatchedEngine(NetworkPath):
 
 
 def run_batched(
-    scenario: Scenario,
-    design: Design,
+    run: PreparedRun,
     method: str,
-    controller: str | None,
-    steps: int,
+    controller: str | None = None,
     *,
-    windows: Mapping[tuple[int, int], int] | None = None,
     record_predictions: bool = True,
     progress: bool = False,
     recompute: str = "auto",
     record: Iterable[str] | None = None,
-    realization: Realization | None = None,
-    receive: str | None = None,
-    send: str | None = None,
-    analysis: NetworkAnalysis | None = None,
 ) -> SimulationResult:
-    """Simulate with arrays over agents; same result as the reference engine.
+    """Simulate the prepared run with arrays over agents; same result as the reference engine.
 
     Parameters
     ----------
-    scenario, design
-        The scenario and its :func:`predsync.theory.design.design`.
+    run : PreparedRun
+        The scenario resolved once (:func:`predsync.simulation.prepared.prepare`).
     method : str
         ``exact`` (eqs. (17)-(22)), ``delay-free``, ``uncompensated`` or ``propagated``.
     controller : str or None
         ``state`` (Theorem 1) or ``output`` (Theorem 2); ``None``: the scenario's.
-    steps : int
-        ``K``.
-    windows : mapping, optional
-        Window-size overrides ``{(j, i): w}`` (``exact``).
     record_predictions : bool
         Record ``Xi_{i,r}(k)`` on agent edges (``exact`` only).
     progress : bool
@@ -914,8 +845,6 @@ def run_batched(
         recompute every trajectory in full at every step.
     record : iterable of str, optional
         What to record (:func:`predsync.simulation.resources.record_set`; default everything).
-    realization, receive, send, analysis
-        As for :func:`predsync.simulation.engines.reference.run_reference`.
 
     Returns
     -------
@@ -924,17 +853,14 @@ def run_batched(
     Examples
     --------
     >>> from predsync.scenario.builtin import paper_example
-    >>> from predsync.theory.design import design
-    >>> sc = paper_example()
-    >>> a = run_batched(sc, design(sc), "exact", "state", 50)
-    >>> b = run_batched(sc, design(sc), "exact", "state", 50, recompute="always")
+    >>> from predsync.simulation.prepared import prepare
+    >>> run = prepare(paper_example(), 50)
+    >>> a = run_batched(run, "exact", "state")
+    >>> b = run_batched(run, "exact", "state", recompute="always")
     >>> bool(np.allclose(a.xi, b.xi, rtol=0, atol=1e-12))
     True
     """
     if controller is None:
-        controller = scenario.protocol.controller
-    eng = BatchedEngine(
-        scenario, design, method, controller, windows, recompute, analysis, realization, receive,
-        send,
-    )  # fmt: skip
-    return eng.run(steps, record_predictions=record_predictions, progress=progress, record=record)
+        controller = run.scenario.protocol.controller
+    eng = BatchedEngine(run, method, controller, recompute)
+    return eng.run(record_predictions=record_predictions, progress=progress, record=record)

@@ -39,12 +39,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse as sp
 
-from predsync.scenario.channels import edge_channels
 from predsync.simulation.engines.schedule import exactness_schedule
 from predsync.simulation.record import NetworkRecord
 
 if TYPE_CHECKING:
     from predsync.scenario.model import Scenario
+    from predsync.simulation.prepared import PreparedRun
     from predsync.simulation.realization import Realization
     from predsync.simulation.selection import Selection
     from predsync.theory.analysis import NetworkAnalysis
@@ -72,6 +72,7 @@ class NetworkPath:
     """Set-up and steps of the batched engine over a real network (module docstring)."""
 
     # set by the host engine (:class:`predsync.simulation.engines.batched.BatchedEngine`)
+    prepared: PreparedRun
     scenario: Scenario
     method: str
     recompute: str
@@ -97,10 +98,9 @@ class NetworkPath:
     freed_at: int | None
     window_bytes_steady: int | None
 
-    if TYPE_CHECKING:
+    analysis: NetworkAnalysis
 
-        @property
-        def analysis(self) -> NetworkAnalysis: ...
+    if TYPE_CHECKING:
 
         def _exo_step(self, k: int) -> None: ...
 
@@ -110,7 +110,7 @@ class NetworkPath:
         sel = self.selection
         always = self.recompute == "always" or self.overridden
         self.always = always
-        sch = exactness_schedule(self.scenario, sel, self.analysis, always, predictions)
+        sch = exactness_schedule(self.prepared, sel, always, predictions)
         self.selection = sel = sel.step_major()  # the edge-major copies were the schedule's
         steady = sch.steady
         full = ~steady
@@ -435,7 +435,7 @@ class NetworkPath:
             return None
         real = self.realization
         assert real is not None  # drawn by run()
-        chans = edge_channels(self.scenario)
+        chans = self.prepared.channels
         if not self.general:
             return NetworkRecord(self.receive, self.send, real, None, None, chans, self.offsets)
         sel = self.selection

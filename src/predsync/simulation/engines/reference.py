@@ -17,80 +17,31 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from predsync.core.errors import PredsyncError
 from predsync.core.progress import progress as progress_iter
-from predsync.core.vocabulary import RECEIVE, SEND, check_choice, check_controller, check_method
-from predsync.scenario.channels import clock_offsets, edge_channels
-from predsync.scenario.model import Scenario
+from predsync.core.vocabulary import check_controller, check_method
 from predsync.simulation.nodes import AgentNode, ExosystemNode, InEdge, Message, OutEdge
-from predsync.simulation.realization import Realization, realize
+from predsync.simulation.prepared import PreparedRun
 from predsync.simulation.record import NetworkRecord
 from predsync.simulation.results import SimulationResult, nonfinite_error, regulated_output
-from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
-from predsync.theory.design import Design
 
-__all__ = ["ReferenceNetwork", "resolve_windows", "run_reference"]
+__all__ = ["ReferenceNetwork", "run_reference"]
 
 Array = np.ndarray
 
 
-def resolve_windows(
-    scenario: Scenario,
-    analysis: NetworkAnalysis,
-    windows: Mapping[tuple[int, int], int] | None = None,
-) -> dict[tuple[int, int], int]:
-    """Window sizes ``{(j, i): w}`` per edge: ``analysis.windows`` with ``windows`` overriding.
-
-    Raises :class:`PredsyncError` for an override on a non-edge or a negative size.
-
-    Examples
-    --------
-    >>> from predsync.scenario.builtin import paper_example
-    >>> sc = paper_example()
-    >>> an = scenario_analysis(sc)
-    >>> resolve_windows(sc, an, {(0, 1): 14})[(0, 1)], resolve_windows(sc, an)[(0, 1)]
-    (14, 21)
-    """
-    from predsync.core.validation import MAX_STEPS, as_int, is_integer
-
-    out = dict(analysis.windows)
-    if windows is None:
-        return out
-    if not isinstance(windows, Mapping):
-        raise PredsyncError(
-            f"windows: expected a mapping {{(j, i): w}}, got {type(windows).__name__}"
-        )
-    for key, w in windows.items():
-        if not (isinstance(key, tuple) and len(key) == 2 and all(map(is_integer, key))):
-            raise PredsyncError(f"windows: expected keys (j, i) of integers, got {key!r}")
-        key = (int(key[0]), int(key[1]))
-        if key not in out:
-            raise PredsyncError(f"windows: {key[0]}->{key[1]} is not an edge of the scenario")
-        out[key] = as_int(w, f"windows[{key[0]}->{key[1]}]", minimum=0, maximum=MAX_STEPS)
-    return out
-
-
 class ReferenceNetwork:
-    """The exosystem node, the agent nodes and the channels of one scenario.
+    """The exosystem node, the agent nodes and the channels of one prepared run.
 
     Parameters
     ----------
-    scenario : Scenario
-    design : Design
+    run : PreparedRun
+        The scenario resolved once (:func:`predsync.simulation.prepared.prepare`): its design,
+        analysis under the design bounds, channels, windows, realization, receive policy and
+        send mode.
     method : str
         ``exact``, ``delay-free``, ``uncompensated`` or ``propagated``.
     controller : str
         ``state`` or ``output``.
-    windows : mapping, optional
-        Window-size overrides ``{(j, i): w}`` (default: ``analysis.windows``,
-        docs/theory.md#horizon).
-    analysis : NetworkAnalysis, optional
-        Default :func:`predsync.theory.analysis.scenario_analysis` (under the design bounds).
-    realization : Realization, optional
-        The channels' behaviour (default: the ideal network if the scenario has no
-        channel, else :func:`predsync.simulation.realization.realize` for ``scenario.steps``).
-    receive, send : str, optional
-        Receive policy and send mode (default: the scenario's ``protocol``).
 
     Attributes
     ----------
@@ -104,43 +55,30 @@ class ReferenceNetwork:
     Examples
     --------
     >>> from predsync.scenario.builtin import paper_example
-    >>> from predsync.theory.design import design
-    >>> sc = paper_example()
-    >>> net = ReferenceNetwork(sc, design(sc), "exact", "state")
+    >>> from predsync.simulation.prepared import prepare
+    >>> net = ReferenceNetwork(prepare(paper_example()), "exact", "state")
     >>> rec = net.step(0)
     >>> {r: m.payload.shape for r, m in net.agents[1].last_outbox.items()}
     {2: (10, 2), 3: (12, 2), 4: (1, 2)}
     """
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        design: Design,
-        method: str,
-        controller: str,
-        windows: Mapping[tuple[int, int], int] | None = None,
-        analysis: NetworkAnalysis | None = None,
-        realization: Realization | None = None,
-        receive: str | None = None,
-        send: str | None = None,
-    ) -> None:
-        self.scenario = scenario
+    def __init__(self, run: PreparedRun, method: str, controller: str) -> None:
+        self.run = run
+        self.scenario = scenario = run.scenario
         self.method = check_method(method)
         self.controller = check_controller(controller)
-        self.receive = check_choice(receive or scenario.protocol.receive, RECEIVE, "receive")
-        self.send = check_choice(send or scenario.protocol.send, SEND, "send")
-        self.analysis = analysis or scenario_analysis(scenario)
-        self.windows = resolve_windows(scenario, self.analysis, windows)
+        self.receive, self.send = run.receive, run.send
+        self.analysis = run.analysis
+        self.windows = run.windows
+        design = run.design
         S = scenario.exosystem.S
-        chans = edge_channels(scenario)
         self.bound = {
-            (e.source, e.target): ch.bound for e, ch in zip(scenario.edges, chans, strict=True)
+            (e.source, e.target): ch.bound
+            for e, ch in zip(scenario.edges, run.channels, strict=True)
         }
         self.edge_index = {(e.source, e.target): n for n, e in enumerate(scenario.edges)}
-        if realization is None and not all(ch.ideal for ch in chans):
-            realization = realize(scenario)
-        self.realization = realization
-        self.offsets = clock_offsets(scenario)
+        self.realization = run.realization
+        self.offsets = run.offsets
         self.delay = {
             (e.source, e.target): (0 if self.method == "delay-free" else e.delay)
             for e in scenario.edges
@@ -235,47 +173,31 @@ class ReferenceNetwork:
 
 
 def run_reference(
-    scenario: Scenario,
-    design: Design,
+    run: PreparedRun,
     method: str,
     controller: str,
-    steps: int,
     *,
-    windows: Mapping[tuple[int, int], int] | None = None,
     record_predictions: bool = True,
     progress: bool = False,
     record: Iterable[str] | None = None,
-    realization: Realization | None = None,
-    receive: str | None = None,
-    send: str | None = None,
-    analysis: NetworkAnalysis | None = None,
 ) -> SimulationResult:
-    """Simulate ``steps`` steps (states at ``k = 0..K``) with nodes and channels.
+    """Simulate the prepared run (``K = run.steps`` steps, states at ``k = 0..K``) with
+    nodes and channels.
 
     Parameters
     ----------
-    scenario, design
-        The scenario and its :func:`predsync.theory.design.design`.
+    run : PreparedRun
+        The scenario resolved once (:func:`predsync.simulation.prepared.prepare`).
     method : str
         ``exact`` (eqs. (17)-(22)), ``delay-free``, ``uncompensated`` or ``propagated``.
     controller : str
         ``state`` (Theorem 1) or ``output`` (Theorem 2).
-    steps : int
-        ``K``.
-    windows : mapping, optional
-        Window-size overrides ``{(j, i): w}`` (``exact``).
     record_predictions : bool
         Record ``Xi_{i,r}(k)`` on agent edges (``exact`` only).
     progress : bool
         Show progress (:func:`predsync.core.progress.progress`, after two seconds).
     record : iterable of str, optional
         What to record (:func:`predsync.simulation.resources.record_set`; default everything).
-    realization : Realization, optional
-        Default :func:`predsync.simulation.realization.realize` of the scenario for ``steps`` steps.
-    receive, send : str, optional
-        Receive policy and send mode (default: the scenario's ``protocol``).
-    analysis : NetworkAnalysis, optional
-        Reused if given (:func:`predsync.theory.analysis.scenario_analysis`).
 
     Returns
     -------
@@ -289,26 +211,19 @@ def run_reference(
     Examples
     --------
     >>> from predsync.scenario.builtin import paper_example
-    >>> from predsync.theory.design import design
-    >>> sc = paper_example()
-    >>> res = run_reference(sc, design(sc), "exact", "state", 40)
+    >>> from predsync.simulation.prepared import prepare
+    >>> res = run_reference(prepare(paper_example(), 40), "exact", "state")
     >>> res.xi.shape, res.x[0].shape, sorted(res.predictions)[:2], res.engine
     ((41, 4, 2), (41, 3), [(1, 2), (1, 3)], 'reference')
     """
     from predsync.simulation.resources import record_set
 
-    K = int(steps)
-    if K < 0:
-        raise PredsyncError(f"steps: expected an integer >= 0, got {steps!r}")
+    K = run.steps
     kept = record_set(record)
     if not record_predictions:
         kept = kept - {"predictions"}
-    if realization is None:
-        realization = realize(scenario, K)
-    net = ReferenceNetwork(
-        scenario, design, method, controller, windows, analysis, realization, receive, send
-    )
-    sc = scenario
+    net = ReferenceNetwork(run, method, controller)
+    sc, design, realization = run.scenario, run.design, run.realization
     N, q, p = sc.N, sc.q, sc.p
     obs, states = "observers" in kept, "states" in kept
     rows_obs = K + 1 if obs else 1
@@ -389,7 +304,7 @@ def run_reference(
             realization,
             use_age,
             use_fill,
-            edge_channels(sc),
+            run.channels,
             net.offsets,
         ),
     )

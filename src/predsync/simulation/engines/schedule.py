@@ -43,11 +43,11 @@ docs/networks.md#exactness-under-bounded-jitter:
 
 Examples
 --------
+>>> from dataclasses import replace
 >>> from predsync.scenario.builtin import paper_example
->>> from predsync.simulation.realization import realize
->>> from predsync.simulation.selection import select
->>> sc = paper_example(steps=40)
->>> sch = exactness_schedule(sc, select(sc, realize(sc), "freshest"))
+>>> from predsync.simulation.prepared import prepare
+>>> run = prepare(paper_example(steps=40), receive="freshest")
+>>> sch = exactness_schedule(run, run.selection("exact"))
 >>> [int(np.argmax(sch.steady[:, i - 1])) for i in range(1, 5)]   # T_i + 1 (Lemma 1)
 [5, 11, 16, 28]
 """
@@ -58,9 +58,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from predsync.scenario.channels import edge_channels
+from predsync.simulation.prepared import PreparedRun
 from predsync.simulation.selection import Selection
-from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
+from predsync.theory.analysis import NetworkAnalysis
 
 __all__ = ["Schedule", "exactness_schedule"]
 
@@ -103,9 +103,8 @@ def _layers(analysis: NetworkAnalysis, N: int) -> list[Array]:
 
 
 def exactness_schedule(
-    scenario,
+    run: PreparedRun,
     selection: Selection,
-    analysis: NetworkAnalysis | None = None,
     always: bool = False,
     predictions: bool = True,
 ) -> Schedule:
@@ -113,11 +112,11 @@ def exactness_schedule(
 
     Parameters
     ----------
-    scenario : Scenario
+    run : PreparedRun
+        The run (:func:`predsync.simulation.prepared.prepare`): its analysis under the design
+        bounds and its edges.
     selection : Selection
-        :func:`predsync.simulation.selection.select` of the run's realization and receive policy.
-    analysis : NetworkAnalysis, optional
-        Under the design bounds (:func:`predsync.theory.analysis.scenario_analysis`).
+        :meth:`PreparedRun.selection` of the run's realization and receive policy.
     always : bool
         No steady step at all (``recompute="always"``).
     predictions : bool
@@ -127,15 +126,10 @@ def exactness_schedule(
     -------
     Schedule
     """
-    sc = scenario
-    an = analysis or scenario_analysis(sc)
-    N = sc.N
+    an = run.analysis
+    N = run.scenario.N
     K1 = selection.stamp.shape[0]
-    src = np.array([e.source for e in sc.edges], dtype=np.int64)
-    dst = np.array([e.target for e in sc.edges], dtype=np.int64)
-    chans = edge_channels(sc)
-    w = np.array([an.w[v] for v in range(N + 1)], dtype=np.int64)
-    tb = np.array([ch.bound for ch in chans], dtype=np.int64)
+    src, dst, w, tb = run.src, run.dst, run.w, run.tau_bar
     hi = tb + w[dst]
     H = np.zeros(N + 1, dtype=np.int64)
     np.maximum.at(H, src, hi)
@@ -171,7 +165,7 @@ def exactness_schedule(
     if always or K1 < 2:
         steady = np.zeros((K1, N), dtype=bool)
         return Schedule(
-            E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions)
+            E, steady, Hp, _lengths(run, selection, E, steady, Hp, hi, layers, predictions)
         )
     steadyT = np.zeros((N, K1), dtype=bool)
     steadyT[:, 1:] = exactT[:, 1:] & exactT[:, :-1]
@@ -219,7 +213,7 @@ def exactness_schedule(
         steady[st[rows, cols], j[cols]] = False
         steadyT[j[cols], st[rows, cols]] = False
     return Schedule(
-        E, steady, Hp, _lengths(sc, selection, E, steady, Hp, hi, layers, predictions, steadyT)
+        E, steady, Hp, _lengths(run, selection, E, steady, Hp, hi, layers, predictions, steadyT)
     )
 
 
@@ -275,19 +269,18 @@ def _grouped(key: Array, N: int) -> dict[int, Array]:
     return {n: order[starts[n] : starts[n + 1]] for n in range(1, N + 1)}
 
 
-def _lengths(sc, selection, E, steady, Hp, hi, layers, predictions, steadyT=None) -> Array:
+def _lengths(run, selection, E, steady, Hp, hi, layers, predictions, steadyT=None) -> Array:
     """``L_i(k)`` of the module docstring, in reverse topological order (``steadyT``:
     ``steady`` agent by agent, if at hand)."""
-    N = sc.N
+    N = run.scenario.N
     K1 = E.shape[0]
-    src = np.array([e.source for e in sc.edges], dtype=np.int64)
-    dst = np.array([e.target for e in sc.edges], dtype=np.int64)
+    src, dst = run.src, run.dst
     full = ~steady
     fflat = full.reshape(-1)
     fullT = ~(steadyT if steadyT is not None else np.ascontiguousarray(steady.T))
     own = np.ones(N, dtype=np.int64)
     if predictions:
-        tb = np.array([ch.bound for ch in edge_channels(sc)], dtype=np.int64)
+        tb = run.tau_bar
         ae = src > 0
         np.maximum.at(own, src[ae] - 1, tb[ae])
     L = np.where(full, np.maximum(E, np.minimum(own, Hp).astype(np.int32)[None, :]), 0)
