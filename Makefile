@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 
-.PHONY: venv test test-all lint reproduce studies bench clean
+.PHONY: venv test test-all lint docs reproduce studies bench clean
 
 venv: $(STAMP)
 
@@ -26,6 +26,10 @@ lint: venv
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy
 	$(BIN)/lint-imports --no-cache
+
+# the figures of the docs drawn from the code (docs/figures/layers.svg: the import graph)
+docs: venv
+	$(BIN)/python docs/figures/layers.py
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.util
 import json
 import shutil
 import subprocess
@@ -510,3 +511,34 @@ def test_an_old_path_is_the_very_module_where_one_module_moved_whole():
         old = importlib.import_module("predsync.results")
     new = importlib.import_module("predsync.simulation.results")
     assert old is new
+
+
+def test_the_layers_figure_of_the_docs_is_current():
+    """docs/figures/layers.svg was drawn from today's import graph (its embedded numbers)."""
+    spec = importlib.util.spec_from_file_location("layers_figure", ROOT / "docs/figures/layers.py")
+    assert spec is not None and spec.loader is not None
+    fig = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fig)
+    data = fig.summary()
+    svg = (ROOT / "docs/figures/layers.svg").read_text()
+    assert fig.embedded(svg) == json.loads(json.dumps(data, sort_keys=True)), (
+        "docs/figures/layers.svg is not current: run .venv/bin/python docs/figures/layers.py"
+    )
+    for pkg, modules in data["modules"].items():  # the picture names every package
+        assert f"predsync.{pkg}" in svg
+        assert modules
+    assert data["layers"][0] == ["cli"] and data["layers"][-1] == ["core"]
+
+
+def test_the_architecture_page_quotes_the_contract_as_it_is():
+    """docs/architecture.md quotes the layers contract of pyproject.toml word for word."""
+    import re
+    import tomllib
+
+    page = (ROOT / "docs/architecture.md").read_text()
+    quoted = re.search(r"```toml\n(.*?)```", page, re.S)
+    assert quoted is not None
+    (contract,) = tomllib.loads(quoted.group(1))["tool"]["importlinter"]["contracts"]
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    (actual,) = [c for c in config["contracts"] if c["id"] == "layers"]
+    assert contract == actual

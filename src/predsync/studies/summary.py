@@ -19,7 +19,6 @@ from .parameters import DESIGN_PARAMETERS
 from .spec import Study, plot_spec
 
 __all__ = [
-    "plot_spec",
     "gain_table",
     "with_ise_ratio",
     "band_table",
