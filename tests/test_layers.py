@@ -521,7 +521,7 @@ def test_the_layers_figure_of_the_docs_is_current():
     spec.loader.exec_module(fig)
     data = fig.summary()
     svg = (ROOT / "docs/figures/layers.svg").read_text()
-    assert fig.embedded(svg) == json.loads(json.dumps(data, sort_keys=True)), (
+    assert fig.embedded(svg) == json.loads(json.dumps(fig.shown(data), sort_keys=True)), (
         "docs/figures/layers.svg is not current: run .venv/bin/python docs/figures/layers.py"
     )
     for pkg, modules in data["modules"].items():  # the picture names every package

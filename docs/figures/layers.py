@@ -5,12 +5,14 @@
 
 The layers are those of the import contract in pyproject.toml (``[tool.importlinter]``, the
 contract ``layers``), top to bottom; the packages of a layer stand side by side. Each box
-names its modules and their lines of code; an arrow from one package to another means some
-module of the first imports some module of the second (at module level or inside a
-function; ``TYPE_CHECKING`` blocks aside), its label the number of such module pairs. The
-graph is grimp's (the library import-linter checks the contract with). The SVG carries the
-numbers it was drawn from in its ``<metadata>``, so that ``--check`` (and
-tests/test_layers.py) can tell whether it is current without comparing pictures.
+names its modules; an arrow from one package to another means some module of the first
+imports some module of the second (at module level or inside a function; ``TYPE_CHECKING``
+blocks aside), the wider the more module pairs. The graph is grimp's (the library
+import-linter checks the contract with). The SVG carries what it shows -- the layers, the
+modules of every package and which package imports which -- in its ``<metadata>``, so that
+``--check`` (and tests/test_layers.py) can tell whether it is current without comparing
+pictures; a new module or a new dependency between packages makes it stale, an edit inside
+a module does not.
 """
 
 from __future__ import annotations
@@ -35,8 +37,8 @@ def layers() -> list[list[str]]:
 
 
 def summary() -> dict:
-    """The numbers the figure shows: per package its modules and lines, and the imports
-    between packages (module pairs)."""
+    """What the figure shows: the layers, per package its modules (and their lines), and the
+    imports between packages (the number of module pairs)."""
     import grimp
 
     graph = grimp.build_graph("predsync", exclude_type_checking_imports=True)
@@ -116,8 +118,8 @@ def draw(data: dict) -> str:
             )  # fmt: skip
             ax.text(x + 0.12, y + row_h - 0.27, f"predsync.{pkg}", fontsize=9.5,
                     fontweight="bold", va="center", zorder=3)  # fmt: skip
-            ax.text(x + 0.12, y + row_h - 0.55, f"{sum(mods.values()):,} lines, "
-                    f"{len(mods)} modules", fontsize=7, va="center", color="#555555", zorder=3)  # fmt: skip
+            ax.text(x + 0.12, y + row_h - 0.55, f"{len(mods)} modules", fontsize=7,
+                    va="center", color="#555555", zorder=3)  # fmt: skip
             ax.text(x + 0.12, y + row_h - 0.78, "\n".join(wrapped[pkg]), fontsize=6.6,
                     va="top", family="monospace", color="#222222", linespacing=1.3, zorder=3)  # fmt: skip
     # arrows: endpoints spread along the bottom of the importer and the top of the imported
@@ -151,8 +153,18 @@ def draw(data: dict) -> str:
     fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
     plt.close(fig)
     svg = buf.getvalue()
-    meta = json.dumps(data, sort_keys=True)
+    meta = json.dumps(shown(data), sort_keys=True)
     return svg.replace("<metadata>", f"<metadata>\n<predsync-layers>{meta}</predsync-layers>", 1)
+
+
+def shown(data: dict) -> dict:
+    """The part of :func:`summary` that the figure states (and ``--check`` compares): the
+    layers, the module names, the package pairs that import."""
+    return {
+        "layers": data["layers"],
+        "modules": {p: sorted(m) for p, m in data["modules"].items()},
+        "imports": sorted(data["imports"]),
+    }
 
 
 def embedded(svg_text: str) -> dict | None:
@@ -165,7 +177,7 @@ def main(argv: list[str]) -> int:
     data = summary()
     if "--check" in argv:
         current = SVG.exists() and embedded(SVG.read_text()) == json.loads(
-            json.dumps(data, sort_keys=True)
+            json.dumps(shown(data), sort_keys=True)
         )
         if not current:
             print(f"{SVG.relative_to(ROOT)} is not current: run {Path(__file__).relative_to(ROOT)}")
