@@ -162,4 +162,4 @@ def test_the_report_page_of_a_run(tmp_path):
 
     text = format_text(session, SC)
     assert "1->3 realized delays (steps x messages): 11 x49, 13 x1" in text
-    assert "1->3    11    11..13       1      1       12           4    4" in text
+    assert "1->3    11        11..13       1      1       12           4    4" in text

@@ -1,23 +1,45 @@
-"""One process of a live run: a node, its plant, its receiver and its DDS transport.
+"""One process of a live run: a node, its plant, its receiver, its clock and its DDS transport.
 
-Started by the launcher (:mod:`predsync.live.launcher`) as ``agent_command(spec)``, it
+Started by the launcher (:mod:`predsync.live.launcher`) as ``agent_command()`` on its host
+(directly, through ``ip netns exec`` or ``ssh``), it talks to the launcher over its stdin and
+stdout only, one line per message (docs/live.md#start-and-stop)::
 
-1. asks the kernel to send it ``SIGTERM`` when the launcher dies (``PR_SET_PDEATHSIG``);
-2. builds the unchanged node class from its spec (:mod:`predsync.live.spec`), its plant,
-   its receiver (:mod:`predsync.live.inbox`), and joins the run's DDS domain;
+    launcher -> node              node -> launcher
+    SPEC <json>                                               its local data and the run's
+                                  IMPORTED                    node built, imports done
+    JOIN                                                      every node has imported
+                                  UNMATCHED <edges>           every 5 s while discovering
+                                  READY <step ns>             every edge matched on DDS
+                                  ALIGNED <offset> <rtt>      (agents) clock offset estimated
+    START <lead ns>  (exosystem)  T0 <t0>                     t0 on the exosystem's clock
+    START <t0>       (agents)
+                                  META / COLS / ROW / RX / SYNC   the log, every step
+    STOP, or end of input         DONE | STOPPED <why> <k> | ERROR <line>
+
+The process
+
+1. asks the kernel to send it ``SIGTERM`` when the launcher dies (``PR_SET_PDEATHSIG``; over
+   ``ssh`` the end of its input says the same);
+2. builds the unchanged node class from its spec (:mod:`predsync.live.spec`), its plant and
+   its receiver (:mod:`predsync.live.inbox`: held until the channel's delay, or dropped as
+   the emulated channel drew), and on ``JOIN`` joins the run's DDS domain with the spec's
+   Cyclone configuration;
 3. waits until every edge of its own is matched, measures its step time on a copy of
-   itself, and says ``READY <ns>`` on stdout;
-4. waits for ``START <t0>`` on stdin and steps at ``t0 + k * period`` for ``k = 0..K``
-   (:mod:`predsync.live.clock`), receiving while it waits for each deadline;
-5. writes its log (:mod:`predsync.live.log`) every ``flush_every`` steps and at the end,
-   says ``DONE`` and leaves the domain.
+   itself, says ``READY``; an agent then estimates its clock's offset to the exosystem's
+   with a two-way time transfer (:mod:`predsync.live.timesync`), which it repeats through the
+   run, while the exosystem answers;
+4. steps at ``t0 + k * period`` of the exosystem's clock for ``k = 0..K``
+   (:mod:`predsync.live.clock`), receiving while it waits for each deadline, and streams each
+   step's log row to the launcher (:mod:`predsync.live.log`);
+5. says ``DONE`` after step ``K`` and leaves the domain.
 
-``SIGTERM`` or ``SIGINT`` stops it after the current step, with its log written.
-Errors go to stdout as one ``ERROR <line>`` (exit code 2) and tracebacks to stderr.
+``SIGTERM``, ``SIGINT``, ``STOP`` or the end of its input stop it after the current step
+(``STOPPED SIGTERM 41``: why, and the last step done). Errors go to stdout as one
+``ERROR <line>`` (exit code 2) and tracebacks to stderr.
 
 One step ``k`` of an agent (strictly causal, as in the reference engine)::
 
-    arrivals = receiver.take()                     # the stamped messages that arrived
+    arrivals = receiver.take(k)                    # the stamped messages due at k
     u, outbox = node.step(k, arrivals, plant.measure())   # the node's receive policy
     transport.send(k, outbox); plant.actuate(u)
 """
@@ -42,14 +64,19 @@ from predsync.core.errors import PredsyncError
 from predsync.simulation.nodes import AgentNode
 
 if TYPE_CHECKING:
+    from predsync.live.clock import NodeClock
     from predsync.live.inbox import Receiver
     from predsync.live.plant import Plant
+    from predsync.live.timesync import OffsetEstimator
     from predsync.live.transport import Transport
 
-__all__ = ["NodeProcess", "main"]
+__all__ = ["NodeProcess", "Commands", "main"]
 
 #: prctl(2) option: signal to receive when the parent dies
 PR_SET_PDEATHSIG = 1
+#: seconds between time transfers during the alignment and during the run (at least)
+ALIGN_INTERVAL_S = 0.02
+SYNC_INTERVAL_S = 0.25
 
 
 class Stopped(Exception):
@@ -57,12 +84,12 @@ class Stopped(Exception):
 
 
 class _State:
-    stop = False
+    stop: str | None = None
     running = False
 
 
 def _on_signal(signum, frame) -> None:
-    _State.stop = True
+    _State.stop = signal.Signals(signum).name
     if not _State.running:
         raise Stopped
 
@@ -92,32 +119,87 @@ def set_priority(priority: int | None) -> None:
         ) from None
 
 
+def emit(text: str) -> None:
+    """Write ``text`` (whole lines) to stdout, unbuffered: the launcher's pipe."""
+    data = text.encode()
+    while data:
+        n = os.write(1, data)
+        data = data[n:]
+
+
 def _say(line: str) -> None:
-    sys.stdout.write(line + "\n")
-    sys.stdout.flush()
+    emit(line + "\n")
+
+
+class Commands:
+    """The launcher's lines on a file descriptor (stdin), read without blocking.
+
+    Reads with ``os.read`` and splits lines itself: a buffered ``readline`` after
+    ``select`` can keep a second line in its buffer where ``select`` never sees it.
+    """
+
+    def __init__(self, fd: int = 0) -> None:
+        self.fd = fd
+        self.buf = b""
+        self.eof = False
+        self.lines: list[str] = []
+
+    def poll(self, timeout_s: float = 0.0) -> list[str]:
+        """The complete lines that arrived within ``timeout_s`` (:attr:`eof` at the end)."""
+        if not self.lines and not self.eof:
+            ready, _, _ = select.select([self.fd], [], [], max(timeout_s, 0.0))
+            if ready:
+                chunk = os.read(self.fd, 1 << 20)
+                if not chunk:
+                    self.eof = True
+                self.buf += chunk
+                *done, self.buf = self.buf.split(b"\n")
+                self.lines += [ln.decode(errors="replace").strip() for ln in done]
+        out, self.lines = self.lines, []
+        return [ln for ln in out if ln]
+
+    def next(self, timeout_s: float, busy=None) -> str | None:
+        """The next line within ``timeout_s`` (``None``: end of input); ``busy(s)`` runs
+        between looks (the DDS work of the wait) instead of sleeping."""
+        end = time.monotonic() + timeout_s
+        while True:
+            got = self.poll(0.0 if busy is not None else 0.05)
+            if got:
+                self.lines = got[1:] + self.lines
+                return got[0]
+            if self.eof:
+                return None
+            if time.monotonic() > end:
+                raise PredsyncError(f"no word from the launcher within {timeout_s:g} s")
+            if busy is not None:
+                busy(0.02)
 
 
 class NodeProcess:
-    """The node, plant, receiver, transport and log of one process (no DDS until :meth:`join`).
+    """The node, plant, receiver, clock, transport and log of one process.
 
     Parameters
     ----------
     spec : dict
-        ``{"run": {...}, "node": {...}}`` as the launcher writes it.
+        ``{"run": {...}, "node": {...}}`` as the launcher sends it.
     """
 
     def __init__(self, spec: dict) -> None:
+        from predsync.live.clock import NodeClock
         from predsync.live.inbox import Receiver
         from predsync.live.log import NodeLog
         from predsync.live.plant import plant_factory
         from predsync.live.spec import build_node, build_plant, in_bounds
+        from predsync.live.timesync import OffsetEstimator
+        from predsync.live.transport import Transport  # noqa: F401 - imported before JOIN
 
+        # (importing Cyclone DDS while the others discover multiplies discovery time:
+        # 5 processes matched in 0.6 s after importing first, in 6.4 s importing at JOIN)
         run, node = spec["run"], spec["node"]
         self.run_spec, self.spec = run, node
         self.id = int(node["id"])
         self.K = int(run["steps"])
         self.period_ns = int(run["period_ns"])
-        self.flush_every = int(run.get("flush_every", 50))
         self.crash_at = run.get("crash", {}).get(str(self.id))
         self.node = build_node(node, run.get("receive"))
         self.is_agent = node["kind"] == "agent"
@@ -128,25 +210,43 @@ class NodeProcess:
         self.in_rows: dict[int, int] = {}
         if self.is_agent:
             edges = in_bounds(node)
-            self.receiver = Receiver(edges)
+            hold = run.get("hold", False)
+            delays = {int(j): int(d) for j, _, d, _, _, _ in node["in_edges"]}
+            drawn = {int(j): d for j, d in (node.get("drawn") or {}).items()}
+            self.receiver = Receiver(edges, delays if hold else None, drawn if hold else None)
             self.in_bounds = {j: b for j, (b, _) in edges.items()}
             self.in_rows = {j: r for j, (_, r) in edges.items()}
             self.plant = build_plant(node, plant_factory(run.get("plant")))
-        self.log = NodeLog(Path(run["log_dir"]) / f"node_{self.id}.npz", self.id, self.K)
-        self.log.meta["period_ns"] = self.period_ns
+        err = (run.get("clock_error") or {}).get(str(self.id), (0, 0.0))
+        self.clock: NodeClock = NodeClock(int(err[0]), float(err[1]))
+        self.estimator: OffsetEstimator | None = OffsetEstimator() if self.is_agent else None
+        self.log = NodeLog(self.id, self.K)
+        self.log.meta.update(
+            period_ns=self.period_ns, clock_error_ns=int(err[0]), clock_error_ppb=int(err[1] * 1e3)
+        )
         self.transport: Transport | None = None
+        self.agents = [int(a) for a in run.get("agents", [])]
         self._k = 0
+        self._seq = 0
+        self._next_sync = 0
+        self.sync_interval_ns = int(run.get("align_interval_s", ALIGN_INTERVAL_S) * 1e9)
 
     # -- DDS -------------------------------------------------------------------------
     def join(self) -> None:
-        """Join the run's domain and wait until every edge is matched."""
+        """Join the run's domain and wait until every edge (and the clock) is matched."""
         from predsync.live.transport import Transport
 
         run = self.run_spec
+        if run.get("dds_config"):
+            os.environ["CYCLONEDDS_URI"] = run["dds_config"]
+        clock = None if not run.get("align", False) else ("client" if self.is_agent else "server")
         self.transport = transport = Transport(
-            int(run["domain"]), self.id, self.out_bounds, self.in_bounds
+            int(run["domain"]), self.id, self.out_bounds, self.in_bounds, clock, self.agents
         )
-        transport.wait_matched(float(run.get("discovery_timeout", 60.0)))
+        transport.wait_matched(
+            float(run.get("discovery_timeout", 60.0)),
+            lambda missing: _say("UNMATCHED " + ",".join(missing)),
+        )
 
     def close(self) -> None:
         """Leave the domain."""
@@ -154,16 +254,55 @@ class NodeProcess:
             self.transport.close()
             self.transport = None
 
+    # -- the time transfer ---------------------------------------------------------------
+    def clock_work(self) -> None:
+        """Answer requests (exosystem), or ask and take answers (agent)."""
+        from predsync.live.messages import ClockSync
+
+        tr = self.transport
+        if tr is None or tr.clock is None:
+            return
+        samples = tr.take_clock()
+        now = self.clock.now()
+        if not self.is_agent:
+            for s in samples:
+                if int(s.node) in tr.clock_writers:
+                    reply = ClockSync(node=s.node, seq=s.seq, t1=s.t1, t2=now, t3=self.clock.now())
+                    tr.send_clock(int(s.node), reply)
+            return
+        est = self.estimator
+        assert est is not None  # every agent has one
+        for s in samples:
+            if int(s.node) == self.id:
+                est.add(int(s.t1), int(s.t2), int(s.t3), now)
+                self.log.synced(int(s.t1), int(s.t2), int(s.t3), now)
+        if now >= self._next_sync:
+            self._seq += 1
+            t1 = self.clock.now()
+            tr.send_clock(0, ClockSync(node=self.id, seq=self._seq, t1=t1, t2=0, t3=0))
+            self._next_sync = t1 + self.sync_interval_ns
+
+    def wait_dds(self, timeout_s: float) -> None:
+        """Up to ``timeout_s`` of DDS work while waiting for the launcher (no steps yet)."""
+        tr = self.transport
+        assert tr is not None  # joined
+        tr.poll(int(timeout_s * 1e9))  # edge samples before t0: none (nobody steps yet)
+        self.clock_work()
+
     # -- one step ----------------------------------------------------------------------
     def _deliver(self, received, k: int) -> None:
-        assert self.receiver is not None  # agents only
+        receiver = self.receiver
+        assert receiver is not None  # agents only
         for r in received:
-            self.receiver.deliver(r.source, r.stamp, r.payload, arrival=k)
-            self.log.received(r.source, r.stamp, k, r.recv_ns, r.src_ns)
+            release = receiver.deliver(r.source, r.stamp, r.payload, arrival=k)
+            self.log.received(r.source, r.stamp, k, release, r.recv_ns, r.src_ns)
 
     def _poll(self, timeout_ns: int) -> None:
         assert self.transport is not None  # joined
-        self._deliver(self.transport.poll(timeout_ns), self._k)
+        got = self.transport.poll(timeout_ns)
+        if got:
+            self._deliver(got, self._k)
+        self.clock_work()
 
     def step(self, k: int, send=None) -> None:
         """Step ``k``: inbox, node, publish (``send``), actuate, record."""
@@ -177,7 +316,7 @@ class NodeProcess:
             return
         plant = self.plant
         assert self.receiver is not None and plant is not None  # every agent has both
-        arrivals = self.receiver.take()
+        arrivals = self.receiver.take(k)
         meas = plant.measure()
         xi = node.xi.copy()
         xhat = None if node.xhat is None else node.xhat.copy()
@@ -212,13 +351,14 @@ class NodeProcess:
         and the outbox is serialized as it would be sent. The copy steps a simulated plant,
         never the process's own (which may be a real actuator).
         """
+        from predsync.live.inbox import Receiver
         from predsync.live.messages import to_window
         from predsync.live.spec import build_plant
 
         twin = copy.copy(self)
         twin.node = copy.deepcopy(self.node)
         twin.plant = build_plant(self.spec) if self.is_agent else None
-        twin.receiver = copy.deepcopy(self.receiver)
+        twin.receiver = Receiver(self.in_bounds) if self.is_agent else None
         twin.log = copy.deepcopy(self.log)
         q = np.asarray(self.spec["S"]).shape[0]
 
@@ -232,91 +372,113 @@ class NodeProcess:
                 for j, tb in self.in_bounds.items():
                     rows = self.in_rows[j]
                     shape = (rows, q) if self.spec["method"] == "exact" else (q,)
-                    twin.receiver.deliver(j, k - tb, np.zeros(shape))
+                    twin.receiver.deliver(j, k - tb, np.zeros(shape), arrival=k)
             t = time.perf_counter_ns()
             twin.step(k, serialize)
             times.append(time.perf_counter_ns() - t)
         return int(np.percentile(times, 90)) if times else 0
 
     # -- the run -----------------------------------------------------------------------
-    def run(self, t0_ns: int) -> str:
-        """Step ``k = 0..K`` at ``t0 + k * period``; return ``done`` or ``stopped``."""
+    def run(self, t0_ns: int, commands: Commands | None = None) -> tuple[str, str]:
+        """Step ``k = 0..K`` at ``t0 + k * period`` (exosystem's clock), streaming the log;
+        ``("done", "")`` or ``("stopped", why)``."""
         from predsync.live.clock import StepClock
 
-        clock = StepClock(t0_ns, self.period_ns)
-        self.log.meta["t0_ns"] = int(t0_ns)
-        poll = self._poll if self.is_agent else None
+        clock = StepClock(t0_ns, self.period_ns, self.clock, self.estimator)
         log = self.log
+        log.meta["t0_ns"] = int(t0_ns)
+        emit(log.meta_line())
         lateness, compute = log.arrays["lateness_ns"], log.arrays["compute_ns"]
         sent = log.array("sent_ns", (), np.int64, fill=-1)
+        due_wall = log.array("due_ns", (), np.int64, fill=-1)
+        offset = log.array("clock_offset_ns", (), np.int64, fill=0)
+        drift = log.array("clock_drift_ppb", (), np.int64, fill=0)
         transport = self.transport
         assert transport is not None  # joined
+        self.sync_interval_ns = max(
+            int(self.run_spec.get("sync_interval_s", SYNC_INTERVAL_S) * 1e9), self.sync_interval_ns
+        )
 
         def send(k: int, outbox) -> None:
             sent[k] = time.time_ns()
             transport.send(k, outbox)
 
-        log.flush()  # the file exists from the start, even if the process dies at step 0
-        if self.is_agent:
-            log.open_journal()
+        why = ""
         for k in range(self.K + 1):
             if _State.stop:
+                why = _State.stop
                 break
+            if commands is not None:
+                got = commands.poll(0.0)
+                if "STOP" in got or commands.eof:
+                    why = "STOP" if "STOP" in got else "EOF"
+                    break
             self._k = k
             due = clock.deadline(k)
-            start = clock.wait_until(due, poll)
+            due_wall[k] = due + self.clock.base  # this host's wall clock
+            if self.estimator is not None:
+                offset[k] = self.estimator.offset_at(clock.local_deadline(k))
+                drift[k] = int(round(self.estimator.b * 1e9))
+            start = clock.wait_until(due, self._poll)
             if self.is_agent:
                 self._deliver(transport.take(), k)
-                log.commit()
             self.step(k, send)
             compute[k] = time.monotonic_ns() - start
             lateness[k] = start - due
             log.steps_done = k + 1
+            emit(log.stream(k))
             if self.crash_at is not None and k == int(self.crash_at):
-                os.kill(os.getpid(), signal.SIGKILL)  # fault injection: a crashed agent
-            if (k + 1) % self.flush_every == 0 and k < self.K:
-                log.flush()
-        status = "stopped" if log.steps_done < self.K + 1 else "done"
-        log.close()
-        log.flush(status)
-        return status
-
-
-def _read_command(timeout_s: float) -> str:
-    """One line from the launcher (stdin), waiting at most ``timeout_s``."""
-    end = time.monotonic() + timeout_s
-    while True:
-        left = end - time.monotonic()
-        if left <= 0:
-            raise PredsyncError(f"no start signal from the launcher within {timeout_s:g} s")
-        ready, _, _ = select.select([sys.stdin], [], [], min(left, 0.2))
-        if ready:
-            return sys.stdin.readline().strip()
+                os.kill(os.getpid(), signal.SIGKILL)  # fault injection: a crashed node
+        if log.steps_done < self.K + 1:
+            return "stopped", why or "STOP"
+        return "done", ""
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``agent SPEC.json``: run one node of a live run (see the module docstring)."""
+    """``agent -`` (spec on stdin) or ``agent SPEC.json``: one node of a live run."""
     argv = sys.argv[1:] if argv is None else argv
     die_with_parent()
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
     proc = None
-    finished = True
+    commands = Commands(0)
     try:
-        spec = json.loads(Path(argv[0]).read_text())
-        set_priority(spec["run"].get("priority"))
+        if argv and argv[0] != "-":
+            spec = json.loads(Path(argv[0]).read_text())
+        else:
+            first = commands.next(60.0)
+            if first is None or not first.startswith("SPEC "):
+                return 0  # the launcher went away before it said anything
+            spec = json.loads(first[len("SPEC ") :])
+        run = spec["run"]
+        set_priority(run.get("priority"))
         proc = NodeProcess(spec)
+        _say("IMPORTED")
+        if commands.next(float(run.get("start_timeout", 600.0))) != "JOIN":
+            return 0  # the launcher went away (or aborted)
         proc.join()
-        step_ns = proc.measure_step_ns()
-        _say(f"READY {step_ns}")
-        cmd = _read_command(float(spec["run"].get("start_timeout", 600.0)))
-        if not cmd.startswith("START "):
-            return 0  # ABORT, or the launcher went away
+        _say(f"READY {proc.measure_step_ns()}")
+        told = [not (proc.is_agent and run.get("align", False))]
+
+        def busy(seconds: float) -> None:  # DDS work while waiting: the time transfer
+            proc.wait_dds(seconds)
+            est = proc.estimator
+            if not told[0] and est is not None and est.aligned:
+                _say(f"ALIGNED {est.offset_at(proc.clock.now())} {est.best_delay_ns()}")
+                told[0] = True
+
+        cmd = commands.next(float(run.get("start_timeout", 600.0)), busy)
+        if cmd is None or not cmd.startswith("START "):
+            return 0  # STOP, or the launcher went away
+        value = int(cmd.split()[1])
+        if proc.is_agent:
+            t0 = value
+        else:  # the exosystem picks t0 on its own clock, the agents' reference
+            t0 = proc.clock.now() + value
+            _say(f"T0 {t0}")
         _State.running = True  # from now on a signal only asks to stop after the step
-        finished = False
-        status = proc.run(int(cmd.split()[1]))
-        finished = True
-        _say(status.upper())
+        status, why = proc.run(t0, commands)
+        _say("DONE" if status == "done" else f"STOPPED {why} {proc.log.steps_done - 1}")
         return 0
     except Stopped:
         return 0
@@ -327,17 +489,20 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except Exception as exc:  # a bug: traceback on stderr (the node's .err log)
         traceback.print_exc()
-        _say(f"ERROR {type(exc).__name__}: {' '.join(str(exc).split())}")
+        with_line = f"ERROR {type(exc).__name__}: {' '.join(str(exc).split())}"
+        try:
+            _say(with_line)
+        except OSError:
+            pass
         return 1
     finally:
         if proc is not None:
-            if not finished:  # an exception during the run: keep what was logged
-                try:
-                    proc.log.flush("error")
-                except Exception:
-                    pass
             proc.close()
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    code = main()
+    # everything is said and the domain left: skip the interpreter's teardown, which takes
+    # a second or two with Cyclone DDS loaded (the launcher waits for the exit)
+    sys.stderr.flush()
+    os._exit(code)

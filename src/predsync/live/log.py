@@ -1,9 +1,14 @@
 """The log of one live process: what it measured, computed, sent and received.
 
-Each process keeps preallocated arrays for steps ``0..K`` and writes them to
+A node process keeps preallocated arrays for steps ``0..K`` (:class:`NodeLog`) and, after
+every step, writes that step's row to its stdout (:meth:`NodeLog.stream`): the launcher
+reads it through whatever carries the node's stdout (a pipe, ``ip netns exec``, ``ssh``),
+so a node needs no file system shared with the launcher, and the launcher is the only
+writer of the run's folder. There, :class:`LogSink` rebuilds the arrays and writes
 ``DIR/logs/node_<i>.npz`` atomically (temporary file, rename) every ``flush_every`` steps
-and at the end, so a crash loses at most the steps since the last flush and never leaves
-a half-written file. Arrays (``-1`` means none, ``nan`` not recorded):
+and when the node ends, so a crash of the node loses nothing it said and a crash of the
+launcher at most the steps since the last flush. Arrays (``-1`` means none, ``nan`` not
+recorded):
 
 =================== ============== ====================================================
 name                shape          meaning
@@ -11,6 +16,9 @@ name                shape          meaning
 ``lateness_ns``     (K+1,)         step start minus its deadline ``t0 + k * period``
 ``compute_ns``      (K+1,)         inbox, node step, publish, actuate
 ``sent_ns``         (K+1,)         wall-clock time the step's messages were published
+``due_ns``          (K+1,)         the step's deadline on this host's wall clock
+``clock_offset_ns`` (K+1,)         the estimated exosystem clock minus this node's
+``clock_drift_ppb`` (K+1,)         its estimated drift (ppb: the offset gains this per s)
 ``v``               (K+1, q)       exosystem state (node 0)
 ``x, u, xi, xhat``  (K+1, ...)     state (plant ``state()``), input, observers (agents)
 ``meas``            (K+1, ...)     what the plant measured
@@ -18,32 +26,43 @@ name                shape          meaning
 ``used_<j>``        (K+1,)         stamp of the message used from ``j`` at ``k``
 ``miss_<j>``        (K+1,)         1 if the message stamped ``k - tau_bar`` had not arrived
 ``fill_<j>``        (K+1,)         1 if entries were filled by ``S``
-``rx``              (M, 5) int64   received: source, stamp, arrival step, recv ns, src ns
+``rx``              (M, 6) int64   received: source, stamp, seen, delivered, recv ns, src ns
+``sync``            (M, 4) int64   the time transfers' four timestamps ``t1..t4``
 =================== ============== ====================================================
 
-Received messages are also appended, as they are delivered, to ``node_<i>.rx`` (raw
-``int64`` records of the five ``rx`` columns, one ``write`` per step): the kernel keeps
-what was written even if the process is killed the next instant, so the realization of
-a crashed process's in-edges survives it and its run can still be replayed.
+In ``rx``, *seen* is the step during which the message came off the network and
+*delivered* the step it was handed to the node (held until its stamp plus the channel's
+delay, ``-1``: dropped by the emulated channel, docs/live.md#emulated-channels).
+Received messages are also appended, as they are streamed, to ``node_<i>.rx`` (raw
+``int64`` records of the six ``rx`` columns): the realization of a node's in-edges
+survives the launcher's own death.
 
 Scalars: ``node``, ``steps_done`` (steps completed), ``status`` (``running``, ``done``,
-``stopped``, ``error``), ``t0_ns`` (the start instant, wall clock), ``period_ns``.
+``stopped``, ``error``), ``t0_ns`` (the start instant on the exosystem's clock),
+``period_ns``, and what the node reported (``clock_error_ns``, ``clock_error_ppb``).
 
 Examples
 --------
+A node's log streamed and rebuilt by the launcher's sink:
+
 >>> import tempfile, pathlib
->>> log = NodeLog(pathlib.Path(tempfile.mkdtemp()) / "node_1.npz", node=1, steps=3)
+>>> log = NodeLog(node=1, steps=3)
 >>> log.array("xi", (2,))[0] = [1.0, 2.0]
->>> log.received(0, stamp=0, arrival=1, recv_ns=10, src_ns=5)
+>>> log.received(0, stamp=0, seen=1, delivered=2, recv_ns=10, src_ns=5)
 >>> log.steps_done = 1
->>> log.flush("done")
->>> d = load_log(log.path)
->>> d["xi"][0], d["rx"].tolist(), str(d["status"])
-(array([1., 2.]), [[0, 0, 1, 10, 5]], 'done')
+>>> sink = LogSink(pathlib.Path(tempfile.mkdtemp()) / "node_1.npz", node=1, steps=3)
+>>> for line in log.stream(0).splitlines():
+...     _ = sink.apply(line)
+>>> sink.flush("done")
+>>> d = load_log(sink.path)
+>>> d["xi"][0], d["rx"].tolist(), str(d["status"]), int(d["steps_done"])
+(array([1., 2.]), [[0, 0, 1, 2, 10, 5]], 'done', 1)
 """
 
 from __future__ import annotations
 
+import base64
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -52,7 +71,10 @@ import numpy as np
 
 from predsync.core.fileio import atomic_path
 
-__all__ = ["NodeLog", "load_log", "load_journal", "log_path"]
+__all__ = ["NodeLog", "LogSink", "load_log", "load_journal", "log_path", "RX_COLUMNS"]
+
+#: the columns of a received-message record
+RX_COLUMNS = ("source", "stamp", "seen", "delivered", "recv_ns", "src_ns")
 
 
 def log_path(log_dir: str | Path, node: int) -> Path:
@@ -60,17 +82,27 @@ def log_path(log_dir: str | Path, node: int) -> Path:
     return Path(log_dir) / f"node_{node}.npz"
 
 
-class NodeLog:
-    """Preallocated per-step arrays of one process, flushed atomically."""
+def _b64(a: np.ndarray) -> str:
+    return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
 
-    def __init__(self, path: str | Path, node: int, steps: int) -> None:
-        self.path = Path(path)
+
+def _unb64(text: str, dtype=np.int64) -> np.ndarray:
+    return np.frombuffer(base64.b64decode(text), dtype=dtype)
+
+
+class NodeLog:
+    """Preallocated per-step arrays of one process (in memory; :meth:`stream` sends them)."""
+
+    def __init__(self, node: int, steps: int) -> None:
         self.node = int(node)
         self.K = int(steps)
         self.arrays: dict[str, np.ndarray] = {}
-        self._rx: list[tuple[int, int, int, int, int]] = []
-        self._pending: list[tuple[int, int, int, int, int]] = []
-        self._journal: int | None = None
+        self.fills: dict[str, Any] = {}
+        self._rx: list[tuple[int, ...]] = []
+        self._sync: list[tuple[int, int, int, int]] = []
+        self._sent_rx = 0
+        self._sent_sync = 0
+        self._cols: list[str] = []
         self.steps_done = 0
         self.meta: dict[str, int] = {}
         self.array("lateness_ns", (), np.int64, fill=-1)
@@ -81,31 +113,47 @@ class NodeLog:
         a = self.arrays.get(name)
         if a is None:
             a = self.arrays[name] = np.full((self.K + 1, *shape), fill, dtype=dtype)
+            self.fills[name] = fill
         return a
 
-    def received(self, source: int, stamp: int, arrival: int, recv_ns: int, src_ns: int) -> None:
-        """Record one received message."""
-        self._rx.append((source, stamp, arrival, recv_ns, src_ns))
-        if self._journal is not None:
-            self._pending.append((source, stamp, arrival, recv_ns, src_ns))
+    def received(
+        self, source: int, stamp: int, seen: int, delivered: int, recv_ns: int, src_ns: int
+    ) -> None:
+        """Record one received message (the columns of :data:`RX_COLUMNS`)."""
+        self._rx.append((source, stamp, seen, delivered, recv_ns, src_ns))
 
-    def open_journal(self) -> None:
-        """Start appending received messages to ``node_<i>.rx`` (see :meth:`commit`)."""
-        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND
-        self._journal = os.open(self.path.with_suffix(".rx"), flags, 0o666)
+    def synced(self, t1: int, t2: int, t3: int, t4: int) -> None:
+        """Record one time transfer (:mod:`predsync.live.timesync`)."""
+        self._sync.append((t1, t2, t3, t4))
 
-    def commit(self) -> None:
-        """Append the messages received since the last call to the journal (one write)."""
-        if self._journal is not None and self._pending:
-            os.write(self._journal, np.array(self._pending, dtype=np.int64).tobytes())
-            self._pending.clear()
+    # -- the stream (node side) --------------------------------------------------------
+    def stream(self, k: int) -> str:
+        """The lines that carry step ``k`` and what was received since the last call.
 
-    def close(self) -> None:
-        """Close the journal."""
-        if self._journal is not None:
-            self.commit()
-            os.close(self._journal)
-            self._journal = None
+        ``COLS <json>`` when the set of arrays changed, ``ROW <k> <base64>`` with row ``k``
+        of every array, ``RX <base64>`` and ``SYNC <base64>`` with the new records.
+        """
+        out = []
+        if len(self._cols) != len(self.arrays):
+            self._cols = list(self.arrays)
+            cols = [
+                [n, self.arrays[n].dtype.str, list(self.arrays[n].shape[1:]), _fill(self.fills[n])]
+                for n in self._cols
+            ]
+            out.append("COLS " + json.dumps(cols))
+        row = b"".join(self.arrays[n][k].tobytes() for n in self._cols)
+        out.append(f"ROW {k} {base64.b64encode(row).decode('ascii')}")
+        if len(self._rx) > self._sent_rx:
+            out.append("RX " + _b64(np.array(self._rx[self._sent_rx :], dtype=np.int64)))
+            self._sent_rx = len(self._rx)
+        if len(self._sync) > self._sent_sync:
+            out.append("SYNC " + _b64(np.array(self._sync[self._sent_sync :], dtype=np.int64)))
+            self._sent_sync = len(self._sync)
+        return "\n".join(out) + "\n"
+
+    def meta_line(self) -> str:
+        """``META <json>``: the scalars (:attr:`meta`)."""
+        return "META " + json.dumps(self.meta) + "\n"
 
     def as_dict(self, status: str = "running") -> dict[str, Any]:
         """Everything so far, as :func:`load_log` returns it."""
@@ -113,23 +161,90 @@ class NodeLog:
             "node": np.int64(self.node),
             "steps_done": np.int64(self.steps_done),
             "status": np.str_(status),
-            "rx": np.array(self._rx, dtype=np.int64).reshape(-1, 5),
+            "rx": np.array(self._rx, dtype=np.int64).reshape(-1, len(RX_COLUMNS)),
+            "sync": np.array(self._sync, dtype=np.int64).reshape(-1, 4),
             **{k: np.int64(v) for k, v in self.meta.items()},
             **self.arrays,
         }
+
+
+def _fill(v: Any) -> Any:
+    return None if isinstance(v, float) and v != v else v
+
+
+class LogSink:
+    """The launcher's copy of one node's log, rebuilt from its stream and written to ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        ``DIR/logs/node_<i>.npz``; the journal ``node_<i>.rx`` goes beside it.
+    node, steps : int
+    """
+
+    def __init__(self, path: str | Path, node: int, steps: int) -> None:
+        self.path = Path(path)
+        self.log = NodeLog(node, steps)
+        self._cols: list[tuple[str, np.dtype, tuple, int]] = []
+        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+        self._journal: int | None = os.open(self.path.with_suffix(".rx"), flags, 0o666)
+
+    @property
+    def steps_done(self) -> int:
+        return self.log.steps_done
+
+    def apply(self, line: str) -> bool:
+        """Take one line of the node's stream; ``False`` if it is not a log line."""
+        word, _, rest = line.partition(" ")
+        log = self.log
+        if word == "ROW":
+            k_text, _, data = rest.partition(" ")
+            k = int(k_text)
+            raw = base64.b64decode(data)
+            at = 0
+            for name, dtype, shape, size in self._cols:
+                a = log.arrays[name]
+                a[k] = np.frombuffer(raw, dtype=dtype, count=size, offset=at).reshape(shape)
+                at += size * dtype.itemsize
+            log.steps_done = max(log.steps_done, k + 1)
+        elif word == "COLS":
+            self._cols = []
+            for name, dt, shape, fill in json.loads(rest):
+                dtype = np.dtype(dt)
+                log.array(name, tuple(shape), dtype, np.nan if fill is None else fill)
+                self._cols.append((name, dtype, tuple(shape), int(np.prod(shape, dtype=int))))
+        elif word == "RX":
+            recs = _unb64(rest).reshape(-1, len(RX_COLUMNS))
+            log._rx.extend(tuple(int(x) for x in r) for r in recs)
+            if self._journal is not None:
+                os.write(self._journal, recs.tobytes())
+        elif word == "SYNC":
+            for a, b, c, d in _unb64(rest).reshape(-1, 4).tolist():
+                log._sync.append((a, b, c, d))
+        elif word == "META":
+            log.meta.update({k: int(v) for k, v in json.loads(rest).items()})
+        else:
+            return False
+        return True
 
     def flush(self, status: str = "running") -> None:
         """Write everything so far to :attr:`path`, atomically."""
         with atomic_path(self.path) as tmp:
             with open(tmp, "wb") as fh:
-                np.savez(fh, **self.as_dict(status))
+                np.savez(fh, **self.log.as_dict(status))
+
+    def close(self) -> None:
+        """Close the journal."""
+        if self._journal is not None:
+            os.close(self._journal)
+            self._journal = None
 
 
 def load_log(path: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a log written by :meth:`NodeLog.flush`.
+    """The arrays of a log written by :meth:`LogSink.flush`.
 
     If the journal ``node_<i>.rx`` beside it holds more received messages than the last
-    flush (the process died in between), ``rx`` is taken from the journal.
+    flush (the launcher died in between), ``rx`` is taken from the journal.
     """
     with np.load(path, allow_pickle=False) as z:
         out = {k: z[k] for k in z.files}
@@ -140,9 +255,10 @@ def load_log(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def load_journal(path: str | Path) -> np.ndarray | None:
-    """The ``(M, 5)`` records of a journal (``None`` if there is none)."""
+    """The ``(M, 6)`` records of a journal (``None`` if there is none)."""
     path = Path(path)
     if not path.exists():
         return None
     raw = np.fromfile(path, dtype=np.int64)
-    return raw[: raw.size - raw.size % 5].reshape(-1, 5)
+    n = len(RX_COLUMNS)
+    return raw[: raw.size - raw.size % n].reshape(-1, n)

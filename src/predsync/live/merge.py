@@ -7,15 +7,22 @@
   ``e = C x + F v`` are formed from the logged ``x`` and ``v`` as the engines do);
 * per edge, in the scenario's edge order (exosystem edges included) and per send step
   ``k = 0..K``, the measured realization in the format of docs/networks.md:
-  ``message_delay(edge, k)`` = arrival step minus send step (``-1``: never arrived), where
-  a message *arrives* in the channel's sense when the receiver holds it and it is at
-  least ``tau`` old: ``max(network delay, tau)``, the scenario's delay realized on top of
-  the network's own; ``network_delay(edge, k)`` is the network's own part (steps) and
+  ``message_delay(edge, k)`` = the step the receiver handed the message to its node minus
+  the send step (``-1``: never arrived, or dropped by the emulated channel), where the
+  receiver holds a message until its stamp plus the channel's delay
+  (:mod:`predsync.live.inbox`): ``max(network delay, tau)`` over the real network, the
+  drawn delay wherever the real network was on time with ``--emulate``;
+  ``network_delay(edge, k)`` is the network's own part (steps) and
   ``arrival_latency(edge, k)`` its wall-clock latency (receive minus source time, s);
   per receiving step ``deadline_miss``, ``fill`` and ``message_age``;
-* per node and step, ``compute_time`` and ``step_lateness`` (seconds).
+* per node and step, ``compute_time``, ``step_lateness``, ``clock_offset`` (the estimated
+  exosystem clock minus the node's), ``clock_drift`` (its drift, ppm) and ``step_deadline``
+  (the deadline on this host's wall clock, seconds from the exosystem's deadline of step 0).
 
-Rows of a process that died are ``nan`` from its last logged step on.
+A run that stopped early is merged up to its last complete step (the ``run`` given is
+prepared for it, :func:`last_complete_step`); rows of a process that died before are
+``nan`` from its last logged step on, and the metrics are over the agents that ran
+(:meth:`LiveResult.metrics`).
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from predsync.live.log import load_log, log_path
 if TYPE_CHECKING:
     from predsync.simulation.prepared import PreparedRun
 
-__all__ = ["LiveResult", "merge", "merge_logs", "load_logs"]
+__all__ = ["LiveResult", "merge", "merge_logs", "load_logs", "last_complete_step"]
 
 
 @dataclass(eq=False)
@@ -58,6 +65,12 @@ class LiveResult:
         Per edge and receiving step (``message_age`` ``-1`` before the first message).
     compute_time, step_lateness : (N+1, K+1) arrays
         Per node ``0..N`` and step, seconds (``nan`` for a step not run).
+    clock_offset, clock_drift, step_deadline : (N+1, K+1) arrays
+        Per node and step: the estimated exosystem clock minus the node's when step ``k``
+        was due (s), its estimated drift (ppm), and the deadline of step ``k`` on the host's
+        wall clock minus the exosystem's deadline of step 0 (s; ``nan``: not run). On hosts
+        whose wall clocks agree (one machine, namespaces), ``step_deadline[i] -
+        step_deadline[0]`` is the error of node ``i``'s clock alignment.
     status : dict ``{node: str}``
         Each log's final status.
     steps_done : dict ``{node: int}``
@@ -82,6 +95,30 @@ class LiveResult:
     steps_done: dict[int, int]
     measurements: dict[int, np.ndarray] = field(default_factory=dict)
     attrs: dict[str, Any] = field(default_factory=dict)
+    clock_offset: np.ndarray | None = None
+    clock_drift: np.ndarray | None = None
+    step_deadline: np.ndarray | None = None
+
+    @property
+    def ran(self) -> list[int]:
+        """The agents that ran every step of the result (a dead one's rows are missing)."""
+        K = self.result.steps
+        return [i for i in range(1, self.result.scenario.N + 1) if self.steps_done[i] > K]
+
+    def metrics(self) -> dict[str, Any]:
+        """:meth:`SimulationResult.metrics` over the agents that ran (:attr:`ran`)."""
+        import copy
+
+        res = self.result
+        ran = self.ran
+        if len(ran) == res.scenario.N:
+            return res.metrics()
+        part = copy.copy(res)
+        idx = [i - 1 for i in ran]
+        part.e = res.e[:, idx]
+        if res.xi is not None:
+            part.xi = res.xi[:, idx]
+        return part.metrics()
 
     def certificate(self) -> list[dict[str, Any]]:
         """Per edge: delay, realized delays, misses, fills, max age, exact-from, ``T``.
@@ -168,6 +205,23 @@ class LiveResult:
             self.step_lateness,
             {"long_name": "start of step k minus its deadline t0 + k period", "units": "s"},
         )
+        for name, arr, long_name, units in (
+            (
+                "clock_offset",
+                self.clock_offset,
+                "estimated exosystem clock minus the node's when step k was due (time transfer)",
+                "s",
+            ),
+            ("clock_drift", self.clock_drift, "estimated drift of that offset", "1e-6"),
+            (
+                "step_deadline",
+                self.step_deadline,
+                "deadline of step k on the host's wall clock minus the exosystem's of step 0",
+                "s",
+            ),
+        ):
+            if arr is not None:
+                ds[name] = (("node", "k"), arr, {"long_name": long_name, "units": units})
         ds = ds.assign_coords(
             edge=("edge", np.arange(E, dtype=np.int32)),
             edge_from=("edge", edge_from),
@@ -203,6 +257,12 @@ def load_logs(log_dir: str | Path, N: int) -> dict[int, dict[str, np.ndarray]]:
     return logs
 
 
+def last_complete_step(logs: dict[int, dict[str, np.ndarray]], nodes=None) -> int:
+    """The last step every node of ``nodes`` (default all) completed (``-1``: none)."""
+    nodes = sorted(logs) if nodes is None else nodes
+    return min(int(logs[n]["steps_done"]) for n in nodes) - 1
+
+
 def merge_logs(log_dir: str | Path, run: PreparedRun, *args: Any, **kwargs: Any) -> LiveResult:
     """:func:`merge` of the logs in ``log_dir``."""
     return merge(load_logs(log_dir, run.scenario.N), run, *args, **kwargs)
@@ -219,20 +279,22 @@ def merge(
     """Merge the logs ``{node: arrays}`` of a live run of ``run`` (:func:`load_logs`).
 
     ``run`` is the scenario as the launcher prepared it
-    (:func:`predsync.simulation.prepared.prepare`: its steps, design and analysis).
-    ``engine`` is what the result says ran (:data:`predsync.core.vocabulary.RESULT_ENGINES`):
-    ``"live"``, or ``"replay"`` for the logs of :func:`predsync.live.replay.replay`.
+    (:func:`predsync.simulation.prepared.prepare`: its design and analysis), for the steps
+    to merge: ``run.steps`` may be fewer than the logs hold (a run that stopped early is
+    merged up to its last complete step). ``engine`` is what the result says ran
+    (:data:`predsync.core.vocabulary.RESULT_ENGINES`): ``"live"``, or ``"replay"`` for the
+    logs of :func:`predsync.live.replay.replay`.
     """
     from predsync.simulation.results import SimulationResult, regulated_output
 
     scenario, design, analysis = run.scenario, run.design, run.analysis
     K, N, q = run.steps, scenario.N, scenario.q
+    done = {n: min(int(lg["steps_done"]), K + 1) for n, lg in logs.items()}
 
     def rows(arr: np.ndarray | None, n: int, shape: tuple) -> np.ndarray:
         out = np.full((K + 1, *shape), np.nan)
         if arr is not None:
-            done = int(logs[n]["steps_done"])
-            out[:done] = arr[:done]
+            out[: done[n]] = arr[: done[n]]
         return out
 
     v = rows(logs[0].get("v"), 0, (q,))
@@ -276,32 +338,44 @@ def merge(
     age = np.full((E, K + 1), -1, dtype=np.int64)
     index = {edge: n for n, edge in enumerate(edges)}
     network = np.full((E, K + 1), np.nan)
-    tau = scenario.delays()
     for i in range(1, N + 1):
         lg = logs[i]
-        for src, stamp, arrival, recv_ns, src_ns in lg["rx"]:
+        rx = lg["rx"].reshape(-1, 6)
+        for src, stamp, seen, delivered, recv_ns, src_ns in rx:
             e_ = index[(int(src), i)]
-            if 0 <= stamp <= K:
-                # the channel holds a message until its stamp plus the nominal delay
-                delay[e_, stamp] = max(arrival - stamp, tau[(int(src), i)])
-                network[e_, stamp] = arrival - stamp
+            if 0 <= stamp <= K and seen <= K:
+                # handed to the node at `delivered` (held until the channel's delay;
+                # -1: dropped by the emulated channel), within the steps merged
+                if 0 <= delivered <= K:
+                    delay[e_, stamp] = delivered - stamp
+                network[e_, stamp] = seen - stamp
                 latency[e_, stamp] = (recv_ns - src_ns) / 1e9
-        done = int(lg["steps_done"])
-        if done == 0:
+        d = done[i]
+        if d == 0:
             continue
         for j in [ed.source for ed in scenario.in_edges(i)]:
             e_ = index[(j, i)]
-            miss[e_, :done] = lg[f"miss_{j}"][:done]
-            fill[e_, :done] = lg[f"fill_{j}"][:done]
-            used = lg[f"used_{j}"][:done]
-            kk = np.arange(done)
-            age[e_, :done] = np.where(used >= 0, kk - used, -1)
+            miss[e_, :d] = lg[f"miss_{j}"][:d]
+            fill[e_, :d] = lg[f"fill_{j}"][:d]
+            used = lg[f"used_{j}"][:d]
+            kk = np.arange(d)
+            age[e_, :d] = np.where(used >= 0, kk - used, -1)
     compute = np.full((N + 1, K + 1), np.nan)
     late = np.full((N + 1, K + 1), np.nan)
+    offset = np.full((N + 1, K + 1), np.nan)
+    drift = np.full((N + 1, K + 1), np.nan)
+    deadline = np.full((N + 1, K + 1), np.nan)
+    t_ref = logs[0].get("due_ns")
+    ref = int(t_ref[0]) if t_ref is not None and done[0] > 0 else None
     for n, lg in logs.items():
-        done = int(lg["steps_done"])
-        compute[n, :done] = lg["compute_ns"][:done] / 1e9
-        late[n, :done] = lg["lateness_ns"][:done] / 1e9
+        d = done[n]
+        compute[n, :d] = lg["compute_ns"][:d] / 1e9
+        late[n, :d] = lg["lateness_ns"][:d] / 1e9
+        if "clock_offset_ns" in lg:
+            offset[n, :d] = lg["clock_offset_ns"][:d] / 1e9
+            drift[n, :d] = lg["clock_drift_ppb"][:d] / 1e3
+        if "due_ns" in lg and ref is not None:
+            deadline[n, :d] = (lg["due_ns"][:d] - ref) / 1e9
     return LiveResult(
         result=result,
         edges=edges,
@@ -320,4 +394,7 @@ def merge(
         },
         steps_done={n: int(lg["steps_done"]) for n, lg in logs.items()},
         attrs=dict(attrs or {}),
+        clock_offset=offset,
+        clock_drift=drift,
+        step_deadline=deadline,
     )

@@ -30,7 +30,18 @@ from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import float64, int64, sequence, uint32
 from cyclonedds.qos import Policy, Qos
 
-__all__ = ["ROS_PACKAGE", "Window", "topic_name", "edge_qos", "to_window", "payload"]
+__all__ = [
+    "ROS_PACKAGE",
+    "Window",
+    "ClockSync",
+    "topic_name",
+    "CLOCK_REQUEST",
+    "clock_reply_topic",
+    "edge_qos",
+    "clock_qos",
+    "to_window",
+    "payload",
+]
 
 #: the ROS 2 package of the message definitions (``msg/Window.msg``)
 ROS_PACKAGE = "predsync_msgs"
@@ -51,6 +62,38 @@ class Window(IdlStruct, typename=f"{ROS_PACKAGE}::msg::dds_::Window_"):
     else:
         shape: sequence[uint32]
         data: sequence[float64]
+
+
+@dataclass
+class ClockSync(IdlStruct, typename=f"{ROS_PACKAGE}::msg::dds_::ClockSync_"):
+    """One two-way time transfer (``msg/ClockSync.msg``, :mod:`predsync.live.timesync`)."""
+
+    node: uint32
+    seq: uint32
+    t1: int64
+    t2: int64
+    t3: int64
+
+
+#: the topic on which agents ask the exosystem for its time (ROS 2: ``/predsync/clock/request``)
+CLOCK_REQUEST = "rt/predsync/clock/request"
+
+
+def clock_reply_topic(i: int) -> str:
+    """The topic of the exosystem's answers to agent ``i`` (``/predsync/clock/reply_<i>``)."""
+    return f"rt/predsync/clock/reply_{i}"
+
+
+def clock_qos() -> Qos:
+    """Best effort, volatile, keep-last 8, XCDR1: a late exchange is worthless (its round
+    trip is long, :class:`~predsync.live.timesync.OffsetEstimator` discards it), a lost one
+    is replaced by the next."""
+    return Qos(
+        Policy.Reliability.BestEffort,
+        Policy.Durability.Volatile,
+        Policy.History.KeepLast(8),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
 
 
 def topic_name(j: int, i: int) -> str:

@@ -102,7 +102,7 @@ def replay(
             receiver = procs[r].receiver
             assert receiver is not None  # messages go to agents, which all have one
             receiver.deliver(n, s, value, arrival=arrival)
-            procs[r].log.received(n, s, arrival, 0, 0)
+            procs[r].log.received(n, s, arrival, arrival, 0, 0)
         for n, proc in procs.items():
             proc.step(k, senders[n])
             proc.log.steps_done = k + 1

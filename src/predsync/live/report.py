@@ -120,6 +120,8 @@ def write_report(session, out: str | Path) -> Path:
     for r in live.certificate():
         lo, hi = r["delay_min"], r["delay_max"]
         r["realized"] = None if lo is None else (f"{lo}" if lo == hi else f"{lo}..{hi}")
+        if r["not_arrived"]:
+            r["realized"] = f"{r['realized'] or '-'}, {r['not_arrived']} lost"
         k0 = r["prediction_exact_from"]
         r["exact"] = None if r["edge"].startswith("0->") else ("never" if k0 is None else k0)
         rows.append(r)
@@ -143,7 +145,10 @@ def write_report(session, out: str | Path) -> Path:
         else f"{session.usage_mismatches} (edge, step) entries used another message"
     )
     late = int(np.sum(live.step_lateness >= a["live_period_s"]))
-    crashes = "; ".join(c.describe() for c in session.outcome.crashes)
+    crashes = "; ".join(
+        [c["text"] for c in session.crashes]
+        or ([c.describe() for c in session.outcome.crashes] if session.outcome else [])
+    )
     headline = [
         f"{session.processes} processes over Cyclone DDS ({a['live_network']}, domain "
         f"{session.domain}), period {a['live_period_s'] * 1e3:g} ms, K = {res.steps}",
@@ -187,7 +192,8 @@ def write_report(session, out: str | Path) -> Path:
             ("network", a["live_network"]),
             ("domain", str(session.domain)),
             ("scheduling", a.get("live_scheduling", "normal")),
-            ("discovery", f"{session.outcome.discovery_s:.2g} s"),
+            ("status", getattr(session, "status", "completed")),
+            ("discovery", f"{a.get('live_discovery_s', float('nan')):.2g} s"),
         ],
         files=["live.nc", "live.csv", "logs/"],
     )

@@ -5,7 +5,12 @@ The process joins the run's domain with one participant, creates the edge topics
 every reader its writer (publication- and subscription-matched status, waited for on a
 DDS wait set: never a sleep). Received samples are taken as they come while the process
 waits for its next deadline, each with its wall-clock receive time and the sender's
-source timestamp.
+source timestamp. With ``clock="server"`` (the exosystem) or ``"client"`` (an agent) it
+also carries the time transfer of :mod:`predsync.live.timesync`.
+
+:func:`host_config` is the Cyclone configuration of one host of a run (its address, every
+host as a unicast peer, multicast off); :func:`loopback_config` the one of a run on this
+host alone.
 
 Examples
 --------
@@ -36,7 +41,7 @@ import random
 import socket
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -57,7 +62,17 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from predsync.core.errors import PredsyncError
-from predsync.live.messages import Window, edge_qos, payload, to_window, topic_name
+from predsync.live.messages import (
+    CLOCK_REQUEST,
+    ClockSync,
+    Window,
+    clock_qos,
+    clock_reply_topic,
+    edge_qos,
+    payload,
+    to_window,
+    topic_name,
+)
 
 __all__ = [
     "MAX_DOMAIN",
@@ -67,13 +82,23 @@ __all__ = [
     "pick_domain",
     "claim_domain",
     "loopback_config",
+    "host_config",
     "check_config",
+    "MAX_PER_HOST",
 ]
 
 #: the largest domain id whose ports fit (Cyclone: 7400 + 250 * domain + ... < 65536)
 MAX_DOMAIN = 232
-#: the largest participant index the loopback configuration allows in one domain
-MAX_PARTICIPANTS = 119
+#: the largest participant index of one host in one domain (index 120 would take the ports
+#: of the next domain: 7400 + 250 (d + 1); Cyclone does not check)
+MAX_PARTICIPANT_INDEX = 119
+#: processes of one run on one host: the index range covers them with two to spare (two
+#: processes that start together can each take half of an index's port pair)
+MAX_PER_HOST = MAX_PARTICIPANT_INDEX - 2
+#: Cyclone's default participant lease (s); a run uses at least this
+DEFAULT_LEASE_S = 10.0
+#: seconds between a waiting node's reports of what is not matched yet
+PROGRESS_S = 5.0
 
 
 def _discovery_port(domain: int, index: int = 0) -> int:
@@ -140,15 +165,40 @@ def pick_domain(rng: random.Random | None = None) -> Domain:
     raise PredsyncError("--domain: every DDS domain 1..232 is in use on this host")
 
 
-def loopback_config(processes: int) -> str:
-    """The shipped loopback configuration, with a participant index range for ``processes``."""
-    if processes > MAX_PARTICIPANTS:
+def host_config(
+    address: str, peers: list[str], max_per_host: int, lease_s: float = DEFAULT_LEASE_S
+) -> str:
+    """The Cyclone DDS configuration of one host of a run (XML text).
+
+    ``address``: the interface this host's participants use; ``peers``: every host's
+    address (this one included); ``max_per_host``: processes on the most populated host
+    (the participant index range, the same on every host); ``lease_s``: the participant
+    lease (a node silent for longer is unmatched).
+
+    Examples
+    --------
+    >>> xml = host_config("10.0.0.2", ["10.0.0.1", "10.0.0.2"], 4)
+    >>> '<NetworkInterface address="10.0.0.2"/>' in xml, xml.count("<Peer "), "10</Max" in xml
+    (True, 2, True)
+    """
+    if max_per_host > MAX_PER_HOST:
         raise PredsyncError(
-            f"agents: a loopback run holds at most {MAX_PARTICIPANTS} processes per DDS domain, "
-            f"this one needs {processes}"
+            f"hosts: at most {MAX_PER_HOST} processes of a run fit on one host in one DDS "
+            f"domain (Cyclone's participant indices 0..{MAX_PARTICIPANT_INDEX}), this run "
+            f"puts {max_per_host} on one; spread them over more hosts"
         )
-    text = resources.files("predsync.live").joinpath("cyclonedds-loopback.xml").read_text()
-    return text.replace("{max_participant_index}", str(max(processes + 2, 10)))
+    text = resources.files("predsync.live").joinpath("cyclonedds-host.xml").read_text()
+    return (
+        text.replace("{address}", address)
+        .replace("{peers}", "".join(f'<Peer address="{p}"/>' for p in peers))
+        .replace("{max_participant_index}", str(max(max_per_host + 2, 10)))
+        .replace("{lease}", f"{max(lease_s, DEFAULT_LEASE_S):g}s")
+    )
+
+
+def loopback_config(processes: int, lease_s: float = DEFAULT_LEASE_S) -> str:
+    """The configuration of a run on this host alone: every packet on 127.0.0.1."""
+    return host_config("127.0.0.1", ["127.0.0.1"], processes, lease_s)
 
 
 def check_config(uri: str, domain: int) -> None:
@@ -203,10 +253,21 @@ class Transport:
         This process's node id.
     out_edges, in_edges : mapping ``{peer: bound}``
         The edges' design bounds ``tau_bar`` (history depth, :func:`edge_qos`).
+    clock : ``"server"``, ``"client"`` or None
+        The time transfer's endpoints: the exosystem's (a reader of every agent's requests,
+        a writer of each agent's replies) or an agent's (a request writer, a reply reader).
+    agents : sequence of int
+        The server's clients.
     """
 
     def __init__(
-        self, domain: int, node: int, out_edges: Mapping[int, int], in_edges: Mapping[int, int]
+        self,
+        domain: int,
+        node: int,
+        out_edges: Mapping[int, int],
+        in_edges: Mapping[int, int],
+        clock: str | None = None,
+        agents: Sequence[int] = (),
     ) -> None:
         self.node = node
         try:
@@ -236,6 +297,29 @@ class Transport:
             self.readers[j] = rd
             self._conds[j] = cond = ReadCondition(rd, mask)
             self.waitset.attach(cond)
+        self.clock = clock
+        self.agents = [int(a) for a in agents]
+        self.clock_reader: DataReader | None = None
+        self.clock_writers: dict[int, DataWriter] = {}
+        if clock is not None:
+            cq = clock_qos()
+            if clock == "server":
+                ask, answer = CLOCK_REQUEST, {a: clock_reply_topic(a) for a in self.agents}
+            else:
+                ask, answer = clock_reply_topic(node), {0: CLOCK_REQUEST}
+            crd: DataReader = DataReader(dp, Topic(dp, ask, ClockSync, qos=cq), qos=cq)  # type: ignore[arg-type]
+            rd = crd
+            rd.set_status_mask(DDSStatus.SubscriptionMatched)
+            self._matched.attach(rd)
+            self.clock_reader = rd
+            self._conds[-1] = cond = ReadCondition(rd, mask)
+            self.waitset.attach(cond)
+            for a, name in answer.items():
+                topic: Topic = Topic(dp, name, ClockSync, qos=cq)  # type: ignore[arg-type]
+                cw = DataWriter(dp, topic, qos=cq)
+                cw.set_status_mask(DDSStatus.PublicationMatched)
+                self._matched.attach(cw)
+                self.clock_writers[a] = cw
 
     def unmatched(self) -> list[str]:
         """The edges not matched yet, as ``"j->i"``."""
@@ -249,18 +333,40 @@ class Transport:
             for j, rd in self.readers.items()
             if rd.get_subscription_matched_status().current_count < 1
         ]
+        rd = self.clock_reader
+        if rd is not None:
+            want = len(self.agents) if self.clock == "server" else 1
+            got = rd.get_subscription_matched_status().current_count
+            if got < want:
+                out.append(f"clock ({got} of {want} {'agents' if want > 1 else 'exosystem'})")
+            out += [
+                f"clock->{a}"
+                for a, w in self.clock_writers.items()
+                if w.get_publication_matched_status().current_count < 1
+            ]
         return out
 
-    def wait_matched(self, timeout_s: float) -> None:
-        """Block until every edge is matched; :class:`PredsyncError` after ``timeout_s``."""
-        end = time.monotonic() + timeout_s
+    def wait_matched(
+        self, timeout_s: float, progress: Callable[[list[str]], None] | None = None
+    ) -> None:
+        """Block until every edge is matched; :class:`PredsyncError` after ``timeout_s``.
+
+        ``progress(missing)`` is called every :data:`PROGRESS_S` seconds while waiting.
+        """
+        t0 = time.monotonic()
+        end = t0 + timeout_s
+        told = t0
         while missing := self.unmatched():
-            left = end - time.monotonic()
+            now = time.monotonic()
+            left = end - now
             if left <= 0:
                 raise PredsyncError(
                     f"node {self.node}: DDS discovery did not match edge(s) "
                     f"{', '.join(missing)} within {timeout_s:g} s"
                 )
+            if progress is not None and now - told >= PROGRESS_S:
+                told = now
+                progress(missing)
             self._matched.wait(int(min(left, 0.5) * 1e9))
 
     def send(self, k: int, outbox: Mapping) -> None:
@@ -285,12 +391,27 @@ class Transport:
         return out
 
     def poll(self, timeout_ns: int) -> list[Received]:
-        """Wait up to ``timeout_ns`` for data, then take everything that has arrived."""
-        if self.readers:
+        """Wait up to ``timeout_ns`` for data, then take every edge sample that has arrived
+        (time-transfer samples wait for :meth:`take_clock`)."""
+        if self.readers or self.clock_reader is not None:
             self.waitset.wait(max(int(timeout_ns), 0))
         else:
             time.sleep(max(timeout_ns, 0) / 1e9)
         return self.take()
+
+    def take_clock(self) -> list[ClockSync]:
+        """The time-transfer samples that have arrived (requests or replies)."""
+        if self.clock_reader is None:
+            return []
+        return [
+            s
+            for s in self.clock_reader.take(N=256)
+            if getattr(getattr(s, "sample_info", None), "valid_data", False)
+        ]
+
+    def send_clock(self, to: int, sample: ClockSync) -> None:
+        """Write a time-transfer sample: a reply to agent ``to`` (server), a request (client)."""
+        self.clock_writers[to].write(sample)
 
     def close(self) -> None:
         """Delete the participant and everything in it."""
@@ -301,6 +422,8 @@ class Transport:
         self._conds.clear()
         self.readers.clear()
         self.writers.clear()
+        self.clock_writers.clear()
+        self.clock_reader = None
         with contextlib.suppress(Exception):
             dp.__del__()  # deletes the participant and every entity in it, now
         del self.participant
