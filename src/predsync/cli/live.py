@@ -284,13 +284,15 @@ def format_text(session, scenario) -> str:
     hosts = opts.get("hosts", {})
     many = hosts.get("source") is not None
     on = f" on {len(hosts.get('hosts', []))} hosts" if many else ""
+    K = opts.get("steps", res.steps)
+    partial = "" if res.steps == K else f" (result up to step {res.steps})"
     where = (
         f"domain {session.domain}" if many else f"{a.get('live_network')}, domain {session.domain}"
     )
     lines = [
         f"{scenario.name} live: {session.processes} processes{on} over Cyclone DDS ({where}), "
-        f"period {a['live_period_s'] * 1e3:g} ms, K = {res.steps}",
-        f"  {session.status}; method {res.method}, {res.controller} feedback, receive "
+        f"period {a['live_period_s'] * 1e3:g} ms, K = {K}",
+        f"  {session.status}{partial}; method {res.method}, {res.controller} feedback, receive "
         f"{a['live_receive']}; discovery {outcome.get('discovery_s', float('nan')):.2g} s, "
         f"run {outcome.get('run_s', float('nan')):.3g} s",
     ]

@@ -241,7 +241,13 @@ class NodeProcess:
             os.environ["CYCLONEDDS_URI"] = run["dds_config"]
         clock = None if not run.get("align", False) else ("client" if self.is_agent else "server")
         self.transport = transport = Transport(
-            int(run["domain"]), self.id, self.out_bounds, self.in_bounds, clock, self.agents
+            int(run["domain"]),
+            self.id,
+            self.out_bounds,
+            self.in_bounds,
+            clock,
+            self.agents,
+            int(run.get("stall_periods", 0)),
         )
         transport.wait_matched(
             float(run.get("discovery_timeout", 60.0)),
@@ -435,7 +441,7 @@ class NodeProcess:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``agent -`` (spec on stdin) or ``agent SPEC.json``: one node of a live run."""
+    """``agent - [LABEL...]`` (spec on stdin) or ``agent SPEC.json``: one node of a live run."""
     argv = sys.argv[1:] if argv is None else argv
     die_with_parent()
     signal.signal(signal.SIGTERM, _on_signal)

@@ -19,11 +19,12 @@ runs where (docs/live.md#hosts)::
     1 = "car1"
     rest = ["car1"]                      # nodes not named, round robin (default: first host)
 
-``{cmd}`` is the node's command line. As a word of its own it stands for the command's
-words (``ip netns exec rsu python -m predsync.live.agent -``); inside a word it is the
-command line quoted for a shell (``sh -c '{cmd}'``). A node reads its spec and the start and
-stop commands on stdin and answers on stdout, so any command that carries both works
-(``ssh`` and ``ip netns exec`` alike); the launcher writes each host's Cyclone DDS
+``{cmd}`` is the node's command line. As an unquoted word of its own it stands for the
+command's words (``ip netns exec rsu python -m predsync.live.agent -``); anywhere else it is
+the command line quoted for a shell (``sh -c '{cmd}'``). Over ``ssh`` the remote shell joins
+the words again, so the interpreter's path (``python``) should have no spaces. A node reads
+its spec and the start and stop commands on stdin and answers on stdout, so any command that
+carries both works (``ssh`` and ``ip netns exec`` alike); the launcher writes each host's Cyclone DDS
 configuration (:func:`predsync.live.transport.host_config`: its address, every host's
 address as a unicast peer, multicast off) into the spec.
 
@@ -52,6 +53,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import re
 import shlex
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -63,6 +65,7 @@ from predsync.core.errors import PredsyncError
 __all__ = ["Host", "HostPlan", "this_host", "load_hosts", "parse_hosts", "hosts_toml"]
 
 HOST_KEYS = ("name", "address", "command", "python")
+_MARK = "\x00cmd\x00"
 TOP_KEYS = ("hosts", "placement", "test_hosts")
 
 
@@ -76,14 +79,19 @@ class Host:
     python: str | None = None
 
     def argv(self, cmd: list[str]) -> list[str]:
-        """``cmd`` started on this host (the words of :attr:`command` around it)."""
-        out: list[str] = []
-        for word in shlex.split(self.command):
-            if word == "{cmd}":
-                out += cmd
-            else:
-                out.append(word.replace("{cmd}", shlex.join(cmd)))
-        return out
+        """``cmd`` started on this host (the words of :attr:`command` around it).
+
+        ``{cmd}`` as an unquoted word of its own stands for the words of ``cmd``; anywhere
+        else (``sh -c '{cmd}'``) for ``cmd`` joined into one shell-quoted line.
+        """
+        if re.search(r"(^|\s)\{cmd\}(\s|$)", self.command):
+            words = shlex.split(self.command.replace("{cmd}", _MARK))
+            out: list[str] = []
+            for word in words:
+                out += cmd if word == _MARK else [word]
+            return out
+        line = shlex.join(cmd)
+        return [w.replace(_MARK, line) for w in shlex.split(self.command.replace("{cmd}", _MARK))]
 
     @property
     def local(self) -> bool:

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import selectors
 import signal
@@ -59,18 +60,21 @@ START_LEAD_S = 0.3
 START_LEAD_PER_PROCESS_S = 0.005
 #: seconds a node has after STOP before SIGTERM, and after SIGTERM before SIGKILL
 STOP_GRACE_S = 1.0
+#: a node stalled this long (s) loses no message (history depth, messages.edge_qos)
+STALL_COVER_S = 1.0
 #: signals that interrupt the launcher
 INTERRUPTS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def agent_command(python: str | None = None) -> list[str]:
-    """The command line of one node process: ``python -m predsync.live.agent -``.
+def agent_command(python: str | None = None, label: str = "") -> list[str]:
+    """The command line of one node process: ``python -m predsync.live.agent - [LABEL]``.
 
     The process reads its spec on stdin and imports only what a deployed node needs (the
     node classes, the live runtime, numpy and Cyclone DDS), not the design, analysis or
     result code and their scientific libraries, so that it starts fast (a test guards this).
+    ``label`` (``node=3 run=DIR``, ignored by the node) names the process in ``ps``.
     """
-    return [python or sys.executable, "-m", "predsync.live.agent", "-"]
+    return [python or sys.executable, "-m", "predsync.live.agent", "-", *label.split()]
 
 
 def discovery_timeout_s(processes: int) -> float:
@@ -238,6 +242,7 @@ class LiveRun:
             "crash": {str(k): s for k, s in c.crash.items()},
             "priority": c.priority,
             "hold": True,
+            "stall_periods": int(math.ceil(STALL_COVER_S * 1e9 / c.period_ns)),
             "align": c.align,
             "agents": sorted(m for m in self.specs if m != 0),
             "clock_error": {str(k): list(v) for k, v in c.clock_errors.items()},
@@ -265,7 +270,7 @@ class LiveRun:
             self._err[n] = err
             host = self.hosts.host_of(n)
             p = subprocess.Popen(
-                self.hosts.argv(n, agent_command(host.python)),
+                self.hosts.argv(n, agent_command(host.python, f"node={n} run={c.log_dir}")),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=err,

@@ -205,7 +205,7 @@ class LiveResult:
             self.step_lateness,
             {"long_name": "start of step k minus its deadline t0 + k period", "units": "s"},
         )
-        for name, arr, long_name, units in (
+        extra: tuple[tuple[str, np.ndarray | None, str, str], ...] = (
             (
                 "clock_offset",
                 self.clock_offset,
@@ -219,9 +219,10 @@ class LiveResult:
                 "deadline of step k on the host's wall clock minus the exosystem's of step 0",
                 "s",
             ),
-        ):
-            if arr is not None:
-                ds[name] = (("node", "k"), arr, {"long_name": long_name, "units": units})
+        )
+        for name, values, long_name, units in extra:
+            if values is not None:
+                ds[name] = (("node", "k"), values, {"long_name": long_name, "units": units})
         ds = ds.assign_coords(
             edge=("edge", np.arange(E, dtype=np.int32)),
             edge_from=("edge", edge_from),

@@ -101,16 +101,21 @@ def topic_name(j: int, i: int) -> str:
     return f"rt/predsync/edge_{j}_{i}"
 
 
-def edge_qos(bound: int) -> Qos:
-    """Reliable, volatile, keep-last ``max(bound + 2, MIN_DEPTH)``, XCDR1.
+def edge_qos(bound: int, stall: int = 0) -> Qos:
+    """Reliable, volatile, keep-last ``max(bound + 2, stall + 1, MIN_DEPTH)``, XCDR1.
 
     A message stamped ``s`` is used at ``s + tau_bar`` at the latest (``playout``), so at
     most ``tau_bar + 1`` messages of an edge are in flight; the depth covers them with room.
+    A node stalled for ``D`` periods (a stopped process, a starved CPU, a network outage)
+    loses none of its messages if writer and reader keep ``D + 1``: a stall of ``D`` periods
+    spans ``D + 1`` writes, and keep-last overwrites the oldest without telling anyone. The
+    depth covers a stall of ``max(tau_bar + 1, stall)`` periods (docs/live.md#faults); the
+    writer never blocks on it (keep-last), so one stalled node delays no other.
     """
     return Qos(
         Policy.Reliability.Reliable(max_blocking_time=100_000_000),
         Policy.Durability.Volatile,
-        Policy.History.KeepLast(max(int(bound) + 2, MIN_DEPTH)),
+        Policy.History.KeepLast(max(int(bound) + 2, int(stall) + 1, MIN_DEPTH)),
         Policy.DataRepresentation(use_cdrv0_representation=True),
     )
 

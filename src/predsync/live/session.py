@@ -44,6 +44,8 @@ STATUS_EXIT = {"completed": 0, "node-failed": 2}
 MISS_LIMIT = 0.01
 #: a node whose steps began this many periods late (and at least 50 ms) stalled
 STALL_PERIODS = 5
+#: stall lines in a summary (the worst first)
+MAX_STALL_LINES = 5
 LOCK_NAME = ".predsync-live.lock"
 
 
@@ -117,6 +119,7 @@ class LiveSession:
     real_misses: int = 0
     messages_due: int = 0
     stalls: list[str] = field(default_factory=list)
+    run: PreparedRun | None = None
 
     @property
     def crashes(self) -> list[dict[str, Any]]:
@@ -483,15 +486,18 @@ def _finish(out: Path, run: PreparedRun, options: dict, outcome, domain: int) ->
     mismatches = usage_mismatches(live, replayed)
     live.attrs["replay_max_abs_difference"] = diff
     live.attrs["replay_usage_mismatches"] = mismatches
-    real, due = _real_misses(live, part, bool(options.get("emulate")))
+    due_mask, real_mask = miss_masks(live, part, bool(options.get("emulate")))
+    real, due = int(real_mask.sum()), int(due_mask.sum())
     stalls = _stalls(live, int(options["period_ns"]))
     live.attrs["live_deadline_misses_beyond_channel"] = int(real)
     live.attrs["live_messages_due"] = int(due)
     live.attrs["live_stalls"] = "; ".join(stalls) or "none"
     live.attrs["live_metrics_agents"] = " ".join(map(str, live.ran))
     files = [live.to_netcdf(out / "live.nc"), live.result.to_csv(out / "live.csv")]
-    return LiveSession(outcome, live, replayed, diff, files, domain, processes, mismatches,
-                       status, out, options, real, due, stalls)  # fmt: skip
+    session = LiveSession(outcome, live, replayed, diff, files, domain, processes, mismatches,
+                          status, out, options, real, due, stalls)  # fmt: skip
+    session.run = part
+    return session
 
 
 def _attrs(options: dict, status: str, k_last: int) -> dict[str, Any]:
@@ -526,15 +532,18 @@ def _attrs(options: dict, status: str, k_last: int) -> dict[str, Any]:
     }
 
 
-def _real_misses(live, run: PreparedRun, emulate: bool) -> tuple[int, int]:
-    """Deadline misses the channel (emulated or ideal) does not explain, and messages due.
+def miss_masks(live, run: PreparedRun, emulate: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(due, missed)``, ``(E, K+1)`` bool: where a message was due at its receiver's step
+    and the channel (emulated or ideal) would have delivered it in time, and where, of
+    those, it had not arrived -- the deadline misses the channel does not explain.
 
-    At step ``k`` of receiver ``i`` the message stamped ``k - tau_bar`` is due; the channel
-    explains its absence when it drew a delay beyond ``tau_bar`` or a loss.
+    At step ``k`` of receiver ``i`` the message stamped ``k - tau_bar`` is due (steps the
+    receiver ran); the channel explains its absence when it drew a delay beyond ``tau_bar``
+    or a loss.
     """
     drawn = run.realization.message_delay if emulate else None
     K = run.steps
-    real = due = 0
+    due = np.zeros(live.deadline_miss.shape, dtype=bool)
     for e, (_, i) in enumerate(live.edges):
         tb = int(run.tau_bar[e])
         d = min(live.steps_done.get(i, 0), K + 1)
@@ -545,26 +554,31 @@ def _real_misses(live, run: PreparedRun, emulate: bool) -> tuple[int, int]:
         if drawn is not None:
             s = drawn[e, k - tb]
             ok = (s >= 0) & (s <= tb)
-        due += int(ok.sum())
-        real += int((live.deadline_miss[e, k] & ok).sum())
-    return real, due
+        due[e, k] = ok
+    return due, due & (live.deadline_miss > 0)
 
 
 def _stalls(live, period_ns: int) -> list[str]:
-    """``agent 2 stalled: steps 75..125 began up to 1.02 s late`` per stall."""
+    """Per node that stalled, one line: ``agent 2 stalled: steps 75..125 began up to 1.02 s
+    late`` (the worst stall; how many there were); at most :data:`MAX_STALL_LINES`."""
     late = live.step_lateness
     limit = max(STALL_PERIODS * period_ns / 1e9, 0.05)
-    out = []
+    found = []
     for n in range(late.shape[0]):
         bad = np.nonzero(late[n] >= limit)[0]
         if bad.size == 0:
             continue
         runs = np.split(bad, np.nonzero(np.diff(bad) > 1)[0] + 1)
+        worst = max(runs, key=lambda r: float(np.nanmax(late[n, r])))
         who = "the exosystem" if n == 0 else f"agent {n}"
-        for r in runs[:3]:
-            span = f"step {r[0]}" if r.size == 1 else f"steps {r[0]}..{r[-1]}"
-            worst = float(np.nanmax(late[n, r]))
-            out.append(f"{who} stalled: {span} began up to {worst:.3g} s late")
+        span = f"step {worst[0]}" if worst.size == 1 else f"steps {worst[0]}..{worst[-1]}"
+        top = float(np.nanmax(late[n, worst]))
+        more = f" (the worst of {len(runs)} stalls)" if len(runs) > 1 else ""
+        found.append((top, f"{who} stalled: {span} began up to {top:.3g} s late{more}"))
+    found.sort(key=lambda t: -t[0])
+    out = [text for _, text in found[:MAX_STALL_LINES]]
+    if len(found) > MAX_STALL_LINES:
+        out.append(f"... and {len(found) - MAX_STALL_LINES} more nodes stalled")
     return out
 
 

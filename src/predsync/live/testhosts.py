@@ -102,9 +102,9 @@ def _used_subnets() -> set[int]:
 
 def sweep() -> list[str]:
     """Remove the test hosts and bridges (``pst<pid>...``) of processes that are gone."""
-    links = _ip(["-o", "link", "show", "type", "bridge"], check=False)
+    links = _ip(["-o", "link"], check=False)
     found = [n for n in _namespaces() if re.fullmatch(r"pst\d+h\d+", n)]
-    found += re.findall(r"\d+: (pst\d+br)[:@]", links)
+    found += re.findall(r"\d+: (pst\d+(?:br|p\d+))[:@]", links)
     gone = []
     for name in found:
         m = re.match(r"pst(\d+)", name)
@@ -112,7 +112,9 @@ def sweep() -> list[str]:
         if not Path(f"/proc/{m.group(1)}").exists():
             gone.append(name)
     if gone:
-        cmds = [f"netns del {n}" if n[-1].isdigit() else f"link del {n}" for n in gone]
+        cmds = [
+            f"netns del {n}" if re.fullmatch(r"pst\d+h\d+", n) else f"link del {n}" for n in gone
+        ]
         _ip(["-force", "-batch", "-"], "\n".join(cmds) + "\n", check=False)
     return gone
 
@@ -215,7 +217,10 @@ class TestHosts:
             return
         t0 = time.monotonic()
         with _held_signals():
-            cmds = [f"netns del {ns}" for ns in self.names] + [f"link del {self.bridge}"]
+            # the bridge ports go with the namespaces only when the kernel gets to it:
+            # deleting them (their veth pairs) leaves the root namespace clean at once
+            cmds = [f"link del {p}" for p in self.ports]
+            cmds += [f"netns del {ns}" for ns in self.names] + [f"link del {self.bridge}"]
             _ip(["-force", "-batch", "-"], "\n".join(cmds) + "\n", check=False)
             self.created = False
         self.timings["down_s"] = time.monotonic() - t0
@@ -328,7 +333,11 @@ def remove_test_hosts(data: dict[str, Any], where: str) -> list[str]:
         if not re.fullmatch(r"ps[kt]\d+(h\d+|br)", n):
             raise PredsyncError(f"{where}: test_hosts names {n!r}, not a predsync test host")
     present = set(_namespaces())
-    cmds = [f"netns del {n}" for n in names if n in present] + [f"link del {bridge}"]
+    ports = re.findall(
+        rf"\d+: ({re.escape(bridge[:-2])}p\d+)[:@]", _ip(["-o", "link"], check=False)
+    )
+    cmds = [f"link del {p}" for p in ports]
+    cmds += [f"netns del {n}" for n in names if n in present] + [f"link del {bridge}"]
     with _held_signals():
         _ip(["-force", "-batch", "-"], "\n".join(cmds) + "\n", check=False)
     return [n for n in names if n in present]

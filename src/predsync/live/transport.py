@@ -258,6 +258,8 @@ class Transport:
         a writer of each agent's replies) or an agent's (a request writer, a reply reader).
     agents : sequence of int
         The server's clients.
+    stall : int
+        Periods of a stall that lose no message (history depth, :func:`edge_qos`).
     """
 
     def __init__(
@@ -268,6 +270,7 @@ class Transport:
         in_edges: Mapping[int, int],
         clock: str | None = None,
         agents: Sequence[int] = (),
+        stall: int = 0,
     ) -> None:
         self.node = node
         try:
@@ -284,13 +287,13 @@ class Transport:
         self._matched = WaitSet(dp)
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
         for r, bound in sorted(out_edges.items()):
-            qos = edge_qos(bound)
+            qos = edge_qos(bound, stall)
             w = DataWriter(dp, Topic(dp, topic_name(node, r), Window, qos=qos), qos=qos)
             w.set_status_mask(DDSStatus.PublicationMatched)
             self._matched.attach(w)
             self.writers[r] = w
         for j, bound in sorted(in_edges.items()):
-            qos = edge_qos(bound)
+            qos = edge_qos(bound, stall)
             rd = DataReader(dp, Topic(dp, topic_name(j, node), Window, qos=qos), qos=qos)
             rd.set_status_mask(DDSStatus.SubscriptionMatched)
             self._matched.attach(rd)
@@ -307,7 +310,7 @@ class Transport:
                 ask, answer = CLOCK_REQUEST, {a: clock_reply_topic(a) for a in self.agents}
             else:
                 ask, answer = clock_reply_topic(node), {0: CLOCK_REQUEST}
-            crd: DataReader = DataReader(dp, Topic(dp, ask, ClockSync, qos=cq), qos=cq)  # type: ignore[arg-type]
+            crd: DataReader = DataReader(dp, Topic(dp, ask, ClockSync, qos=cq), qos=cq)
             rd = crd
             rd.set_status_mask(DDSStatus.SubscriptionMatched)
             self._matched.attach(rd)
@@ -315,7 +318,7 @@ class Transport:
             self._conds[-1] = cond = ReadCondition(rd, mask)
             self.waitset.attach(cond)
             for a, name in answer.items():
-                topic: Topic = Topic(dp, name, ClockSync, qos=cq)  # type: ignore[arg-type]
+                topic: Topic = Topic(dp, name, ClockSync, qos=cq)
                 cw = DataWriter(dp, topic, qos=cq)
                 cw.set_status_mask(DDSStatus.PublicationMatched)
                 self._matched.attach(cw)
