@@ -24,9 +24,9 @@ command's words (``ip netns exec rsu python -m predsync.live.agent -``); anywher
 the command line quoted for a shell (``sh -c '{cmd}'``). Over ``ssh`` the remote shell joins
 the words again, so the interpreter's path (``python``) should have no spaces. A node reads
 its spec and the start and stop commands on stdin and answers on stdout, so any command that
-carries both works (``ssh`` and ``ip netns exec`` alike); the launcher writes each host's Cyclone DDS
-configuration (:func:`predsync.live.transport.host_config`: its address, every host's
-address as a unicast peer, multicast off) into the spec.
+carries both works (``ssh`` and ``ip netns exec`` alike); the launcher writes each host's
+Cyclone DDS configuration (:func:`predsync.live.transport.host_config`: its address, every
+host's address as a unicast peer, multicast off) into the spec.
 
 Examples
 --------
