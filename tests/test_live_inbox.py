@@ -163,3 +163,68 @@ def test_the_report_page_of_a_run(tmp_path):
     text = format_text(session, SC)
     assert "1->3 realized delays (steps x messages): 11 x49, 13 x1" in text
     assert "1->3    11        11..13       1      1       12           4    4" in text
+
+
+# -- the channel in front of the node (holding, emulation) and the log stream --------------
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_a_message_is_handed_over_at_the_later_of_its_arrival_and_its_drawn_step(data):
+    """Against the definition: release = max(arrival, stamp + d), d the edge's delay or the
+    drawn one (-1: dropped); take(k) hands over exactly the messages released by k."""
+    from predsync.live.inbox import Receiver
+
+    K = 30
+    tau = data.draw(st.integers(1, 5))
+    drawn = data.draw(st.lists(st.integers(-1, 8), min_size=K + 1, max_size=K + 1))
+    emulate = data.draw(st.booleans())
+    rx = Receiver([0], {0: tau}, {0: drawn} if emulate else None)
+    arrivals = {s: s + data.draw(st.integers(0, 6)) for s in range(K + 1)}
+    want = {}
+    for s, a in arrivals.items():
+        d = drawn[s] if emulate else tau
+        want[s] = -1 if d < 0 else max(a, s + d)
+    got: dict[int, int] = {}
+    by_step: dict[int, list[int]] = {}
+    for s, a in arrivals.items():
+        by_step.setdefault(a, []).append(s)
+    for k in range(K + 10):
+        for s in by_step.get(k, []):
+            assert rx.deliver(0, s, np.zeros(1), arrival=k) == want[s]
+        for m in rx.take(k)[0]:
+            got[m.stamp] = k
+    assert got == {s: r for s, r in want.items() if r >= 0}
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.data())
+def test_a_streamed_log_is_rebuilt_exactly(tmp_path_factory, data):
+    """Rows of every dtype and shape, records arriving in any steps: what the launcher's sink
+    writes is what the node logged."""
+    from predsync.live.log import LogSink, NodeLog, load_log
+
+    K = data.draw(st.integers(0, 12))
+    log = NodeLog(node=3, steps=K)
+    sink = LogSink(tmp_path_factory.mktemp("log") / "node_3.npz", 3, K)
+    rng = np.random.default_rng(data.draw(st.integers(0, 99)))
+    for k in range(K + 1):
+        log.array("xi", (2,))[k] = rng.normal(size=2)
+        log.array("used_0", (), np.int64, fill=-1)[k] = k - 2
+        log.array("miss_0", (), np.int8, fill=0)[k] = k % 2
+        if k >= K // 2:  # an array that appears later
+            log.array(f"pred_{K}", (3, 2))[k] = rng.normal(size=(3, 2))
+        for _ in range(data.draw(st.integers(0, 2))):
+            log.received(0, k, k + 1, k + 2, int(rng.integers(2**40)), -5)
+        if k % 3 == 0:
+            log.synced(k, k + 1, k + 2, k + 3)
+        log.steps_done = k + 1
+        log.meta["t0_ns"] = 123
+        for line in (log.meta_line() + log.stream(k)).splitlines():
+            assert sink.apply(line)
+    sink.flush("done")
+    sink.close()
+    back = load_log(sink.path)
+    want = log.as_dict("done")
+    assert set(back) == set(want)
+    for name, value in want.items():
+        nan = np.issubdtype(np.asarray(value).dtype, np.floating)
+        assert np.array_equal(back[name], value, equal_nan=nan), name

@@ -21,6 +21,7 @@ from hypothesis.extra.numpy import arrays
 from predsync.live.messages import ROS_PACKAGE, Window, to_window, topic_name
 
 MSG = Path(__file__).resolve().parents[1] / "src" / "predsync" / "live" / "msg" / "Window.msg"
+CLOCK_MSG = MSG.with_name("ClockSync.msg")
 
 
 def _rosbags_store():
@@ -28,6 +29,7 @@ def _rosbags_store():
 
     store = get_typestore(Stores.ROS2_JAZZY)
     store.register(get_types_from_msg(MSG.read_text(), f"{ROS_PACKAGE}/msg/Window"))
+    store.register(get_types_from_msg(CLOCK_MSG.read_text(), f"{ROS_PACKAGE}/msg/ClockSync"))
     return store
 
 
@@ -56,6 +58,22 @@ def test_samples_are_ros2_cdr_of_the_shipped_msg(sender, receiver, stamp, value)
     assert ours.serialize() == bytes(STORE.serialize_cdr(ros, name))
     back = STORE.deserialize_cdr(ours.serialize(), name)
     assert back.stamp == stamp and np.array_equal(back.data, value.ravel(), equal_nan=True)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(0, 2**32 - 1),
+    st.lists(st.integers(-(2**63), 2**63 - 1), min_size=3, max_size=3),
+)
+def test_time_transfer_samples_are_ros2_cdr_of_the_shipped_msg(node, seq, ts):
+    from predsync.live.messages import ClockSync
+
+    name = f"{ROS_PACKAGE}/msg/ClockSync"
+    ros = STORE.types[name](node=node, seq=seq, t1=ts[0], t2=ts[1], t3=ts[2])
+    ours = ClockSync(node=node, seq=seq, t1=ts[0], t2=ts[1], t3=ts[2])
+    assert ours.serialize() == bytes(STORE.serialize_cdr(ros, name))
+    assert ClockSync.__idl_typename__ == "predsync_msgs::msg::dds_::ClockSync_"
 
 
 def test_another_process_sees_ros2_type_and_topic_names():

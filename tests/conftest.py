@@ -1,0 +1,72 @@
+"""Shared helpers of the live tests: the node processes of a run, and a run in the background."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class LiveRuns:
+    """Start ``predsync live`` in the background, find its node processes, wait for steps."""
+
+    predsync = [sys.executable, "-m", "predsync"]
+    paper = ROOT / "scenarios" / "paper_example.toml"
+
+    @staticmethod
+    def nodes(out: Path) -> dict[int, int]:
+        """``{node: pid}`` of the node processes of the run writing to ``out``."""
+        found = {}
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"predsync.live.agent" in cmd and f"run={out}/logs".encode() in cmd:
+                label = next(c for c in cmd if c.startswith(b"node="))
+                found[int(label[5:])] = int(d.name)
+        return found
+
+    def none_left(self, out: Path, within: float = 5.0) -> bool:
+        end = time.monotonic() + within
+        while self.nodes(out):
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.05)
+        return True
+
+    def start(self, *args: str) -> subprocess.Popen:
+        return subprocess.Popen(
+            [*self.predsync, "live", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+
+    @staticmethod
+    def wait_steps(out: Path, proc: subprocess.Popen | None = None, timeout: float = 120.0):
+        """Until the run in ``out`` has done 50 steps (its first log flush)."""
+        end = time.monotonic() + timeout
+        while not (out / "logs" / "node_0.npz").exists():
+            if proc is not None and proc.poll() is not None:
+                raise AssertionError(f"the run ended early: {proc.communicate()}")
+            if time.monotonic() > end:
+                raise AssertionError("the run did not reach step 50")
+            time.sleep(0.02)
+
+    def signal_node(self, out: Path, node: int, sig: signal.Signals) -> None:
+        os.kill(self.nodes(out)[node], sig)
+
+
+@pytest.fixture
+def live_runs() -> LiveRuns:
+    return LiveRuns()
