@@ -306,8 +306,9 @@ def format_text(session, scenario) -> str:
         )
     if opts.get("emulate"):
         lines.append(
-            "  emulated channel     each receiver held or dropped every message as the "
-            "scenario's channel drew it (predsync run's realization)"
+            "  emulated channel     every receiver held or dropped each message as the "
+            "scenario's channel drew it (predsync run's realization): "
+            + a.get("live_emulated", "")
         )
     lines += clock_lines(live, opts)
     ran = live.ran

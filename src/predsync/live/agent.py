@@ -9,7 +9,8 @@ stdout only, one line per message (docs/live.md#start-and-stop)::
                                   IMPORTED                    node built, imports done
     JOIN                                                      every node has imported
                                   UNMATCHED <edges>           every 5 s while discovering
-                                  READY <step ns>             every edge matched on DDS
+                                  READY                       every edge matched on DDS
+    MEASURE                       STEP <p90 ns> <p50 ns>      its step time, one node at a time
                                   ALIGNED <offset> <rtt>      (agents) clock offset estimated
     START <lead ns>  (exosystem)  T0 <t0>                     t0 on the exosystem's clock
     START <t0>       (agents)
@@ -24,8 +25,8 @@ The process
    its receiver (:mod:`predsync.live.inbox`: held until the channel's delay, or dropped as
    the emulated channel drew), and on ``JOIN`` joins the run's DDS domain with the spec's
    Cyclone configuration;
-3. waits until every edge of its own is matched, measures its step time on a copy of
-   itself, says ``READY``; an agent then estimates its clock's offset to the exosystem's
+3. waits until every edge of its own is matched and says ``READY``; measures its step time
+   on a copy of itself when asked; an agent estimates its clock's offset to the exosystem's
    with a two-way time transfer (:mod:`predsync.live.timesync`), which it repeats through the
    run, while the exosystem answers;
 4. steps at ``t0 + k * period`` of the exosystem's clock for ``k = 0..K``
@@ -350,8 +351,9 @@ class NodeProcess:
             log.array(f"miss_{j}", (), np.int8, fill=0)[k] = us.missed
             log.array(f"fill_{j}", (), np.int8, fill=0)[k] = us.filled
 
-    def measure_step_ns(self, repeats: int = 30) -> int:
-        """The 90th percentile of the step time on a copy of this process (no publishing).
+    def measure_step_ns(self, repeats: int = 30) -> tuple[int, int]:
+        """The 90th and 50th percentiles of the step time on a copy of this process (no
+        publishing).
 
         The copy's receiver gets a message of the right shape on every in-edge each step,
         and the outbox is serialized as it would be sent. The copy steps a simulated plant,
@@ -382,7 +384,9 @@ class NodeProcess:
             t = time.perf_counter_ns()
             twin.step(k, serialize)
             times.append(time.perf_counter_ns() - t)
-        return int(np.percentile(times, 90)) if times else 0
+        if not times:
+            return 0, 0
+        return int(np.percentile(times, 90)), int(np.percentile(times, 50))
 
     # -- the run -----------------------------------------------------------------------
     def run(self, t0_ns: int, commands: Commands | None = None) -> tuple[str, str]:
@@ -463,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
         if commands.next(float(run.get("start_timeout", 600.0))) != "JOIN":
             return 0  # the launcher went away (or aborted)
         proc.join()
-        _say(f"READY {proc.measure_step_ns()}")
+        _say("READY")
         told = [not (proc.is_agent and run.get("align", False))]
 
         def busy(seconds: float) -> None:  # DDS work while waiting: the time transfer
@@ -474,6 +478,10 @@ def main(argv: list[str] | None = None) -> int:
                 told[0] = True
 
         cmd = commands.next(float(run.get("start_timeout", 600.0)), busy)
+        while cmd == "MEASURE":
+            p90, p50 = proc.measure_step_ns()
+            _say(f"STEP {p90} {p50}")
+            cmd = commands.next(float(run.get("start_timeout", 600.0)), busy)
         if cmd is None or not cmd.startswith("START "):
             return 0  # STOP, or the launcher went away
         value = int(cmd.split()[1])

@@ -98,6 +98,12 @@ class Host:
         """The process runs on this host, directly (``command = "{cmd}"``)."""
         return self.command.strip() == "{cmd}"
 
+    @property
+    def on_this_machine(self) -> bool:
+        """The process shares this machine's cores: started directly or in a network
+        namespace here (``ip netns exec``)."""
+        return self.local or self.command.split()[:3] == ["ip", "netns", "exec"]
+
 
 @dataclass(frozen=True)
 class HostPlan:

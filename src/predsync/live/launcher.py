@@ -9,10 +9,12 @@ and stdout only (the protocol is in :mod:`predsync.live.agent`):
    DDS configuration); every node imports and builds itself and says ``IMPORTED``;
 2. once all have, it says ``JOIN``: the nodes join the DDS domain together (importing while
    others discover costs 8 to 38 s of discovery for 49 processes on two cores, importing
-   first 3 to 5 s) and each says ``READY <step ns>`` when its edges are matched;
-3. it checks the period against the slowest measured step; the agents estimate their
-   clocks' offsets to the exosystem's (``ALIGNED``); the exosystem picks ``t0`` on its own
-   clock (``T0``) and every agent gets ``START t0``;
+   first 3 to 5 s) and each says ``READY`` when its edges are matched;
+3. it has each node measure its step time, one at a time (``MEASURE``: so that 49 nodes
+   measuring together do not measure each other), and refuses a period shorter than the
+   slowest step, or than the CPU time the nodes on this machine need per period on its
+   cores; the agents estimate their clocks' offsets to the exosystem's (``ALIGNED``); the
+   exosystem picks ``t0`` on its own clock (``T0``) and every agent gets ``START t0``;
 4. each node streams its log, a row per step, which the launcher writes to
    ``DIR/logs/node_<i>.npz`` (:class:`predsync.live.log.LogSink`), and says ``DONE``.
 
@@ -62,6 +64,9 @@ START_LEAD_PER_PROCESS_S = 0.005
 STOP_GRACE_S = 1.0
 #: a node stalled this long (s) loses no message (history depth, messages.edge_qos)
 STALL_COVER_S = 1.0
+#: the share of this machine's cores the nodes on it may need per period (the rest: DDS's
+#: own threads, serialization of what arrives, the launcher, the operating system)
+MAX_CPU_SHARE = 0.7
 #: signals that interrupt the launcher
 INTERRUPTS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -424,10 +429,18 @@ class LiveRun:
         )
 
     def _wait_all(self, word: str, nodes, timeout: float, what: str) -> dict[int, str]:
-        """``{node: rest of its line}`` once each of ``nodes`` said ``word``."""
+        """``{node: rest of its line}`` once each of ``nodes`` said ``word`` (now or before:
+        a node may say it while the launcher waits for another word)."""
         got: dict[int, str] = {}
         end = time.monotonic() + timeout
-        while len(got) < len(nodes):
+        while True:
+            for n in nodes:
+                if n not in got:
+                    line = next((ln for ln in self.said[n] if ln.split()[0] == word), None)
+                    if line is not None:
+                        got[n] = line[len(word) :].strip()
+            if len(got) == len(nodes):
+                return got
             if self._interrupted:
                 raise KeyboardInterrupt
             if time.monotonic() > end:
@@ -439,9 +452,6 @@ class LiveRun:
                         with contextlib.suppress(subprocess.TimeoutExpired):
                             self.procs[n].wait(2.0)
                     raise self._failed_to_start(n, msg)
-                if line.split()[0] == word and n in nodes:
-                    got[n] = line[len(word) :].strip()
-        return got
 
     def _late(self, missing: list[int], what: str, timeout: float) -> str:
         parts = []
@@ -470,16 +480,15 @@ class LiveRun:
         for n in nodes:
             self._send(n, "JOIN")
         t_join = time.monotonic()
-        ready = self._wait_all("READY", nodes, c.discovery_s, "DDS discovery")
+        self._wait_all("READY", nodes, c.discovery_s, "DDS discovery")
         discovery_s = time.monotonic() - t_join
-        step_ns = {n: int(v.split()[0]) for n, v in ready.items()}
-        slowest = max(step_ns, key=lambda n: step_ns[n])
-        if step_ns[slowest] >= c.period_ns:
-            raise PredsyncError(
-                f"--period {c.period_ns / 1e6:g}ms: shorter than the measured step time of "
-                f"{self._who(slowest)}, {step_ns[slowest] / 1e6:.3g} ms (90th percentile of "
-                f"30 steps); use --period {_suggest(step_ns[slowest])} or more"
-            )
+        step_ns: dict[int, int] = {}
+        median_ns: dict[int, int] = {}
+        for n in nodes:  # one at a time: each measures its own step, not the others'
+            self._send(n, "MEASURE")
+            p90, p50 = self._wait_all("STEP", [n], 60.0, "step time")[n].split()
+            step_ns[n], median_ns[n] = int(p90), int(p50)
+        self._check_period(step_ns, median_ns)
         aligned: dict[int, tuple[int, int]] = {}
         if c.align and agents:
             got = self._wait_all("ALIGNED", agents, 30.0 + 0.2 * len(nodes), "clock alignment")
@@ -503,6 +512,30 @@ class LiveRun:
             aligned=aligned,
             import_s=import_s,
         )
+
+    def _check_period(self, step_ns: dict[int, int], median_ns: dict[int, int]) -> None:
+        """Refuse a period shorter than the slowest node's step (90th percentile), or than the
+        CPU time per period the nodes on this machine need together (their median steps) on
+        its cores."""
+        c = self.cfg
+        slowest = max(step_ns, key=lambda n: step_ns[n])
+        if step_ns[slowest] >= c.period_ns:
+            raise PredsyncError(
+                f"--period {c.period_ns / 1e6:g}ms: shorter than the measured step time of "
+                f"{self._who(slowest)}, {step_ns[slowest] / 1e6:.3g} ms (90th percentile of "
+                f"30 steps); use --period {_suggest(step_ns[slowest])} or more"
+            )
+        here = [n for n in step_ns if self.hosts.host_of(n).on_this_machine]
+        cores = os.cpu_count() or 1
+        need = sum(median_ns[n] for n in here)
+        if len(here) > 1 and need > MAX_CPU_SHARE * cores * c.period_ns:
+            raise PredsyncError(
+                f"--period {c.period_ns / 1e6:g}ms: the {len(here)} node processes on this "
+                f"machine need {need / 1e6:.3g} ms of CPU per step together (the sum of their "
+                f"measured median steps), more than {MAX_CPU_SHARE:.0%} of its {cores} cores "
+                f"can give in a period; use --period {_suggest(int(need / cores / MAX_CPU_SHARE))}"
+                " or more, or fewer agents, or more hosts"
+            )
 
     def _supervise(self, t_first: float) -> tuple[str, list[Crash], dict[int, str]]:
         c = self.cfg

@@ -489,6 +489,8 @@ def _finish(out: Path, run: PreparedRun, options: dict, outcome, domain: int) ->
     due_mask, real_mask = miss_masks(live, part, bool(options.get("emulate")))
     real, due = int(real_mask.sum()), int(due_mask.sum())
     stalls = _stalls(live, int(options["period_ns"]))
+    if options.get("emulate"):
+        live.attrs["live_emulated"] = _emulated(live, part)
     live.attrs["live_deadline_misses_beyond_channel"] = int(real)
     live.attrs["live_messages_due"] = int(due)
     live.attrs["live_stalls"] = "; ".join(stalls) or "none"
@@ -556,6 +558,25 @@ def miss_masks(live, run: PreparedRun, emulate: bool) -> tuple[np.ndarray, np.nd
             ok = (s >= 0) & (s <= tb)
         due[e, k] = ok
     return due, due & (live.deadline_miss > 0)
+
+
+def _emulated(live, run: PreparedRun) -> str:
+    """How the emulated channel was realized: the messages at their drawn delay (the real
+    network on time), later (the real network late) and dropped as drawn."""
+    drawn = run.realization.message_delay
+    K = run.steps
+    s = np.arange(K + 1)[None, :]
+    due = (drawn >= 0) & (s + drawn <= K)
+    net = live.network_delay
+    on_time = due & np.isfinite(net) & (np.nan_to_num(net, nan=np.inf) <= drawn)
+    exact = int((on_time & (live.message_delay == drawn)).sum())
+    late = int((due & (live.message_delay > drawn)).sum())
+    dropped = int(((drawn < 0) & (live.message_delay < 0)).sum())
+    return (
+        f"{exact} of {int(on_time.sum())} messages the real network delivered in time arrived "
+        f"at their drawn step, {late} later (the real network was late), {dropped} dropped as "
+        "drawn"
+    )
 
 
 def _stalls(live, period_ns: int) -> list[str]:
