@@ -116,7 +116,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "arrival read as tau old)"
         ),
     )
-    p.add_argument("--out", metavar="DIR", help="output directory (live.nc, logs/, index.html)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="output directory (live.nc, logs/, index.html); without it, a temporary folder "
+        "removed after a completed run (kept, and named, when a run did not complete)",
+    )
     p.add_argument(
         "--domain", type=int, default=None, help="DDS domain id (default: a free one, 1..232)"
     )
@@ -257,7 +262,11 @@ def clock_lines(live, options: dict) -> list[str]:
             o, ppm = errors[str(n)]
             text += f" (emulated error {o / 1e9:+g} s, {ppm:+g} ppm)"
         parts.append(text)
-    lines = ["  clock alignment      exosystem minus agent clock, estimated: " + "; ".join(parts)]
+    align_s = options.get("outcome", {}).get("align_s")
+    when = "" if align_s is None else f" (aligned before step 0, in {align_s:.2g} s)"
+    lines = [
+        f"  clock alignment      exosystem minus agent clock, estimated{when}: " + "; ".join(parts)
+    ]
     dl = live.step_deadline
     if dl is not None and np.isfinite(dl).any():
         skew = np.abs(dl[1:] - dl[0][None, :])
@@ -307,8 +316,7 @@ def format_text(session, scenario) -> str:
     if opts.get("emulate"):
         lines.append(
             "  emulated channel     every receiver held or dropped each message as the "
-            "scenario's channel drew it (predsync run's realization): "
-            + a.get("live_emulated", "")
+            "scenario's channel drew it (predsync run's realization): " + a.get("live_emulated", "")
         )
     lines += clock_lines(live, opts)
     ran = live.ran
@@ -517,8 +525,8 @@ def run(args: argparse.Namespace) -> int:
         return _run_bench(args)
     if args.scenario is None:
         raise PredsyncError("SCENARIO: expected a scenario file (or --bench)")
-    if args.out is None:
-        raise PredsyncError("--out: expected a directory for live.nc and the logs")
+    if args.out is None and args.report:
+        raise PredsyncError("--report: expected --out DIR for the page")
     if args.make_test_hosts and args.hosts:
         raise PredsyncError("--make-test-hosts: not with --hosts (it makes the hosts itself)")
     from predsync.cli.run import load
@@ -529,6 +537,8 @@ def run(args: argparse.Namespace) -> int:
     def announce(text: str) -> None:
         import sys
 
+        if args.out is None:
+            text += "; a temporary folder, removed if the run completes (give --out to keep it)"
         print(text, file=sys.stderr if quiet else sys.stdout, flush=True)
 
     options = {
@@ -550,17 +560,36 @@ def run(args: argparse.Namespace) -> int:
     }
     from predsync.live.session import run_live
 
-    if args.make_test_hosts:
-        from predsync.live.testhosts import TestHosts
+    scratch = args.out is None  # the files go to a temporary folder, removed if all went well
+    out = args.out
+    if scratch:
+        import tempfile
 
-        with TestHosts(args.make_test_hosts) as th:
-            session = run_live(sc, args.out, hosts=th.plan(sc.N), **options)
-    else:
-        session = run_live(sc, args.out, hosts=args.hosts, **options)
-    if session.live is None and session.status == "completed":
-        raise PredsyncError("live run: no step was completed")
-    _print_session(args, session, sc)
-    return _exit(session)
+        out = tempfile.mkdtemp(prefix="predsync-live-")
+    keep = True
+    try:
+        if args.make_test_hosts:
+            from predsync.live.testhosts import TestHosts
+
+            with TestHosts(args.make_test_hosts) as th:
+                session = run_live(sc, out, hosts=th.plan(sc.N), **options)
+        else:
+            session = run_live(sc, out, hosts=args.hosts, **options)
+        if session.live is None and session.status == "completed":
+            raise PredsyncError("live run: no step was completed")
+        keep = not scratch or session.exit_status != 0
+        if not keep:
+            session.files.clear()  # nothing of the temporary folder is left to show
+        _print_session(args, session, sc)
+        return _exit(session)
+    except PredsyncError as exc:
+        keep = "logs in" in str(exc)  # a run that stopped keeps its logs for the user
+        raise
+    finally:
+        if scratch and not keep:
+            import shutil
+
+            shutil.rmtree(out, ignore_errors=True)
 
 
 def _run_bench(args: argparse.Namespace) -> int:

@@ -166,6 +166,7 @@ class LiveOutcome:
     interrupt: str | None = None  # the signal that interrupted the launcher
     aligned: dict[int, tuple[int, int]] = field(default_factory=dict)
     import_s: float = 0.0
+    align_s: float = 0.0  # from the last READY to the last ALIGNED (with the step times)
 
 
 class _Reader:
@@ -493,6 +494,7 @@ class LiveRun:
         if c.align and agents:
             got = self._wait_all("ALIGNED", agents, 30.0 + 0.2 * len(nodes), "clock alignment")
             aligned = {n: (int(v.split()[0]), int(v.split()[1])) for n, v in got.items()}
+        align_s = time.monotonic() - t_join - discovery_s
         lead = START_LEAD_S + START_LEAD_PER_PROCESS_S * len(nodes)
         self._send(0, f"START {int(lead * 1e9)}")
         t0 = int(self._wait_all("T0", [0], 10.0, "start")[0])
@@ -511,6 +513,7 @@ class LiveRun:
             interrupt=self._interrupted,
             aligned=aligned,
             import_s=import_s,
+            align_s=align_s,
         )
 
     def _check_period(self, step_ns: dict[int, int], median_ns: dict[int, int]) -> None:

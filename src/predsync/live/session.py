@@ -427,6 +427,7 @@ def _outcome_dict(outcome: LiveOutcome) -> dict:
         "interrupt": outcome.interrupt,
         "discovery_s": outcome.discovery_s,
         "import_s": outcome.import_s,
+        "align_s": outcome.align_s,
         "run_s": outcome.run_s,
         "step_ns": {str(n): v for n, v in outcome.step_ns.items()},
         "aligned": {str(n): list(v) for n, v in outcome.aligned.items()},
