@@ -263,7 +263,11 @@ def clock_lines(live, options: dict) -> list[str]:
             text += f" (emulated error {o / 1e9:+g} s, {ppm:+g} ppm)"
         parts.append(text)
     align_s = options.get("outcome", {}).get("align_s")
-    when = "" if align_s is None else f" (aligned before step 0, in {align_s:.2g} s)"
+    when = (
+        ""
+        if align_s is None
+        else f" (before step 0; step times measured and clocks aligned in {align_s:.2g} s)"
+    )
     lines = [
         f"  clock alignment      exosystem minus agent clock, estimated{when}: " + "; ".join(parts)
     ]
