@@ -273,3 +273,23 @@ def test_a_sigkilled_launcher_leaves_no_process_and_its_hosts_are_swept(tmp_path
     sweep()
     assert ours(tag) == ([], [])
     assert main(["live", "--merge", str(out), "--quiet"]) == 0
+
+
+@needs_namespaces
+@pytest.mark.slow
+def test_a_discovery_time_out_names_the_nodes_and_what_they_said(tmp_path):
+    """Host h3 cut off the bridge: the nodes there (2 and 4) never match, nor do the edges to
+    them; the time-out names every node not ready with the edges it still lacked."""
+    from predsync.live.session import run_live
+    from predsync.scenario.builtin import paper_example
+
+    with TestHosts(3) as th:
+        subprocess.run(["ip", "link", "set", th.ports[2], "down"], check=True)
+        with pytest.raises(PredsyncError) as err:
+            run_live(paper_example(steps=50), tmp_path / "D", hosts=th.plan(4),
+                     discovery_timeout=8.0)  # fmt: skip
+    msg = str(err.value)
+    assert msg.startswith("DDS discovery: node(s) 0 (unmatched 0->2")
+    assert "; 2 (unmatched 0->2,1->2,clock 0->2,clock 2->0); 3 (unmatched 3->4)" in msg
+    assert "clock requests of 2 agent(s)" in msg and "not ready within 8 s" in msg
+    assert live_nodes(tmp_path / "D") == []

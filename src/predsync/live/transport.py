@@ -337,16 +337,22 @@ class Transport:
             if rd.get_subscription_matched_status().current_count < 1
         ]
         rd = self.clock_reader
-        if rd is not None:
-            want = len(self.agents) if self.clock == "server" else 1
-            got = rd.get_subscription_matched_status().current_count
-            if got < want:
-                out.append(f"clock ({got} of {want} {'agents' if want > 1 else 'exosystem'})")
+        if rd is None:
+            return out
+        got = rd.get_subscription_matched_status().current_count
+        if self.clock == "server":
+            if got < len(self.agents):
+                out.append(f"clock requests of {len(self.agents) - got} agent(s)")
             out += [
-                f"clock->{a}"
+                f"clock 0->{a}"
                 for a, w in self.clock_writers.items()
                 if w.get_publication_matched_status().current_count < 1
             ]
+        else:
+            if got < 1:
+                out.append(f"clock 0->{self.node}")
+            if self.clock_writers[0].get_publication_matched_status().current_count < 1:
+                out.append(f"clock {self.node}->0")
         return out
 
     def wait_matched(
