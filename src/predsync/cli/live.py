@@ -268,6 +268,9 @@ def clock_lines(live, options: dict) -> list[str]:
         if align_s is None
         else f" (before step 0; step times measured and clocks aligned in {align_s:.2g} s)"
     )
+    if "0" in errors:
+        o, ppm = errors["0"]
+        parts.append(f"the exosystem's own clock: emulated error {o / 1e9:+g} s, {ppm:+g} ppm")
     lines = [
         f"  clock alignment      exosystem minus agent clock, estimated{when}: " + "; ".join(parts)
     ]
