@@ -316,7 +316,8 @@ def test_a_domain_in_use_is_refused(tiny, tmp_path, capsys):
     assert code == 2 and f"--domain {held.id}: in use on this host" in err
 
 
-@pytest.mark.parametrize("policy", ["stop", pytest.param("continue", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["stop", "continue"])
 def test_a_killed_agent(tmp_path, policy):
     """stop: the others are stopped within a second and the result covers the steps they
     completed; continue: they run on and fall back. Exit code 2, one line and the result

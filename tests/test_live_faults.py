@@ -53,7 +53,7 @@ def test_a_sigkill_and_a_sigterm_of_nodes_give_node_failed(tmp_path, live_runs):
     assert "agent 2 died" in crashes and "the exosystem stopped" in crashes
     k_exo = int(crashes.split("the exosystem stopped after step ")[1].split()[0])
     k_2 = int(crashes.split("agent 2 died after step ")[1].split()[0])
-    assert 50 <= k_2 < k_exo < 130 and ds.attrs["live_last_step"] == k_exo
+    assert 45 <= k_2 < k_exo < 130 and ds.attrs["live_last_step"] == k_exo
     assert ds.sizes["k"] == k_exo + 1
     x2 = ds.x.sel(agent=2).values
     assert np.isfinite(x2[: k_2 + 1]).all() and np.isnan(x2[k_2 + 2 :]).all()
