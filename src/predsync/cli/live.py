@@ -575,13 +575,25 @@ def run(args: argparse.Namespace) -> int:
         out = tempfile.mkdtemp(prefix="predsync-live-")
     keep = True
     try:
-        if args.make_test_hosts:
-            from predsync.live.testhosts import TestHosts
+        try:
+            if args.make_test_hosts:
+                from predsync.live.testhosts import TestHosts
 
-            with TestHosts(args.make_test_hosts) as th:
-                session = run_live(sc, out, hosts=th.plan(sc.N), **options)
-        else:
-            session = run_live(sc, out, hosts=args.hosts, **options)
+                with TestHosts(args.make_test_hosts) as th:
+                    session = run_live(sc, out, hosts=th.plan(sc.N), **options)
+            else:
+                session = run_live(sc, out, hosts=args.hosts, **options)
+        except KeyboardInterrupt as exc:  # before the first step, or while writing the result
+            import sys
+
+            from predsync.core.errors import Terminated
+
+            sig = str(exc) if isinstance(exc, Terminated) else "SIGINT"
+            done = Path(out) / "live.nc"
+            what = f"the result is {done}" if done.exists() else "no step was completed"
+            print(f"predsync: interrupted by {sig}: {what}; logs in {Path(out) / 'logs'}",
+                  file=sys.stderr)  # fmt: skip
+            return 130 if sig == "SIGINT" else 128 + int(getattr(__import__("signal"), sig))
         if session.live is None and session.status == "completed":
             raise PredsyncError("live run: no step was completed")
         keep = not scratch or session.exit_status != 0

@@ -443,7 +443,7 @@ class LiveRun:
             if len(got) == len(nodes):
                 return got
             if self._interrupted:
-                raise KeyboardInterrupt
+                self._raise_interrupt()
             if time.monotonic() > end:
                 raise PredsyncError(self._late(sorted(set(nodes) - set(got)), what, timeout))
             for n, line in self.pump(0.1):
@@ -453,6 +453,15 @@ class LiveRun:
                         with contextlib.suppress(subprocess.TimeoutExpired):
                             self.procs[n].wait(2.0)
                     raise self._failed_to_start(n, msg)
+
+    def _raise_interrupt(self) -> None:
+        """An interrupt before the first step: ``KeyboardInterrupt`` (``SIGINT``) or
+        :class:`~predsync.core.errors.Terminated` (``SIGTERM``, ``SIGHUP``)."""
+        from predsync.core.errors import Terminated
+
+        if self._interrupted == "SIGINT":
+            raise KeyboardInterrupt
+        raise Terminated(self._interrupted)
 
     def _late(self, missing: list[int], what: str, timeout: float) -> str:
         parts = []

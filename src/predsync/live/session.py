@@ -308,6 +308,8 @@ def run_live(
     lock = OutLock(out)
     dom: Domain | None = None
     try:
+        for old in (out / "live.nc", out / "live.csv"):  # a former run's: not this one's
+            old.unlink(missing_ok=True)
         if domain is None:
             dom = pick_domain()
         else:
@@ -364,13 +366,39 @@ def run_live(
         _warm_up()
         with LiveRun(specs, cfg) as launched:
             outcome = launched.run()
-        options["outcome"] = _outcome_dict(outcome)
-        _write_run_json(out, None, options)
-        return _finish(out, run, options, outcome, dom.id)
+        with _deferred_signals() as late:  # the run is over: its result is written first
+            options["outcome"] = _outcome_dict(outcome)
+            _write_run_json(out, None, options)
+            session = _finish(out, run, options, outcome, dom.id)
+        if late:
+            from predsync.core.errors import Terminated
+
+            raise KeyboardInterrupt if late[0] == "SIGINT" else Terminated(late[0])
+        return session
     finally:
         if dom is not None:
             dom.release()
         lock.release()
+
+
+@contextlib.contextmanager
+def _deferred_signals():
+    """``SIGINT``, ``SIGTERM`` and ``SIGHUP`` noted (the list yielded) instead of acted on."""
+    import signal
+    import threading
+
+    got: list[str] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield got
+        return
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        old[sig] = signal.signal(sig, lambda n, f: got.append(signal.Signals(n).name))
+    try:
+        yield got
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def _warm_up() -> None:
