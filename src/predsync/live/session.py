@@ -308,8 +308,6 @@ def run_live(
     lock = OutLock(out)
     dom: Domain | None = None
     try:
-        for old in (out / "live.nc", out / "live.csv"):  # a former run's: not this one's
-            old.unlink(missing_ok=True)
         if domain is None:
             dom = pick_domain()
         else:
@@ -364,6 +362,8 @@ def run_live(
                 f"(logs in {out / 'logs'})"
             )
         _warm_up()
+        for old in (out / "live.nc", out / "live.csv"):  # a former run's: not this one's
+            old.unlink(missing_ok=True)
         with LiveRun(specs, cfg) as launched:
             outcome = launched.run()
         with _deferred_signals() as late:  # the run is over: its result is written first
