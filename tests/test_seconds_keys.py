@@ -1,10 +1,11 @@
 """Channel keys and clock offsets in seconds (docs/time.md#keys-in-seconds).
 
-Every key in seconds (``jitter_s``, ``true_delay_s``, ``margin_s``, ``bound_s`` on edges and
-in ``[network]``, ``clock_offset_s`` on agents) must load as the hand-written key in steps it
-stands for: the same scenario, the same realization, the same ``predsync run --json``. The
-expected step counts are computed independently, in exact rational arithmetic
-(:class:`fractions.Fraction` of the decimal texts), not by the code under test.
+Every design key in seconds (``margin_s``, ``bound_s`` on edges and in ``[network]``,
+``clock_offset_s`` on agents) must load as the hand-written key in steps it stands for: the
+same scenario, the same realization, the same ``predsync run --json``. The expected step
+counts are computed independently, in exact rational arithmetic (:class:`fractions.Fraction`
+of the decimal texts), not by the code under test. ``jitter_s`` and ``true_delay_s`` are
+drawn in seconds (tests/test_physical_channels.py); here only their refusals.
 """
 
 from __future__ import annotations
@@ -47,14 +48,12 @@ def text(*, agent1: str = "", edge0: str = "", edge1: str = "", network: str = "
 
 #: (table, key in steps, value in steps, value in seconds as written): each pair must agree
 PAIRS = [
-    ("edge0", "jitter", 3, "0.03"),  # 0.03 / 0.01 = 2.9999999999999996
-    ("edge0", "true_delay", 7, "0.07"),  # 7.000000000000001
+    ("edge0", "margin", 3, "0.03"),  # 0.03 / 0.01 = 2.9999999999999996
+    ("edge0", "bound", 7, "0.07"),  # 7.000000000000001
     ("edge0", "margin", 2, "0.02"),
     ("edge0", "bound", 6, "0.06"),
-    ("edge1", "jitter", 0, "0"),  # 0 is allowed for jitter and margin
+    ("edge1", "margin", 0, "0"),  # 0 is allowed for a margin
     ("edge1", "margin", 0, "0.0"),
-    ("network", "jitter", 2, "0.02"),
-    ("network", "true_delay", 4, "0.04"),
     ("network", "margin", 1, "0.01"),
     ("network", "bound", 9, "0.09"),
     ("agent1", "clock_offset", -2, "-0.02"),
@@ -100,9 +99,9 @@ def test_every_key_in_seconds_at_once_in_a_fresh_process(tmp_path):
     )
     secs = text(
         agent1="clock_offset_s = 0.01",
-        edge0="jitter_s = 0.02\nmargin_s = 0.01",
-        edge1="true_delay_s = 0.03\nbound_s = 0.05",
-        network="jitter_s = 0.01\nmargin_s = 0.02",
+        edge0="jitter = 2\nmargin_s = 0.01",
+        edge1="true_delay = 3\nbound_s = 0.05",
+        network="jitter = 1\nmargin_s = 0.02",
     )
     outs = []
     for name, body in (("steps.toml", steps), ("secs.toml", secs)):
@@ -124,15 +123,16 @@ def test_saving_writes_steps_and_reads_back_the_same(tmp_path):
     sc = loads_scenario(
         text(
             agent1="clock_offset_s = -0.03",
-            edge0='jitter_s = 0.024\nrounding = "ceil"',
+            edge0='margin_s = 0.024\nrounding = "ceil"',
             edge1="bound_s = 0.05",
             network="margin_s = 0.02\ntrue_delay_s = 0.04",
         ),
         "x.toml",
     )
     out = dump_scenario(sc)
-    assert "_s =" not in out  # the canonical form is steps
-    for line in ("clock_offset = -3", "jitter = 3", "bound = 5", "margin = 2", "true_delay = 4"):
+    # the canonical form is steps; a latency drawn in seconds stays in seconds
+    assert [ln for ln in out.splitlines() if "_s =" in ln] == ["true_delay_s = 0.04"]
+    for line in ("clock_offset = -3", "margin = 3", "bound = 5", "margin = 2"):
         assert line in out.splitlines()
     assert scenario_diff(sc, loads_scenario(out, "y.toml")) == []
 
@@ -149,15 +149,19 @@ def _nearest(secs: str) -> int:
 
 
 SEC_KEYS = [
-    ("edge0", "jitter"),
-    ("edge0", "true_delay"),
     ("edge0", "margin"),
     ("edge0", "bound"),
-    ("network", "jitter"),
-    ("network", "true_delay"),
     ("network", "margin"),
     ("network", "bound"),
     ("agent1", "clock_offset"),
+]
+#: and the latency keys drawn in seconds, for the refusals they share
+ALL_SEC_KEYS = [
+    *SEC_KEYS,
+    ("edge0", "jitter"),
+    ("edge0", "true_delay"),
+    ("network", "jitter"),
+    ("network", "true_delay"),
 ]
 
 
@@ -188,16 +192,16 @@ def test_a_non_multiple_needs_a_rounding(table, key, secs):
 def test_the_edge_rounding_wins_and_applies_to_every_key_of_the_edge():
     sc = loads_scenario(
         text(
-            edge0='jitter_s = 0.024\nmargin_s = 0.016\nrounding = "ceil"',
-            network="jitter_s = 0.024",
+            edge0='bound_s = 0.054\nmargin_s = 0.016\nrounding = "ceil"',
+            network="margin_s = 0.024",
             agent1="clock_offset_s = -0.026",
             top='rounding = "nearest"',
         ),
         "x.toml",
     )
     ch = sc.edges[0].channel
-    assert (ch.jitter, ch.margin) == (_ceil("0.024"), _ceil("0.016")) == (3, 2)
-    assert sc.network.defaults.jitter == _nearest("0.024") == 2
+    assert (ch.bound, ch.margin) == (_ceil("0.054"), _ceil("0.016")) == (6, 2)
+    assert sc.network.defaults.margin == _nearest("0.024") == 2
     assert sc.agents[0].clock_offset == _nearest("-0.026") == -3
     # a rounding on an edge in steps only is refused
     with pytest.raises(ScenarioError, match=r"edges\[1\]\.rounding: applies to the keys in"):
@@ -221,14 +225,14 @@ def _cli_error(body: str, tmp_path, capsys) -> str:
     return lines[0]
 
 
-@pytest.mark.parametrize(("table", "key"), SEC_KEYS)
+@pytest.mark.parametrize(("table", "key"), ALL_SEC_KEYS)
 def test_both_keys_are_refused_in_one_line(table, key, tmp_path, capsys):
     where = {"edge0": "edges[0]", "network": "network", "agent1": "agents[1]"}[table]
     line = _cli_error(text(**{table: f"{key} = 2\n{key}_s = 0.02"}), tmp_path, capsys)
     assert f"s.toml: {where}: expected one of {key} (steps) and {key}_s (seconds), got both" in line
 
 
-@pytest.mark.parametrize(("table", "key"), SEC_KEYS)
+@pytest.mark.parametrize(("table", "key"), ALL_SEC_KEYS)
 def test_seconds_without_dt_are_refused_in_one_line(table, key, tmp_path, capsys):
     where = {"edge0": "edges[0]", "network": "network", "agent1": "agents[1]"}[table]
     line = _cli_error(text(**{table: f"{key}_s = 0.02"}, dt=None), tmp_path, capsys)
@@ -236,7 +240,7 @@ def test_seconds_without_dt_are_refused_in_one_line(table, key, tmp_path, capsys
     assert "in seconds needs the sampling period dt" in line and f"({key} = ...)" in line
 
 
-@pytest.mark.parametrize(("table", "key"), [k for k in SEC_KEYS if k[1] != "clock_offset"])
+@pytest.mark.parametrize(("table", "key"), [k for k in ALL_SEC_KEYS if k[1] != "clock_offset"])
 @pytest.mark.parametrize("secs", ["-0.01", "-1e-12", "nan", "inf", '"10ms"'])
 def test_negative_or_not_a_number_is_refused(table, key, secs, tmp_path, capsys):
     line = _cli_error(text(**{table: f"{key}_s = {secs}"}), tmp_path, capsys)
@@ -247,15 +251,19 @@ def test_negative_or_not_a_number_is_refused(table, key, secs, tmp_path, capsys)
 @pytest.mark.parametrize(("key", "zero_ok"), [("jitter", True), ("margin", True),
                                               ("true_delay", False), ("bound", False)])  # fmt: skip
 def test_zero_is_a_jitter_or_a_margin_but_not_a_delay_or_a_bound(key, zero_ok):
+    drawn = key in ("jitter", "true_delay")  # in seconds: kept as given, never rounded
+    name = f"{key}_s" if drawn else key
     body = text(edge0=f"{key}_s = 0")
     if zero_ok:
-        assert getattr(loads_scenario(body, "x.toml").edges[0].channel, key) == 0
+        assert getattr(loads_scenario(body, "x.toml").edges[0].channel, name) == 0
     else:
         with pytest.raises(ScenarioError, match=rf"edges\[0\]\.{key}_s: expected .* > 0, got 0"):
             loads_scenario(body, "x.toml")
     # below one period after rounding: the minimum of the key in steps
     body = text(edge0=f"{key}_s = 0.004", top='rounding = "nearest"')
-    if zero_ok:
+    if drawn:
+        assert getattr(loads_scenario(body, "x.toml").edges[0].channel, name) == 0.004
+    elif zero_ok:
         assert getattr(loads_scenario(body, "x.toml").edges[0].channel, key) == 0
     else:
         with pytest.raises(ScenarioError, match="0 steps after rounding"):
@@ -279,17 +287,17 @@ def test_the_api_dicts_take_keys_in_seconds_too():
         dt=0.01,
     )  # fmt: skip
     ch = sc.edges[0].channel
-    assert (sc.edges[0].delay, ch.jitter, ch.margin, sc.agents[0].clock_offset) == (3, 2, 1, 2)
-    assert ch.bound is None and sc.network is None  # the dataclasses stay in steps
+    assert (sc.edges[0].delay, ch.jitter_s, ch.margin, sc.agents[0].clock_offset) == (
+        3, 0.02, 1, 2
+    )  # fmt: skip
+    assert ch.bound is None and sc.network is None  # the design keys stay in steps
 
 
 # --------------------------------------------------------------------------- property
 
 #: the range of each key in steps (docs/networks.md): n * dt must load as n
 RANGES = {
-    "jitter": (0, MAX_DELAY),
     "margin": (0, MAX_DELAY),
-    "true_delay": (1, MAX_DELAY),
     "bound": (1, MAX_DELAY),
     "clock_offset": (-MAX_DELAY, MAX_DELAY),
 }
@@ -335,8 +343,8 @@ DOCUMENTED = [
     (dict(edge0="true_delay_s = 0"),
      "edges[0].true_delay_s: expected a true delay in seconds, a number > 0, got 0 (edge 0 -> 1)"),
     (dict(edge1='jitter = 1\nrounding = "ceil"'),
-     "edges[1].rounding: applies to the keys in seconds (delay_s, jitter_s, true_delay_s, "
-     "margin_s, bound_s), not to keys in steps"),
+     "edges[1].rounding: applies to the keys in seconds (delay_s, margin_s, bound_s), not to "
+     "keys in steps"),
 ]  # fmt: skip
 
 

@@ -18,6 +18,11 @@ class ScenarioError(PredsyncError):
     """A scenario (file or API input) is malformed or violates an assumption."""
 
 
+class TraceError(PredsyncError):
+    """A per-message trace or a recording (CSV, MCAP, result file) that cannot be read; the
+    message names the file, the row (or topic) and the column."""
+
+
 class DesignError(PredsyncError):
     """The design step cannot satisfy an assumption (regulator equations, beta, ...)."""
 

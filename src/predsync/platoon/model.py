@@ -149,8 +149,8 @@ class V2VNetwork:
     Examples
     --------
     >>> net = V2V_NETWORKS[0]
-    >>> net.channel(0.01)
-    Channel(jitter=3, loss=0.1, burst=None, true_delay=None, margin=6, bound=None)
+    >>> net.channel(0.01).given()
+    {'jitter': 3, 'loss': 0.1, 'margin': 6}
     >>> sc = platoon_scenario(network=net)
     >>> [e.delay for e in sc.edges[:2]], sc.network.seed
     ([7, 8], 0)
@@ -525,12 +525,12 @@ def platoon_toml(spec: PlatoonSpec | None = None, network: V2VNetwork | None = N
             "",
             "[network]",
             f"# {network.title}",
-            "# (illustrative V2V figures: docs/platoon.md#networks). Times in seconds, whole",
+            "# (illustrative V2V figures: docs/platoon.md#networks). The jitter in whole",
             f"# periods of dt = {ms:g} ms; the design bound is {rule}.",
             f"seed = {sc.network.seed}",
         ]
-        seconds = {  # the keys in steps written as the seconds they were given in
-            "jitter": f"jitter_s = {fmt_float(network.jitter_s)}",
+        seconds = {  # the margin written as the seconds it was given in; the jitter in
+            # whole periods (jitter_s would be drawn in seconds, docs/time.md)
             "margin": f"margin_s = {fmt_float(network.margin_s)}",
         }
         notes = {

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Mapping
+from os import PathLike
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
@@ -44,6 +45,9 @@ if TYPE_CHECKING:  # the scenario classes import this module
     from predsync.scenario.model import Scenario
 
 __all__ = [
+    "PHYSICAL_KEYS",
+    "MAX_QUANTILES",
+    "Latency",
     "CHANNEL_KEYS",
     "CHANNEL_STEP_MINIMUM",
     "CHANNEL_SECONDS_KEYS",
@@ -65,17 +69,26 @@ __all__ = [
     "is_ideal",
 ]
 
+#: the channel keys that draw each message's latency in seconds (docs/time.md#physical-channels):
+#: with ``dt``, a channel with one of them is *physical*
+PHYSICAL_KEYS: tuple[str, ...] = ("jitter_s", "true_delay_s", "latency_quantiles_s")
 #: the per-edge channel keys (also the defaults of the ``[network]`` section)
-CHANNEL_KEYS: tuple[str, ...] = ("jitter", "loss", "burst", "true_delay", "margin", "bound")
+CHANNEL_KEYS: tuple[str, ...] = (
+    "jitter", "loss", "burst", "true_delay", "margin", "bound", *PHYSICAL_KEYS, "bound_quantile"
+)  # fmt: skip
 #: the keys of a ``burst`` table (Gilbert--Elliott loss)
 BURST_KEYS: tuple[str, ...] = ("p_good_to_bad", "p_bad_to_good")
-#: the channel keys in steps that may be given in seconds instead (``jitter_s`` for
-#: ``jitter``, ...; docs/time.md#keys-in-seconds), with the fewest steps each accepts
-CHANNEL_STEP_MINIMUM: dict[str, int] = {"jitter": 0, "true_delay": 1, "margin": 0, "bound": 1}
+#: the channel keys in steps that may be given in seconds instead, converted to steps by the
+#: rule of ``delay_s`` (``margin_s`` for ``margin``, ...; docs/time.md#keys-in-seconds), with
+#: the fewest steps each accepts; ``jitter_s`` and ``true_delay_s`` are drawn in seconds
+CHANNEL_STEP_MINIMUM: dict[str, int] = {"margin": 0, "bound": 1}
 #: their keys in seconds
 CHANNEL_SECONDS_KEYS: tuple[str, ...] = tuple(f"{k}_s" for k in CHANNEL_STEP_MINIMUM)
-#: the keys of the ``[network]`` section
-NETWORK_KEYS: tuple[str, ...] = ("seed", *CHANNEL_KEYS, *CHANNEL_SECONDS_KEYS)
+#: the keys of the ``[network]`` section (``trace``: a per-message trace replayed,
+#: docs/traces.md)
+NETWORK_KEYS: tuple[str, ...] = ("seed", *CHANNEL_KEYS, *CHANNEL_SECONDS_KEYS, "trace")
+#: the most entries of a ``latency_quantiles_s`` table
+MAX_QUANTILES = 100_001
 
 Array = np.ndarray
 
@@ -111,6 +124,18 @@ class Channel:
     bound : int
         The design bound ``tau_bar`` itself (``>= delay``), overriding
         ``delay + jitter + margin``.
+    jitter_s : float
+        Extra latency in seconds, uniform in ``[0, jitter_s]``, drawn per message (needs
+        ``dt``; the message is used from the first sampling instant at or after its arrival).
+    true_delay_s : float
+        The latency in seconds the channel really has before its jitter (default: the edge's
+        ``delay_s``, else ``delay dt``).
+    latency_quantiles_s : tuple of float
+        The latency distribution (seconds) as quantiles at equally spaced levels ``0..1``
+        (101 entries from ``predsync trace fit``), drawn by linear interpolation.
+    bound_quantile : float
+        The design bound ``tau_bar`` as the steps of this latency quantile (plus ``margin``),
+        for a channel in seconds.
     """
 
     jitter: int | None = None
@@ -119,6 +144,10 @@ class Channel:
     true_delay: int | None = None
     margin: int | None = None
     bound: int | None = None
+    jitter_s: float | None = None
+    true_delay_s: float | None = None
+    latency_quantiles_s: tuple[float, ...] | None = None
+    bound_quantile: float | None = None
 
     def given(self) -> dict[str, Any]:
         """The keys that are set."""
@@ -129,10 +158,118 @@ class Channel:
 
 @dataclass(frozen=True)
 class Network:
-    """The ``[network]`` section: the realization's ``seed`` and the default channel."""
+    """The ``[network]`` section: the realization's ``seed``, the default channel and an
+    optional per-message ``trace`` (a file, replayed on the edges it holds, docs/traces.md)."""
 
     seed: int = 0
     defaults: Channel = field(default_factory=Channel)
+    trace: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Latency:
+    """An edge's latency in seconds, drawn per message (docs/time.md#physical-channels).
+
+    One of three laws: ``base_s + U jitter_s`` with ``U`` uniform in ``[0, 1)`` (the keys
+    ``true_delay_s``/``delay_s`` and ``jitter_s``); the quantile table ``quantiles_s`` at
+    equally spaced levels ``0..1``, drawn as ``F^-1(U)`` by linear interpolation
+    (``latency_quantiles_s``); or a trace's per-message latencies ``trace_s`` (``nan``:
+    lost), replayed in order and cycled (``[network] trace``). A message with latency ``L``
+    is used ``latency_steps(L, dt)`` steps after it was sent
+    (:func:`predsync.scenario.timebase.latency_steps`).
+
+    Examples
+    --------
+    >>> lat = Latency(0.05, base_s=0.06, jitter_s=0.05)
+    >>> lat.draw(np.array([0.0, 0.5, 0.8, 0.9])).round(3).tolist()
+    [0.06, 0.085, 0.1, 0.105]
+    >>> lat.steps(lat.draw(np.array([0.0, 0.5, 0.8, 0.9]))).tolist()
+    [2, 2, 2, 3]
+    >>> round(lat.beyond(2), 6)           # P(used later than 2 steps) = P(L > 0.1 s)
+    0.2
+    """
+
+    dt: float
+    base_s: float = 0.0
+    jitter_s: float = 0.0
+    quantiles_s: Array | None = None
+    trace_s: Array | None = None
+
+    @property
+    def kind(self) -> str:
+        """``uniform``, ``table`` or ``trace``."""
+        if self.trace_s is not None:
+            return "trace"
+        return "table" if self.quantiles_s is not None else "uniform"
+
+    def _received(self) -> Array:
+        assert self.trace_s is not None
+        x = self.trace_s[~np.isnan(self.trace_s)]
+        return np.sort(x)
+
+    def draw(self, u: Array) -> Array:
+        """Latencies (s) for the uniforms ``u`` in ``[0, 1)`` (uniform law or table)."""
+        u = np.asarray(u, dtype=np.float64)
+        q = self.quantiles_s
+        if q is not None:
+            if q.size == 1:
+                return np.full(u.shape, float(q[0]))
+            return np.interp(u, np.linspace(0.0, 1.0, q.size), q)
+        return self.base_s + u * self.jitter_s
+
+    def replay(self, n: int) -> Array:
+        """The trace's latencies of messages ``0..n-1`` (cycled; ``nan``: lost)."""
+        assert self.trace_s is not None
+        return np.resize(self.trace_s, int(n))
+
+    def quantile(self, p: float) -> float:
+        """The ``p``-quantile of the latency (s)."""
+        if self.trace_s is not None:
+            x = self._received()
+            return float(np.quantile(x, p)) if x.size else float("nan")
+        return float(self.draw(np.array([p]))[0])
+
+    @property
+    def min_s(self) -> float:
+        """The smallest latency the law gives (s)."""
+        return self.quantile(0.0)
+
+    @property
+    def max_s(self) -> float:
+        """The largest latency the law gives (s)."""
+        return self.quantile(1.0)
+
+    def cdf(self, x: float) -> float:
+        """``P(L <= x)`` among the delivered messages."""
+        if self.trace_s is not None:
+            r = self._received()
+            return float(np.searchsorted(r, x, side="right") / r.size) if r.size else 1.0
+        q = self.quantiles_s
+        if q is not None:
+            if x >= q[-1]:
+                return 1.0
+            if x < q[0]:
+                return 0.0
+            lv = np.linspace(0.0, 1.0, q.size)
+            hi = int(np.searchsorted(q, x, side="right"))  # q[hi-1] <= x < q[hi]
+            lo = hi - 1
+            return float(lv[lo] + (lv[hi] - lv[lo]) * (x - q[lo]) / (q[hi] - q[lo]))
+        if self.jitter_s == 0:
+            return 1.0 if x >= self.base_s else 0.0
+        return float(np.clip((x - self.base_s) / self.jitter_s, 0.0, 1.0))
+
+    def steps(self, latency_s: Array) -> Array:
+        """The physical rule: steps after sending at which each message is used."""
+        from predsync.scenario.timebase import latency_steps
+
+        return latency_steps(latency_s, self.dt)
+
+    def beyond(self, steps: int) -> float:
+        """The fraction of delivered messages used later than ``steps`` steps after sending."""
+        from predsync.scenario.timebase import MULTIPLE_RTOL
+
+        x = steps * self.dt
+        return 1.0 - self.cdf(x + MULTIPLE_RTOL * max(1.0, float(steps)) * self.dt)
 
 
 @dataclass(frozen=True)
@@ -149,6 +286,11 @@ class EdgeChannel:
     true_delay: int | None = None
     margin: int = 0
     bound: int = 0
+    #: the latency in seconds of a physical channel (``None``: drawn in steps); then
+    #: ``jitter`` and ``true_delay`` are its spread and first step under the physical rule
+    latency: Latency | None = field(default=None, repr=False, compare=False)
+    #: the ``bound_quantile`` the bound was taken at (``None``: none)
+    bound_quantile: float | None = field(default=None, repr=False)
 
     @property
     def base(self) -> int:
@@ -164,8 +306,20 @@ class EdgeChannel:
     def ideal(self) -> bool:
         """Every message arrives after exactly ``delay`` steps."""
         return (
-            self.jitter == 0 and self.loss == 0 and self.burst is None and self.base == self.delay
+            self.jitter == 0
+            and self.loss == 0
+            and self.burst is None
+            and self.base == self.delay
+            and (self.latency is None or self.latency.kind == "uniform")
         )
+
+    @property
+    def beyond_bound(self) -> float | None:
+        """A physical channel's fraction of delivered messages used later than
+        ``tau_bar - margin`` steps after sending (``None``: drawn in steps)."""
+        if self.latency is None:
+            return None
+        return self.latency.beyond(self.bound - self.margin)
 
     @property
     def losses_tolerated(self) -> int | None:
@@ -190,6 +344,80 @@ def _int(value: Any, where: str, minimum: int, what: str = "", context: str = ""
     )
 
 
+def _what(key: str) -> str:
+    return key.removesuffix("_s").replace("_", " ")
+
+
+def check_seconds(value: Any, where: str, key: str, context: str = "", dt: float | None = None):
+    """A latency key in seconds (``jitter_s`` ``>= 0``, ``true_delay_s`` ``> 0``), checked:
+    a finite number, at most ``MAX_DELAY`` periods of ``dt`` when ``dt`` is given.
+
+    Examples
+    --------
+    >>> check_seconds(0.05, "edges[0]", "jitter_s")
+    0.05
+    >>> check_seconds(-0.01, "edges[0]", "jitter_s", "edge 0 -> 1")
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: edges[0].jitter_s: expected a jitter in seconds, a number >= 0, got -0.01 (edge 0 -> 1)
+    """
+    ctx = f" ({context})" if context else ""
+    positive = key != "jitter_s"
+    what = _what(key)
+    expected = f"expected a {what} in seconds, a number {'> 0' if positive else '>= 0'}"
+    if not validation.is_number(value):
+        raise ScenarioError(f"{where}.{key}: {expected}, got {validation.describe(value)}{ctx}")
+    x = validation.to_float(value)
+    if not (np.isfinite(x) and (x > 0 if positive else x >= 0)):
+        raise ScenarioError(f"{where}.{key}: {expected}, got {value}{ctx}")
+    if dt is not None and x / dt > validation.MAX_DELAY:
+        raise ScenarioError(
+            f"{where}.{key}: {x:g} s is {x / dt:.4g} sampling periods (dt = {dt:g} s); expected "
+            f"at most {validation.MAX_DELAY:,}{ctx}"
+        )
+    return x
+
+
+def check_quantiles(value: Any, where: str, context: str = "") -> tuple[float, ...]:
+    """A ``latency_quantiles_s`` table: 1 to :data:`MAX_QUANTILES` finite, nondecreasing
+    latencies ``>= 0`` (seconds), the quantiles at equally spaced levels ``0..1``.
+
+    Examples
+    --------
+    >>> check_quantiles([0.01, 0.02, 0.05], "network")
+    (0.01, 0.02, 0.05)
+    >>> check_quantiles([0.02, 0.01], "network")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: network.latency_quantiles_s: expected nondecreasing ...
+    """
+    ctx = f" ({context})" if context else ""
+    expected = (
+        "expected nondecreasing latencies >= 0 in seconds, the quantiles at equally spaced "
+        f"levels 0..1 (1..{MAX_QUANTILES:,} numbers)"
+    )
+    seq = value.tolist() if isinstance(value, np.ndarray) else value
+    if (
+        isinstance(seq, (str, bytes, Mapping))
+        or not hasattr(seq, "__len__")
+        or not 1 <= len(seq) <= MAX_QUANTILES
+        or not all(validation.is_number(x) for x in seq)
+    ):
+        raise ScenarioError(
+            f"{where}.latency_quantiles_s: {expected}, got {validation.describe(value)}{ctx}"
+        )
+    q = np.array([validation.to_float(x) for x in seq], dtype=np.float64)
+    bad = ~np.isfinite(q) | (q < 0)
+    if q.size > 1:
+        bad[1:] |= np.diff(q) < 0
+    if bad.any():
+        n = int(np.argmax(bad))
+        raise ScenarioError(
+            f"{where}.latency_quantiles_s: {expected}, got {q[n]!r} at entry {n}{ctx}"
+        )
+    return tuple(float(x) for x in q)
+
+
 def check_channel(ch: Any, where: str, context: str = "") -> Channel:
     """A :class:`Channel` with every given key checked (one line naming the key).
 
@@ -199,8 +427,8 @@ def check_channel(ch: Any, where: str, context: str = "") -> Channel:
 
     Examples
     --------
-    >>> check_channel(Channel(jitter=2, loss=0.1), "edges[0]")
-    Channel(jitter=2, loss=0.1, burst=None, true_delay=None, margin=None, bound=None)
+    >>> check_channel(Channel(jitter=2, loss=0.1), "edges[0]").given()
+    {'jitter': 2, 'loss': 0.1}
     >>> check_channel(Channel(jitter=-1), "edges[3]")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
@@ -229,6 +457,37 @@ def check_channel(ch: Any, where: str, context: str = "") -> Channel:
     if ch.loss is not None:
         out["loss"] = validation.as_probability(
             ch.loss, f"{where}.loss", context=context, error=ScenarioError
+        )
+    ctx = f" ({context})" if context else ""
+    for key in ("jitter", "true_delay"):
+        if getattr(ch, key) is not None and getattr(ch, f"{key}_s") is not None:
+            raise ScenarioError(
+                f"{where}: expected one of {key} (steps) and {key}_s (seconds), got both{ctx}"
+            )
+    for key in ("jitter_s", "true_delay_s"):
+        if getattr(ch, key) is not None:
+            out[key] = check_seconds(getattr(ch, key), where, key, context)
+    if ch.latency_quantiles_s is not None:
+        other = [k for k in ("jitter", "jitter_s", "true_delay", "true_delay_s")
+                 if getattr(ch, k) is not None]  # fmt: skip
+        if other:
+            raise ScenarioError(
+                f"{where}.latency_quantiles_s: the table is the whole latency; expected no "
+                f"{' or '.join(other)} beside it{ctx}"
+            )
+        out["latency_quantiles_s"] = check_quantiles(ch.latency_quantiles_s, where, context)
+    if ch.bound_quantile is not None:
+        if ch.bound is not None:
+            raise ScenarioError(
+                f"{where}: expected one of bound and bound_quantile, got both{ctx}"
+            )
+        out["bound_quantile"] = validation.as_probability(
+            ch.bound_quantile,
+            f"{where}.bound_quantile",
+            low_open=True,
+            high_open=False,
+            context=context,
+            error=ScenarioError,
         )
     if ch.burst is not None:
         b = ch.burst
@@ -275,7 +534,21 @@ def check_network(net: Any) -> Network | None:
     seed = validation.as_int(
         net.seed, "network.seed", minimum=0, maximum=validation.MAX_SEED, error=ScenarioError
     )
-    return Network(seed=seed, defaults=check_channel(net.defaults, "network"))
+    trace = getattr(net, "trace", None)
+    if trace is not None and not isinstance(trace, (str, PathLike)):
+        raise ScenarioError(
+            f"network.trace: expected the path of a trace file, got {validation.describe(trace)}"
+        )
+    defaults = check_channel(net.defaults, "network")
+    if trace is not None:
+        drawing = [key for key in ("jitter", "loss", "burst", "true_delay", *PHYSICAL_KEYS)
+                   if getattr(defaults, key) is not None]  # fmt: skip
+        if drawing:
+            raise ScenarioError(
+                f"network.trace: the trace replaces the drawn channels on its edges; expected "
+                f"no {', '.join(drawing)} in [network] beside it (give them per edge)"
+            )
+    return Network(seed=seed, defaults=defaults, trace=None if trace is None else str(trace))
 
 
 def check_clock_offset(value: Any, where: str) -> int:
@@ -330,6 +603,27 @@ def channel_from_table(
     """
 
     vals = {key: t[key] for key in CHANNEL_KEYS if key in t}
+    ctx = f" ({context})" if context else ""
+    for key in ("jitter", "true_delay"):
+        if key in t and f"{key}_s" in t:
+            raise ScenarioError(
+                f"{where}: expected one of {key} (steps) and {key}_s (seconds), got both{ctx}"
+            )
+    for key in (*PHYSICAL_KEYS[:2], "latency_quantiles_s"):
+        if key not in t:
+            continue
+        if dt is None:
+            what = "latency table" if key == "latency_quantiles_s" else f"{_what(key)}"
+            steps = "" if key == "latency_quantiles_s" else f", or give the {_what(key)} in steps"
+            steps += "" if key == "latency_quantiles_s" else f" ({key.removesuffix('_s')} = ...)"
+            raise ScenarioError(
+                f"{where}.{key}: a {what} in seconds needs the sampling period dt (top-level "
+                f"dt = ... in seconds){steps}{ctx}"
+            )
+        if key == "latency_quantiles_s":
+            vals[key] = check_quantiles(t[key], where, context)
+        else:
+            vals[key] = check_seconds(t[key], where, key, context, dt)
     for key, low in CHANNEL_STEP_MINIMUM.items():
         if f"{key}_s" in t:
             vals[key] = steps_of_key(
@@ -346,7 +640,11 @@ def network_from_table(t: Any, dt: float | None = None, rounding: str | None = N
     if not isinstance(t, Mapping):
         raise ScenarioError(f"network: expected a table ([network]), got {validation.describe(t)}")
     validation.check_keys(t, NETWORK_KEYS, "network", error=ScenarioError)
-    return Network(seed=t.get("seed", 0), defaults=channel_from_table(t, "network", dt, rounding))
+    return Network(
+        seed=t.get("seed", 0),
+        defaults=channel_from_table(t, "network", dt, rounding),
+        trace=t.get("trace"),
+    )
 
 
 def channel_to_toml(ch: Channel | None) -> list[str]:
@@ -365,8 +663,11 @@ def channel_to_toml(ch: Channel | None) -> list[str]:
         if key == "burst":
             inner = ", ".join(f"{k} = {float(getattr(val, k))!r}" for k in BURST_KEYS)
             out.append(f"burst = {{{inner}}}")
-        elif key == "loss":
-            out.append(f"loss = {float(val)!r}")
+        elif key in ("loss", "jitter_s", "true_delay_s", "bound_quantile"):
+            out.append(f"{key} = {float(val)!r}")
+        elif key == "latency_quantiles_s":
+            rows = [", ".join(repr(float(x)) for x in val[n : n + 6]) for n in range(0, len(val), 6)]
+            out.append("latency_quantiles_s = [\n" + "".join(f"    {r},\n" for r in rows) + "]")
         else:
             out.append(f"{key} = {int(val)}")
     return out
@@ -405,14 +706,38 @@ def edge_channels(scenario: Scenario) -> tuple[EdgeChannel, ...]:
 def _resolve(scenario: Scenario) -> tuple[EdgeChannel, ...]:
     net = scenario.network
     dflt = net.defaults if net is not None else Channel()
+    traced = _trace_latencies(scenario)
     out = []
     for k, e in enumerate(scenario.edges):
         own = e.channel or Channel()
-        val = {key: getattr(own, key) if getattr(own, key) is not None else getattr(dflt, key)
-               for key in CHANNEL_KEYS}  # fmt: skip
+        val = _merged(own, dflt)
+        lat = _latency(scenario, k, e, own, val, traced.get((e.source, e.target)))
         jitter = val["jitter"] or 0
         margin = val["margin"] or 0
         bound = val["bound"]
+        if lat is not None:  # the physical rule: the first and the last step a message takes
+            first, last = (int(x) for x in lat.steps(np.array([lat.min_s, lat.max_s])))
+            if np.isnan(lat.min_s):  # a traced edge that delivered nothing
+                first = last = e.delay
+            jitter = last - first
+            val["true_delay"] = first if first != e.delay else None
+            if (e.source, e.target) in traced:
+                tr = lat.trace_s
+                assert tr is not None
+                val["loss"] = float(np.isnan(tr).mean()) if tr.size else 0.0
+                val["burst"] = None
+        bq = val["bound_quantile"]
+        if bq is not None and (own.bound is None or own.bound_quantile is not None):
+            if lat is None:
+                src = f"edges[{k}]" if own.bound_quantile is not None else f"network (edges[{k}])"
+                raise ScenarioError(
+                    f"{src}.bound_quantile: applies to a latency drawn in seconds; expected "
+                    f"jitter_s, true_delay_s, latency_quantiles_s or a trace (and dt) on edge "
+                    f"{e.source} -> {e.target}"
+                )
+            bound = max(e.delay, int(lat.steps(np.array([lat.quantile(bq)]))[0])) + margin
+        else:
+            bq = None
         if bound is None:
             bound = e.delay + jitter + margin
         elif bound < e.delay:
@@ -430,9 +755,80 @@ def _resolve(scenario: Scenario) -> tuple[EdgeChannel, ...]:
                 true_delay=None if val["true_delay"] is None else int(val["true_delay"]),
                 margin=int(margin),
                 bound=int(bound),
+                latency=lat,
+                bound_quantile=None if bq is None else float(bq),
             )
         )
     return tuple(out)
+
+
+def _merged(own: Channel, dflt: Channel) -> dict[str, Any]:
+    """An edge's channel keys over the ``[network]`` defaults. A key and its twin in
+    seconds are one key (an edge's ``jitter`` overrides a default ``jitter_s``); an edge's
+    own latency keys override a default ``latency_quantiles_s`` and the other way round."""
+    val = {key: getattr(own, key) if getattr(own, key) is not None else getattr(dflt, key)
+           for key in CHANNEL_KEYS}  # fmt: skip
+    for key in ("jitter", "true_delay"):
+        if getattr(own, key) is not None or getattr(own, f"{key}_s") is not None:
+            val[key], val[f"{key}_s"] = getattr(own, key), getattr(own, f"{key}_s")
+    law = ("jitter", "jitter_s", "true_delay", "true_delay_s")
+    if own.latency_quantiles_s is not None:
+        val.update(dict.fromkeys(law))
+    elif any(getattr(own, key) is not None for key in law):
+        val["latency_quantiles_s"] = None
+    if own.bound is not None and own.bound_quantile is None:
+        val["bound_quantile"] = None
+    return val
+
+
+def _latency(
+    scenario: Scenario, k: int, e: Any, own: Channel, val: dict, traced: Array | None
+) -> Latency | None:
+    """The physical latency of edge ``k`` (``None``: drawn in steps)."""
+    dt = scenario.dt
+    if traced is not None:
+        assert dt is not None  # checked with the trace
+        drawing = [key for key in ("jitter", "loss", "burst", "true_delay", *PHYSICAL_KEYS)
+                   if getattr(own, key) is not None]  # fmt: skip
+        if drawing:
+            raise ScenarioError(
+                f"edges[{k}].{drawing[0]}: the edge {e.source} -> {e.target} replays the "
+                "network's trace, which is its whole channel (latency and loss); expected no "
+                f"{', '.join(drawing)} on it"
+            )
+        return Latency(dt, trace_s=traced)
+    physical = [key for key in PHYSICAL_KEYS if val[key] is not None]
+    if not physical:
+        return None
+    if dt is None:
+        src = f"edges[{k}]" if getattr(own, physical[0]) is not None else "network"
+        raise ScenarioError(
+            f"{src}.{physical[0]}: a latency in seconds needs the sampling period dt (the "
+            f"scenario's dt; edge {e.source} -> {e.target})"
+        )
+    if val["latency_quantiles_s"] is not None:
+        return Latency(dt, quantiles_s=np.asarray(val["latency_quantiles_s"], dtype=np.float64))
+    base = val["true_delay_s"]
+    if base is None:
+        if val["true_delay"] is not None:
+            base = val["true_delay"] * dt
+        else:
+            d_s = getattr(e, "delay_s", None)
+            base = e.delay * dt if d_s is None else float(d_s)
+    jit = val["jitter_s"]
+    if jit is None:
+        jit = (val["jitter"] or 0) * dt
+    return Latency(dt, base_s=float(base), jitter_s=float(jit))
+
+
+def _trace_latencies(scenario: Scenario) -> dict[tuple[int, int], Array]:
+    """Per edge of the ``[network] trace``: the latencies (s, ``nan`` lost) in send order."""
+    net = scenario.network
+    if net is None or net.trace is None:
+        return {}
+    from predsync.scenario.trace import scenario_trace
+
+    return {e: et.latency for e, et in scenario_trace(scenario, net.trace).edges.items()}
 
 
 def bounds(scenario: Scenario) -> dict[tuple[int, int], int]:

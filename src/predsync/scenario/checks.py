@@ -10,6 +10,7 @@ file (``edges[0]`` is the first ``[[edges]]`` table), with ``(j -> i)`` shown.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
@@ -117,7 +118,9 @@ def _edge_label(e: Edge) -> str:
     return f"{e.source} -> {e.target}"
 
 
-def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
+def _validate_edges(
+    edges: Sequence[Edge], N: int, dt: float | None = None
+) -> tuple[Edge, ...]:
     out: list[Edge] = []
     seen: dict[tuple[int, int], int] = {}
     for k, e in enumerate(edges):
@@ -161,7 +164,8 @@ def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
             context=f"edge {j} -> {i}",
         )
         weight = finite(e.weight, f"{where}.weight", positive=True, context=f"edge {j} -> {i}")
-        out.append(Edge(j, i, delay, weight, _edge_channel(e, where, f"edge {j} -> {i}")))
+        ch = _edge_channel(e, where, f"edge {j} -> {i}")
+        out.append(Edge(j, i, delay, weight, ch, _delay_s(e, where, dt, delay)))
     return tuple(out)
 
 
@@ -262,7 +266,7 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     if not isinstance(sc.edges, tuple | list) or len(sc.edges) == 0:
         raise fail("edges: expected at least one edge ([[edges]] table)")
     N = len(agents)
-    edges = _validate_edges(sc.edges, N)
+    edges = _validate_edges(sc.edges, N, dt)
     receivers = {e.target for e in edges}
     for i in range(1, N + 1):
         if i not in receivers:
@@ -323,6 +327,23 @@ def _edge_channel(e: Edge, where: str, context: str) -> channels.Channel | None:
         return None
     ch = channels.check_channel(ch, where, context)
     return ch if ch.given() else None
+
+
+def _delay_s(e: Edge, where: str, dt: float | None, delay: int) -> float | None:
+    """An edge's ``delay_s`` (kept beside ``delay`` when not a whole number of periods):
+    needs ``dt``, and ``delay`` must be its ``ceil`` or ``nearest`` rounding."""
+    d = getattr(e, "delay_s", None)
+    if d is None:
+        return None
+    x = finite(d, f"{where}.delay_s", positive=True)
+    if dt is None:
+        raise fail(f"{where}.delay_s: a delay in seconds needs the sampling period dt")
+    if delay not in (math.ceil(x / dt), math.floor(x / dt + 0.5)):
+        raise fail(
+            f"{where}.delay_s: {x:g} s is {x / dt:.6g} periods (dt = {dt:g} s), which no rounding "
+            f"makes delay = {delay} steps"
+        )
+    return x
 
 
 def _protocol_network(pr: Protocol) -> dict[str, Any]:

@@ -183,7 +183,13 @@ def edge_from_table(t: Mapping, where: str, dt: float | None, rounding: str | No
     if delay is None:
         raise fail(f"{where}.delay: required key is missing")
     ch = channels.channel_from_table(t, where, dt, rounding, context)
-    return Edge(t["from"], t["to"], delay, t.get("weight", 1.0), ch if ch.given() else None)
+    delay_s = None  # kept when not a whole number of periods (a channel in seconds uses it)
+    if "delay_s" in t and dt is not None and abs(float(t["delay_s"]) / dt - delay) > (
+        timebase.MULTIPLE_RTOL * max(1.0, float(delay))
+    ):
+        delay_s = float(t["delay_s"])
+    return Edge(t["from"], t["to"], delay, t.get("weight", 1.0), ch if ch.given() else None,
+                delay_s)  # fmt: skip
 
 
 def _clock_offset_from_table(t: Mapping, where: str, dt: float | None, rounding: str | None) -> Any:
@@ -237,7 +243,9 @@ def _array_of_tables(value: Any, where: str) -> list:
     return value
 
 
-def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool) -> Scenario:
+def _scenario_from_dict(
+    data: Mapping, *, default_name: str, allow_cycles: bool, base: Path | None = None
+) -> Scenario:
     check_keys(data, _TOP_KEYS, "top level")
     if "version" in data:
         v = data["version"]
@@ -277,11 +285,20 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
         dt=dt,
         network=_network_from_dict(data, dt, rounding),
     )
+    if sc.network is not None and isinstance(sc.network.trace, str) and base is not None:
+        from dataclasses import replace  # a trace is read relative to the scenario file
+
+        sc = replace(sc, network=replace(sc.network, trace=str(base / sc.network.trace)))
     return validate(sc, allow_cycles=allow_cycles)
 
 
 def loads_scenario(
-    text: str, source: str = "<string>", *, allow_cycles: bool = False, name: str | None = None
+    text: str,
+    source: str = "<string>",
+    *,
+    allow_cycles: bool = False,
+    name: str | None = None,
+    base: str | Path | None = None,
 ) -> Scenario:
     """Parse and validate a scenario from TOML text.
 
@@ -295,6 +312,9 @@ def loads_scenario(
         Accept a cyclic graph (to be passed to :func:`make_acyclic`).
     name : str, optional
         Scenario name when the text has no ``name`` key (default ``"scenario"``).
+    base : str or Path, optional
+        The folder a relative ``[network] trace`` path is read from (default: the working
+        directory; :func:`load_scenario`: the file's folder).
 
     Raises
     ------
@@ -311,7 +331,12 @@ def loads_scenario(
     """
     data = validation.parse_toml(text, source, error=ScenarioError)
     try:
-        return _scenario_from_dict(data, default_name=name or "scenario", allow_cycles=allow_cycles)
+        return _scenario_from_dict(
+            data,
+            default_name=name or "scenario",
+            allow_cycles=allow_cycles,
+            base=None if base is None else Path(base),
+        )
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
 
@@ -339,7 +364,9 @@ def load_scenario(path: str | Path, *, allow_cycles: bool = False) -> Scenario:
         raise ScenarioError(f"{path}: expected UTF-8 text ({exc.reason})") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
-    return loads_scenario(text, source=str(path), allow_cycles=allow_cycles, name=p.stem)
+    return loads_scenario(
+        text, source=str(path), allow_cycles=allow_cycles, name=p.stem, base=p.parent
+    )
 
 
 # --------------------------------------------------------------------------- TOML writing

@@ -125,6 +125,9 @@ class Edge:
 
     ``channel`` (:class:`predsync.scenario.channels.Channel`): jitter, loss, mismatch and the design
     bound of the edge (``None``: the ``[network]`` defaults, else the ideal network).
+    ``delay_s``: the delay in seconds as given when it is not a whole number of periods
+    (``delay`` is then its rounding); a channel drawn in seconds starts from it
+    (docs/time.md#physical-channels).
     """
 
     source: int
@@ -132,6 +135,7 @@ class Edge:
     delay: int
     weight: float = 1.0
     channel: Channel | None = None
+    delay_s: float | None = None
 
 
 @dataclass(frozen=True)

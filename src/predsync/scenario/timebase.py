@@ -48,6 +48,7 @@ __all__ = [
     "check_dt",
     "delay_steps",
     "steps_of_key",
+    "latency_steps",
     "zoh",
     "discretize_exosystem",
     "time_of",
@@ -239,6 +240,34 @@ def steps_of_key(
         steps_key=key,
         error=error,
     )
+
+
+def latency_steps(latency_s: Any, dt: float) -> np.ndarray:
+    """The physical rule: a message with latency ``L`` (seconds) sent at a sampling instant is
+    used from the first sampling instant at or after its arrival, ``max(1, ceil(L / dt))``
+    steps later (docs/time.md#physical-channels).
+
+    ``L / dt`` within :data:`MULTIPLE_RTOL` (relative to ``max(1, L / dt)``) of an integer is
+    that integer, as for :func:`delay_steps` (``0.07 / 0.01 = 7.000000000000001`` is 7 steps,
+    a message arriving exactly at a sampling instant is used there); at least 1, since a
+    message is never used in the step it is sent. ``nan`` (a lost message) gives ``-1``.
+
+    Examples
+    --------
+    >>> latency_steps([0.0, 0.004, 0.01, 0.0100001, 0.07, float("nan")], 0.01).tolist()
+    [1, 1, 1, 2, 7, -1]
+    >>> latency_steps([0.06, 0.1, 0.1000001, 0.11], 0.05).tolist()   # delay_s 0.06 + jitter
+    [2, 2, 3, 3]
+    """
+    x = np.asarray(latency_s, dtype=np.float64) / float(dt)
+    n = np.rint(x)
+    with np.errstate(invalid="ignore"):
+        exact = np.abs(x - n) <= MULTIPLE_RTOL * np.maximum(1.0, np.abs(x))
+        steps = np.where(exact, n, np.ceil(x))
+        lost = np.isnan(steps)
+        out = np.maximum(np.where(lost, 1.0, steps), 1.0).astype(np.int64)
+    out[lost] = -1
+    return out
 
 
 def zoh(A_c: Any, B_c: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -50,6 +50,8 @@ def _network_lines(sc: Scenario) -> list[str]:
         return []
     out = ["", "[network]", f"seed = {net.seed}"]
     out += channels.channel_to_toml(net.defaults)
+    if net.trace is not None:
+        out.append(fmt_value("trace", str(net.trace)))
     return out
 
 
@@ -107,7 +109,15 @@ def scenario_toml(sc: Scenario, *, comment: str | None = None) -> str:
         out.append(f"[[edges]]  # edges[{k}]: {e.source} -> {e.target}")
         out.append(f"from = {e.source}")
         out.append(f"to = {e.target}")
-        out.append(f"delay = {e.delay}" + ("" if sc.dt is None else f"  # {e.delay * sc.dt:.6g} s"))
+        d_s = getattr(e, "delay_s", None)
+        if d_s is not None and sc.dt is not None:  # not a whole number of periods: as given
+            up = e.delay == int(np.ceil(d_s / sc.dt))
+            out.append(f"delay_s = {fmt_float(d_s)}  # {e.delay} steps")
+            out.append(f'rounding = "{"ceil" if up else "nearest"}"')
+        else:
+            out.append(
+                f"delay = {e.delay}" + ("" if sc.dt is None else f"  # {e.delay * sc.dt:.6g} s")
+            )
         out.append(f"weight = {fmt_float(e.weight)}")
         out += channels.channel_to_toml(e.channel)
     pr = sc.protocol

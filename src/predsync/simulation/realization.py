@@ -66,6 +66,11 @@ class Realization:
     ideal : bool
         Every message arrives after exactly its edge's delay (``message_delay`` is then
         the delays, repeated; nothing is stored).
+    latency_s : (E, K+1) float64 array or None
+        The latency in seconds of every message of an edge drawn in seconds (a physical
+        channel or a replayed trace, docs/time.md#physical-channels), ``nan`` for a lost
+        message and on the edges drawn in steps; ``None`` when no edge is drawn in seconds.
+        ``message_delay`` is its step count under the physical rule.
     """
 
     edges: tuple[tuple[int, int], ...]
@@ -73,6 +78,7 @@ class Realization:
     source: str = "ideal"
     delays: Array | None = None
     K: int = 0
+    latency_s: Array | None = None
 
     @classmethod
     def ideal_network(cls, scenario: Scenario, steps: int) -> Realization:
@@ -120,7 +126,13 @@ def realize(
     The message is lost if the Gilbert--Elliott chain is in its bad state or
     ``u_loss < loss``; otherwise its delay is ``(true_delay or delay) + floor(u_jitter (J+1))``;
     the chain (bad with probability ``p_good_to_bad`` after a good message, good again
-    with ``p_bad_to_good``) steps on ``u_burst``. So a longer run extends the shorter one's
+    with ``p_bad_to_good``) steps on ``u_burst``. A channel drawn in seconds
+    (docs/time.md#physical-channels) draws its latency ``L`` from ``u_jitter`` instead --
+    ``base_s + u_jitter jitter_s``, or ``F^-1(u_jitter)`` of its quantile table -- and the
+    message's delay is ``latency_steps(L, dt)``, the first sampling instant at or after its
+    arrival (``L`` is kept: :attr:`Realization.latency_s`); an edge that replays the
+    ``[network] trace`` takes the trace's message ``s mod n`` and draws nothing.
+    So a longer run extends the shorter one's
     realization, an edge's draws do not depend on the other edges, and an edge without
     channel keys draws nothing (the ideal network needs no seed). ``channels``: the
     scenario's resolved channels, if at hand (:func:`predsync.scenario.channels.edge_channels`).
@@ -170,11 +182,23 @@ def realize(
             out[n][lost[r]] = -1
         pending.clear()
 
+    physical = [n for n in noisy if chans[n].latency is not None]
+    latency = np.full((len(chans), K + 1), np.nan) if physical else None
     for n in noisy:
         ch = chans[n]
-        u = np.random.default_rng([seed, *edges[n]]).random((K + 1, 3))
         row = out[n]
-        if ch.jitter:
+        lat = ch.latency
+        if lat is not None and lat.trace_s is not None:  # a replayed trace: no draws
+            assert latency is not None
+            latency[n] = lat.replay(K + 1)
+            row[:] = lat.steps(latency[n])
+            continue
+        u = np.random.default_rng([seed, *edges[n]]).random((K + 1, 3))
+        if lat is not None:  # drawn in seconds, used at the first instant after arrival
+            assert latency is not None
+            latency[n] = lat.draw(u[:, 1])
+            row[:] = lat.steps(latency[n])
+        elif ch.jitter:
             row += np.minimum((u[:, 1] * (ch.jitter + 1)).astype(np.int32), ch.jitter)
         if ch.loss:
             row[u[:, 0] < ch.loss] = -1
@@ -185,7 +209,11 @@ def realize(
                 chains()
     if pending:
         chains()
-    return Realization(edges, out, f"seed {seed}")
+    if latency is not None:
+        latency[out < 0] = np.nan
+    net = scenario.network
+    source = f"seed {seed}" if net is None or net.trace is None else f"seed {seed}, trace {net.trace}"
+    return Realization(edges, out, source, latency_s=latency)
 
 
 def realization_from_delays(

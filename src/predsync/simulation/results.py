@@ -785,6 +785,15 @@ class SimulationResult:
             {"long_name": "delay of the message sent at k: arrival step - k (-1: lost)",
              "units": "steps"},
         )  # fmt: skip
+        lat = net.realization.latency_s
+        if lat is not None:  # channels drawn in seconds (docs/time.md#physical-channels)
+            ds["message_latency_s"] = (
+                ("edge", "k"),
+                lat,
+                {"long_name": "latency of the message sent at k, drawn in seconds (nan: lost, "
+                 "or an edge drawn in steps); message_delay is its first sampling instant at "
+                 "or after arrival", "units": "s"},
+            )  # fmt: skip
         ds["message_age"] = (
             ("edge", "k"),
             net.ages().T,
