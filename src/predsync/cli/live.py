@@ -123,6 +123,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--report", action="store_true", help="write DIR/index.html with figures")
     p.add_argument(
+        "--mcap",
+        metavar="FILE",
+        help="also write the run as MCAP with ROS 2 schemas in its measured time "
+        "(docs/traces.md); `predsync run --replay-delays FILE` replays it",
+    )
+    p.add_argument(
         "--bench",
         action="store_true",
         help="benchmark: the most agents that hold --period with < 0.1%% deadline misses",
@@ -244,6 +250,11 @@ def run(args: argparse.Namespace) -> int:
     from predsync.live.session import run_live
 
     sc = load(args.scenario)
+    mcap = None
+    if args.mcap:
+        from predsync.cli._common import output_paths
+
+        mcap = output_paths({"--mcap": args.mcap}, {"the scenario file": args.scenario})["--mcap"]
     session = run_live(
         sc,
         args.out,
@@ -266,6 +277,10 @@ def run(args: argparse.Namespace) -> int:
             f"live run stopped: {what}; the other processes were stopped "
             f"(logs in {Path(args.out) / 'logs'})"
         )
+    if mcap is not None:
+        from predsync.live.mcap import write_live_mcap
+
+        session.files.append(write_live_mcap(session.live, Path(args.out) / "logs", mcap))
     if args.report:
         from predsync.live.report import write_report
 

@@ -114,6 +114,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--delays-csv", metavar="FILE", help="write the run's realization as CSV to FILE"
     )
     p.add_argument(
+        "--mcap",
+        metavar="FILE",
+        help="write the run as MCAP with ROS 2 schemas: windows on /predsync/edge_j_i "
+        "(publish_time = send, log_time = arrival), y, e, xi on /predsync/agent_i/... "
+        "(docs/traces.md); --replay-delays reads it back",
+    )
+    p.add_argument(
+        "--topic-map",
+        metavar="MAP",
+        help="--replay-delays FILE.mcap of another tool: TOPIC=FROM:TO,... the topics whose "
+        "publish_time/log_time are the edges' send and arrival",
+    )
+    p.add_argument(
         "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
@@ -272,7 +285,7 @@ def _record_default(args: argparse.Namespace) -> str:
     """What ``run`` records unless ``--record`` says: what its output needs. The result file
     (``--out``) holds everything; the summary and ``--csv`` need the outputs only (the
     certificate is tested during the run), ``--intersample`` the states."""
-    if args.out:
+    if args.out or getattr(args, "mcap", None):
         return "all"
     return "outputs,states" if args.intersample is not None else "outputs"
 
@@ -291,6 +304,7 @@ def run(args: argparse.Namespace) -> int:
         "--out": args.out,
         "--csv": args.csv,
         "--delays-csv": args.delays_csv,
+        "--mcap": args.mcap,
     }
     if args.out and not args.csv:
         outs["--out (the CSV beside it)"] = Path(args.out).with_suffix(".csv")
@@ -302,6 +316,12 @@ def run(args: argparse.Namespace) -> int:
     paths = output_paths(outs, inputs)
     sc = load(source)
     delays_csv = paths.pop("--delays-csv", None)
+    mcap = paths.pop("--mcap", None)
+    topic_map = None
+    if args.topic_map:
+        from predsync.scenario.mcap_in import parse_topic_map
+
+        topic_map = parse_topic_map(args.topic_map)
     K = sc.steps if args.steps is None else args.steps
     realization, receive = None, args.receive
     if args.replay_delays:
@@ -309,9 +329,11 @@ def run(args: argparse.Namespace) -> int:
 
         if args.method == "delay-free":  # (--method all: the others replay it)
             raise PredsyncError("--replay-delays: method delay-free has no channel to replay")
-        realization = load_realization(args.replay_delays, sc, K)
+        realization = load_realization(args.replay_delays, sc, K, topic_map)
         receive = receive or recorded_receive(args.replay_delays)
     if args.method == "all":
+        if mcap is not None:
+            raise PredsyncError("--mcap: records one method's run; expected --method other than all")
         return _run_all(args, sc, source, record, paths, realization, receive, delays_csv)
     with with_source(source):
         controller = args.controller or sc.protocol.controller
@@ -346,6 +368,11 @@ def run(args: argparse.Namespace) -> int:
 
         with with_source("--delays-csv"):
             files.append(write_realization_csv(run.realization, delays_csv))
+    if mcap is not None:
+        from predsync.simulation.mcap_out import write_mcap
+
+        with with_source("--mcap"):
+            files.append(write_mcap(res, mcap))
     summary = res.summary()
     summary["delays"] = {f"{e.source}->{e.target}": e.delay for e in sc.edges}
     if args.json:

@@ -20,7 +20,7 @@ array([ 5,  6,  6,  4,  6,  5, -1,  4,  6,  5], dtype=int32)
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -45,6 +45,7 @@ __all__ = [
     "realize",
     "realization_from_delays",
     "load_realization",
+    "realization_from_mcap",
     "recorded_receive",
     "write_realization_csv",
 ]
@@ -274,8 +275,113 @@ def _edges_match(scenario: Scenario, pairs: Sequence[tuple[int, int]], where: st
     )
 
 
-def load_realization(path: str | Path, scenario: Scenario, steps: int | None = None) -> Realization:
-    """The realization stored in a result file (netCDF) or a CSV of the same table.
+def realization_from_mcap(
+    path: str | Path,
+    scenario: Scenario,
+    steps: int | None = None,
+    topic_map: Mapping[str, tuple[Any, Any]] | None = None,
+) -> Realization:
+    """The realization an MCAP recording holds (docs/traces.md#mcap).
+
+    * predsync's own recording (``predsync run --mcap``, ``predsync live --mcap``): the
+      message stamped ``s`` on ``(j, i)`` arrived at ``log_time``; it is used at the first
+      step of the receiver whose instant is at or after it -- ``t0 + k dt`` of a simulated
+      run, the measured instant of the receiver's step ``k`` in a live run (its samples'
+      ``log_time``; a live receiver holds a message until it is ``tau`` old, as in its
+      ``live.nc``). Its edges and steps must be the scenario's.
+    * another tool's recording, with ``topic_map`` naming the topics of some edges: message
+      ``s`` of a mapped edge takes the latency ``log_time - publish_time`` of the topic's
+      ``s``-th message (cycled when the run is longer), by the physical rule
+      (:func:`predsync.scenario.timebase.latency_steps`, needs ``dt``); the other edges are
+      drawn from the scenario's channels.
+    """
+    from predsync.core.errors import TraceError
+    from predsync.scenario.mcap_in import read_recording
+    from predsync.scenario.timebase import latency_steps
+    from predsync.scenario.trace import scenario_nodes
+
+    where = str(path)
+    try:
+        rec = read_recording(path, topic_map)
+    except TraceError as exc:
+        raise ScenarioError(str(exc)) from None
+    K = int(scenario.steps if steps is None else steps)
+    index = {(e.source, e.target): n for n, e in enumerate(scenario.edges)}
+    names = scenario_nodes(scenario)
+
+    def edge_of(edge: tuple[Any, Any]) -> int:
+        key = tuple(names.get(x, x) if isinstance(x, str) else int(x) for x in edge)
+        if key not in index:
+            raise ScenarioError(
+                f"{where}: edge {edge[0]} -> {edge[1]} of the recording is not an edge of the "
+                "scenario"
+            )
+        return index[key]  # type: ignore[index]
+
+    if not rec.predsync:
+        if topic_map is None:
+            raise ScenarioError(f"{where}: not a predsync recording; expected --topic-map")
+        if scenario.dt is None:
+            raise ScenarioError(f"{where}: replaying latencies in seconds needs the scenario's dt")
+        base = realize(scenario, K)
+        table = base.message_delay.astype(np.int64).copy()
+        lat = np.full(table.shape, np.nan) if base.latency_s is None else base.latency_s.copy()
+        for edge, (pub, log, _stamp) in rec.windows.items():
+            n = edge_of(edge)
+            if pub.size == 0:
+                raise ScenarioError(f"{where}: the topic of edge {edge[0]} -> {edge[1]} is empty")
+            x = np.resize((log - pub) / 1e9, K + 1)
+            table[n] = latency_steps(x, scenario.dt)
+            lat[n] = x
+        out = realization_from_delays(scenario, table, K, where)
+        return Realization(out.edges, out.table, where, out.delays, out.K, latency_s=lat)
+    meta = rec.metadata
+    K_file = int(meta.get("steps", "-1"))
+    if K_file != K:
+        raise ScenarioError(
+            f"{where}: steps: the recording has k = 0..{K_file}, the run k = 0..{K}; pass "
+            f"--steps {K_file} or the run's scenario"
+        )
+    for edge in rec.windows:
+        edge_of(edge)
+    if len(rec.windows) != len(scenario.edges):
+        raise ScenarioError(
+            f"{where}: edges: the recording has {len(rec.windows)} edge topics, the scenario "
+            f"{len(scenario.edges)} edges"
+        )
+    live = meta.get("kind") == "live"
+    dt = float(meta.get("dt", "1"))
+    t0 = int(meta.get("t0_ns", "0"))
+    table = np.full((len(scenario.edges), K + 1), -1, dtype=np.int64)
+    for edge, (_pub, log, stamp) in rec.windows.items():
+        n = edge_of(edge)
+        j, i = scenario.edges[n].source, scenario.edges[n].target
+        if live:
+            instants = rec.instants.get(i)
+            if instants is None:
+                raise ScenarioError(f"{where}: /predsync/agent_{i}/y: the receiver's steps are missing")
+            arrival = np.searchsorted(instants, log, side="left")
+            ok = arrival < instants.size
+            d = np.maximum(arrival - stamp, scenario.edges[n].delay)
+        else:
+            grid_n = K + 2 + int(((log.max(initial=t0) - t0) / 1e9) / dt) + 2
+            grid = t0 + np.round(np.arange(grid_n) * dt * 1e9).astype(np.int64)
+            arrival = np.searchsorted(grid, log, side="left")
+            ok = np.ones(log.size, dtype=bool)
+            d = arrival - stamp
+        ok &= (stamp >= 0) & (stamp <= K)
+        table[n, stamp[ok]] = d[ok]
+    return realization_from_delays(scenario, table, K, where)
+
+
+def load_realization(
+    path: str | Path,
+    scenario: Scenario,
+    steps: int | None = None,
+    topic_map: Mapping[str, tuple[Any, Any]] | None = None,
+) -> Realization:
+    """The realization stored in a result file (netCDF), a CSV of the same table or an MCAP
+    recording (:func:`realization_from_mcap`, ``topic_map`` for another tool's file).
 
     A netCDF file (``predsync run --out``, ``predsync live``) holds ``message_delay`` with
     dims ``(edge, k)`` and coordinates ``edge_from``, ``edge_to``; a CSV has the columns
@@ -287,6 +393,8 @@ def load_realization(path: str | Path, scenario: Scenario, steps: int | None = N
     where = str(path)
     if not p.is_file():
         raise ScenarioError(f"{where}: no such file (--replay-delays)")
+    if p.suffix.lower() == ".mcap":
+        return realization_from_mcap(p, scenario, steps, topic_map)
     if p.suffix.lower() == ".csv":
         import pandas as pd
 
@@ -359,6 +467,15 @@ def recorded_receive(path: str | Path) -> str | None:
     p = Path(path)
     if p.suffix.lower() == ".csv":
         return None
+    if p.suffix.lower() == ".mcap":
+        from predsync.core.errors import TraceError
+        from predsync.scenario.mcap_in import read_recording
+
+        try:
+            got: Any = read_recording(p).metadata.get("receive")
+        except TraceError:
+            return None
+        return got if got in RECEIVE else None
     import xarray as xr
 
     with xr.open_dataset(p) as ds:
