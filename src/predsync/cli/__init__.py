@@ -1,4 +1,5 @@
-"""Command-line interface: ``predsync analyze | run | reproduce | generate | bench | sweep``.
+"""Command-line interface: ``predsync analyze | run | reproduce | generate | bench | sweep |
+live | trace``.
 
 The CLI only composes: each sub-command lives in its own module of this package
 with ``add_parser(subparsers)`` and ``run(args) -> int``. Errors of input
@@ -34,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "bench": "bench",
     "sweep": "sweep",
     "live": "live",
+    "trace": "trace",
 }
 #: sub-command name -> the one-line help its module gives (``predsync --help`` lists these
 #: without importing the modules; tests/test_imports.py checks that they agree)
@@ -45,6 +47,7 @@ SUMMARIES: dict[str, str] = {
     "bench": "time the exact method against the delay-free floor",
     "sweep": "run a study (grid sweep / Monte Carlo) on Dask",
     "live": "run every node as its own process over Cyclone DDS",
+    "trace": "fit channels from a per-message trace or an MCAP recording",
 }
 
 
