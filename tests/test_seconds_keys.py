@@ -377,17 +377,15 @@ def test_the_example_of_the_docs_is_what_analyze_prints(tmp_path):
     assert printed[:5] == quoted[:5]
     start = printed.index(quoted[6])
     assert printed[start : start + len(quoted) - 6] == quoted[6:]
-    # and the keys in steps the text says it stands for give the same scenario
+    # and the design keys in steps the text says they stand for give the same scenario (the
+    # latencies stay drawn in seconds)
     steps = (
         toml.replace("clock_offset_s = 0.02", "clock_offset = 2")
-        .replace("delay_s = 0.045", "delay = 5")
-        .replace("jitter_s = 0.02", "jitter = 2")
-        .replace("true_delay_s = 0.06", "true_delay = 6")
         .replace("bound_s = 0.09", "bound = 9")
-        .replace("jitter_s = 0.01", "jitter = 1")
         .replace("margin_s = 0.02", "margin = 2")
         .replace("delay_s = 0.03", "delay = 3")
         .replace("delay_s = 0.05", "delay = 5")
     )
-    assert "_s =" not in steps
+    left = sorted(ln.split(" =")[0] for ln in steps.splitlines() if "_s =" in ln)
+    assert left == ["delay_s", "jitter_s", "jitter_s", "true_delay_s"]
     assert scenario_diff(loads_scenario(toml, "v2v.toml"), loads_scenario(steps, "v2v.toml")) == []

@@ -212,6 +212,15 @@ def network_report(sc) -> dict[str, Any]:
             "bound": ch.bound,
             "losses_tolerated": ch.losses_tolerated,
         }
+        lat = ch.latency
+        if lat is not None:  # drawn in seconds (docs/time.md#physical-channels)
+            edges[f"{e.source}->{e.target}"]["latency_s"] = {
+                "law": lat.kind,
+                **{k: lat.quantile(q) for k, q in (("min", 0.0), ("p50", 0.5), ("p99", 0.99),
+                                                   ("max", 1.0))},  # fmt: skip
+                "bound_quantile": ch.bound_quantile,
+                "beyond_bound": ch.beyond_bound,
+            }
     pr = sc.protocol
     out: dict[str, Any] = {
         "seed": 0 if sc.network is None else sc.network.seed,
@@ -391,6 +400,23 @@ def format_report(rep: dict[str, Any]) -> str:
                 f"  {j + ' -> ' + i:<9}  {ch['delay']:>5}  {ch['jitter']:>6}  {ch['loss']:<5g}  "
                 f"{burst:<11}  {td!s:>10}  {ch['margin']:>6}  {ch['bound']:>7}  {tol:>9}"
             )
+        drawn = {lb: ch["latency_s"] for lb, ch in nw["edges"].items() if "latency_s" in ch}
+        if drawn:
+            add(
+                "  drawn in seconds (docs/time.md#physical-channels): used at the first sampling "
+                "instant at or after arrival"
+            )
+            add("  edge       law          min ms   p50 ms   p99 ms   max ms  later than tau_bar")
+            for lb, d in drawn.items():
+                j, i = lb.split("->")
+                how = f"{100 * d['beyond_bound']:.3g} %"
+                if d["bound_quantile"] is not None:
+                    how += f" (tau_bar at quantile {d['bound_quantile']:g})"
+                add(
+                    f"  {j + ' -> ' + i:<9}  {d['law']:<9}  "
+                    + "  ".join(f"{1e3 * d[k]:>7.4g}" for k in ("min", "p50", "p99", "max"))
+                    + f"  {how}"
+                )
         if nw["clock_offsets"]:
             add(
                 "  clock offsets: "

@@ -61,6 +61,7 @@ __all__ = [
     "PlatoonSpec",
     "V2VNetwork",
     "V2V_NETWORKS",
+    "MEASURED_NETWORKS",
     "vehicle",
     "leader_exosystem",
     "reference_maps",
@@ -164,11 +165,23 @@ class V2VNetwork:
     burst: tuple[float, float] | None = None
     design_jitter_s: float | None = None
     seed: int = 0
+    #: the emulated loss level (%) of the shipped Cyclone DDS measurement whose fitted
+    #: channel every link has on top of its delay (docs/traces.md); ``None``: illustrative
+    measured: int | None = None
+    #: the design bound at this quantile of each link's latency (measured channels)
+    bound_quantile: float | None = None
 
     def channel(self, dt: float) -> Any:
-        """The ``[network]`` default channel (steps of ``dt``)."""
+        """The ``[network]`` default channel (steps of ``dt``); a measured network's loss
+        model (its latencies are per link, :func:`with_network`)."""
         from predsync.scenario.channels import Burst, Channel
 
+        if self.measured is not None:
+            from predsync.scenario.measurement import fitted_channel
+
+            ch = fitted_channel(self.measured)
+            return Channel(loss=ch.loss, burst=ch.burst,
+                           margin=_periods(self.margin_s, dt, "margin") or None)  # fmt: skip
         return Channel(
             jitter=_periods(self.jitter_s, dt, "jitter") or None,
             loss=self.loss or None,
@@ -216,6 +229,28 @@ V2V_NETWORKS: tuple[V2VNetwork, ...] = (
         "jitter 0–50 ms against a design for 0–20 ms",
         jitter_s=0.05,
         design_jitter_s=0.02,
+    ),
+)
+
+#: the platoon over a measured channel (docs/platoon.md#over-a-measured-channel): every link
+#: has, on top of its delay, the latency and loss fitted from the shipped Cyclone DDS
+#: measurement (docs/traces.md) at an emulated loss level, and its bound at a latency quantile
+MEASURED_NETWORKS: tuple[V2VNetwork, ...] = (
+    V2VNetwork(
+        "dds10",
+        "Cyclone DDS measured at 10 % emulated loss (latency 0.14–321 ms on top of each "
+        "link's delay); bound at the 99 % latency quantile",
+        jitter_s=0.0,
+        measured=10,
+        bound_quantile=0.99,
+    ),
+    V2VNetwork(
+        "dds20",
+        "Cyclone DDS measured at 20 % emulated loss (latency 0.15–587 ms, Gilbert–Elliott "
+        "loss 6.7 %); bound at the 99 % latency quantile",
+        jitter_s=0.0,
+        measured=20,
+        bound_quantile=0.99,
     ),
 )
 
@@ -304,12 +339,14 @@ def platoon_scenario(spec: PlatoonSpec | None = None, network: V2VNetwork | None
         steps=spec.steps,
         name="platoon" if network is None else f"platoon-{network.key}",
     )
-    return sc if network is None else with_network(sc, network)
+    return sc if network is None else with_network(sc, network, spec)
 
 
-def with_network(scenario: Any, network: V2VNetwork) -> Any:
+def with_network(scenario: Any, network: V2VNetwork, spec: PlatoonSpec | None = None) -> Any:
     """``scenario`` with ``network`` on every link: the ``[network]`` defaults and seed, and a
-    per-edge ``bound`` when the design assumes less jitter than the channel has."""
+    per-edge ``bound`` when the design assumes less jitter than the channel has. A measured
+    network gives each link the fitted latency table shifted by the link's given delay
+    (``latency_quantiles_s``, drawn in seconds) and its ``bound_quantile``."""
     from dataclasses import replace
 
     from predsync.scenario.channels import Channel, Network
@@ -319,6 +356,20 @@ def with_network(scenario: Any, network: V2VNetwork) -> Any:
     edges = scenario.edges
     if spread is not None:
         edges = tuple(replace(e, channel=Channel(bound=e.delay + spread)) for e in edges)
+    if network.measured is not None:
+        from predsync.scenario.measurement import fitted_channel
+
+        spec = spec or PlatoonSpec()
+        table = np.asarray(fitted_channel(network.measured).latency_quantiles_s)
+        given = {(0, i): spec.leader_delays[i - 1] for i in range(1, spec.N + 1)} | {
+            (i - 1, i): spec.predecessor_delays[i - 2] for i in range(2, spec.N + 1)
+        }
+        edges = tuple(
+            replace(e, channel=Channel(
+                latency_quantiles_s=tuple(float(x) for x in given[(e.source, e.target)] + table),
+                bound_quantile=network.bound_quantile))
+            for e in edges
+        )  # fmt: skip
     return replace(
         scenario,
         edges=edges,

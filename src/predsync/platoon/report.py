@@ -22,7 +22,9 @@ observer protocols (one design, ``M`` sub-steps between the samples) and writes 
 ==============================  ==========================================================
 
 The same platoon under jitter and loss (the channels of docs/networks.md):
-:data:`NETWORK_VARIANTS` (:data:`predsync.platoon.model.V2V_NETWORKS`), each run with the four
+:data:`NETWORK_VARIANTS` (:data:`predsync.platoon.model.V2V_NETWORKS`, illustrative, and
+:data:`predsync.platoon.model.MEASURED_NETWORKS`, fitted from the shipped Cyclone DDS
+measurement), each run with the four
 methods under one realization (receive ``freshest``) and the exact method once more with
 ``nominal`` (no stamps), :func:`network_runs`.
 """
@@ -37,7 +39,7 @@ import numpy as np
 
 from predsync.core.fileio import write_atomic
 from predsync.core.vocabulary import FIGURE_ORDER
-from predsync.platoon.model import V2V_NETWORKS, V2VNetwork
+from predsync.platoon.model import MEASURED_NETWORKS, V2V_NETWORKS, V2VNetwork
 
 __all__ = [
     "NETWORK_VARIANTS",
@@ -53,8 +55,9 @@ __all__ = [
 
 #: sub-steps per sampling period of the inter-sample reconstruction
 INTERSAMPLE = 10
-#: the platoon under real V2V networks (docs/platoon.md#networks)
-NETWORK_VARIANTS: tuple[V2VNetwork, ...] = V2V_NETWORKS
+#: the platoon under real V2V networks (docs/platoon.md#networks): the illustrative ones and
+#: those fitted from the shipped measurement (docs/platoon.md#over-a-measured-channel)
+NETWORK_VARIANTS: tuple[V2VNetwork, ...] = V2V_NETWORKS + MEASURED_NETWORKS
 #: the label of the exact method read without stamps (receive ``nominal``)
 NOMINAL = "exact-nominal"
 
@@ -528,6 +531,8 @@ def reproduce_platoon(
                 if net.design_jitter_s is None
                 else net.design_jitter_s * 1e3,
                 "seed": net.seed,
+                "measured": net.measured,
+                "bound_quantile": net.bound_quantile,
                 "file": f"platoon_{net.key}.nc",
                 "rows": [{k: v for k, v in r.items() if not k.startswith("_")} for r in nrows],
             }

@@ -315,11 +315,12 @@ class EdgeChannel:
 
     @property
     def beyond_bound(self) -> float | None:
-        """A physical channel's fraction of delivered messages used later than
-        ``tau_bar - margin`` steps after sending (``None``: drawn in steps)."""
+        """A channel drawn in seconds: the fraction of delivered messages used later than
+        ``tau_bar`` steps after sending, older than the bound when they arrive (``None``:
+        drawn in steps)."""
         if self.latency is None:
             return None
-        return self.latency.beyond(self.bound - self.margin)
+        return self.latency.beyond(self.bound)
 
     @property
     def losses_tolerated(self) -> int | None:
