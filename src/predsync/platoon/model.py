@@ -238,16 +238,14 @@ V2V_NETWORKS: tuple[V2VNetwork, ...] = (
 MEASURED_NETWORKS: tuple[V2VNetwork, ...] = (
     V2VNetwork(
         "dds10",
-        "Cyclone DDS measured at 10 % emulated loss (latency 0.14–321 ms on top of each "
-        "link's delay); bound at the 99 % latency quantile",
+        "Cyclone DDS measured, 10 % emulated loss; bound at the 99 % latency quantile",
         jitter_s=0.0,
         measured=10,
         bound_quantile=0.99,
     ),
     V2VNetwork(
         "dds20",
-        "Cyclone DDS measured at 20 % emulated loss (latency 0.15–587 ms, Gilbert–Elliott "
-        "loss 6.7 %); bound at the 99 % latency quantile",
+        "Cyclone DDS measured, 20 % emulated loss; bound at the 99 % latency quantile",
         jitter_s=0.0,
         measured=20,
         bound_quantile=0.99,
