@@ -65,7 +65,7 @@ def test_read_back_by_mcap_and_mcap_ros2(tmp_path):
         assert {"/predsync/edge_0_1", "/predsync/edge_1_2", "/predsync/edge_0_2"} <= topics
         assert {"/predsync/agent_2/e", "/predsync/agent_1/xi", "/predsync/exosystem/v"} <= topics
         seen = {0: set(), 1: set()}
-        for schema, channel, message, msg in reader.iter_decoded_messages():
+        for schema, _channel, message, msg in reader.iter_decoded_messages():
             if schema.name != "predsync_msgs/msg/Window":
                 assert message.log_time == message.publish_time
                 continue
@@ -202,7 +202,7 @@ def test_a_live_runs_mcap_lists_ros2_schemas_and_replays_to_1e12(tmp_path):
         names = {summary.schemas[c.schema_id].name for c in summary.channels.values()}
         assert names == {"predsync_msgs/msg/Window", "std_msgs/msg/Float64MultiArray"}
         n = 0
-        for _s, ch, msg in reader.iter_messages(topics=["/predsync/edge_1_4"]):
+        for _s, _ch, msg in reader.iter_messages(topics=["/predsync/edge_1_4"]):
             assert 0 < msg.log_time - msg.publish_time < 10**9  # measured, both there
             n += 1
         assert n >= 140

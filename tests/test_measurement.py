@@ -5,9 +5,6 @@ derivation gives."""
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.stats import ks_2samp

@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from predsync.core.errors import PredsyncError, TraceError
 from scipy import stats
 from scipy.stats import ks_2samp
 
+from predsync.core.errors import PredsyncError, TraceError
 from predsync.scenario.fit import (
     QUANTILE_LEVELS,
     fit_bernoulli,

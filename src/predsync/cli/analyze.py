@@ -202,7 +202,7 @@ def network_report(sc) -> dict[str, Any]:
     offsets = clock_offsets(sc)
     edges = {}
     for e, ch in zip(sc.edges, chans, strict=True):
-        edges[f"{e.source}->{e.target}"] = {
+        row: dict[str, Any] = {
             "delay": ch.delay,
             "jitter": ch.jitter,
             "loss": ch.loss,
@@ -212,12 +212,15 @@ def network_report(sc) -> dict[str, Any]:
             "bound": ch.bound,
             "losses_tolerated": ch.losses_tolerated,
         }
+        edges[f"{e.source}->{e.target}"] = row
         lat = ch.latency
         if lat is not None:  # drawn in seconds (docs/time.md#physical-channels)
-            edges[f"{e.source}->{e.target}"]["latency_s"] = {
+            row["latency_s"] = {
                 "law": lat.kind,
-                **{k: lat.quantile(q) for k, q in (("min", 0.0), ("p50", 0.5), ("p99", 0.99),
-                                                   ("max", 1.0))},  # fmt: skip
+                **{
+                    k: lat.quantile(q)
+                    for k, q in (("min", 0.0), ("p50", 0.5), ("p99", 0.99), ("max", 1.0))
+                },  # fmt: skip
                 "bound_quantile": ch.bound_quantile,
                 "beyond_bound": ch.beyond_bound,
             }

@@ -333,7 +333,9 @@ def run(args: argparse.Namespace) -> int:
         receive = receive or recorded_receive(args.replay_delays)
     if args.method == "all":
         if mcap is not None:
-            raise PredsyncError("--mcap: records one method's run; expected --method other than all")
+            raise PredsyncError(
+                "--mcap: records one method's run; expected --method other than all"
+            )
         return _run_all(args, sc, source, record, paths, realization, receive, delays_csv)
     with with_source(source):
         controller = args.controller or sc.protocol.controller

@@ -176,7 +176,8 @@ def _measurement_toml(chans: dict[int, dict[str, Any]]) -> str:
         out += [
             "",
             f"[loss_{pct}pct]  # {d['messages']} messages, {d['lost']} lost; latency p50 "
-            f"{lat['p50'] * 1e3:.3g} ms, p99 {lat['p99'] * 1e3:.3g} ms, max {lat['max'] * 1e3:.4g} ms",
+            f"{lat['p50'] * 1e3:.3g} ms, p99 {lat['p99'] * 1e3:.3g} ms, "
+            f"max {lat['max'] * 1e3:.4g} ms",
         ]
         out += channel_to_toml(fitted_channel(pct))
     return "\n".join(out) + "\n"
@@ -222,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
         topic_map = parse_topic_map(args.topic_map)
         if nodes is not None:
             topic_map = {t: tuple(nodes.get(x, x) if isinstance(x, str) else x for x in e)
-                         for t, e in topic_map.items()}  # type: ignore[misc]  # fmt: skip
+                         for t, e in topic_map.items()}  # fmt: skip
     tr = load_trace(args.trace, nodes=nodes, edges=edges, topic_map=topic_map, dt=dt)
     fits = list(fit_trace(tr).values())
     if args.out:

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Mapping
-from os import PathLike
 from dataclasses import dataclass, field, fields
+from os import PathLike
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -357,10 +357,10 @@ def check_seconds(value: Any, where: str, key: str, context: str = "", dt: float
     --------
     >>> check_seconds(0.05, "edges[0]", "jitter_s")
     0.05
-    >>> check_seconds(-0.01, "edges[0]", "jitter_s", "edge 0 -> 1")
+    >>> check_seconds(-0.01, "edges[0]", "jitter_s", "edge 0 -> 1")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    predsync.core.errors.ScenarioError: edges[0].jitter_s: expected a jitter in seconds, a number >= 0, got -0.01 (edge 0 -> 1)
+    predsync.core.errors.ScenarioError: edges[0].jitter_s: expected a jitter in ..., got -0.01 ...
     """
     ctx = f" ({context})" if context else ""
     positive = key != "jitter_s"
@@ -479,9 +479,7 @@ def check_channel(ch: Any, where: str, context: str = "") -> Channel:
         out["latency_quantiles_s"] = check_quantiles(ch.latency_quantiles_s, where, context)
     if ch.bound_quantile is not None:
         if ch.bound is not None:
-            raise ScenarioError(
-                f"{where}: expected one of bound and bound_quantile, got both{ctx}"
-            )
+            raise ScenarioError(f"{where}: expected one of bound and bound_quantile, got both{ctx}")
         out["bound_quantile"] = validation.as_probability(
             ch.bound_quantile,
             f"{where}.bound_quantile",
@@ -667,7 +665,9 @@ def channel_to_toml(ch: Channel | None) -> list[str]:
         elif key in ("loss", "jitter_s", "true_delay_s", "bound_quantile"):
             out.append(f"{key} = {float(val)!r}")
         elif key == "latency_quantiles_s":
-            rows = [", ".join(repr(float(x)) for x in val[n : n + 6]) for n in range(0, len(val), 6)]
+            rows = [
+                ", ".join(repr(float(x)) for x in val[n : n + 6]) for n in range(0, len(val), 6)
+            ]
             out.append("latency_quantiles_s = [\n" + "".join(f"    {r},\n" for r in rows) + "]")
         else:
             out.append(f"{key} = {int(val)}")
@@ -829,7 +829,10 @@ def _trace_latencies(scenario: Scenario) -> dict[tuple[int, int], Array]:
         return {}
     from predsync.scenario.trace import scenario_trace
 
-    return {e: et.latency for e, et in scenario_trace(scenario, net.trace).edges.items()}
+    return {
+        (int(j), int(i)): et.latency
+        for (j, i), et in scenario_trace(scenario, net.trace).edges.items()
+    }
 
 
 def bounds(scenario: Scenario) -> dict[tuple[int, int], int]:

@@ -118,9 +118,7 @@ def _edge_label(e: Edge) -> str:
     return f"{e.source} -> {e.target}"
 
 
-def _validate_edges(
-    edges: Sequence[Edge], N: int, dt: float | None = None
-) -> tuple[Edge, ...]:
+def _validate_edges(edges: Sequence[Edge], N: int, dt: float | None = None) -> tuple[Edge, ...]:
     out: list[Edge] = []
     seen: dict[tuple[int, int], int] = {}
     for k, e in enumerate(edges):

@@ -184,8 +184,11 @@ def edge_from_table(t: Mapping, where: str, dt: float | None, rounding: str | No
         raise fail(f"{where}.delay: required key is missing")
     ch = channels.channel_from_table(t, where, dt, rounding, context)
     delay_s = None  # kept when not a whole number of periods (a channel in seconds uses it)
-    if "delay_s" in t and dt is not None and abs(float(t["delay_s"]) / dt - delay) > (
-        timebase.MULTIPLE_RTOL * max(1.0, float(delay))
+    if (
+        "delay_s" in t
+        and dt is not None
+        and abs(float(t["delay_s"]) / dt - delay)
+        > (timebase.MULTIPLE_RTOL * max(1.0, float(delay)))
     ):
         delay_s = float(t["delay_s"])
     return Edge(t["from"], t["to"], delay, t.get("weight", 1.0), ch if ch.given() else None,

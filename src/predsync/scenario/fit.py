@@ -426,7 +426,10 @@ def format_table(fits: Sequence[EdgeFit], dt: float | None = None) -> str:
 
 
 def fits_toml(
-    fits: Sequence[EdgeFit], dt: float | None = None, source: str = "", delays: Mapping | None = None
+    fits: Sequence[EdgeFit],
+    dt: float | None = None,
+    source: str = "",
+    delays: Mapping | None = None,
 ) -> str:
     """The fitted channels as ``[[edges]]`` tables to paste into a scenario (or read with
     :func:`predsync.scenario.files.loads_scenario` after the scenario's other tables).

@@ -61,7 +61,7 @@ array([0.004,   nan, 0.011])
 >>> read_trace(p)  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-predsync.core.errors.TraceError: ...t.csv: line 3: send_time: unsorted: 0.01 after 0.02 on edge 0 -> 1 ...
+predsync.core.errors.TraceError: ...t.csv: line 3: send_time: unsorted: 0.01 after 0.02 on ...
 """
 
 from __future__ import annotations
@@ -600,7 +600,9 @@ def load_trace(
         allowed = {(a, b) for a, b in edges}
         for e in tr.edges:
             if e not in allowed:
-                raise TraceError(f"{p}: unknown edge {e[0]} -> {e[1]} (not an edge of the scenario)")
+                raise TraceError(
+                    f"{p}: unknown edge {e[0]} -> {e[1]} (not an edge of the scenario)"
+                )
     return tr
 
 

@@ -100,8 +100,10 @@ def window_msg() -> str:
 def _multi_array(value: Array, label: str) -> dict[str, Any]:
     arr = np.ascontiguousarray(value, dtype=np.float64)
     return {
-        "layout": {"dim": [{"label": label, "size": int(arr.size), "stride": int(arr.size)}],
-                   "data_offset": 0},  # fmt: skip
+        "layout": {
+            "dim": [{"label": label, "size": int(arr.size), "stride": int(arr.size)}],
+            "data_offset": 0,
+        },  # fmt: skip
         "data": arr.ravel().tolist(),
     }
 
@@ -134,7 +136,10 @@ class Recorder:
         from mcap_ros2.writer import Writer
 
         self._own = isinstance(output, (str, Path))
-        self._stream: IO[bytes] = open(output, "wb") if self._own else output  # type: ignore[arg-type]  # noqa: SIM115
+        if isinstance(output, (str, Path)):
+            self._stream: IO[bytes] = open(output, "wb")  # noqa: SIM115
+        else:
+            self._stream = output
         self._writer = Writer(self._stream)
         self._window = self._writer.register_msgdef(WINDOW_TYPE, window_msg())
         self._array = self._writer.register_msgdef(ARRAY_TYPE, FLOAT64_MULTI_ARRAY_MSG)
@@ -157,8 +162,14 @@ class Recorder:
         msg = {"sender": int(j), "receiver": int(i), "stamp": int(stamp),
                "shape": [int(d) for d in arr.shape], "data": arr.ravel().tolist()}  # fmt: skip
         topic = edge_topic(j, i)
-        self._writer.write_message(topic, self._window, msg, log_time=int(arrival_ns),
-                                   publish_time=int(send_ns), sequence=self._next(topic))  # fmt: skip
+        self._writer.write_message(
+            topic,
+            self._window,
+            msg,
+            log_time=int(arrival_ns),
+            publish_time=int(send_ns),
+            sequence=self._next(topic),
+        )
         self.messages += 1
 
     def sample(self, i: int, kind: str, value: Array, time_ns: int) -> None:
@@ -294,7 +305,7 @@ def write_mcap(result: SimulationResult, path: str | Path, *, t0_ns: int = 0) ->
         "payload": "exact: Z_j(s, tau_bar) (one row); other methods: xi_j(s)",
     }
     rows: list[tuple[int, int, int, int, int]] = []  # (log, order, edge, stamp, send)
-    for n, (j, i) in enumerate(real.edges):
+    for n in range(len(real.edges)):
         s = np.flatnonzero(md[n] >= 0)
         send = grid[s]
         arr = arrival_ns(send, md[n, s].astype(np.int64), None if lat is None else lat[n, s], grid)

@@ -213,7 +213,9 @@ def realize(
     if latency is not None:
         latency[out < 0] = np.nan
     net = scenario.network
-    source = f"seed {seed}" if net is None or net.trace is None else f"seed {seed}, trace {net.trace}"
+    source = (
+        f"seed {seed}" if net is None or net.trace is None else f"seed {seed}, trace {net.trace}"
+    )
     return Realization(edges, out, source, latency_s=latency)
 
 
@@ -316,7 +318,7 @@ def realization_from_mcap(
                 f"{where}: edge {edge[0]} -> {edge[1]} of the recording is not an edge of the "
                 "scenario"
             )
-        return index[key]  # type: ignore[index]
+        return index[key]
 
     if not rec.predsync:
         if topic_map is None:
@@ -355,11 +357,13 @@ def realization_from_mcap(
     table = np.full((len(scenario.edges), K + 1), -1, dtype=np.int64)
     for edge, (_pub, log, stamp) in rec.windows.items():
         n = edge_of(edge)
-        j, i = scenario.edges[n].source, scenario.edges[n].target
+        i = scenario.edges[n].target
         if live:
             instants = rec.instants.get(i)
             if instants is None:
-                raise ScenarioError(f"{where}: /predsync/agent_{i}/y: the receiver's steps are missing")
+                raise ScenarioError(
+                    f"{where}: /predsync/agent_{i}/y: the receiver's steps are missing"
+                )
             arrival = np.searchsorted(instants, log, side="left")
             ok = arrival < instants.size
             d = np.maximum(arrival - stamp, scenario.edges[n].delay)
