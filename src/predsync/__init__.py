@@ -75,6 +75,9 @@ _EXPORTS: dict[str, str] = {
     "validate": "scenario.checks",
     "paper_example": "scenario.builtin",
     "simulate": "simulation.simulate",
+    "load_trace": "scenario.trace",
+    "fit_trace": "scenario.fit",
+    "write_mcap": "simulation.mcap_out",
 }
 
 #: the names of :data:`_EXPORTS` and ``__version__`` (tests/test_imports.py checks it)
@@ -115,10 +118,12 @@ __all__ = [
     "compare",
     "design",
     "dump_scenario",
+    "fit_trace",
     "from_control",
     "intersample",
     "load_realization",
     "load_scenario",
+    "load_trace",
     "loads_scenario",
     "make_acyclic",
     "paper_example",
@@ -129,6 +134,7 @@ __all__ = [
     "scenario_from_statespace",
     "simulate",
     "validate",
+    "write_mcap",
     "__version__",
 ]
 
@@ -138,6 +144,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.scenario.channels import Burst, Channel, Network
     from predsync.scenario.checks import make_acyclic, validate
     from predsync.scenario.files import dump_scenario, load_scenario, loads_scenario
+    from predsync.scenario.fit import fit_trace
     from predsync.scenario.generate import random_scenario
     from predsync.scenario.interop import (
         from_control,
@@ -146,8 +153,10 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         scenario_from_statespace,
     )
     from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
+    from predsync.scenario.trace import load_trace
     from predsync.simulation.comparison import compare
     from predsync.simulation.intersample import intersample
+    from predsync.simulation.mcap_out import write_mcap
     from predsync.simulation.nodes import AgentNode, ExosystemNode, Message
     from predsync.simulation.realization import load_realization, realize
     from predsync.simulation.results import SimulationResult
