@@ -244,17 +244,39 @@ def run(args: argparse.Namespace) -> int:
         return _run_bench(args)
     if args.scenario is None:
         raise PredsyncError("SCENARIO: expected a scenario file (or --bench)")
-    if args.out is None:
-        raise PredsyncError("--out: expected a directory for live.nc and the logs")
-    from predsync.cli.run import load
-    from predsync.live.session import run_live
-
-    sc = load(args.scenario)
+    if args.out is None and not args.mcap:
+        raise PredsyncError("--out: expected a directory for live.nc and the logs (or --mcap)")
+    if args.out is None and args.report:
+        raise PredsyncError("--report: expected --out DIR for the page")
     mcap = None
     if args.mcap:
         from predsync.cli._common import output_paths
 
         mcap = output_paths({"--mcap": args.mcap}, {"the scenario file": args.scenario})["--mcap"]
+    if args.out is not None:
+        return _run_live(args, mcap)
+    import shutil
+    import tempfile
+
+    # --mcap alone: the logs and live.nc of the run go to a folder removed afterwards
+    args.out = tempfile.mkdtemp(prefix="predsync-live-")
+    kept = False
+    try:
+        return _run_live(args, mcap, scratch=True)
+    except PredsyncError as exc:
+        kept = "logs in" in str(exc)  # a stopped run keeps its logs for the user
+        raise
+    finally:
+        if not kept:
+            shutil.rmtree(args.out, ignore_errors=True)
+
+
+def _run_live(args: argparse.Namespace, mcap: Path | None, scratch: bool = False) -> int:
+    """The live run of :func:`run`; ``scratch``: ``args.out`` is a temporary folder."""
+    from predsync.cli.run import load
+    from predsync.live.session import run_live
+
+    sc = load(args.scenario)
     session = run_live(
         sc,
         args.out,
@@ -281,6 +303,8 @@ def run(args: argparse.Namespace) -> int:
         from predsync.live.mcap import write_live_mcap
 
         session.files.append(write_live_mcap(session.live, Path(args.out) / "logs", mcap))
+    if scratch:  # nothing of the temporary folder is left to show
+        session.files[:] = [f for f in session.files if not str(f).startswith(str(args.out))]
     if args.report:
         from predsync.live.report import write_report
 

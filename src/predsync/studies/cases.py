@@ -257,7 +257,8 @@ def build_case_scenario(
         for e in sc.edges:
             tau = scale_delay(e.delay, s) if "delay_scale" in params else e.delay
             tau = edge_delays.get((e.source, e.target), tau)
-            edges.append(replace(e, delay=tau))
+            # a delay set in steps replaces the seconds it was rounded from
+            edges.append(replace(e, delay=tau, delay_s=None if tau != e.delay else e.delay_s))
         sc = sc.with_edges(edges)
     sc = _with_channels(sc, params)
     proto: dict[str, Any] = {
