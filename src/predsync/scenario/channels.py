@@ -304,13 +304,17 @@ class EdgeChannel:
 
     @property
     def ideal(self) -> bool:
-        """Every message arrives after exactly ``delay`` steps."""
+        """Every message arrives after exactly ``delay`` steps (and none has a latency drawn
+        in seconds to keep)."""
         return (
             self.jitter == 0
             and self.loss == 0
             and self.burst is None
             and self.base == self.delay
-            and (self.latency is None or self.latency.kind == "uniform")
+            and (
+                self.latency is None
+                or (self.latency.kind == "uniform" and self.latency.jitter_s == 0)
+            )
         )
 
     @property
@@ -720,6 +724,12 @@ def _resolve(scenario: Scenario) -> tuple[EdgeChannel, ...]:
             first, last = (int(x) for x in lat.steps(np.array([lat.min_s, lat.max_s])))
             if np.isnan(lat.min_s):  # a traced edge that delivered nothing
                 first = last = e.delay
+            if last > validation.MAX_DELAY:
+                raise ScenarioError(
+                    f"edges[{k}]: a latency of {lat.max_s:g} s is {last:,} sampling periods "
+                    f"(dt = {lat.dt:g} s); expected at most {validation.MAX_DELAY:,} (edge "
+                    f"{e.source} -> {e.target})"
+                )
             jitter = last - first
             val["true_delay"] = first if first != e.delay else None
             if (e.source, e.target) in traced:

@@ -11,9 +11,8 @@ own recordings write, :mod:`predsync.simulation.mcap_out`). Only the MCAP record
   step instants of every node (the ``log_time`` of its samples on ``/predsync/agent_{i}/y``
   and ``/predsync/exosystem/v``); and predsync's metadata record (``predsync``: kind of
   run, ``dt``, ``t0_ns``, ``steps``, receive policy ...), empty for another tool's file.
-* :func:`read_trace_mcap` -- the same as a :class:`~predsync.scenario.trace.Trace` (seconds
-  from the recording's start); in predsync's own files every stamp ``0..K`` missing on an
-  edge is a lost message, sent at its sender's step instant.
+* :func:`predsync.scenario.trace.read_trace_mcap` builds a trace of them (this module
+  imports no trace).
 * :func:`parse_topic_map` -- ``"/a=0:1,/b=1:2"`` to ``{"/a": (0, 1), "/b": (1, 2)}``.
 
 Examples
@@ -34,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from predsync.core.errors import TraceError
-from predsync.scenario.trace import EdgeTrace, Trace
 
 __all__ = [
     "EDGE_TOPIC",
@@ -44,7 +42,6 @@ __all__ = [
     "agent_topic",
     "parse_topic_map",
     "read_recording",
-    "read_trace_mcap",
 ]
 
 #: predsync's window topics: ``/predsync/edge_{j}_{i}``
@@ -212,55 +209,3 @@ def read_recording(path: str | Path, topic_map: Mapping[str, Edge] | None = None
         a = np.asarray(rows, dtype=np.int64).reshape(-1, 2)
         rec.instants[n] = a[np.argsort(a[:, 0], kind="stable"), 1].copy()
     return rec
-
-
-def read_trace_mcap(path: str | Path, topic_map: Mapping[str, Edge] | None = None) -> Trace:
-    """A :class:`~predsync.scenario.trace.Trace` of an MCAP file (seconds from its start).
-
-    ``send_time`` is ``publish_time``, ``recv_time`` is ``log_time``. In predsync's own
-    recordings every stamp ``0..K`` an edge did not deliver is a lost message, sent at its
-    sender's step instant; another tool's file holds only the messages that arrived.
-
-    Examples
-    --------
-    >>> import io, tempfile, os
-    >>> from mcap_ros2.writer import Writer
-    >>> p = os.path.join(tempfile.mkdtemp(), "other.mcap")
-    >>> with open(p, "wb") as f:
-    ...     w = Writer(f)
-    ...     s = w.register_msgdef("std_msgs/msg/Float64", "float64 data")
-    ...     for k in range(3):
-    ...         w.write_message("/car1/cmd", s, {"data": 1.0}, log_time=k * 10**7 + 3_000_000,
-    ...                         publish_time=k * 10**7)
-    ...     w.finish()
-    >>> tr = read_trace_mcap(p, parse_topic_map("/car1/cmd=0:1"))
-    >>> tr.edges[(0, 1)].latency.round(6).tolist()
-    [0.003, 0.003, 0.003]
-    """
-    rec = read_recording(path, topic_map)
-    starts = [w[0][0] for w in rec.windows.values() if w[0].size]
-    origin = int(rec.metadata.get("t0_ns", min(starts) if starts else 0))
-    edges: dict[Edge, EdgeTrace] = {}
-    steps = int(rec.metadata["steps"]) if "steps" in rec.metadata else None
-    for edge, (pub, log, stamp) in rec.windows.items():
-        if not rec.predsync or steps is None:
-            edges[edge] = EdgeTrace((pub - origin) / _NS, (log - origin) / _NS)
-            continue
-        send = _send_instants(rec, edge[0], steps)
-        recv = np.full(steps + 1, np.nan)
-        ok = (stamp >= 0) & (stamp <= steps)
-        recv[stamp[ok]] = (log[ok] - origin) / _NS
-        send[stamp[ok]] = pub[ok]
-        edges[edge] = EdgeTrace((send - origin) / _NS, recv)
-    return Trace(edges, str(path))
-
-
-def _send_instants(rec: Recording, node: int, steps: int) -> Array:
-    """A sender's step instants ``0..K`` (ns, float): its samples, else the grid
-    ``t0 + k dt`` of the metadata."""
-    got = rec.instants.get(int(node))
-    if got is not None and got.size == steps + 1:
-        return got.astype(np.float64)
-    dt = float(rec.metadata.get("dt", "1"))
-    t0 = int(rec.metadata.get("t0_ns", "0"))
-    return t0 + np.round(np.arange(steps + 1) * dt * _NS)

@@ -88,6 +88,7 @@ __all__ = [
     "TraceError",
     "read_trace",
     "load_trace",
+    "read_trace_mcap",
     "trace_from_result",
     "scenario_nodes",
     "scenario_trace",
@@ -507,6 +508,8 @@ def write_trace_csv(trace: Trace, path: str | Path) -> Path:
 
 # --------------------------------------------------------------------------- other sources
 
+_NS = 1_000_000_000
+
 
 def trace_from_result(path: str | Path, dt: float | None = None) -> Trace:
     """The realization of a predsync result file (``run --out``, ``live``) as a trace.
@@ -568,8 +571,8 @@ def load_trace(
     Parameters
     ----------
     path : str or Path
-        ``*.csv`` (:func:`read_trace`), ``*.mcap`` (:func:`predsync.scenario.mcap_in.
-        read_trace_mcap`: ``publish_time`` the send instant, ``log_time`` the arrival) or a
+        ``*.csv`` (:func:`read_trace`), ``*.mcap`` (:func:`read_trace_mcap`:
+        ``publish_time`` the send instant, ``log_time`` the arrival) or a
         netCDF result file (:func:`trace_from_result`).
     nodes, edges, max_latency_s, check_units
         As :func:`read_trace` (CSV; ``edges`` also checks the other sources).
@@ -588,8 +591,6 @@ def load_trace(
         raise TraceError(f"{p}: no such file")
     suffix = p.suffix.lower()
     if suffix == ".mcap":
-        from predsync.scenario.mcap_in import read_trace_mcap
-
         tr = read_trace_mcap(p, topic_map)
     elif suffix in (".nc", ".nc4", ".cdf"):
         tr = trace_from_result(p, dt)
@@ -653,3 +654,58 @@ def scenario_trace(scenario: Scenario, path: str | Path) -> Trace:
             _CACHE.clear()
         _CACHE[key] = got
     return got
+
+
+def read_trace_mcap(path: str | Path, topic_map: Mapping[str, Edge] | None = None) -> Trace:
+    """A :class:`~predsync.scenario.trace.Trace` of an MCAP file (seconds from its start).
+
+    ``send_time`` is ``publish_time``, ``recv_time`` is ``log_time``. In predsync's own
+    recordings every stamp ``0..K`` an edge did not deliver is a lost message, sent at its
+    sender's step instant; another tool's file holds only the messages that arrived.
+
+    Examples
+    --------
+    >>> import io, tempfile, os
+    >>> from mcap_ros2.writer import Writer
+    >>> p = os.path.join(tempfile.mkdtemp(), "other.mcap")
+    >>> with open(p, "wb") as f:
+    ...     w = Writer(f)
+    ...     s = w.register_msgdef("std_msgs/msg/Float64", "float64 data")
+    ...     for k in range(3):
+    ...         w.write_message("/car1/cmd", s, {"data": 1.0}, log_time=k * 10**7 + 3_000_000,
+    ...                         publish_time=k * 10**7)
+    ...     w.finish()
+    >>> from predsync.scenario.mcap_in import parse_topic_map
+    >>> tr = read_trace_mcap(p, parse_topic_map("/car1/cmd=0:1"))
+    >>> tr.edges[(0, 1)].latency.round(6).tolist()
+    [0.003, 0.003, 0.003]
+    """
+    from predsync.scenario.mcap_in import read_recording
+
+    rec = read_recording(path, topic_map)
+    starts = [w[0][0] for w in rec.windows.values() if w[0].size]
+    origin = int(rec.metadata.get("t0_ns", min(starts) if starts else 0))
+    edges: dict[Edge, EdgeTrace] = {}
+    steps = int(rec.metadata["steps"]) if "steps" in rec.metadata else None
+    for edge, (pub, log, stamp) in rec.windows.items():
+        if not rec.predsync or steps is None:
+            edges[edge] = EdgeTrace((pub - origin) / _NS, (log - origin) / _NS)
+            continue
+        send = _send_instants(rec, edge[0], steps)
+        recv = np.full(steps + 1, np.nan)
+        ok = (stamp >= 0) & (stamp <= steps)
+        recv[stamp[ok]] = (log[ok] - origin) / _NS
+        send[stamp[ok]] = pub[ok]
+        edges[edge] = EdgeTrace((send - origin) / _NS, recv)
+    return Trace(edges, str(path))
+
+
+def _send_instants(rec: Any, node: int, steps: int) -> Array:
+    """A sender's step instants ``0..K`` (ns, float): its samples, else the grid
+    ``t0 + k dt`` of the metadata."""
+    got = rec.instants.get(int(node))
+    if got is not None and got.size == steps + 1:
+        return got.astype(np.float64)
+    dt = float(rec.metadata.get("dt", "1"))
+    t0 = int(rec.metadata.get("t0_ns", "0"))
+    return t0 + np.round(np.arange(steps + 1) * dt * _NS)

@@ -120,7 +120,7 @@ class Recorder:
     Examples
     --------
     >>> import io
-    >>> from predsync.scenario.mcap_in import read_trace_mcap
+    >>> from predsync.scenario.trace import read_trace_mcap
     >>> buf = io.BytesIO()
     >>> with Recorder(buf) as rec:
     ...     rec.window(1, 3, stamp=7, value=np.zeros((1, 2)), send_ns=70_000_000,
