@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from predsync.core.errors import PredsyncError
 from predsync.scenario.files import loads_scenario
-from predsync.simulation.mcap_out import FLOAT64_MULTI_ARRAY_MSG, window_msg, write_mcap
+from predsync.simulation.mcap import FLOAT64_MULTI_ARRAY_MSG, window_msg, write_mcap
 from predsync.simulation.realization import load_realization, realize
 from predsync.simulation.simulate import simulate
 

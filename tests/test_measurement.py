@@ -10,8 +10,8 @@ import pytest
 from scipy.stats import ks_2samp
 
 from predsync.scenario import measurement as M
-from predsync.scenario.channels import Latency
 from predsync.scenario.fit import gilbert_chain, lognormal, synthetic_edge
+from predsync.scenario.latency import Latency
 from predsync.scenario.trace import EdgeTrace
 
 HERE = M.DATA.parent

@@ -77,7 +77,7 @@ _EXPORTS: dict[str, str] = {
     "simulate": "simulation.simulate",
     "load_trace": "scenario.trace",
     "fit_trace": "scenario.fit",
-    "write_mcap": "simulation.mcap_out",
+    "write_mcap": "simulation.mcap",
 }
 
 #: the names of :data:`_EXPORTS` and ``__version__`` (tests/test_imports.py checks it)
@@ -156,7 +156,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.scenario.trace import load_trace
     from predsync.simulation.comparison import compare
     from predsync.simulation.intersample import intersample
-    from predsync.simulation.mcap_out import write_mcap
+    from predsync.simulation.mcap import write_mcap
     from predsync.simulation.nodes import AgentNode, ExosystemNode, Message
     from predsync.simulation.realization import load_realization, realize
     from predsync.simulation.results import SimulationResult

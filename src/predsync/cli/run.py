@@ -371,7 +371,7 @@ def run(args: argparse.Namespace) -> int:
         with with_source("--delays-csv"):
             files.append(write_realization_csv(run.realization, delays_csv))
     if mcap is not None:
-        from predsync.simulation.mcap_out import write_mcap
+        from predsync.simulation.mcap import write_mcap
 
         with with_source("--mcap"):
             files.append(write_mcap(res, mcap))

@@ -1,6 +1,6 @@
 """A live run as MCAP, in its measured time (docs/traces.md#mcap, docs/live.md).
 
-:func:`write_live_mcap` writes the file of :mod:`predsync.simulation.mcap_out` from a merged
+:func:`write_live_mcap` writes the file of :mod:`predsync.simulation.mcap` from a merged
 live run (:class:`predsync.live.merge.LiveResult`) and its processes' logs
 (:mod:`predsync.live.log`), with the times the processes measured (wall clock, ns):
 
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from predsync.live.merge import load_logs
-from predsync.simulation.mcap_out import Recorder, window_payloads
+from predsync.simulation.mcap import Recorder, window_payloads
 
 if TYPE_CHECKING:
     from predsync.live.merge import LiveResult

@@ -9,7 +9,7 @@ quantile, so the 0 % point is the observed minimum and the 100 % point the obser
 maximum), plus ``min, p50, p90, p99, max``.
 
 Why 101 points: drawing by linear interpolation between the points (the channel key
-``latency_quantiles_s``, :class:`predsync.scenario.channels.Latency`) gives a
+``latency_quantiles_s``, :class:`predsync.scenario.latency.Latency`) gives a
 distribution whose CDF equals the empirical CDF at every point and is monotone between
 them, so the two CDFs differ by at most the level spacing, 0.01, anywhere -- a
 Kolmogorov--Smirnov distance of at most 0.01 by construction, well inside the 0.05 the tests

@@ -2,7 +2,7 @@
 
 An MCAP message has two timestamps, ``publish_time`` and ``log_time``; predsync reads the
 first as the message's **send** instant and the second as its **arrival** (what predsync's
-own recordings write, :mod:`predsync.simulation.mcap_out`). Only the MCAP records are read
+own recordings write, :mod:`predsync.simulation.mcap`). Only the MCAP records are read
 (``mcap.reader.make_reader``), no message is decoded, except the ``stamp`` of predsync's own
 ``predsync_msgs/msg/Window`` messages, which sits at a fixed place of their CDR bytes.
 

@@ -20,8 +20,9 @@ per step when the scenario has none), a message's arrival is its send instant pl
 latency in seconds when it was drawn in seconds (docs/time.md#physical-channels), else
 ``t0 + (s + d) dt``; an arrival is placed (moved by at most 1 ns) in the sampling period
 whose end used it, so that reading the file back gives the realization exactly
-(:func:`predsync.simulation.realization.load_realization`). A live run's file has the
-measured times (:func:`predsync.live.mcap.write_live_mcap`).
+(:func:`predsync.simulation.realization.realization_from_mcap`, what ``load_realization`` and
+``--replay-delays`` use). A live
+run's file has the measured times (:func:`predsync.live.mcap.write_live_mcap`).
 """
 
 from __future__ import annotations
