@@ -44,7 +44,7 @@ studies: venv
 	for s in $(STUDIES); do \
 	  $(BIN)/predsync sweep studies/$$s.toml --out $(OUT)/studies/$$s --resume || exit 1; \
 	done
-	$(BIN)/python -c "from predsync.paper.reproduce import write_index; write_index('$(OUT)')"
+	$(BIN)/python -c "from predsync.paper.site import write_index; write_index('$(OUT)')"
 
 bench: venv
 	$(BIN)/predsync bench --agents 10000 --depth 20 --steps 1000 --q 4
