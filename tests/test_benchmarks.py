@@ -2,8 +2,8 @@
 
 Every script of ``benchmarks/`` (indexed in ``benchmarks/README.md``) runs once with
 ``--smoke`` in a fresh process, from an empty folder, with one BLAS thread; so do the plain
-``predsync bench`` and ``predsync live --bench`` at their smallest sizes (``bench
---from-file``, ``--peer`` and ``--profile`` run in tests/test_bench.py and
+``predsync bench``, ``bench --network`` and ``predsync live --bench`` at their smallest sizes
+(``bench --from-file``, ``--peer`` and ``--profile`` run in tests/test_bench.py and
 tests/test_cli.py). What they print is checked for the lines the docs quote and for the
 agreements they report; their times mean nothing here. The archived experiments
 (``benchmarks/archive/``) are frozen: they are compiled, not run.
@@ -94,6 +94,14 @@ def test_predsync_bench_runs_at_smoke_sizes(tmp_path):
     # the three implementations of the exact method agree (reference, batched, literal)
     assert r["small"]["max_rel_diff_batched_vs_reference"] < 1e-10
     assert r["small"]["max_rel_diff_literal_vs_reference"] < 1e-10
+
+
+def test_predsync_bench_network_runs_at_smoke_sizes(tmp_path):
+    argv = ["bench", "--network", "--agents", "40", "--depth", "4", "--steps", "80", "--q", "2"]
+    r = json.loads(_run([*PREDSYNC, *argv, "--repeats", "1", "--json"], tmp_path))
+    assert r["agents"] == 40 and r["steps"] == 80 and r["messages"] > r["lost_messages"] > 0
+    assert r["ratio"] > 0 and set(r["phases"]) == {"realize", "select", "schedule"}
+    assert r["T_max"] <= r["all_shift_from"] <= r["steps"]
 
 
 def test_live_bench_runs_at_smoke_sizes(tmp_path):

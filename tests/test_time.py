@@ -534,7 +534,8 @@ def test_the_readme_platoon_runs_and_is_the_shipped_scenario():
     from predsync.platoon.model import platoon_scenario
 
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    block = text.split("<!-- README platoon: tests/test_time.py runs this block -->")[1]
+    marker = "test_the_readme_platoon_runs_and_is_the_shipped_scenario runs this block"
+    block = text.split(marker)[1]
     code = block.split("```python\n", 1)[1].split("```", 1)[0]
     env: dict = {}
     exec(compile(code, "README.md", "exec"), env)
