@@ -21,7 +21,7 @@ The markers (HTML comments, invisible on the rendered page) are documented in RE
 A ``console`` block is a list of ``$ command`` lines, each followed by its output. A leading
 ``.venv/bin/`` is dropped; ``predsync ...`` runs in this process (``predsync.cli.main``, stdout
 and stderr captured), ``python ...`` with this interpreter, anything else as a process. The
-pipes the docs use, ``| grep PATTERN``, ``| sed -n A,Bp``, ``| head -N`` and ``| tail -N``,
+pipes the docs use, ``| grep [-E] PATTERN``, ``| sed -n A,Bp``, ``| head -N`` and ``| tail -N``,
 are applied here. Output is compared as an in-order subsequence of the lines printed (stdout,
 then stderr), whitespace runs counting as one space and ``...`` matching anything within a
 line (a line of only ``...`` marks an excerpt).
@@ -139,8 +139,8 @@ class Ran:
 def _filter(stage: list[str], lines: list[str]) -> tuple[list[str], int]:
     """Apply one pipe stage; returns the lines and the stage's exit code."""
     name, args = stage[0], stage[1:]
-    if name == "grep" and len(args) == 1:
-        kept = [ln for ln in lines if re.search(args[0], ln)]
+    if name == "grep" and args[:-1] in ([], ["-E"]):  # Python's re reads both alike here
+        kept = [ln for ln in lines if re.search(args[-1], ln)]
         return kept, 0 if kept else 1
     if name == "sed" and len(args) == 2 and args[0] == "-n":
         m = re.fullmatch(r"(\d+)(?:,(\d+))?p", args[1])
@@ -494,5 +494,6 @@ def test_pipes_are_applied_here():
     assert _filter(["head", "-n", "1"], lines) == (["line 1"], 0)
     assert _filter(["grep", "line 1"], lines) == (["line 1", "line 10"], 0)
     assert _filter(["grep", "nothing"], lines) == ([], 1)
+    assert _filter(["grep", "-E", "line (2|3)$"], lines) == (["line 2", "line 3"], 0)
     with pytest.raises(ValueError, match="unsupported pipe stage"):
         _filter(["sort"], lines)
