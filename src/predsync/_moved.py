@@ -17,6 +17,7 @@ Examples
 ('predsync.scenario.channels', 'predsync.simulation.realization')
 >>> str(caught[0].message)  # doctest: +ELLIPSIS
 'predsync.network moved: import from predsync.scenario.channels, ...
+>>> del sys.modules["predsync.network"]  # the next import warns again, as in a fresh process
 """
 
 from __future__ import annotations
