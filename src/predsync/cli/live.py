@@ -214,6 +214,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--report", action="store_true", help="write DIR/index.html with figures")
     p.add_argument(
+        "--mcap",
+        metavar="FILE",
+        help="also write the run as MCAP with ROS 2 schemas in its measured time "
+        "(docs/traces.md); `predsync run --replay-delays FILE` replays it",
+    )
+    p.add_argument(
         "--bench",
         action="store_true",
         help="benchmark: the most agents that hold --period with < 0.1%% deadline misses",
@@ -536,6 +542,11 @@ def run(args: argparse.Namespace) -> int:
         raise PredsyncError("--report: expected --out DIR for the page")
     if args.make_test_hosts and args.hosts:
         raise PredsyncError("--make-test-hosts: not with --hosts (it makes the hosts itself)")
+    mcap = None
+    if args.mcap:
+        from predsync.cli._common import output_paths
+
+        mcap = output_paths({"--mcap": args.mcap}, {"the scenario file": args.scenario})["--mcap"]
     from predsync.cli.run import load
 
     sc = load(args.scenario)
@@ -596,9 +607,13 @@ def run(args: argparse.Namespace) -> int:
             return 130 if sig == "SIGINT" else 128 + int(getattr(__import__("signal"), sig))
         if session.live is None and session.status == "completed":
             raise PredsyncError("live run: no step was completed")
+        if mcap is not None and session.live is not None:
+            from predsync.live.mcap import write_live_mcap
+
+            session.files.append(write_live_mcap(session.live, Path(out) / "logs", mcap))
         keep = not scratch or session.exit_status != 0
-        if not keep:
-            session.files.clear()  # nothing of the temporary folder is left to show
+        if not keep:  # nothing of the temporary folder is left to show
+            session.files[:] = [f for f in session.files if not str(f).startswith(str(out))]
         _print_session(args, session, sc)
         return _exit(session)
     except PredsyncError as exc:

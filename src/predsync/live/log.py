@@ -26,16 +26,17 @@ name                shape          meaning
 ``used_<j>``        (K+1,)         stamp of the message used from ``j`` at ``k``
 ``miss_<j>``        (K+1,)         1 if the message stamped ``k - tau_bar`` had not arrived
 ``fill_<j>``        (K+1,)         1 if entries were filled by ``S``
-``rx``              (M, 6) int64   received: source, stamp, seen, delivered, recv ns, src ns
+``rx``              (M, 5) int64   received: source, stamp, arrival, recv ns, src ns
+``rx_delivered``    (M,) int64     the step each was handed to the node
 ``sync``            (M, 4) int64   the time transfers' four timestamps ``t1..t4``
 =================== ============== ====================================================
 
-In ``rx``, *seen* is the step during which the message came off the network and
-*delivered* the step it was handed to the node (held until its stamp plus the channel's
-delay, ``-1``: dropped by the emulated channel, docs/live.md#emulated-channels).
+In ``rx``, *arrival* is the step during which the message came off the network, and
+``rx_delivered`` the step it was handed to the node (held until its stamp plus the
+channel's delay; ``-1``: dropped by the emulated channel, docs/live.md#emulated-channels).
 Received messages are also appended, as they are streamed, to ``node_<i>.rx`` (raw
-``int64`` records of the six ``rx`` columns): the realization of a node's in-edges
-survives the launcher's own death.
+``int64`` records of the six columns :data:`RX_COLUMNS`): the realization of a node's
+in-edges survives the launcher's own death.
 
 Scalars: ``node``, ``steps_done`` (steps completed), ``status`` (``running``, ``done``,
 ``stopped``, ``error``), ``t0_ns`` (the start instant on the exosystem's clock),
@@ -55,8 +56,8 @@ A node's log streamed and rebuilt by the launcher's sink:
 ...     _ = sink.apply(line)
 >>> sink.flush("done")
 >>> d = load_log(sink.path)
->>> d["xi"][0], d["rx"].tolist(), str(d["status"]), int(d["steps_done"])
-(array([1., 2.]), [[0, 0, 1, 2, 10, 5]], 'done', 1)
+>>> d["xi"][0], d["rx"].tolist(), d["rx_delivered"].tolist(), str(d["status"])
+(array([1., 2.]), [[0, 0, 1, 10, 5]], [2], 'done')
 """
 
 from __future__ import annotations
@@ -73,8 +74,11 @@ from predsync.core.fileio import atomic_path
 
 __all__ = ["NodeLog", "LogSink", "load_log", "load_journal", "log_path", "RX_COLUMNS"]
 
-#: the columns of a received-message record
+#: the columns of a received-message record (stream and journal)
 RX_COLUMNS = ("source", "stamp", "seen", "delivered", "recv_ns", "src_ns")
+#: the columns of ``rx`` in a log file, and the one kept apart as ``rx_delivered``
+RX_FILE = [0, 1, 2, 4, 5]
+RX_DELIVERED = 3
 
 
 def log_path(log_dir: str | Path, node: int) -> Path:
@@ -157,11 +161,13 @@ class NodeLog:
 
     def as_dict(self, status: str = "running") -> dict[str, Any]:
         """Everything so far, as :func:`load_log` returns it."""
+        rx = np.array(self._rx, dtype=np.int64).reshape(-1, len(RX_COLUMNS))
         return {
             "node": np.int64(self.node),
             "steps_done": np.int64(self.steps_done),
             "status": np.str_(status),
-            "rx": np.array(self._rx, dtype=np.int64).reshape(-1, len(RX_COLUMNS)),
+            "rx": rx[:, RX_FILE],
+            "rx_delivered": rx[:, RX_DELIVERED],
             "sync": np.array(self._sync, dtype=np.int64).reshape(-1, 4),
             **{k: np.int64(v) for k, v in self.meta.items()},
             **self.arrays,
@@ -250,7 +256,7 @@ def load_log(path: str | Path) -> dict[str, np.ndarray]:
         out = {k: z[k] for k in z.files}
     journal = load_journal(Path(path).with_suffix(".rx"))
     if journal is not None and journal.shape[0] > out["rx"].shape[0]:
-        out["rx"] = journal
+        out["rx"], out["rx_delivered"] = journal[:, RX_FILE], journal[:, RX_DELIVERED]
     return out
 
 

@@ -7,7 +7,7 @@
   ``e = C x + F v`` are formed from the logged ``x`` and ``v`` as the engines do);
 * per edge, in the scenario's edge order (exosystem edges included) and per send step
   ``k = 0..K``, the measured realization in the format of docs/networks.md:
-  ``message_delay(edge, k)`` = the step the receiver handed the message to its node minus
+  ``message_delay(edge, k)`` = the step the receiver hands the message to its node minus
   the send step (``-1``: never arrived, or dropped by the emulated channel), where the
   receiver holds a message until its stamp plus the channel's delay
   (:mod:`predsync.live.inbox`): ``max(network delay, tau)`` over the real network, the
@@ -341,13 +341,15 @@ def merge(
     network = np.full((E, K + 1), np.nan)
     for i in range(1, N + 1):
         lg = logs[i]
-        rx = lg["rx"].reshape(-1, 6)
-        for src, stamp, seen, delivered, recv_ns, src_ns in rx:
+        rx = lg["rx"].reshape(-1, 5)
+        handed = lg.get("rx_delivered", rx[:, 2])
+        for (src, stamp, seen, recv_ns, src_ns), delivered in zip(rx, handed, strict=True):
             e_ = index[(int(src), i)]
             if 0 <= stamp <= K and seen <= K:
-                # handed to the node at `delivered` (held until the channel's delay;
-                # -1: dropped by the emulated channel), within the steps merged
-                if 0 <= delivered <= K:
+                # to be handed to the node at `delivered` (held until the channel's delay,
+                # decided when it came off the network; -1: dropped by the emulated channel),
+                # recorded also past K, as a simulated realization records every delay
+                if delivered >= 0:
                     delay[e_, stamp] = delivered - stamp
                 network[e_, stamp] = seen - stamp
                 latency[e_, stamp] = (recv_ns - src_ns) / 1e9

@@ -32,18 +32,32 @@ from __future__ import annotations
 import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
+from os import PathLike
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from predsync.core import validation
 from predsync.core.errors import ScenarioError
+from predsync.scenario.latency import (
+    MAX_QUANTILES,
+    PHYSICAL_KEYS,
+    Latency,
+    check_quantiles,
+    check_seconds,
+    physical_latency,
+    trace_latencies,
+    what_of,
+)
 from predsync.scenario.timebase import steps_of_key
 
 if TYPE_CHECKING:  # the scenario classes import this module
     from predsync.scenario.model import Scenario
 
 __all__ = [
+    "PHYSICAL_KEYS",
+    "MAX_QUANTILES",
+    "Latency",
     "CHANNEL_KEYS",
     "CHANNEL_STEP_MINIMUM",
     "CHANNEL_SECONDS_KEYS",
@@ -66,16 +80,20 @@ __all__ = [
 ]
 
 #: the per-edge channel keys (also the defaults of the ``[network]`` section)
-CHANNEL_KEYS: tuple[str, ...] = ("jitter", "loss", "burst", "true_delay", "margin", "bound")
+CHANNEL_KEYS: tuple[str, ...] = (
+    "jitter", "loss", "burst", "true_delay", "margin", "bound", *PHYSICAL_KEYS, "bound_quantile"
+)  # fmt: skip
 #: the keys of a ``burst`` table (Gilbert--Elliott loss)
 BURST_KEYS: tuple[str, ...] = ("p_good_to_bad", "p_bad_to_good")
-#: the channel keys in steps that may be given in seconds instead (``jitter_s`` for
-#: ``jitter``, ...; docs/time.md#keys-in-seconds), with the fewest steps each accepts
-CHANNEL_STEP_MINIMUM: dict[str, int] = {"jitter": 0, "true_delay": 1, "margin": 0, "bound": 1}
+#: the channel keys in steps that may be given in seconds instead, converted to steps by the
+#: rule of ``delay_s`` (``margin_s`` for ``margin``, ...; docs/time.md#keys-in-seconds), with
+#: the fewest steps each accepts; ``jitter_s`` and ``true_delay_s`` are drawn in seconds
+CHANNEL_STEP_MINIMUM: dict[str, int] = {"margin": 0, "bound": 1}
 #: their keys in seconds
 CHANNEL_SECONDS_KEYS: tuple[str, ...] = tuple(f"{k}_s" for k in CHANNEL_STEP_MINIMUM)
-#: the keys of the ``[network]`` section
-NETWORK_KEYS: tuple[str, ...] = ("seed", *CHANNEL_KEYS, *CHANNEL_SECONDS_KEYS)
+#: the keys of the ``[network]`` section (``trace``: a per-message trace replayed,
+#: docs/traces.md)
+NETWORK_KEYS: tuple[str, ...] = ("seed", *CHANNEL_KEYS, *CHANNEL_SECONDS_KEYS, "trace")
 
 Array = np.ndarray
 
@@ -111,6 +129,18 @@ class Channel:
     bound : int
         The design bound ``tau_bar`` itself (``>= delay``), overriding
         ``delay + jitter + margin``.
+    jitter_s : float
+        Extra latency in seconds, uniform in ``[0, jitter_s]``, drawn per message (needs
+        ``dt``; the message is used from the first sampling instant at or after its arrival).
+    true_delay_s : float
+        The latency in seconds the channel really has before its jitter (default: the edge's
+        ``delay_s``, else ``delay dt``).
+    latency_quantiles_s : tuple of float
+        The latency distribution (seconds) as quantiles at equally spaced levels ``0..1``
+        (101 entries from ``predsync trace fit``), drawn by linear interpolation.
+    bound_quantile : float
+        The design bound ``tau_bar`` as the steps of this latency quantile (plus ``margin``),
+        for a channel in seconds.
     """
 
     jitter: int | None = None
@@ -119,6 +149,10 @@ class Channel:
     true_delay: int | None = None
     margin: int | None = None
     bound: int | None = None
+    jitter_s: float | None = None
+    true_delay_s: float | None = None
+    latency_quantiles_s: tuple[float, ...] | None = None
+    bound_quantile: float | None = None
 
     def given(self) -> dict[str, Any]:
         """The keys that are set."""
@@ -129,10 +163,12 @@ class Channel:
 
 @dataclass(frozen=True)
 class Network:
-    """The ``[network]`` section: the realization's ``seed`` and the default channel."""
+    """The ``[network]`` section: the realization's ``seed``, the default channel and an
+    optional per-message ``trace`` (a file, replayed on the edges it holds, docs/traces.md)."""
 
     seed: int = 0
     defaults: Channel = field(default_factory=Channel)
+    trace: str | None = None
 
 
 @dataclass(frozen=True)
@@ -149,6 +185,11 @@ class EdgeChannel:
     true_delay: int | None = None
     margin: int = 0
     bound: int = 0
+    #: the latency in seconds of a physical channel (``None``: drawn in steps); then
+    #: ``jitter`` and ``true_delay`` are its spread and first step under the physical rule
+    latency: Latency | None = field(default=None, repr=False, compare=False)
+    #: the ``bound_quantile`` the bound was taken at (``None``: none)
+    bound_quantile: float | None = field(default=None, repr=False)
 
     @property
     def base(self) -> int:
@@ -162,10 +203,27 @@ class EdgeChannel:
 
     @property
     def ideal(self) -> bool:
-        """Every message arrives after exactly ``delay`` steps."""
+        """Every message arrives after exactly ``delay`` steps (and none has a latency drawn
+        in seconds to keep)."""
         return (
-            self.jitter == 0 and self.loss == 0 and self.burst is None and self.base == self.delay
+            self.jitter == 0
+            and self.loss == 0
+            and self.burst is None
+            and self.base == self.delay
+            and (
+                self.latency is None
+                or (self.latency.kind == "uniform" and self.latency.jitter_s == 0)
+            )
         )
+
+    @property
+    def beyond_bound(self) -> float | None:
+        """A channel drawn in seconds: the fraction of delivered messages used later than
+        ``tau_bar`` steps after sending, older than the bound when they arrive (``None``:
+        drawn in steps)."""
+        if self.latency is None:
+            return None
+        return self.latency.beyond(self.bound)
 
     @property
     def losses_tolerated(self) -> int | None:
@@ -199,8 +257,8 @@ def check_channel(ch: Any, where: str, context: str = "") -> Channel:
 
     Examples
     --------
-    >>> check_channel(Channel(jitter=2, loss=0.1), "edges[0]")
-    Channel(jitter=2, loss=0.1, burst=None, true_delay=None, margin=None, bound=None)
+    >>> check_channel(Channel(jitter=2, loss=0.1), "edges[0]").given()
+    {'jitter': 2, 'loss': 0.1}
     >>> check_channel(Channel(jitter=-1), "edges[3]")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
@@ -229,6 +287,35 @@ def check_channel(ch: Any, where: str, context: str = "") -> Channel:
     if ch.loss is not None:
         out["loss"] = validation.as_probability(
             ch.loss, f"{where}.loss", context=context, error=ScenarioError
+        )
+    ctx = f" ({context})" if context else ""
+    for key in ("jitter", "true_delay"):
+        if getattr(ch, key) is not None and getattr(ch, f"{key}_s") is not None:
+            raise ScenarioError(
+                f"{where}: expected one of {key} (steps) and {key}_s (seconds), got both{ctx}"
+            )
+    for key in ("jitter_s", "true_delay_s"):
+        if getattr(ch, key) is not None:
+            out[key] = check_seconds(getattr(ch, key), where, key, context)
+    if ch.latency_quantiles_s is not None:
+        other = [k for k in ("jitter", "jitter_s", "true_delay", "true_delay_s")
+                 if getattr(ch, k) is not None]  # fmt: skip
+        if other:
+            raise ScenarioError(
+                f"{where}.latency_quantiles_s: the table is the whole latency; expected no "
+                f"{' or '.join(other)} beside it{ctx}"
+            )
+        out["latency_quantiles_s"] = check_quantiles(ch.latency_quantiles_s, where, context)
+    if ch.bound_quantile is not None:
+        if ch.bound is not None:
+            raise ScenarioError(f"{where}: expected one of bound and bound_quantile, got both{ctx}")
+        out["bound_quantile"] = validation.as_probability(
+            ch.bound_quantile,
+            f"{where}.bound_quantile",
+            low_open=True,
+            high_open=False,
+            context=context,
+            error=ScenarioError,
         )
     if ch.burst is not None:
         b = ch.burst
@@ -275,7 +362,21 @@ def check_network(net: Any) -> Network | None:
     seed = validation.as_int(
         net.seed, "network.seed", minimum=0, maximum=validation.MAX_SEED, error=ScenarioError
     )
-    return Network(seed=seed, defaults=check_channel(net.defaults, "network"))
+    trace = getattr(net, "trace", None)
+    if trace is not None and not isinstance(trace, (str, PathLike)):
+        raise ScenarioError(
+            f"network.trace: expected the path of a trace file, got {validation.describe(trace)}"
+        )
+    defaults = check_channel(net.defaults, "network")
+    if trace is not None:
+        drawing = [key for key in ("jitter", "loss", "burst", "true_delay", *PHYSICAL_KEYS)
+                   if getattr(defaults, key) is not None]  # fmt: skip
+        if drawing:
+            raise ScenarioError(
+                f"network.trace: the trace replaces the drawn channels on its edges; expected "
+                f"no {', '.join(drawing)} in [network] beside it (give them per edge)"
+            )
+    return Network(seed=seed, defaults=defaults, trace=None if trace is None else str(trace))
 
 
 def check_clock_offset(value: Any, where: str) -> int:
@@ -330,6 +431,27 @@ def channel_from_table(
     """
 
     vals = {key: t[key] for key in CHANNEL_KEYS if key in t}
+    ctx = f" ({context})" if context else ""
+    for key in ("jitter", "true_delay"):
+        if key in t and f"{key}_s" in t:
+            raise ScenarioError(
+                f"{where}: expected one of {key} (steps) and {key}_s (seconds), got both{ctx}"
+            )
+    for key in (*PHYSICAL_KEYS[:2], "latency_quantiles_s"):
+        if key not in t:
+            continue
+        if dt is None:
+            what = "latency table" if key == "latency_quantiles_s" else f"{what_of(key)}"
+            steps = "" if key == "latency_quantiles_s" else f", or give the {what_of(key)} in steps"
+            steps += "" if key == "latency_quantiles_s" else f" ({key.removesuffix('_s')} = ...)"
+            raise ScenarioError(
+                f"{where}.{key}: a {what} in seconds needs the sampling period dt (top-level "
+                f"dt = ... in seconds){steps}{ctx}"
+            )
+        if key == "latency_quantiles_s":
+            vals[key] = check_quantiles(t[key], where, context)
+        else:
+            vals[key] = check_seconds(t[key], where, key, context, dt)
     for key, low in CHANNEL_STEP_MINIMUM.items():
         if f"{key}_s" in t:
             vals[key] = steps_of_key(
@@ -346,7 +468,11 @@ def network_from_table(t: Any, dt: float | None = None, rounding: str | None = N
     if not isinstance(t, Mapping):
         raise ScenarioError(f"network: expected a table ([network]), got {validation.describe(t)}")
     validation.check_keys(t, NETWORK_KEYS, "network", error=ScenarioError)
-    return Network(seed=t.get("seed", 0), defaults=channel_from_table(t, "network", dt, rounding))
+    return Network(
+        seed=t.get("seed", 0),
+        defaults=channel_from_table(t, "network", dt, rounding),
+        trace=t.get("trace"),
+    )
 
 
 def channel_to_toml(ch: Channel | None) -> list[str]:
@@ -365,8 +491,13 @@ def channel_to_toml(ch: Channel | None) -> list[str]:
         if key == "burst":
             inner = ", ".join(f"{k} = {float(getattr(val, k))!r}" for k in BURST_KEYS)
             out.append(f"burst = {{{inner}}}")
-        elif key == "loss":
-            out.append(f"loss = {float(val)!r}")
+        elif key in ("loss", "jitter_s", "true_delay_s", "bound_quantile"):
+            out.append(f"{key} = {float(val)!r}")
+        elif key == "latency_quantiles_s":
+            rows = [
+                ", ".join(repr(float(x)) for x in val[n : n + 6]) for n in range(0, len(val), 6)
+            ]
+            out.append("latency_quantiles_s = [\n" + "".join(f"    {r},\n" for r in rows) + "]")
         else:
             out.append(f"{key} = {int(val)}")
     return out
@@ -405,14 +536,44 @@ def edge_channels(scenario: Scenario) -> tuple[EdgeChannel, ...]:
 def _resolve(scenario: Scenario) -> tuple[EdgeChannel, ...]:
     net = scenario.network
     dflt = net.defaults if net is not None else Channel()
+    traced = trace_latencies(scenario)
     out = []
     for k, e in enumerate(scenario.edges):
         own = e.channel or Channel()
-        val = {key: getattr(own, key) if getattr(own, key) is not None else getattr(dflt, key)
-               for key in CHANNEL_KEYS}  # fmt: skip
+        val = _merged(own, dflt)
+        lat = physical_latency(scenario, k, e, own, val, traced.get((e.source, e.target)))
         jitter = val["jitter"] or 0
         margin = val["margin"] or 0
         bound = val["bound"]
+        if lat is not None:  # the physical rule: the first and the last step a message takes
+            first, last = (int(x) for x in lat.steps(np.array([lat.min_s, lat.max_s])))
+            if np.isnan(lat.min_s):  # a traced edge that delivered nothing
+                first = last = e.delay
+            if last > validation.MAX_DELAY:
+                raise ScenarioError(
+                    f"edges[{k}]: a latency of {lat.max_s:g} s is {last:,} sampling periods "
+                    f"(dt = {lat.dt:g} s); expected at most {validation.MAX_DELAY:,} (edge "
+                    f"{e.source} -> {e.target})"
+                )
+            jitter = last - first
+            val["true_delay"] = first if first != e.delay else None
+            if (e.source, e.target) in traced:
+                tr = lat.trace_s
+                assert tr is not None
+                val["loss"] = float(np.isnan(tr).mean()) if tr.size else 0.0
+                val["burst"] = None
+        bq = val["bound_quantile"]
+        if bq is not None and (own.bound is None or own.bound_quantile is not None):
+            if lat is None:
+                src = f"edges[{k}]" if own.bound_quantile is not None else f"network (edges[{k}])"
+                raise ScenarioError(
+                    f"{src}.bound_quantile: applies to a latency drawn in seconds; expected "
+                    f"jitter_s, true_delay_s, latency_quantiles_s or a trace (and dt) on edge "
+                    f"{e.source} -> {e.target}"
+                )
+            bound = max(e.delay, int(lat.steps(np.array([lat.quantile(bq)]))[0])) + margin
+        else:
+            bq = None
         if bound is None:
             bound = e.delay + jitter + margin
         elif bound < e.delay:
@@ -430,9 +591,30 @@ def _resolve(scenario: Scenario) -> tuple[EdgeChannel, ...]:
                 true_delay=None if val["true_delay"] is None else int(val["true_delay"]),
                 margin=int(margin),
                 bound=int(bound),
+                latency=lat,
+                bound_quantile=None if bq is None else float(bq),
             )
         )
     return tuple(out)
+
+
+def _merged(own: Channel, dflt: Channel) -> dict[str, Any]:
+    """An edge's channel keys over the ``[network]`` defaults. A key and its twin in
+    seconds are one key (an edge's ``jitter`` overrides a default ``jitter_s``); an edge's
+    own latency keys override a default ``latency_quantiles_s`` and the other way round."""
+    val = {key: getattr(own, key) if getattr(own, key) is not None else getattr(dflt, key)
+           for key in CHANNEL_KEYS}  # fmt: skip
+    for key in ("jitter", "true_delay"):
+        if getattr(own, key) is not None or getattr(own, f"{key}_s") is not None:
+            val[key], val[f"{key}_s"] = getattr(own, key), getattr(own, f"{key}_s")
+    law = ("jitter", "jitter_s", "true_delay", "true_delay_s")
+    if own.latency_quantiles_s is not None:
+        val.update(dict.fromkeys(law))
+    elif any(getattr(own, key) is not None for key in law):
+        val["latency_quantiles_s"] = None
+    if own.bound is not None and own.bound_quantile is None:
+        val["bound_quantile"] = None
+    return val
 
 
 def bounds(scenario: Scenario) -> dict[tuple[int, int], int]:

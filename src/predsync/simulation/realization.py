@@ -20,7 +20,7 @@ array([ 5,  6,  6,  4,  6,  5, -1,  4,  6,  5], dtype=int32)
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -45,6 +45,7 @@ __all__ = [
     "realize",
     "realization_from_delays",
     "load_realization",
+    "realization_from_mcap",
     "recorded_receive",
     "write_realization_csv",
 ]
@@ -66,6 +67,11 @@ class Realization:
     ideal : bool
         Every message arrives after exactly its edge's delay (``message_delay`` is then
         the delays, repeated; nothing is stored).
+    latency_s : (E, K+1) float64 array or None
+        The latency in seconds of every message of an edge drawn in seconds (a physical
+        channel or a replayed trace, docs/time.md#physical-channels), ``nan`` for a lost
+        message and on the edges drawn in steps; ``None`` when no edge is drawn in seconds.
+        ``message_delay`` is its step count under the physical rule.
     """
 
     edges: tuple[tuple[int, int], ...]
@@ -73,6 +79,7 @@ class Realization:
     source: str = "ideal"
     delays: Array | None = None
     K: int = 0
+    latency_s: Array | None = None
 
     @classmethod
     def ideal_network(cls, scenario: Scenario, steps: int) -> Realization:
@@ -120,7 +127,13 @@ def realize(
     The message is lost if the Gilbert--Elliott chain is in its bad state or
     ``u_loss < loss``; otherwise its delay is ``(true_delay or delay) + floor(u_jitter (J+1))``;
     the chain (bad with probability ``p_good_to_bad`` after a good message, good again
-    with ``p_bad_to_good``) steps on ``u_burst``. So a longer run extends the shorter one's
+    with ``p_bad_to_good``) steps on ``u_burst``. A channel drawn in seconds
+    (docs/time.md#physical-channels) draws its latency ``L`` from ``u_jitter`` instead --
+    ``base_s + u_jitter jitter_s``, or ``F^-1(u_jitter)`` of its quantile table -- and the
+    message's delay is ``latency_steps(L, dt)``, the first sampling instant at or after its
+    arrival (``L`` is kept: :attr:`Realization.latency_s`); an edge that replays the
+    ``[network] trace`` takes the trace's message ``s mod n`` and draws nothing.
+    So a longer run extends the shorter one's
     realization, an edge's draws do not depend on the other edges, and an edge without
     channel keys draws nothing (the ideal network needs no seed). ``channels``: the
     scenario's resolved channels, if at hand (:func:`predsync.scenario.channels.edge_channels`).
@@ -170,11 +183,23 @@ def realize(
             out[n][lost[r]] = -1
         pending.clear()
 
+    physical = [n for n in noisy if chans[n].latency is not None]
+    latency = np.full((len(chans), K + 1), np.nan) if physical else None
     for n in noisy:
         ch = chans[n]
-        u = np.random.default_rng([seed, *edges[n]]).random((K + 1, 3))
         row = out[n]
-        if ch.jitter:
+        lat = ch.latency
+        if lat is not None and lat.trace_s is not None:  # a replayed trace: no draws
+            assert latency is not None
+            latency[n] = lat.replay(K + 1)
+            row[:] = lat.steps(latency[n])
+            continue
+        u = np.random.default_rng([seed, *edges[n]]).random((K + 1, 3))
+        if lat is not None:  # drawn in seconds, used at the first instant after arrival
+            assert latency is not None
+            latency[n] = lat.draw(u[:, 1])
+            row[:] = lat.steps(latency[n])
+        elif ch.jitter:
             row += np.minimum((u[:, 1] * (ch.jitter + 1)).astype(np.int32), ch.jitter)
         if ch.loss:
             row[u[:, 0] < ch.loss] = -1
@@ -185,7 +210,13 @@ def realize(
                 chains()
     if pending:
         chains()
-    return Realization(edges, out, f"seed {seed}")
+    if latency is not None:
+        latency[out < 0] = np.nan
+    net = scenario.network
+    source = (
+        f"seed {seed}" if net is None or net.trace is None else f"seed {seed}, trace {net.trace}"
+    )
+    return Realization(edges, out, source, latency_s=latency)
 
 
 def realization_from_delays(
@@ -246,8 +277,115 @@ def _edges_match(scenario: Scenario, pairs: Sequence[tuple[int, int]], where: st
     )
 
 
-def load_realization(path: str | Path, scenario: Scenario, steps: int | None = None) -> Realization:
-    """The realization stored in a result file (netCDF) or a CSV of the same table.
+def realization_from_mcap(
+    path: str | Path,
+    scenario: Scenario,
+    steps: int | None = None,
+    topic_map: Mapping[str, tuple[Any, Any]] | None = None,
+) -> Realization:
+    """The realization an MCAP recording holds (docs/traces.md#mcap).
+
+    * predsync's own recording (``predsync run --mcap``, ``predsync live --mcap``): the
+      message stamped ``s`` on ``(j, i)`` arrived at ``log_time``; it is used at the first
+      step of the receiver whose instant is at or after it -- ``t0 + k dt`` of a simulated
+      run, the measured instant of the receiver's step ``k`` in a live run (its samples'
+      ``log_time``; a live receiver holds a message until it is ``tau`` old, as in its
+      ``live.nc``). Its edges and steps must be the scenario's.
+    * another tool's recording, with ``topic_map`` naming the topics of some edges: message
+      ``s`` of a mapped edge takes the latency ``log_time - publish_time`` of the topic's
+      ``s``-th message (cycled when the run is longer), by the physical rule
+      (:func:`predsync.scenario.timebase.latency_steps`, needs ``dt``); the other edges are
+      drawn from the scenario's channels.
+    """
+    from predsync.core.errors import TraceError
+    from predsync.scenario.mcap_in import read_recording
+    from predsync.scenario.timebase import latency_steps
+    from predsync.scenario.trace import scenario_nodes
+
+    where = str(path)
+    try:
+        rec = read_recording(path, topic_map)
+    except TraceError as exc:
+        raise ScenarioError(str(exc)) from None
+    K = int(scenario.steps if steps is None else steps)
+    index = {(e.source, e.target): n for n, e in enumerate(scenario.edges)}
+    names = scenario_nodes(scenario)
+
+    def edge_of(edge: tuple[Any, Any]) -> int:
+        key = tuple(names.get(x, x) if isinstance(x, str) else int(x) for x in edge)
+        if key not in index:
+            raise ScenarioError(
+                f"{where}: edge {edge[0]} -> {edge[1]} of the recording is not an edge of the "
+                "scenario"
+            )
+        return index[key]
+
+    if not rec.predsync:
+        if topic_map is None:
+            raise ScenarioError(f"{where}: not a predsync recording; expected --topic-map")
+        if scenario.dt is None:
+            raise ScenarioError(f"{where}: replaying latencies in seconds needs the scenario's dt")
+        base = realize(scenario, K)
+        table = base.message_delay.astype(np.int64).copy()
+        lat = np.full(table.shape, np.nan) if base.latency_s is None else base.latency_s.copy()
+        for edge, (pub, log, _stamp) in rec.windows.items():
+            n = edge_of(edge)
+            if pub.size == 0:
+                raise ScenarioError(f"{where}: the topic of edge {edge[0]} -> {edge[1]} is empty")
+            x = np.resize((log - pub) / 1e9, K + 1)
+            table[n] = latency_steps(x, scenario.dt)
+            lat[n] = x
+        out = realization_from_delays(scenario, table, K, where)
+        return Realization(out.edges, out.table, where, out.delays, out.K, latency_s=lat)
+    meta = rec.metadata
+    K_file = int(meta.get("steps", "-1"))
+    if K_file != K:
+        raise ScenarioError(
+            f"{where}: steps: the recording has k = 0..{K_file}, the run k = 0..{K}; pass "
+            f"--steps {K_file} or the run's scenario"
+        )
+    for edge in rec.windows:
+        edge_of(edge)
+    if len(rec.windows) != len(scenario.edges):
+        raise ScenarioError(
+            f"{where}: edges: the recording has {len(rec.windows)} edge topics, the scenario "
+            f"{len(scenario.edges)} edges"
+        )
+    live = meta.get("kind") == "live"
+    dt = float(meta.get("dt", "1"))
+    t0 = int(meta.get("t0_ns", "0"))
+    table = np.full((len(scenario.edges), K + 1), -1, dtype=np.int64)
+    for edge, (_pub, log, stamp) in rec.windows.items():
+        n = edge_of(edge)
+        i = scenario.edges[n].target
+        if live:
+            instants = rec.instants.get(i)
+            if instants is None:
+                raise ScenarioError(
+                    f"{where}: /predsync/agent_{i}/y: the receiver's steps are missing"
+                )
+            arrival = np.searchsorted(instants, log, side="left")
+            ok = arrival < instants.size
+            d = np.maximum(arrival - stamp, scenario.edges[n].delay)
+        else:
+            grid_n = K + 2 + int(((log.max(initial=t0) - t0) / 1e9) / dt) + 2
+            grid = t0 + np.round(np.arange(grid_n) * dt * 1e9).astype(np.int64)
+            arrival = np.searchsorted(grid, log, side="left")
+            ok = np.ones(log.size, dtype=bool)
+            d = arrival - stamp
+        ok &= (stamp >= 0) & (stamp <= K)
+        table[n, stamp[ok]] = d[ok]
+    return realization_from_delays(scenario, table, K, where)
+
+
+def load_realization(
+    path: str | Path,
+    scenario: Scenario,
+    steps: int | None = None,
+    topic_map: Mapping[str, tuple[Any, Any]] | None = None,
+) -> Realization:
+    """The realization stored in a result file (netCDF), a CSV of the same table or an MCAP
+    recording (:func:`realization_from_mcap`, ``topic_map`` for another tool's file).
 
     A netCDF file (``predsync run --out``, ``predsync live``) holds ``message_delay`` with
     dims ``(edge, k)`` and coordinates ``edge_from``, ``edge_to``; a CSV has the columns
@@ -259,6 +397,8 @@ def load_realization(path: str | Path, scenario: Scenario, steps: int | None = N
     where = str(path)
     if not p.is_file():
         raise ScenarioError(f"{where}: no such file (--replay-delays)")
+    if p.suffix.lower() == ".mcap":
+        return realization_from_mcap(p, scenario, steps, topic_map)
     if p.suffix.lower() == ".csv":
         import pandas as pd
 
@@ -331,6 +471,15 @@ def recorded_receive(path: str | Path) -> str | None:
     p = Path(path)
     if p.suffix.lower() == ".csv":
         return None
+    if p.suffix.lower() == ".mcap":
+        from predsync.core.errors import TraceError
+        from predsync.scenario.mcap_in import read_recording
+
+        try:
+            got: Any = read_recording(p).metadata.get("receive")
+        except TraceError:
+            return None
+        return got if got in RECEIVE else None
     import xarray as xr
 
     with xr.open_dataset(p) as ds:
