@@ -315,8 +315,12 @@ def format_text(session, scenario) -> str:
         f"{scenario.name} live: {session.processes} processes{on} over Cyclone DDS ({where}), "
         f"period {a['live_period_s'] * 1e3:g} ms, K = {K}",
         f"  {session.status}{partial}; method {res.method}, {res.controller} feedback, receive "
-        f"{a['live_receive']}; discovery {outcome.get('discovery_s', float('nan')):.2g} s, "
-        f"run {outcome.get('run_s', float('nan')):.3g} s",
+        f"{a['live_receive']}"
+        + (
+            f"; discovery {outcome['discovery_s']:.2g} s, run {outcome['run_s']:.3g} s"
+            if "discovery_s" in outcome
+            else f"; merged from the logs ({outcome.get('interrupt', '')})"
+        ),
     ]
     if many:
         lines.append(f"  hosts                {a.get('live_network')}")
