@@ -50,7 +50,7 @@ from types import FrameType
 from typing import IO, Any
 
 from predsync.core.errors import PredsyncError
-from predsync.core.fileio import write_atomic
+from predsync.core.fileio import atomic_path
 from predsync.live.hosts import HostPlan, this_host
 from predsync.live.log import LogSink, log_path
 
@@ -67,6 +67,8 @@ STALL_COVER_S = 1.0
 #: the share of this machine's cores the nodes on it may need per period (the rest: DDS's
 #: own threads, serialization of what arrives, the launcher, the operating system)
 MAX_CPU_SHARE = 0.7
+#: seconds between the launcher's looks at the running nodes
+PUMP_S = 0.02
 #: signals that interrupt the launcher
 INTERRUPTS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -270,7 +272,8 @@ class LiveRun:
         for n, spec in sorted(self.specs.items()):
             full = {"run": self._run_spec(n), "node": spec}
             text = json.dumps(full)
-            write_atomic(c.log_dir / f"spec_{n}.json", text)
+            with atomic_path(c.log_dir / f"spec_{n}.json") as tmp:  # a record: no fsync
+                tmp.write_text(text)
             self.sinks[n] = LogSink(log_path(c.log_dir, n), n, c.steps)
             err = open(c.log_dir / f"node_{n}.err", "wb")  # noqa: SIM115 - closed in close()
             self._err[n] = err
@@ -563,7 +566,10 @@ class LiveRun:
         hang_s = max(10.0, 20 * period)
         exited: dict[int, float] = {}
         while True:
-            lines = self.pump(0.05)
+            # a look every 20 ms: the pipes hold hundreds of steps, and reading them in batches
+            # costs the launcher a fraction of reading every line as it comes
+            time.sleep(PUMP_S)
+            lines = self.pump(0.0)
             now = time.monotonic()
             for n, line in lines:
                 if line is None:

@@ -181,6 +181,10 @@ def _fill(v: Any) -> Any:
 class LogSink:
     """The launcher's copy of one node's log, rebuilt from its stream and written to ``path``.
 
+    Rows are kept as the node sent them and decoded together when the log is written
+    (:meth:`flush`): the launcher reads every node's stream while the run goes, and one
+    ``frombuffer`` per column over 50 rows costs what one per column and row would for one.
+
     Parameters
     ----------
     path : Path
@@ -192,12 +196,29 @@ class LogSink:
         self.path = Path(path)
         self.log = NodeLog(node, steps)
         self._cols: list[tuple[str, np.dtype, tuple, int]] = []
+        self._width = 0  # bytes of a row
+        self._rows: list[tuple[int, bytes]] = []
         flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND
         self._journal: int | None = os.open(self.path.with_suffix(".rx"), flags, 0o666)
 
     @property
     def steps_done(self) -> int:
         return self.log.steps_done
+
+    def _decode(self) -> None:
+        """Write the rows received since the last call into the arrays."""
+        if not self._rows:
+            return
+        ks = np.array([k for k, _ in self._rows])
+        raw = b"".join(row for _, row in self._rows)
+        self._rows = []
+        table = np.frombuffer(raw, dtype=np.uint8).reshape(ks.size, self._width)
+        at = 0
+        for name, dtype, shape, size in self._cols:
+            nbytes = size * dtype.itemsize
+            block = np.ascontiguousarray(table[:, at : at + nbytes]).view(dtype)
+            self.log.arrays[name][ks] = block.reshape(ks.size, *shape)
+            at += nbytes
 
     def apply(self, line: str) -> bool:
         """Take one line of the node's stream; ``False`` if it is not a log line."""
@@ -206,22 +227,22 @@ class LogSink:
         if word == "ROW":
             k_text, _, data = rest.partition(" ")
             k = int(k_text)
-            raw = base64.b64decode(data)
-            at = 0
-            for name, dtype, shape, size in self._cols:
-                a = log.arrays[name]
-                a[k] = np.frombuffer(raw, dtype=dtype, count=size, offset=at).reshape(shape)
-                at += size * dtype.itemsize
+            row = base64.b64decode(data)
+            if len(row) != self._width:
+                raise ValueError(f"a row of {len(row)} bytes does not fit the columns")
+            self._rows.append((k, row))
             log.steps_done = max(log.steps_done, k + 1)
         elif word == "COLS":
+            self._decode()  # the rows so far have the layout so far
             self._cols = []
             for name, dt, shape, fill in json.loads(rest):
                 dtype = np.dtype(dt)
                 log.array(name, tuple(shape), dtype, np.nan if fill is None else fill)
                 self._cols.append((name, dtype, tuple(shape), int(np.prod(shape, dtype=int))))
+            self._width = sum(size * dt.itemsize for _, dt, _, size in self._cols)
         elif word == "RX":
             recs = _unb64(rest).reshape(-1, len(RX_COLUMNS))
-            log._rx.extend(tuple(int(x) for x in r) for r in recs)
+            log._rx.extend(map(tuple, recs.tolist()))
             if self._journal is not None:
                 os.write(self._journal, recs.tobytes())
         elif word == "SYNC":
@@ -235,6 +256,7 @@ class LogSink:
 
     def flush(self, status: str = "running") -> None:
         """Write everything so far to :attr:`path`, atomically."""
+        self._decode()
         with atomic_path(self.path) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez(fh, **self.log.as_dict(status))
