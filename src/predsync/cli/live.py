@@ -145,7 +145,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--kill-agent",
-        metavar="AGENT:STEP",
+        metavar="NODE:STEP",
         type=_kill,
         action="append",
         default=[],
