@@ -83,7 +83,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "run --out` plus message_delay, latencies, deadline misses, step times and clock "
             "offsets) however the run ends, replays the measured realization in one process "
             "and prints the exactness certificate next to T. Exit status: 0 completed, 2 a "
-            "node failed, 3 more than 1%% of the messages due were missed, 130/143 "
+            "node failed, 3 more than 1% of the messages due were missed, 130/143 "
             "interrupted. See docs/live.md."
         ),
     )
