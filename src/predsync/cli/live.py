@@ -652,7 +652,11 @@ def _run_bench(args: argparse.Namespace) -> int:
             if hosts_n
             else "loopback Cyclone DDS"
         )
-        chan = "; --emulate over jitter 2, loss 0.1" if args.emulate else ""
+        chan = (
+            "; each count without and with --emulate over jitter 2, loss 0.1, margin 1"
+            if args.emulate
+            else ""
+        )
         print(
             f"predsync live --bench: random layered scenarios (mean in-degree 3, delays 1..10, "
             f"q = 2), {steps} steps at {period / 1e6:g} ms, {where}, "

@@ -18,7 +18,8 @@ steps*, and the miss rate is also given without the misses whose message was in 
 across one. The run stops after two counts in a row whose miss rate outside stalls is
 0.1 % or more. ``--priority P`` runs every process under ``SCHED_FIFO``. ``emulate=True``
 gives every edge the channel ``jitter = 2, loss = 0.1, margin = 1`` and runs with
-``--emulate``: the step times then include the receivers' holding and dropping (its cost).
+``--emulate``, after the same scenario without the channel: the two rows' step times are
+the cost of the receivers' holding and dropping.
 """
 
 from __future__ import annotations
@@ -164,18 +165,19 @@ def bench_live(
 
             th = stack.enter_context(TestHosts(int(hosts)))
         for N in sorted(counts):
-            row = bench_one(
-                N, period_ns, steps, Path(tmp) / f"N{N}", priority=priority, hosts=th,
-                emulate=emulate,
-            )  # fmt: skip
-            rows.append(row)
-            report(_format_row(row))
+            for emu in (False, True) if emulate else (False,):
+                row = bench_one(
+                    N, period_ns, steps, Path(tmp) / f"N{N}{'e' if emu else ''}",
+                    priority=priority, hosts=th, emulate=emu,
+                )  # fmt: skip
+                rows.append(row)
+                report(_format_row(row))
             failed = failed + 1 if not row["miss_rate_outside_stalls"] < MISS_TARGET else 0
             if failed == 2:
                 break
-    held = [r for r in rows if r["miss_rate"] < MISS_TARGET]
+    held = [r for r in rows if r["miss_rate"] < MISS_TARGET and not r.get("emulate")]
     best = max(held, key=lambda r: r["agents"]) if held else None
-    held = [r for r in rows if r["miss_rate_outside_stalls"] < MISS_TARGET]
+    held = [r for r in rows if r["miss_rate_outside_stalls"] < MISS_TARGET and not r.get("emulate")]
     best_clear = max(held, key=lambda r: r["agents"]) if held else None
     sched = "normal" if priority is None else f"SCHED_FIFO {priority}"
     return {
@@ -191,7 +193,7 @@ def bench_live(
 
 
 HEADER = (
-    "  agents  procs  edges   misses / due   miss rate  outside stalls  stall steps  "
+    "  agents  procs  edges  channel   misses / due   miss rate  outside stalls  stall steps  "
     "latency p50 / p99  across hosts p50 / p99  step p50 / p99  discovery  cpu busy"
 )
 
@@ -205,6 +207,7 @@ def _format_row(r: dict) -> str:
         return f"  {r['agents']:>6}  {r['processes']:>5}  {r['edges']:>5}  failed: {r['crashed']}"
     return (
         f"  {r['agents']:>6}  {r['processes']:>5}  {r['edges']:>5}  "
+        f"{'emulated' if r.get('emulate') else 'real':>7}  "
         f"{r['deadline_misses']:>6} / {r['messages_due']:<6}  {100 * r['miss_rate']:>8.3f}%  "
         f"{100 * r['miss_rate_outside_stalls']:>13.3f}%  {r['stall_steps']:>11}  "
         f"{_pair(r['latency_p50_ms'], r['latency_p99_ms']):>17}  "
