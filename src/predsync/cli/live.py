@@ -653,7 +653,8 @@ def _run_bench(args: argparse.Namespace) -> int:
             else "loopback Cyclone DDS"
         )
         chan = (
-            "; each count without and with --emulate over jitter 2, loss 0.1, margin 1"
+            "; each count designed for jitter 2, loss 0.1, margin 1 and run without and "
+            "with --emulate"
             if args.emulate
             else ""
         )

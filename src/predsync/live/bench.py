@@ -18,8 +18,8 @@ steps*, and the miss rate is also given without the misses whose message was in 
 across one. The run stops after two counts in a row whose miss rate outside stalls is
 0.1 % or more. ``--priority P`` runs every process under ``SCHED_FIFO``. ``emulate=True``
 gives every edge the channel ``jitter = 2, loss = 0.1, margin = 1`` and runs with
-``--emulate``, after the same scenario without the channel: the two rows' step times are
-the cost of the receivers' holding and dropping.
+``--emulate``, after the same scenario (the same design bounds) over the real network
+alone: the two rows' step times are the cost of the receivers' holding and dropping.
 """
 
 from __future__ import annotations
@@ -83,12 +83,15 @@ def bench_one(
     priority=None,
     hosts=None,
     emulate: bool = False,
+    channel: bool | None = None,
 ) -> dict[str, Any]:
     """One live run of a random ``N``-agent scenario (on ``hosts``, a
-    :class:`~predsync.live.testhosts.TestHosts`, if given); its numbers."""
+    :class:`~predsync.live.testhosts.TestHosts`, if given; over the lossy channel's design
+    if ``channel``, default ``emulate``); its numbers."""
     from predsync.live.session import miss_masks, run_live
 
-    sc = bench_scenario(N, steps, seed, emulate)
+    channel = emulate if channel is None else channel
+    sc = bench_scenario(N, steps, seed, channel)
     plan = hosts.plan(N) if hosts is not None else None
     total0, idle0 = _cpu_times()
     t = time.monotonic()
@@ -129,6 +132,7 @@ def bench_one(
         "period_ms": period_ns / 1e6,
         "hosts": 1 if plan is None else len(plan.hosts),
         "emulate": emulate,
+        "channel": bool(channel),
         "messages_due": int(due.sum()),
         "deadline_misses": int(missed.sum()),
         "miss_rate": float(missed.sum()) / max(int(due.sum()), 1),
@@ -168,7 +172,7 @@ def bench_live(
             for emu in (False, True) if emulate else (False,):
                 row = bench_one(
                     N, period_ns, steps, Path(tmp) / f"N{N}{'e' if emu else ''}",
-                    priority=priority, hosts=th, emulate=emu,
+                    priority=priority, hosts=th, emulate=emu, channel=emulate,
                 )  # fmt: skip
                 rows.append(row)
                 report(_format_row(row))
