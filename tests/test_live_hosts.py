@@ -293,3 +293,49 @@ def test_a_discovery_time_out_names_the_nodes_and_what_they_said(tmp_path):
     assert "; 2 (unmatched 0->2,1->2,clock 0->2,clock 2->0); 3 (unmatched 3->4)" in msg
     assert "clock requests of 2 agent(s)" in msg and "not ready within 8 s" in msg
     assert live_nodes(tmp_path / "D") == []
+
+
+TINY = """
+name = "tiny"
+steps = 60
+[exosystem]
+S = [[1.0]]
+F = [[-1.0]]
+v0 = [1.0]
+[[agents]]
+A = [[0.5]]
+B = [[1.0]]
+C = [[1.0]]
+K = [[0.0]]
+[[edges]]
+from = 0
+to = 1
+delay = 2
+"""
+
+
+def test_a_host_command_that_wraps_the_node_carries_the_protocol(tmp_path):
+    """The agent's host starts it through a shell that does not exec it (as `ssh` does not):
+    the node is the shell's child, not the launcher's, and the run goes through its stdin and
+    stdout alike; the result names both hosts."""
+    import json
+
+    import xarray as xr
+
+    sc = tmp_path / "tiny.toml"
+    sc.write_text(TINY)
+    hosts = tmp_path / "H.toml"
+    hosts.write_text(
+        hosts_toml(
+            [Host("here", "127.0.0.1"), Host("wrapped", "127.0.0.1", "sh -c '{cmd}; true'")],
+            {"0": "here", "1": "wrapped"},
+        )
+    )
+    out = tmp_path / "D"
+    code = main(["live", str(sc), "--hosts", str(hosts), "--period", "10ms", "--out", str(out),
+                 "--quiet"])  # fmt: skip
+    assert code == 0
+    ds = xr.open_dataset(out / "live.nc")
+    assert json.loads(ds.attrs["live_hosts"])["1"] == {"host": "wrapped", "address": "127.0.0.1"}
+    assert ds.attrs["replay_max_abs_difference"] <= 1e-12
+    assert live_nodes(out) == []

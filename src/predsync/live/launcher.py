@@ -278,12 +278,17 @@ class LiveRun:
             err = open(c.log_dir / f"node_{n}.err", "wb")  # noqa: SIM115 - closed in close()
             self._err[n] = err
             host = self.hosts.host_of(n)
+            # the launcher is the node's parent only when the host's command execs the node
+            # (here, ip netns exec): then a node whose parent is another has lost it
+            direct = host.on_this_machine
             p = subprocess.Popen(
                 self.hosts.argv(n, agent_command(host.python, f"node={n} run={c.log_dir}")),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=err,
-                env=env,
+                env=env
+                if direct
+                else {k: v for k, v in env.items() if k != "PREDSYNC_LIVE_PARENT"},
                 process_group=0,
                 close_fds=True,
             )
