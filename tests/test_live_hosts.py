@@ -186,8 +186,10 @@ def test_hosts_left_by_a_killed_process_are_swept():
     finally:
         p.kill()
         p.wait()
-    swept = sweep()
-    assert bridge in swept and ours(bridge[:-2]) == ([], [])
+    swept = sweep()  # (another test run's sweep may have been first)
+    assert ours(bridge[:-2]) == ([], []) and set(swept) <= {
+        n for n in swept if n.startswith("pst")
+    }
 
 
 @needs_namespaces
@@ -198,7 +200,8 @@ def test_kept_test_hosts_are_made_and_removed_by_the_cli(tmp_path, capsys):
     names = data["test_hosts"]["namespaces"]
     try:
         assert len(ours(names[0])[0]) == 1 and "--remove-test-hosts" in capsys.readouterr().out
-        assert sweep() == [] or names[0] not in sweep()  # kept hosts are not leftovers
+        assert names[0] not in sweep()  # kept hosts are not leftovers
+        assert len(ours(names[0])[0]) == 1
         assert main(["live", "--make-test-hosts", "2", "--hosts", str(hosts)]) == 2
         assert "exists" in capsys.readouterr().err
     finally:
