@@ -11,7 +11,7 @@ stdout only, one line per message (docs/live.md#start-and-stop)::
                                   UNMATCHED <edges>           every 5 s while discovering
                                   READY                       every edge matched on DDS
     MEASURE                       STEP <p90 ns> <p50 ns>      its step time, one node at a time
-                                  ALIGNED <offset> <rtt>      (agents) clock offset estimated
+    ALIGN                         ALIGNED <offset> <rtt>      (agents) clock offset estimated
     START <lead ns>  (exosystem)  T0 <t0>                     t0 on the exosystem's clock
     START <t0>       (agents)
                                   META / COLS / ROW / RX / SYNC   the log, every step
@@ -78,6 +78,8 @@ PR_SET_PDEATHSIG = 1
 #: seconds between time transfers during the alignment and during the run (at least)
 ALIGN_INTERVAL_S = 0.02
 SYNC_INTERVAL_S = 0.25
+#: seconds of DDS work between looks at the launcher's commands while waiting to start
+BUSY_WAIT_S = 0.05
 
 
 class Stopped(Exception):
@@ -173,7 +175,7 @@ class Commands:
             if time.monotonic() > end:
                 raise PredsyncError(f"no word from the launcher within {timeout_s:g} s")
             if busy is not None:
-                busy(0.02)
+                busy(BUSY_WAIT_S)
 
 
 class NodeProcess:
@@ -476,12 +478,19 @@ def main(argv: list[str] | None = None) -> int:
             if not told[0] and est is not None and est.aligned:
                 _say(f"ALIGNED {est.offset_at(proc.clock.now())} {est.best_delay_ns()}")
                 told[0] = True
+                # from now on at the pace of the run: the exosystem answers every agent
+                proc.sync_interval_ns = max(
+                    proc.sync_interval_ns, int(run.get("sync_interval_s", SYNC_INTERVAL_S) * 1e9)
+                )
 
-        cmd = commands.next(float(run.get("start_timeout", 600.0)), busy)
+        wait = float(run.get("start_timeout", 600.0))
+        cmd = commands.next(wait)  # idle: the others measure their steps meanwhile
         while cmd == "MEASURE":
             p90, p50 = proc.measure_step_ns()
             _say(f"STEP {p90} {p50}")
-            cmd = commands.next(float(run.get("start_timeout", 600.0)), busy)
+            cmd = commands.next(wait)
+        if cmd == "ALIGN":  # the time transfer, until the start
+            cmd = commands.next(wait, busy)
         if cmd is None or not cmd.startswith("START "):
             return 0  # STOP, or the launcher went away
         value = int(cmd.split()[1])

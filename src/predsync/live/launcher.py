@@ -13,8 +13,9 @@ and stdout only (the protocol is in :mod:`predsync.live.agent`):
 3. it has each node measure its step time, one at a time (``MEASURE``: so that 49 nodes
    measuring together do not measure each other), and refuses a period shorter than the
    slowest step, or than the CPU time the nodes on this machine need per period on its
-   cores; the agents estimate their clocks' offsets to the exosystem's (``ALIGNED``); the
-   exosystem picks ``t0`` on its own clock (``T0``) and every agent gets ``START t0``;
+   cores (the others wait idle meanwhile); on ``ALIGN`` the agents estimate their clocks'
+   offsets to the exosystem's (``ALIGNED``); the exosystem picks ``t0`` on its own clock
+   (``T0``) and every agent gets ``START t0``;
 4. each node streams its log, a row per step, which the launcher writes to
    ``DIR/logs/node_<i>.npz`` (:class:`predsync.live.log.LogSink`), and says ``DONE``.
 
@@ -509,6 +510,8 @@ class LiveRun:
         self._check_period(step_ns, median_ns)
         aligned: dict[int, tuple[int, int]] = {}
         if c.align and agents:
+            for n in nodes:
+                self._send(n, "ALIGN")
             got = self._wait_all("ALIGNED", agents, 30.0 + 0.2 * len(nodes), "clock alignment")
             aligned = {n: (int(v.split()[0]), int(v.split()[1])) for n, v in got.items()}
         align_s = time.monotonic() - t_join - discovery_s
