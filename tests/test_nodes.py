@@ -34,6 +34,11 @@ LOCAL_DATA = {
     "xi0",
     "xhat0",
     "receive",
+    # protocol settings: how the node reads its clock and re-plans its horizons
+    "clock",
+    "clock_window",
+    "horizons",
+    "adapt_after",
 }
 
 

@@ -154,10 +154,11 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
         if s["method"] == "exact":
             return ["  certificate          not computed (predictions not recorded)"]
         return []
-    T = s["T"]
+    T = s.get("T_claim") or s["T"]
     lines = []
     n = c["edges"]
-    head = f"  exact by T_i         {c['exact_by_T']} of {n} agent edges (Lemma 1)"
+    claim = "T'_i, counters aligned" if "T_claim" in s else "Lemma 1"
+    head = f"  exact by T_i         {c['exact_by_T']} of {n} agent edges ({claim})"
     if c["worst_edge"] is not None:
         i = c["worst_edge"].split("->")[0]
         k0 = s["prediction_exact_from"][c["worst_edge"]]
@@ -166,6 +167,20 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
             f"(slack {c['worst_margin']})"
         )
     lines.append(head)
+    if not s.get("within_bound", True):
+        lines.append(
+            "  (beyond the bound)   'exact by T_i' counts what this run did: Lemma 1 promises "
+            "it only within the bound"
+        )
+    few = c.get("not_enough_samples_edges") or []
+    if few:
+        ex = s["prediction_exact_from"]
+        shown = ", ".join(f"{e} (from k = {ex[e]})" for e in few[:3])
+        lines.append(
+            f"  not enough samples   {len(few)} edge{'s' if len(few) > 1 else ''}: {shown}"
+            f"{', ...' if len(few) > 3 else ''}: exact on fewer than {c['min_samples']} "
+            "comparable steps before the run ends, counted neither exact nor late"
+        )
     if c["late"] and s.get("within_bound", True):
         late = c["late"]
         lines.append(f"  LATE                 {late} edges exact only after T_i: Lemma 1 fails")
@@ -192,6 +207,8 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
             i = edge.split("->")[0]
             k0 = table.get(edge, "-") if i != "0" else "-"
             k0 = "never" if k0 is None else k0
+            if edge in few:
+                k0 = f"{k0}*"
             age = s["max_age"][edge]
             tb = s["bounds"].get(edge, tau[edge])
             lines.append(
@@ -202,7 +219,12 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
         lines.append("  edge   exact from   T_i")
         for edge, k0 in table.items():
             i = edge.split("->")[0]
-            lines.append(f"  {edge:<6} {('never' if k0 is None else k0)!s:>10}   {T[i]!s:>3}")
+            k0 = "never" if k0 is None else k0
+            if edge in few:
+                k0 = f"{k0}*"
+            lines.append(f"  {edge:<6} {k0!s:>10}   {T[i]!s:>3}")
+    if few and (verbose or len(table) <= SMALL_NETWORK_EDGES):
+        lines.append(f"  * not enough samples (fewer than {c['min_samples']} comparable steps)")
     return lines
 
 
@@ -217,9 +239,67 @@ def _network_lines(s: dict) -> list[str]:
         f"  network              receive {s['receive']}, send {s['send']}; {what}"
         + (f", {lost:,} messages lost" if lost else "")
     ]
-    if real != "ideal" or s["bounds"] or not s["within_bound"]:
+    if real != "ideal" or s["bounds"] or not s["within_bound"] or "clock" in s:
         lines.append(f"  guarantee            {s['guarantee']}")
+    lines.extend(_clock_lines(s))
+    lines.extend(_horizon_lines(s))
+    for n, text in enumerate(s.get("bound_suggestions", [])):
+        lines.append(f"  {'bounds learned' if n == 0 else '':<20} {text}")
     return lines
+
+
+def _clock_lines(s: dict) -> list[str]:
+    """The counters: the offsets estimated, from when, and the re-alignments."""
+    c = s.get("clock")
+    if c is None:
+        return []
+    agents = sorted(c["offset"], key=int)
+    if c["mode"] == "estimate":
+        offs = ", ".join("-" if c["offset"][a] is None else f"{c['offset'][a]:+d}" for a in agents)
+        since = ", ".join("never" if c["aligned_from"][a] is None else str(c["aligned_from"][a])
+                          for a in agents)  # fmt: skip
+        head = f"  clock                estimated offsets {offs}; aligned from k = {since}"
+    else:
+        head = "  clock                trusted counters"
+    drift = c.get("drift_ppm")
+    if drift:
+        head += "; drift " + ", ".join(f"{a}: {p:+g} ppm" for a, p in drift.items())
+    out = [head]
+    re = c["realignments"]
+    if re:
+        by: dict[int, list[str]] = {}
+        for ev in re:
+            by.setdefault(ev["agent"], []).append(
+                f"k = {ev['k']} ({ev['old']:+d} -> {ev['new']:+d})"
+            )
+        text = "; ".join(f"agent {a} at {', '.join(v[:4])}{', ...' if len(v) > 4 else ''}"
+                         for a, v in by.items())  # fmt: skip
+        out.append(f"  re-alignments        {len(re)}: {text}")
+    elif c["mode"] == "estimate":
+        out.append("  re-alignments        none")
+    return out
+
+
+def _horizon_lines(s: dict) -> list[str]:
+    """The horizons re-planned online: per edge, when its bound or window changed."""
+    h = s.get("horizons")
+    if h is None:
+        return []
+    if not h["changes"]:
+        return ["  horizons             adaptive: no bound changed"]
+    out = []
+    for n, (edge, c) in enumerate(h["changes"].items()):
+        what = []
+        for r in c["raised"]:
+            what.append(f"tau_bar {r['bound'][0]} -> {r['bound'][1]} at k = {r['k']} "
+                        f"(ages up to {max(r['ages'])})")  # fmt: skip
+        for w in c["widened"]:
+            what.append(f"window h <= {w['bound'][0] + w['window'][0]} -> "
+                        f"{w['bound'][1] + w['window'][1]} sent from k = {w['k']}")  # fmt: skip
+        again = c["exact_again_from"]
+        what.append("not exact again" if again is None else f"exact_again_from k = {again}")
+        out.append(f"  {'horizons' if n == 0 else '':<20} {edge}: {'; '.join(what)}")
+    return out
 
 
 def format_text(

@@ -34,6 +34,8 @@ __all__ = [
     "GAIN_METHODS",
     "RECEIVE",
     "SEND",
+    "CLOCKS",
+    "HORIZONS",
     "DELAY_ROUNDING",
     "GAIN_CONVENTIONS",
     "METHOD_CHOICES",
@@ -73,6 +75,14 @@ RECEIVE: tuple[str, ...] = ("freshest", "playout", "nominal")
 #: send modes of the exact method: the full window every step, or after exactness only the
 #: last entries (the loss-tolerant shift register, docs/networks.md#load-under-bounds)
 SEND: tuple[str, ...] = ("full", "shift")
+#: how an agent knows the exosystem's step index (docs/networks.md#aligned-step-counters):
+#: its own step counter, trusted as it is, or the counter corrected by the offset it
+#: estimates from the stamps it receives
+CLOCKS: tuple[str, ...] = ("trusted", "estimate")
+#: the design bounds of the exact method (docs/networks.md#horizons-re-planned-online): fixed
+#: for the run, or raised online by a receiver that sees ages beyond them, the wider
+#: windows requested upstream
+HORIZONS: tuple[str, ...] = ("fixed", "adaptive")
 #: how a delay in seconds that is not a multiple of ``dt`` becomes steps
 #: (:func:`predsync.scenario.timebase.delay_steps`): up (never shorter than the real delay) or
 # nearest

@@ -5,7 +5,8 @@ without channel keys is the paper's ideal network: every message arrives exactly
 ``tau_{j,i}`` steps after it was sent, and the numbers are those of an ideal run, bit for bit.
 
 * :class:`Channel` -- the per-edge keys ``jitter``, ``loss``, ``burst``, ``true_delay``,
-  ``margin``, ``bound``; :class:`Network` -- the ``[network]`` section (``seed`` and a
+  ``margin``, ``bound`` and ``changes`` (delays that change during a run, :class:`Change`);
+  :class:`Network` -- the ``[network]`` section (``seed`` and a
   default :class:`Channel` for every edge, an edge's own key winning);
 * :func:`edge_channels` resolves them into one :class:`EdgeChannel` per edge, whose
   ``bound`` is the design bound ``tau_bar = delay + jitter + margin`` unless given.
@@ -15,7 +16,8 @@ receiver uses -- is the simulation's (:mod:`predsync.simulation.realization`,
 :mod:`predsync.simulation.selection`).
 
 Clock offsets: agent ``i``'s step counter reads ``k + c_i`` at true step ``k`` (``c_0 = 0``;
-:func:`clock_offsets`).
+:func:`clock_offsets`); a clock drift of ``rho_i`` ppm makes it slip one step more every
+``1e6 / |rho_i|`` steps (:func:`clock_drifts`, docs/networks.md#aligned-step-counters).
 
 Examples
 --------
@@ -49,7 +51,10 @@ __all__ = [
     "CHANNEL_SECONDS_KEYS",
     "BURST_KEYS",
     "NETWORK_KEYS",
+    "CHANGE_KEYS",
+    "MAX_DRIFT_PPM",
     "Burst",
+    "Change",
     "Channel",
     "Network",
     "EdgeChannel",
@@ -58,15 +63,30 @@ __all__ = [
     "check_channel",
     "check_network",
     "check_clock_offset",
+    "check_clock_drift",
     "channel_to_toml",
     "edge_channels",
     "bounds",
     "clock_offsets",
+    "clock_drifts",
     "is_ideal",
 ]
 
 #: the per-edge channel keys (also the defaults of the ``[network]`` section)
-CHANNEL_KEYS: tuple[str, ...] = ("jitter", "loss", "burst", "true_delay", "margin", "bound")
+CHANNEL_KEYS: tuple[str, ...] = (
+    "jitter",
+    "loss",
+    "burst",
+    "true_delay",
+    "margin",
+    "bound",
+    "changes",
+)
+#: the keys of one entry of ``changes``: the first send step it applies to, and the new
+#: delay, absolute (``true_delay``) or relative to the delay before it (``delay_step``)
+CHANGE_KEYS: tuple[str, ...] = ("step", "true_delay", "delay_step")
+#: the largest clock drift, ppm: a counter that slips at every step
+MAX_DRIFT_PPM: float = 1e6
 #: the keys of a ``burst`` table (Gilbert--Elliott loss)
 BURST_KEYS: tuple[str, ...] = ("p_good_to_bad", "p_bad_to_good")
 #: the channel keys in steps that may be given in seconds instead (``jitter_s`` for
@@ -92,6 +112,34 @@ class Burst:
     p_bad_to_good: float
 
 
+def _repr_without_empty_changes(self) -> str:
+    """The dataclass repr, leaving ``changes`` out while it is empty (the reprs of channels
+    without route changes read as they always did)."""
+    parts = [
+        f"{f.name}={getattr(self, f.name)!r}"
+        for f in fields(self)
+        if not (f.name == "changes" and not getattr(self, f.name))
+    ]
+    return f"{type(self).__name__}({', '.join(parts)})"
+
+
+@dataclass(frozen=True)
+class Change:
+    """A delay that changes during a run (a route change): from the message sent at ``step``
+    on, the channel delivers after ``true_delay`` steps (plus its jitter), or after the
+    delay it had before plus ``delay_step`` (at least 1); exactly one of the two is given.
+
+    Examples
+    --------
+    >>> Change(150, delay_step=4)
+    Change(step=150, true_delay=None, delay_step=4)
+    """
+
+    step: int
+    true_delay: int | None = None
+    delay_step: int | None = None
+
+
 @dataclass(frozen=True)
 class Channel:
     """The channel keys of one edge (``None``: not given, the ``[network]`` default applies).
@@ -111,6 +159,8 @@ class Channel:
     bound : int
         The design bound ``tau_bar`` itself (``>= delay``), overriding
         ``delay + jitter + margin``.
+    changes : tuple of Change
+        Delays that change during the run (route changes), in increasing ``step``.
     """
 
     jitter: int | None = None
@@ -119,6 +169,9 @@ class Channel:
     true_delay: int | None = None
     margin: int | None = None
     bound: int | None = None
+    changes: tuple[Change, ...] | None = None
+
+    __repr__ = _repr_without_empty_changes
 
     def given(self) -> dict[str, Any]:
         """The keys that are set."""
@@ -149,11 +202,32 @@ class EdgeChannel:
     true_delay: int | None = None
     margin: int = 0
     bound: int = 0
+    #: ``((step, base), ...)``: from the message sent at ``step`` on, the delay before the
+    #: jitter is ``base`` (route changes, resolved to absolute delays)
+    changes: tuple[tuple[int, int], ...] = ()
+
+    __repr__ = _repr_without_empty_changes
 
     @property
     def base(self) -> int:
-        """The delay every message has before its jitter: ``true_delay`` or ``delay``."""
+        """The delay every message has before its jitter (before any change): ``true_delay``
+        or ``delay``."""
         return self.delay if self.true_delay is None else self.true_delay
+
+    def base_at(self, s: int) -> int:
+        """The delay before the jitter of the message sent at step ``s`` (after the changes).
+
+        Examples
+        --------
+        >>> ch = EdgeChannel(delay=3, bound=3, changes=((150, 7),))
+        >>> ch.base_at(149), ch.base_at(150)
+        (3, 7)
+        """
+        base = self.base
+        for step, b in self.changes:
+            if s >= step:
+                base = b
+        return base
 
     @property
     def spread(self) -> int:
@@ -164,7 +238,11 @@ class EdgeChannel:
     def ideal(self) -> bool:
         """Every message arrives after exactly ``delay`` steps."""
         return (
-            self.jitter == 0 and self.loss == 0 and self.burst is None and self.base == self.delay
+            self.jitter == 0
+            and self.loss == 0
+            and self.burst is None
+            and self.base == self.delay
+            and not self.changes
         )
 
     @property
@@ -226,6 +304,8 @@ def check_channel(ch: Any, where: str, context: str = "") -> Channel:
         out["true_delay"] = _int(ch.true_delay, f"{where}.true_delay", 1, steps, context)
     if ch.bound is not None:
         out["bound"] = _int(ch.bound, f"{where}.bound", 1, steps, context)
+    if ch.changes is not None:
+        out["changes"] = _check_changes(ch.changes, f"{where}.changes", context)
     if ch.loss is not None:
         out["loss"] = validation.as_probability(
             ch.loss, f"{where}.loss", context=context, error=ScenarioError
@@ -255,6 +335,52 @@ def check_channel(ch: Any, where: str, context: str = "") -> Channel:
     return Channel(**out)
 
 
+def _check_changes(changes: Any, where: str, context: str = "") -> tuple[Change, ...]:
+    """``changes``: a list of :class:`Change` (or tables), steps strictly increasing."""
+    if isinstance(changes, Mapping | Change) or not isinstance(changes, list | tuple):
+        raise ScenarioError(
+            f"{where}: expected a list of tables [{{step = ..., true_delay = ...}}, ...], got "
+            f"{validation.describe(changes)}"
+        )
+    out: list[Change] = []
+    for n, c in enumerate(changes):
+        at = f"{where}[{n}]"
+        if isinstance(c, Mapping):
+            validation.check_keys(c, CHANGE_KEYS, at, error=ScenarioError)
+            c = Change(c.get("step"), c.get("true_delay"), c.get("delay_step"))  # type: ignore[arg-type]
+        if not isinstance(c, Change):
+            raise ScenarioError(
+                f"{at}: expected a table {{step = ..., true_delay = ...}} or a "
+                f"predsync.scenario.channels.Change, got {validation.describe(c)}"
+            )
+        if c.step is None:
+            raise ScenarioError(f"{at}.step: required key is missing (the first send step)")
+        step = validation.as_int(
+            c.step, f"{at}.step", minimum=0, maximum=validation.MAX_STEPS, what=" (steps)",
+            context=context, error=ScenarioError,
+        )  # fmt: skip
+        if out and step <= out[-1].step:
+            raise ScenarioError(
+                f"{at}.step: expected steps in increasing order, got {step} after {out[-1].step}"
+            )
+        if (c.true_delay is None) == (c.delay_step is None):
+            raise ScenarioError(
+                f"{at}: expected exactly one of true_delay (the new delay) and delay_step (the "
+                "change of the delay), got " + ("both" if c.true_delay is not None else "neither")
+            )
+        if c.true_delay is not None:
+            td = _int(c.true_delay, f"{at}.true_delay", 1, " (steps)", context)
+            out.append(Change(step, true_delay=td))
+        else:
+            m = validation.MAX_DELAY
+            ds = validation.as_int(
+                c.delay_step, f"{at}.delay_step", minimum=-m, maximum=m, what=" (steps)",
+                context=context, error=ScenarioError,
+            )  # fmt: skip
+            out.append(Change(step, delay_step=ds))
+    return tuple(out)
+
+
 def check_network(net: Any) -> Network | None:
     """The ``[network]`` section checked: ``seed`` an integer in ``0..2**63 - 1``, defaults
     as :func:`check_channel` (``bound`` may not be a default: it is per edge).
@@ -276,6 +402,27 @@ def check_network(net: Any) -> Network | None:
         net.seed, "network.seed", minimum=0, maximum=validation.MAX_SEED, error=ScenarioError
     )
     return Network(seed=seed, defaults=check_channel(net.defaults, "network"))
+
+
+def check_clock_drift(value: Any, where: str) -> float:
+    """An agent's ``clock_drift``: a number of ppm of magnitude at most :data:`MAX_DRIFT_PPM`.
+
+    Examples
+    --------
+    >>> check_clock_drift(-100, "agents[2].clock_drift")
+    -100.0
+    >>> check_clock_drift(2e6, "agents[2].clock_drift")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: agents[2].clock_drift: expected a number in [-1e6, 1e6], ...
+    """
+    return validation.as_float(
+        value,
+        where,
+        max_abs=MAX_DRIFT_PPM,
+        context="ppm: the counter slips one step every 1e6 / |clock_drift| steps",
+        error=ScenarioError,
+    )
 
 
 def check_clock_offset(value: Any, where: str) -> int:
@@ -337,6 +484,8 @@ def channel_from_table(
             )
     if "burst" in vals:
         vals["burst"] = _burst_from_table(vals["burst"], f"{where}.burst")
+    if "changes" in vals:
+        vals["changes"] = _check_changes(vals["changes"], f"{where}.changes", context)
     return Channel(**vals)
 
 
@@ -367,6 +516,12 @@ def channel_to_toml(ch: Channel | None) -> list[str]:
             out.append(f"burst = {{{inner}}}")
         elif key == "loss":
             out.append(f"loss = {float(val)!r}")
+        elif key == "changes":
+            items = []
+            for c in val:
+                kind = "true_delay" if c.true_delay is not None else "delay_step"
+                items.append(f"{{step = {int(c.step)}, {kind} = {int(getattr(c, kind))}}}")
+            out.append(f"changes = [{', '.join(items)}]")
         else:
             out.append(f"{key} = {int(val)}")
     return out
@@ -421,15 +576,22 @@ def _resolve(scenario: Scenario) -> tuple[EdgeChannel, ...]:
                 f"{src}: expected an integer >= delay = {e.delay} (the design bound tau_bar "
                 f"covers at least the nominal delay), got {bound} (edge {e.source} -> {e.target})"
             )
+        true_delay = None if val["true_delay"] is None else int(val["true_delay"])
+        resolved: list[tuple[int, int]] = []
+        base = e.delay if true_delay is None else true_delay
+        for c in val["changes"] or ():
+            base = int(c.true_delay) if c.true_delay is not None else max(1, base + c.delay_step)
+            resolved.append((int(c.step), base))
         out.append(
             EdgeChannel(
                 delay=int(e.delay),
                 jitter=int(jitter),
                 loss=float(val["loss"] or 0.0),
                 burst=val["burst"],
-                true_delay=None if val["true_delay"] is None else int(val["true_delay"]),
+                true_delay=true_delay,
                 margin=int(margin),
                 bound=int(bound),
+                changes=tuple(resolved),
             )
         )
     return tuple(out)
@@ -448,10 +610,19 @@ def clock_offsets(scenario: Scenario) -> Array:
     return np.array([0, *(int(ag.clock_offset) for ag in scenario.agents)], dtype=np.int64)
 
 
+def clock_drifts(scenario: Scenario) -> Array:
+    """``rho_0..rho_N`` in ppm (``rho_0 = 0``: the exosystem's clock is the reference)."""
+    return np.array(
+        [0.0, *(float(getattr(ag, "clock_drift", 0.0)) for ag in scenario.agents)], dtype=float
+    )
+
+
 def is_ideal(scenario: Scenario) -> bool:
     """Whether the scenario is the paper's network: no channel alters a delay, no clock
-    offsets, and every bound is the delay (so the design is the paper's too)."""
+    offsets or drifts, and every bound is the delay (so the design is the paper's too)."""
     chans = edge_channels(scenario)
     return (
-        all(ch.ideal and ch.bound == ch.delay for ch in chans) and not clock_offsets(scenario).any()
+        all(ch.ideal and ch.bound == ch.delay for ch in chans)
+        and not clock_offsets(scenario).any()
+        and not clock_drifts(scenario).any()
     )

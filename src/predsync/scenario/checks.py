@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from predsync.core import validation
-from predsync.core.vocabulary import CONTROLLERS, GAIN_METHODS, RECEIVE, SEND
+from predsync.core.vocabulary import CLOCKS, CONTROLLERS, GAIN_METHODS, HORIZONS, RECEIVE, SEND
 from predsync.scenario import channels, timebase
 from predsync.scenario.convert import (
     MAX_ABS,
@@ -309,10 +309,12 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
 
 
 def _agent_network(ag: Agent, where: str) -> dict[str, Any]:
-    """``clock_offset`` of an agent, checked (``None``: 0)."""
+    """``clock_offset`` and ``clock_drift`` of an agent, checked (``None``: 0)."""
     c = getattr(ag, "clock_offset", 0)
+    d = getattr(ag, "clock_drift", 0.0)
     return {
-        "clock_offset": 0 if c is None else channels.check_clock_offset(c, f"{where}.clock_offset")
+        "clock_offset": 0 if c is None else channels.check_clock_offset(c, f"{where}.clock_offset"),
+        "clock_drift": 0.0 if d is None else channels.check_clock_drift(d, f"{where}.clock_drift"),
     }
 
 
@@ -326,10 +328,25 @@ def _edge_channel(e: Edge, where: str, context: str) -> channels.Channel | None:
 
 
 def _protocol_network(pr: Protocol) -> dict[str, Any]:
-    """``protocol.receive`` and ``protocol.send``, checked."""
+    """``protocol.receive``, ``send``, ``clock``, ``clock_window``, ``horizons`` and
+    ``adapt_after``, checked."""
     return {
         "receive": choice(pr.receive, RECEIVE, "protocol.receive"),
         "send": choice(pr.send, SEND, "protocol.send"),
+        "clock": choice(getattr(pr, "clock", "trusted"), CLOCKS, "protocol.clock"),
+        "clock_window": integer(
+            getattr(pr, "clock_window", 64),
+            "protocol.clock_window",
+            minimum=1,
+            maximum=validation.MAX_STEPS,
+        ),  # fmt: skip
+        "horizons": choice(getattr(pr, "horizons", "fixed"), HORIZONS, "protocol.horizons"),
+        "adapt_after": integer(
+            getattr(pr, "adapt_after", 3),
+            "protocol.adapt_after",
+            minimum=0,
+            maximum=validation.MAX_STEPS,
+        ),  # fmt: skip
     }
 
 
@@ -341,6 +358,34 @@ def _validate_network_use(sc: Scenario) -> None:
             'protocol.send: "shift" rebuilds windows by stamp, which receive = "nominal" '
             'does not read; expected send = "full" with nominal, or receive = "freshest" '
             'or "playout"'
+        )
+    _validate_clock_and_horizons(sc.protocol)
+
+
+def _validate_clock_and_horizons(pr: Protocol) -> None:
+    """``clock = "estimate"`` and ``horizons = "adaptive"`` read stamps (not ``nominal``);
+    together they are refused: with one-way stamps a lasting change of delay and a step of
+    the clock look the same (docs/networks.md#what-breaks-it); adaptive horizons rebuild
+    no shift-register window."""
+    for key, value, needs in (
+        ("clock", pr.clock, "estimate"),
+        ("horizons", pr.horizons, "adaptive"),
+    ):
+        if value == needs and pr.receive == "nominal":
+            raise fail(
+                f'protocol.{key}: "{needs}" reads the stamps, which receive = "nominal" does '
+                'not; expected receive = "freshest" or "playout"'
+            )
+    if pr.clock == "estimate" and pr.horizons == "adaptive":
+        raise fail(
+            'protocol.horizons: "adaptive" needs clock = "trusted": with one-way stamps a '
+            "lasting change of delay and a step of the clock look the same "
+            "(docs/networks.md#what-breaks-it)"
+        )
+    if pr.horizons == "adaptive" and pr.send == "shift":
+        raise fail(
+            'protocol.horizons: "adaptive" widens windows during the run, which send = "shift" '
+            'does not; expected send = "full"'
         )
 
 

@@ -15,7 +15,8 @@ A scenario file has these keys (node 0 is the exosystem, agents are numbered
     [network]                        # optional: seed and default channel keys (docs/networks.md)
 
 Edges may carry channel keys (``jitter``, ``loss``, ``burst``, ``true_delay``, ``margin``,
-``bound``) and agents a ``clock_offset``; without them the network is the paper's.
+``bound``, ``changes``) and agents a ``clock_offset`` and a ``clock_drift``; without them the
+network is the paper's.
 
 Every public constructor here validates at the boundary: bad input raises
 :class:`~predsync.core.errors.ScenarioError` with one line that names the field and
@@ -112,9 +113,20 @@ _AGENT_KEYS: tuple[str, ...] = (
     "xi0",
     "xhat0",
     "clock_offset",
+    "clock_drift",
 )
 _EDGE_KEYS: tuple[str, ...] = ("from", "to", "delay", "weight", *channels.CHANNEL_KEYS)
-_PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method", "receive", "send")
+_PROTOCOL_KEYS: tuple[str, ...] = (
+    "beta",
+    "controller",
+    "q_weight",
+    "r_weight",
+    "gain_method",
+    "receive",
+    "send",
+)
+# step counters aligned from the traffic and horizons re-planned online (docs/networks.md)
+_PROTOCOL_KEYS += ("clock", "clock_window", "horizons", "adapt_after")
 # time and per-agent references (docs/time.md): parsed by the functions of the section
 # "time, continuous models and references" below
 _TOP_KEYS += ("dt", "rounding")
@@ -156,8 +168,10 @@ def agent_from_table(
         if t.get(key) is None:
             raise fail(f"{where}.{key}: required key is missing")
     kw: dict[str, Any] = {
-        k: t.get(k) for k in _AGENT_KEYS if k not in ("continuous", "clock_offset_s")
+        k: t.get(k) for k in _AGENT_KEYS if k not in ("continuous", "clock_offset_s", "clock_drift")
     }
+    if "clock_drift" in t:
+        kw["clock_drift"] = t["clock_drift"]
     kw["clock_offset"] = _clock_offset_from_table(t, where, dt, rounding)
     if flag(t.get("continuous", False), f"{where}.continuous"):
         kw["A_c"], kw["B_c"] = kw["A"], kw["B"]
@@ -206,7 +220,7 @@ def _network_from_dict(
 def _network_diff(a: Scenario, b: Scenario) -> list[str]:
     """:func:`scenario_diff` of channels, clock offsets, ``[network]``, receive and send."""
     diffs = []
-    for key in ("receive", "send"):
+    for key in ("receive", "send", "clock", "clock_window", "horizons", "adapt_after"):
         x, y = getattr(a.protocol, key), getattr(b.protocol, key)
         if x != y:
             diffs.append(f"protocol.{key}: {x!r} != {y!r}")
@@ -216,6 +230,8 @@ def _network_diff(a: Scenario, b: Scenario) -> list[str]:
         for i, (x, y) in enumerate(zip(a.agents, b.agents, strict=True), 1):
             if x.clock_offset != y.clock_offset:
                 diffs.append(f"agents[{i}].clock_offset: {x.clock_offset} != {y.clock_offset}")
+            if x.clock_drift != y.clock_drift:
+                diffs.append(f"agents[{i}].clock_drift: {x.clock_drift} != {y.clock_drift}")
     if len(a.edges) == len(b.edges):
         for k, (x, y) in enumerate(zip(a.edges, b.edges, strict=True)):
             if (x.channel or channels.Channel()) != (y.channel or channels.Channel()):

@@ -73,7 +73,9 @@ class Agent:
     ``K`` and ``L`` are ``None`` when they are to be designed
     (:func:`predsync.theory.design.design`). ``x0``, ``xi0`` and ``xhat0`` default to zeros.
     ``clock_offset`` ``c_i``: the agent's step counter reads ``k + c_i`` at true step ``k``
-    (docs/networks.md).
+    (docs/networks.md); ``clock_drift`` (ppm): the counter also slips one step every
+    ``1e6 / |clock_drift|`` steps, ahead for a positive drift, behind for a negative one
+    (docs/networks.md#aligned-step-counters).
 
     ``F`` is the agent's reference map ``F_i`` (``e_i = C_i x_i + F_i v``; ``None``: the
     exosystem's ``F``). ``A_c``, ``B_c`` hold the continuous-time model
@@ -97,6 +99,7 @@ class Agent:
     A_c: Array | None = None
     B_c: Array | None = None
     clock_offset: int = 0
+    clock_drift: float = 0.0
 
     @property
     def continuous(self) -> bool:
@@ -141,6 +144,12 @@ class Protocol:
     ``gain_method`` is ``"lqr"`` or ``"place"`` (poles at ``poles`` radius, see design).
     ``receive`` (``freshest``, ``playout``, ``nominal``) and ``send`` (``full``, ``shift``):
     how agents use and send messages over a real network (docs/networks.md).
+    ``clock`` (``trusted``, ``estimate``): whether an agent trusts its step counter or aligns
+    it to the exosystem's from the stamps it receives, forgetting what it saw
+    ``clock_window`` steps ago (docs/networks.md#aligned-step-counters). ``horizons``
+    (``fixed``, ``adaptive``): whether a receiver that sees ages beyond an edge's bound for
+    more than ``adapt_after`` steps in a row raises it
+    (docs/networks.md#horizons-re-planned-online).
     """
 
     beta: float | None = None
@@ -150,6 +159,10 @@ class Protocol:
     gain_method: str = "lqr"
     receive: str = "freshest"
     send: str = "full"
+    clock: str = "trusted"
+    horizons: str = "fixed"
+    clock_window: int = 64
+    adapt_after: int = 3
 
 
 @dataclass(frozen=True, eq=False)

@@ -102,6 +102,8 @@ def scenario_toml(sc: Scenario, *, comment: str | None = None) -> str:
                 out.append(f"{key} = " + fmt_vector(v))
         if ag.clock_offset:
             out.append(f"clock_offset = {ag.clock_offset}")
+        if getattr(ag, "clock_drift", 0.0):
+            out.append(f"clock_drift = {fmt_float(ag.clock_drift)}  # ppm")
     for k, e in enumerate(sc.edges):
         out.append("")
         out.append(f"[[edges]]  # edges[{k}]: {e.source} -> {e.target}")
@@ -121,5 +123,9 @@ def scenario_toml(sc: Scenario, *, comment: str | None = None) -> str:
     out.append(fmt_value("gain_method", pr.gain_method))
     out.append(fmt_value("receive", pr.receive))
     out.append(fmt_value("send", pr.send))
+    for key, default in (("clock", "trusted"), ("clock_window", 64), ("horizons", "fixed"),
+                         ("adapt_after", 3)):  # fmt: skip
+        if getattr(pr, key, default) != default:
+            out.append(fmt_value(key, getattr(pr, key)))
     out += _network_lines(sc)
     return "\n".join(out) + "\n"

@@ -41,30 +41,95 @@ propagated     ``xi_j(k)`` (``j = 0``: ``v(k)``)           ``(q,)``; the receive
 ============== ========================================== ===============================
 
 With ``spread = 0`` the exact window is the paper's ``{Xi_{j,i,s}(k)}_{s=0..w_i}``.
+
+Two options of the protocol change what a node does with the same messages
+(docs/networks.md, "For implementers: the node's interface"):
+
+* ``clock = "estimate"``: the node runs a :class:`predsync.simulation.alignment.ClockEstimator`
+  on the stamps it receives; it reads ages and stamps its messages on the corrected index,
+  and every message carries the sender's clock bracket ``Message.clock``. A message whose
+  sender has no estimate yet (``clock`` ``None``) is not used.
+* ``horizons = "adaptive"``: a receiver that reads ages beyond an in-edge's bound for more
+  than ``adapt_after`` steps in a row raises the bound to the largest age it read and sends
+  the sender a :class:`WindowRequest`; a sender whose window grows requests wider windows
+  from its own in-neighbours (Definition 1). Requests go upstream in
+  :attr:`AgentNode.requests_out` and come in through ``step(..., requests=...)``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from predsync.core.errors import PredsyncError
-from predsync.core.vocabulary import RECEIVE, check_choice, check_controller, check_method
+from predsync.core.vocabulary import (
+    CLOCKS,
+    HORIZONS,
+    RECEIVE,
+    check_choice,
+    check_controller,
+    check_method,
+)
+from predsync.simulation.alignment import CLOCK_WINDOW, ClockEstimator
 
-__all__ = ["InEdge", "OutEdge", "Message", "Use", "ExosystemNode", "AgentNode"]
+__all__ = [
+    "InEdge",
+    "OutEdge",
+    "Message",
+    "Use",
+    "WindowRequest",
+    "BoundChange",
+    "ExosystemNode",
+    "AgentNode",
+]
 
 Array = np.ndarray
 
 
 @dataclass(frozen=True)
 class Message:
-    """A stamped message: the sender's step counter ``stamp`` when it was sent, and its
-    ``payload`` (see the module docstring for the shapes)."""
+    """A stamped message: the sender's step counter ``stamp`` when it was sent (its
+    corrected index with ``clock = "estimate"``), and its ``payload`` (see the module
+    docstring for the shapes).
+
+    ``clock``: with ``clock = "estimate"``, the sender's bracket ``(early, late)``: it was
+    sent at an exosystem step in ``stamp - early .. stamp + late`` (``late`` ``None``: no
+    bound; the exosystem sends ``(0, 0)``); ``None``: the sender trusts its counter, or has
+    no estimate yet. ``sent``: bookkeeping of a simulator (the true send step, for its
+    record); no node reads it.
+    """
 
     stamp: int
     payload: Array
+    clock: tuple[int, int | None] | None = None
+    sent: int | None = field(default=None, compare=False)
+
+
+@dataclass(frozen=True)
+class WindowRequest:
+    """From a receiver to its sender (``horizons = "adaptive"``): on the edge between them,
+    send the entries ``h = tau..bound + window`` from now on (docs/networks.md,
+    "Horizons re-planned online"). ``stamp``: the receiver's counter when it asked."""
+
+    stamp: int
+    bound: int
+    window: int
+
+
+@dataclass(frozen=True)
+class BoundChange:
+    """A change of an edge's bound or window (``horizons = "adaptive"``), at the node's step
+    ``stamp``: ``bound`` and ``window`` before and after; ``ages``: the ages beyond the bound
+    that caused it (a receiver's raise; empty for a request applied by the sender)."""
+
+    stamp: int
+    old_bound: int
+    new_bound: int
+    old_window: int
+    new_window: int
+    ages: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -74,13 +139,15 @@ class Use:
     ``stamp`` of the message used (``None``: nothing yet, eq. (22)), ``age`` the age it was
     read at (its clock minus the stamp; ``nominal``: ``tau``), ``missed`` whether the
     message stamped ``k - tau_bar`` had not arrived, ``filled`` whether entries beyond
-    the window were filled by ``S``.
+    the window were filled by ``S``; ``sent``: the message's :attr:`Message.sent` (a
+    simulator's bookkeeping).
     """
 
     stamp: int | None
     age: int | None
     missed: bool
     filled: bool
+    sent: int | None = None
 
 
 @dataclass(frozen=True)
@@ -176,28 +243,56 @@ class ExosystemNode:
         self.method = check_method(method)
         self.out_edges = dict(out_edges)
         self.v = np.array(v0, dtype=float)
-        q = self.S.shape[0]
         # stacked powers S^h, h = tau..tau_bar + w, per receiver: the window is P @ v
         self._powers: dict[int, Array] = {}
         if self.method == "exact":
-            for i, oe in self.out_edges.items():
-                P = np.empty((oe.rows.stop - oe.delay, q, q))
-                P[0] = np.linalg.matrix_power(self.S, oe.delay)
-                for s in range(1, P.shape[0]):
-                    P[s] = self.S @ P[s - 1]
-                self._powers[i] = P
+            for i in self.out_edges:
+                self._set_powers(i)
+        #: requests applied, per receiver (``horizons = "adaptive"``)
+        self.window_changes: dict[int, list[BoundChange]] = {}
+        #: the exosystem asks no one (it has no in-edge)
+        self.requests_out: dict[int, WindowRequest] = {}
 
-    def step(self, k: int) -> dict[int, Message]:
-        """Send the messages of time ``k`` and advance ``v(k) -> v(k+1)``."""
+    def _set_powers(self, i: int) -> None:
+        oe = self.out_edges[i]
+        q = self.S.shape[0]
+        P = np.empty((oe.rows.stop - oe.delay, q, q))
+        P[0] = np.linalg.matrix_power(self.S, oe.delay)
+        for s in range(1, P.shape[0]):
+            P[s] = self.S @ P[s - 1]
+        self._powers[i] = P
+
+    def apply_requests(self, k: int, requests: Mapping[int, Sequence[WindowRequest]]) -> None:
+        """Widen the windows the receivers asked for (``horizons = "adaptive"``)."""
+        for i, reqs in requests.items():
+            for rq in reqs:
+                oe = self.out_edges[i]
+                if rq.bound <= oe.tau_bar and rq.window <= oe.window:
+                    continue
+                new = OutEdge(oe.delay, max(oe.window, rq.window), max(oe.tau_bar, rq.bound))
+                self.window_changes.setdefault(i, []).append(
+                    BoundChange(k, oe.tau_bar, new.tau_bar, oe.window, new.window)
+                )
+                self.out_edges[i] = new
+                if self.method == "exact":
+                    self._set_powers(i)
+
+    def step(
+        self, k: int, requests: Mapping[int, Sequence[WindowRequest]] | None = None
+    ) -> dict[int, Message]:
+        """Send the messages of time ``k`` and advance ``v(k) -> v(k+1)`` (after applying
+        the window ``requests`` that arrived, ``horizons = "adaptive"``)."""
+        if requests:
+            self.apply_requests(k, requests)
         if self.method == "exact":
             outbox = {}
             for i, P in self._powers.items():
                 oe = self.out_edges[i]
                 sl = oe.entries(k)
                 rows = P if sl == oe.rows else P[sl.start - oe.delay :]
-                outbox[i] = Message(k, rows @ self.v)
+                outbox[i] = Message(k, rows @ self.v, (0, 0))
         else:
-            outbox = {i: Message(k, self.v.copy()) for i in self.out_edges}
+            outbox = {i: Message(k, self.v.copy(), (0, 0)) for i in self.out_edges}
         self.v = self.S @ self.v
         return outbox
 
@@ -210,7 +305,15 @@ class _Receiver:
     is ``k - s`` old. ``nominal`` (and ``delay-free``) use the latest arrival instead.
     """
 
-    def __init__(self, edge: InEdge, policy: str, method: str, S: Array) -> None:
+    def __init__(
+        self,
+        edge: InEdge,
+        policy: str,
+        method: str,
+        S: Array,
+        adaptive: bool = False,
+        adapt_after: int = 3,
+    ) -> None:
         self.plain_latest = policy == "nominal" or method == "delay-free"
         self.tau = 0 if method == "delay-free" else int(edge.delay)
         self.tau_bar = 0 if method == "delay-free" else int(edge.tau_bar)
@@ -232,6 +335,20 @@ class _Receiver:
         self.fill_steps = 0
         self.max_age: int | None = None
         self.use = Use(None, None, False, False)
+        self.sent_of: dict[int, int | None] = {}  # a simulator's bookkeeping, by stamp
+        # horizons = "adaptive": the run of steps with ages beyond the bound, and the raises
+        self.adaptive = adaptive and method == "exact"
+        self.adapt_after = int(adapt_after)
+        self.streak: list[int] = []
+        self.raises: list[BoundChange] = []
+
+    def raise_bound(self, k: int, bound: int, window: int, ages: Sequence[int] = ()) -> None:
+        """Raise ``tau_bar`` to ``bound`` (``horizons = "adaptive"``), recorded in
+        :attr:`raises`."""
+        old = self.tau_bar
+        self.tau_bar = int(bound)
+        self.spread = self.tau_bar - self.tau
+        self.raises.append(BoundChange(k, old, self.tau_bar, window, window, tuple(ages)))
 
     def _power(self, p: int) -> Array:
         return np.linalg.matrix_power(self.S, p)
@@ -251,6 +368,7 @@ class _Receiver:
             s = int(m.stamp)
             if self.last_used is not None and s < self.last_used:
                 continue  # older than the one used last: never chosen again
+            self.sent_of[s] = m.sent
             payload = np.asarray(m.payload, dtype=float)
             if (
                 self.method == "exact"
@@ -327,6 +445,8 @@ class _Receiver:
             self.filled.discard(t)
         for t in [t for t in self.pending if t < s]:
             del self.pending[t]
+        for t in [t for t in self.sent_of if t < s]:
+            del self.sent_of[t]
         self.last_used = s
         return s, self.windows[s], k - s
 
@@ -341,14 +461,26 @@ class _Receiver:
             self.use = Use(None, None, missed, False)
             return None
         stamp, payload, age = got
+        sent = (
+            (self.latest.sent if self.latest is not None else None)
+            if self.plain_latest
+            else self.sent_of.get(stamp)
+        )
         self.max_age = age if self.max_age is None else max(self.max_age, age)
         if self.method != "exact":
             if self.method == "propagated":
                 payload = self._power(age) @ payload
-            self.use = Use(stamp, age, missed, False)
+            self.use = Use(stamp, age, missed, False, sent)
             return payload
+        if self.adaptive:  # ages beyond the bound for more than adapt_after steps in a row
+            if age > self.tau_bar:
+                self.streak.append(age)
+            else:
+                self.streak = []
         rows = payload.shape[0]
-        win = rows - 1 - self.spread  # entries m > win lie beyond the designed window: zeros
+        # entries m > win lie beyond the designed window: zeros (adaptive: every entry the
+        # node needs is designed; beyond the message it is filled)
+        win = length - 1 if self.adaptive else rows - 1 - self.spread
         r0 = age - self.tau  # entry a + m is row a - tau + m
         filled = stamp in self.filled
         if r0 == 0 and length <= rows and length <= win + 1:
@@ -367,8 +499,17 @@ class _Receiver:
                 filled = True
         if filled:
             self.fill_steps += 1
-        self.use = Use(stamp, age, missed, filled)
+        self.use = Use(stamp, age, missed, filled, sent)
         return out
+
+    def due_raise(self) -> tuple[int, ...] | None:
+        """The ages of a run beyond the bound longer than ``adapt_after`` steps (then the
+        bound is to be raised to the largest of them), else ``None``."""
+        if self.adaptive and len(self.streak) > self.adapt_after:
+            ages = tuple(self.streak)
+            self.streak = []
+            return ages
+        return None
 
 
 class AgentNode:
@@ -399,6 +540,17 @@ class AgentNode:
         Initial observer states (default zeros).
     receive : str
         The receive policy, one of :data:`predsync.core.vocabulary.RECEIVE` (docs/networks.md).
+    clock : str
+        ``"trusted"`` (``k`` is the exosystem's step, as far as the node knows) or
+        ``"estimate"`` (the node aligns ``k`` from the stamps it receives,
+        :class:`predsync.simulation.alignment.ClockEstimator`; docs/networks.md).
+    clock_window : int
+        ``clock = "estimate"``: arrivals older than this many steps are forgotten.
+    horizons : str
+        ``"fixed"`` or ``"adaptive"`` (bounds raised online, wider windows requested).
+    adapt_after : int
+        ``horizons = "adaptive"``: a bound is raised after more than this many steps in a
+        row with ages beyond it.
 
     Notes
     -----
@@ -459,6 +611,10 @@ class AgentNode:
         xi0=None,
         xhat0=None,
         receive: str = "freshest",
+        clock: str = "trusted",
+        clock_window: int = CLOCK_WINDOW,
+        horizons: str = "fixed",
+        adapt_after: int = 3,
     ) -> None:
         self.A = np.atleast_2d(np.asarray(A, dtype=float))
         self.B = np.atleast_2d(np.asarray(B, dtype=float))
@@ -490,13 +646,58 @@ class AgentNode:
         #: (docs/theory.md#trajectory, docs/networks.md)
         self.H = max((oe.tau_bar + oe.window for oe in self.out_edges.values()), default=0)
         self._bS = self.beta * self.S
+        self.clock = check_choice(clock, CLOCKS, "clock")
+        self.horizons = check_choice(horizons, HORIZONS, "horizons")
+        adaptive = self.horizons == "adaptive"
         self._rx = {
-            j: _Receiver(e, self.receive, self.method, self.S) for j, e in self.in_edges.items()
+            j: _Receiver(e, self.receive, self.method, self.S, adaptive, adapt_after)
+            for j, e in self.in_edges.items()
         }
+        #: the offset estimator (``clock = "estimate"``), else ``None``
+        self.clock_estimator = ClockEstimator(clock_window) if self.clock == "estimate" else None
+        #: the index the last step ran on: its counter (``trusted``), the corrected index,
+        #: or ``None`` (``estimate`` before the first informative arrival)
+        self.index: int | None = None
         #: the prediction trajectory Z(k, 0..H) of the last step (exact only)
         self.Z: Array | None = None
         #: the messages sent at the last step
         self.last_outbox: dict[int, Message] = {}
+        #: per in-edge, what the last step read (``P_j(k, m)``, ``None``: nothing)
+        self.last_readings: dict[int, Array | None] = {}
+        #: window requests sent at the last step, per in-neighbour (``horizons = "adaptive"``)
+        self.requests_out: dict[int, WindowRequest] = {}
+        #: requests applied, per out-neighbour (``horizons = "adaptive"``)
+        self.window_changes: dict[int, list[BoundChange]] = {}
+
+    @property
+    def w(self) -> int:
+        """``w_i = max_r (tau_bar_{i,r} - 1 + w_r)`` over the out-edges (0 for a sink): the
+        window the node needs on its in-edges (F1; under bounds, docs/networks.md)."""
+        return max((oe.tau_bar - 1 + oe.window for oe in self.out_edges.values()), default=0)
+
+    @property
+    def bound_changes(self) -> dict[int, list[BoundChange]]:
+        """Per in-edge: the bounds this receiver raised (``horizons = "adaptive"``)."""
+        return {j: list(rx.raises) for j, rx in self._rx.items() if rx.raises}
+
+    def apply_requests(self, k: int, requests: Mapping[int, Sequence[WindowRequest]]) -> None:
+        """Widen the windows the receivers asked for; a larger ``w_i`` asks the in-neighbours
+        for wider windows in turn (Definition 1; ``horizons = "adaptive"``)."""
+        w_old = self.w
+        for r, reqs in requests.items():
+            for rq in reqs:
+                oe = self.out_edges[r]
+                if rq.bound <= oe.tau_bar and rq.window <= oe.window:
+                    continue
+                new = OutEdge(oe.delay, max(oe.window, rq.window), max(oe.tau_bar, rq.bound))
+                self.window_changes.setdefault(r, []).append(
+                    BoundChange(k, oe.tau_bar, new.tau_bar, oe.window, new.window)
+                )
+                self.out_edges[r] = new
+        self.H = max((oe.tau_bar + oe.window for oe in self.out_edges.values()), default=0)
+        if self.w > w_old:
+            for j, rx in self._rx.items():
+                self.requests_out[j] = WindowRequest(k, rx.tau_bar, self.w)
 
     # -- what the receiver saw ---------------------------------------------------------
     @property
@@ -520,21 +721,58 @@ class AgentNode:
         return {j: rx.use for j, rx in self._rx.items()}
 
     # -- observers ---------------------------------------------------------------------
-    def _readings(self, k: int, arrivals: Mapping, length: int) -> dict[int, Array | None]:
-        out = {}
+    def _inbox(self, k: int, arrivals: Mapping) -> dict[int, Sequence[Message]]:
+        """``arrivals`` as messages per in-edge (an array: the ideal network's, stamped
+        ``k - tau``)."""
+        out: dict[int, Sequence[Message]] = {}
         for j, rx in self._rx.items():
             got = arrivals.get(j)
             if got is None:
-                msgs: Sequence[Message] = ()
+                out[j] = ()
             elif isinstance(got, Message):
-                msgs = (got,)
+                out[j] = (got,)
             elif isinstance(got, np.ndarray):  # the ideal network's inbox: stamped k - tau
-                msgs = (Message(k - rx.tau, got),)
+                out[j] = (Message(k - rx.tau, got),)
             else:
-                msgs = tuple(got)
-            rx.deliver(k, msgs)
-            out[j] = rx.step(k, length)
+                out[j] = tuple(got)
         return out
+
+    def _readings(self, k: int, arrivals: Mapping, length: int) -> dict[int, Array | None]:
+        inbox = self._inbox(k, arrivals)
+        est = self.clock_estimator
+        if est is not None:  # align the counter first, from every arrival (not only the used)
+            for j, msgs in inbox.items():
+                rx = self._rx[j]
+                for m in msgs:
+                    est.observe(k, int(m.stamp), m.clock, rx.tau, rx.tau_bar)
+            self.index = est.update(k)
+            inbox = {j: tuple(m for m in msgs if m.clock is not None) for j, msgs in inbox.items()}
+        else:
+            self.index = k
+        kk = self.index
+        out: dict[int, Array | None] = {}
+        for j, rx in self._rx.items():
+            if kk is None:  # no index yet: no message can be read (eq. (22): zeros)
+                rx.use = Use(None, None, False, False)
+                out[j] = None
+                continue
+            rx.deliver(kk, inbox[j])
+            out[j] = rx.step(kk, length)
+            ages = rx.due_raise()
+            if ages is not None:  # horizons = "adaptive": raise the bound, ask the sender
+                rx.raise_bound(kk, max(ages), self.w, ages)
+                self.requests_out[j] = WindowRequest(kk, rx.tau_bar, self.w)
+        self.last_readings = out
+        return out
+
+    def _stamp(self, k: int) -> tuple[int, tuple[int, int | None] | None]:
+        """The stamp and clock bracket of the messages sent at ``k``."""
+        est = self.clock_estimator
+        if est is None:
+            return k, None
+        if self.index is None:
+            return k, None
+        return self.index, est.bracket
 
     def _observer_exact(self, k: int, arrivals: Mapping) -> tuple[Array, dict]:
         q = self.S.shape[0]
@@ -549,7 +787,8 @@ class AgentNode:
         for h in range(1, self.H + 1):
             Z[h] = self.S_hat @ Z[h - 1] + g[h - 1]
         self.Z = Z
-        outbox = {r: Message(k, Z[oe.entries(k)].copy()) for r, oe in self.out_edges.items()}
+        st, br = self._stamp(k)
+        outbox = {r: Message(st, Z[oe.entries(st)].copy(), br) for r, oe in self.out_edges.items()}
         xi_next = Z[1] if self.H >= 1 else self.S_hat @ self.xi + g[0]
         return xi_next, outbox
 
@@ -559,12 +798,17 @@ class AgentNode:
             if m is not None:
                 acc += self.in_edges[j].weight * np.asarray(m, dtype=float).reshape(-1)
         xi_next = self.S_hat @ self.xi + self._bS @ acc
-        outbox = {r: Message(k, self.xi.copy()) for r in self.out_edges}
+        st, br = self._stamp(k)
+        outbox = {r: Message(st, self.xi.copy(), br) for r in self.out_edges}
         return xi_next, outbox
 
     # -- one step ----------------------------------------------------------------------
     def step(
-        self, k: int, arrivals: Mapping, measurement: Array
+        self,
+        k: int,
+        arrivals: Mapping,
+        measurement: Array,
+        requests: Mapping[int, Sequence[WindowRequest]] | None = None,
     ) -> tuple[Array, dict[int, Message]]:
         """One step at time ``k``: returns ``u_i(k)`` and the messages sent at ``k``.
 
@@ -572,13 +816,18 @@ class AgentNode:
         ----------
         k : int
             The node's own step counter (true step plus its clock offset); message ages
-            are ``k`` minus their stamps.
+            are ``k`` minus their stamps (``clock = "estimate"``: the corrected index minus
+            the stamps).
         arrivals : mapping ``{j: [Message, ...]}``
             The messages from in-neighbour ``j`` that arrived since the previous step
             (any order, possibly none). An array stands for the message stamped
             ``k - tau_{j,i}`` and ``None`` for no arrival (today's ideal network).
         measurement : array
             ``x_i(k)`` (state feedback) or ``y_i(k) = C_i x_i(k)`` (output feedback).
+        requests : mapping ``{r: [WindowRequest, ...]}``, optional
+            Window requests from out-neighbours that arrived since the previous step
+            (``horizons = "adaptive"``), applied before the messages of ``k`` are sent; the
+            node's own go to :attr:`requests_out`.
 
         Returns
         -------
@@ -588,6 +837,9 @@ class AgentNode:
             Messages sent at ``k`` on the out-edges.
         """
         meas = np.asarray(measurement, dtype=float).reshape(-1)
+        self.requests_out = {}
+        if requests:
+            self.apply_requests(k, requests)
         if self.method == "exact":
             xi_next, outbox = self._observer_exact(k, arrivals)
         else:

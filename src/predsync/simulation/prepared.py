@@ -34,15 +34,16 @@ import numpy as np
 from predsync.core.errors import PredsyncError, ScenarioError
 from predsync.core.validation import MAX_DELAY, MAX_STEPS, as_int, is_integer
 from predsync.core.vocabulary import RECEIVE, SEND, check_choice
-from predsync.scenario.channels import EdgeChannel, clock_offsets, edge_channels
+from predsync.scenario.channels import EdgeChannel, clock_drifts, clock_offsets, edge_channels
 from predsync.scenario.model import Scenario
+from predsync.simulation.alignment import ClockTracks, clock_tracks
 from predsync.simulation.realization import Realization, realize
 from predsync.simulation.selection import Selection, select
 from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
 from predsync.theory.design import Design
 from predsync.theory.design import design as make_design
 
-__all__ = ["PREPARE_KEYS", "PreparedRun", "prepare", "resolve_windows"]
+__all__ = ["PREPARE_KEYS", "PreparedRun", "prepare", "reference_only", "resolve_windows"]
 
 #: the arguments of :func:`prepare` (besides the scenario): what a prepared run fixes
 PREPARE_KEYS: tuple[str, ...] = (
@@ -114,6 +115,10 @@ class PreparedRun:
         The receive policy and the send mode.
     offsets : (N+1,) int64 array
         Clock offsets ``c_0..c_N``.
+    drifts : (N+1,) float array
+        Clock drifts ``rho_0..rho_N`` (ppm).
+    clock, horizons : str
+        ``[protocol] clock`` and ``horizons`` (docs/networks.md).
     src, dst, tau, weight, tau_bar, win : (E,) arrays
         Per edge, in file order: sender, receiver, delay, weight, design bound, window.
     w, T : (N+1,) int64 arrays
@@ -156,6 +161,10 @@ class PreparedRun:
         )
         self.overridden = bool((self.win != self.w[self.dst]).any())
         self.offsets = clock_offsets(sc)
+        self.drifts = clock_drifts(sc)
+        pr = sc.protocol
+        self.clock = getattr(pr, "clock", "trusted")
+        self.horizons = getattr(pr, "horizons", "fixed")
 
     def __repr__(self) -> str:
         return (
@@ -198,10 +207,50 @@ class PreparedRun:
         return all(ch.ideal for ch in self.channels)
 
     def ideal(self) -> bool:
-        """The paper's network for this run: the realization ideal, no clock offset, every
-        bound the delay (then the engines take their fast path)."""
+        """The paper's network for this run: the realization ideal, no clock offset or
+        drift, counters trusted, every bound the delay (then the engines take their fast
+        path)."""
         real = self.realization.ideal if self.realization_drawn else self.channels_ideal
-        return real and not self.offsets.any() and bool(np.array_equal(self.tau_bar, self.tau))
+        return (
+            real
+            and not self.offsets.any()
+            and not self.drifts.any()
+            and self.clock == "trusted"
+            and bool(np.array_equal(self.tau_bar, self.tau))
+        )
+
+    @cached_property
+    def clock_tracks(self) -> ClockTracks | None:
+        """Every node's counter and corrected index over the run
+        (:func:`predsync.simulation.alignment.clock_tracks`), when they are not the true step
+        plus a constant: ``clock = "estimate"`` or a clock drift; else ``None`` (also for
+        ``receive = "nominal"``, which reads no stamp: no clock enters its readings)."""
+        if (self.clock != "estimate" and not self.drifts.any()) or self.receive == "nominal":
+            return None
+        pr = self.scenario.protocol
+        return clock_tracks(
+            self.scenario,
+            self.realization,
+            self.channels,
+            self.analysis.order,
+            self.clock,
+            getattr(pr, "clock_window", 64),
+        )
+
+    @property
+    def engine_offsets(self) -> Array:
+        """The offsets the batched engine lays its steady phase out for: the scenario's
+        ``c_i``, or, with :attr:`clock_tracks`, every node's corrected index minus the true
+        step at the end of the run."""
+        tr = self.clock_tracks
+        return self.offsets if tr is None else tr.reference_offsets()
+
+    def batched_clocks(self) -> bool:
+        """Whether the batched engine's selection can follow the clocks: every stamp names
+        one message (stamps strictly increase; a slow clock or a stalled corrected index
+        repeats one, and then only the reference engine runs)."""
+        tr = self.clock_tracks
+        return tr is None or tr.strictly_increasing()
 
     def selection(self, method: str) -> Selection:
         """Which message every receiver uses under ``method`` (computed once per method)."""
@@ -214,6 +263,7 @@ class PreparedRun:
                 method,
                 channels=self.channels,
                 offsets=self.offsets,
+                tracks=self.clock_tracks,
             )
             self._selections[method] = got
         return got
@@ -304,3 +354,31 @@ def prepare(
         realization=realization,
         design=design,
     )
+
+
+def reference_only(run: PreparedRun, method: str) -> str:
+    """Why only the reference engine runs ``run`` under ``method`` (``""``: both do).
+
+    ``horizons = "adaptive"`` (exact method) re-plans the windows during the run from what
+    the receivers see, node by node; and clock tracks whose stamps repeat
+    (:meth:`PreparedRun.batched_clocks`) name two messages by one stamp. The batched engine
+    hands both to the reference engine, as it does ``send = "shift"`` (docs/networks.md).
+
+    Examples
+    --------
+    >>> from predsync.scenario.builtin import paper_example
+    >>> run = prepare(paper_example(steps=20).with_protocol(horizons="adaptive"))
+    >>> reference_only(run, "exact")[:40], reference_only(run, "propagated")
+    ('horizons: "adaptive" re-plans the window', '')
+    """
+    if run.horizons == "adaptive" and method == "exact":
+        return (
+            'horizons: "adaptive" re-plans the windows during the run, node by node, which the '
+            "reference engine does"
+        )
+    if method != "delay-free" and not run.batched_clocks():
+        return (
+            "clock: a step counter that repeats a value (a slow clock, or a corrected index that "
+            "stalls) stamps two messages alike, which the reference engine follows"
+        )
+    return ""

@@ -118,7 +118,8 @@ def realize(
     with a channel has its own random stream, numpy's PCG64 seeded with ``(seed, j, i)``,
     from which message ``s`` takes three uniforms ``(u_loss, u_jitter, u_burst)`` in turn.
     The message is lost if the Gilbert--Elliott chain is in its bad state or
-    ``u_loss < loss``; otherwise its delay is ``(true_delay or delay) + floor(u_jitter (J+1))``;
+    ``u_loss < loss``; otherwise its delay is ``(true_delay or delay) + floor(u_jitter (J+1))``
+    (after a route change of ``changes``, the new delay in place of ``true_delay or delay``);
     the chain (bad with probability ``p_good_to_bad`` after a good message, good again
     with ``p_bad_to_good``) steps on ``u_burst``. So a longer run extends the shorter one's
     realization, an edge's draws do not depend on the other edges, and an edge without
@@ -151,6 +152,8 @@ def realize(
     out = np.empty((len(chans), K + 1), dtype=np.int32)
     for n, ch in enumerate(chans):
         out[n] = ch.base
+        for step, base in ch.changes:  # route changes: from the message sent at step on
+            out[n, step:] = base
     bursty = {n: b for n in noisy if (b := chans[n].burst) is not None}
     rows = max(1, _ELEMENTS // (K + 1))  # bursty edges whose chains are stepped together
     ub = np.empty((min(rows, len(bursty)), K + 1))

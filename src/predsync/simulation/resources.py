@@ -553,8 +553,15 @@ def plan_run(
             'send: "shift" (the loss-tolerant shift register) runs in the reference engine '
             "only; use " + ("--engine reference" if cli else "engine='reference'")
         )
+    from predsync.simulation.prepared import reference_only
+
+    why = reference_only(run, method)
+    if why and engine == "batched":
+        raise PredsyncError(
+            f"{why}; use " + ("--engine reference" if cli else "engine='reference'")
+        )
     ests = {e: est(e) for e in ("batched", "reference")}
-    if shift:
+    if shift or why:
         engine = "reference"
     if engine == "auto":
         if _fits(ests["batched"], limit) or not _fits(ests["reference"], limit):

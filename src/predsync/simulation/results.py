@@ -404,19 +404,35 @@ class SimulationResult:
             "predictions" in self.recorded and self.xi is not None
         )
 
+    def _claim_T(self) -> dict[int, int]:
+        """The exactness time the claim gives each agent: ``T_i`` (Lemma 1, under the
+        bounds), or with counters aligned from the traffic ``T'_i`` (docs/networks.md)."""
+        T = self.analysis.T
+        net = self.network
+        if net is None or not net.estimating:
+            return T
+        claim = net.claim_T()
+        return {i: claim.get(i, t) for i, t in T.items()}
+
     def _certificate_of(self, ex: dict[tuple[int, int], int | None]) -> dict[str, Any]:
         """:meth:`certificate` from :meth:`exactness`'s ``ex``."""
-        T = self.analysis.T
+        from predsync.theory.certificate import MIN_SAMPLES, comparable_samples
+
+        T = self._claim_T()
         tau = self._horizon_of()
         by_T = late = never = short = 0
         worst: tuple[int, str] | None = None
         kmax = None
+        few: list[str] = []
         for (i, r), k0 in ex.items():
             Ti = T.get(i)
             if k0 is None:
                 never += 1
                 if Ti is None or self.steps < Ti + tau[(i, r)]:
                     short += 1
+                continue
+            if comparable_samples(k0, tau[(i, r)], self.steps) < MIN_SAMPLES:
+                few.append(f"{i}->{r}")  # exact on too few steps to tell: not counted as exact
                 continue
             kmax = k0 if kmax is None else max(kmax, k0)
             margin = (Ti if Ti is not None else -1) - k0
@@ -432,6 +448,9 @@ class SimulationResult:
             "late": late,
             "never": never,
             "short": short,
+            "not_enough_samples": len(few),
+            "not_enough_samples_edges": few,
+            "min_samples": MIN_SAMPLES,
             "worst_edge": None if worst is None else worst[1],
             "worst_margin": None if worst is None else worst[0],
             "max_exact_from": kmax,
@@ -473,6 +492,9 @@ class SimulationResult:
             out["certificate"] = self._certificate_of(ex)
             out["prediction_exact_from"] = {f"{i}->{r}": k0 for (i, r), k0 in ex.items()}
         out["T"] = {str(i): an.T.get(i) for i in agents}
+        if self.network is not None and self.network.estimating:
+            claim = self._claim_T()
+            out["T_claim"] = {str(i): claim.get(i) for i in agents}
         out["w"] = {str(i): an.w.get(i) for i in agents}
         if self.scenario.dt is not None:
             out["dt"] = float(self.scenario.dt)
@@ -500,9 +522,18 @@ class SimulationResult:
         net = self.network
         if net is None:
             return None
+        holds = "exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)"
+        ad = net.adaptive
+        if ad is not None and ad.changed() and not net.within_bound():
+            return _replanned(net, net.why_not())
         if net.within_bound():
+            if not net.estimating:
+                return f"within the bound: {holds}"
+            if self._claim_T() == self.analysis.T:
+                return f"within the bound, counters aligned from the traffic: {holds}"
             return (
-                "within the bound: exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)"
+                "within the bound, counters aligned from the traffic: exact from "
+                "T'_i = max(T_i(tau_bar), alignment) with no fill (docs/networks.md)"
             )
         return "beyond the bound, no guarantee: " + "; ".join(net.why_not())
 
@@ -542,6 +573,7 @@ class SimulationResult:
                 for lb, ch in zip(labels, net.channels, strict=True)
                 if ch.bound != ch.delay
             },
+            **_learned_and_replanned(net),
         }
 
     # -- time ----------------------------------------------------------------------------
@@ -897,3 +929,41 @@ class SimulationResult:
         with atomic_path(path) as tmp:
             self.outputs_frame().to_csv(tmp, index=False, float_format="%.17g", chunksize=100_000)
         return Path(path)
+
+
+def _learned_and_replanned(net: NetworkRecord) -> dict[str, Any]:
+    """The summary keys of the counters (``clock``), the re-planned horizons
+    (``horizons``) and the bounds learned (``suggested_bound``, ``bound_suggestions``),
+    where there are any (docs/networks.md)."""
+    out: dict[str, Any] = {}
+    clock = net.clock_summary()
+    if clock is not None:
+        out["clock"] = clock
+    horizons = net.adaptive_summary()
+    if horizons is not None:
+        out["horizons"] = horizons
+    learned = net.suggested_bounds()
+    if learned:
+        out["suggested_bound"] = {f"{j}->{i}": b for (j, i), (_, b) in learned.items()}
+        out["bound_suggestions"] = net.suggestion_lines()
+    return out
+
+
+def _replanned(net: NetworkRecord, why: list[str]) -> str:
+    """The guarantee line of a run whose horizons were re-planned online."""
+    ad = net.adaptive
+    assert ad is not None
+    parts = []
+    for edge in ad.raises:
+        k, c = ad.raises[edge][0]
+        again = net.exact_again_from(edge)
+        when = "not exact again by the end" if again is None else f"exact again from k = {again}"
+        parts.append(f"{edge[0]}->{edge[1]} tau_bar {c.old_bound} -> "
+                     f"{ad.raises[edge][-1][1].new_bound} at k = {k}, {when}")  # fmt: skip
+    return (
+        "beyond the bound ("
+        + "; ".join(why)
+        + "); horizons re-planned: "
+        + "; ".join(parts)
+        + " (docs/networks.md#horizons-re-planned-online)"
+    )

@@ -37,13 +37,14 @@ from predsync.simulation.realization import Realization
 
 if TYPE_CHECKING:
     from predsync.scenario.model import Scenario
+    from predsync.simulation.alignment import ClockTracks
 
 Array = np.ndarray
 
 #: elements of the temporaries of :func:`select` (about 8 bytes each)
 _ELEMENTS = 2**21
 
-__all__ = ["Selection", "select"]
+__all__ = ["Selection", "select", "learned_bounds"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +65,10 @@ class Selection:
     stamp_by_edge, age_by_edge : (E, K+1) int32 arrays
         ``stamp`` and ``age`` edge by edge (what :func:`select` computes; the schedule reads
         them so, one edge's steps in a row).
+    clocked : bool
+        The ages follow clock tracks (``clock = "estimate"`` or drift): the bias of a
+        reading is not the constant ``offset`` at every step (``offset`` is then the bias at
+        the end of the run, the one the batched engine's steady phase is laid out for).
     """
 
     receive: str
@@ -72,6 +77,7 @@ class Selection:
     offset: Array
     stamp_by_edge: Array | None = None
     age_by_edge: Array | None = None
+    clocked: bool = False
 
     def by_edge(self) -> tuple[Array, Array]:
         """``(stamp, age)`` as ``(E, K+1)`` arrays (the stored ones, else transposed).
@@ -92,7 +98,7 @@ class Selection:
 
     def step_major(self) -> Selection:
         """The same selection without the edge-by-edge copies (their memory freed)."""
-        return Selection(self.receive, self.stamp, self.age, self.offset)
+        return Selection(self.receive, self.stamp, self.age, self.offset, clocked=self.clocked)
 
     def max_age(self) -> Array:
         """The largest age read per edge (``-1``: nothing used)."""
@@ -169,6 +175,63 @@ def _select_chunk(
     return stamp, age
 
 
+def _select_clocked(
+    d: Array, tau: int, tau_bar: int, sig: Array, kh: Array, receive: str
+) -> tuple[Array, Array]:
+    """Stamp (true send step) and age ``(K+1,)`` of one edge whose sender stamps ``sig[s]``
+    and whose receiver steps on the index ``kh[k]`` (clock tracks; ``NO_INDEX``: none yet).
+
+    The receiver of :class:`predsync.simulation.nodes.AgentNode` with stamps that strictly
+    increase where they exist (so a stamp names one message) and a nondecreasing index: a
+    message is usable once it arrived, its sender had an index, and ``kh - sig >= tau``.
+    """
+    from predsync.simulation.alignment import NO_INDEX
+
+    K1 = d.shape[0]
+    K = K1 - 1
+    big = 4 * (K + 1) + 4
+    s = np.arange(K1, dtype=np.int64)
+    arr = np.where(d >= 0, s + np.minimum(d, big), big).astype(np.int64)
+    known = sig != NO_INDEX
+    sig64 = sig.astype(np.int64)
+    kh64 = kh.astype(np.int64)
+
+    def first_k(threshold: Array) -> Array:  # the first k with kh[k] >= threshold
+        return np.searchsorted(kh64, threshold, side="left").astype(np.int64)
+
+    if receive == "freshest":
+        elig = np.where(known, np.maximum(arr, first_k(sig64 + tau)), big)
+        stamp = _newest_eligible(elig[None, :], K)[0].astype(np.int64)
+    else:  # playout, in the stamp space: the target stamp kh - tau_bar
+        target = kh64 - tau_bar
+        order = np.searchsorted(sig64, target, side="left")  # first s with sig[s] >= target
+        oc = np.minimum(order, K)
+        k = s
+        tgt = (order <= K) & (sig64[oc] == target) & known[oc] & (arr[oc] <= k)
+        spread = tau_bar - tau
+        newer = np.full(K1, -1, dtype=np.int64)
+        first = np.where(tgt, order + 1, order)  # the first stamp above the target
+        for dd in range(spread):
+            cand = first + dd
+            cc = np.minimum(cand, K)
+            hit = (
+                (newer < 0)
+                & (cand <= K)
+                & known[cc]
+                & (sig64[cc] > target)
+                & (sig64[cc] <= target + spread)
+                & (arr[cc] <= k)
+            )
+            newer[hit] = cand[hit]
+        older_elig = np.where(known, np.maximum(arr, first_k(sig64 + tau_bar + 1)), big)
+        older = _newest_eligible(older_elig[None, :], K)[0].astype(np.int64)
+        g = np.where(tgt, order, np.where(newer >= 0, newer, older))
+        g[kh64 < tau_bar] = -1  # zeros while the index is below tau_bar (eq. (22)), or none
+        stamp = np.maximum.accumulate(g)
+    age = np.where(stamp >= 0, kh64 - sig64[np.maximum(stamp, 0)], -1)
+    return stamp.astype(np.int32), age.astype(np.int32)
+
+
 def select(
     scenario: Scenario,
     realization: Realization,
@@ -177,6 +240,7 @@ def select(
     *,
     channels: Sequence[EdgeChannel] | None = None,
     offsets: Array | None = None,
+    tracks: ClockTracks | None = None,
 ) -> Selection:
     """Which message every receiver uses at every step, and the age it reads it at.
 
@@ -195,7 +259,11 @@ def select(
 
     ``delay-free`` has no channel: the message of the same step, age 0. ``channels`` and
     ``offsets``: the scenario's resolved channels and clock offsets, if at hand
-    (:class:`predsync.simulation.prepared.PreparedRun` passes its own).
+    (:class:`predsync.simulation.prepared.PreparedRun` passes its own). ``tracks``: the
+    nodes' counters and corrected indices (:func:`predsync.simulation.alignment.clock_tracks`;
+    ``clock = "estimate"`` or drift): a sender stamps its index, a receiver reads ages on its
+    own, and a message from a sender without an index yet is not used; the stamps must
+    strictly increase (:meth:`~predsync.simulation.alignment.ClockTracks.strictly_increasing`).
 
     Examples
     --------
@@ -225,16 +293,87 @@ def select(
     stamp_e = np.empty((E, K + 1), dtype=np.int32)  # computed edge by edge
     age_e = np.empty((E, K + 1), dtype=np.int32)
     d = realization.message_delay
-    chunk = max(1, _ELEMENTS // (4 * (K + 1)))
-    for c0 in range(0, E, chunk):
-        sl = slice(c0, min(E, c0 + chunk))
-        stamp_e[sl], age_e[sl] = _select_chunk(
-            d[sl], tau[sl], tau_bar[sl], b[sl], c[dst[sl]], receive
-        )
+    clocked = tracks is not None and receive != "nominal"
+    if clocked:
+        assert tracks is not None
+        if not tracks.strictly_increasing():
+            raise ValueError("select: a node's stamps repeat (the reference engine runs this)")
+        ref = tracks.reference_offsets()
+        b = ref[dst] - ref[src]
+        for n in range(E):
+            j, i = int(src[n]), int(dst[n])
+            stamp_e[n], age_e[n] = _select_clocked(
+                d[n], int(tau[n]), int(tau_bar[n]), tracks.index[j], tracks.index[i], receive
+            )
+    else:
+        chunk = max(1, _ELEMENTS // (4 * (K + 1)))
+        for c0 in range(0, E, chunk):
+            sl = slice(c0, min(E, c0 + chunk))
+            stamp_e[sl], age_e[sl] = _select_chunk(
+                d[sl], tau[sl], tau_bar[sl], b[sl], c[dst[sl]], receive
+            )
     stamp = np.empty((K + 1, E), dtype=np.int32)  # and step by step, for the engines
     age = np.empty((K + 1, E), dtype=np.int32)
     for c0 in range(0, E, 256):  # transposed in blocks of edges (cache-sized)
         sl = slice(c0, min(E, c0 + 256))
         stamp[:, sl] = stamp_e[sl].T
         age[:, sl] = age_e[sl].T
-    return Selection(receive, stamp, age, b, stamp_e, age_e)
+    return Selection(receive, stamp, age, b, stamp_e, age_e, clocked)
+
+
+def learned_bounds(
+    realization: Realization, channels: Sequence[EdgeChannel]
+) -> tuple[Array, Array]:
+    """The bound every edge would have needed for the claim on this realization
+    (docs/networks.md#bounds-learned-from-a-run).
+
+    With stamps read on true clocks, the freshest usable message on an edge does not
+    depend on the bound, and a bound ``B`` covers the run when every step ``k >= B`` has a
+    message at most ``B`` old (``playout`` with ``B`` then reads one too). So the bound
+    learned is the smallest ``B >= tau`` with ``f(k) <= B`` for every ``k >= B``,
+    ``f(k)`` the freshest message's age (``k + 1`` before the first arrival); ``K + 1`` if
+    none covers the run.
+
+    Returns
+    -------
+    ages : (E,) int64 array
+        The largest age of the freshest message from ``k = tau_bar`` on (``-1``: none).
+    bound : (E,) int64 array
+        The bound learned (``<= tau_bar`` where the design's covered the run).
+
+    Examples
+    --------
+    >>> from dataclasses import replace
+    >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.scenario.channels import Channel, Network, edge_channels
+    >>> from predsync.simulation.realization import realize
+    >>> sc = replace(paper_example(steps=200), network=Network(defaults=Channel(jitter=4,
+    ...              bound=None)))
+    >>> sc = replace(sc, edges=tuple(replace(e, channel=Channel(bound=e.delay + 2))
+    ...                              for e in sc.edges))
+    >>> ages, bound = learned_bounds(realize(sc), edge_channels(sc))
+    >>> [int(b) - e.delay for b, e in zip(bound, sc.edges)]   # delay + jitter: 4 more
+    [4, 4, 4, 4, 4, 4, 4]
+    """
+    K = realization.steps
+    E = len(channels)
+    tau = np.array([ch.delay for ch in channels], dtype=np.int64)
+    tb = np.array([ch.bound for ch in channels], dtype=np.int64)
+    zero = np.zeros(E, dtype=np.int64)
+    md = realization.message_delay
+    ages_max = np.full(E, -1, dtype=np.int64)
+    bound = np.empty(E, dtype=np.int64)
+    k = np.arange(K + 1, dtype=np.int64)
+    for n in range(E):
+        _, age = _select_chunk(md[n : n + 1], tau[n : n + 1], tb[n : n + 1], zero[:1], zero[:1],
+                               "freshest")  # fmt: skip
+        f = np.where(age[0] >= 0, age[0].astype(np.int64), k + 1)
+        late = k >= tb[n]
+        if (late & (age[0] >= 0)).any():
+            ages_max[n] = int(age[0][late & (age[0] >= 0)].max())
+        # the suffix maximum of f: B covers the run iff max_{k >= B} f(k) <= B
+        suffix = np.maximum.accumulate(f[::-1])[::-1]
+        ok = suffix <= k  # B = k works
+        cand = np.nonzero(ok & (k >= tau[n]))[0]
+        bound[n] = int(cand[0]) if cand.size else K + 1
+    return ages_max, bound

@@ -36,8 +36,10 @@ import numpy as np
 
 __all__ = [
     "EXACT_RTOL",
+    "MIN_SAMPLES",
     "NEVER",
     "Certifier",
+    "comparable_samples",
     "errors_of_history",
     "exact_from",
     "exactness_of_history",
@@ -49,6 +51,9 @@ __all__ = [
 EXACT_RTOL = 1e-9
 #: ``prediction_exact_from`` of an edge that is not exact at ``k = K - t`` (as an integer)
 NEVER = -1
+#: the fewest comparable samples (steps ``k0..K - t`` that were tested) a certificate calls
+#: an edge exact on; fewer: "not enough samples"
+MIN_SAMPLES = 10
 
 Array = np.ndarray
 
@@ -66,6 +71,17 @@ def passes(P: Array, target: Array, target_norm: Array | None = None) -> Array:
     """
     tn = norms(target) if target_norm is None else target_norm
     return norms(P - target) <= EXACT_RTOL * (1.0 + tn)
+
+
+def comparable_samples(k0: int, horizon: int, K: int) -> int:
+    """The steps ``k0..K - t`` at which an edge exact from ``k0`` was tested (its evidence).
+
+    Examples
+    --------
+    >>> comparable_samples(593, 5, 600), comparable_samples(4, 3, 300) >= MIN_SAMPLES
+    (3, True)
+    """
+    return max(0, K - horizon - k0 + 1)
 
 
 def exact_from(last_bad: Array, last_ok: Array) -> Array:

@@ -69,7 +69,7 @@ from predsync.core.vocabulary import (
     check_method,
 )
 from predsync.simulation.engines.batched_network import NetworkPath
-from predsync.simulation.prepared import PreparedRun
+from predsync.simulation.prepared import PreparedRun, reference_only
 from predsync.simulation.results import SimulationResult, nonfinite_error, regulated_output
 from predsync.theory.certificate import NEVER, Certifier
 
@@ -180,6 +180,9 @@ class BatchedEngine(NetworkPath):
                 'send: "shift" (the loss-tolerant shift register) runs in the reference engine '
                 "only; use engine='reference' (--engine reference)"
             )
+        why = reference_only(run, self.method)
+        if why:
+            raise PredsyncError(f"{why}; use engine='reference' (--engine reference)")
         self.analysis = run.analysis
         N, q = sc.N, sc.q
         self.N, self.q = N, q
@@ -187,7 +190,7 @@ class BatchedEngine(NetworkPath):
         self.beta = float(design.beta)
         self.src, self.dst, self.tau, self.a = run.src, run.dst, run.tau, run.weight
         self.tb = run.tau_bar
-        self.offsets = run.offsets
+        self.offsets = run.engine_offsets  # clock tracks: the offsets at the end of the run
         self.general = self.method != "delay-free" and not run.ideal()
         # w_i (Definition 1, F1) and T_i (Lemma 1) of nodes 0..N; -1: not reachable from 0
         self.w_graph, self.T = run.w, run.T

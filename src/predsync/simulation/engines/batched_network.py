@@ -435,16 +435,22 @@ class NetworkPath:
             return None
         real = self.realization
         assert real is not None  # drawn by run()
-        chans = self.prepared.channels
+        run = self.prepared
+        chans = run.channels
         if not self.general:
-            return NetworkRecord(self.receive, self.send, real, None, None, chans, self.offsets)
+            return NetworkRecord(self.receive, self.send, real, None, None, chans, run.offsets)
         sel = self.selection
         fill = None
         if self.method == "exact":  # entries beyond the window: age + need - 1 > tau_bar + w_i
             need = np.minimum(self.Hp[self.dst - 1], self.win + 1)
             top = self.tb + self.win - need + 1
             fill = partial(_fills, sel, top)  # computed when first asked for
-        return NetworkRecord(self.receive, self.send, real, sel.age, fill, chans, self.offsets)
+        tracks = run.clock_tracks
+        return NetworkRecord(
+            self.receive, self.send, real, sel.age, fill, chans, run.offsets,
+            drifts=run.drifts, clock=tracks,
+            sent=None if tracks is None else sel.stamp.astype(np.int64),
+        )  # fmt: skip
 
 
 def _fills(sel, top: Array) -> Array:

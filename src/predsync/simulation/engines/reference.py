@@ -5,13 +5,17 @@ against. Every edge ``(j, i)`` is a channel that delivers the message sent at ``
 realized arrival step ``k + message_delay[e, k]`` (:mod:`predsync.scenario.channels`; in the ideal
 network exactly ``k + tau_{j,i}``), or never if it is lost (``delay-free``: at ``k``, within
 the step, nodes being stepped in topological order). Agent ``i`` is stepped with its own
-clock ``k + c_i``; it learns ages only from the stamps of what arrives. No node reads
-another node's state or the channel; the engine owns the plants
-``x_i(k+1) = A_i x_i(k) + B_i u_i(k)`` (eq. (1)) and only *records* node states.
+counter ``k + c_i`` (with a clock drift, :func:`predsync.simulation.alignment.counter`); it
+learns ages only from the stamps of what arrives. No node reads another node's state or the
+channel; the engine owns the plants ``x_i(k+1) = A_i x_i(k) + B_i u_i(k)`` (eq. (1)) and only
+*records* node states. With ``horizons = "adaptive"`` the engine also carries the window
+requests upstream: a request of receiver ``i`` reaches its sender ``j`` after the edge's
+nominal delay ``tau_{j,i}``, reliably (docs/networks.md#horizons-re-planned-online).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 
@@ -19,9 +23,17 @@ import numpy as np
 
 from predsync.core.progress import progress as progress_iter
 from predsync.core.vocabulary import check_controller, check_method
-from predsync.simulation.nodes import AgentNode, ExosystemNode, InEdge, Message, OutEdge
+from predsync.simulation.alignment import NO_INDEX, ClockTracks, counters
+from predsync.simulation.nodes import (
+    AgentNode,
+    ExosystemNode,
+    InEdge,
+    Message,
+    OutEdge,
+    WindowRequest,
+)
 from predsync.simulation.prepared import PreparedRun
-from predsync.simulation.record import NetworkRecord
+from predsync.simulation.record import AdaptiveRecord, NetworkRecord
 from predsync.simulation.results import SimulationResult, nonfinite_error, regulated_output
 
 __all__ = ["ReferenceNetwork", "run_reference"]
@@ -79,10 +91,16 @@ class ReferenceNetwork:
         self.edge_index = {(e.source, e.target): n for n, e in enumerate(scenario.edges)}
         self.realization = run.realization
         self.offsets = run.offsets
+        pr = scenario.protocol
+        #: the agents' counters at every step (clock offset and drift)
+        self.counters = counters(run.steps, run.offsets, run.drifts)
+        #: tag messages with their true send step (for the record of true ages)
+        self.tag = run.clock == "estimate" or bool(run.drifts.any())
         self.delay = {
             (e.source, e.target): (0 if self.method == "delay-free" else e.delay)
             for e in scenario.edges
         }
+        self.scenario_delay = {(e.source, e.target): e.delay for e in scenario.edges}
         shift = self.send == "shift" and self.method == "exact"
         T = self.analysis.T
 
@@ -123,11 +141,21 @@ class ReferenceNetwork:
                 xi0=ag.xi0,
                 xhat0=ag.xhat0,
                 receive=self.receive,
+                clock=run.clock,
+                clock_window=getattr(pr, "clock_window", 64),
+                horizons=run.horizons,
+                adapt_after=getattr(pr, "adapt_after", 3),
             )
             self.x[i] = np.zeros(ag.n) if ag.x0 is None else np.array(ag.x0, dtype=float)
         self.order = [n for n in self.analysis.order if n != 0]
         # per receiver: {arrival step: {sender: [messages]}}
         self._mail: dict[int, dict[int, dict[int, list[Message]]]] = {i: {} for i in self.agents}
+        # window requests, per sender: {arrival step: {receiver: [requests]}}
+        self._requests: dict[int, dict[int, dict[int, list[WindowRequest]]]] = {
+            n: {} for n in (0, *self.agents)
+        }
+        #: every request sent: (true step sent, receiver, sender, request)
+        self.request_log: list[tuple[int, int, int, WindowRequest]] = []
 
     def _send(self, j: int, k: int, outbox: Mapping[int, Message]) -> None:
         """Hand the messages sent by ``j`` at ``k`` to the channels (lost ones vanish)."""
@@ -141,7 +169,17 @@ class ReferenceNetwork:
             else:
                 d = self.delay[key]
             if d >= 0:
+                if self.tag:
+                    msg = dataclasses.replace(msg, sent=k)
                 self._mail[i].setdefault(k + d, {}).setdefault(j, []).append(msg)
+
+    def _ask(self, i: int, k: int, requests: Mapping[int, WindowRequest]) -> None:
+        """Carry receiver ``i``'s window requests of step ``k`` upstream: each reaches its
+        sender after the edge's nominal delay."""
+        for j, rq in requests.items():
+            d = max(1, int(self.scenario_delay[(j, i)]))
+            self._requests[j].setdefault(k + d, {}).setdefault(i, []).append(rq)
+            self.request_log.append((k, i, j, rq))
 
     def step(self, k: int) -> dict:
         """Advance every node and plant by one step; return what was at time ``k``.
@@ -154,7 +192,7 @@ class ReferenceNetwork:
             at time ``k`` before the update.
         """
         rec: dict = {"v": self.exosystem.v.copy(), "agents": {}}
-        self._send(0, k, self.exosystem.step(k))
+        self._send(0, k, self.exosystem.step(k, self._requests[0].pop(k, None)))
         for i in self.order:
             node = self.agents[i]
             ag = self.scenario.agent(i)
@@ -163,8 +201,11 @@ class ReferenceNetwork:
             meas = x if self.controller == "state" else ag.C @ x
             xi = node.xi.copy()
             xhat = None if node.xhat is None else node.xhat.copy()
-            u, outbox = node.step(k + int(self.offsets[i]), arrivals, meas)
+            c = int(self.counters[i, k]) if k < self.counters.shape[1] else k + int(self.offsets[i])
+            u, outbox = node.step(c, arrivals, meas, self._requests[i].pop(k, None))
             self._send(i, k, outbox)
+            if node.requests_out:
+                self._ask(i, k, node.requests_out)
             rec["agents"][i] = {
                 "x": x, "xi": xi, "xhat": xhat, "u": u, "outbox": outbox, "use": node.last_use
             }  # fmt: skip
@@ -244,6 +285,8 @@ def run_reference(
     E = len(sc.edges)
     use_age = np.full((K + 1, E), -1, dtype=np.int32)
     use_fill = np.zeros((K + 1, E), dtype=bool)
+    use_sent = np.full((K + 1, E), -1, dtype=np.int64) if net.tag else None
+    watch = _Watch(net, K) if net.method != "delay-free" else None
     in_index = {
         i: [(j, net.edge_index[(j, i)]) for j in net.agents[i].in_edges] for i in net.agents
     }
@@ -275,6 +318,10 @@ def run_reference(
                     if used.age is not None:
                         use_age[k, e] = used.age
                         use_fill[k, e] = used.filled
+                        if use_sent is not None and used.sent is not None:
+                            use_sent[k, e] = used.sent
+            if watch is not None:
+                watch.step(k, rec)
             if not math.isfinite(total):
                 _raise_nonfinite(k, rec, net.method)
     e_rec = regulated_output(sc, y, v)  # e_i = C_i x_i + F_i v
@@ -297,7 +344,7 @@ def run_reference(
         recorded=kept if record_pred else kept - {"predictions"},
         xi_final=None if obs else xi[0].copy(),
         network=None
-        if net.method == "delay-free"
+        if net.method == "delay-free" or watch is None
         else NetworkRecord(
             net.receive,
             net.send,
@@ -306,8 +353,102 @@ def run_reference(
             use_fill,
             run.channels,
             net.offsets,
+            drifts=run.drifts,
+            clock=watch.tracks(),
+            sent=use_sent,
+            adaptive=watch.adaptive(v),
         ),
     )
+
+
+class _Watch:
+    """What the reference engine keeps of the nodes beyond ages and fills: every agent's
+    corrected index and estimate changes (clock tracks, from the nodes themselves), and with
+    ``horizons = "adaptive"`` the bounds raised, the windows widened and whether each
+    reading was true (docs/networks.md)."""
+
+    def __init__(self, net: ReferenceNetwork, K: int) -> None:
+        self.net = net
+        run = net.run
+        self.clocked = run.clock == "estimate" or bool(run.drifts.any())
+        N = net.scenario.N
+        self.index = np.full((N + 1, K + 1), NO_INDEX, dtype=np.int64)
+        self.early = np.zeros((N + 1, K + 1), dtype=np.int64)
+        self.late = np.full((N + 1, K + 1), NO_INDEX, dtype=np.int64)
+        self.index[0] = np.arange(K + 1)
+        self.late[0] = 0
+        self.events: dict[int, list] = {}
+        self.adapt = run.horizons == "adaptive" and net.method == "exact"
+        self.raises: dict[tuple[int, int], list] = {}
+        self.widened: dict[tuple[int, int], list] = {}
+        self.readings: dict[tuple[int, int], list] = {}
+        self.xi: list[Array] = []
+        self._seen: dict[tuple, int] = {}
+
+    def _new(self, key: tuple, items: list) -> list:
+        n = self._seen.get(key, 0)
+        self._seen[key] = len(items)
+        return items[n:]
+
+    def step(self, k: int, rec: dict) -> None:
+        net = self.net
+        for i, node in net.agents.items():
+            if self.clocked:
+                if node.index is not None:
+                    self.index[i, k] = node.index
+                est = node.clock_estimator
+                if est is not None:
+                    br = est.bracket
+                    if br is not None:
+                        self.early[i, k] = br[0]
+                        self.late[i, k] = NO_INDEX if br[1] is None else br[1]
+                    for ev in self._new(("clock", i), est.events):
+                        self.events.setdefault(i, []).append((k, ev))
+            if self.adapt:
+                for j, changes in node.bound_changes.items():
+                    for ch in self._new(("raise", j, i), changes):
+                        self.raises.setdefault((j, i), []).append((k, ch))
+                for r, changes in node.window_changes.items():
+                    for ch in self._new(("widen", i, r), changes):
+                        self.widened.setdefault((i, r), []).append((k, ch))
+                for j, P in node.last_readings.items():
+                    self.readings.setdefault((j, i), []).append(None if P is None else P.copy())
+        if self.adapt:
+            for r, changes in net.exosystem.window_changes.items():
+                for ch in self._new(("widen", 0, r), changes):
+                    self.widened.setdefault((0, r), []).append((k, ch))
+            self.xi.append(np.array([rec["agents"][i]["xi"] for i in sorted(rec["agents"])]))
+
+    def tracks(self) -> ClockTracks | None:
+        if not self.clocked:
+            return None
+        run = self.net.run
+        raw = self.net.counters[:, : self.index.shape[1]]
+        if run.clock != "estimate":  # trusted: the index is the counter
+            self.index = raw.copy()
+        return ClockTracks(run.clock, raw, self.index, self.early, self.late, self.events)
+
+    def adaptive(self, v: Array) -> AdaptiveRecord | None:
+        if not self.adapt:
+            return None
+        from predsync.theory.certificate import passes
+
+        xi = np.stack(self.xi)  # (K+1, N, q)
+        K1 = xi.shape[0]
+        true_from: dict[tuple[int, int], Array] = {}
+        for (j, i), rows in self.readings.items():
+            ok = np.ones(K1, dtype=bool)
+            for k, P in enumerate(rows):
+                if P is None:
+                    ok[k] = False
+                    continue
+                m = np.arange(P.shape[0])
+                keep = k + m < K1
+                target = v[k + m[keep]] if j == 0 else xi[k + m[keep], j - 1]
+                ok[k] = bool(passes(P[keep], target).all())
+            true_from[(j, i)] = ok
+        requests = [(k, i, j, rq.bound, rq.window) for k, i, j, rq in self.net.request_log]
+        return AdaptiveRecord(self.raises, self.widened, true_from, requests)
 
 
 _add = np.add.reduce

@@ -145,7 +145,7 @@ def exactness_schedule(
     by_dst = _grouped(dst, N)
     layers = _parts(_layers(an, N), by_dst, K1)
     hi32 = hi.astype(np.int32)
-    nominal = selection.receive == "nominal"
+    nominal = selection.receive == "nominal" or selection.clocked  # biases not constant
     for layer in layers:
         ed = np.concatenate([by_dst[int(i)] for i in layer])
         G = _true_prefix(st_e[ed], ag_e[ed], ET, src[ed], hi32[ed], b[ed], kr, nominal)
@@ -223,7 +223,7 @@ def _true_prefix(
     """``G_e(k)``, ``(len(j), K+1)`` int32: the leading true entries of the readings of
     edges with stamps ``st`` and ages ``ag`` (edge by edge), senders ``j``, windows ``hi``
     and biases ``b``, given the exact prefixes ``ET[j - 1, s]`` (module docstring)."""
-    if nominal:  # ages read as tau: true only when they are
+    if nominal:  # ages read as tau (or on clocks that move): true only when they fit
         consistent = (st >= 0) & (st + ag == kr + b[:, None])
     else:  # the age is the receiver's clock minus the stamp: consistent by definition
         consistent = st >= 0
