@@ -47,6 +47,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="with --make-acyclic: where to write the new scenario "
         "(default: <stem>.acyclic.toml next to SCENARIO)",
     )
+    p.add_argument(
+        "--realization",
+        metavar="FILE",
+        help="a saved or live realization (a result file of run --out or live, or a CSV of "
+        "message delays): print, per edge outside its bound, the bound that would have "
+        "covered it (docs/networks.md#bounds-learned-from-a-run)",
+    )
     p.set_defaults(handler=run)
 
 
@@ -193,10 +200,10 @@ def network_report(sc) -> dict[str, Any]:
     >>> rep["edges"]["0->1"]["bound"], rep["edges"]["0->1"]["losses_tolerated"]
     (7, 1)
     >>> print(rep["guarantee"])  # doctest: +NORMALIZE_WHITESPACE
-    exact from T_i(tau_bar) whenever no edge loses more than 1 message in a row (loss 0.1 per
-    message on 7 edges)
+    exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md) whenever no edge loses
+    more than 1 message in a row (loss 0.1 per message on 7 edges)
     """
-    from predsync.scenario.channels import clock_offsets, edge_channels, is_ideal
+    from predsync.scenario.channels import clock_drifts, clock_offsets, edge_channels, is_ideal
 
     chans = edge_channels(sc)
     offsets = clock_offsets(sc)
@@ -213,51 +220,116 @@ def network_report(sc) -> dict[str, Any]:
             "losses_tolerated": ch.losses_tolerated,
         }
     pr = sc.protocol
+    drifts = clock_drifts(sc)
+    clock = getattr(pr, "clock", "trusted")
+    horizons = getattr(pr, "horizons", "fixed")
     out: dict[str, Any] = {
         "seed": 0 if sc.network is None else sc.network.seed,
         "receive": pr.receive,
         "send": pr.send,
-        "ideal": is_ideal(sc),
+        "clock": clock,
+        "horizons": horizons,
+        "ideal": is_ideal(sc) and clock == "trusted" and horizons == "fixed",
         "clock_offsets": {str(i): int(c) for i, c in enumerate(offsets) if c},
+        "clock_drifts": {str(i): float(d) for i, d in enumerate(drifts) if d},
+        "route_changes": {
+            f"{e.source}->{e.target}": [{"step": st, "delay": b} for st, b in ch.changes]
+            for e, ch in zip(sc.edges, chans, strict=True)
+            if ch.changes
+        },
         "edges": edges,
     }
-    lossy = [lb for lb, ch in zip(edges, chans, strict=True) if ch.loss > 0 or ch.burst]
-    late = [lb for lb, ch in zip(edges, chans, strict=True) if ch.losses_tolerated is None]
-    if out["ideal"]:
-        text = "the paper's network: exact from T_i (Lemma 1)"
-    elif pr.receive == "nominal":
-        text = "none: receive nominal reads every message as tau old"
-    elif offsets.any():
-        text = "none: clock offsets bias the ages the agents compute"
-    elif late:
-        lb = late[0]
-        ch = chans[list(edges).index(lb)]
+    out["guarantee"] = design_guarantee(sc, chans, offsets, drifts, out["ideal"])
+    return out
+
+
+def design_guarantee(sc, chans, offsets, drifts, ideal: bool) -> str:
+    """The guarantee a design gives, in the sentence ``predsync run`` prints when a run had
+    it (:data:`predsync.theory.certificate.GUARANTEE`), and its condition; or
+    ``"no guarantee: ..."`` and why."""
+    from predsync.theory.certificate import GUARANTEE
+
+    pr = sc.protocol
+    labels = [f"{e.source}->{e.target}" for e in sc.edges]
+    clock = getattr(pr, "clock", "trusted")
+    adaptive = getattr(pr, "horizons", "fixed") == "adaptive"
+    lossy = [n for n, ch in enumerate(chans) if ch.loss > 0 or ch.burst]
+    late = [n for n, ch in enumerate(chans) if ch.losses_tolerated is None]
+    moved = [
+        (n, st, b) for n, ch in enumerate(chans) for st, b in ch.changes if b + ch.jitter > ch.bound
+    ]
+    if ideal:
+        return f"{GUARANTEE} on every realization: the paper's network"
+    if pr.receive == "nominal":
         text = (
-            f"none on {len(late)} edge{'s' if len(late) > 1 else ''}: {lb} has "
+            "no guarantee: receive nominal reads no stamps: every message is read as tau old, "
+            "whatever its real age"
+        )
+        if offsets.any() or drifts.any():
+            text += (
+                " (it ignores the clock offsets only because it ignores every message's age: "
+                "that is not robustness)"
+            )
+        return text
+    if clock == "trusted" and offsets.any():
+        return (
+            "no guarantee: clock offsets bias the ages the agents compute (clock = "
+            '"estimate" aligns the counters from the traffic)'
+        )
+    if clock == "trusted" and drifts.any():
+        who = ", ".join(str(i) for i in range(1, len(drifts)) if drifts[i])
+        return f'no guarantee: the counters of agents {who} drift (clock = "estimate" tracks them)'
+    if late:
+        n = late[0]
+        ch = chans[n]
+        return (
+            f"no guarantee on {len(late)} edge{'s' if len(late) > 1 else ''}: {labels[n]} has "
             f"{'true_delay' if ch.true_delay is not None else 'delay'} + jitter = "
             f"{ch.base + ch.jitter} > tau_bar = {ch.bound}"
         )
-    elif lossy:
-        tols = [chans[list(edges).index(lb)].losses_tolerated for lb in lossy]
+    if lossy:
+        tols = [chans[n].losses_tolerated for n in lossy]
         tol = min(t for t in tols if t is not None)  # all of them: no edge is late here
-        losses = sorted({chans[list(edges).index(lb)].loss for lb in lossy})
+        losses = sorted({chans[n].loss for n in lossy})
         what = ", ".join(f"{p:g}" for p in losses)
-        burst = any(chans[list(edges).index(lb)].burst for lb in lossy)
+        burst = any(chans[n].burst for n in lossy)
         how = f"loss {what} per message on {len(lossy)} edges{', bursts' if burst else ''}"
         if tol == 0:
             text = (
-                f"exact from T_i(tau_bar) while no message is lost ({how}): a bound of delay + "
-                "jitter tolerates no loss; margin = L tolerates L in a row"
+                f"{GUARANTEE} while no message is lost ({how}): a bound of delay + jitter "
+                "tolerates no loss; margin = L tolerates L in a row"
             )
         else:
             text = (
-                f"exact from T_i(tau_bar) whenever no edge loses more than {tol} message"
+                f"{GUARANTEE} whenever no edge loses more than {tol} message"
                 f"{'s' if tol != 1 else ''} in a row ({how})"
             )
     else:
-        text = "exact from T_i(tau_bar) on every realization (no loss, jitter within the bound)"
-    out["guarantee"] = text
-    return out
+        text = f"{GUARANTEE} on every realization (no loss, jitter within the bound)"
+    if moved:
+        n, st, b = moved[0]
+        change = (
+            f"{labels[n]} delivers after {b} + jitter {chans[n].jitter} > tau_bar = "
+            f"{chans[n].bound} from k = {st}"
+        )
+        if adaptive:
+            text = (
+                f"{text} until the route change ({change}); then exact again once the receivers "
+                "have raised their bounds (horizons adaptive: by t_R + T'_i, "
+                "docs/networks.md#horizons-re-planned-online)"
+            )
+        else:
+            text = (
+                f'{text} only until the route change: {change} (horizons = "adaptive" '
+                "re-plans the bound online)"
+            )
+    if clock == "estimate":
+        text += (
+            ', with the counters aligned from the traffic (clock = "estimate"; without jitter '
+            "agent i's by the shortest path from node 0 in nominal delays: from T_i, "
+            "docs/networks.md#aligned-step-counters)"
+        )
+    return text
 
 
 def _time_report(sc) -> dict[str, Any]:
@@ -299,9 +371,12 @@ def _time_lines(rep: dict[str, Any]) -> list[str]:
     if t.get("dt") is not None:
         dt = t["dt"]
         out.append("Time (docs/time.md)")
+        t_max = max(rep["T"].values())
+        ideal = (rep.get("network") or {"ideal": True})["ideal"]
+        when = "(Lemma 1)" if ideal else "where the guarantee holds (Network, below)"
         out.append(
             f"  dt = {dt:g} s: K = {rep['steps']} steps = {rep['steps'] * dt:.6g} s; "
-            f"every prediction exact from t = {max(rep['T'].values()) * dt:.6g} s"
+            f"every prediction exact from t = max T_i dt = {t_max * dt:.6g} s {when}"
         )
         if t["exosystem"] is not None:
             out.append("  exosystem: given in continuous time, discretized S = expm(S_c dt):")
@@ -396,6 +471,18 @@ def format_report(rep: dict[str, Any]) -> str:
                 "  clock offsets: "
                 + ", ".join(f"{a}: {c:+d}" for a, c in nw["clock_offsets"].items())
             )
+        if nw.get("clock_drifts"):
+            add(
+                "  clock drifts: "
+                + ", ".join(f"{a}: {d:+g} ppm" for a, d in nw["clock_drifts"].items())
+            )
+        if nw.get("clock", "trusted") != "trusted" or nw.get("horizons", "fixed") != "fixed":
+            add(f"  clock {nw['clock']}, horizons {nw['horizons']} (docs/networks.md)")
+        for lb, chg in (nw.get("route_changes") or {}).items():
+            add(
+                f"  route change {lb}: "
+                + ", ".join(f"delay {c['delay']} from k = {c['step']}" for c in chg)
+            )
         add(f"  guarantee: {nw['guarantee']}")
         add("")
     add("Horizons and exactness (Definition 1 on a general DAG, Lemma 1)")
@@ -414,7 +501,10 @@ def format_report(rep: dict[str, Any]) -> str:
             f"{rep['H'][n]:>4}"
         )
     t_max = max(rep["T"].values())
-    add(f"  every prediction is exact from k = max T_i = {t_max}")
+    add(
+        f"  every prediction is exact from k = max T_i = {t_max}"
+        + ("" if nw["ideal"] else " where the guarantee holds (Network, above)")
+    )
     add("")
     add("Windows per edge: P_{j,i} = {0..w_i} (eq. (15))")
     bnd = rep.get("bounds") or rep["delays"]
@@ -542,6 +632,8 @@ def run(args: argparse.Namespace) -> int:
     if acyclic is not None:
         write_atomic(out, text)
         rep["make_acyclic"] = acyclic
+    if getattr(args, "realization", None):
+        rep["learned_bounds"] = learned_report(sc, args.realization)
     if args.json:
         print_json(rep)
         return 0
@@ -554,4 +646,37 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out}")
         print("")
     print(format_report(rep))
+    if "learned_bounds" in rep:
+        print("")
+        print("\n".join(learned_lines(rep["learned_bounds"])))
     return 0
+
+
+def learned_report(sc, path: str) -> dict[str, Any]:
+    """The bounds a saved or live realization needed (``analyze --realization``), as data:
+    ``suggested_bound`` ``{"j->i": bound}`` and the sentences, per edge outside its bound
+    (:func:`predsync.simulation.selection.bound_suggestions`)."""
+    from predsync.scenario.channels import edge_channels
+    from predsync.simulation.realization import load_realization
+    from predsync.simulation.selection import bound_suggestions
+
+    real = load_realization(path, sc, option="--realization")
+    got = bound_suggestions(real, edge_channels(sc))
+    return {
+        "realization": str(path),
+        "steps": real.steps,
+        "suggested_bound": {f"{j}->{i}": b for (j, i), (_, b, _) in got.items()},
+        "lines": [text for _, _, text in got.values()],
+    }
+
+
+def learned_lines(rep: dict[str, Any]) -> list[str]:
+    """The text of :func:`learned_report`."""
+    out = [
+        f"Bounds learned from {rep['realization']} (K = {rep['steps']}; "
+        "docs/networks.md#bounds-learned-from-a-run)"
+    ]
+    if not rep["lines"]:
+        out.append("  every edge within its bound tau_bar on this realization")
+    out.extend(f"  {line}" for line in rep["lines"])
+    return out

@@ -22,10 +22,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from predsync.cli._common import output_paths, print_json, with_source
+from predsync.cli._common import output_paths, print_json, with_source, write_atomic
 from predsync.core.errors import PredsyncError
 from predsync.core.vocabulary import (
+    CLOCKS,
     CONTROLLERS,
+    HORIZONS,
     ENGINE_CHOICES,
     METHOD_CHOICES,
     RECEIVE,
@@ -112,6 +114,33 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--delays-csv", metavar="FILE", help="write the run's realization as CSV to FILE"
+    )
+    p.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default=None,
+        help="step counters: trusted as they are, or estimated from the stamps each agent "
+        "receives (docs/networks.md#aligned-step-counters); default: the scenario's "
+        "protocol.clock",
+    )
+    p.add_argument(
+        "--horizons",
+        choices=HORIZONS,
+        default=None,
+        help="design bounds: fixed, or adaptive (a receiver that sees ages beyond a bound "
+        "raises it and asks its sender for wider windows; reference engine); default: the "
+        "scenario's protocol.horizons",
+    )
+    p.add_argument(
+        "--learn-bounds",
+        action="store_true",
+        help="write the scenario with every edge's bound raised to what covered this run "
+        "(docs/networks.md#bounds-learned-from-a-run) to --out-scenario",
+    )
+    p.add_argument(
+        "--out-scenario",
+        metavar="FILE",
+        help="with --learn-bounds: the scenario file to write (never the input)",
     )
     p.add_argument(
         "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
@@ -367,10 +396,18 @@ def run(args: argparse.Namespace) -> int:
     record = record_set(_record_default(args) if args.record is None else args.record)
     if args.steps is not None:
         as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
+    if args.learn_bounds and not args.out_scenario:
+        raise PredsyncError(
+            "--learn-bounds: expected --out-scenario FILE (the scenario with the learned bounds "
+            "is written there, never over the input)"
+        )
+    if args.out_scenario and not args.learn_bounds:
+        raise PredsyncError("--out-scenario: only used with --learn-bounds")
     outs: dict[str, str | Path | None] = {
         "--out": args.out,
         "--csv": args.csv,
         "--delays-csv": args.delays_csv,
+        "--out-scenario": args.out_scenario,
     }
     if args.out and not args.csv:
         outs["--out (the CSV beside it)"] = Path(args.out).with_suffix(".csv")
@@ -380,8 +417,9 @@ def run(args: argparse.Namespace) -> int:
         "--replay-delays": args.replay_delays,
     }
     paths = output_paths(outs, inputs)
-    sc = load(source)
+    sc = _with_protocol_options(load(source), args, source)
     delays_csv = paths.pop("--delays-csv", None)
+    out_scenario = paths.pop("--out-scenario", None)
     K = sc.steps if args.steps is None else args.steps
     realization, receive = None, args.receive
     if args.replay_delays:
@@ -392,7 +430,9 @@ def run(args: argparse.Namespace) -> int:
         realization = load_realization(args.replay_delays, sc, K)
         receive = receive or recorded_receive(args.replay_delays)
     if args.method == "all":
-        return _run_all(args, sc, source, record, paths, realization, receive, delays_csv)
+        return _run_all(
+            args, sc, source, record, paths, realization, receive, delays_csv, out_scenario
+        )
     with with_source(source):
         controller = args.controller or sc.protocol.controller
         # the scenario resolved once (a cycle, a bad bound: one line), planned with the
@@ -426,6 +466,8 @@ def run(args: argparse.Namespace) -> int:
 
         with with_source("--delays-csv"):
             files.append(write_realization_csv(run.realization, delays_csv))
+    if out_scenario is not None:
+        files.append(_write_learned(sc, res, source, out_scenario))
     summary = res.summary()
     summary["delays"] = {f"{e.source}->{e.target}": e.delay for e in sc.edges}
     if args.json:
@@ -437,9 +479,52 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _with_protocol_options(sc, args: argparse.Namespace, source: str):
+    """The scenario with ``--clock`` and ``--horizons`` applied (checked as a file would be)."""
+    changes = {k: getattr(args, k) for k in ("clock", "horizons") if getattr(args, k)}
+    if not changes:
+        return sc
+    from predsync.scenario.checks import validate
+
+    with with_source(source):
+        return validate(sc.with_protocol(**changes))
+
+
+def _write_learned(sc, res, source: str, path: Path) -> Path:
+    """``--learn-bounds``: the scenario with every edge's bound raised to what covered the
+    run (docs/networks.md#bounds-learned-from-a-run), written atomically to ``path``."""
+    from dataclasses import replace
+
+    from predsync.scenario.channels import Channel
+    from predsync.scenario.files import dump_scenario
+
+    net = res.network
+    learned = {} if net is None else net.suggested_bounds()
+    K = res.steps
+    raised = {e: b for e, (_, b) in learned.items() if b <= K}
+    edges = []
+    for e in sc.edges:
+        b = raised.get((e.source, e.target))
+        if b is not None:
+            e = replace(e, channel=replace(e.channel or Channel(), bound=b))
+        edges.append(e)
+    lines = [f"{j}->{i}: bound {b}" for (j, i), b in raised.items()] or [
+        "none: every edge within its bound"
+    ]
+    real = "ideal network" if net is None else net.realization.source
+    note = (
+        f"{source} with the bounds learned from a run (predsync run --learn-bounds; "
+        f"realization {real}, receive {res.network.receive if net else '-'}, K = {K}):\n  "
+        + "\n  ".join(lines)
+    )
+    with with_source("--out-scenario"):
+        write_atomic(path, dump_scenario(replace(sc, edges=tuple(edges)), comment=note))
+    return Path(path)
+
+
 def _run_all(
     args: argparse.Namespace, sc, source: str, record, paths: dict, realization, receive,
-    delays_csv,
+    delays_csv, out_scenario=None,
 ) -> int:  # fmt: skip
     """``--method all``: the four observer protocols, one design, one table (and one file),
     over the same prepared run: one realization of the network (given or drawn)."""
@@ -504,6 +589,8 @@ def _run_all(
 
         with with_source("--delays-csv"):
             files.append(write_realization_csv(run.realization, delays_csv))
+    if out_scenario is not None:
+        files.append(_write_learned(sc, results["exact"], source, out_scenario))
     if args.json:
         out = {"scenario": sc.name, "dt": sc.dt, "observers": rows}
         out["summaries"] = {m: r.summary() for m, r in results.items()}

@@ -249,19 +249,26 @@ def _edges_match(scenario: Scenario, pairs: Sequence[tuple[int, int]], where: st
     )
 
 
-def load_realization(path: str | Path, scenario: Scenario, steps: int | None = None) -> Realization:
+def load_realization(
+    path: str | Path,
+    scenario: Scenario,
+    steps: int | None = None,
+    *,
+    option: str = "--replay-delays",
+) -> Realization:
     """The realization stored in a result file (netCDF) or a CSV of the same table.
 
     A netCDF file (``predsync run --out``, ``predsync live``) holds ``message_delay`` with
     dims ``(edge, k)`` and coordinates ``edge_from``, ``edge_to``; a CSV has the columns
     ``edge_from, edge_to, k, message_delay`` (any order, one row per message; others are
     ignored). Its edges must be the scenario's in file order, and its steps ``k = 0..K``
-    with ``K = steps`` if given. Bad files are one line naming the file and the field.
+    with ``K = steps`` if given. Bad files are one line naming the file and the field
+    (``option``: the command-line option that named the file).
     """
     p = Path(path)
     where = str(path)
     if not p.is_file():
-        raise ScenarioError(f"{where}: no such file (--replay-delays)")
+        raise ScenarioError(f"{where}: no such file ({option})")
     if p.suffix.lower() == ".csv":
         import pandas as pd
 

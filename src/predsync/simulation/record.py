@@ -268,6 +268,237 @@ class NetworkRecord:
         covered this run (:func:`predsync.simulation.selection.learned_bounds`, on the true
         ages); empty where no bound helps (``nominal`` reads no stamps; trusted counters
         with offsets or drift bias every age)."""
+        return {e: (a, b) for e, (a, b, _) in self._suggestions().items()}
+
+    def _suggestions(self) -> dict[tuple[int, int], tuple[int, int, str]]:
+        if self.receive == "nominal" or (not self.estimating and not self.aligned()):
+            return {}
+        if self.realization.ideal and all(ch.bound >= ch.delay for ch in self.channels):
+            return {}
+        from predsync.simulation.selection import bound_suggestions
+
+        return bound_suggestions(self.realization, self.channels)
+
+    def suggestion_lines(self) -> list[str]:
+        """:meth:`suggested_bounds` as sentences: ``"1->4: ages up to 9 > tau_bar 6; bound = 9
+        (margin = 3) would have covered this run"``."""
+        return [text for _, _, text in self._suggestions().values()]
+
+    def exact_again_from(self, edge: tuple[int, int]) -> int | None:
+        """The first step from which every reading on the edge is true to the end of the run
+        (``None``: not at the end)."""
+        ok = self.reading_true.get(edge)
+        if ok is None or not ok.size or not ok[-1]:
+            return None
+        bad = np.nonzero(~ok)[0]
+        return int(bad[-1]) + 1 if bad.size else 0
+
+    def requests_done(self, delays: dict[tuple[int, int], int]) -> int | None:
+        """``t_R``: the step the last window request reached its sender (``None``: none)."""
+        if not self.requests:
+            return None
+        return max(k + max(1, delays[(j, i)]) for k, i, j, _, _ in self.requests)
+
+
+@dataclass(eq=False)
+class NetworkRecord:
+    """What the network did in one run and what every receiver used (for the certificate).
+
+    Attributes
+    ----------
+    receive, send : str
+        Receive policy and send mode.
+    realization : Realization
+    age : (K+1, E) int32 array or None
+        The age each receiver read the message it used at (``-1``: none yet); ``None``:
+        the ideal network's (``tau`` from ``k = tau`` on), built on demand by :meth:`ages`.
+    fill : (K+1, E) bool array, a function returning it, or None
+        Whether the receiver filled entries by ``S`` at that step (``None``: never; a
+        function: computed when first asked for).
+    channels : tuple of EdgeChannel
+    offsets : (N+1,) array
+        Clock offsets ``c_0..c_N``.
+    drifts : (N+1,) array or None
+        Clock drifts (ppm).
+    clock : ClockTracks or None
+        Every node's counter and corrected index (``clock = "estimate"`` or drift).
+    sent : (K+1, E) int64 array or None
+        The true send step of the message each receiver used (``-1``: none), when clocks
+        are not the true step plus a constant.
+    adaptive : AdaptiveRecord or None
+        What ``horizons = "adaptive"`` did.
+    """
+
+    receive: str
+    send: str
+    realization: Realization
+    age: Array | None
+    fill: Array | Callable[[], Array] | None
+    channels: tuple[EdgeChannel, ...]
+    offsets: Array
+    drifts: Array | None = None
+    clock: ClockTracks | None = None
+    sent: Array | None = None
+    adaptive: AdaptiveRecord | None = None
+
+    def _tau(self) -> Array:
+        return np.array([ch.delay for ch in self.channels], dtype=np.int64)
+
+    def ages(self) -> Array:
+        """``age`` as an array (the ideal network's built on demand)."""
+        if self.age is not None:
+            return self.age
+        tau = self._tau()
+        k = np.arange(self.realization.steps + 1)[:, None]
+        return np.where(k >= tau, tau, -1).astype(np.int32)
+
+    def fills(self) -> Array:
+        """``fill`` as an array."""
+        if callable(self.fill):
+            self.fill = self.fill()
+        if self.fill is not None:
+            return self.fill
+        return np.zeros((self.realization.steps + 1, len(self.channels)), dtype=bool)
+
+    def fill_steps(self) -> Array:
+        """Per edge: steps at which entries were filled by ``S`` (after the first arrival)."""
+        if self.fill is None:
+            return np.zeros(len(self.channels), dtype=np.int64)
+        return self.fills().sum(axis=0)
+
+    def max_age(self) -> Array:
+        """Per edge: the largest age of a message used (``-1``: none)."""
+        if self.age is None:
+            tau = self._tau()
+            return np.where(tau <= self.realization.steps, tau, -1)
+        return self.age.max(axis=0, initial=-1)
+
+    def true_ages(self) -> Array:
+        """The true age (steps since sending) of the message each receiver used (``-1``:
+        none): :attr:`sent` where the clocks move, else the ages read minus the clock bias
+        (the ages read with offsets ``0``)."""
+        if self.sent is not None:
+            k = np.arange(self.sent.shape[0])[:, None]
+            return np.where(self.sent >= 0, k - self.sent, -1)
+        ages = self.ages()
+        if not self.offsets.any() or self.receive == "nominal":
+            return ages
+        src = np.array([j for j, _ in self.realization.edges])
+        dst = np.array([i for _, i in self.realization.edges])
+        b = self.offsets[dst] - self.offsets[src]
+        return np.where(ages >= 0, ages - b, -1)
+
+    def _judged(self) -> tuple[Array, Array]:
+        """The ages the claim is judged on and the first step judged, per edge: the ages
+        read, from ``k = tau_bar`` on; with ``clock = "estimate"`` the true ages, from
+        ``max(tau_bar, T'_i)`` on (the steps the proof reads, once the counters are
+        aligned: docs/networks.md#aligned-step-counters)."""
+        tb = np.array([ch.bound for ch in self.channels])
+        if not self.estimating:
+            return self.ages(), tb
+        T = self.claim_T()
+        start = np.array(
+            [max(int(b), T.get(i, 0)) for b, (_, i) in zip(tb, self.realization.edges, strict=True)]
+        )
+        return self.true_ages(), start
+
+    def outside_bound(self) -> Array:
+        """Per edge: steps ``k >= tau_bar`` at which the message used was not between
+        ``tau`` and ``tau_bar`` old (or there was none): where the claim of
+        docs/networks.md#exactness-under-bounded-jitter does not apply
+        (:meth:`older_steps`, :meth:`younger_steps`, :meth:`missing_steps`)."""
+        return self.older_steps() + self.younger_steps() + self.missing_steps()
+
+    def _counts(self, which: str) -> Array:
+        if self.age is None and self.sent is None:
+            return np.zeros(len(self.channels), dtype=np.int64)
+        ages, start = self._judged()
+        tau = self._tau()
+        tb = np.array([ch.bound for ch in self.channels])
+        k = np.arange(ages.shape[0])[:, None]
+        due = k >= start
+        if which == "older":
+            bad = due & (ages > tb)
+        elif which == "younger":
+            bad = due & (ages >= 0) & (ages < tau)
+        else:
+            bad = due & (ages < 0)
+        return bad.sum(axis=0)
+
+    def older_steps(self) -> Array:
+        """Per edge: steps ``k >= tau_bar`` whose message was older than ``tau_bar``."""
+        return self._counts("older")
+
+    def younger_steps(self) -> Array:
+        """Per edge: steps ``k >= tau_bar`` whose message was read younger than ``tau``
+        (only biased ages: clock offsets)."""
+        return self._counts("younger")
+
+    def missing_steps(self) -> Array:
+        """Per edge: steps ``k >= tau_bar`` at which no message had been used yet (none had
+        arrived): not an old message, a missing one."""
+        return self._counts("missing")
+
+    @property
+    def estimating(self) -> bool:
+        """``clock = "estimate"``: the agents aligned their counters from the traffic."""
+        return self.clock is not None and self.clock.clock == "estimate"
+
+    @property
+    def drifting(self) -> bool:
+        """Some agent's clock drifts."""
+        return self.drifts is not None and bool(np.asarray(self.drifts).any())
+
+    def ideal(self) -> bool:
+        """The paper's network: every message ``tau`` late, ``tau_bar = tau``, no offsets
+        or drift, counters trusted."""
+        return (
+            self.realization.ideal
+            and not self.offsets.any()
+            and not self.drifting
+            and not self.estimating
+            and self.adaptive is None
+            and all(ch.bound == ch.delay for ch in self.channels)
+        )
+
+    def clock_exact_from(self) -> Array | None:
+        """Per node ``0..N``: the first step from which its corrected index is the true
+        step to the end of the run (``-1``: not at the end); ``None`` without clock tracks."""
+        return None if self.clock is None else self.clock.exact_from()
+
+    def aligned(self) -> bool:
+        """The counters the receivers read ages on are the exosystem's by the end of the
+        run: trusted without offset or drift, or every estimate exact at the end."""
+        if self.estimating:
+            ex = self.clock_exact_from()
+            return ex is not None and bool((ex >= 0).all())
+        return not self.offsets.any() and not self.drifting
+
+    def claim_T(self) -> dict[int, int]:
+        """The exactness time the claim gives every agent: ``T_i(tau_bar)`` (Lemma 1 under
+        the bounds), and with ``clock = "estimate"`` ``T'_i = max(E_i, max_j (T'_j +
+        tau_bar_{j,i}))``, ``E_i`` the step from which agent ``i``'s counter is aligned to
+        the end of the run (``T'_0 = 0``; docs/networks.md#aligned-step-counters)."""
+        bounds = {e: ch.bound for e, ch in zip(self.realization.edges, self.channels, strict=True)}
+        ex = self.clock_exact_from() if self.estimating else None
+        preds: dict[int, list[tuple[int, int]]] = {}
+        for (j, i), tb in bounds.items():
+            preds.setdefault(i, []).append((j, tb))
+        out: dict[int, int] = {0: 0}
+        for i in _topological(bounds):
+            if i == 0:
+                continue
+            t = max((out[j] + tb for j, tb in preds.get(i, []) if j in out), default=0)
+            if ex is not None and ex[i] >= 0:
+                t = max(t, int(ex[i]))
+            out[i] = t
+        return out
+
+    def suggested_bounds(self) -> dict[tuple[int, int], tuple[int, int]]:
+        """Per edge outside its bound: ``(largest age, bound)`` -- the bound that would have
+        covered this run (:func:`predsync.simulation.selection.learned_bounds`, on the true
+        ages); empty where no bound helps (``nominal`` reads no stamps; trusted counters
+        with offsets or drift bias every age)."""
         if self.receive == "nominal" or (not self.estimating and not self.aligned()):
             return {}
         bad = self.older_steps() + self.missing_steps()

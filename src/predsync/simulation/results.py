@@ -522,7 +522,8 @@ class SimulationResult:
         net = self.network
         if net is None:
             return None
-        holds = "exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)"
+        from predsync.theory.certificate import GUARANTEE as holds
+
         ad = net.adaptive
         if ad is not None and ad.changed() and not net.within_bound():
             return _replanned(net, net.why_not())

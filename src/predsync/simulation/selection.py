@@ -44,7 +44,7 @@ Array = np.ndarray
 #: elements of the temporaries of :func:`select` (about 8 bytes each)
 _ELEMENTS = 2**21
 
-__all__ = ["Selection", "select", "learned_bounds"]
+__all__ = ["Selection", "select", "learned_bounds", "bound_suggestions"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -377,3 +377,45 @@ def learned_bounds(
         cand = np.nonzero(ok & (k >= tau[n]))[0]
         bound[n] = int(cand[0]) if cand.size else K + 1
     return ages_max, bound
+
+
+def bound_suggestions(
+    realization: Realization, channels: Sequence[EdgeChannel]
+) -> dict[tuple[int, int], tuple[int, int, str]]:
+    """Per edge outside its bound on this realization: ``(largest age, bound learned,
+    sentence)``, the sentence as ``predsync run`` and ``predsync analyze --realization``
+    print it (:func:`learned_bounds`).
+
+    Examples
+    --------
+    >>> from dataclasses import replace
+    >>> from predsync.scenario.builtin import paper_example
+    >>> from predsync.scenario.channels import Channel, edge_channels
+    >>> from predsync.simulation.realization import realize
+    >>> sc = paper_example(steps=100)
+    >>> sc = replace(sc, edges=tuple(replace(e, channel=Channel(jitter=3, bound=e.delay + 1))
+    ...                              if (e.source, e.target) == (1, 4) else e for e in sc.edges))
+    >>> print(bound_suggestions(realize(sc), edge_channels(sc))[(1, 4)][2])
+    1->4: ages up to 6 > tau_bar 4; bound = 6 (margin = 0) would have covered this run
+    """
+    ages, bound = learned_bounds(realization, channels)
+    K = realization.steps
+    out = {}
+    for n, (edge, ch) in enumerate(zip(realization.edges, channels, strict=True)):
+        if bound[n] <= ch.bound:
+            continue
+        age, b = int(ages[n]), int(bound[n])
+        label = f"{edge[0]}->{edge[1]}"
+        what = (
+            f"ages up to {age} > tau_bar {ch.bound}"
+            if age > ch.bound
+            else f"no message yet at some k >= tau_bar {ch.bound}"
+        )
+        if b > K:
+            text = f"{label}: {what}; no bound covers this run (K = {K})"
+        else:
+            margin = b - ch.delay - ch.jitter
+            extra = f" (margin = {margin})" if margin >= 0 else ""
+            text = f"{label}: {what}; bound = {b}{extra} would have covered this run"
+        out[edge] = (age, b, text)
+    return out

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "GUARANTEE",
     "EXACT_RTOL",
     "MIN_SAMPLES",
     "NEVER",
@@ -47,6 +48,10 @@ __all__ = [
     "passes",
 ]
 
+#: the guarantee of the claim (docs/networks.md#exactness-under-bounded-jitter), in the one
+#: wording ``predsync analyze`` (what the design guarantees, and when) and ``predsync run``
+#: (whether this run had it) share
+GUARANTEE = "exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)"
 #: tolerance of the exactness test, ``|Xi - xi| <= EXACT_RTOL (1 + |xi|)``
 EXACT_RTOL = 1e-9
 #: ``prediction_exact_from`` of an edge that is not exact at ``k = K - t`` (as an integer)
