@@ -30,7 +30,7 @@ from predsync.simulation.alignment import NO_INDEX, ClockEstimator, counter, cou
 from predsync.simulation.engines.batched import run_batched
 from predsync.simulation.engines.reference import run_reference
 from predsync.simulation.prepared import prepare, reference_only
-from predsync.simulation.realization import realization_from_delays, realize
+from predsync.simulation.realization import realization_from_delays
 from predsync.simulation.simulate import simulate
 from predsync.theory.design import design
 

@@ -27,8 +27,8 @@ from predsync.core.errors import PredsyncError
 from predsync.core.vocabulary import (
     CLOCKS,
     CONTROLLERS,
-    HORIZONS,
     ENGINE_CHOICES,
+    HORIZONS,
     METHOD_CHOICES,
     RECEIVE,
     RECOMPUTE,
