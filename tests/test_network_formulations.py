@@ -220,6 +220,8 @@ def old_select(
     src = np.array([e.source for e in scenario.edges], dtype=np.int64)
     dst = np.array([e.target for e in scenario.edges], dtype=np.int64)
     b = c[dst] - c[src]
+    if receive == "nominal":  # since: nominal reads no stamp, no clock biases its readings
+        b = np.zeros_like(b)  # (the bias c_i - c_j only kept the batched engine from shifting)
     if method == "delay-free":
         k = np.arange(K + 1, dtype=np.int32)
         stamp = np.repeat(k[:, None], E, axis=1)

@@ -651,7 +651,9 @@ def test_analyze_reports_the_channels_the_guarantee_and_the_loads_under_bounds(t
     net = rep["network"]
     assert not net["ideal"] and net["edges"]["1->3"]["bound"] == 14
     assert net["edges"]["1->3"]["losses_tolerated"] == 0
-    assert net["guarantee"].startswith("exact from T_i(tau_bar) while no message is lost")
+    assert net["guarantee"].startswith(
+        "exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md) while no message is lost"
+    )
     # Table 1 under the bound: windows of 3 + w_i + 1 arrays; the shift register 3 + 1 per edge
     tb = {(e.source, e.target): e.delay + 3 for e in paper_example().edges}
     ref = analyze_network(tb, 2, 4)

@@ -246,7 +246,7 @@ def network_report(sc) -> dict[str, Any]:
 def design_guarantee(sc, chans, offsets, drifts, ideal: bool) -> str:
     """The guarantee a design gives, in the sentence ``predsync run`` prints when a run had
     it (:data:`predsync.theory.certificate.GUARANTEE`), and its condition; or
-    ``"no guarantee: ..."`` and why."""
+    ``"none: ..."`` and why."""
     from predsync.theory.certificate import GUARANTEE
 
     pr = sc.protocol
@@ -262,7 +262,7 @@ def design_guarantee(sc, chans, offsets, drifts, ideal: bool) -> str:
         return f"{GUARANTEE} on every realization: the paper's network"
     if pr.receive == "nominal":
         text = (
-            "no guarantee: receive nominal reads no stamps: every message is read as tau old, "
+            "none: receive nominal reads no stamps: every message is read as tau old, "
             "whatever its real age"
         )
         if offsets.any() or drifts.any():
@@ -273,17 +273,17 @@ def design_guarantee(sc, chans, offsets, drifts, ideal: bool) -> str:
         return text
     if clock == "trusted" and offsets.any():
         return (
-            "no guarantee: clock offsets bias the ages the agents compute (clock = "
+            "none: clock offsets bias the ages the agents compute (clock = "
             '"estimate" aligns the counters from the traffic)'
         )
     if clock == "trusted" and drifts.any():
         who = ", ".join(str(i) for i in range(1, len(drifts)) if drifts[i])
-        return f'no guarantee: the counters of agents {who} drift (clock = "estimate" tracks them)'
+        return f'none: the counters of agents {who} drift (clock = "estimate" tracks them)'
     if late:
         n = late[0]
         ch = chans[n]
         return (
-            f"no guarantee on {len(late)} edge{'s' if len(late) > 1 else ''}: {labels[n]} has "
+            f"none on {len(late)} edge{'s' if len(late) > 1 else ''}: {labels[n]} has "
             f"{'true_delay' if ch.true_delay is not None else 'delay'} + jitter = "
             f"{ch.base + ch.jitter} > tau_bar = {ch.bound}"
         )
@@ -372,12 +372,20 @@ def _time_lines(rep: dict[str, Any]) -> list[str]:
         dt = t["dt"]
         out.append("Time (docs/time.md)")
         t_max = max(rep["T"].values())
-        ideal = (rep.get("network") or {"ideal": True})["ideal"]
-        when = "(Lemma 1)" if ideal else "where the guarantee holds (Network, below)"
-        out.append(
-            f"  dt = {dt:g} s: K = {rep['steps']} steps = {rep['steps'] * dt:.6g} s; "
-            f"every prediction exact from t = max T_i dt = {t_max * dt:.6g} s {when}"
-        )
+        nw = rep.get("network") or {"ideal": True}
+        span = f"  dt = {dt:g} s: K = {rep['steps']} steps = {rep['steps'] * dt:.6g} s; "
+        if nw["ideal"]:
+            out.append(f"{span}every prediction exact from t = max T_i dt = {t_max * dt:.6g} s")
+        elif nw.get("guarantee", "").startswith("none"):
+            out.append(
+                f"{span}max T_i dt = {t_max * dt:.6g} s, but no guarantee that the predictions "
+                "are exact from then (Network, below)"
+            )
+        else:
+            out.append(
+                f"{span}every prediction exact from t = max T_i dt = {t_max * dt:.6g} s where "
+                "the guarantee holds (Network, below)"
+            )
         if t["exosystem"] is not None:
             out.append("  exosystem: given in continuous time, discretized S = expm(S_c dt):")
             out.extend(_mat_lines("S_c", t["exosystem"]["S_c"]))
@@ -501,10 +509,12 @@ def format_report(rep: dict[str, Any]) -> str:
             f"{rep['H'][n]:>4}"
         )
     t_max = max(rep["T"].values())
-    add(
-        f"  every prediction is exact from k = max T_i = {t_max}"
-        + ("" if nw["ideal"] else " where the guarantee holds (Network, above)")
-    )
+    if nw["ideal"]:
+        add(f"  every prediction is exact from k = max T_i = {t_max}")
+    elif nw.get("guarantee", "").startswith("none"):
+        add(f"  max T_i = {t_max}; no guarantee that the predictions are exact from then (Network)")
+    else:
+        add(f"  every prediction is exact from k = max T_i = {t_max} where the guarantee holds")
     add("")
     add("Windows per edge: P_{j,i} = {0..w_i} (eq. (15))")
     bnd = rep.get("bounds") or rep["delays"]

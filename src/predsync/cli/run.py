@@ -240,6 +240,9 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
                 k0 = f"{k0}*"
             age = s["max_age"][edge]
             tb = s["bounds"].get(edge, tau[edge])
+            raised = (s.get("horizons") or {}).get("bounds", {}).get(edge)
+            if raised is not None and raised != tb:
+                tb = f"{tb}->{raised}"
             lines.append(
                 f"  {edge:<6} {k0!s:>10}   {T.get(i, 0)!s:>3}  {tb:>7}  "
                 f"{'-' if age is None else age!s:>7}  {s['fill_steps'][edge]:>5}"
@@ -327,6 +330,8 @@ def _horizon_lines(s: dict) -> list[str]:
                         f"{w['bound'][1] + w['window'][1]} sent from k = {w['k']}")  # fmt: skip
         again = c["exact_again_from"]
         what.append("not exact again" if again is None else f"exact_again_from k = {again}")
+        if c.get("exact_again_by") is not None:
+            what[-1] += f" (claim: by t_R + T'_i = {c['exact_again_by']})"
         out.append(f"  {'horizons' if n == 0 else '':<20} {edge}: {'; '.join(what)}")
     return out
 

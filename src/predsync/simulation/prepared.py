@@ -242,6 +242,8 @@ class PreparedRun:
         """The offsets the batched engine lays its steady phase out for: the scenario's
         ``c_i``, or, with :attr:`clock_tracks`, every node's corrected index minus the true
         step at the end of the run."""
+        if self.receive == "nominal":  # reads no stamp: no clock enters its readings
+            return np.zeros_like(self.offsets)
         tr = self.clock_tracks
         return self.offsets if tr is None else tr.reference_offsets()
 

@@ -297,12 +297,21 @@ class NetworkRecord:
         return int(max(first, int(bad[-1]) + 1 if bad.size else 0))
 
     def adaptive_summary(self) -> dict[str, Any] | None:
-        """What ``horizons = "adaptive"`` did, as JSON-able data (``None``: fixed)."""
+        """What ``horizons = "adaptive"`` did, as JSON-able data (``None``: fixed): per edge
+        whose bound or window changed, the raises and widenings, ``exact_again_from`` and
+        the claim's bound ``t_R + T'_i`` (``t_R`` the step the last window request reached
+        its sender, ``T'`` Lemma 1's ``T`` under the raised bounds;
+        docs/networks.md#horizons-re-planned-online)."""
         ad = self.adaptive
         if ad is None:
             return None
-        delays = {e: ch.delay for e, ch in zip(self.realization.edges, self.channels, strict=True)}
+        edges = self.realization.edges
+        delays = {e: ch.delay for e, ch in zip(edges, self.channels, strict=True)}
+        bounds = {e: ch.bound for e, ch in zip(edges, self.channels, strict=True)}
+        for e, raised in ad.raises.items():
+            bounds[e] = max(bounds[e], raised[-1][1].new_bound)
         t_R = ad.requests_done(delays)
+        T_new = _longest(bounds)
         changes: dict[str, Any] = {}
         for edge in ad.changed():
             changes[_edge_label(edge)] = {
@@ -319,8 +328,16 @@ class NetworkRecord:
                     for k, c in ad.widened.get(edge, [])
                 ],
                 "exact_again_from": self.exact_again_from(edge),
+                "exact_again_by": None if t_R is None else t_R + T_new[edge[1]],
+                "fills_stop_by": None if t_R is None else t_R + bounds[edge],
             }
-        return {"mode": "adaptive", "changes": changes, "requests_done": t_R}
+        return {
+            "mode": "adaptive",
+            "changes": changes,
+            "requests_done": t_R,
+            "bounds": {_edge_label(e): b for e, b in bounds.items() if b != delays[e]},
+            "T_new": {str(i): t for i, t in T_new.items() if i},
+        }
 
     def clock_summary(self) -> dict[str, Any] | None:
         """The counters (``clock = "estimate"`` or drift) as JSON-able data: per agent the
@@ -446,6 +463,18 @@ class NetworkRecord:
 
 def _edge_label(edge: tuple[int, int]) -> str:
     return f"{edge[0]}->{edge[1]}"
+
+
+def _longest(bounds: dict[tuple[int, int], int]) -> dict[int, int]:
+    """Lemma 1's ``T_i``: the longest path from node 0 in the weights ``bounds``."""
+    preds: dict[int, list[tuple[int, int]]] = {}
+    for (j, i), b in bounds.items():
+        preds.setdefault(i, []).append((j, b))
+    T = {0: 0}
+    for i in _topological(bounds):
+        if i:
+            T[i] = max(T[j] + b for j, b in preds.get(i, []))
+    return T
 
 
 def _topological(bounds: dict[tuple[int, int], Any]) -> list[int]:

@@ -61,14 +61,17 @@ class Selection:
         The age the receiver reads it at: its clock minus the stamp, ``(k - s) + b_e``
         (``nominal``: ``tau``); ``-1`` where ``stamp`` is ``-1``.
     offset : (E,) int64 array
-        ``b_e = c_i - c_j``.
+        ``b_e = c_i - c_j`` (``0`` for ``nominal``, which reads no stamp).
     stamp_by_edge, age_by_edge : (E, K+1) int32 arrays
         ``stamp`` and ``age`` edge by edge (what :func:`select` computes; the schedule reads
         them so, one edge's steps in a row).
     clocked : bool
         The ages follow clock tracks (``clock = "estimate"`` or drift): the bias of a
-        reading is not the constant ``offset`` at every step (``offset`` is then the bias at
-        the end of the run, the one the batched engine's steady phase is laid out for).
+        reading is not one constant; ``bias`` gives it step by step.
+    bias : (K+1, E) int32 array or None
+        With clock tracks, the bias of a fresh reading at ``k``: ``eps_i(k) - eps_j(k)``,
+        ``eps`` a node's corrected index minus the true step (``0`` while it has none); it
+        changes only at a slip or a re-alignment. ``offset`` is then its last row.
     """
 
     receive: str
@@ -78,6 +81,7 @@ class Selection:
     stamp_by_edge: Array | None = None
     age_by_edge: Array | None = None
     clocked: bool = False
+    bias: Array | None = None
 
     def by_edge(self) -> tuple[Array, Array]:
         """``(stamp, age)`` as ``(E, K+1)`` arrays (the stored ones, else transposed).
@@ -98,7 +102,9 @@ class Selection:
 
     def step_major(self) -> Selection:
         """The same selection without the edge-by-edge copies (their memory freed)."""
-        return Selection(self.receive, self.stamp, self.age, self.offset, clocked=self.clocked)
+        return Selection(
+            self.receive, self.stamp, self.age, self.offset, clocked=self.clocked, bias=self.bias
+        )
 
     def max_age(self) -> Array:
         """The largest age read per edge (``-1``: nothing used)."""
@@ -283,6 +289,8 @@ def select(
     src = np.array([e.source for e in scenario.edges], dtype=np.int64)
     dst = np.array([e.target for e in scenario.edges], dtype=np.int64)
     b = c[dst] - c[src]
+    if receive == "nominal":  # reads no stamp: its readings do not depend on any clock
+        b = np.zeros_like(b)
     if method == "delay-free":
         k = np.arange(K + 1, dtype=np.int32)
         stamp = np.repeat(k[:, None], E, axis=1)
@@ -298,8 +306,9 @@ def select(
         assert tracks is not None
         if not tracks.strictly_increasing():
             raise ValueError("select: a node's stamps repeat (the reference engine runs this)")
-        ref = tracks.reference_offsets()
-        b = ref[dst] - ref[src]
+        eps = np.where(tracks.informed, tracks.error(), 0)
+        bias = (eps[dst] - eps[src]).astype(np.int32)  # (E, K+1)
+        b = bias[:, -1].astype(np.int64)
         for n in range(E):
             j, i = int(src[n]), int(dst[n])
             stamp_e[n], age_e[n] = _select_clocked(
@@ -318,7 +327,10 @@ def select(
         sl = slice(c0, min(E, c0 + 256))
         stamp[:, sl] = stamp_e[sl].T
         age[:, sl] = age_e[sl].T
-    return Selection(receive, stamp, age, b, stamp_e, age_e, clocked)
+    return Selection(
+        receive, stamp, age, b, stamp_e, age_e, clocked,
+        np.ascontiguousarray(bias.T) if clocked else None,
+    )  # fmt: skip
 
 
 def learned_bounds(

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from predsync.core.errors import StudyError
-from predsync.scenario.channels import Burst, Channel, Network, edge_channels
+from predsync.scenario.channels import Burst, Change, Channel, Network, edge_channels
 from predsync.scenario.model import Scenario
 
 from .parameters import (
@@ -263,8 +263,9 @@ def build_case_scenario(
     proto: dict[str, Any] = {
         k: float(params[k]) for k in ("beta", "q_weight", "r_weight") if k in params
     }
-    if "receive" in params:
-        proto["receive"] = str(params["receive"])
+    for key in ("receive", "clock", "horizons"):
+        if key in params:
+            proto[key] = str(params[key])
     if proto:
         sc = sc.with_protocol(**proto)
     agents = sc.agents
@@ -276,6 +277,8 @@ def build_case_scenario(
             replace(ag, clock_offset=offsets[i]) if i in offsets else ag
             for i, ag in enumerate(agents, start=1)
         )
+    if "clock_drift" in params:
+        agents = tuple(replace(ag, clock_drift=float(params["clock_drift"])) for ag in agents)
     if agents is not sc.agents:
         sc = replace(sc, agents=agents)
     if "x0_std" in params or "ic_seed" in params:
@@ -332,6 +335,15 @@ def _with_channels(sc: Scenario, params: dict[str, Any]) -> Scenario:
                 upd["bound"] = bound
             edges.append(replace(e, channel=replace(own, **upd)))
         sc = sc.with_edges(edges)
+    if params.get("route_change"):  # every edge's delay grows (or shrinks) at one step
+        step = int(params.get("route_change_step", sc.steps // 2))
+        change = Change(step, delay_step=int(params["route_change"]))
+        sc = sc.with_edges(
+            [
+                replace(e, channel=replace(e.channel or Channel(), changes=(change,)))
+                for e in sc.edges
+            ]
+        )
     if "network_seed" in params:
         net = sc.network if sc.network is not None else Network()
         sc = replace(sc, network=replace(net, seed=int(params["network_seed"])))

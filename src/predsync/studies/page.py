@@ -30,6 +30,10 @@ _LABELS = {
     "bound_offset": "design bound tau_bar - (delay + jitter) (steps)",
     "margin": "design margin (steps)",
     "clock_offset": "clock offset of every agent (steps)",
+    "clock_drift": "clock drift of every agent (ppm)",
+    "route_change": "route change: delay step on every edge (steps)",
+    "fill_steps": "fill steps (summed over edges)",
+    "exact_again_from": "exact again from (step)",
     "ise": "ISE",
     "ise_ratio": "ISE ratio to the first x",
     "max_exact_from": "exact from (max over agent edges)",
@@ -57,18 +61,29 @@ def _band_figure(study: Study, df):
     )
     colors = {m: f"C{k}" for k, m in enumerate(study.methods)}
     styles = {c: ls for c, ls in zip(study.controllers, ("-", "--"), strict=False)}
+    lines = study.plot.get("lines")
+    lstyles = (
+        {v: ls for v, ls in zip(study.grid[lines], ("-", "--", ":", "-."), strict=False)}
+        if lines
+        else {}
+    )
     draws = study.random.draws if study.random is not None else 1
     for r, metric in enumerate(ys):
         bt = band_table(study, df, metric)
         for c, pv in enumerate(pvals):
             ax = axes[r][c]
             sub = bt if pv is None else bt[bt["panel"] == pv]
-            for (m, ctrl), g in sub.groupby(["method", "controller"], sort=False):
+            for (m, ctrl, lv), g in sub.groupby(
+                ["method", "controller", "line"], sort=False, dropna=False
+            ):
                 label = m if len(study.controllers) == 1 else f"{m} ({ctrl})"
+                if lines:
+                    label += f", {lines} {lv}"
                 col = colors.get(m, "k")
-                ax.plot(g[x], g["median"], styles.get(ctrl, "-"), marker="o", ms=3,
-                        color=col, label=label)  # fmt: skip
-                if draws > 1 and not (metric == "ise" and "ise_ratio" in ys):
+                ls = lstyles.get(lv, styles.get(ctrl, "-"))
+                ax.plot(g[x], g["median"], ls, marker="o", ms=3, color=col, label=label)
+                pooled = draws > 1 or (g["n"] > 1).any()  # cases pooled at one x: a band
+                if pooled and not (metric == "ise" and "ise_ratio" in ys):
                     ax.fill_between(g[x], g["p05"], g["p95"], color=col, alpha=0.18, lw=0)
             if metric == "max_exact_from" and "T_max" in df:
                 ok = df[df["error"].isna()]
@@ -96,13 +111,27 @@ def _band_figure(study: Study, df):
                 ax.set_title(f"{panels} = {pv}{burst}")
             if r == 0 and c == 0 or metric == "max_exact_from" and c == 0:
                 ax.legend(fontsize=8)
+    pooled = _pooled(study)
     band = (
         f"median and 5-95 % over {draws} draws"
         if draws > 1
+        else f"median and range over {', '.join(pooled)}"
+        if pooled
         else "one deterministic case (no random channel)"
     )
     fig.suptitle(f"{study.name}: {band} per value", fontsize=10)
     return fig
+
+
+def _v(x) -> str:
+    return x if isinstance(x, str) else f"{x:g}"
+
+
+def _pooled(study: Study) -> list[str]:
+    """The grid parameters a band figure pools at each value of x (neither x, nor the
+    panels, nor the lines)."""
+    shown = {band_x(study), study.plot.get("panels"), study.plot.get("lines")}
+    return [n for n in study.grid if n not in shown and len(study.grid[n]) > 1]
 
 
 def write_summary_figure(study: Study, df, path: Path) -> None:
@@ -222,14 +251,22 @@ def _caption(study: Study) -> str:
     if kind == "band":
         x = band_x(study)
         what = ", ".join(_LABELS.get(m, m) for m in study.plot.get("y", ["ise"]))
+        pooled = _pooled(study)
         spread = (
             f"the median (line) and the 5-95 % band (shaded) over the {study.random.draws} "
             "random draws at each value"
             if study.random is not None
+            else "the median (line) and the 5-95 % range (shaded) over "
+            + ", ".join(f"{n} = {_v(study.grid[n][0])}..{_v(study.grid[n][-1])}" for n in pooled)
+            + " at each value"
+            if pooled
             else "one deterministic case per value"
         )
         panels = study.plot.get("panels")
         cols = f"; one column per {panels}" if panels else ""
+        lines = study.plot.get("lines")
+        if lines:
+            cols += f"; one line style per {lines} ({', '.join(map(str, study.grid[lines]))})"
         if "ise_ratio" in study.plot.get("y", []):
             cols += (
                 f"; the ratio divides each case's ISE by that of the same draw (network and "

@@ -46,7 +46,7 @@ from typing import Any
 
 from predsync.core.errors import StudyError
 from predsync.core.validation import MAX_DELAY, MAX_SEED, as_choice, as_float, as_int, describe
-from predsync.core.vocabulary import ENGINES, RECEIVE
+from predsync.core.vocabulary import CLOCKS, ENGINES, HORIZONS, RECEIVE
 
 __all__ = [
     "scale_delay",
@@ -106,6 +106,8 @@ BAND_METRICS: tuple[str, ...] = (
     "settling_step",
     "peak_abs_e",
     "final_abs_e",
+    "fill_steps",
+    "exact_again_from",
 )
 #: a per-edge delay parameter ``delay_J_I`` (the edge ``(J, I)``: agent ``I`` receives from ``J``)
 EDGE_PARAM = re.compile(r"^delay_(\d+)_(\d+)$")
@@ -198,6 +200,22 @@ NETWORK_PARAMETERS: dict[str, Param] = {
     ),
     "clock_offset": Param("int", "clock offset c_i of every agent (steps)", -MAX_DELAY, MAX_DELAY),
     "receive": Param("choice", "receive policy (protocol.receive)", choices=RECEIVE),
+    "clock": Param("choice", "step counters trusted or estimated (protocol.clock)", choices=CLOCKS),
+    "clock_drift": Param(
+        "float", "clock drift of every agent (ppm: one slip every 1e6 / ppm steps)", -1e6, 1e6
+    ),
+    "horizons": Param(
+        "choice", "design bounds fixed or re-planned online (protocol.horizons)", choices=HORIZONS
+    ),
+    "route_change": Param(
+        "int",
+        "a route change: every edge's delay grows by this many steps (at route_change_step)",
+        -MAX_DELAY,
+        MAX_DELAY,
+    ),
+    "route_change_step": Param(
+        "int", "the send step of the route change (default: mid-run, K // 2)", 0, MAX_STEPS
+    ),
     "network_seed": Param("int", "seed of the network realization ([network] seed)", 0, MAX_SEED),
 }
 #: the network parameters that set a key of every edge's channel

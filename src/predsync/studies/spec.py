@@ -541,7 +541,7 @@ def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
     if steps is not None:
         steps = int(check_value("steps", steps, "study.steps"))  # an "int" parameter
     plot = dict(_table(meta.get("plot", {}), "study.plot"))
-    check_keys(plot, ("kind", "x", "y", "panels"), "study.plot", error=StudyError)
+    check_keys(plot, ("kind", "x", "y", "panels", "lines"), "study.plot", error=StudyError)
     plot["kind"] = as_choice(
         plot.get("kind", "auto"), PLOT_KINDS, "study.plot.kind", error=StudyError
     )
@@ -601,8 +601,14 @@ def _parse(text: str, base_dir: Path, path: Path | None) -> Study:
         raise StudyError(
             f"study.plot.panels: expected a [grid] parameter other than x, got {describe(panels)}"
         )
-    if ("y" in plot or panels is not None) and plot["kind"] != "band":
-        raise StudyError('study.plot: y and panels are keys of kind = "band"')
+    lines = plot.get("lines")
+    if lines is not None and (lines not in grid or lines in (plot_x, panels)):
+        raise StudyError(
+            "study.plot.lines: expected a [grid] parameter other than x and panels, got "
+            f"{describe(lines)}"
+        )
+    if ("y" in plot or panels is not None or lines is not None) and plot["kind"] != "band":
+        raise StudyError('study.plot: y, panels and lines are keys of kind = "band"')
     study = Study(
         name=name,
         description=description,

@@ -58,34 +58,43 @@ def with_ise_ratio(study: Study, df):
 def band_table(study: Study, df, metric: str = "ise"):
     """The band of ``metric`` per series and value of x: 5 %, median and 95 % over cases.
 
-    A series is a method and controller (and the value of ``study.plot.panels``, when
-    given); its name is ``"exact/state"`` or ``"exact/state receive='nominal'"``. Rows
-    without the metric (an error, ``settling_step`` of a run that never settles) are left
-    out; ``n`` counts the cases that have it.
+    A series is a method and controller (and the value of ``study.plot.panels``, and of
+    ``study.plot.lines``, when given); its name is ``"exact/state"`` or ``"exact/state
+    receive='nominal'"``. Rows without the metric (an error, ``settling_step`` of a run that
+    never settles) are left out; ``n`` counts the cases that have it.
 
     Returns
     -------
     pandas.DataFrame
-        Columns ``series``, ``panel``, ``method``, ``controller``, x, ``p05``, ``median``,
-        ``p95``, ``n``; ordered by panel, the study's methods and controllers, x.
+        Columns ``series``, ``panel``, ``line``, ``method``, ``controller``, x, ``p05``,
+        ``median``, ``p95``, ``n``; ordered by panel, the study's methods and controllers, x.
     """
     import pandas as pd
 
     x = band_x(study)
     panels = study.plot.get("panels")
+    lines = study.plot.get("lines")
     if metric == "ise_ratio":
         df = with_ise_ratio(study, df)
     ok = df[df["error"].isna() & df[metric].notna()]
-    keys = [*([panels] if panels else []), "method", "controller", x]
+    keys = [*([panels] if panels else []), *([lines] if lines else []), "method", "controller", x]
     rows = []
     for key, g in ok.groupby(keys, sort=True):
-        *pv, m, c, xv = key if panels else (None, *key)
+        key = tuple(key)
+        pv = key[0] if panels else None
+        lv = key[1 if panels else 0] if lines else None
+        m, c, xv = key[-3:]
         v = g[metric].to_numpy(dtype=float)
         lo, med, hi = np.quantile(v, BAND_QUANTILES)
-        name = f"{m}/{c}" + (f" {panels}={_key(pv[0])}" if panels else "")
-        rows.append((name, pv[0], m, c, xv, float(lo), float(med), float(hi), len(v)))
+        name = (
+            f"{m}/{c}"
+            + (f" {panels}={_key(pv)}" if panels else "")
+            + (f" {lines}={_key(lv)}" if lines else "")
+        )
+        rows.append((name, pv, lv, m, c, xv, float(lo), float(med), float(hi), len(v)))
     out = pd.DataFrame(
-        rows, columns=["series", "panel", "method", "controller", x, "p05", "median", "p95", "n"]
+        rows,
+        columns=["series", "panel", "line", "method", "controller", x, "p05", "median", "p95", "n"],
     )
     order = {m: k for k, m in enumerate(study.methods)}
     corder = {c: k for k, c in enumerate(study.controllers)}
@@ -94,9 +103,10 @@ def band_table(study: Study, df, metric: str = "ise"):
         out["_p"] = out["panel"].map(porder)
     else:
         out["_p"] = 0
+    out["_l"] = out["line"].map({v: k for k, v in enumerate(study.grid[lines])}) if lines else 0
     out["_m"], out["_c"] = out["method"].map(order), out["controller"].map(corder)
-    out = out.sort_values(["_p", "_m", "_c", x], kind="stable")
-    return out.drop(columns=["_p", "_m", "_c"]).reset_index(drop=True)
+    out = out.sort_values(["_p", "_m", "_c", "_l", x], kind="stable")
+    return out.drop(columns=["_p", "_m", "_c", "_l"]).reset_index(drop=True)
 
 
 def gain_table(study: Study, df):

@@ -43,6 +43,8 @@ ROW_FIELDS: tuple[str, ...] = (
     "T_max",
     "runtime_s",
     "error",
+    "fill_steps",
+    "exact_again_from",
 )
 #: metrics that every successful row has as a finite number
 _REQUIRED_FINITE = ("ise", "final_abs_e", "peak_abs_e")
@@ -113,6 +115,8 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
             "max_exact_from": None,
             "T_max": None,
             "runtime_s": None,
+            "fill_steps": None,
+            "exact_again_from": None,
         }
         row.update(known)
         row["error"] = msg
@@ -127,7 +131,7 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
         )
     except PredsyncError as exc:
         return error_rows(str(exc))
-    from predsync.simulation.prepared import prepare
+    from predsync.simulation.prepared import prepare, reference_only
     from predsync.simulation.simulate import simulate
 
     known: dict[str, Any] = {"n_agents": sc.N, "steps": int(sc.steps)}
@@ -143,16 +147,22 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
     for c in task.controllers:
         for m in task.methods:
             t0 = time.perf_counter()
+            # what only the reference engine runs (adaptive horizons, repeated stamps) goes
+            # there, as simulate's engine="auto" would send it (docs/networks.md)
+            engine = task.engine
+            if engine == "batched" and reference_only(run, m):
+                engine = "reference"
             try:
                 res = simulate(
                     run,
                     method=m,
                     controller=c,
-                    engine=task.engine,
+                    engine=engine,
                     record_predictions=(m == "exact"),
                 )
                 met = res.metrics()
                 exact_from = res.exactness() if m == "exact" else {}
+                fills, again = _network_numbers(res)
             except PredsyncError as exc:
                 rows.append(error_row(m, c, str(exc), **known))
                 continue
@@ -172,7 +182,7 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
                     **common,
                     "method": m,
                     "controller": c,
-                    "engine": task.engine,
+                    "engine": engine,
                     **known,
                     "ise": float(met["ise"]),
                     "final_abs_e": float(met["final_abs_e"]),
@@ -182,6 +192,25 @@ def run_case(task: CaseTask) -> list[dict[str, Any]]:
                     "max_exact_from": mx,
                     "runtime_s": rt,
                     "error": None,
+                    "fill_steps": fills,
+                    "exact_again_from": again,
                 }
             )
     return rows
+
+
+def _network_numbers(res) -> tuple[int | None, int | None]:
+    """``fill_steps`` (summed over edges) and, with horizons re-planned online,
+    ``exact_again_from`` (the latest over the edges whose bound changed; ``None``: not by the
+    end of the run, or nothing changed) of one run (docs/networks.md)."""
+    net = res.network
+    if net is None:
+        return None, None
+    fills = int(net.fill_steps().sum())
+    ad = net.adaptive
+    if ad is None or not ad.raises:
+        return fills, None
+    again = [net.exact_again_from(e) for e in ad.raises]
+    return fills, None if any(a is None for a in again) else int(
+        max(a for a in again if a is not None)
+    )

@@ -120,6 +120,12 @@ class NetworkPath:
         self.wS = wS
         c = self.offsets
         S0 = int(max(Hmax, int((c[1:] + Hp - 1).max(initial=0))))
+        bias = sel.bias  # clock tracks: the bias of a reading, step by step (else constant)
+        if bias is not None:
+            ex0 = np.nonzero(self.src == 0)[0]
+            if ex0.size:  # steady exosystem reads v(k + b_e + H'_i - 1): the largest b_e
+                top = bias[:, ex0].max(axis=0) + Hp[self.dst[ex0] - 1] - 1
+                S0 = int(max(S0, int(top.max())))
         self.skew0 = S0
         skew = np.concatenate([[S0], wS])
         self.skew = skew
@@ -157,13 +163,24 @@ class NetworkPath:
                 lag = kks + 1 - (st + a0 - skew[src[ch]])
                 maxlag = max(maxlag, int(lag[frm].max()))
         ever = np.asarray(steady.any(axis=0))
-        # steady reads X_j(k + b_e + H'_i - 1) (v(k + c_i + H'_i - 1) for j = 0)
-        lag_e = 2 + skew[src] - Hp[dst - 1] - b
-        on = ever[dst - 1]
-        if on.any():
-            lg = lag_e[on]
-            assert lg.min() >= 1, "a steady read of a value not yet computed"
-            maxlag = max(maxlag, int(lg.max()))
+        # steady reads X_j(k + b_e + H'_i - 1) (v(k + c_i + H'_i - 1) for j = 0); with clock
+        # tracks b_e changes at a slip or a re-alignment: one segment of steps per bias
+        K1 = steady.shape[0]
+        if bias is None:
+            segments = [(0, K1, b)]
+        else:
+            starts = np.concatenate([[0], 1 + np.nonzero((bias[1:] != bias[:-1]).any(axis=1))[0]])
+            ends = np.append(starts[1:], K1)
+            segments = [(int(a), int(z), bias[a].astype(np.int64)) for a, z in zip(starts, ends)]
+        lags = []
+        for a, z, bb in segments:
+            lag_e = 2 + skew[src] - Hp[dst - 1] - bb
+            on = steady[a:z].any(axis=0)[dst - 1]  # edges into agents steady in the segment
+            if on.any():
+                lg = lag_e[on]
+                assert lg.min() >= 1, "a steady read of a value not yet computed"
+                maxlag = max(maxlag, int(lg.max()))
+            lags.append((a, np.where(on, lag_e, 1), on))
         R = 1
         while R < max(Hmax + 2, maxlag + 1):
             R *= 2
@@ -221,7 +238,9 @@ class NetworkPath:
         self.gp = np.searchsorted(P_g, np.arange(int(goff[-1]) + 1))
         self.goffA = goff
         self.pred_edges = ae[np.lexsort((dst[ae], src[ae]))]  # (sender, receiver) order
-        self.MS = None if always else self._network_steady_matrix(lag_e, ever)
+        self.MS_starts = np.array([a for a, _, _ in lags], dtype=np.int64)
+        self.MS_list = [] if always else [self._network_steady_matrix(lg, on) for _, lg, on in lags]
+        self.MS = self.MS_list[0] if self.MS_list else None
         maxpow = 1
         if age.size:
             maxpow = int(age.max(initial=0)) + Hmax + 2
@@ -236,14 +255,16 @@ class NetworkPath:
             P[p] = P[p - 1] @ self.S.T
         return P
 
-    def _network_steady_matrix(self, lag_e: Array, ever: Array) -> sp.csr_matrix:
-        """The fixed matrix of the steady step over the ``R`` slices before ``k + 1``: own
-        term at lag 1, exosystem ``v(k + c_i + H'_i - 1)``, in-edges at ``lag_e``."""
+    def _network_steady_matrix(self, lag_e: Array, on_e: Array) -> sp.csr_matrix:
+        """The fixed matrix of the steady step over the ``R`` slices before ``k + 1`` (one
+        segment of steps of one clock bias): own term at lag 1, exosystem
+        ``v(k + c_i + H'_i - 1)``, in-edges at ``lag_e`` (those of ``on_e``: into agents
+        that are steady some time in the segment)."""
         N, R, W, col = self.N, self.R, self.W, self.col
         src, dst = self.src, self.dst
         ri = self.colA - 1
         rows, lags, srcs, vals = [ri], [np.ones(N, np.int64)], [np.arange(1, N + 1)], [self.c]
-        on = np.nonzero(ever[dst - 1])[0]  # edges into agents that are steady some time
+        on = np.nonzero(on_e)[0]
         rows.append(ri[dst[on] - 1])
         lags.append(lag_e[on])
         srcs.append(src[on])
@@ -275,8 +296,11 @@ class NetworkPath:
     def _network_steady(self, k: int) -> None:
         buf, W = self.buf, self.W
         base = ((k + 1) & self.mask) * W
-        assert self.MS is not None  # set up unless every step recomputes
-        new = (self.MS @ buf[base : base + self.RW]) @ self.S.T
+        MS = self.MS
+        if len(self.MS_list) > 1:  # the segment of k's clock bias
+            MS = self.MS_list[int(np.searchsorted(self.MS_starts, k, side="right")) - 1]
+        assert MS is not None  # set up unless every step recomputes
+        new = (MS @ buf[base : base + self.RW]) @ self.S.T
         on = self.steady_at[k]
         if on.all():  # row r of the product is the agent at position r + 1 of a slice
             buf[base + 1 : base + W] = new

@@ -135,6 +135,8 @@ def exactness_schedule(
     np.maximum.at(H, src, hi)
     Hp = np.maximum(H[1:], 1)
     b = selection.offset.astype(np.int32)
+    # the bias of a reading, edge by edge and step by step (clock tracks), else constant
+    bT = None if selection.bias is None else np.ascontiguousarray(selection.bias.T)
     stamp, age = selection.stamp, selection.age
     kk = np.arange(K1, dtype=np.int32)[:, None]
     # edge by edge, agent by agent (one edge's or agent's steps in a row): E^T, exact^T
@@ -148,9 +150,15 @@ def exactness_schedule(
     nominal = selection.receive == "nominal" or selection.clocked  # biases not constant
     for layer in layers:
         ed = np.concatenate([by_dst[int(i)] for i in layer])
-        G = _true_prefix(st_e[ed], ag_e[ed], ET, src[ed], hi32[ed], b[ed], kr, nominal)
-        # D_e(k): steps to the next t >= k whose first entry is not true (none: _BIG)
-        nb = np.where(G < 1, kr, _BIG)
+        bias = b[ed][:, None] if bT is None else bT[ed]
+        G = _true_prefix(st_e[ed], ag_e[ed], ET, src[ed], hi32[ed], bias, kr, nominal)
+        # D_e(k): steps to the next t >= k whose first entry is not true (none: _BIG); a
+        # step at which the bias changes counts as one: the relations (R) compare readings
+        # of one bias
+        brk = G < 1
+        if bT is not None:
+            brk[:, 1:] |= bT[ed][:, 1:] != bT[ed][:, :-1]
+        nb = np.where(brk, kr, _BIG)
         nxt = np.minimum.accumulate(nb[:, ::-1], axis=1)[:, ::-1]
         nxt -= kr
         cap = np.minimum(G, nxt, out=G)
@@ -179,7 +187,11 @@ def exactness_schedule(
     part = max(1, _PART // K1)
     for c0 in range(0, ae.size, part):
         ch = ae[c0 : c0 + part]
-        bad = np.take(slackT, src[ch] - 1, axis=0) < need[ch][:, None]
+        if bT is None:
+            want = need[ch][:, None]
+        else:  # the bias of step k (k = 1..K)
+            want = bT[ch][:, 1:] + (Hp[dst[ch] - 1] - 1).astype(np.int32)[:, None]
+        bad = np.take(slackT, src[ch] - 1, axis=0) < want
         starts = np.flatnonzero(np.r_[True, dst[ch][1:] != dst[ch][:-1]])
         recv = dst[ch][starts] - 1
         steadyT[recv, 1:] &= ~np.logical_or.reduceat(bad, starts, axis=0)
@@ -222,9 +234,10 @@ def _true_prefix(
 ) -> Array:
     """``G_e(k)``, ``(len(j), K+1)`` int32: the leading true entries of the readings of
     edges with stamps ``st`` and ages ``ag`` (edge by edge), senders ``j``, windows ``hi``
-    and biases ``b``, given the exact prefixes ``ET[j - 1, s]`` (module docstring)."""
+    and biases ``b`` (``(len(j), 1)``, or per step ``(len(j), K+1)``), given the exact
+    prefixes ``ET[j - 1, s]`` (module docstring)."""
     if nominal:  # ages read as tau (or on clocks that move): true only when they fit
-        consistent = (st >= 0) & (st + ag == kr + b[:, None])
+        consistent = (st >= 0) & (st + ag == kr + b)
     else:  # the age is the receiver's clock minus the stamp: consistent by definition
         consistent = st >= 0
     agent = j > 0
