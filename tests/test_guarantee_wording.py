@@ -44,7 +44,10 @@ def test_a_missing_message_is_called_missing_never_older():
 def test_nominal_says_it_ignores_clock_offsets_and_why_that_is_not_robustness():
     sc = paper_example(steps=60)
     sc = replace(
-        sc, agents=tuple(replace(a, clock_offset=c) for a, c in zip(sc.agents, (1, 0, 0, 0)))
+        sc,
+        agents=tuple(
+            replace(a, clock_offset=c) for a, c in zip(sc.agents, (1, 0, 0, 0), strict=True)
+        ),
     )
     res = simulate(sc, receive="nominal")
     line = res.guarantee()
@@ -72,7 +75,9 @@ def test_an_edge_exact_on_too_few_samples_is_not_enough_samples():
     assert few == ["3->4"]
     assert sorted(c["not_enough_samples_edges"]) == few
     assert c["exact_by_T"] + c["late"] + c["never"] + c["not_enough_samples"] == c["edges"]
-    text = format_text({**s, "delays": {k: v for k, v in zip(s["fill_steps"], tb.values())}}, [])
+    text = format_text(
+        {**s, "delays": {k: v for k, v in zip(s["fill_steps"], tb.values(), strict=True)}}, []
+    )
     assert "not enough samples   1 edge: 3->4 (from k = 15)" in text and "15*" in text
 
 

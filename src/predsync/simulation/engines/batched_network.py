@@ -162,7 +162,6 @@ class NetworkPath:
                 a0 = np.minimum(age[np.ix_(ks, ch)], hi[ch].astype(np.int32))
                 lag = kks + 1 - (st + a0 - skew[src[ch]])
                 maxlag = max(maxlag, int(lag[frm].max()))
-        ever = np.asarray(steady.any(axis=0))
         # steady reads X_j(k + b_e + H'_i - 1) (v(k + c_i + H'_i - 1) for j = 0); with clock
         # tracks b_e changes at a slip or a re-alignment: one segment of steps per bias
         K1 = steady.shape[0]
@@ -171,11 +170,14 @@ class NetworkPath:
         else:
             starts = np.concatenate([[0], 1 + np.nonzero((bias[1:] != bias[:-1]).any(axis=1))[0]])
             ends = np.append(starts[1:], K1)
-            segments = [(int(a), int(z), bias[a].astype(np.int64)) for a, z in zip(starts, ends)]
+            segments = [
+                (int(a), int(z), bias[a].astype(np.int64))
+                for a, z in zip(starts, ends, strict=True)
+            ]
         lags = []
         for a, z, bb in segments:
             lag_e = 2 + skew[src] - Hp[dst - 1] - bb
-            on = steady[a:z].any(axis=0)[dst - 1]  # edges into agents steady in the segment
+            on = np.asarray(steady[a:z].any(axis=0))[dst - 1]  # edges into agents steady then
             if on.any():
                 lg = lag_e[on]
                 assert lg.min() >= 1, "a steady read of a value not yet computed"
