@@ -39,7 +39,7 @@ reproduce: venv
 # skip the cases already done. `make reproduce` afterwards links them from out/index.html.
 STUDIES := delay_scale beta_range monte_carlo \
            net_jitter net_loss net_burst net_mismatch net_clock net_tradeoff \
-           net_dag_jitter net_dag_loss
+           net_dag_jitter net_dag_loss net_clock_estimate net_route_change
 studies: venv
 	for s in $(STUDIES); do \
 	  $(BIN)/predsync sweep studies/$$s.toml --out $(OUT)/studies/$$s --resume || exit 1; \

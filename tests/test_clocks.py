@@ -308,8 +308,8 @@ def test_the_clock_keys_read_and_write_back():
         ('clock = "sundial"', 'protocol.clock: expected "trusted" or "estimate"'),
         ("clock_window = 0", "protocol.clock_window: expected an integer in 1.."),
         (
-            'clock = "estimate"\nreceive = "nominal"',
-            'protocol.clock: "estimate" reads the stamps, which receive = "nominal" does not',
+            'clock = "estimate"\nsend = "shift"',
+            'protocol.clock: "estimate" may repeat a stamp when it re-aligns',
         ),
         (
             'clock = "estimate"\nhorizons = "adaptive"',
@@ -319,10 +319,22 @@ def test_the_clock_keys_read_and_write_back():
 )
 def test_bad_clock_settings_are_one_line(edit, message):
     text = dump_scenario(paper_example()).replace('receive = "freshest"\n', "")
+    text = text.replace('send = "full"\n', "")
     text = text.replace("[protocol]\n", f"[protocol]\n{edit}\n")
     with pytest.raises(ScenarioError) as err:
         loads_scenario(text, source="x.toml")
     assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_with_nominal_the_clock_setting_changes_nothing():
+    """nominal reads no stamps: estimating the counters changes no number, in either engine."""
+    sc = with_clocks(paper_example(steps=80), (2, -1, 0, 3), (0.0, 5000.0, 0, 0), "trusted")
+    sc = sc.with_protocol(receive="nominal")
+    est = sc.with_protocol(clock="estimate")
+    for engine in ("reference", "batched"):
+        a, b = simulate(sc, engine=engine), simulate(est, engine=engine)
+        assert np.array_equal(a.xi, b.xi) and np.array_equal(a.e, b.e), engine
+    assert "reads no stamps" in simulate(est).guarantee()
 
 
 def test_a_drift_out_of_range_names_the_field():

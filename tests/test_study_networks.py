@@ -217,3 +217,44 @@ def test_shipped_robustness_studies_load() -> None:
         range(-5, 6)
     )
     assert sum(sizes.values()) <= 2000  # make studies stays minutes on two cores
+
+
+def test_the_clock_and_route_change_studies_vary_what_they_say() -> None:
+    """net_clock_estimate: offsets -5..5, drift 0..200 ppm, trusted vs estimate, every
+    policy; net_route_change: +0..+8 at mid-run, fixed vs adaptive."""
+    st = load_study(ROOT / "studies" / "net_clock_estimate.toml")
+    assert st.grid["clock_offset"] == list(range(-5, 6))
+    assert st.grid["clock_drift"] == [0.0, 100.0, 200.0] and st.steps > 10_000
+    assert st.grid["clock"] == ["trusted", "estimate"]
+    assert st.grid["receive"] == ["freshest", "playout", "nominal"]
+    rc = load_study(ROOT / "studies" / "net_route_change.toml")
+    assert rc.grid["route_change"] == list(range(9)) and rc.grid["horizons"] == [
+        "fixed",
+        "adaptive",
+    ]
+    assert rc.plot["lines"] == "horizons"
+
+
+def test_a_route_change_case_is_re_planned_in_the_reference_engine() -> None:
+    """A batched study runs an adaptive case in the reference engine; the row carries the
+    fills (counted here from the run itself) and exact_again_from."""
+    from predsync.studies.task import CaseTask, run_case
+
+    params = {"route_change": 4, "horizons": "adaptive"}
+    sc = build_case_scenario(params, paper_example(), steps=200)
+    assert all(ch.changes == ((100, e.delay + 4),) for e, ch in zip(sc.edges, edge_channels(sc)))
+    res = simulate(sc)
+    rows = run_case(
+        CaseTask("c", 0, params, ("exact",), ("state",), "batched", base=paper_example(), steps=200)
+    )
+    row = rows[0]
+    assert row["error"] is None and row["engine"] == "reference"
+    assert row["fill_steps"] == int(res.network.fill_steps().sum()) > 0
+    again = [res.network.exact_again_from(e) for e in res.network.adaptive.raises]
+    assert row["exact_again_from"] == max(again) < 200
+    fixed = run_case(
+        CaseTask("c", 0, {"route_change": 4}, ("exact",), ("state",), "batched",
+                 base=paper_example(), steps=200)
+    )[0]  # fmt: skip
+    assert fixed["engine"] == "batched" and fixed["exact_again_from"] is None
+    assert fixed["fill_steps"] > row["fill_steps"]

@@ -331,7 +331,11 @@ def _horizon_lines(s: dict) -> list[str]:
         again = c["exact_again_from"]
         what.append("not exact again" if again is None else f"exact_again_from k = {again}")
         if c.get("exact_again_by") is not None:
-            what[-1] += f" (claim: by t_R + T'_i = {c['exact_again_by']})"
+            i = edge.split("->")[1]
+            what[-1] += (
+                f" (claim: no fill from t_R + tau_bar' = {c['fills_stop_by']}, exact by "
+                f"t_R + T'_{i} = {c['exact_again_by']})"
+            )
         out.append(f"  {'horizons' if n == 0 else '':<20} {edge}: {'; '.join(what)}")
     return out
 

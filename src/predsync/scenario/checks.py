@@ -363,19 +363,11 @@ def _validate_network_use(sc: Scenario) -> None:
 
 
 def _validate_clock_and_horizons(pr: Protocol) -> None:
-    """``clock = "estimate"`` and ``horizons = "adaptive"`` read stamps (not ``nominal``);
-    together they are refused: with one-way stamps a lasting change of delay and a step of
-    the clock look the same (docs/networks.md#what-breaks-it); adaptive horizons rebuild
-    no shift-register window."""
-    for key, value, needs in (
-        ("clock", pr.clock, "estimate"),
-        ("horizons", pr.horizons, "adaptive"),
-    ):
-        if value == needs and pr.receive == "nominal":
-            raise fail(
-                f'protocol.{key}: "{needs}" reads the stamps, which receive = "nominal" does '
-                'not; expected receive = "freshest" or "playout"'
-            )
+    """``clock = "estimate"`` with ``horizons = "adaptive"`` is refused: with one-way stamps a
+    lasting change of delay and a step of the clock look the same
+    (docs/networks.md#what-breaks-it); adaptive horizons rebuild no shift-register window, and
+    an estimated counter may repeat the stamps the shift register rebuilds windows from.
+    (With ``receive = "nominal"`` neither has an effect: it reads no stamps.)"""
     if pr.clock == "estimate" and pr.horizons == "adaptive":
         raise fail(
             'protocol.horizons: "adaptive" needs clock = "trusted": with one-way stamps a '
@@ -386,6 +378,11 @@ def _validate_clock_and_horizons(pr: Protocol) -> None:
         raise fail(
             'protocol.horizons: "adaptive" widens windows during the run, which send = "shift" '
             'does not; expected send = "full"'
+        )
+    if pr.clock == "estimate" and pr.send == "shift":
+        raise fail(
+            'protocol.clock: "estimate" may repeat a stamp when it re-aligns, and send = "shift" '
+            'rebuilds windows from consecutive stamps; expected send = "full"'
         )
 
 

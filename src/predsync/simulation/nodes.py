@@ -654,7 +654,8 @@ class AgentNode:
             for j, e in self.in_edges.items()
         }
         #: the offset estimator (``clock = "estimate"``), else ``None``
-        self.clock_estimator = ClockEstimator(clock_window) if self.clock == "estimate" else None
+        estimate = self.clock == "estimate" and self.receive != "nominal"  # nominal: no stamps
+        self.clock_estimator = ClockEstimator(clock_window) if estimate else None
         #: the index the last step ran on: its counter (``trusted``), the corrected index,
         #: or ``None`` (``estimate`` before the first informative arrival)
         self.index: int | None = None

@@ -150,12 +150,14 @@ class NetworkRecord:
 
     def _judged(self) -> tuple[Array, Array]:
         """The ages the claim is judged on and the first step judged, per edge: the ages
-        read, from ``k = tau_bar`` on; with ``clock = "estimate"`` the true ages, from
+        read (the true ones where trusted counters are biased, a reason of its own), from
+        ``k = tau_bar`` on; with ``clock = "estimate"`` the true ages, from
         ``max(tau_bar, T'_i)`` on (the steps the proof reads, once the counters are
         aligned: docs/networks.md#aligned-step-counters)."""
         tb = np.array([ch.bound for ch in self.channels])
-        if not self.estimating:
-            return self.ages(), tb
+        if not self.estimating:  # biased counters: judge the true ages (the bias is a reason)
+            biased = self.offsets.any() or self.drifting
+            return (self.true_ages() if biased else self.ages()), tb
         T = self.claim_T()
         start = np.array(
             [max(int(b), T.get(i, 0)) for b, (_, i) in zip(tb, self.realization.edges, strict=True)]

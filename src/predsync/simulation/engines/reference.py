@@ -370,7 +370,10 @@ class _Watch:
     def __init__(self, net: ReferenceNetwork, K: int) -> None:
         self.net = net
         run = net.run
-        self.clocked = run.clock == "estimate" or bool(run.drifts.any())
+        # the counters enter the readings unless nominal reads none (the run's clock tracks)
+        self.clocked = run.receive != "nominal" and (
+            run.clock == "estimate" or bool(run.drifts.any())
+        )
         N = net.scenario.N
         self.index = np.full((N + 1, K + 1), NO_INDEX, dtype=np.int64)
         self.early = np.zeros((N + 1, K + 1), dtype=np.int64)
