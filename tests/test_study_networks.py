@@ -242,7 +242,10 @@ def test_a_route_change_case_is_re_planned_in_the_reference_engine() -> None:
 
     params = {"route_change": 4, "horizons": "adaptive"}
     sc = build_case_scenario(params, paper_example(), steps=200)
-    assert all(ch.changes == ((100, e.delay + 4),) for e, ch in zip(sc.edges, edge_channels(sc)))
+    assert all(
+        ch.changes == ((100, e.delay + 4),)
+        for e, ch in zip(sc.edges, edge_channels(sc), strict=True)
+    )
     res = simulate(sc)
     rows = run_case(
         CaseTask("c", 0, params, ("exact",), ("state",), "batched", base=paper_example(), steps=200)
