@@ -35,7 +35,8 @@ reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)
 
 # The shipped studies on an embedded Dask cluster (about six minutes on 2 cores: the three
-# paper studies, then the robustness studies over real networks, docs/networks.md); reruns
+# paper studies, then the robustness studies over real networks, docs/networks.md; and about
+# as long again for net_clock_estimate, 198 runs of 11,000 steps); reruns
 # skip the cases already done. `make reproduce` afterwards links them from out/index.html.
 STUDIES := delay_scale beta_range monte_carlo \
            net_jitter net_loss net_burst net_mismatch net_clock net_tradeoff \
