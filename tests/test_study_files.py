@@ -350,6 +350,11 @@ AXES = {
     "clock_offset_2": [0, 3],
     "receive": ["playout", "nominal"],
     "network_seed": [0, 7],
+    "clock": ["trusted", "estimate"],
+    "clock_drift": [0.0, 20000.0],
+    "horizons": ["fixed", "adaptive"],
+    "route_change": [0, 3],
+    "route_change_step": [5, 10],
 }
 #: the partner a parameter needs in every case (a grid of one value)
 PARTNER = {

@@ -177,6 +177,8 @@ def format_text(session, scenario) -> str:
         if values.size > 1:  # the network added jitter on this edge: its distribution
             dist = ", ".join(f"{v} x{c}" for v, c in zip(values, counts, strict=True))
             lines.append(f"  {j}->{i} realized delays (steps x messages): {dist}")
+    for n, text in enumerate(_learned_bounds(scenario, live.message_delay).values()):
+        lines.append(f"  {'bounds learned' if n == 0 else '':<20} {text}")
     lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
     if lat.size:
         p50, p99 = np.quantile(lat, [0.5, 0.99])
@@ -208,12 +210,26 @@ def format_text(session, scenario) -> str:
     return "\n".join(lines)
 
 
+def _learned_bounds(scenario, message_delay) -> dict:
+    """Per edge outside its bound on the live realization: the sentence of the bound that
+    would have covered it (docs/networks.md#bounds-learned-from-a-run)."""
+    from predsync.scenario.channels import edge_channels
+    from predsync.simulation.realization import realization_from_delays
+    from predsync.simulation.selection import bound_suggestions
+
+    real = realization_from_delays(scenario, message_delay, source="live")
+    return {e: text for e, (_, _, text) in bound_suggestions(real, edge_channels(scenario)).items()}
+
+
 def summary(session) -> dict:
     """The JSON summary: ``SimulationResult.summary()`` plus a ``live`` section."""
     import numpy as np
 
     live = session.live
     s = live.result.summary()
+    learned = _learned_bounds(live.result.scenario, live.message_delay)
+    if learned:  # docs/networks.md#bounds-learned-from-a-run
+        s["bound_suggestions"] = list(learned.values())
     lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
     s["live"] = {
         "processes": session.processes,
