@@ -341,7 +341,7 @@ def test_the_older_constructors_go_through_from_control():
         (dict(dt=0.02), "agents[1] (a): dt = 0.1 s differs from dt = 0.02 s of the dt argument"),
         (dict(mixed=True), "agents[2] (b): dt = 0.05 s differs from dt = 0.1 s of agents[1] (a)"),
         (dict(cont=True), "needs a sampling period: pass dt="),
-        (dict(delay_unit="s", unspecified=True), "graph: edge L -> a: delay: a delay in seconds"),
+        (dict(delay_unit="s", unspecified=True), "graph[L -> a].delay_s: a delay in seconds needs"),
         (dict(delay_unit="ms"), 'delay_unit: expected "steps" or "s"'),
         (dict(gain_convention="matlab"), 'gain_convention: expected "predsync" or "control"'),
         (dict(into_leader=True), "graph: edge a -> L goes into the leader 'L'"),

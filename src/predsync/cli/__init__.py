@@ -96,6 +96,12 @@ def _error(msg: str) -> int:
     return 2
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line on stderr, ``predsync: warning: ...`` (no source location)."""
+    text = " ".join(str(message).split())
+    print(f"predsync: warning: {text}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``predsync`` command."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -111,6 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             # predsync checks every number it reports (non-finite runs stop with one line)
             if not debug:
                 warnings.simplefilter("ignore", RuntimeWarning)
+                warnings.showwarning = _warning_line
             return int(args.handler(args) or 0)
     except PredsyncError as exc:
         return _error(str(exc))

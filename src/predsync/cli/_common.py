@@ -27,6 +27,8 @@ __all__ = [
     "memory_size",
     "add_max_memory",
     "positive_int",
+    "steps_or_time",
+    "resolve_steps",
     "print_json",
     "output_paths",
     "require_out_dir",
@@ -50,6 +52,54 @@ def positive_int(name: str):
 
     parse.__name__ = name
     return parse
+
+
+def steps_or_time(name: str):
+    """An argparse ``type=`` for a number of steps (an integer >= 1) or a time with its unit
+    (``30s``, ``500ms``; converted once the scenario's ``dt`` is known, :func:`resolve_steps`).
+    """
+    steps = positive_int(name)
+
+    def parse(text: str) -> int | str:
+        if text.strip().lstrip("+").isdigit() or text.strip().startswith("-"):
+            return steps(text)
+        from predsync.core.errors import ScenarioError
+        from predsync.scenario.timebase import parse_seconds
+
+        try:
+            parse_seconds(text, name)
+        except ScenarioError:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer >= 1 or a time with its unit (30s, 500ms), got {text!r}"
+            ) from None
+        return text
+
+    parse.__name__ = name
+    return parse
+
+
+def resolve_steps(steps: int | str | None, duration: str | None, dt: float | None) -> int | None:
+    """The run's ``K`` of ``--steps`` (steps, or a time) and ``--duration`` (a time), given the
+    scenario's ``dt``; ``None``: neither given. Refused in one line naming the option.
+
+    Examples
+    --------
+    >>> resolve_steps(40, None, None), resolve_steps("2s", None, 0.05)
+    (40, 40)
+    >>> resolve_steps(None, "30s", None)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.PredsyncError: --duration: a duration in seconds needs the sampling ...
+    """
+    from predsync.scenario.timebase import duration_steps
+
+    if steps is not None and duration is not None:
+        raise PredsyncError("--duration: expected --steps or --duration, got both")
+    if duration is not None:
+        return duration_steps(duration, dt, "--duration", error=PredsyncError)
+    if isinstance(steps, str):
+        return duration_steps(steps, dt, "--steps", error=PredsyncError)
+    return steps
 
 
 def float_at_least(name: str, lo: float):

@@ -1,13 +1,13 @@
-"""``predsync analyze SCENARIO [--json] [--make-acyclic [--out FILE]]``: everything before k = 0.
+"""``predsync analyze SCENARIO [--json] [--strict] [--make-acyclic [--out FILE]]``.
 
-Reads a scenario file, checks Assumptions 1-3 and Lemma 2, designs the gains that are
-not given, and reports the graph numbers of Definition 1, Lemma 1 and Table 1 -- under a
-real network (docs/networks.md) computed with the design bounds ``tau_bar``, with the
-channels, the steady-phase load of the loss-tolerant shift register and which guarantee
-the design gives. ``--make-acyclic`` keeps an acyclic subgraph of a cyclic scenario
-(every agent still reachable from node 0), says which edges it dropped and why, writes
-the new scenario file and analyzes it; without it a cyclic graph is refused. Nothing is
-written unless the whole analysis succeeds.
+Composes :func:`predsync.report.analysis.analyze` (everything before k = 0: Assumptions 1-3,
+Lemma 2, the well-posedness of every agent, the graph numbers of Definition 1, Lemma 1 and
+Table 1, the network's guarantee) and prints its report. ``SCENARIO`` is a TOML file, or
+``paper-example`` for the built-in Section 6.1 example when no such file exists.
+``--make-acyclic`` keeps an acyclic subgraph of a cyclic scenario (every agent still
+reachable from node 0), says which edges it dropped and why, writes the new scenario file and
+analyzes it; without it a cyclic graph is refused. Nothing is written unless the whole
+analysis succeeds.
 """
 
 from __future__ import annotations
@@ -16,25 +16,41 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from predsync.cli._common import output_paths, print_json, with_source, write_atomic
 from predsync.core.errors import PredsyncError
 
-__all__ = ["add_parser", "run", "analyze_scenario", "format_report"]
+__all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from predsync.core.vocabulary import GAIN_CONVENTIONS
+
     p = sub.add_parser(
         "analyze",
         help="check a scenario and report horizons, T_i, windows, loads, beta, rho and gains",
         description=(
-            "Check a scenario (Assumptions 1-3, Lemma 2), design the gains that are not "
-            "given, and report the network numbers of Definition 1, Lemma 1 and Table 1."
+            "Check a scenario (Assumptions 1-3, Lemma 2, well-posedness), design the gains "
+            "that are not given, and report the network numbers of Definition 1, Lemma 1 and "
+            "Table 1."
         ),
     )
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML, version 1)")
+    p.add_argument(
+        "scenario", metavar="SCENARIO", help="scenario file (TOML, version 1), or 'paper-example'"
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse an ill-posed problem (ill-conditioned regulator equations, a transmission "
+        "zero at an exosystem eigenvalue) instead of warning",
+    )
+    p.add_argument(
+        "--gain-convention",
+        choices=GAIN_CONVENTIONS,
+        default="predsync",
+        help="the sign K is printed in: predsync (the paper's u = K x, default) or control "
+        "(python-control's u = -K x, as control.dlqr returns it)",
+    )
     p.add_argument(
         "--make-acyclic",
         action="store_true",
@@ -50,508 +66,71 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=run)
 
 
-def _check_agents(sc) -> list[dict]:
-    """Per-agent Assumption 2 results (PBH), recorded before the design may refuse."""
-    from predsync.theory.design import is_detectable, is_stabilizable
-
-    return [
-        {
-            "agent": i,
-            "stabilizable": bool(is_stabilizable(ag.A, ag.B)),
-            "detectable": bool(is_detectable(ag.C, ag.A)),
-        }
-        for i, ag in enumerate(sc.agents, 1)
-    ]
-
-
-def _paths_reach_last_agent(delays: dict, N: int) -> bool:
-    """Whether every node's every path extends to agent N (Definition 1 applies as written)."""
-    out: dict[int, set[int]] = {}
-    for j, i in delays:
-        out.setdefault(j, set()).add(i)
-    # every sink must be agent N: then every maximal path ends at N
-    return all(n == N or out.get(n) for n in range(N + 1))
-
-
-def _clean(x: float) -> float:
-    return 0.0 if abs(x) < 1e-12 else float(x)
-
-
-def analyze_scenario(sc, *, source: str | None = None) -> dict[str, Any]:
-    """Everything ``predsync analyze`` reports, as plain JSON-able data.
-
-    Raises :class:`~predsync.core.errors.ScenarioError` for a cyclic graph and
-    :class:`~predsync.core.errors.DesignError` when an assumption fails.
-
-    Examples
-    --------
-    >>> from predsync.scenario.builtin import paper_example
-    >>> rep = analyze_scenario(paper_example())
-    >>> rep["w"], rep["T"]
-    ({'1': 21, '2': 9, '3': 11, '4': 0}, {'1': 4, '2': 10, '3': 15, '4': 27})
-    >>> rep["comm_load"]["C_max"], rep["beta"], round(rep["rho"], 12)
-    (114, 0.25, 0.75)
-    """
-    from predsync.scenario.checks import validate
-    from predsync.theory.analysis import longest_path_edges, scenario_analysis
-    from predsync.theory.design import choose_beta, design
-
-    sc = validate(sc)
-    delays = sc.delays()
-    net = scenario_analysis(sc)
-    checks = _check_agents(sc)
-    des = design(sc)
-    agents = [str(i) for i in range(1, sc.N + 1)]
-    load = net.load
-    bounds = net.bounds or delays
-    tau_max = max(bounds.values())
-    rng = des.beta_range
-    return {
-        "scenario": sc.name,
-        "source": source,
-        "N": sc.N,
-        "q": sc.q,
-        "p": sc.p,
-        "steps": sc.steps,
-        "edges": [f"{e.source}->{e.target}" for e in sc.edges],
-        "delays": {f"{j}->{i}": tau for (j, i), tau in sorted(delays.items())},
-        "weights": {f"{j}->{i}": a for (j, i), a in sorted(sc.weights().items())},
-        "order": net.order,
-        "layers": {str(n): lay for n, lay in net.layer.items()},
-        "w": {a: net.w[int(a)] for a in agents},
-        "T": {a: net.T[int(a)] for a in agents},
-        "H": {str(n): h for n, h in net.H.items()},
-        "windows": {f"{j}->{i}": s for (j, i), s in net.windows.items()},
-        "bounds": {f"{j}->{i}": tb for (j, i), tb in sorted(bounds.items())},
-        "network": network_report(sc),
-        "in_degree": {a: net.in_degree[int(a)] for a in agents},
-        "weighted_in_degree": {a: float(d) for a, d in zip(agents, des.in_degree, strict=True)},
-        "comm_load": {
-            "full_window_arrays": load["full_window_arrays"],
-            "C_max": load["C_max"],
-            "C_bound": load["C_bound"],
-            "shift_register": load["shift_register"],
-            "tau_max": tau_max,
-            "L_max": longest_path_edges(bounds),
-            "received": {str(n): v for n, v in load["received"].items()},
-            "sent": {str(n): v for n, v in load["sent"].items()},
-        },
-        "beta": des.beta,
-        "beta_given": des.beta_given,
-        "beta_best": choose_beta(des.in_degree),
-        # rho(S) = 1 up to rounding puts the lower end at about -1e-17: show it as 0
-        "beta_range": None if rng is None else [_clean(rng[0]), _clean(rng[1])],
-        "rho_S": des.rho_S,
-        "rho_coupling": des.rho_coupling,
-        "rho": des.rho,
-        "controller": sc.protocol.controller,
-        "gain_method": sc.protocol.gain_method,
-        "gains": {
-            a: {
-                "K": ad.K.tolist(),
-                "K_xi": ad.K_xi.tolist(),
-                "L": ad.L.tolist(),
-                "K_given": ad.K_given,
-                "L_given": ad.L_given,
-            }
-            for a, ad in zip(agents, des.agents, strict=True)
-        },
-        "time": _time_report(sc),
-        "checks": {
-            "dag": True,
-            "every_path_reaches_agent_N": _paths_reach_last_agent(delays, sc.N),
-            "agents": {
-                str(c["agent"]): {
-                    "stabilizable": c["stabilizable"],
-                    "detectable": c["detectable"],
-                    "regulator_residual": ad.regulator_residual,
-                    "rho_A_plus_BK": ad.rho_closed_loop,
-                    "rho_A_minus_LC": ad.rho_observer,
-                }
-                for c, ad in zip(checks, des.agents, strict=True)
-            },
-            "lemma2": des.rho < 1.0,
-        },
-    }
-
-
-def network_report(sc) -> dict[str, Any]:
-    """The channels and the guarantee the design gives (docs/networks.md), as data.
-
-    Per edge: the resolved channel keys, ``tau_bar`` and ``losses_tolerated`` (consecutive
-    lost messages after which the freshest one is still within the bound; ``None``: not
-    even without losses). ``guarantee``: one line.
-
-    Examples
-    --------
-    >>> from dataclasses import replace
-    >>> from predsync.scenario.channels import Channel, Network
-    >>> from predsync.scenario.builtin import paper_example
-    >>> net = Network(defaults=Channel(jitter=2, loss=0.1, margin=1))
-    >>> sc = replace(paper_example(), network=net)
-    >>> rep = network_report(sc)
-    >>> rep["edges"]["0->1"]["bound"], rep["edges"]["0->1"]["losses_tolerated"]
-    (7, 1)
-    >>> print(rep["guarantee"])  # doctest: +NORMALIZE_WHITESPACE
-    exact from T_i(tau_bar) whenever no edge loses more than 1 message in a row (loss 0.1 per
-    message on 7 edges)
-    """
-    from predsync.scenario.channels import clock_offsets, edge_channels, is_ideal
-
-    chans = edge_channels(sc)
-    offsets = clock_offsets(sc)
-    edges = {}
-    for e, ch in zip(sc.edges, chans, strict=True):
-        edges[f"{e.source}->{e.target}"] = {
-            "delay": ch.delay,
-            "jitter": ch.jitter,
-            "loss": ch.loss,
-            "burst": None if ch.burst is None else [ch.burst.p_good_to_bad, ch.burst.p_bad_to_good],
-            "true_delay": ch.true_delay,
-            "margin": ch.margin,
-            "bound": ch.bound,
-            "losses_tolerated": ch.losses_tolerated,
-        }
-    pr = sc.protocol
-    out: dict[str, Any] = {
-        "seed": 0 if sc.network is None else sc.network.seed,
-        "receive": pr.receive,
-        "send": pr.send,
-        "ideal": is_ideal(sc),
-        "clock_offsets": {str(i): int(c) for i, c in enumerate(offsets) if c},
-        "edges": edges,
-    }
-    lossy = [lb for lb, ch in zip(edges, chans, strict=True) if ch.loss > 0 or ch.burst]
-    late = [lb for lb, ch in zip(edges, chans, strict=True) if ch.losses_tolerated is None]
-    if out["ideal"]:
-        text = "the paper's network: exact from T_i (Lemma 1)"
-    elif pr.receive == "nominal":
-        text = "none: receive nominal reads every message as tau old"
-    elif offsets.any():
-        text = "none: clock offsets bias the ages the agents compute"
-    elif late:
-        lb = late[0]
-        ch = chans[list(edges).index(lb)]
-        text = (
-            f"none on {len(late)} edge{'s' if len(late) > 1 else ''}: {lb} has "
-            f"{'true_delay' if ch.true_delay is not None else 'delay'} + jitter = "
-            f"{ch.base + ch.jitter} > tau_bar = {ch.bound}"
-        )
-    elif lossy:
-        tols = [chans[list(edges).index(lb)].losses_tolerated for lb in lossy]
-        tol = min(t for t in tols if t is not None)  # all of them: no edge is late here
-        losses = sorted({chans[list(edges).index(lb)].loss for lb in lossy})
-        what = ", ".join(f"{p:g}" for p in losses)
-        burst = any(chans[list(edges).index(lb)].burst for lb in lossy)
-        how = f"loss {what} per message on {len(lossy)} edges{', bursts' if burst else ''}"
-        if tol == 0:
-            text = (
-                f"exact from T_i(tau_bar) while no message is lost ({how}): a bound of delay + "
-                "jitter tolerates no loss; margin = L tolerates L in a row"
-            )
-        else:
-            text = (
-                f"exact from T_i(tau_bar) whenever no edge loses more than {tol} message"
-                f"{'s' if tol != 1 else ''} in a row ({how})"
-            )
-    else:
-        text = "exact from T_i(tau_bar) on every realization (no loss, jitter within the bound)"
-    out["guarantee"] = text
-    return out
-
-
-def _time_report(sc) -> dict[str, Any]:
-    """``dt``, the delays in seconds, the continuous models and their discretizations, and
-    the agents' own reference maps ``F_i`` (docs/time.md)."""
-    dt = sc.dt
-    exo = sc.exosystem
-    return {
-        "dt": dt,
-        "delays_s": None
-        if dt is None
-        else {f"{e.source}->{e.target}": e.delay * dt for e in sc.edges},
-        "exosystem": None
-        if exo.S_c is None
-        else {"S_c": exo.S_c.tolist(), "S": exo.S.tolist(), "method": "expm(S_c dt)"},
-        "agents": {
-            str(i): {
-                "A_c": ag.A_c.tolist(),
-                "B_c": ag.B_c.tolist(),
-                "A": ag.A.tolist(),
-                "B": ag.B.tolist(),
-                "method": "zero-order hold",
-            }
-            for i, ag in enumerate(sc.agents, 1)
-            if ag.A_c is not None
-        },
-        "reference_maps": {
-            str(i): ag.F.tolist() for i, ag in enumerate(sc.agents, 1) if ag.F is not None
-        },
-        "names": {str(i): ag.name for i, ag in enumerate(sc.agents, 1) if ag.name is not None},
-    }
-
-
-def _time_lines(rep: dict[str, Any]) -> list[str]:
-    t = rep.get("time") or {}
-    if t.get("dt") is None and not t.get("reference_maps"):
-        return []
-    out = []
-    if t.get("dt") is not None:
-        dt = t["dt"]
-        out.append("Time (docs/time.md)")
-        out.append(
-            f"  dt = {dt:g} s: K = {rep['steps']} steps = {rep['steps'] * dt:.6g} s; "
-            f"every prediction exact from t = {max(rep['T'].values()) * dt:.6g} s"
-        )
-        if t["exosystem"] is not None:
-            out.append("  exosystem: given in continuous time, discretized S = expm(S_c dt):")
-            out.extend(_mat_lines("S_c", t["exosystem"]["S_c"]))
-            out.extend(_mat_lines("S", t["exosystem"]["S"]))
-        names = t.get("names", {})
-        for a, m in t["agents"].items():
-            label = f" ({names[a]})" if a in names else ""
-            out.append(
-                f"  agent {a}{label}: given in continuous time, discretized by zero-order hold "
-                "(A = expm(A_c dt), B = int_0^dt expm(A_c s) ds B_c):"
-            )
-            for key in ("A_c", "B_c", "A", "B"):
-                out.extend(_mat_lines(key, m[key]))
-        if t["exosystem"] is not None or t["agents"]:
-            out.append("  every check and design below runs on the discretized models (A, B, S)")
-    if t.get("reference_maps"):
-        out.append("  own reference maps (e_i = C_i x_i + F_i v; the others use exosystem.F):")
-        for a, F in t["reference_maps"].items():
-            out.append(f"    F_{a} = {_mat(F)}")
-    out.append("")
-    return out
-
-
-def _mat_lines(name: str, M) -> list[str]:
-    """``    name = [...]`` on one line, or one row per line when that is too long to read."""
-    one = f"    {name:<3} = {_mat(M)}"
-    if len(one) <= 100:
-        return [one]
-    rows = [_mat([r]) for r in np.atleast_2d(np.asarray(M, dtype=float))]
-    pad = " " * (8 + max(3, len(name)))
-    return (
-        [f"    {name:<3} = [{rows[0]},"]
-        + [f"{pad}{r}," for r in rows[1:-1]]
-        + [f"{pad}{rows[-1]}]"]
-    )
-
-
-def _num(x: float) -> str:
-    if x == 0:
-        return "0"
-    if abs(x) >= 1e4 or abs(x) < 1e-4:
-        return f"{x:.4e}"
-    return f"{x:.4f}"
-
-
-def _mat(M) -> str:
-    M = np.atleast_2d(np.asarray(M, dtype=float))
-    rows = ["[" + ", ".join(_num(x) for x in r) + "]" for r in M]
-    return rows[0] if len(rows) == 1 else "[" + ", ".join(rows) + "]"
-
-
-def format_report(rep: dict[str, Any]) -> str:
-    """The text report of :func:`analyze_scenario` output."""
-    out: list[str] = []
-    add = out.append
-    N = rep["N"]
-    src = f" ({rep['source']})" if rep.get("source") else ""
-    add(f"scenario {rep['scenario']!r}{src}")
-    add(
-        f"  N = {N} agents, q = {rep['q']}, p = {rep['p']}, |E| = {len(rep['edges'])} edges, "
-        f"K = {rep['steps']} steps; node 0 is the exosystem, agents are 1..{N}"
-    )
-    add("")
-    out.extend(_time_lines(rep))
-    add("Graph (Assumption 1: a DAG)")
-    add("  topological order: " + " ".join(str(n) for n in rep["order"]))
-    by_layer: dict[int, list[str]] = {}
-    for n, lay in rep["layers"].items():
-        by_layer.setdefault(lay, []).append(n)
-    add("  layers: " + "; ".join(f"{k}: {' '.join(v)}" for k, v in sorted(by_layer.items())))
-    add("")
-    nw = rep.get("network") or {"ideal": True}
-    if not nw["ideal"]:
-        add("Network (docs/networks.md): channels, design bounds tau_bar, guarantee")
-        add(f"  receive {nw['receive']}, send {nw['send']}, seed {nw['seed']}")
-        add(
-            "  edge       delay  jitter  loss   burst        true_delay  margin  tau_bar  tolerates"
-        )
-        for lb, ch in nw["edges"].items():
-            j, i = lb.split("->")
-            burst = "-" if ch["burst"] is None else f"{ch['burst'][0]:g}/{ch['burst'][1]:g}"
-            td = "-" if ch["true_delay"] is None else ch["true_delay"]
-            tol = ch["losses_tolerated"]
-            tol = "beyond" if tol is None else f"{tol} lost"
-            add(
-                f"  {j + ' -> ' + i:<9}  {ch['delay']:>5}  {ch['jitter']:>6}  {ch['loss']:<5g}  "
-                f"{burst:<11}  {td!s:>10}  {ch['margin']:>6}  {ch['bound']:>7}  {tol:>9}"
-            )
-        if nw["clock_offsets"]:
-            add(
-                "  clock offsets: "
-                + ", ".join(f"{a}: {c:+d}" for a, c in nw["clock_offsets"].items())
-            )
-        add(f"  guarantee: {nw['guarantee']}")
-        add("")
-    add("Horizons and exactness (Definition 1 on a general DAG, Lemma 1)")
-    tau = "tau_bar" if not nw["ideal"] else "delays"
-    add(f"  w_i = max over paths from i of (sum of {tau} - number of edges); T_i = max over")
-    add(f"  paths 0 -> i of the sum of {tau}; H_i = w_i + 1 = prediction length sent by i")
-    add("  node  layer  d_i^-  d_i(weighted)   w_i   T_i   H_i")
-    for n in [str(n) for n in range(N + 1)]:
-        if n == "0":
-            lay, h = rep["layers"][n], rep["H"][n]
-            add(f"  {n:>4}  {lay:>5}  {0:>5}  {'-':>13}  {'-':>4}  {0:>4}  {h:>4}")
-            continue
-        add(
-            f"  {n:>4}  {rep['layers'][n]:>5}  {rep['in_degree'][n]:>5}  "
-            f"{rep['weighted_in_degree'][n]:>13g}  {rep['w'][n]:>4}  {rep['T'][n]:>4}  "
-            f"{rep['H'][n]:>4}"
-        )
-    t_max = max(rep["T"].values())
-    add(f"  every prediction is exact from k = max T_i = {t_max}")
-    add("")
-    add("Windows per edge: P_{j,i} = {0..w_i} (eq. (15))")
-    bnd = rep.get("bounds") or rep["delays"]
-    secs = (rep.get("time") or {}).get("delays_s")
-    head = "  edge       tau" + ("  (s)     " if secs is not None else "")
-    if nw["ideal"]:
-        add(head + "  weight  window")
-    else:
-        add(head + "  tau_bar  weight  window   message: Z_j(s, h), h = tau..tau_bar + w_i")
-    for e, s in rep["windows"].items():
-        j, i = e.split("->")
-        lbl = f"{j} -> {i}"
-        tau, a = rep["delays"][e], rep["weights"][e]
-        n = bnd[e] - tau + s + 1
-        arrays = f"{n} array{'s' if n > 1 else ''}"
-        sec = "" if secs is None else f"  {secs[e]:<8.4g}"
-        if nw["ideal"]:
-            add(f"  {lbl:<9}  {tau:>3}{sec}  {a:>6g}  {{0..{s}}}  ({arrays})")
-        else:
-            win = f"{{0..{s}}}"
-            add(
-                f"  {lbl:<9}  {tau:>3}{sec}  {bnd[e]:>7}  {a:>6g}  {win:<8} "
-                f"({arrays}, h = {tau}..{bnd[e] + s})"
-            )
-    add("")
-    cl = rep["comm_load"]
-    add(f"Communication load (Table 1): q-dimensional arrays per step (q = {rep['q']})")
-    add("  node  received  sent")
-    for n in [str(n) for n in range(N + 1)]:
-        add(f"  {n:>4}  {cl['received'][n]:>8}  {cl['sent'][n]:>4}")
-    add(f"  full-window arrays per step:          {cl['full_window_arrays']}")
-    if nw["ideal"]:
-        add(f"  C_max = q sum_i d_i^- (w_i + 1):      {cl['C_max']} scalars per step")
-    else:
-        add(f"  C_max = q sum_(j,i) (tau_bar - tau + w_i + 1): {cl['C_max']} scalars per step")
-    add(
-        f"  C_bound = q |E| (1 + (tau_max - 1) L_max): {cl['C_bound']} "
-        f"(tau_max = {cl['tau_max']}, L_max = {cl['L_max']})"
-    )
-    if nw["ideal"]:
-        add(f"  shift register after T_i (q |E|):     {cl['shift_register']} scalars per step")
-    else:
-        add(
-            f"  shift register after T_i, tau_bar - tau + 1 entries per edge (send = shift): "
-            f"{cl['shift_register']} scalars per step"
-        )
-    add("")
-    add("Distributed observer (Lemma 2)")
-    wid = ", ".join(f"{a}: {d:g}" for a, d in rep["weighted_in_degree"].items())
-    add(f"  weighted in-degrees d_i = sum_j a_ij: {wid}")
-    given = "given" if rep["beta_given"] else "chosen: 2 / (d_min + d_max)"
-    add(f"  beta = {rep['beta']:g} ({given})")
-    rng = rep["beta_range"]
-    from predsync.theory.design import format_interval
-
-    rng_txt = "empty" if rng is None else format_interval(rng[0], rng[1], digits=6)
-    add(f"  admissible beta: {rng_txt}; best beta = 2 / (d_min + d_max) = {rep['beta_best']:.6g}")
-    add(
-        f"  rho = rho(S) * rho(I - beta (H + D_0)) = {rep['rho_S']:.6g} * "
-        f"{rep['rho_coupling']:.6g} = {rep['rho']:.6g} < 1"
-    )
-    add("")
-    add(f"Gains (u_i = K_i x_i + K_xi_i xi_i; controller = {rep['controller']!r})")
-    for a, g in rep["gains"].items():
-        ck = rep["checks"]["agents"][a]
-        kg = "given" if g["K_given"] else f"designed ({rep['gain_method']})"
-        lg = "given" if g["L_given"] else f"designed ({rep['gain_method']}, dual)"
-        add(f"  agent {a}: K    = {_mat(g['K'])}  ({kg}; rho(A + B K) = {ck['rho_A_plus_BK']:.4f})")
-        add(f"           K_xi = {_mat(g['K_xi'])}  (U - K X)")
-        add(f"           L    = {_mat(g['L'])}  ({lg}; rho(A - L C) = {ck['rho_A_minus_LC']:.4f})")
-    add("")
-    add("Assumption checks")
-    add("  Assumption 1 (DAG): ok")
-    ags = rep["checks"]["agents"]
-    ok2 = all(c["stabilizable"] and c["detectable"] for c in ags.values())
-    add(f"  Assumption 2 ((A_i, B_i) stabilizable, (C_i, A_i) detectable; PBH): "
-        f"{'ok' if ok2 else 'FAILED'} for agents 1..{N}")  # fmt: skip
-    res = max(c["regulator_residual"] for c in ags.values())
-    add(f"  Assumption 3 (regulator equations X S = A X + B U, 0 = C X + F): ok, unique "
-        f"solutions, max residual {res:.2e}")  # fmt: skip
-    add(f"  Lemma 2 (rho < 1): ok, rho = {rep['rho']:.6g}")
-    reach = rep["checks"]["every_path_reaches_agent_N"]
-    add(
-        "  Definition 1 as written (every path extends to agent N): "
-        + (
-            "yes, w_i = w_{i,N}"
-            if reach
-            else "no; w_i uses the general-DAG form (docs/theory.md#horizon)"
-        )
-    )
-    return "\n".join(out)
-
-
 def _default_out(path: Path) -> Path:
     return path.with_name(f"{path.stem}.acyclic.toml")
 
 
 def run(args: argparse.Namespace) -> int:
-    from predsync.scenario.checks import make_acyclic
+    import warnings
+
+    from predsync.theory.wellposed import IllPosedWarning
+
+    with warnings.catch_warnings():  # the report prints them (WARNING lines, "warnings")
+        warnings.simplefilter("ignore", IllPosedWarning)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from predsync.cli.run import BUILTIN, load
+    from predsync.report.analysis import analyze
+    from predsync.scenario.checks import edge_text, make_acyclic
     from predsync.scenario.files import dump_scenario, load_scenario
 
     if args.out is not None and not args.make_acyclic:
         raise PredsyncError("--out: only used with --make-acyclic")
     src = Path(args.scenario)
+    builtin = args.scenario in BUILTIN and not src.exists()
+    if builtin and args.make_acyclic:
+        raise PredsyncError(f"--make-acyclic: {args.scenario} is acyclic (a built-in scenario)")
     if args.make_acyclic:
         out = Path(args.out) if args.out is not None else _default_out(src)
         output_paths({"--out": out}, {"the scenario file": src})
-    sc = load_scenario(src, allow_cycles=args.make_acyclic)
+    sc = load(args.scenario) if builtin else load_scenario(src, allow_cycles=args.make_acyclic)
     acyclic: dict[str, Any] | None = None
     if args.make_acyclic:
         sc, dropped = make_acyclic(sc)
         acyclic = {
             "written": str(out),
-            "dropped": [{"edge": f"{j}->{i}", "reason": why} for (j, i), why in dropped],
+            "dropped": [
+                {"edge": f"{j}->{i}", "labels": edge_text(sc, j, i), "reason": why}
+                for (j, i), why in dropped
+            ],
         }
         note = f"acyclic subgraph of {src} (predsync analyze --make-acyclic); dropped edges:\n" + (
-            "\n".join(f"  {d['edge']}: {d['reason']}" for d in acyclic["dropped"]) or "  none"
+            "\n".join(f"  {d['labels']}: {d['reason']}" for d in acyclic["dropped"]) or "  none"
         )
         text = dump_scenario(sc, comment=note)
         source = str(out)
     else:
-        source = str(src)
+        source = args.scenario if builtin else str(src)
     with with_source(source):  # design errors start with the file name, like load errors
-        rep = analyze_scenario(sc, source=source)  # raises before anything is written
+        rep = analyze(  # raises before anything is written
+            sc, source=None if builtin else source, strict=args.strict,
+            gain_convention=args.gain_convention,
+        )  # fmt: skip
+    data = rep.data
     if acyclic is not None:
         write_atomic(out, text)
-        rep["make_acyclic"] = acyclic
+        data["make_acyclic"] = acyclic
     if args.json:
-        print_json(rep)
+        print_json(data)
         return 0
     if acyclic is not None:
         n = len(acyclic["dropped"])
         print(f"--make-acyclic: dropped {n} edge{'s' if n != 1 else ''} of {src}")
         for d in acyclic["dropped"]:
-            j, i = d["edge"].split("->")
-            print(f"  {j} -> {i}: {d['reason']}")
+            print(f"  {d['labels']}: {d['reason']}")
         print(f"wrote {out}")
         print("")
-    print(format_report(rep))
+    print(rep.text())
     return 0

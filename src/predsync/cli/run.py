@@ -39,7 +39,7 @@ BUILTIN = ("paper-example",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from predsync.cli._common import add_max_memory, positive_int
+    from predsync.cli._common import add_max_memory, positive_int, steps_or_time
 
     p = sub.add_parser(
         "run",
@@ -64,7 +64,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="state or output feedback (default: the scenario's protocol.controller)",
     )
     p.add_argument(
-        "--steps", type=positive_int("--steps"), default=None, help="K (default: the scenario's)"
+        "--steps",
+        type=steps_or_time("--steps"),
+        default=None,
+        help="K (default: the scenario's); or a time with its unit, 30s, 500ms (needs dt)",
+    )
+    p.add_argument(
+        "--duration",
+        default=None,
+        metavar="TIME",
+        help="the run's length in seconds instead of --steps: 30s, 500ms, 2min (needs dt; "
+        "K = duration / dt, rounded up)",
+    )
+    p.add_argument(
+        "--settle-tol",
+        default=None,
+        metavar="TOL",
+        help="the settling tolerance: |e| < TOL from k on (default 1e-3), or a percentage of "
+        "the peak |e| (2%%)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse an ill-posed problem (ill-conditioned regulator equations, a transmission "
+        "zero at an exosystem eigenvalue) instead of warning",
     )
     p.add_argument(
         "--engine",
@@ -114,7 +137,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--delays-csv", metavar="FILE", help="write the run's realization as CSV to FILE"
     )
     p.add_argument(
-        "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
+        "--out",
+        metavar="FILE",
+        help="write the run as netCDF to FILE (.nc added when FILE has no suffix) and the "
+        "outputs as CSV beside it (FILE with .csv)",
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
     p.add_argument(
@@ -231,11 +257,25 @@ def format_text(
     with ``verbose``). ``chosen_record``: the user chose what to record (``--record``), so a
     partial record is named.
     """
+    from predsync.simulation.results import settle_text
+
     settle = s["settling_step"]
     dt = s.get("dt")
     when = "never" if settle is None else str(settle)
     if settle is not None and dt is not None:
         when += f" (t = {settle * dt:.4g} s)"
+    fine = s.get("intersample")
+    if fine and settle is not None and s.get("settled_between_samples") is False:
+        when += (
+            f", at the samples only: between them max |e(t)| = "
+            f"{fine['steady_abs_e_between']:.3g} over the last period"
+        )
+    elif settle is not None and s.get("warnings") and not fine:
+        when += " at the samples (--intersample M: between them)"
+    spec = s.get("settle_tol_spec", 1e-3)
+    tol = settle_text(spec) if not isinstance(spec, str) else f"{s['settle_tol']:.3g}"
+    label = f"|e| < {tol}" + (f" ({spec} of peak)" if isinstance(spec, str) else "") + " from k ="
+    ise_s = "" if s.get("ise_s") is None else f"  ({s['ise_s']:.6g} s: dt * ISE)"
     span = f"K = {s['steps']}" + (
         "" if dt is None else f" (dt = {dt:g} s, {s['steps'] * dt:.4g} s)"
     )
@@ -243,14 +283,13 @@ def format_text(
         f"{s['scenario']}: method {s['method']}, {s['controller']} feedback, {span}, "
         f"N = {s['N']}, {s['edges']} edges, beta = {s['beta']:g} (rho = {s['rho']:.4g}), "
         f"engine {s['engine']}",
-        f"  ISE                  {s['ise']:.6g}",
+        f"  ISE                  {s['ise']:.6g}{ise_s}",
         f"  peak |e|             {s['peak_abs_e']:.4g}",
         f"  final |e|            {s['final_abs_e']:.3g}",
-        f"  |e| < 1e-3 from k =  {when}",
+        f"  {label:<21}{when}",
         f"  final |xi - v|       {s['observer_error_final']:.3g}",
     ]
-    fine = s.get("intersample")
-    if fine:
+    if fine and fine.get("agents"):
         lines.append(
             f"  between samples      M = {fine['M']} sub-steps, {fine['agents']} continuous "
             f"agent{'s' if fine['agents'] != 1 else ''}: peak |e(t)| "
@@ -259,6 +298,13 @@ def format_text(
             f"samples| {fine['max_deviation']:.3g} (t = {fine['at_time']:.4g} s); rebuilt "
             f"states meet the samples to {fine['sample_mismatch']:.1g}"
         )
+        lines.append(
+            f"  steady, between      max |e(t)| over the last period (t >= "
+            f"{fine['steady_from']:.4g} s): {fine['steady_abs_e_between']:.3g} between the "
+            f"samples, {fine['steady_abs_e_samples']:.3g} at them"
+        )
+    for w in s.get("warnings", []):
+        lines.append(f"  WARNING              {w}")
     if chosen_record and sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
         lines.append(f"  recorded             {', '.join(s['recorded'])}")
     lines.extend(_network_lines(s))
@@ -278,15 +324,34 @@ def _record_default(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import warnings
+
+    from predsync.theory.wellposed import IllPosedWarning
+
+    with warnings.catch_warnings():  # the summary prints them (WARNING lines, "warnings")
+        warnings.simplefilter("ignore", IllPosedWarning)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from predsync.cli._common import resolve_steps
     from predsync.core.validation import MAX_STEPS, as_int
     from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run, record_set
+    from predsync.simulation.results import SETTLING_TOL, check_settle_tol
     from predsync.simulation.simulate import simulate
 
     source = args.scenario
     record = record_set(_record_default(args) if args.record is None else args.record)
-    if args.steps is not None:
+    if isinstance(args.steps, int):
         as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
+    settle_tol = (
+        SETTLING_TOL
+        if args.settle_tol is None
+        else check_settle_tol(args.settle_tol, "--settle-tol")
+    )
+    if args.out is not None and not Path(args.out).suffix:
+        args.out = f"{args.out}.nc"  # the help's FILE.nc: a netCDF file is named .nc
     outs: dict[str, str | Path | None] = {
         "--out": args.out,
         "--csv": args.csv,
@@ -302,7 +367,9 @@ def run(args: argparse.Namespace) -> int:
     paths = output_paths(outs, inputs)
     sc = load(source)
     delays_csv = paths.pop("--delays-csv", None)
-    K = sc.steps if args.steps is None else args.steps
+    steps = resolve_steps(args.steps, args.duration, sc.dt)
+    K = sc.steps if steps is None else steps
+    args.steps = K
     realization, receive = None, args.receive
     if args.replay_delays:
         from predsync.simulation.realization import load_realization, recorded_receive
@@ -311,6 +378,7 @@ def run(args: argparse.Namespace) -> int:
             raise PredsyncError("--replay-delays: method delay-free has no channel to replay")
         realization = load_realization(args.replay_delays, sc, K)
         receive = receive or recorded_receive(args.replay_delays)
+    args.settle_tol_value = settle_tol
     if args.method == "all":
         return _run_all(args, sc, source, record, paths, realization, receive, delays_csv)
     with with_source(source):
@@ -336,6 +404,8 @@ def run(args: argparse.Namespace) -> int:
             max_memory=plan.limit,
             intersample=args.intersample,
             certify=True,
+            settle_tol=settle_tol,
+            strict=args.strict,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
@@ -405,6 +475,8 @@ def _run_all(
             max_memory=max(pl.limit for pl in plans),
             intersample=args.intersample,
             certify=True,
+            settle_tol=args.settle_tol_value,
+            strict=args.strict,
         )
     rows = comparison_rows(results)
     files: list[Path] = []

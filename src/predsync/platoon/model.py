@@ -476,6 +476,7 @@ def platoon_toml(spec: PlatoonSpec | None = None, network: V2VNetwork | None = N
         f"# c1 = {spec.speed_amplitude:g} cos({w1:.6g} t), c2 = {spec.speed_amplitude:g} "
         f"cos({w2:.6g} t), g_c = cos({wg:.6g} t) (the gap mode),",
         "# and a constant; F is the leader's position (every car has its own F below)",
+        f'name = "{exo.name}"                  # the leader\'s node of the graph',
         "continuous = true",
         fmt_matrix("S", exo.S_c),
         fmt_matrix("F", exo.F),

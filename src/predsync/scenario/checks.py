@@ -18,7 +18,7 @@ import numpy as np
 
 from predsync.core import validation
 from predsync.core.vocabulary import CONTROLLERS, GAIN_METHODS, RECEIVE, SEND
-from predsync.scenario import channels, timebase
+from predsync.scenario import channels, specs, timebase
 from predsync.scenario.convert import (
     MAX_ABS,
     as_matrix,
@@ -36,7 +36,7 @@ from predsync.scenario.convert import (
 from predsync.scenario.graph import acyclic_subgraph, cycle_message, find_cycle
 from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
 
-__all__ = ["validate", "build_scenario", "make_acyclic"]
+__all__ = ["validate", "build_scenario", "make_acyclic", "edge_text"]
 
 
 def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) -> Agent:
@@ -98,6 +98,10 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) 
             raise fail(f"{where}.{key}: expected {plural(size, 'entry')} ({why}), got {v.shape[0]}")
         vecs[key] = v
     F_i = _reference_map(ag.F, where, p, q)
+    gains = specs.check_gain_spec(getattr(ag, "gains", None), where, n=n, m=m, p=p, dt=dt)
+    plant = specs.check_plant_spec(
+        getattr(ag, "plant", None), f"{where}.plant", n=n, m=m, continuous=ag.A_c is not None
+    )
     return Agent(
         A=A,
         B=B,
@@ -108,6 +112,8 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) 
         F=F_i,
         A_c=ag.A_c,
         B_c=ag.B_c,
+        gains=gains,
+        plant=plant,
         **vecs,
         **_agent_network(ag, where),
     )
@@ -290,11 +296,11 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     if not allow_cycles:
         cyc = find_cycle({(e.source, e.target): e.delay for e in edges})
         if cyc is not None:
-            raise fail(cycle_message(cyc))
+            raise fail(cycle_message(cyc, _labels(exo, agents)))
     out_sc = Scenario(
         name=sc.name,
         steps=steps,
-        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c),
+        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c, name=_exosystem_name(exo)),
         agents=agents,
         edges=edges,
         protocol=protocol,
@@ -303,6 +309,25 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     )
     _validate_network_use(out_sc)
     return out_sc
+
+
+def _exosystem_name(exo: Exosystem) -> str | None:
+    name = getattr(exo, "name", None)
+    if name is not None and not isinstance(name, str):
+        raise fail(f"exosystem.name: expected a string, got {describe(name)}")
+    return name
+
+
+def _labels(exo: Exosystem, agents: Sequence[Agent]) -> dict[int, str]:
+    """``{node: label}`` of the labelled nodes (:meth:`Scenario.labels` before it exists)."""
+    out = {} if getattr(exo, "name", None) is None else {0: str(exo.name)}
+    out.update({i: str(a.name) for i, a in enumerate(agents, 1) if a.name is not None})
+    return out
+
+
+def edge_text(sc: Scenario, j: int, i: int) -> str:
+    """``j -> i`` with the nodes' labels when they have any (:meth:`Scenario.edge_text`)."""
+    return sc.edge_text(j, i)
 
 
 # --------------------------------------------------------------------------- network keys
@@ -423,15 +448,17 @@ def _reference_map(F_i: Any, where: str, p: int, q: int) -> np.ndarray | None:
 
 def build_scenario(
     S, F, v0, agents: Sequence[Agent], edges: Sequence[Edge], *, steps, beta, controller,
-    q_weight, r_weight, gain_method, name, allow_cycles, dt=None, S_c=None,
+    q_weight, r_weight, gain_method, name, allow_cycles, dt=None, S_c=None, network=None,
+    exo_name=None,
 ) -> Scenario:  # fmt: skip
     sc = Scenario(
         name=name,
         steps=steps,
         dt=dt,
-        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c),
+        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c, name=exo_name),
         agents=tuple(agents),
         edges=tuple(edges),
+        network=network,
         protocol=Protocol(
             beta=beta,
             controller=controller,
@@ -472,7 +499,7 @@ def make_acyclic(sc: Scenario) -> tuple[Scenario, list[tuple[tuple[int, int], st
     (2, 1)
     """
     sc = validate(sc, allow_cycles=True)
-    kept, dropped = acyclic_subgraph(sc.delays(), range(sc.N + 1))
+    kept, dropped = acyclic_subgraph(sc.delays(), range(sc.N + 1), sc.labels())
     if not dropped:
         return sc, []
     edges = [e for e in sc.edges if (e.source, e.target) in kept]

@@ -62,7 +62,7 @@ import numpy as np
 
 from predsync.core import validation
 from predsync.core.errors import ScenarioError
-from predsync.scenario import channels, timebase
+from predsync.scenario import channels, specs, timebase
 from predsync.scenario.checks import validate
 from predsync.scenario.convert import (
     as_rounding,
@@ -100,7 +100,7 @@ _TOP_KEYS: tuple[str, ...] = (
     "protocol",
     "network",
 )
-_EXO_KEYS: tuple[str, ...] = ("S", "F", "v0")
+_EXO_KEYS: tuple[str, ...] = ("S", "F", "v0", "name")
 _AGENT_KEYS: tuple[str, ...] = (
     "name",
     "A",
@@ -120,6 +120,9 @@ _PROTOCOL_KEYS = ("beta", "controller", "q_weight", "r_weight", "gain_method", "
 _TOP_KEYS += ("dt", "rounding")
 _EXO_KEYS += ("continuous",)
 _AGENT_KEYS += ("F", "continuous", "clock_offset_s")
+# the agent's own design and its real plant (predsync.scenario.specs)
+_AGENT_KEYS += (*specs.GAIN_KEYS, "plant")
+_TOP_KEYS += ("duration",)
 _EDGE_SECONDS_KEYS: tuple[str, ...] = ("delay_s", *channels.CHANNEL_SECONDS_KEYS)
 _EDGE_KEYS += (*_EDGE_SECONDS_KEYS, "rounding")
 
@@ -142,8 +145,14 @@ def _time_from_table(data: Mapping) -> tuple[float | None, str | None]:
 def _exosystem_from_table(t: Mapping) -> Exosystem:
     """``[exosystem]``; with ``continuous = true`` its ``S`` is ``S_c`` (``dv/dt = S_c v``)."""
     if flag(t.get("continuous", False), "exosystem.continuous"):
-        return Exosystem(S=None, F=t["F"], v0=t["v0"], S_c=t["S"])  # type: ignore[arg-type]
-    return Exosystem(S=t["S"], F=t["F"], v0=t["v0"])
+        return Exosystem(
+            S=None,  # type: ignore[arg-type]
+            F=t["F"],
+            v0=t["v0"],
+            S_c=t["S"],
+            name=t.get("name"),
+        )
+    return Exosystem(S=t["S"], F=t["F"], v0=t["v0"], name=t.get("name"))
 
 
 def agent_from_table(
@@ -155,10 +164,11 @@ def agent_from_table(
     for key in ("A", "B", "C"):
         if t.get(key) is None:
             raise fail(f"{where}.{key}: required key is missing")
-    kw: dict[str, Any] = {
-        k: t.get(k) for k in _AGENT_KEYS if k not in ("continuous", "clock_offset_s")
-    }
+    own = ("continuous", "clock_offset_s", "plant", *specs.GAIN_KEYS)
+    kw: dict[str, Any] = {k: t.get(k) for k in _AGENT_KEYS if k not in own}
     kw["clock_offset"] = _clock_offset_from_table(t, where, dt, rounding)
+    kw["gains"] = specs.gain_spec_from_table(t, where)
+    kw["plant"] = specs.plant_spec_from_table(t.get("plant"), f"{where}.plant")
     if flag(t.get("continuous", False), f"{where}.continuous"):
         kw["A_c"], kw["B_c"] = kw["A"], kw["B"]
         kw["A"] = kw["B"] = None
@@ -223,6 +233,27 @@ def _network_diff(a: Scenario, b: Scenario) -> list[str]:
     return diffs
 
 
+def _top_level_in(t: Any, where: str) -> None:
+    """Refuse a top-level key found inside a table: in TOML every key after a ``[table]``
+    header belongs to that table, so ``steps = 60`` written after ``[network]`` is
+    ``network.steps``."""
+    if not isinstance(t, Mapping):
+        return
+    allowed = {
+        "exosystem": _EXO_KEYS,
+        "protocol": _PROTOCOL_KEYS,
+        "network": channels.NETWORK_KEYS,
+    }.get(where, _AGENT_KEYS if where.startswith("agents") else _EDGE_KEYS)
+    for key in t:
+        if key in _TOP_KEYS and key not in allowed:
+            header = f"[{where}]" if "[" not in where else f"[[{where.split('[')[0]}]]"
+            raise fail(
+                f"{where}: {key!r} is a top-level key, not a key of {header}: TOML reads every "
+                f"key after a {header} header into that table; move {key} = ... above the first "
+                "[table] header"
+            )
+
+
 def _table(value: Any, where: str, header: str) -> Mapping:
     if not isinstance(value, Mapping):
         raise fail(f"{where}: expected a table ({header}), got {describe(value)}")
@@ -245,6 +276,12 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
             raise fail(f"version: expected {FORMAT_VERSION}, got {describe(v)}")
     name = data.get("name", default_name)
     steps = data.get("steps", DEFAULT_STEPS)
+    for key in ("exosystem", "protocol", "network"):
+        _top_level_in(data.get(key), key)
+    for key in ("agents", "edges"):
+        for k, t in enumerate(data.get(key) or []):
+            if isinstance(t, Mapping):
+                _top_level_in(t, f"{key}[{k + 1 if key == 'agents' else k}]")
     if "exosystem" not in data:
         raise fail("exosystem: required table is missing ([exosystem] with S, F, v0)")
     exo_t = _table(data["exosystem"], "exosystem", "[exosystem]")
@@ -254,6 +291,10 @@ def _scenario_from_dict(data: Mapping, *, default_name: str, allow_cycles: bool)
             raise fail(f"exosystem.{key}: required key is missing")
     exo = _exosystem_from_table(exo_t)
     dt, rounding = _time_from_table(data)
+    if "duration" in data:
+        if "steps" in data:
+            raise fail("duration: expected steps (K) or duration (seconds), got both")
+        steps = timebase.duration_steps(data["duration"], dt, "duration")
     if "agents" not in data:
         raise fail("agents: expected at least one agent ([[agents]] table with A, B, C)")
     agents = []
@@ -402,6 +443,8 @@ def scenario_diff(a: Scenario, b: Scenario, *, atol: float = 0.0) -> list[str]:
         diffs.append(f"steps: {a.steps} != {b.steps}")
     if a.dt != b.dt:
         diffs.append(f"dt: {a.dt} != {b.dt}")
+    if a.exosystem.name != b.exosystem.name:
+        diffs.append(f"exosystem.name: {a.exosystem.name!r} != {b.exosystem.name!r}")
     for key in ("S", "F", "v0", "S_c"):
         arr(getattr(a.exosystem, key), getattr(b.exosystem, key), f"exosystem.{key}")
     if a.N != b.N:
@@ -412,6 +455,15 @@ def scenario_diff(a: Scenario, b: Scenario, *, atol: float = 0.0) -> list[str]:
                 diffs.append(f"agents[{i}].name: {x.name!r} != {y.name!r}")
             for key in ("A", "B", "C", "K", "L", "x0", "xi0", "xhat0", "F", "A_c", "B_c"):
                 arr(getattr(x, key), getattr(y, key), f"agents[{i}].{key}")
+            for part in ("gains", "plant"):
+                gx, gy = getattr(x, part), getattr(y, part)
+                kx = {} if gx is None else gx.given()
+                ky = {} if gy is None else gy.given()
+                if set(kx) != set(ky):
+                    diffs.append(f"agents[{i}].{part}: keys {sorted(kx)} != {sorted(ky)}")
+                for key in kx.keys() & ky.keys():
+                    arr(np.real(kx[key]), np.real(ky[key]), f"agents[{i}].{part}.{key}")
+                    arr(np.imag(kx[key]), np.imag(ky[key]), f"agents[{i}].{part}.{key} (imag)")
     ea = [(e.source, e.target, e.delay, float(e.weight)) for e in a.edges]
     eb = [(e.source, e.target, e.delay, float(e.weight)) for e in b.edges]
     if len(ea) != len(eb):

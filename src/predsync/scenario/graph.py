@@ -9,7 +9,7 @@ the graph numbers of a DAG -- horizons, exactness times, windows, load -- are th
 from __future__ import annotations
 
 import heapq
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 from predsync.core.errors import ScenarioError
@@ -23,6 +23,7 @@ __all__ = [
     "kahn_order",
     "dag_order",
     "cycle_message",
+    "path_text",
     "find_cycle",
     "acyclic_subgraph",
 ]
@@ -84,8 +85,25 @@ def dag_order(delays: Delays, nodes: Iterable[int] | None = None) -> list[int]:
     return order
 
 
-def cycle_message(cycle: list[int]) -> str:
-    path = " -> ".join(str(n) for n in cycle + cycle[:1])
+def path_text(nodes: Sequence[int], labels: Mapping[int, str] | None = None) -> str:
+    """``1 -> 2 -> 1``, with the nodes' labels after it when there are any:
+    ``1 -> 2 -> 1 (a -> b -> a)``.
+
+    Examples
+    --------
+    >>> path_text([0, 2, 1]), path_text([0, 2, 1], {0: "lead", 1: "a", 2: "b"})
+    ('0 -> 2 -> 1', '0 -> 2 -> 1 (lead -> b -> a)')
+    """
+    text = " -> ".join(str(n) for n in nodes)
+    if labels and any(n in labels for n in nodes):
+        text += " (" + " -> ".join(labels.get(n, str(n)) for n in nodes) + ")"
+    return text
+
+
+def cycle_message(cycle: list[int], labels: Mapping[int, str] | None = None) -> str:
+    """The one-line refusal of a cyclic graph (Assumption 1), naming the cycle (and its nodes'
+    labels)."""
+    path = path_text(cycle + cycle[:1], labels)
     return (
         f"edges: expected a directed acyclic graph (Assumption 1), found the cycle {path}; "
         "use `predsync analyze --make-acyclic` (API: load or build with allow_cycles=True, then "
@@ -117,7 +135,7 @@ def find_cycle(delays: Delays) -> list[int] | None:
 
 
 def acyclic_subgraph(
-    delays: Delays, nodes: Iterable[int] | None = None
+    delays: Delays, nodes: Iterable[int] | None = None, labels: Mapping[int, str] | None = None
 ) -> tuple[dict[tuple[int, int], int], list[tuple[tuple[int, int], str]]]:
     """Keep an acyclic subgraph in which every node reachable from 0 stays reachable.
 
@@ -170,7 +188,7 @@ def acyclic_subgraph(
                 path.pop()
                 del pos[node]
             elif state[nxt] == 1:
-                cycle = " -> ".join(str(n) for n in [*path[pos[nxt] :], nxt])
+                cycle = path_text([*path[pos[nxt] :], nxt], labels)
                 back[(node, nxt)] = (
                     f"closes the cycle {cycle} (a back edge of the depth-first search from "
                     f"node {root})"

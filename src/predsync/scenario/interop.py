@@ -45,7 +45,7 @@ import numpy as np
 from predsync.core import validation
 from predsync.core.errors import ScenarioError
 from predsync.core.vocabulary import DELAY_ROUNDING, GAIN_CONVENTIONS
-from predsync.scenario import timebase
+from predsync.scenario import channels, specs, timebase
 from predsync.scenario.checks import build_scenario
 from predsync.scenario.convert import describe, fail, time_dt
 from predsync.scenario.files import DEFAULT_STEPS, agent_from_table, edge_from_table
@@ -56,7 +56,9 @@ __all__ = ["DELAY_UNITS", "from_control", "agent_from_statespace", "is_statespac
 #: units of the delay attribute: sampling periods, or seconds (needs ``dt``)
 DELAY_UNITS: tuple[str, ...] = ("steps", "s")
 #: per-agent options: what ``options[label]`` may hold
-OPTION_KEYS: tuple[str, ...] = ("K", "L", "x0", "xi0", "xhat0", "F", "name")
+OPTION_KEYS: tuple[str, ...] = (
+    "K", "L", "x0", "xi0", "xhat0", "F", "name", *specs.GAIN_KEYS, "plant",
+)  # fmt: skip
 
 _fail = ScenarioError
 
@@ -71,14 +73,39 @@ def is_statespace(obj: Any) -> bool:
     return isinstance(obj, control.StateSpace)
 
 
+def is_transfer_function(obj: Any) -> bool:
+    """Whether ``obj`` is a ``control.TransferFunction`` (without importing python-control)."""
+    mod = type(obj).__module__ or ""
+    if not mod.startswith("control"):
+        return False
+    import control
+
+    return isinstance(obj, control.TransferFunction)
+
+
+def _as_statespace(sys: Any, where: str) -> Any:
+    """A ``StateSpace`` as it is, a ``TransferFunction`` realized by ``control.ss`` (its
+    state coordinates are python-control's realization: ``x0`` refers to them)."""
+    if not is_transfer_function(sys):
+        return sys
+    import control
+
+    try:
+        return control.ss(sys)
+    except Exception as exc:  # python-control: an improper transfer function, ...
+        raise _fail(
+            f"{where}: cannot realize the transfer function as a StateSpace ({exc})"
+        ) from None
+
+
 def _label(x: Hashable) -> str:
     return str(x)
 
 
 def agent_from_statespace(sys: Any, where: str) -> Agent:
-    """An :class:`Agent` from a ``StateSpace`` with ``D = 0``: discrete time as it is, continuous
-    time (``dt = 0``) as ``A_c``, ``B_c`` (discretized by
-    :func:`predsync.scenario.checks.validate`).
+    """An :class:`Agent` from a ``StateSpace`` (or a strictly proper ``TransferFunction``,
+    realized by ``control.ss``) with ``D = 0``: discrete time as it is, continuous time
+    (``dt = 0``) as ``A_c``, ``B_c`` (discretized by :func:`predsync.scenario.checks.validate`).
 
     Examples
     --------
@@ -86,8 +113,11 @@ def agent_from_statespace(sys: Any, where: str) -> Agent:
     >>> agent_from_statespace(control.ss(-1.0, 1.0, 1.0, 0.0), "agents[1]").A_c
     array([[-1.]])
     """
+    sys = _as_statespace(sys, where)
     if not is_statespace(sys):
-        raise _fail(f"{where}: expected a control.StateSpace, got {type(sys).__name__}")
+        raise _fail(
+            f"{where}: expected a control.StateSpace or TransferFunction, got {type(sys).__name__}"
+        )
     D = np.asarray(sys.D, dtype=float)
     if D.size and np.max(np.abs(D)) != 0.0:
         raise _fail(
@@ -135,29 +165,50 @@ def _exosystem(exo: Any) -> tuple[Any, Any, Any, Any]:
     )
 
 
-def _graph_edges(graph: Any) -> tuple[list[tuple[Hashable, Hashable, Mapping]], list | None]:
-    """The edges ``(u, w, attributes)`` and the nodes of a DiGraph, or of an edge list."""
+#: edge attributes read from a graph besides the delay and the weight: the channel keys
+#: (docs/networks.md), in steps or in seconds, and the edge's own rounding
+EDGE_ATTRIBUTES: tuple[str, ...] = (
+    *channels.CHANNEL_KEYS,
+    *channels.CHANNEL_SECONDS_KEYS,
+    "rounding",
+)
+
+
+def _graph_edges(
+    graph: Any,
+) -> tuple[list[tuple[Hashable, Hashable, Mapping]], list | None, bool]:
+    """The edges ``(u, w, attributes)`` and the nodes of a DiGraph, or of an edge list, and
+    whether the attributes carry the canonical names (``delay``, ``weight``: an edge list)."""
     import networkx as nx
 
+    if isinstance(graph, np.ndarray):
+        raise _fail(
+            f"graph: a numpy array ({'x'.join(map(str, graph.shape))}); expected a "
+            "networkx.DiGraph or a list of edges; for matrices pass adjacency=W and delays=D "
+            "(W[i, j] = a_ij and D[i, j] = tau_ji: agent i receives from j; node 0 is the "
+            "exosystem)"
+        )
     if isinstance(graph, nx.Graph):
         if not isinstance(graph, nx.DiGraph) or graph.is_multigraph():
             raise _fail(f"graph: expected a networkx.DiGraph, got {type(graph).__name__}")
-        return list(graph.edges(data=True)), list(graph.nodes)
+        return list(graph.edges(data=True)), list(graph.nodes), False
     if isinstance(graph, Iterable) and not isinstance(graph, str | bytes | Mapping):
         out: list[tuple[Hashable, Hashable, Mapping]] = []
+        keys = ("from", "to", "delay", "delay_s", "weight", *EDGE_ATTRIBUTES)
         for k, e in enumerate(graph):
             if isinstance(e, Edge):
-                out.append((e.source, e.target, {"delay": e.delay, "weight": e.weight}))
+                data: dict[str, Any] = {"delay": e.delay, "weight": e.weight}
+                if e.channel is not None:
+                    data.update(e.channel.given())
+                out.append((e.source, e.target, data))
             elif isinstance(e, Mapping):
-                validation.check_keys(
-                    e, ("from", "to", "delay", "weight"), f"edges[{k}]", error=ScenarioError
-                )
-                for key in ("from", "to", "delay"):
+                validation.check_keys(e, keys, f"edges[{k}]", error=ScenarioError)
+                for key in ("from", "to"):
                     if key not in e:
                         raise _fail(f"edges[{k}].{key}: required key is missing")
-                out.append(
-                    (e["from"], e["to"], {k2: e[k2] for k2 in ("delay", "weight") if k2 in e})
-                )
+                if "delay" not in e and "delay_s" not in e:
+                    raise _fail(f"edges[{k}].delay: required key is missing")
+                out.append((e["from"], e["to"], {k2: v for k2, v in e.items() if k2 in keys[2:]}))
             elif isinstance(e, tuple | list) and len(e) in (3, 4):
                 data = {"delay": e[2]}
                 if len(e) == 4:
@@ -168,11 +219,103 @@ def _graph_edges(graph: Any) -> tuple[list[tuple[Hashable, Hashable, Mapping]], 
                     f"edges[{k}]: expected a tuple (from, to, delay) or (from, to, delay, "
                     f"weight), an Edge or a dict, got {validation.describe(e)}"
                 )
-        return out, None
+        return out, None, True
     raise _fail(
         "graph: expected a networkx.DiGraph or a list of edges (from, to, delay[, weight]), got "
         f"{type(graph).__name__}"
     )
+
+
+def _matrix_edges(
+    adjacency: Any, delays: Any, nodes: Sequence[Hashable]
+) -> list[tuple[Hashable, Hashable, Mapping]]:
+    """The edges of ``adjacency=W``, ``delays=D`` (node ``k`` of the matrices is ``nodes[k]``;
+    ``W[i, j] = a_ij``, ``D[i, j] = tau_ji``: ``i`` receives from ``j``, the paper's
+    adjacency ``A = [a_ij]``; :meth:`Scenario.adjacency` gives it back)."""
+    size = len(nodes)
+    mats = {}
+    for arg, val in (("adjacency", adjacency), ("delays", delays)):
+        if val is None:
+            continue
+        M = np.asarray(val)
+        if M.dtype == object or not np.issubdtype(M.dtype, np.number) or M.dtype.kind == "c":
+            raise _fail(f"{arg}: expected a real matrix of numbers, got {validation.describe(val)}")
+        if M.shape != (size, size):
+            raise _fail(
+                f"{arg}: expected a {size}x{size} matrix (node 0 the exosystem, then the "
+                f"{size - 1} agents), got shape {'x'.join(map(str, M.shape))}"
+            )
+        if not np.isfinite(M).all():
+            raise _fail(f"{arg}: expected finite entries")
+        mats[arg] = M
+    if "delays" not in mats:
+        raise _fail("delays: required with adjacency= (D[i, j] = tau_ji, the delay of j -> i)")
+    D = mats["delays"]
+    W = mats.get("adjacency")
+    has = (W != 0) if W is not None else (D != 0)
+    for arg, M in mats.items():
+        if (M < 0).any():
+            i, j = np.argwhere(M < 0)[0]
+            raise _fail(f"{arg}[{i}, {j}]: expected an entry >= 0, got {M[i, j]:g}")
+    if has[0].any():
+        j = int(np.flatnonzero(has[0])[0])
+        raise _fail(
+            f"{'adjacency' if W is not None else 'delays'}[0, {j}]: row 0 holds the edges into "
+            "node 0, the exosystem, which receives from no one; expected W[i, j] = a_ij and "
+            "D[i, j] = tau_ji with i the receiver (networkx's from_numpy_array reads M[u, v] "
+            "as u -> v: pass the transposes)"
+        )
+    if W is not None:
+        extra = (D != 0) & ~has
+        if extra.any():
+            i, j = np.argwhere(extra)[0]
+            raise _fail(
+                f"delays[{i}, {j}]: {D[i, j]:g} for no edge (adjacency[{i}, {j}] = 0); expected "
+                "0 where adjacency is 0"
+            )
+    out: list[tuple[Hashable, Hashable, Mapping]] = []
+    for i, j in np.argwhere(has):
+        d: Any = D[i, j]
+        if d == 0:
+            raise _fail(
+                f"delays[{i}, {j}]: expected the delay of the edge {j} -> {i} (adjacency[{i}, "
+                f"{j}] = {W[i, j]:g}), got 0"  # type: ignore[index]
+            )
+        if np.issubdtype(D.dtype, np.integer) or float(d).is_integer():
+            d = int(d)  # a matrix holds one type: whole numbers of a float matrix are steps
+        else:
+            d = float(d)
+        data: dict[str, Any] = {"delay": d, "weight": 1.0 if W is None else float(W[i, j])}
+        out.append((nodes[j], nodes[i], data))
+    return out
+
+
+def _edge_table(
+    data: Mapping, text: str, delay: Hashable, weight: Hashable | None, delay_unit: str, dt: Any
+) -> dict[str, Any]:
+    """One edge's attributes as an ``[[edges]]`` table (without ``from``, ``to``): the delay in
+    steps (``delay``) or seconds (``delay_s``), the weight and the channel keys."""
+    where = f"graph: edge {text}"
+    if not isinstance(data, Mapping):
+        raise _fail(f"{where}: attribute {delay!r} is missing")
+    table: dict[str, Any] = {k: data[k] for k in EDGE_ATTRIBUTES if k in data}
+    if delay in data:
+        d = data[delay]
+        if delay_unit == "s":
+            table["delay_s"] = d
+        else:
+            if validation.is_number(d) and not validation.is_integer(d) and dt is not None:
+                raise _fail(
+                    f"{where}: {delay} = {d!r} is not a whole number of steps; delays in "
+                    "seconds need delay_unit='s' (or the attribute delay_s)"
+                )
+            table["delay"] = d
+    elif delay == "delay" and "delay_s" in data:
+        table["delay_s"] = data["delay_s"]
+    else:
+        raise _fail(f"{where}: attribute {delay!r} is missing")
+    table["weight"] = 1.0 if weight is None else data.get(weight, 1.0)
+    return table
 
 
 def _agent_labels(
@@ -214,19 +357,23 @@ def _agent_labels(
 
 def from_control(
     agents: Mapping[Any, Any] | Sequence[Any],
-    graph: Any,
+    graph: Any = None,
     *,
     exosystem: Any,
     v0: Any,
+    adjacency: Any = None,
+    delays: Any = None,
+    network: Any = None,
     leader: Hashable = 0,
     delay: str = "delay",
     delay_unit: str = "steps",
-    weight: str = "weight",
+    weight: str | None = "weight",
     dt: float | None = None,
     rounding: str | None = None,
     gain_convention: str = "predsync",
     options: Mapping[Any, Mapping] | Sequence[Mapping | None] | None = None,
     steps: int | None = None,
+    duration: float | str | None = None,
     beta: float | None = None,
     controller: str = "state",
     q_weight: float = 1.0,
@@ -235,46 +382,67 @@ def from_control(
     name: str = "scenario",
     allow_cycles: bool = False,
 ) -> Any:
-    """A validated scenario from python-control systems and a networkx graph.
+    """A validated scenario from python-control systems and a networkx graph (or matrices).
 
     Parameters
     ----------
     agents : dict {label: system} or sequence of systems
         The agents, numbered ``1..N`` in this order; each a ``control.StateSpace`` with
-        ``D = 0`` (``dt = 0``: continuous time, discretized by zero-order hold on ``dt``), a
-        dict ``{"A", "B", "C", ...}`` as in :func:`predsync.scenario.interop.scenario_from_arrays`
-        or an :class:`~predsync.scenario.model.Agent`. A sequence is matched to the graph by the
+        ``D = 0`` or a strictly proper ``control.TransferFunction`` (realized by
+        ``control.ss``; ``dt = 0``: continuous time, discretized by zero-order hold on
+        ``dt``), a dict ``{"A", "B", "C", ...}`` as in
+        :func:`predsync.scenario.interop.scenario_from_arrays` or an
+        :class:`~predsync.scenario.model.Agent`. A sequence is matched to the graph by the
         systems' ``name`` (``control.ss(..., name="car3")``), or by position when the agent
         nodes are ``1..N``.
-    graph : networkx.DiGraph or list of edges
+    graph : networkx.DiGraph or list of edges, optional
         An edge ``u -> w`` means ``w`` receives from ``u``. Nodes are any hashable labels;
         ``leader`` is the exosystem. A list holds ``(u, w, delay)`` or ``(u, w, delay,
-        weight)`` tuples (or dicts with ``from``, ``to``, ``delay``, ``weight``).
+        weight)`` tuples (or dicts with ``from``, ``to``, ``delay``, ``weight`` and channel
+        keys). Besides the delay and the weight, an edge's attributes ``jitter``, ``loss``,
+        ``burst``, ``true_delay``, ``margin``, ``bound``, their forms in seconds
+        ``jitter_s``, ... and ``rounding`` give its channel (docs/networks.md); other
+        attributes are ignored. Instead of a graph: ``adjacency`` and ``delays``.
     exosystem : (S, F), dict or control.StateSpace
         ``v(k+1) = S v(k)`` and ``e_i = C_i x_i + F v``; a ``StateSpace`` is ``v' = A v`` with
         the reference as its output, ``r = C v`` (``F = -C``; ``B = 0``), continuous when its
         ``dt = 0``; a dict ``{"S", "F", "continuous": True}`` is a continuous ``S``.
     v0 : array_like
         ``v(0)``.
+    adjacency, delays : (N+1, N+1) array_like, optional
+        The graph as matrices, node 0 the exosystem and node ``i`` agent ``i``:
+        ``W[i, j] = a_ij > 0`` (agent ``i`` receives from ``j``; the paper's adjacency, as
+        :meth:`~predsync.scenario.model.Scenario.adjacency` returns it) and ``D[i, j] =
+        tau_ji`` (steps, or seconds with ``delay_unit="s"``; 0 where there is no edge).
+        ``delays`` alone: unit weights where ``D > 0``.
+    network : Network or dict, optional
+        The ``[network]`` section: ``seed`` and the default channel of every edge
+        (:class:`~predsync.scenario.channels.Network`, or a dict with the keys of the file's
+        ``[network]`` table, keys in seconds included).
     leader : hashable, default 0
-        The label of the exosystem's node.
+        The label of the exosystem's node (kept as ``exosystem.name``).
     delay, weight : str
         The names of the edge attributes that hold the delay and the weight (default 1);
-        other attributes are ignored.
+        ``weight=None``: unit weights. One attribute for both is refused (networkx's
+        ``from_numpy_array`` stores a matrix's entries as ``"weight"``).
     delay_unit : {"steps", "s"}
         ``"s"``: the delays are seconds, converted with ``rounding``
         (:func:`predsync.scenario.timebase.delay_steps`; needs ``dt``).
     dt : float, optional
         Sampling period in seconds; default: the discrete systems' common ``dt``.
     rounding : {None, "ceil", "nearest"}
-        For delays in seconds that are not a multiple of ``dt``.
+        For times in seconds that are not a multiple of ``dt``.
     gain_convention : {"predsync", "control"}
         The sign of the gains ``K`` given in ``options``: predsync's ``u = K x`` or
         python-control's ``u = -K x`` (``control.dlqr``), which is negated.
     options : dict {label: dict} or sequence of dict, optional
         Per agent: ``K``, ``L``, ``x0``, ``xi0``, ``xhat0``, ``F`` (its reference map
-        ``F_i``), ``name``. ``K`` and ``L`` act on the discrete-time (discretized) model.
-    steps, beta, controller, q_weight, r_weight, gain_method, name, allow_cycles
+        ``F_i``), ``name`` and the design and plant keys of an ``[[agents]]`` table (``Q``,
+        ``R``, ``poles``, ``plant``, ...; docs/scenario-format.md). ``K`` and ``L`` act on the
+        discrete-time (discretized) model.
+    steps, duration
+        ``K``, or the run's length in seconds (``30.0``, ``"30s"``; needs ``dt``).
+    beta, controller, q_weight, r_weight, gain_method, name, allow_cycles
         As in :func:`predsync.scenario.interop.scenario_from_arrays` (``steps`` default 300).
 
     Returns
@@ -302,24 +470,56 @@ def from_control(
     Traceback (most recent call last):
     ...
     predsync.core.errors.ScenarioError: agents: the label 'L' is the leader (leader='L', ...
+
+    The same graph as matrices, and a channel on an edge:
+
+    >>> W = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]; D = [[0, 0, 0], [2, 0, 0], [0, 3, 0]]
+    >>> sc2 = from_control({"x": sys, "y": sys}, adjacency=W, delays=D, leader="L",
+    ...                    exosystem=([[1.0]], [[-1.0]]), v0=[1.0])
+    >>> sc2.delays() == sc.delays(), sc2.exosystem.name
+    (True, 'L')
+    >>> G["x"]["y"].update(jitter=1, loss=0.1)
+    >>> from_control({"x": sys, "y": sys}, G, exosystem=([[1.0]], [[-1.0]]), v0=[1.0],
+    ...              leader="L").edges[1].channel
+    Channel(jitter=1, loss=0.1, burst=None, true_delay=None, margin=None, bound=None)
     """
     from predsync.scenario.checks import build_scenario
-    from predsync.scenario.files import DEFAULT_STEPS, agent_from_table
+    from predsync.scenario.files import DEFAULT_STEPS, agent_from_table, edge_from_table
 
     validation.as_choice(delay_unit, DELAY_UNITS, "delay_unit", error=ScenarioError)
     validation.as_choice(gain_convention, GAIN_CONVENTIONS, "gain_convention", error=ScenarioError)
     if rounding is not None:
         validation.as_choice(rounding, DELAY_ROUNDING, "rounding", error=ScenarioError)
     for arg, val in (("delay", delay), ("weight", weight)):
-        if not isinstance(val, Hashable) or val is None:
+        if (arg == "delay" or val is not None) and (not isinstance(val, Hashable) or val is None):
             raise _fail(f"{arg}: expected the name of an edge attribute, got {val!r}")
-    S, F, S_c, exo_sys = _exosystem(exosystem)
-    edges, nodes = _graph_edges(graph)
-    if nodes is not None and leader not in nodes:
+    if weight is not None and weight == delay:
         raise _fail(
-            f"leader: {leader!r} is not a node of the graph (leader= names the exosystem's node)"
+            f"weight: delay={delay!r} and weight={weight!r} name the same edge attribute: its "
+            "values would be the delays and the coupling weights a_ij both (networkx's "
+            "from_numpy_array stores a matrix's entries as 'weight'); pass weight=None for unit "
+            "weights, another attribute, or adjacency=W, delays=D"
         )
-    labels, objs, by_position = _agent_labels(agents, nodes, edges, leader)
+    S, F, S_c, exo_sys = _exosystem(exosystem)
+    matrices = adjacency is not None or delays is not None
+    if matrices and graph is not None:
+        raise _fail("graph: expected a graph or adjacency=/delays= matrices, got both")
+    if not matrices and graph is None:
+        raise _fail("graph: required (a networkx.DiGraph or a list of edges), or adjacency=W, "
+                    "delays=D")  # fmt: skip
+    if matrices:
+        labels, objs, by_position = _matrix_labels(agents, leader)
+        edges = _matrix_edges(adjacency, delays, [leader, *labels])
+        nodes: list | None = [leader, *labels]
+        canonical = True
+    else:
+        edges, nodes, canonical = _graph_edges(graph)
+        if nodes is not None and leader not in nodes:
+            raise _fail(
+                f"leader: {leader!r} is not a node of the graph (leader= names the exosystem's "
+                "node)"
+            )
+        labels, objs, by_position = _agent_labels(agents, nodes, edges, leader)
     if len(objs) == 0:
         raise _fail("agents: expected at least one agent")
     index: dict[Hashable, int] = {}
@@ -344,22 +544,22 @@ def from_control(
     # the systems, with their options
     opts = _options(options, labels, by_position)
     systems = [("exosystem", exo_sys)] if exo_sys is not None else []
+    given_dt = None if dt is None else timebase.check_dt(dt)
     ags: list[Agent] = []
     for i, (lab, obj) in enumerate(zip(labels, objs, strict=True), 1):
         where = f"agents[{i}]"
+        obj = _as_statespace(obj, where if by_position else f"{where} ({_label(lab)})")
         if is_statespace(obj):
             systems.append((where if by_position else f"{where} ({_label(lab)})", obj))
             ag = agent_from_statespace(obj, where)
         elif isinstance(obj, Agent):
             ag = obj
         elif isinstance(obj, Mapping):
-            ag = agent_from_table(
-                obj, where, timebase.check_dt(dt) if dt is not None else None, rounding
-            )
+            ag = agent_from_table(obj, where, given_dt, rounding)
         else:
             raise _fail(
-                f"{where} ({_label(lab)}): expected a control.StateSpace, a dict with A, B, C or "
-                f"an Agent, got {type(obj).__name__}"
+                f"{where} ({_label(lab)}): expected a control.StateSpace or TransferFunction, a "
+                f"dict with A, B, C or an Agent, got {type(obj).__name__}"
             )
         extra = dict(opts[i - 1])
         validation.check_keys(extra, OPTION_KEYS, f"options[{lab!r}]", error=ScenarioError)
@@ -368,9 +568,9 @@ def from_control(
             K = -np.asarray(K, dtype=float)
         if ag.name is None and not by_position:
             extra.setdefault("name", _label(lab))
-        ags.append(_with(ag, K=K, **extra))
-    dt = timebase.check_models_dt(systems, None if dt is None else timebase.check_dt(dt))
-    # the edges, by the agents' numbers
+        ags.append(_with(ag, K=K, **_option_fields(extra, f"options[{lab!r}]", given_dt)))
+    dt = timebase.check_models_dt(systems, given_dt)
+    # the edges, by the agents' numbers, each read like an [[edges]] table
     eds: list[Edge] = []
     for u, w, data in edges:
         text = f"{_label(u)} -> {_label(w)}"
@@ -385,25 +585,48 @@ def from_control(
                 f"graph: edge {text} goes into the leader {leader!r} (the exosystem receives from "
                 "no one); expected edges out of it"
             )
-        if not isinstance(data, Mapping) or delay not in data:
-            raise _fail(f"graph: edge {text}: attribute {delay!r} is missing")
         j, i = (0 if u == leader else index[u]), index[w]
-        d = data[delay]
-        where = f"graph: edge {text}"
-        if delay_unit == "s":
-            d = timebase.delay_steps(d, dt, rounding=rounding, key=f"{where}: {delay}")
-        elif validation.is_number(d) and not validation.is_integer(d) and dt is not None:
-            raise _fail(
-                f"{where}: {delay} = {d!r} is not a whole number of steps; delays in seconds "
-                "need delay_unit='s'"
-            )
-        eds.append(Edge(j, i, d, data.get(weight, 1.0)))
+        table = _edge_table(
+            data,
+            text,
+            "delay" if canonical else delay,
+            "weight" if canonical else weight,
+            delay_unit,
+            dt,
+        )
+        eds.append(edge_from_table({"from": j, "to": i, **table}, f"graph[{text}]", dt, rounding))
     eds.sort(key=lambda e: (e.source, e.target))
+    if duration is not None:
+        if steps is not None:
+            raise _fail("duration: expected steps or duration, got both")
+        steps = timebase.duration_steps(duration, dt, "duration")
+    net = None
+    if network is not None:
+        net = (
+            channels.network_from_table(network, dt, rounding)
+            if isinstance(network, Mapping)
+            else network
+        )
+    exo_name = None if isinstance(leader, int) and leader == 0 else _label(leader)
     return build_scenario(
         S, F, v0, ags, eds, steps=DEFAULT_STEPS if steps is None else steps, beta=beta,
         controller=controller, q_weight=q_weight, r_weight=r_weight, gain_method=gain_method,
-        name=name, allow_cycles=allow_cycles, dt=dt, S_c=S_c,
+        name=name, allow_cycles=allow_cycles, dt=dt, S_c=S_c, network=net, exo_name=exo_name,
     )  # fmt: skip
+
+
+def _matrix_labels(agents: Any, leader: Hashable) -> tuple[list[Hashable], list[Any], bool]:
+    """``(labels, objects, by_position)`` of the agents of ``adjacency=``/``delays=``: node
+    ``i`` of the matrices is the ``i``-th agent."""
+    if isinstance(agents, Mapping):
+        return list(agents.keys()), list(agents.values()), False
+    if not isinstance(agents, Sequence) or isinstance(agents, str | bytes):
+        raise _fail(
+            "agents: expected a dict {label: system} or a sequence of systems, got "
+            f"{type(agents).__name__}"
+        )
+    objs = list(agents)
+    return list(range(1, len(objs) + 1)), objs, True
 
 
 def _options(options: Any, labels: list, by_position: bool) -> list[Mapping]:
@@ -421,6 +644,19 @@ def _options(options: Any, labels: list, by_position: bool) -> list[Mapping]:
         if o is not None and not isinstance(o, Mapping):
             raise _fail(f"options[{k}]: expected a dict, got {validation.describe(o)}")
     return [o or {} for o in opts]
+
+
+def _option_fields(extra: Mapping, where: str, dt: float | None) -> dict[str, Any]:
+    """The options of one agent as :class:`Agent` fields: the design keys (``Q``, ``poles``,
+    ...) become its :class:`~predsync.scenario.specs.GainSpec`, ``plant`` its
+    :class:`~predsync.scenario.specs.PlantSpec`."""
+    out = {k: v for k, v in extra.items() if k not in specs.GAIN_KEYS and k != "plant"}
+    gains = specs.gain_spec_from_table(extra, where)
+    if gains is not None:
+        out["gains"] = gains
+    if "plant" in extra:
+        out["plant"] = specs.plant_spec_from_table(extra["plant"], f"{where}.plant")
+    return out
 
 
 def _with(ag: Agent, **changes: Any) -> Agent:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from predsync.scenario.channels import Channel, Network
+from predsync.scenario.specs import GainSpec, PlantSpec
 from predsync.scenario.toml_text import scenario_toml
 
 __all__ = ["Agent", "Exosystem", "Edge", "Protocol", "Scenario"]
@@ -49,6 +50,8 @@ class Exosystem:
     #: the continuous-time ``dv/dt = S_c v`` when the exosystem was given in continuous time;
     #: then ``S = expm(S_c dt)`` (:func:`predsync.scenario.timebase.discretize_exosystem`)
     S_c: Array | None = None
+    #: the label of node 0 (the leader's node of a networkx graph; ``None``: none)
+    name: str | None = None
 
     @property
     def continuous(self) -> bool:
@@ -97,11 +100,36 @@ class Agent:
     A_c: Array | None = None
     B_c: Array | None = None
     clock_offset: int = 0
+    #: how this agent's missing gains are designed (weights, poles; docs/scenario-format.md)
+    gains: GainSpec | None = None
+    #: the plant it really drives when that is not the model (docs/engine.md#plants)
+    plant: PlantSpec | None = None
 
     @property
     def continuous(self) -> bool:
         """Whether the agent was given in continuous time (``A_c``, ``B_c``)."""
         return self.A_c is not None
+
+    def __repr__(self) -> str:
+        def dim(M: Array | None, axis: int) -> str:
+            return "?" if M is None else str(np.shape(M)[axis])
+
+        A = self.A if self.A is not None else self.A_c
+        B = self.B if self.B is not None else self.B_c
+        bits = [f"n = {dim(A, 0)}, m = {dim(B, 1)}, p = {dim(self.C, 0)}"]
+        if self.continuous:
+            bits.append("continuous")
+        given = [k for k in ("K", "L", "F") if getattr(self, k) is not None]
+        if given:
+            bits.append(f"{', '.join(given)} given")
+        if self.gains is not None:
+            bits.append("design " + ", ".join(self.gains.given()))
+        if self.plant is not None:
+            bits.append("plant " + ", ".join(self.plant.given()))
+        if self.clock_offset:
+            bits.append(f"clock offset {self.clock_offset:+d}")
+        name = "" if self.name is None else f" {self.name!r}"
+        return f"<Agent{name}: {'; '.join(bits)}>"
 
     @property
     def n(self) -> int:
@@ -186,6 +214,47 @@ class Scenario:
         """Number of agents."""
         return len(self.agents)
 
+    def __repr__(self) -> str:
+        """One line: name, size, delays, span, network (``print(scenario)`` too).
+
+        Examples
+        --------
+        >>> from predsync.scenario.builtin import paper_example
+        >>> paper_example()  # doctest: +NORMALIZE_WHITESPACE
+        <Scenario 'paper-example': N = 4 agents (n = 3), q = 2, p = 1; 7 edges, delays 3..12
+        steps; K = 300 steps; the ideal network>
+        """
+        try:
+            ns = sorted({a.n for a in self.agents})
+            n = f"n = {ns[0]}" if len(ns) == 1 else f"n = {ns[0]}..{ns[-1]}"
+            cont = sum(a.continuous for a in self.agents)
+            size = f"N = {self.N} agents ({n}{f', {cont} continuous' if cont else ''})"
+            dims = f"q = {self.q}, p = {self.p}"
+        except (AttributeError, IndexError, TypeError):  # a scenario built by hand, unchecked
+            size, dims = f"N = {len(self.agents)} agents", "unchecked"
+        delays = [e.delay for e in self.edges]
+        span = f"{min(delays)}..{max(delays)}" if delays else "-"
+        span = span if len(set(delays)) > 1 else str(delays[0]) if delays else span
+        K = f"K = {self.steps} steps"
+        if self.dt is not None:
+            K += f" of dt = {self.dt:g} s ({self.steps * self.dt:.4g} s)"
+        chans = sum(e.channel is not None for e in self.edges)
+        offs = sum(bool(a.clock_offset) for a in self.agents)
+        if self.network is None and not chans and not offs:
+            net = "the ideal network"
+        else:
+            net = "a real network" + (f" (seed {self.network.seed})" if self.network else "")
+            if chans:
+                net += f", channels on {chans} edge{'s' if chans != 1 else ''}"
+            if offs:
+                net += f", {offs} clock offset{'s' if offs != 1 else ''}"
+        plants = sum(a.plant is not None for a in self.agents)
+        extra = f"; {plants} plant{'s' if plants != 1 else ''} not the model" if plants else ""
+        return (
+            f"<Scenario {self.name!r}: {size}, {dims}; {len(self.edges)} edges, delays {span} "
+            f"steps; {K}; {net}{extra}>"
+        )
+
     @property
     def q(self) -> int:
         """Exosystem dimension."""
@@ -195,6 +264,26 @@ class Scenario:
     def p(self) -> int:
         """Regulated output dimension."""
         return self.exosystem.p
+
+    def labels(self) -> dict[int, str]:
+        """The nodes' labels ``{node: label}``: node 0 by the exosystem's ``name``, agents by
+        theirs; nodes without a label are left out.
+
+        Examples
+        --------
+        >>> from predsync.scenario.builtin import paper_example
+        >>> paper_example().labels()
+        {}
+        """
+        out = {} if self.exosystem.name is None else {0: str(self.exosystem.name)}
+        out.update({i: str(a.name) for i, a in enumerate(self.agents, 1) if a.name is not None})
+        return out
+
+    def edge_text(self, j: int, i: int) -> str:
+        """``j -> i``, with the labels after it when the nodes have any: ``1 -> 3 (a -> c)``."""
+        from predsync.scenario.graph import path_text
+
+        return path_text([j, i], self.labels())
 
     def reference_map(self, i: int) -> Array:
         """``F_i`` of agent ``i``: its own ``F``, else the exosystem's."""

@@ -46,6 +46,9 @@ __all__ = [
     "MARGINAL_TOL",
     "MAX_DT",
     "check_dt",
+    "parse_seconds",
+    "duration_steps",
+    "TIME_UNITS",
     "delay_steps",
     "steps_of_key",
     "zoh",
@@ -186,6 +189,86 @@ def delay_steps(
         raise error(
             f"{key}: {d:g} s is {steps} steps after rounding (dt = {dt:g} s); expected "
             f"{span} steps{ctx}"
+        )
+    return int(steps)
+
+
+#: units of a time written as text (``"30s"``, ``"500ms"``, ``"2min"``), in seconds
+TIME_UNITS: dict[str, float] = {"ms": 1e-3, "s": 1.0, "min": 60.0, "h": 3600.0}
+
+
+def parse_seconds(value: Any, where: str, *, error: type[PredsyncError] = ScenarioError) -> float:
+    """A time in seconds > 0: a number (seconds) or text with a unit (``"30s"``, ``"500ms"``,
+    ``"2min"``, ``"1h"``).
+
+    Examples
+    --------
+    >>> parse_seconds("30s", "--duration"), parse_seconds("500ms", "x"), parse_seconds(2.5, "x")
+    (30.0, 0.5, 2.5)
+    >>> parse_seconds("30 parsecs", "--duration")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: --duration: expected a time in seconds > 0 (a number, ...
+    """
+    expected = (
+        f"{where}: expected a time in seconds > 0 (a number, or with a unit: 30s, 500ms, 2min, "
+        f"1h), got {value!r}"
+    )
+    if isinstance(value, str):
+        text = value.strip().lower()
+        for unit in sorted(TIME_UNITS, key=len, reverse=True):
+            if text.endswith(unit):
+                try:
+                    seconds = float(text[: -len(unit)].strip()) * TIME_UNITS[unit]
+                except ValueError:
+                    raise error(expected) from None
+                break
+        else:
+            try:
+                seconds = float(text)
+            except ValueError:
+                raise error(expected) from None
+    elif is_number(value):
+        seconds = to_float(value)
+    else:
+        raise error(expected)
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise error(expected)
+    return seconds
+
+
+def duration_steps(
+    duration: Any, dt: float | None, where: str = "duration", *,
+    error: type[PredsyncError] = ScenarioError,
+) -> int:  # fmt: skip
+    """The steps ``K`` of a run that lasts ``duration`` (seconds, or text such as ``"30s"``):
+    ``K = duration / dt``, an exact multiple within :data:`MULTIPLE_RTOL` as it is, anything
+    else rounded up (the run covers at least the duration); ``1..MAX_STEPS``.
+
+    Examples
+    --------
+    >>> duration_steps("30s", 0.05), duration_steps(1.0, 0.3), duration_steps(0.3, 0.1)
+    (600, 4, 3)
+    >>> duration_steps("30s", None)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.ScenarioError: duration: a duration in seconds needs the sampling ...
+    """
+    from predsync.core.validation import MAX_STEPS
+
+    seconds = parse_seconds(duration, where, error=error)
+    if dt is None:
+        raise error(
+            f"{where}: a duration in seconds needs the sampling period dt (top-level dt = ... in "
+            "seconds), or give the steps K (steps = ...)"
+        )
+    x = seconds / dt
+    n = math.floor(x + 0.5)
+    steps = n if abs(x - n) <= MULTIPLE_RTOL * max(1.0, x) else math.ceil(x)
+    if not 1 <= steps <= MAX_STEPS:
+        raise error(
+            f"{where}: {seconds:g} s is {steps:,} steps of dt = {dt:g} s; expected "
+            f"1..{MAX_STEPS:,} steps"
         )
     return int(steps)
 

@@ -12,12 +12,21 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import tomli_w
 
-from predsync.scenario import channels
+from predsync.scenario import channels, specs
 
 if TYPE_CHECKING:  # the scenario's classes import this module (Scenario.to_toml)
     from predsync.scenario.model import Scenario
 
-__all__ = ["FORMAT_VERSION", "scenario_toml", "fmt_float", "fmt_vector", "fmt_matrix", "fmt_value"]
+__all__ = [
+    "FORMAT_VERSION",
+    "scenario_toml",
+    "fmt_float",
+    "fmt_vector",
+    "fmt_matrix",
+    "fmt_value",
+    "gain_spec_toml",
+    "plant_spec_toml",
+]
 
 #: the only scenario file format version
 FORMAT_VERSION = 1
@@ -41,6 +50,51 @@ def fmt_matrix(key: str, M: np.ndarray) -> str:
 
 def fmt_value(key: str, value: Any) -> str:
     return tomli_w.dumps({key: value}).rstrip("\n")
+
+
+def _fmt(key: str, value: Any) -> str:
+    if isinstance(value, np.ndarray) and value.ndim == 2:
+        return fmt_matrix(key, value)
+    if isinstance(value, np.ndarray):
+        return f"{key} = {fmt_vector(value)}"
+    if isinstance(value, int | np.integer) and not isinstance(value, bool):
+        return f"{key} = {int(value)}"
+    return f"{key} = {fmt_float(value)}"
+
+
+def _fmt_poles(key: str, z: np.ndarray) -> str:
+    parts = [
+        fmt_float(x.real) if x.imag == 0 else f"[{fmt_float(x.real)}, {fmt_float(x.imag)}]"
+        for x in np.asarray(z, dtype=complex)
+    ]
+    return f"{key} = [{', '.join(parts)}]"
+
+
+def gain_spec_toml(spec: specs.GainSpec | None) -> list[str]:
+    """The design keys of an agent as TOML lines (poles as numbers or ``[re, im]``)."""
+    if spec is None:
+        return []
+    out = []
+    for key, val in spec.given().items():
+        out.append(_fmt_poles(key, val) if "poles" in key else _fmt(key, val))
+    return out
+
+
+def plant_spec_toml(spec: specs.PlantSpec | None) -> list[str]:
+    """An agent's ``plant`` table as one TOML line (``plant = {...}``; matrices inline)."""
+    if spec is None:
+        return []
+    parts = []
+    for key, val in spec.given().items():
+        if isinstance(val, np.ndarray) and val.ndim == 2:
+            parts.append(f"{key} = [{', '.join(fmt_vector(r) for r in val)}]")
+        elif isinstance(val, np.ndarray):
+            parts.append(f"{key} = {fmt_vector(val)}")
+        elif key == "seed":
+            parts.append(f"{key} = {int(val)}")
+        else:
+            parts.append(f"{key} = {fmt_float(val)}")
+    return [f"plant = {{{', '.join(parts)}}}"]
 
 
 def _network_lines(sc: Scenario) -> list[str]:
@@ -76,6 +130,8 @@ def scenario_toml(sc: Scenario, *, comment: str | None = None) -> str:
         out.append(f"dt = {fmt_float(sc.dt)}  # sampling period, seconds")
     out.append("")
     out.append("[exosystem]")
+    if sc.exosystem.name is not None:
+        out.append(fmt_value("name", sc.exosystem.name))
     if sc.exosystem.S_c is not None:
         out.append("continuous = true  # dv/dt = S v; discretized as expm(S dt)")
         out.append(fmt_matrix("S", sc.exosystem.S_c))
@@ -102,6 +158,8 @@ def scenario_toml(sc: Scenario, *, comment: str | None = None) -> str:
                 out.append(f"{key} = " + fmt_vector(v))
         if ag.clock_offset:
             out.append(f"clock_offset = {ag.clock_offset}")
+        out += gain_spec_toml(ag.gains)
+        out += plant_spec_toml(ag.plant)
     for k, e in enumerate(sc.edges):
         out.append("")
         out.append(f"[[edges]]  # edges[{k}]: {e.source} -> {e.target}")

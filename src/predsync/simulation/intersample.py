@@ -17,7 +17,7 @@ from predsync.core.errors import PredsyncError
 from predsync.scenario.timebase import zoh
 from predsync.simulation.results import regulated_output
 
-__all__ = ["MAX_INTERSAMPLE", "Intersample", "intersample"]
+__all__ = ["MAX_INTERSAMPLE", "Intersample", "intersample", "steady_window"]
 
 #: the most sub-steps per sampling period
 MAX_INTERSAMPLE = 10_000
@@ -47,6 +47,9 @@ class Intersample:
     sample_mismatch : float
         ``max |x_fine(k M) - x(k)|`` over samples and continuous agents: the rebuilt
         trajectory meets the engine's samples (rounding only, ~1e-12 relative).
+    steady_from : float
+        Start (seconds) of the run's last period, over which the steady state between the
+        samples is measured (:func:`steady_window`).
     """
 
     M: int
@@ -57,6 +60,7 @@ class Intersample:
     e: np.ndarray
     continuous: np.ndarray
     sample_mismatch: float
+    steady_from: float = float("nan")
 
     def between_samples(self) -> np.ndarray:
         """Boolean mask of the fine-grid points that are not samples (``j mod M != 0``)."""
@@ -69,7 +73,10 @@ class Intersample:
         samples and over the points between them; ``max_deviation`` is the largest
         ``|e_i(t) - e_lin(t)|``, with ``e_lin`` the straight line between the two samples
         around ``t`` (what a plot of the samples shows), and ``at_time`` where it is;
-        ``sample_mismatch`` as the attribute.
+        ``sample_mismatch`` as the attribute. The steady state: ``steady_abs_e_between`` is
+        ``max |e_i(t)|`` between the samples over the last period of the run (from
+        ``steady_from`` seconds, :func:`steady_window`), ``steady_abs_e_samples`` the same at
+        the samples: a run can settle at the samples and not between them.
         """
         cont = self.continuous
         if not cont.any():
@@ -85,6 +92,11 @@ class Intersample:
         lin = samples[k0] + frac * (samples[np.minimum(k0 + 1, K)] - samples[k0])
         dev = np.linalg.norm(e - lin, axis=2).max(axis=1)
         at = int(np.argmax(dev))
+        last = self.time >= self.steady_from - 1e-9 * max(1.0, abs(self.steady_from))
+        if not last.any() or not np.isfinite(self.steady_from):
+            last = self.time >= self.time[-1]
+        worst = ae.max(axis=1)
+        between = last & ~on
         return {
             "M": self.M,
             "agents": int(cont.sum()),
@@ -93,7 +105,39 @@ class Intersample:
             "max_deviation": float(dev.max()),
             "at_time": float(self.time[at]),
             "sample_mismatch": self.sample_mismatch,
+            "steady_from": float(self.steady_from),
+            "steady_abs_e_between": float(worst[between].max()) if between.any() else 0.0,
+            "steady_abs_e_samples": float(worst[last & on].max()) if (last & on).any() else 0.0,
         }
+
+
+def steady_window(scenario: Any, steps: int) -> float:
+    """Start, in seconds, of the last period of a run of ``steps`` steps: the steady state
+    between the samples is measured from there (:meth:`Intersample.summary`).
+
+    The period is the exosystem's slowest oscillation, ``2 pi / min |omega|`` over its modes on
+    the unit circle that oscillate (``omega = angle(lambda) / dt``; a ripple between the
+    samples repeats with the reference), at most half the run and at least one sampling
+    period ``dt`` (an exosystem without oscillation: the last sampling period).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace
+    >>> import numpy as np
+    >>> sc = SimpleNamespace(dt=0.05, exosystem=SimpleNamespace(S=np.array([[np.cos(0.1),
+    ...     np.sin(0.1)], [-np.sin(0.1), np.cos(0.1)]])))   # omega = 2 rad/s: period pi s
+    >>> round(steady_window(sc, 800), 6), steady_window(sc, 40)   # 40 s - pi; 2 s - 1 s
+    (36.858407, 1.0)
+    """
+    dt = float(scenario.dt)
+    lam = np.linalg.eigvals(np.asarray(scenario.exosystem.S, dtype=float))
+    on_circle = np.abs(np.abs(lam) - 1.0) <= 1e-9
+    omega = np.abs(np.angle(lam[on_circle])) / dt
+    omega = omega[omega > 1e-12 / dt]
+    span = steps * dt
+    period = dt if not omega.size else 2.0 * np.pi / float(omega.min())
+    period = max(dt, min(period, span / 2.0))
+    return float(span - period)
 
 
 def _substep_maps(A_c: np.ndarray, B_c: np.ndarray, h: float, M: int) -> tuple[np.ndarray, ...]:
@@ -202,4 +246,7 @@ def intersample(result: Any, M: int) -> Intersample:
         xs.append(xf)
     y = np.stack([xs[i] @ sc.agents[i].C.T for i in range(N)], axis=1)
     e = regulated_output(sc, y, vf)
-    return Intersample(M=M, time=t, v=vf, x=xs, y=y, e=e, continuous=cont, sample_mismatch=mismatch)
+    return Intersample(
+        M=M, time=t, v=vf, x=xs, y=y, e=e, continuous=cont, sample_mismatch=mismatch,
+        steady_from=steady_window(sc, K),
+    )  # fmt: skip

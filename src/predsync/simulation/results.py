@@ -25,6 +25,8 @@ from predsync.theory.design import Design
 __all__ = [
     "EXACT_RTOL",
     "SETTLING_TOL",
+    "check_settle_tol",
+    "settle_threshold",
     "SMALL_NETWORK_EDGES",
     "SimulationResult",
     "nonfinite_error",
@@ -32,7 +34,8 @@ __all__ = [
     "regulated_output",
 ]
 
-#: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays
+#: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays (the default of
+#: ``settle_tol``)
 SETTLING_TOL = 1e-3
 #: ``predsync run`` prints the per-edge certificate for networks of at most this many edges
 SMALL_NETWORK_EDGES = 20
@@ -65,6 +68,69 @@ def regulated_output(scenario: Scenario, y: Array, v: Array) -> Array:
         Fi = np.asarray(scenario.agents[i].F, dtype=float)
         e[:, i, :] = y[:, i, :] + v @ Fi.T
     return e
+
+
+def check_settle_tol(value: Any, where: str = "settle_tol") -> float | str:
+    """A settling tolerance: an absolute bound on ``max_i |e_i|`` (a number > 0), or a
+    fraction of the run's peak ``|e|`` written as a percentage (``"2%"``).
+
+    Examples
+    --------
+    >>> check_settle_tol(0.01), check_settle_tol("2%"), check_settle_tol("0.05")
+    (0.01, '2%', 0.05)
+    >>> check_settle_tol(0)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.PredsyncError: settle_tol: expected a number > 0 (absolute) or a ...
+    """
+    from predsync.core.errors import PredsyncError
+    from predsync.core.validation import is_number
+
+    expected = (
+        f"{where}: expected a number > 0 (absolute) or a percentage of the peak |e| such as 2%, "
+        f"got {value!r}"
+    )
+    if isinstance(value, str):
+        text = value.strip()
+        try:
+            num = float(text[:-1] if text.endswith("%") else text)
+        except ValueError:
+            raise PredsyncError(expected) from None
+        if not (np.isfinite(num) and num > 0 and (num < 100 or not text.endswith("%"))):
+            raise PredsyncError(expected)
+        return f"{num:g}%" if text.endswith("%") else num
+    if not is_number(value) or not (np.isfinite(float(value)) and float(value) > 0):
+        raise PredsyncError(expected)
+    return float(value)
+
+
+def settle_threshold(settle_tol: float | str, peak: float) -> float:
+    """The absolute threshold of ``settle_tol`` (:func:`check_settle_tol`) for a run whose
+    peak ``|e|`` is ``peak``.
+
+    Examples
+    --------
+    >>> settle_threshold(1e-3, 5.0), settle_threshold("2%", 5.0)
+    (0.001, 0.1)
+    """
+    if isinstance(settle_tol, str):
+        return float(settle_tol.rstrip("%")) / 100.0 * float(peak)
+    return float(settle_tol)
+
+
+def settle_text(settle_tol: float | str) -> str:
+    """``settle_tol`` as the summaries print it: ``1e-3``, ``2% of the peak``.
+
+    Examples
+    --------
+    >>> settle_text(1e-3), settle_text(0.05), settle_text("2%")
+    ('1e-3', '0.05', '2% of peak')
+    """
+    if isinstance(settle_tol, str):
+        return f"{settle_tol} of peak"
+    if 0 < settle_tol < 1e-2:
+        return np.format_float_scientific(settle_tol, trim="-", exp_digits=1)
+    return f"{settle_tol:g}"
 
 
 def _time_attrs(dt: float | None, fine: bool = False) -> dict[str, str]:
@@ -243,6 +309,8 @@ class SimulationResult:
     network: NetworkRecord | None = None
     intersample: Any = None
     exact_from: dict[tuple[int, int], int | None] | None = None
+    #: the settling tolerance of :meth:`metrics` (:func:`check_settle_tol`)
+    settle_tol: float | str = SETTLING_TOL
 
     # -- checks --------------------------------------------------------------------------
     def check_finite(self) -> None:
@@ -274,6 +342,12 @@ class SimulationResult:
         return np.linalg.norm(self.e, axis=2)
 
     @property
+    def reference(self) -> Array:
+        """The reference output ``r_i(k) = -F_i v(k)`` each agent tracks, ``(K+1, N, p)``:
+        ``e_i = y_i - r_i`` (``F_i`` the agent's reference map)."""
+        return -regulated_output(self.scenario, np.zeros_like(self.y), self.v)
+
+    @property
     def observer_error(self) -> Array:
         """``|xi_i(k) - v(k)|``, shape ``(K+1, N)`` (``observers`` recorded)."""
         if self.xi is None:
@@ -288,8 +362,12 @@ class SimulationResult:
         dict
             ``ise`` = ``sum_{k=0..K} sum_i |e_i(k)|^2``; ``final_abs_e`` = ``max_i |e_i(K)|``;
             ``peak_abs_e`` = ``max_{k,i} |e_i(k)|``; ``settling_step`` = first ``k`` from
-            which ``max_i |e_i| < 1e-3`` for good (``None`` if never);
-            ``observer_error_final`` = ``max_i |xi_i(K) - v(K)|``.
+            which ``max_i |e_i| < settle_tol`` for good (``None`` if never; ``settle_tol``
+            the result's, default ``1e-3``, or a percentage of the peak) and ``settle_tol``
+            (the absolute threshold used); ``observer_error_final`` =
+            ``max_i |xi_i(K) - v(K)|``; with ``dt``, ``ise_s`` = ``dt * ise``, the integral
+            ``int |e(t)|^2 dt`` of the sampled error by the rectangle rule over
+            ``[0, (K + 1) dt)`` (seconds times the square of the output's unit).
         """
         rows = self.steps + 1
         worst = np.zeros(rows)
@@ -302,7 +380,8 @@ class SimulationResult:
                 if ae.shape[1]:
                     worst[k0 : k0 + block] = ae.max(axis=1)
             # a NaN never settles: compare "not below" rather than ">="
-            bad = np.nonzero(~(worst < SETTLING_TOL))[0]
+            tol = settle_threshold(self.settle_tol, float(worst.max()) if rows else 0.0)
+            bad = np.nonzero(~(worst < tol))[0]
             if bad.size == 0:
                 settling: int | None = 0
             elif bad[-1] >= self.steps:
@@ -314,13 +393,17 @@ class SimulationResult:
                 oe_final = 0.0
             else:
                 oe_final = float(np.linalg.norm(xi_K - self.v[-1][None, :], axis=1).max())
-            return {
+            out = {
                 "ise": ise,
                 "final_abs_e": float(worst[-1]),
                 "peak_abs_e": float(worst.max()),
                 "settling_step": settling,
                 "observer_error_final": oe_final,
+                "settle_tol": tol,
             }
+            if self.scenario.dt is not None:
+                out["ise_s"] = ise * float(self.scenario.dt)
+            return out
 
     # -- exactness (Lemma 1) -------------------------------------------------------------
     def _horizon_of(self) -> dict[tuple[int, int], int]:
@@ -468,6 +551,7 @@ class SimulationResult:
             "recorded": sorted(self.recorded),
         }
         out.update(self.metrics())
+        out["settle_tol_spec"] = self.settle_tol
         if self._certified():
             ex = self.exactness()
             out["certificate"] = self._certificate_of(ex)
@@ -479,7 +563,14 @@ class SimulationResult:
             settle = out["settling_step"]
             out["settling_time"] = None if settle is None else settle * self.scenario.dt
         if self.intersample is not None:
-            out["intersample"] = self.intersample.summary()
+            fine = self.intersample.summary()
+            out["intersample"] = fine
+            if fine.get("agents"):
+                out["settled_between_samples"] = bool(
+                    fine["steady_abs_e_between"] < out["settle_tol"]
+                )
+        if self.design.warnings:
+            out["warnings"] = list(self.design.warnings)
         out.update(self.network_summary())
         return out
 
@@ -621,6 +712,16 @@ class SimulationResult:
                 {"long_name": "regulated output e_i = C_i x_i + F_i v", **one},
             ),
             "abs_e": (("k", "agent"), self.abs_e, {"long_name": "|e_i(k)| (Euclidean)", **one}),
+            "reference": (
+                ("k", "agent", "output"),
+                self.reference,
+                {"long_name": "reference output r_i = -F_i v (e_i = y_i - r_i)", **one},
+            ),
+            "F": (
+                ("agent", "output", "exo_state"),
+                np.stack([np.asarray(sc.reference_map(i), float) for i in range(1, N + 1)]),
+                {"long_name": "reference map F_i of agent i (e_i = C_i x_i + F_i v)", **one},
+            ),
         }
         if self.xi is not None:
             data["xi"] = (
@@ -735,6 +836,7 @@ class SimulationResult:
             "peak_abs_e": m["peak_abs_e"],
             "observer_error_final": m["observer_error_final"],
             "settling_step": -1 if m["settling_step"] is None else int(m["settling_step"]),
+            "settle_tol": float(m["settle_tol"]),
             "T": np.array([self.analysis.T.get(i, -1) for i in range(1, N + 1)], dtype=np.int32),
             "w": np.array([self.analysis.w.get(i, -1) for i in range(1, N + 1)], dtype=np.int32),
             "S": np.asarray(sc.exosystem.S, float).ravel(),
@@ -749,6 +851,7 @@ class SimulationResult:
         }
         if dt is not None:
             attrs["dt"] = float(dt)
+            attrs["ise_s"] = float(m["ise_s"])
             attrs["settling_time"] = (
                 -1.0 if m["settling_step"] is None else float(m["settling_step"] * dt)
             )
@@ -824,6 +927,8 @@ class SimulationResult:
             "peak": m["peak_abs_e"],
             "final": m["final_abs_e"],
             "settled": when,
+            "settle_tol": settle_text(self.settle_tol),
+            "ise_s": m.get("ise_s"),
             "recorded": ", ".join(sorted(self.recorded)),
             "intersample": None if self.intersample is None else int(self.intersample.M),
         }
@@ -833,7 +938,8 @@ class SimulationResult:
         extra = "" if h["intersample"] is None else f"; intersample M = {h['intersample']}"
         return (
             f"<{h['title']}; {h['span']}; ISE {h['ise']:.6g}, peak |e| {h['peak']:.4g}, "
-            f"|e| < 1e-3 from {h['settled']}; recorded {h['recorded']}{extra}>"
+            f"|e| < {settle_text(self.settle_tol)} from {h['settled']}; recorded "
+            f"{h['recorded']}{extra}>"
         )
 
     def _repr_html_(self) -> str:

@@ -21,9 +21,10 @@ from predsync.core.vocabulary import (
     check_method,
 )
 from predsync.scenario.model import Scenario
+from predsync.scenario.timebase import duration_steps
 from predsync.simulation.prepared import PREPARE_KEYS, PreparedRun, prepare
 from predsync.simulation.realization import Realization
-from predsync.simulation.results import SimulationResult
+from predsync.simulation.results import SETTLING_TOL, SimulationResult, check_settle_tol
 from predsync.theory.analysis import NetworkAnalysis
 from predsync.theory.design import Design
 from predsync.theory.design import design as make_design
@@ -51,6 +52,9 @@ def simulate(
     send: str | None = None,
     certify: bool = False,
     analysis: NetworkAnalysis | None = None,
+    settle_tol: float | str = SETTLING_TOL,
+    duration: float | str | None = None,
+    strict: bool = False,
 ) -> SimulationResult:
     """Simulate the closed loop of ``scenario`` (Theorems 1-2) with an observer protocol.
 
@@ -118,6 +122,15 @@ def simulate(
     analysis : NetworkAnalysis, optional
         The scenario's :func:`~predsync.theory.analysis.scenario_analysis`, reused if given (the
         graph analysed once per run).
+    settle_tol : float or str
+        The settling tolerance of the metrics: ``max_i |e_i| < settle_tol`` (absolute, default
+        ``1e-3``) or a percentage of the peak ``|e|`` (``"2%"``).
+    duration : float or str, optional
+        The run's length in seconds instead of ``steps`` (``30.0``, ``"30s"``, ``"500ms"``;
+        needs ``dt``): ``K = duration / dt`` by the rule of delays in seconds
+        (docs/time.md#delays-in-seconds).
+    strict : bool
+        Refuse an ill-posed design instead of warning (:func:`predsync.theory.design.design`).
 
     Returns
     -------
@@ -161,6 +174,16 @@ def simulate(
             f"scenario: expected a predsync Scenario, got {type(scenario).__name__}"
         )
     check_method(method)
+    settle_tol = check_settle_tol(settle_tol)
+    if duration is not None:
+        if steps is not None:
+            raise PredsyncError("duration: expected steps or duration, got both")
+        if run is not None:
+            raise PredsyncError(
+                "duration: the prepared run fixes the steps (prepare(..., steps=...)); expected "
+                "it unset here"
+            )
+        steps = duration_steps(duration, scenario.dt, "duration")
     controller = scenario.protocol.controller if controller is None else controller
     check_controller(controller)
     check_choice(engine, ENGINE_CHOICES, "engine")
@@ -181,7 +204,9 @@ def simulate(
         max_memory=max_memory,
     )  # fmt: skip
     if not run.designed:  # designed once, here (with progress if asked)
-        run.with_design(make_design(scenario, progress=progress))
+        run.with_design(make_design(scenario, progress=progress, strict=strict))
+    elif strict and run.design.warnings:
+        raise PredsyncError(f"{run.design.warnings[0]} (refused: strict)")
     if plan.engine == "reference":
         from predsync.simulation.engines.reference import run_reference
 
@@ -201,6 +226,7 @@ def simulate(
 
         eng = BatchedEngine(run, method, controller, recompute)
         res = eng.run(record=kept, progress=progress, certify=certify)
+    res.settle_tol = settle_tol
     res.check_finite()
     if intersample is not None:
         from predsync.simulation.intersample import intersample as between_samples

@@ -144,8 +144,8 @@ def pbh_full_rank(A: Array, M: Array, side: str, schur_tol: float) -> Array:
 
 
 def regulator_stack(
-    A: Array, B: Array, C: Array, S: Array, F: Array
-) -> tuple[Array, Array, Array, Array]:
+    A: Array, B: Array, C: Array, S: Array, F: Array, *, condition: bool = False
+) -> tuple[Array, ...]:
     """The regulator equations (4) ``X S = A X + B U``, ``0 = C X + F`` for a stack of models.
 
     One linear system per model in ``(vec X, vec U)`` (column-major ``vec``, Kronecker
@@ -163,6 +163,9 @@ def regulator_stack(
     residual : (G,) array
         ``max(|X S - A X - B U|, |C X + F|)``.
     settled : (G,) bool array
+    cond : (G,) array
+        With ``condition=True``: the 2-norm condition number of each model's system
+        (:func:`predsync.theory.wellposed.regulator_condition`; ``nan`` where not computed).
 
     Examples
     --------
@@ -180,9 +183,11 @@ def regulator_stack(
     U = np.full((G, m, q), np.nan)
     res = np.full(G, np.nan)
     settled = np.zeros(G, dtype=bool)
+    cond = np.full(G, np.nan)
+    out = (X, U, res, settled, cond) if condition else (X, U, res, settled)
     nx, nu, nr = n * q, m * q, p * q
     if nr != nu or G == 0:  # not square (m != p): least squares, model by model
-        return X, U, res, settled
+        return out
     dim = nx + nu
     M = np.zeros((G, dim, dim))
     M[:, :nx, :nx] = np.kron(S.T, np.eye(n))
@@ -198,8 +203,10 @@ def regulator_stack(
         sv[finite] = np.linalg.svd(M[finite], compute_uv=False)
     # numpy's matrix_rank: singular values above S_max * max(M, N) * eps
     full = sv[:, -1] > sv[:, 0] * dim * np.finfo(float).eps  # NaN compares False
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cond[finite] = np.where(sv[finite, -1] > 0, sv[finite, 0] / sv[finite, -1], np.inf)
     if not full.any():
-        return X, U, res, settled
+        return out
     sol, solved = _solve_each(M[full], np.broadcast_to(rhs, (int(full.sum()), dim))[..., None])
     idx = np.flatnonzero(full)[solved]
     sol = sol[solved, :, 0]
@@ -215,7 +222,7 @@ def regulator_stack(
         good = np.isfinite(rs) & (rs <= bound)
     X[idx], U[idx], res[idx] = Xs, Us, rs
     settled[idx[good]] = True
-    return X, U, res, settled
+    return out
 
 
 def dare_stack(

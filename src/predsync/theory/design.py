@@ -25,7 +25,7 @@ Riccati equations, eigenvalues); a model those solvers cannot settle goes the pe
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,7 +33,9 @@ import numpy as np
 from predsync.core.errors import DesignError
 from predsync.core.limits import check_bytes
 from predsync.scenario.model import Agent, Scenario
+from predsync.scenario.specs import GainSpec
 from predsync.theory import batched_linalg as bl
+from predsync.theory import wellposed as wp
 
 __all__ = [
     "is_stabilizable",
@@ -50,6 +52,10 @@ __all__ = [
     "Design",
     "design",
     "design_models",
+    "well_posedness",
+    "default_poles",
+    "DesignWarning",
+    "PLACE_SAMPLES",
     "format_interval",
     "SCHUR_TOL",
     "LEMMA2_EPS",
@@ -188,12 +194,79 @@ def solve_regulator(A, B, C, S, F, *, where: str = "agent", require_unique: bool
     return RegulatorSolution(X=X, U=U, residual=res, unique=unique)
 
 
-def feedback_gain(A, B, *, Q=None, R=None, method: str = "lqr", poles=None) -> np.ndarray:
+#: the default closed-loop bandwidth of ``place`` with a sampling period: a twentieth of the
+#: sampling frequency, ``omega_b = 2 pi / (PLACE_SAMPLES dt)``
+PLACE_SAMPLES = 20
+#: the poles ``place`` achieves must be those asked for to this (relative to ``max(1, |p|)``)
+PLACE_RTOL = 1e-6
+
+
+#: a design step that succeeded with a remark (:class:`predsync.theory.wellposed.DesignWarning`)
+DesignWarning = wp.DesignWarning
+
+
+def default_poles(n: int, dt: float | None, observer: bool = False) -> np.ndarray:
+    """The poles ``place`` puts ``A + B K`` (``observer``: ``A - L C``) at when none are given.
+
+    With a sampling period ``dt``: ``z_k = exp(s_k dt)``, ``s_k = -omega_b (1 + k / n)``,
+    ``k = 0..n-1``, ``omega_b = 2 pi / (20 dt)`` (a closed-loop bandwidth of a twentieth of
+    the sampling frequency), twice as fast for the observer. Without ``dt``: spread on
+    ``[0.1, 0.5]`` (``[0.05, 0.25]`` for the observer).
+
+    Examples
+    --------
+    >>> default_poles(3, None).tolist()
+    [0.1, 0.3, 0.5]
+    >>> np.round(default_poles(2, 0.05), 4).tolist()          # s = -6.28, -9.42 rad/s
+    [0.7304, 0.6242]
+    """
+    k = np.arange(n)
+    if dt is None:
+        z = np.linspace(0.1, 0.5, n) if n > 1 else np.array([0.1])
+        return z / 2 if observer else z
+    omega = 2.0 * np.pi / (PLACE_SAMPLES * dt) * (2.0 if observer else 1.0)
+    return np.exp(-omega * (1.0 + k / n) * dt)
+
+
+def _place(A: np.ndarray, B: np.ndarray, poles: Any, notes: list[str] | None) -> np.ndarray:
+    """python-control's ``place(A, B, poles)`` (``u = -K x``), its warnings caught: the poles
+    achieved must be the ones asked for (:data:`PLACE_RTOL`), else :class:`DesignError`; a
+    warning with the poles placed becomes one line in ``notes``."""
+    import warnings
+
+    import control
+
+    want = np.asarray(poles, dtype=complex)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        K = np.asarray(control.place(A, B, want), dtype=float)
+    got = np.linalg.eigvals(A - B @ K)
+    off = max((float(np.min(np.abs(got - p))) / max(1.0, abs(p)) for p in want), default=0.0)
+    said = "; ".join(" ".join(str(w.message).split()) for w in caught)
+    if not off <= PLACE_RTOL:
+        raise DesignError(
+            "pole placement did not reach the poles asked for (off by "
+            f"{off:.2g} relative){f' (python-control: {said})' if said else ''}; expected "
+            "distinct poles, at most rank(B) of them equal"
+        )
+    if said and notes is not None:
+        notes.append(
+            f"python-control's place warned ({said}); the poles are placed to {off:.1g} "
+            "(the warning is about its robustness iteration)"
+        )
+    return K
+
+
+def feedback_gain(
+    A, B, *, Q=None, R=None, method: str = "lqr", poles=None, dt: float | None = None,
+    notes: list[str] | None = None,
+) -> np.ndarray:  # fmt: skip
     """A gain ``K`` with ``A + B K`` Schur (paper's sign: ``u = K x``).
 
     ``method="lqr"``: discrete LQR, ``K = -dlqr(A, B, Q, R)`` (``Q = I``, ``R = I`` by
-    default). ``method="place"``: pole placement at ``poles`` (default: spread on
-    ``[0.1, 0.5]``), ``K = -place(A, B, poles)``.
+    default; a number is that times ``I``). ``method="place"``: pole placement at ``poles``
+    (z-plane; default :func:`default_poles` of ``dt``), ``K = -place(A, B, poles)``, with
+    python-control's warnings turned into one line in ``notes`` or a :class:`DesignError`.
 
     Examples
     --------
@@ -201,6 +274,9 @@ def feedback_gain(A, B, *, Q=None, R=None, method: str = "lqr", poles=None) -> n
     >>> K = feedback_gain(A, B)
     >>> bool(spectral_radius(np.add(A, np.dot(B, K))) < 1)
     True
+    >>> K = feedback_gain(A, B, method="place", poles=[0.5, 0.6])
+    >>> np.sort(np.linalg.eigvals(np.add(A, np.dot(B, K)))).round(12).tolist()
+    [0.5, 0.6]
     """
     A = np.atleast_2d(np.asarray(A, float))
     B = np.atleast_2d(np.asarray(B, float))
@@ -214,13 +290,17 @@ def feedback_gain(A, B, *, Q=None, R=None, method: str = "lqr", poles=None) -> n
         return -np.asarray(K)
     if method == "place":
         if poles is None:
-            poles = np.linspace(0.1, 0.5, n)
-        return -np.asarray(control.place(A, B, poles))
+            poles = default_poles(n, dt)
+        return -_place(A, B, poles, notes)
     raise DesignError(f"protocol.gain_method: expected 'lqr' or 'place', got {method!r}")
 
 
-def observer_gain(C, A, *, Q=None, R=None, method: str = "lqr", poles=None) -> np.ndarray:
-    """A gain ``L`` with ``A - L C`` Schur, by the dual design of :func:`feedback_gain`.
+def observer_gain(
+    C, A, *, Q=None, R=None, method: str = "lqr", poles=None, dt: float | None = None,
+    notes: list[str] | None = None,
+) -> np.ndarray:  # fmt: skip
+    """A gain ``L`` with ``A - L C`` Schur, by the dual design of :func:`feedback_gain`
+    (``poles``: those of ``A - L C``; default :func:`default_poles` of the observer).
 
     Examples
     --------
@@ -231,7 +311,9 @@ def observer_gain(C, A, *, Q=None, R=None, method: str = "lqr", poles=None) -> n
     """
     A = np.atleast_2d(np.asarray(A, float))
     C = np.atleast_2d(np.asarray(C, float))
-    Kd = feedback_gain(A.T, C.T, Q=Q, R=R, method=method, poles=poles)  # A^T + C^T Kd Schur
+    if method == "place" and poles is None:
+        poles = default_poles(A.shape[0], dt, observer=True)
+    Kd = feedback_gain(A.T, C.T, Q=Q, R=R, method=method, poles=poles, notes=notes)
     return -Kd.T  # A - L C = (A^T + C^T Kd)^T
 
 
@@ -319,6 +401,29 @@ class AgentDesign:
     rho_observer: float  # rho(A - L C)
     K_given: bool
     L_given: bool
+    #: the 2-norm condition number of the regulator equations (4)
+    #: (:func:`predsync.theory.wellposed.regulator_condition`)
+    regulator_condition: float = float("nan")
+    #: remarks of the design (python-control's warnings, one line each)
+    notes: tuple[str, ...] = ()
+    #: how ``K`` was obtained: ``"lqr"``, ``"place"`` or ``"given"``
+    method: str = "lqr"
+
+    def gain(self, convention: str = "predsync") -> np.ndarray:
+        """``K`` in the sign of ``convention``: predsync's ``u = K x`` (the paper's) or
+        python-control's ``u = -K x`` (``"control"``: what ``control.dlqr`` returns).
+
+        Examples
+        --------
+        >>> from predsync.scenario.builtin import paper_example
+        >>> ad = design(paper_example()).agent(1)
+        >>> bool((ad.gain("control") == -ad.K).all())
+        True
+        """
+        from predsync.core.vocabulary import GAIN_CONVENTIONS, check_choice
+
+        check_choice(convention, GAIN_CONVENTIONS, "gain_convention")
+        return -self.K if convention == "control" else self.K
 
 
 @dataclass(frozen=True, eq=False)
@@ -341,6 +446,12 @@ class Design:
         Admissible open interval of ``beta``.
     in_degree : ndarray
         Weighted in-degrees ``d_i``.
+    continuous : dict ``{i: ContinuousCheck}``
+        The continuous-time regulator problem of every continuous agent ``i``
+        (:func:`predsync.theory.wellposed.continuous_check`).
+    warnings : tuple of str
+        The well-posedness warnings (docs/time.md#well-posedness), one line each, also
+        issued as :class:`~predsync.theory.wellposed.IllPosedWarning`.
     """
 
     agents: tuple[AgentDesign, ...]
@@ -351,6 +462,8 @@ class Design:
     rho: float
     beta_range: tuple[float, float] | None
     in_degree: np.ndarray
+    continuous: dict[int, Any] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     def agent(self, i: int) -> AgentDesign:
         """Design of agent ``i`` (1-based)."""
@@ -449,14 +562,36 @@ def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
     if not is_detectable(C, A):
         raise DesignError(f"{where}: (C, A) is not detectable (PBH test; Assumption 2)")
     reg = solve_regulator(A, B, C, S, F, where=where)
-    Q = proto.q_weight * np.eye(n)
+    cond = wp.regulator_condition(A, B, C, S)
+    if not cond <= wp.COND_REFUSE:
+        raise DesignError(
+            f"{where}: the regulator equations (4) X S = A X + B U, 0 = C X + F are singular to "
+            f"working precision (condition number {cond:.3g} > {wp.COND_REFUSE:g}): an "
+            "eigenvalue of S is at a transmission zero of (A, B, C); Assumption 3 fails"
+        )
+    spec = ag.gains or GainSpec()
+    dt = scenario.dt
+    notes: list[str] = []
+    eye = np.eye
     try:
         if K is None:
-            K = feedback_gain(A, B, Q=Q, R=proto.r_weight * np.eye(m), method=proto.gain_method)
+            K = feedback_gain(
+                A, B,
+                Q=spec.Q if spec.Q is not None else proto.q_weight * eye(n),
+                R=spec.R if spec.R is not None else proto.r_weight * eye(m),
+                method=spec.method(proto.gain_method), poles=spec.discrete_poles(dt), dt=dt,
+                notes=notes,
+            )  # fmt: skip
         if L is None:
-            L = observer_gain(C, A, Q=Q, R=proto.r_weight * np.eye(p), method=proto.gain_method)
-    except DesignError:
-        raise
+            L = observer_gain(
+                C, A,
+                Q=spec.Q_obs if spec.Q_obs is not None else proto.q_weight * eye(n),
+                R=spec.R_obs if spec.R_obs is not None else proto.r_weight * eye(p),
+                method=spec.observer_method(proto.gain_method),
+                poles=spec.discrete_poles(dt, observer=True), dt=dt, notes=notes,
+            )  # fmt: skip
+    except DesignError as exc:
+        raise DesignError(f"{where}: {exc}") from None
     except Exception as exc:  # scipy, python-control: any failure is the agent's
         raise DesignError(f"{where}: gain design failed ({_one_line(exc)})") from None
     K, L = np.asarray(K, float), np.asarray(L, float)
@@ -477,6 +612,9 @@ def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
         rho_observer=rho_ob,
         K_given=ag.K is not None,
         L_given=ag.L is not None,
+        regulator_condition=cond,
+        notes=tuple(notes),
+        method=spec.method(proto.gain_method) if ag.K is None else "given",
     )
 
 
@@ -511,8 +649,8 @@ def _design_stack(
     ok = bl._finite_models(A, B, C, *([K] if K_given else []), *([L] if L_given else []))
     ok &= bl.pbh_full_rank(A, B, "right", SCHUR_TOL)  # Assumption 2
     ok &= bl.pbh_full_rank(A, C, "below", SCHUR_TOL)
-    X, U, res, settled = bl.regulator_stack(A, B, C, S, F)  # Assumption 3, eq. (4)
-    ok &= settled
+    X, U, res, settled, cond = bl.regulator_stack(A, B, C, S, F, condition=True)  # eq. (4)
+    ok &= settled & (cond <= wp.COND_REFUSE)  # a refusal is worded by the per-model path
     idx = np.flatnonzero(ok)
     At = bl._T(A[idx])
     Ct = bl._T(C[idx])
@@ -549,6 +687,8 @@ def _design_stack(
             rho_observer=float(rho_ob[g]),
             K_given=K_given,
             L_given=L_given,
+            regulator_condition=float(cond[g]),
+            method="given" if K_given else "lqr",
         )
     return out
 
@@ -558,8 +698,14 @@ _CHUNK = 4096
 _STACK_BYTES = 64 * 2**20
 
 
-def _content_key(model: tuple[np.ndarray | None, ...]) -> tuple:
-    return tuple(None if M is None else (M.shape, np.ascontiguousarray(M).tobytes()) for M in model)
+def _content_key(model: tuple[np.ndarray | None, ...], gains: GainSpec | None = None) -> tuple:
+    key = tuple(None if M is None else (M.shape, np.ascontiguousarray(M).tobytes()) for M in model)
+    if gains is None:
+        return key
+    spec = tuple(
+        (k, np.asarray(v).shape, np.asarray(v).tobytes()) for k, v in gains.given().items()
+    )
+    return (*key, spec)
 
 
 def design_models(
@@ -589,7 +735,7 @@ def design_models(
         u = by_id.get(id(ag))
         if u is None:
             mdl = _model_arrays(i, ag, p, F)
-            key = _content_key(mdl)
+            key = _content_key(mdl, ag.gains)
             u = by_key.get(key)
             if u is None:
                 u = by_key[key] = len(first)
@@ -618,6 +764,8 @@ def design_models(
     if scenario.protocol.gain_method == "lqr":
         groups: dict[tuple, list[int]] = {}
         for u, mdl in enumerate(arrays):
+            if agents[first[u] - 1].gains is not None:  # its own weights or poles: per model
+                continue
             shape = (
                 mdl[0].shape[0],
                 mdl[1].shape[1],
@@ -649,7 +797,122 @@ def design_models(
     return [designs[u] for u in index]
 
 
-def design(scenario: Scenario, *, progress: bool = False) -> Design:
+def _agent_where(scenario: Scenario, i: int) -> str:
+    name = scenario.agents[i - 1].name
+    return f"agents[{i}]" + ("" if name is None else f" ({name})")
+
+
+def _max_abs(M: np.ndarray) -> float:
+    return float(np.abs(M).max(initial=0.0))
+
+
+def well_posedness(
+    scenario: Scenario, agents: Sequence[AgentDesign]
+) -> tuple[dict[int, Any], list[str]]:
+    """The well-posedness checks of every agent (docs/time.md#well-posedness, module
+    :mod:`predsync.theory.wellposed`): ``({i: ContinuousCheck}, warnings)``.
+
+    A warning (one line) for an agent whose regulator equations (4) have a condition number
+    above :data:`~predsync.theory.wellposed.COND_WARN`, and for a continuous agent whose
+    continuous-time regulator problem is ill-posed: a transmission zero of ``(A_c, B_c, C)`` at
+    an eigenvalue of the exosystem (named with its value), a rank drop of the Rosenbrock
+    matrix, or a condition number above ``COND_WARN``. Agents with the same model are checked
+    once and named together.
+    """
+    exo = scenario.exosystem
+    S = np.asarray(exo.S, dtype=float)
+    checks: dict[int, Any] = {}
+    seen: dict[tuple, list[int]] = {}
+    text: dict[tuple, str] = {}
+    for i, (ag, ad) in enumerate(zip(scenario.agents, agents, strict=True), 1):
+        key: tuple = ("d", id(ad))
+        msg = None
+        if ag.A_c is not None and scenario.dt is not None:
+            key = ("c", ag.A_c.tobytes(), np.asarray(ag.B_c).tobytes(), ag.C.tobytes(), id(ad))
+            if key in seen:
+                checks[i] = checks[seen[key][0]]
+            else:
+                chk = wp.continuous_check(
+                    ag.A_c, ag.B_c, ag.C, dt=float(scenario.dt), S=S, S_c=exo.S_c
+                )
+                checks[i] = chk
+                msg = _continuous_warning(chk, ad)
+        if key not in seen and msg is None and not ad.regulator_condition <= wp.COND_WARN:
+            msg = _discrete_warning(ad, np.asarray(ag.A), np.asarray(ag.B), np.asarray(ag.C), S)
+        seen.setdefault(key, []).append(i)
+        if msg is not None:
+            text[key] = msg
+    out = []
+    for key, msg in text.items():
+        members = seen[key]
+        who = _agent_where(scenario, members[0])
+        if len(members) > 1:
+            who += f" and {len(members) - 1} more agent{'s' if len(members) > 2 else ''} "
+            who += "with the same model"
+        out.append(f"{who}: {msg}")
+    return checks, out
+
+
+def _continuous_warning(chk: Any, ad: AgentDesign) -> str | None:
+    """The one-line warning of a continuous agent's check (``None``: well posed)."""
+    if not chk.ill_posed:
+        return None
+    tail = (
+        f"the sampled problem (4) is solvable, so the output settles at the samples only "
+        f"(condition number {ad.regulator_condition:.3g}, |K_xi| = {_max_abs(ad.K_xi):.3g}): "
+        "e(t) cannot vanish between the samples"
+    )
+    if chk.blocking:
+        shown = [b for b in chk.blocking if b[0].imag >= 0] or chk.blocking
+        z, lam, dist = shown[0]
+        conj = " (and its conjugate)" if abs(z.imag) > 0 and len(chk.blocking) > 1 else ""
+        return (
+            f"the continuous model (A_c, B_c, C) has a transmission zero at s = "
+            f"{wp.format_complex(z)}{conj}, at the exosystem's eigenvalue "
+            f"{wp.format_complex(lam)} (|s - lambda| = {dist:.2g}): the continuous-time "
+            f"regulator problem X S_c = A_c X + B_c U, 0 = C X + F has no solution; {tail}"
+        )
+    if chk.rank_deficient:
+        return (
+            "the Rosenbrock matrix [[A_c - lambda I, B_c], [C, 0]] loses rank at an eigenvalue "
+            f"of the exosystem (relative smallest singular value {chk.min_sv:.2g}): the "
+            f"continuous-time regulator problem has no solution; {tail}"
+        )
+    near = ""
+    if chk.zeros.size and chk.modes.size:
+        d = np.abs(chk.zeros[:, None] - chk.modes[None, :])
+        a, b = np.unravel_index(int(np.argmin(d)), d.shape)
+        near = (
+            f": its transmission zero s = {wp.format_complex(chk.zeros[a])} is near the "
+            f"exosystem's eigenvalue {wp.format_complex(chk.modes[b])}"
+        )
+    return (
+        f"the continuous-time regulator problem is ill-conditioned (condition number "
+        f"{chk.condition:.3g} > {wp.COND_WARN:g}){near}; expect e(t) to ripple between the "
+        f"samples (|K_xi| = {_max_abs(ad.K_xi):.3g})"
+    )
+
+
+def _discrete_warning(ad: AgentDesign, A, B, C, S) -> str:
+    """The one-line warning of ill-conditioned regulator equations (4)."""
+    zeros = wp.transmission_zeros(A, B, C)
+    lam = np.linalg.eigvals(S)
+    near = ""
+    if zeros.size and lam.size:
+        d = np.abs(zeros[:, None] - lam[None, :])
+        a, b = np.unravel_index(int(np.argmin(d)), d.shape)
+        near = (
+            f"; the transmission zero z = {wp.format_complex(zeros[a], 6)} of (A, B, C) is "
+            f"{d[a, b]:.2g} from the eigenvalue {wp.format_complex(lam[b], 6)} of S"
+        )
+    return (
+        f"the regulator equations (4) are ill-conditioned (condition number "
+        f"{ad.regulator_condition:.3g} > {wp.COND_WARN:g}){near}; |K_xi| = "
+        f"{_max_abs(ad.K_xi):.3g}"
+    )
+
+
+def design(scenario: Scenario, *, progress: bool = False, strict: bool = False) -> Design:
     """Check Assumptions 2-3 and Lemma 2 and design every gain that is not given.
 
     Parameters
@@ -658,12 +921,20 @@ def design(scenario: Scenario, *, progress: bool = False) -> Design:
     progress : bool, default False
         Show progress on stderr when the design takes over two seconds (a tqdm bar on a
         terminal, a plain line every ten seconds otherwise).
+    strict : bool, default False
+        Refuse an ill-posed problem (:func:`well_posedness`) instead of warning.
+
+    Warns
+    -----
+    IllPosedWarning
+        One per ill-posed agent model (:func:`well_posedness`; also in ``Design.warnings``).
 
     Raises
     ------
     DesignError
         Naming the agent and the reason, or refusing ``beta`` when no ``beta`` can
-        make ``rho(S) rho(I - beta (H + D_0)) < 1 - LEMMA2_EPS``.
+        make ``rho(S) rho(I - beta (H + D_0)) < 1 - LEMMA2_EPS``; with ``strict``, the first
+        well-posedness warning.
 
     Examples
     --------
@@ -708,6 +979,21 @@ def design(scenario: Scenario, *, progress: bool = False) -> Design:
             f"protocol.beta: expected rho(S) * rho(I - beta (H + D_0)) < 1 - {LEMMA2_EPS:g} "
             f"(Lemma 2), got {rho_S:.4g} * {rc:.4g} = {rho:.4g} for beta = {beta:.4g}; {hint}"
         )
+    checks, messages = well_posedness(scenario, agents)
+    noted: set[int] = set()
+    notes = []
+    for i, ad in enumerate(agents, 1):
+        if ad.notes and id(ad) not in noted:
+            noted.add(id(ad))
+            notes += [f"{_agent_where(scenario, i)}: {n}" for n in ad.notes]
+    if strict and messages:
+        raise DesignError(f"{messages[0]} (refused: strict)")
+    import warnings
+
+    for msg in messages:
+        warnings.warn(msg, wp.IllPosedWarning, stacklevel=2)
+    for msg in notes:
+        warnings.warn(msg, DesignWarning, stacklevel=2)
     return Design(
         agents=agents,
         beta=float(beta),
@@ -717,4 +1003,6 @@ def design(scenario: Scenario, *, progress: bool = False) -> Design:
         rho=rho,
         beta_range=rng,
         in_degree=d,
+        continuous=checks,
+        warnings=tuple(messages + notes),
     )
