@@ -42,6 +42,10 @@ __version__ = "0.1.0"
 _EXPORTS: dict[str, str] = {
     "NetworkAnalysis": "theory.analysis",
     "analyze_network": "theory.analysis",
+    "analyze": "report.analysis",
+    "AnalysisReport": "report.analysis",
+    "IllPosedWarning": "theory.wellposed",
+    "DesignWarning": "theory.wellposed",
     "Design": "theory.design",
     "design": "theory.design",
     "DesignError": "core.errors",
@@ -95,6 +99,10 @@ _DEFERRED_MODULES: tuple[str, ...] = (
 
 __all__ = [
     "Agent",
+    "AnalysisReport",
+    "DesignWarning",
+    "IllPosedWarning",
+    "analyze",
     "AgentNode",
     "Burst",
     "Channel",
@@ -134,6 +142,7 @@ __all__ = [
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.core.errors import DesignError, PredsyncError, ScenarioError
+    from predsync.report.analysis import AnalysisReport, analyze
     from predsync.scenario.builtin import paper_example
     from predsync.scenario.channels import Burst, Channel, Network
     from predsync.scenario.checks import make_acyclic, validate
@@ -154,6 +163,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from predsync.simulation.simulate import simulate
     from predsync.theory.analysis import NetworkAnalysis, analyze_network
     from predsync.theory.design import Design, design
+    from predsync.theory.wellposed import DesignWarning, IllPosedWarning
 
 
 def __getattr__(name: str) -> Any:

@@ -80,8 +80,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=(
             "receive policy (docs/networks.md), over messages held until their stamp plus the "
             "nominal delay: playout (default: the message stamped k - tau_bar, else the "
-            "freshest older), freshest (the newest, read by its age), nominal (the latest "
-            "arrival read as tau old)"
+            "oldest newer one at least tau old, else the freshest older), freshest (the "
+            "newest, read by its age), nominal (the latest arrival read as tau old)"
         ),
     )
     p.add_argument("--out", metavar="DIR", help="output directory (live.nc, logs/, index.html)")
@@ -277,8 +277,9 @@ def run(args: argparse.Namespace) -> int:
     if crashes:
         what = "; ".join(c.describe() for c in crashes)
         raise PredsyncError(
-            f"live run: {what}; its receivers fell back ({args.receive}: the freshest older "
-            f"message, read by age and filled by S) and the result marks its rows nan"
+            f"live run: {what}; its receivers fell back ({args.receive}: the message its rule "
+            f"picks among those that arrived, read by age and filled by S) and the result marks "
+            f"its rows nan"
         )
     return 0
 

@@ -223,13 +223,26 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
             lines.append(
                 f"  {edge:<6} {k0!s:>10}   {T.get(i, 0)!s:>3}  {tb:>7}  "
                 f"{'-' if age is None else age!s:>7}  {s['fill_steps'][edge]:>5}"
+                + _labels_of(s, edge)
             )
     else:
         lines.append("  edge   exact from   T_i")
         for edge, k0 in table.items():
             i = edge.split("->")[0]
-            lines.append(f"  {edge:<6} {('never' if k0 is None else k0)!s:>10}   {T[i]!s:>3}")
+            lines.append(
+                f"  {edge:<6} {('never' if k0 is None else k0)!s:>10}   {T[i]!s:>3}"
+                + _labels_of(s, edge)
+            )
     return lines
+
+
+def _labels_of(s: dict, edge: str) -> str:
+    """``  (a -> c)``: the labels of an edge ``"1->3"`` when the scenario has any."""
+    names = s.get("labels")
+    if not names:
+        return ""
+    j, i = edge.split("->")
+    return f"  ({names.get(j, j)} -> {names.get(i, i)})"
 
 
 def _network_lines(s: dict) -> list[str]:
@@ -286,7 +299,7 @@ def format_text(
         f"  ISE                  {s['ise']:.6g}{ise_s}",
         f"  peak |e|             {s['peak_abs_e']:.4g}",
         f"  final |e|            {s['final_abs_e']:.3g}",
-        f"  {label:<21}{when}",
+        f"  {label:<20} {when}",
         f"  final |xi - v|       {s['observer_error_final']:.3g}",
     ]
     if fine and fine.get("agents"):
@@ -440,6 +453,7 @@ def _run_all(
         comparison_rows,
         dataset_of,
         format_comparison,
+        format_network,
     )
     from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run
@@ -513,6 +527,8 @@ def _run_all(
             f"(rho = {first.design.rho:.4g})"
         )
         print(format_comparison(rows, sc.dt))
+        for line in format_network(results):
+            print(f"  {line}")
         for f in files:
             print(f"  wrote {f}")
     return 0

@@ -149,6 +149,8 @@ def analyze_scenario(
                 "L": ad.L.tolist(),
                 "K_given": ad.K_given,
                 "L_given": ad.L_given,
+                "method": ad.method,
+                "observer_method": ad.observer_method,
             }
             for a, ad in zip(agents, des.agents, strict=True)
         },
@@ -511,7 +513,11 @@ def format_report(rep: dict[str, Any]) -> str:
     for a, g in rep["gains"].items():
         ck = rep["checks"]["agents"][a]
         kg = "given" if g["K_given"] else f"designed ({g.get('method', rep['gain_method'])})"
-        lg = "given" if g["L_given"] else f"designed ({g.get('method', rep['gain_method'])}, dual)"
+        lg = (
+            "given"
+            if g["L_given"]
+            else f"designed ({g.get('observer_method', rep['gain_method'])}, dual)"
+        )
         cl = "rho(A - B K)" if control else "rho(A + B K)"
         add(f"  agent {a}: K    = {_mat(g['K'])}  ({kg}; {cl} = {ck['rho_A_plus_BK']:.4f})")
         add(f"           K_xi = {_mat(g['K_xi'])}  (U - K X)")
@@ -548,8 +554,6 @@ def format_report(rep: dict[str, Any]) -> str:
             else:
                 what = f"ok (condition number {c['condition']:.3g})"
             add(f"      agent {a}: {what}")
-    for w in warned:
-        add(f"  WARNING {w}")
     add(f"  Lemma 2 (rho < 1): ok, rho = {rep['rho']:.6g}")
     reach = rep["checks"]["every_path_reaches_agent_N"]
     add(
@@ -560,6 +564,8 @@ def format_report(rep: dict[str, Any]) -> str:
             else "no; w_i uses the general-DAG form (docs/theory.md#horizon)"
         )
     )
+    for w in warned:
+        add(f"  WARNING {w}")
     return "\n".join(out)
 
 

@@ -99,6 +99,18 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) 
         vecs[key] = v
     F_i = _reference_map(ag.F, where, p, q)
     gains = specs.check_gain_spec(getattr(ag, "gains", None), where, n=n, m=m, p=p, dt=dt)
+    if gains is not None:  # a given gain is not designed: its design keys would do nothing
+        designs = (
+            ("K", K, ("Q", "R", "poles", "poles_c")),
+            ("L", L, ("Q_obs", "R_obs", "observer_poles", "observer_poles_c")),
+        )
+        for gain, given, keys in designs:
+            used = [k for k in keys if getattr(gains, k) is not None]
+            if given is not None and used:
+                raise fail(
+                    f"{where}.{used[0]}: {gain} is given, so it is not designed; expected "
+                    f"{gain} or {used[0]}, not both"
+                )
     plant = specs.check_plant_spec(
         getattr(ag, "plant", None), f"{where}.plant", n=n, m=m, continuous=ag.A_c is not None
     )
@@ -123,7 +135,9 @@ def _edge_label(e: Edge) -> str:
     return f"{e.source} -> {e.target}"
 
 
-def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
+def _validate_edges(
+    edges: Sequence[Edge], N: int, labels: dict[int, str] | None = None
+) -> tuple[Edge, ...]:
     out: list[Edge] = []
     seen: dict[tuple[int, int], int] = {}
     for k, e in enumerate(edges):
@@ -142,6 +156,9 @@ def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
                     f"{describe(node)}"
                 )
         label = f"{where} ({j} -> {i})"
+        ctx = f"edge {j} -> {i}"
+        if labels and (j in labels or i in labels):
+            ctx += f", {labels.get(j, j)} -> {labels.get(i, i)}"
         for node, key in ((j, "from"), (i, "to")):
             if not 0 <= node <= N:
                 raise fail(
@@ -164,10 +181,10 @@ def _validate_edges(edges: Sequence[Edge], N: int) -> tuple[Edge, ...]:
             minimum=1,
             maximum=validation.MAX_DELAY,
             what=" (time steps)",
-            context=f"edge {j} -> {i}",
+            context=ctx,
         )
-        weight = finite(e.weight, f"{where}.weight", positive=True, context=f"edge {j} -> {i}")
-        out.append(Edge(j, i, delay, weight, _edge_channel(e, where, f"edge {j} -> {i}")))
+        weight = finite(e.weight, f"{where}.weight", positive=True, context=ctx)
+        out.append(Edge(j, i, delay, weight, _edge_channel(e, where, ctx)))
     return tuple(out)
 
 
@@ -268,7 +285,7 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     if not isinstance(sc.edges, tuple | list) or len(sc.edges) == 0:
         raise fail("edges: expected at least one edge ([[edges]] table)")
     N = len(agents)
-    edges = _validate_edges(sc.edges, N)
+    edges = _validate_edges(sc.edges, N, _labels(exo, agents))
     receivers = {e.target for e in edges}
     for i in range(1, N + 1):
         if i not in receivers:

@@ -33,6 +33,7 @@ __all__ = [
     "compare",
     "comparison_rows",
     "format_comparison",
+    "format_network",
 ]
 
 #: per-observer metric variables of :func:`compare` (name -> long_name)
@@ -141,8 +142,11 @@ def dataset_of(results: dict[str, Any]) -> Any:
 
 
 def comparison_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
-    """One row per observer: its metrics, ``settling_time`` (with ``dt``) and, for ``exact``,
-    the largest ``prediction_exact_from`` (``exact_from``) beside ``T_max``."""
+    """One row per observer: its metrics, ``settling_time`` (with ``dt``), for ``exact`` the
+    largest ``prediction_exact_from`` (``exact_from``) beside ``T_max``, and the network's
+    columns (docs/networks.md; ``None`` for ``delay-free``, which has no channel):
+    ``within_bound``, ``guarantee``, ``fill_steps`` (steps at which some receiver filled by
+    ``S``, over all edges), ``max_age`` (the oldest message used) and ``lost_messages``."""
     rows = []
     for name, res in results.items():
         m = res.metrics()
@@ -158,9 +162,64 @@ def comparison_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
                 "settling_time": None if settle is None or dt is None else settle * dt,
                 "exact_from": exact_from,
                 "T_max": max(res.analysis.T.values(), default=0),
+                **_network_columns(res),
             }
         )
     return rows
+
+
+def _network_columns(res: Any) -> dict[str, Any]:
+    """The network's columns of one observer's row (:func:`comparison_rows`)."""
+    net = res.network_summary()
+    if not net:
+        return dict.fromkeys(
+            ("within_bound", "guarantee", "fill_steps", "max_age", "lost_messages")
+        )
+    ages = [a for a in net["max_age"].values() if a is not None]
+    return {
+        "within_bound": net["within_bound"],
+        "guarantee": net["guarantee"],
+        "fill_steps": int(sum(net["fill_steps"].values())),
+        "max_age": max(ages) if ages else None,
+        "lost_messages": net["lost_messages"],
+    }
+
+
+def format_network(results: dict[str, Any]) -> list[str]:
+    """The network's lines under the table of ``predsync run --method all``: the policy and
+    the realization, the exact method's guarantee, and per edge ``tau``, ``tau_bar`` and every
+    observer's oldest message used and fill steps (nothing over the ideal network)."""
+    over = {m: r for m, r in results.items() if r.network is not None}
+    if not over:
+        return []
+    nets = {m: r.network_summary() for m, r in over.items()}
+    first = next(iter(nets.values()))
+    real = first["realization"]
+    ideal = (
+        real == "ideal" and not first["bounds"] and all(n["within_bound"] for n in nets.values())
+    )
+    lost = first["lost_messages"]
+    what = "ideal network" if real == "ideal" else f"realization {real}"
+    lines = [
+        f"network: receive {first['receive']}, send {first['send']}; {what}"
+        + (f", {lost:,} messages lost" if lost else "")
+    ]
+    if ideal:
+        return lines
+    if "exact" in nets:  # the guarantee is the exact method's (its predictions are exact)
+        lines.append(f"guarantee (exact): {nets['exact']['guarantee']}")
+    res0 = next(iter(over.values()))
+    tau = {f"{e.source}->{e.target}": e.delay for e in res0.scenario.edges}
+    head = f"{'edge':<7} {'tau':>4} {'tau_bar':>7}" + "".join(f"  {m:>15}" for m in nets)
+    lines.append(head + "   (max age / fill steps)")
+    for edge in first["fill_steps"]:
+        cells = []
+        for n in nets.values():
+            age = n["max_age"][edge]
+            cells.append(f"{'-' if age is None else age}/{n['fill_steps'][edge]}")
+        tb = first["bounds"].get(edge, tau[edge])
+        lines.append(f"{edge:<7} {tau[edge]:>4} {tb:>7}" + "".join(f"  {c:>15}" for c in cells))
+    return lines
 
 
 def format_comparison(rows: Sequence[dict[str, Any]], dt: float | None = None) -> str:
@@ -195,4 +254,10 @@ def format_comparison(rows: Sequence[dict[str, Any]], dt: float | None = None) -
     if dt is not None:
         cols.append(("settling_time", "from t (s)"))
     cols += [("observer_error_final", "|xi-v| at K"), ("exact", "exact from k (T_max)")]
+    if any(r.get("within_bound") is False or r.get("fill_steps") for r in rows):
+        for row in table:  # over a real network: the columns of the guarantee
+            wb = row.get("within_bound")
+            row["bound"] = "-" if wb is None else "within" if wb else "beyond"
+            row["fills"] = "-" if row.get("fill_steps") is None else row["fill_steps"]
+        cols += [("bound", "bound"), ("fills", "fill steps")]
     return format_table(table, cols)

@@ -161,7 +161,9 @@ def _substep_maps(A_c: np.ndarray, B_c: np.ndarray, h: float, M: int) -> tuple[n
 def intersample(result: Any, M: int) -> Intersample:
     """Each continuous plant of ``result`` on ``M`` sub-steps per period, exactly.
 
-    Over the period ``[k dt, (k+1) dt)`` the input is held at ``u(k)``, so
+    Over the period ``[k dt, (k+1) dt)`` the input is held at ``u(k)`` (the input the plant
+    received, ``u_applied``, when it saturates or is disturbed; and the plant's true continuous
+    model when it is not the design model, :mod:`predsync.simulation.plants`), so
     ``x(k dt + j h) = Phi_j x(k) + Gamma_j u(k)`` with ``h = dt / M`` and ``(Phi_j, Gamma_j)``
     the zero-order-hold discretization over ``j h`` (docs/time.md#between-the-samples). Needs
     the states recorded (``x`` and ``u``) and a scenario with ``dt``.
@@ -224,19 +226,22 @@ def intersample(result: Any, M: int) -> Intersample:
     cont = np.zeros(N, dtype=bool)
     mismatch = 0.0
     cache: dict[tuple, tuple[np.ndarray, ...]] = {}
+    plants = getattr(result, "plants", None)
+    inputs = result.u if getattr(result, "u_applied", None) is None else result.u_applied
     for i, ag in enumerate(sc.agents, 1):
         x = np.asarray(result.x[i - 1], float)
-        if ag.A_c is None:
+        A_c, B_c = (ag.A_c, ag.B_c) if plants is None else plants.models[i - 1][2:]
+        if A_c is None:
             xf = np.full((rows, ag.n), np.nan)
             xf[::M] = x
             xs.append(xf)
             continue
         cont[i - 1] = True
-        key = (ag.A_c.tobytes(), ag.B_c.tobytes(), ag.A_c.shape, ag.B_c.shape)
+        key = (A_c.tobytes(), B_c.tobytes(), A_c.shape, B_c.shape)
         if key not in cache:
-            cache[key] = _substep_maps(ag.A_c, ag.B_c, h, M)
+            cache[key] = _substep_maps(A_c, B_c, h, M)
         Phi, Gam = cache[key]
-        u = np.asarray(result.u[i - 1], float)
+        u = np.asarray(inputs[i - 1], float)
         part = np.einsum("jab,kb->kja", Phi, x[:K]) + np.einsum("jab,kb->kja", Gam, u[:K])
         # part[k, M] is x(k+1) rebuilt; compare with the engine's sample
         if K:

@@ -36,6 +36,7 @@ from predsync.core.validation import MAX_DELAY, MAX_STEPS, as_int, is_integer
 from predsync.core.vocabulary import RECEIVE, SEND, check_choice
 from predsync.scenario.channels import EdgeChannel, clock_offsets, edge_channels
 from predsync.scenario.model import Scenario
+from predsync.simulation.plants import Plants
 from predsync.simulation.realization import Realization, realize
 from predsync.simulation.selection import Selection, select
 from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
@@ -191,6 +192,12 @@ class PreparedRun:
         """This run with ``design`` (designed elsewhere, e.g. with progress shown)."""
         self._design = design
         return self
+
+    @cached_property
+    def plants(self) -> Plants:
+        """The plants the agents really drive (:class:`predsync.simulation.plants.Plants`:
+        saturation, disturbance, noise, model mismatch), drawn once."""
+        return Plants(self.scenario, self.steps)
 
     @cached_property
     def channels_ideal(self) -> bool:

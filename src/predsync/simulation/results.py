@@ -175,6 +175,18 @@ def _edge_coords(sc: Scenario) -> dict[str, Any]:
             np.array([e.delay * sc.dt for e in sc.edges]),
             {"long_name": "delay tau_{j,i} dt", "units": "s"},
         )
+    labels = sc.labels()
+    if labels:  # the graph's labels of sender and receiver, beside their numbers
+        for key, attr, what in (("edge_from_label", "source", "sender"), ("edge_to_label",
+                                "target", "receiver")):  # fmt: skip
+            out[key] = (
+                "edge",
+                np.array(
+                    [labels.get(getattr(e, attr), str(getattr(e, attr))) for e in sc.edges],
+                    dtype=object,
+                ),  # fmt: skip
+                {"long_name": f"{what}'s label (its number where it has none)"},
+            )
     return out
 
 
@@ -311,6 +323,11 @@ class SimulationResult:
     exact_from: dict[tuple[int, int], int | None] | None = None
     #: the settling tolerance of :meth:`metrics` (:func:`check_settle_tol`)
     settle_tol: float | str = SETTLING_TOL
+    #: the inputs the plants received, ``sat(u) + w`` (``states`` recorded and a plant that
+    #: saturates or is disturbed, :mod:`predsync.simulation.plants`; else ``None``: ``u``)
+    u_applied: list[Array] | None = None
+    #: the run's plants (:class:`predsync.simulation.plants.Plants`; ``None``: the models)
+    plants: Any = None
 
     # -- checks --------------------------------------------------------------------------
     def check_finite(self) -> None:
@@ -430,8 +447,11 @@ class SimulationResult:
         horizon = np.array([tau[key] for key in keys], dtype=np.int64)
         return keys, horizon, np.array([i for i, _ in keys], dtype=np.int64)
 
-    def exactness(self) -> dict[tuple[int, int], int | None]:
+    def exactness(self, labels: bool = False) -> dict[tuple[Any, Any], int | None]:
         """``prediction_exact_from`` on every agent edge ``(i, r)`` (docs/theory.md#exactness-test).
+
+        ``labels=True`` keys the edges by the agents' labels (``("a", "c")``; a node without a
+        label keeps its number) instead of their numbers.
 
         The smallest ``k0`` such that
         ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| <= 1e-9 (1 + |xi_i(k + tau_{i,r})|)`` for every
@@ -441,6 +461,13 @@ class SimulationResult:
         tested during the run (``exact_from``). Under design bounds ``tau_bar`` takes the place of
         ``tau`` (docs/networks.md, "The certificate, extended").
         """
+        out = self._exactness()
+        if not labels:
+            return out
+        names = self.scenario.labels()
+        return {(names.get(i, i), names.get(r, r)): k0 for (i, r), k0 in out.items()}
+
+    def _exactness(self) -> dict[tuple[Any, Any], int | None]:
         if self.exact_from is not None:
             return dict(self.exact_from)
         if self.xi is None or not self.predictions:
@@ -558,6 +585,9 @@ class SimulationResult:
             out["prediction_exact_from"] = {f"{i}->{r}": k0 for (i, r), k0 in ex.items()}
         out["T"] = {str(i): an.T.get(i) for i in agents}
         out["w"] = {str(i): an.w.get(i) for i in agents}
+        names = self.scenario.labels()
+        if names:  # the graph's labels of the nodes the keys "j->i" number
+            out["labels"] = {str(n): lab for n, lab in sorted(names.items())}
         if self.scenario.dt is not None:
             out["dt"] = float(self.scenario.dt)
             settle = out["settling_step"]
@@ -734,11 +764,12 @@ class SimulationResult:
                 self.observer_error,
                 {"long_name": "|xi_i(k) - v(k)|", **one},
             )
-        pads = {"x": "state", "xhat": "state", "u": "input"}
+        pads = {"x": "state", "xhat": "state", "u": "input", "u_applied": "input"}
         names = {
             "x": "agent state x_i(k) (padded with nan beyond n_i)",
             "xhat": "Luenberger observer xhat_i(k) (padded with nan beyond n_i)",
             "u": "input u_i(k), held over [k dt, (k+1) dt) (padded with nan beyond m_i)",
+            "u_applied": "input the plant received, sat(u_i) + w_i (padded with nan beyond m_i)",
         }
         for key, dim in pads.items():
             rows = getattr(self, key)
@@ -948,6 +979,13 @@ class SimulationResult:
         template = environment("predsync.simulation").get_template("result.html.j2")
         return template.render(h=self._headline())
 
+    def plot(self, agents=None, k_max: int | None = None):
+        """The run at a glance (outputs and references, ``|e|``, ``|xi - v|``) as a matplotlib
+        Figure (:func:`predsync.simulation.plotting.plot_result`; docs/results.md)."""
+        from predsync.simulation.plotting import plot_result
+
+        return plot_result(self, agents=agents, k_max=k_max)
+
     def to_netcdf(self, path: str | Path) -> Path:
         """Write the run as netCDF (opens with plain ``xarray.open_dataset``), atomically.
 
@@ -971,10 +1009,13 @@ class SimulationResult:
         return path
 
     def outputs_frame(self):
-        """Outputs as a long ``pandas.DataFrame``: ``k, agent, y, e, v_1..v_q`` (and ``time``
-        in seconds after ``k`` when the scenario has ``dt``).
+        """Outputs as a long ``pandas.DataFrame``: ``k, agent, y, e, reference, v_1..v_q`` (and
+        ``time`` in seconds after ``k`` when the scenario has ``dt``).
 
-        With ``p > 1`` outputs the columns are ``y_1..y_p`` and ``e_1..e_p``.
+        ``agent`` holds the agents' labels when every agent has a distinct one (as the
+        Dataset's ``agent`` coordinate; ``agent_number`` then holds ``1..N``), else ``1..N``.
+        ``reference`` is ``-F_i v`` (``e = y - reference``). With ``p > 1`` outputs the
+        columns are ``y_1..y_p``, ``e_1..e_p`` and ``reference_1..reference_p``.
         """
         import pandas as pd
 
@@ -983,8 +1024,11 @@ class SimulationResult:
         cols: dict[str, Any] = {"k": kk}
         if self.scenario.dt is not None:
             cols["time"] = kk * self.scenario.dt
-        cols["agent"] = np.tile(np.arange(1, N + 1), K + 1)
-        for name, arr in (("y", self.y), ("e", self.e)):
+        agent = _agent_coordinate(self.scenario)
+        cols["agent"] = np.tile(agent, K + 1)
+        if agent.dtype == object:
+            cols["agent_number"] = np.tile(np.arange(1, N + 1), K + 1)
+        for name, arr in (("y", self.y), ("e", self.e), ("reference", self.reference)):
             flat = arr.reshape((K + 1) * N, p)
             if p == 1:
                 cols[name] = flat[:, 0]

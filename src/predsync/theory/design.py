@@ -406,8 +406,9 @@ class AgentDesign:
     regulator_condition: float = float("nan")
     #: remarks of the design (python-control's warnings, one line each)
     notes: tuple[str, ...] = ()
-    #: how ``K`` was obtained: ``"lqr"``, ``"place"`` or ``"given"``
+    #: how ``K`` and ``L`` were obtained: ``"lqr"``, ``"place"`` or ``"given"``
     method: str = "lqr"
+    observer_method: str = "lqr"
 
     def gain(self, convention: str = "predsync") -> np.ndarray:
         """``K`` in the sign of ``convention``: predsync's ``u = K x`` (the paper's) or
@@ -615,6 +616,7 @@ def _design_agent(i: int, ag: Agent, scenario: Scenario) -> AgentDesign:
         regulator_condition=cond,
         notes=tuple(notes),
         method=spec.method(proto.gain_method) if ag.K is None else "given",
+        observer_method=spec.observer_method(proto.gain_method) if ag.L is None else "given",
     )
 
 
@@ -689,6 +691,7 @@ def _design_stack(
             L_given=L_given,
             regulator_condition=float(cond[g]),
             method="given" if K_given else "lqr",
+            observer_method="given" if L_given else "lqr",
         )
     return out
 

@@ -230,6 +230,19 @@ class BatchedEngine(NetworkPath):
                 self.xi0[i] = np.asarray(ag.xi0, dtype=float).reshape(q)
             if ag.xhat0 is not None:
                 self.xh0[i, : ag.n] = np.asarray(ag.xhat0, dtype=float).reshape(-1)
+        # the plants the agents drive (predsync.simulation.plants): the model unless told
+        plants = self.prepared.plants
+        self.plants_ideal = plants.ideal
+        self.record_applied = plants.changes_input
+        self.ua_rec: Array | None = None
+        self.umax_b: Array | None = None
+        self.w_b: Array | None = None
+        self.noise_b: Array | None = None
+        if not plants.ideal:
+            st = plants.stacked(self.controller, nmax, mmax, p)
+            self.Ab_p = self.Ab if st["A"] is None else st["A"]
+            self.Bb_p = self.Bb if st["B"] is None else st["B"]
+            self.umax_b, self.w_b, self.noise_b = st["u_max"], st["w"], st["noise"]
 
     # -- exact: static structures ------------------------------------------------------
     def _setup_exact(self, K: int) -> None:
@@ -520,6 +533,8 @@ class BatchedEngine(NetworkPath):
         x_rec[ks] = x
         y = _bmv(self.Cb, x)
         y_rec[k] = y
+        if not self.plants_ideal:
+            return self._real_plant_step(k, ks, x, y, xi, xh, u_rec, xh_rec)
         if self.controller == "state":
             u = _bmv(self.Kb, x) + _bmv(self.Kxb, xi)
         else:
@@ -528,6 +543,30 @@ class BatchedEngine(NetworkPath):
             xh = _bmv(self.Ab, xh) + _bmv(self.Bb, u) + _bmv(self.Lb, y - _bmv(self.Cb, xh))
         u_rec[ks] = u
         return _bmv(self.Ab, x) + _bmv(self.Bb, u), xh
+
+    def _real_plant_step(
+        self, k: int, ks: int, x: Array, y: Array, xi: Array, xh: Array, u_rec: Array,
+        xh_rec: Array | None,
+    ) -> tuple[Array, Array]:  # fmt: skip
+        """:meth:`_plant_step` with the plants of :mod:`predsync.simulation.plants`: measured
+        with noise, driven by ``sat(u) + w(k)``, their own ``A_p``, ``B_p``."""
+        noise = None if self.noise_b is None else self.noise_b[k]
+        if self.controller == "state":
+            meas = x if noise is None else x + noise
+            u = _bmv(self.Kb, meas) + _bmv(self.Kxb, xi)
+        else:
+            assert xh_rec is not None
+            xh_rec[ks] = xh
+            meas = y if noise is None else y + noise
+            u = _bmv(self.Kb, xh) + _bmv(self.Kxb, xi)
+            xh = _bmv(self.Ab, xh) + _bmv(self.Bb, u) + _bmv(self.Lb, meas - _bmv(self.Cb, xh))
+        u_rec[ks] = u
+        ua = u if self.umax_b is None else np.clip(u, -self.umax_b, self.umax_b)
+        if self.w_b is not None:
+            ua = ua + self.w_b[k]
+        if self.ua_rec is not None:
+            self.ua_rec[ks] = ua
+        return _bmv(self.Ab_p, x) + _bmv(self.Bb_p, ua), xh
 
     # -- the run -----------------------------------------------------------------------
     def run(
@@ -559,6 +598,7 @@ class BatchedEngine(NetworkPath):
         N, q = self.N, self.q
         rec = self._record_arrays(K + 1, kept)
         v_rec, xi_rec, x_rec, y_rec, u_rec, xh_rec = rec
+        self.ua_rec = np.empty_like(u_rec) if self.record_applied else None
         exact = self.method == "exact"
         record_pred = "predictions" in kept and exact
         want_pred = exact and (record_pred or certify)
@@ -684,6 +724,9 @@ class BatchedEngine(NetworkPath):
         xhs = None
         if xh_rec is not None and states:
             xhs = [xh_rec[:, i, : self.n_i[i]] for i in range(N)]
+        uas = None
+        if self.ua_rec is not None and states:
+            uas = [self.ua_rec[:, i, : self.m_i[i]] for i in range(N)]
         predictions: dict[tuple[int, int], Array] = {}
         if preds is not None:
             for n, e in enumerate(self.pred_edges):
@@ -700,6 +743,8 @@ class BatchedEngine(NetworkPath):
             x=xs,
             xhat=xhs,
             u=us,
+            u_applied=uas,
+            plants=None if self.plants_ideal else self.prepared.plants,
             y=y_rec,
             e=e_rec,
             predictions=predictions,

@@ -7,7 +7,8 @@ network exactly ``k + tau_{j,i}``), or never if it is lost (``delay-free``: at `
 the step, nodes being stepped in topological order). Agent ``i`` is stepped with its own
 clock ``k + c_i``; it learns ages only from the stamps of what arrives. No node reads
 another node's state or the channel; the engine owns the plants
-``x_i(k+1) = A_i x_i(k) + B_i u_i(k)`` (eq. (1)) and only *records* node states.
+``x_i(k+1) = A_i x_i(k) + B_i u_i(k)`` (eq. (1); or the plants that are not the model,
+:mod:`predsync.simulation.plants`) and only *records* node states.
 """
 
 from __future__ import annotations
@@ -126,6 +127,11 @@ class ReferenceNetwork:
             )
             self.x[i] = np.zeros(ag.n) if ag.x0 is None else np.array(ag.x0, dtype=float)
         self.order = [n for n in self.analysis.order if n != 0]
+        # the plants the agents drive (predsync.simulation.plants): the model unless told
+        self.plants = run.plants
+        self._plant_AB = (
+            [(m[0], m[1]) for m in self.plants.models] if not self.plants.ideal else None
+        )
         # per receiver: {arrival step: {sender: [messages]}}
         self._mail: dict[int, dict[int, dict[int, list[Message]]]] = {i: {} for i in self.agents}
 
@@ -161,14 +167,25 @@ class ReferenceNetwork:
             arrivals = self._mail[i].pop(k, {})
             x = self.x[i]
             meas = x if self.controller == "state" else ag.C @ x
+            if self._plant_AB is not None:
+                noise = self.plants.noise(i, self.controller)
+                if noise is not None:
+                    meas = meas + noise[k]
             xi = node.xi.copy()
             xhat = None if node.xhat is None else node.xhat.copy()
             u, outbox = node.step(k + int(self.offsets[i]), arrivals, meas)
             self._send(i, k, outbox)
+            applied = u
+            if self._plant_AB is None:
+                self.x[i] = ag.A @ x + ag.B @ u
+            else:  # x(k+1) = A_p x + B_p (sat(u) + w(k))
+                applied = self.plants.applied(i, k, u)
+                A_p, B_p = self._plant_AB[i - 1]
+                self.x[i] = A_p @ x + B_p @ applied
             rec["agents"][i] = {
-                "x": x, "xi": xi, "xhat": xhat, "u": u, "outbox": outbox, "use": node.last_use
+                "x": x, "xi": xi, "xhat": xhat, "u": u, "outbox": outbox, "use": node.last_use,
+                "applied": applied,
             }  # fmt: skip
-            self.x[i] = ag.A @ x + ag.B @ u
         return rec
 
 
@@ -232,6 +249,8 @@ def run_reference(
     xi = np.empty((rows_obs, N, q))
     xs = [np.empty((rows_st, sc.agent(i).n)) for i in range(1, N + 1)]
     us = [np.empty((rows_st, sc.agent(i).m)) for i in range(1, N + 1)]
+    record_applied = states and net.plants.changes_input
+    uas = [np.empty((rows_st, sc.agent(i).m)) for i in range(1, N + 1)] if record_applied else None
     xhats = (
         [np.empty((rows_st, sc.agent(i).n)) for i in range(1, N + 1)]
         if net.controller == "output"
@@ -259,6 +278,8 @@ def run_reference(
             for i, ra in rec["agents"].items():
                 xs[i - 1][ks] = ra["x"]
                 us[i - 1][ks] = ra["u"]
+                if uas is not None:
+                    uas[i - 1][ks] = ra["applied"]
                 xi[ko, i - 1] = ra["xi"]
                 y[k, i - 1] = sc.agent(i).C @ ra["x"]
                 total += _add(ra["x"], None) + _add(ra["xi"], None)
@@ -290,6 +311,8 @@ def run_reference(
         x=xs if states else None,
         xhat=xhats if states else None,
         u=us if states else None,
+        u_applied=uas,
+        plants=None if net.plants.ideal else net.plants,
         y=y,
         e=e_rec,
         predictions=preds,
