@@ -30,6 +30,7 @@ lint: venv
 # the figures of the docs drawn from the code (docs/figures/layers.svg: the import graph)
 docs: venv
 	$(BIN)/python docs/figures/layers.py
+	$(BIN)/python docs/figures/result_plot.py
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)

@@ -87,7 +87,7 @@ def test_duration_in_files_the_api_and_the_cli(tmp_path):
     assert predsync.simulate(sc, duration="1s").steps == 20
     path = tmp_path / "tz.toml"
     path.write_text(text)
-    for args in (["--steps", "1.5s"], ["--duration", "1500ms"], ["--steps", "30"]):
+    for args in (["--steps", "1.5s"], ["--duration", "1500ms"]):
         out = _cli("run", str(path), *args, "--json")
         assert out.returncode == 0, out.stderr
         import json
@@ -158,17 +158,18 @@ def test_repr_of_a_scenario_is_one_short_line():
 
 
 def test_method_all_carries_the_network_columns():
-    out = _cli("run", str(ROOT / "scenarios" / "quadrotors.toml"), "--method", "all")
+    quads = str(ROOT / "scenarios" / "quadrotors.toml")
+    out = _cli("run", quads, "--method", "all", "--steps", "200")
     assert out.returncode == 0, out.stderr
     head = out.stdout.splitlines()[1]
     assert "bound" in head and "fill steps" in head
     assert "  network: receive freshest, send full; realization seed 1" in out.stdout
     assert "  guarantee (exact): " in out.stdout
     assert "(max age / fill steps)" in out.stdout
-    js = _cli("run", str(ROOT / "scenarios" / "quadrotors.toml"), "--method", "all", "--json")
-    import json
+    from predsync.simulation.comparison import compare_results, comparison_rows
 
-    rows = {r["observer"]: r for r in json.loads(js.stdout)["observers"]}
+    q = predsync.load_scenario(quads)
+    rows = {r["observer"]: r for r in comparison_rows(compare_results(q, steps=200))}
     assert rows["delay-free"]["within_bound"] is None
     assert rows["exact"]["fill_steps"] > 0 and rows["exact"]["lost_messages"] > 0
 

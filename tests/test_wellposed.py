@@ -128,13 +128,11 @@ def test_the_error_between_the_samples_against_a_fine_simulation():
     M = 20
     t = np.arange(K * M + 1) * dt / M
     u = np.repeat(res.u[0][:, 0], M)[: t.size]  # held over each period
-    from scipy.linalg import expm
     from scipy.signal import lsim
 
     _, y, _ = lsim((ag.A_c, ag.B_c, ag.C, np.zeros((1, 1))), u, t, X0=res.x[0][0], interp=False)
-    S_c = np.asarray(sc.exosystem.S_c)
-    v = np.array([expm(S_c * tt) @ sc.exosystem.v0 for tt in t])
-    e = y + (v @ np.asarray(sc.exosystem.F).T)[:, 0]
+    # v' = [[0, 2], [-2, 0]] v, v(0) = [0, 1]: v_1 = sin 2t, and F = [-1, 0]
+    e = y - np.sin(2.0 * t)
     last = t >= fine["steady_from"] - 1e-9
     between = last & (np.arange(t.size) % M != 0)
     assert np.abs(e[between]).max() == pytest.approx(fine["steady_abs_e_between"], rel=1e-6)

@@ -362,7 +362,7 @@ class SimulationResult:
     def reference(self) -> Array:
         """The reference output ``r_i(k) = -F_i v(k)`` each agent tracks, ``(K+1, N, p)``:
         ``e_i = y_i - r_i`` (``F_i`` the agent's reference map)."""
-        return -regulated_output(self.scenario, np.zeros_like(self.y), self.v)
+        return 0.0 - regulated_output(self.scenario, np.zeros_like(self.y), self.v)  # no -0.0
 
     @property
     def observer_error(self) -> Array:
