@@ -180,10 +180,11 @@ def test_csv_outputs(tmp_path):
 
     res = simulate(paper_example(steps=20), method="propagated")
     df = pd.read_csv(res.to_csv(tmp_path / "out.csv"))
-    assert list(df.columns) == ["k", "agent", "y", "e", "v_1", "v_2"]
+    assert list(df.columns) == ["k", "agent", "y", "e", "reference", "v_1", "v_2"]
     assert len(df) == 21 * 4
     row = df[(df.k == 17) & (df.agent == 3)].iloc[0]
     assert row.e == res.e[17, 2, 0] and row.v_2 == res.v[17, 1]
+    assert row.reference == res.v[17, 1]  # -F v with F = [0, -1]: v_2
 
 
 @pytest.mark.parametrize(

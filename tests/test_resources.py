@@ -154,7 +154,7 @@ def test_record_outputs_gives_the_same_metrics_and_a_smaller_valid_file(tmp_path
     )
     path = lean.to_netcdf(tmp_path / "lean.nc")
     with xr.open_dataset(path) as ds:
-        assert set(ds.data_vars) == {"v", "y", "e", "abs_e"}
+        assert set(ds.data_vars) == {"v", "y", "e", "abs_e", "reference", "F"}
         assert ds.attrs["recorded"] == "outputs" and ds.attrs["engine"] == "batched"
         np.testing.assert_array_equal(ds["e"].values, full.e)
 

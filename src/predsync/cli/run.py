@@ -19,6 +19,7 @@ CSV) and ``--delays-csv FILE`` (the realization written as CSV) choose and keep 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -139,7 +140,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out",
         metavar="FILE",
-        help="write the run as netCDF to FILE (.nc added when FILE has no suffix) and the "
+        help="write the run as netCDF to FILE (.nc added to a new FILE without a suffix) and the "
         "outputs as CSV beside it (FILE with .csv)",
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
@@ -363,8 +364,8 @@ def _run(args: argparse.Namespace) -> int:
         if args.settle_tol is None
         else check_settle_tol(args.settle_tol, "--settle-tol")
     )
-    if args.out is not None and not Path(args.out).suffix:
-        args.out = f"{args.out}.nc"  # the help's FILE.nc: a netCDF file is named .nc
+    if args.out is not None and not Path(args.out).suffix and not os.path.lexists(args.out):
+        args.out = f"{args.out}.nc"  # the help's FILE.nc: a new netCDF file is named .nc
     outs: dict[str, str | Path | None] = {
         "--out": args.out,
         "--csv": args.csv,

@@ -215,7 +215,7 @@ def default_poles(n: int, dt: float | None, observer: bool = False) -> np.ndarra
 
     Examples
     --------
-    >>> default_poles(3, None).tolist()
+    >>> default_poles(3, None).round(12).tolist()
     [0.1, 0.3, 0.5]
     >>> np.round(default_poles(2, 0.05), 4).tolist()          # s = -6.28, -9.42 rad/s
     [0.7304, 0.6242]
