@@ -620,13 +620,14 @@ class AnalysisReport:
         from predsync.core.templates import environment
 
         rep = self.data
+        labels = self.scenario.labels()
         nodes = []
         for n in range(rep["N"] + 1):
             a = str(n)
             nodes.append(
                 {
                     "node": a,
-                    "name": "exosystem" if n == 0 else rep["time"]["names"].get(a, ""),
+                    "name": labels.get(n, "exosystem" if n == 0 else ""),
                     "layer": rep["layers"][a],
                     "in_degree": 0 if n == 0 else rep["in_degree"][a],
                     "w": "-" if n == 0 else rep["w"][a],
