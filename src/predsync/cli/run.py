@@ -527,7 +527,9 @@ def _run_all(
             f"N = {sc.N}, {len(sc.edges)} edges, beta = {first.design.beta:g} "
             f"(rho = {first.design.rho:.4g})"
         )
-        print(format_comparison(rows, sc.dt))
+        from predsync.simulation.results import settle_text
+
+        print(format_comparison(rows, sc.dt, settle_text(first.settle_tol)))
         for line in format_network(results):
             print(f"  {line}")
         for f in files:

@@ -179,7 +179,20 @@ def analyze_scenario(
             },
         },
         "warnings": list(des.warnings),
+        "plants": _plants_report(sc),
     }
+
+
+def _plants_report(sc) -> dict[str, dict[str, Any]]:
+    """The agents whose plant is not the model (docs/engine.md#plants): their ``plant`` keys."""
+    out = {}
+    for i, ag in enumerate(sc.agents, 1):
+        if ag.plant is not None:
+            out[str(i)] = {
+                k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                for k, v in ag.plant.given().items()
+            }
+    return out
 
 
 def _continuous_report(chk: Any) -> dict[str, Any]:
@@ -523,6 +536,18 @@ def format_report(rep: dict[str, Any]) -> str:
         add(f"           K_xi = {_mat(g['K_xi'])}  (U - K X)")
         add(f"           L    = {_mat(g['L'])}  ({lg}; rho(A - L C) = {ck['rho_A_minus_LC']:.4f})")
     add("")
+    plants = rep.get("plants") or {}
+    if plants:
+        add("Plants that are not the model (docs/engine.md#plants; the observers never see them)")
+        names = (rep.get("time") or {}).get("names", {})
+        for a, keys in plants.items():
+            label = f" ({names[a]})" if a in names else ""
+            what = ", ".join(
+                f"{k} = {_mat(v) if isinstance(v, list) and v and isinstance(v[0], list) else v}"
+                for k, v in keys.items()
+            )
+            add(f"  agent {a}{label}: {what}")
+        add("")
     add("Assumption checks")
     add("  Assumption 1 (DAG): ok")
     ags = rep["checks"]["agents"]

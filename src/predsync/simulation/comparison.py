@@ -41,7 +41,7 @@ METRIC_VARIABLES = {
     "ise": "ISE = sum_k sum_i |e_i(k)|^2",
     "peak_abs_e": "max over k, i of |e_i(k)|",
     "final_abs_e": "max_i |e_i(K)|",
-    "settling_step": "first k from which max_i |e_i| < 1e-3 holds (-1: never)",
+    "settling_step": "first k from which max_i |e_i| < settle_tol (default 1e-3) holds (-1: never)",
     "observer_error_final": "max_i |xi_i(K) - v(K)|",
 }
 
@@ -222,7 +222,9 @@ def format_network(results: dict[str, Any]) -> list[str]:
     return lines
 
 
-def format_comparison(rows: Sequence[dict[str, Any]], dt: float | None = None) -> str:
+def format_comparison(
+    rows: Sequence[dict[str, Any]], dt: float | None = None, settle_tol: str = "1e-3"
+) -> str:
     """The comparison as a fixed-width text table (``predsync run --method all``).
 
     Examples
@@ -249,7 +251,7 @@ def format_comparison(rows: Sequence[dict[str, Any]], dt: float | None = None) -
         ("ise", "ISE"),
         ("peak_abs_e", "peak |e|"),
         ("final_abs_e", "final |e|"),
-        ("settling_step", "|e|<1e-3 from k"),
+        ("settling_step", f"|e|<{settle_tol} from k"),
     ]
     if dt is not None:
         cols.append(("settling_time", "from t (s)"))
