@@ -30,6 +30,7 @@ lint: venv
 # the figures of the docs drawn from the code (docs/figures/layers.svg: the import graph)
 docs: venv
 	$(BIN)/python docs/figures/layers.py
+	$(BIN)/python docs/figures/physical_rule.py
 	$(BIN)/python docs/figures/result_plot.py
 
 reproduce: venv
@@ -45,7 +46,7 @@ studies: venv
 	for s in $(STUDIES); do \
 	  $(BIN)/predsync sweep studies/$$s.toml --out $(OUT)/studies/$$s --resume || exit 1; \
 	done
-	$(BIN)/python -c "from predsync.paper.reproduce import write_index; write_index('$(OUT)')"
+	$(BIN)/python -c "from predsync.paper.site import write_index; write_index('$(OUT)')"
 
 bench: venv
 	$(BIN)/predsync bench --agents 10000 --depth 20 --steps 1000 --q 4

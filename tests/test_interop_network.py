@@ -88,7 +88,7 @@ def test_edge_attributes_and_network_build_the_network_they_describe():
             network=network,
         )
         assert scenario_diff(sc, want) == []
-        assert sc.edges[0].channel == Channel(jitter=1, loss=0.05)
+        assert sc.edges[0].channel == want.edges[0].channel and sc.edges[0].channel.loss == 0.05
         np.testing.assert_array_equal(realize(sc, 300).table, realize(want, 300).table)
     # the run sees the network: messages are lost
     res = predsync.simulate(sc)
