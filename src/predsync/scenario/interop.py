@@ -480,8 +480,8 @@ def from_control(
     (True, 'L')
     >>> G["x"]["y"].update(jitter=1, loss=0.1)
     >>> from_control({"x": sys, "y": sys}, G, exosystem=([[1.0]], [[-1.0]]), v0=[1.0],
-    ...              leader="L").edges[1].channel
-    Channel(jitter=1, loss=0.1, burst=None, true_delay=None, margin=None, bound=None)
+    ...              leader="L").edges[1].channel.given()
+    {'jitter': 1, 'loss': 0.1}
     """
     from predsync.scenario.checks import build_scenario
     from predsync.scenario.files import DEFAULT_STEPS, agent_from_table, edge_from_table
