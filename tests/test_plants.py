@@ -313,3 +313,17 @@ def test_plant_tables_round_trip_and_bad_ones_are_one_line():
     noisy = _with_plants(paper_example(steps=5), {1: PlantSpec(noise=np.array([0.1, 0.2]))})
     with pytest.raises(PredsyncError, match=r"plant.noise: expected a number or 3 entries"):
         predsync.simulate(noisy)
+
+
+def test_the_live_runtime_refuses_plant_tables_it_would_not_drive(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "predsync", "live", str(QUADS), "--steps", "5", "--out",
+         str(tmp_path / "live")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "agents[3].plant: the live runtime drives the design models" in out.stderr
+    assert not (tmp_path / "live").exists()

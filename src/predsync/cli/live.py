@@ -277,6 +277,13 @@ def _run_live(args: argparse.Namespace, mcap: Path | None, scratch: bool = False
     from predsync.live.session import run_live
 
     sc = load(args.scenario)
+    real = [i for i, ag in enumerate(sc.agents, 1) if ag.plant is not None]
+    if real and args.plant is None:  # live.plant takes them; its launcher does not yet
+        raise PredsyncError(
+            f"{args.scenario}: agents[{real[0]}].plant: the live runtime drives the design "
+            "models; expected a scenario without plant tables (predsync run simulates them, "
+            "docs/engine.md#plants), or a plant of your own (--plant MODULE:FACTORY)"
+        )
     session = run_live(
         sc,
         args.out,
