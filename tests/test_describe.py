@@ -158,20 +158,28 @@ def test_repr_of_a_scenario_is_one_short_line():
 
 
 def test_method_all_carries_the_network_columns():
-    quads = str(ROOT / "scenarios" / "quadrotors.toml")
-    out = _cli("run", quads, "--method", "all", "--steps", "200")
-    assert out.returncode == 0, out.stderr
-    head = out.stdout.splitlines()[1]
-    assert "bound" in head and "fill steps" in head
-    assert "  network: receive freshest, send full; realization seed 1" in out.stdout
-    assert "  guarantee (exact): " in out.stdout
-    assert "(max age / fill steps)" in out.stdout
-    from predsync.simulation.comparison import compare_results, comparison_rows
+    """The rows of run --method all (its text is checked by tests/test_docs.py: docs/results.md
+    quotes predsync run scenarios/quadrotors.toml --method all)."""
+    from predsync.simulation.comparison import (
+        compare_results,
+        comparison_rows,
+        format_comparison,
+        format_network,
+    )
 
-    q = predsync.load_scenario(quads)
-    rows = {r["observer"]: r for r in comparison_rows(compare_results(q, steps=200))}
+    q = predsync.load_scenario(ROOT / "scenarios" / "quadrotors.toml")
+    results = compare_results(q, steps=200)
+    rows = {r["observer"]: r for r in comparison_rows(results)}
     assert rows["delay-free"]["within_bound"] is None
     assert rows["exact"]["fill_steps"] > 0 and rows["exact"]["lost_messages"] > 0
+    exact = results["exact"].network_summary()
+    assert rows["exact"]["fill_steps"] == sum(exact["fill_steps"].values())
+    head = format_comparison(list(rows.values()), q.dt).splitlines()[0]
+    assert "bound" in head and "fill steps" in head
+    lines = format_network(results)
+    assert lines[0].startswith("network: receive freshest, send full; realization seed 1")
+    assert lines[1] == f"guarantee (exact): {exact['guarantee']}"
+    assert lines[2].endswith("(max age / fill steps)") and len(lines) == 3 + len(q.edges)
 
 
 def test_the_small_things(tmp_path):

@@ -143,16 +143,9 @@ def test_the_error_between_the_samples_against_a_fine_simulation():
     assert s["settling_step"] is not None and s["settled_between_samples"] is False
 
 
-def test_the_cli_warns_and_prints_the_steady_error_between_the_samples():
-    an = _cli("analyze", str(TZ))
-    assert an.returncode == 0, an.stderr
-    assert "solvable, but ill-posed" in an.stdout and "transmission zero s = 2j" in an.stdout
-    assert "WARNING agents[1] (notch): the continuous model" in an.stdout
-    run = _cli("run", str(TZ), "--intersample", "20")
-    assert run.returncode == 0, run.stderr
-    assert "at the samples only: between them max |e(t)| = 1.5 over the last period" in run.stdout
-    assert "steady, between      max |e(t)| over the last period" in run.stdout
-    assert "predsync: warning" not in run.stderr  # printed once, in the summary
+def test_the_cli_refuses_with_strict():
+    """The CLI's text of analyze and run --intersample 20 on the fixture is checked by
+    tests/test_docs.py (docs/time.md#well-posedness quotes it); here --strict."""
     strict = _cli("run", str(TZ), "--strict")
     assert strict.returncode == 2 and strict.stderr.count("\n") == 1
     assert "transmission zero at s = 2j" in strict.stderr and "(refused: strict)" in strict.stderr
