@@ -471,7 +471,8 @@ def format_report(rep: dict[str, Any]) -> str:
     add("Horizons and exactness (Definition 1 on a general DAG, Lemma 1)")
     tau = "tau_bar" if not nw["ideal"] else "delays"
     add(f"  w_i = max over paths from i of (sum of {tau} - number of edges); T_i = max over")
-    add(f"  paths 0 -> i of the sum of {tau}; H_i = max over out-edges (i, r) of ({tau[:-1]}")
+    one = "tau_bar" if not nw["ideal"] else "delay"
+    add(f"  paths 0 -> i of the sum of {tau}; H_i = max over out-edges (i, r) of ({one}")
     add("  + w_r): the prediction length i computes, w_i + 1 for a sender, 0 for a sink")
     add("  node  layer  d_i^-  d_i(weighted)   w_i   T_i   H_i")
     for n in [str(n) for n in range(N + 1)]:
