@@ -31,6 +31,7 @@ lint: venv
 docs: venv
 	$(BIN)/python docs/figures/layers.py
 	$(BIN)/python docs/figures/physical_rule.py
+	$(BIN)/python docs/figures/result_plot.py
 
 reproduce: venv
 	$(BIN)/predsync reproduce all --out $(OUT)

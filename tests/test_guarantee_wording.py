@@ -13,8 +13,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from predsync.cli.analyze import analyze_scenario
 from predsync.cli.run import format_text
+from predsync.report.analysis import analyze_scenario
 from predsync.scenario.builtin import paper_example
 from predsync.scenario.channels import Channel, Network
 from predsync.simulation.prepared import prepare

@@ -80,8 +80,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=(
             "receive policy (docs/networks.md), over messages held until their stamp plus the "
             "nominal delay: playout (default: the message stamped k - tau_bar, else the "
-            "freshest older), freshest (the newest, read by its age), nominal (the latest "
-            "arrival read as tau old)"
+            "oldest newer one at least tau old, else the freshest older), freshest (the "
+            "newest, read by its age), nominal (the latest arrival read as tau old)"
         ),
     )
     p.add_argument("--out", metavar="DIR", help="output directory (live.nc, logs/, index.html)")
@@ -293,6 +293,13 @@ def _run_live(args: argparse.Namespace, mcap: Path | None, scratch: bool = False
     from predsync.live.session import run_live
 
     sc = load(args.scenario)
+    real = [i for i, ag in enumerate(sc.agents, 1) if ag.plant is not None]
+    if real and args.plant is None:  # live.plant takes them; its launcher does not yet
+        raise PredsyncError(
+            f"{args.scenario}: agents[{real[0]}].plant: the live runtime drives the design "
+            "models; expected a scenario without plant tables (predsync run simulates them, "
+            "docs/engine.md#plants), or a plant of your own (--plant MODULE:FACTORY)"
+        )
     session = run_live(
         sc,
         args.out,
@@ -332,8 +339,9 @@ def _run_live(args: argparse.Namespace, mcap: Path | None, scratch: bool = False
     if crashes:
         what = "; ".join(c.describe() for c in crashes)
         raise PredsyncError(
-            f"live run: {what}; its receivers fell back ({args.receive}: the freshest older "
-            f"message, read by age and filled by S) and the result marks its rows nan"
+            f"live run: {what}; its receivers fell back ({args.receive}: the message its rule "
+            f"picks among those that arrived, read by age and filled by S) and the result marks "
+            f"its rows nan"
         )
     return 0
 

@@ -19,6 +19,7 @@ CSV) and ``--delays-csv FILE`` (the realization written as CSV) choose and keep 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -41,7 +42,7 @@ BUILTIN = ("paper-example",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from predsync.cli._common import add_max_memory, positive_int
+    from predsync.cli._common import add_max_memory, positive_int, steps_or_time
 
     p = sub.add_parser(
         "run",
@@ -66,7 +67,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="state or output feedback (default: the scenario's protocol.controller)",
     )
     p.add_argument(
-        "--steps", type=positive_int("--steps"), default=None, help="K (default: the scenario's)"
+        "--steps",
+        type=steps_or_time("--steps"),
+        default=None,
+        help="K (default: the scenario's); or a time with its unit, 30s, 500ms (needs dt)",
+    )
+    p.add_argument(
+        "--duration",
+        default=None,
+        metavar="TIME",
+        help="the run's length in seconds instead of --steps: 30s, 500ms, 2min (needs dt; "
+        "K = duration / dt, rounded up)",
+    )
+    p.add_argument(
+        "--settle-tol",
+        default=None,
+        metavar="TOL",
+        help="the settling tolerance: |e| < TOL from k on (default 1e-3), or a percentage of "
+        "the peak |e| (2%%)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse an ill-posed problem (ill-conditioned regulator equations, a transmission "
+        "zero at an exosystem eigenvalue) instead of warning",
     )
     p.add_argument(
         "--engine",
@@ -156,7 +180,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "publish_time/log_time are the edges' send and arrival",
     )
     p.add_argument(
-        "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
+        "--out",
+        metavar="FILE",
+        help="write the run as netCDF to FILE (.nc added to a new FILE without a suffix) and the "
+        "outputs as CSV beside it (FILE with .csv)",
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
     p.add_argument(
@@ -259,6 +286,7 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
             lines.append(
                 f"  {edge:<6} {k0!s:>10}   {T.get(i, 0)!s:>3}  {tb:>7}  "
                 f"{'-' if age is None else age!s:>7}  {s['fill_steps'][edge]:>5}"
+                + _labels_of(s, edge)
             )
     else:
         lines.append("  edge   exact from   T_i")
@@ -267,10 +295,19 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
             k0 = "never" if k0 is None else k0
             if edge in few:
                 k0 = f"{k0}*"
-            lines.append(f"  {edge:<6} {k0!s:>10}   {T[i]!s:>3}")
+            lines.append(f"  {edge:<6} {k0!s:>10}   {T[i]!s:>3}" + _labels_of(s, edge))
     if few and (verbose or len(table) <= SMALL_NETWORK_EDGES):
         lines.append(f"  * not enough samples (fewer than {c['min_samples']} comparable steps)")
     return lines
+
+
+def _labels_of(s: dict, edge: str) -> str:
+    """``  (a -> c)``: the labels of an edge ``"1->3"`` when the scenario has any."""
+    names = s.get("labels")
+    if not names:
+        return ""
+    j, i = edge.split("->")
+    return f"  ({names.get(j, j)} -> {names.get(i, i)})"
 
 
 def _network_lines(s: dict) -> list[str]:
@@ -362,11 +399,25 @@ def format_text(
     with ``verbose``). ``chosen_record``: the user chose what to record (``--record``), so a
     partial record is named.
     """
+    from predsync.simulation.results import settle_text
+
     settle = s["settling_step"]
     dt = s.get("dt")
     when = "never" if settle is None else str(settle)
     if settle is not None and dt is not None:
         when += f" (t = {settle * dt:.4g} s)"
+    fine = s.get("intersample")
+    if fine and settle is not None and s.get("settled_between_samples") is False:
+        when += (
+            f", at the samples only: between them max |e(t)| = "
+            f"{fine['steady_abs_e_between']:.3g} over the last period"
+        )
+    elif settle is not None and s.get("warnings") and not fine:
+        when += " at the samples (--intersample M: between them)"
+    spec = s.get("settle_tol_spec", 1e-3)
+    tol = settle_text(spec) if not isinstance(spec, str) else f"{s['settle_tol']:.3g}"
+    label = f"|e| < {tol}" + (f" ({spec} of peak)" if isinstance(spec, str) else "") + " from k ="
+    ise_s = "" if s.get("ise_s") is None else f"  ({s['ise_s']:.6g} s: dt * ISE)"
     span = f"K = {s['steps']}" + (
         "" if dt is None else f" (dt = {dt:g} s, {s['steps'] * dt:.4g} s)"
     )
@@ -374,14 +425,13 @@ def format_text(
         f"{s['scenario']}: method {s['method']}, {s['controller']} feedback, {span}, "
         f"N = {s['N']}, {s['edges']} edges, beta = {s['beta']:g} (rho = {s['rho']:.4g}), "
         f"engine {s['engine']}",
-        f"  ISE                  {s['ise']:.6g}",
+        f"  ISE                  {s['ise']:.6g}{ise_s}",
         f"  peak |e|             {s['peak_abs_e']:.4g}",
         f"  final |e|            {s['final_abs_e']:.3g}",
-        f"  |e| < 1e-3 from k =  {when}",
+        f"  {label:<20} {when}",
         f"  final |xi - v|       {s['observer_error_final']:.3g}",
     ]
-    fine = s.get("intersample")
-    if fine:
+    if fine and fine.get("agents"):
         lines.append(
             f"  between samples      M = {fine['M']} sub-steps, {fine['agents']} continuous "
             f"agent{'s' if fine['agents'] != 1 else ''}: peak |e(t)| "
@@ -390,6 +440,13 @@ def format_text(
             f"samples| {fine['max_deviation']:.3g} (t = {fine['at_time']:.4g} s); rebuilt "
             f"states meet the samples to {fine['sample_mismatch']:.1g}"
         )
+        lines.append(
+            f"  steady, between      max |e(t)| over the last period (t >= "
+            f"{fine['steady_from']:.4g} s): {fine['steady_abs_e_between']:.3g} between the "
+            f"samples, {fine['steady_abs_e_samples']:.3g} at them"
+        )
+    for w in s.get("warnings", []):
+        lines.append(f"  WARNING              {w}")
     if chosen_record and sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
         lines.append(f"  recorded             {', '.join(s['recorded'])}")
     lines.extend(_network_lines(s))
@@ -409,14 +466,26 @@ def _record_default(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import warnings
+
+    from predsync.theory.wellposed import IllPosedWarning
+
+    with warnings.catch_warnings():  # the summary prints them (WARNING lines, "warnings")
+        warnings.simplefilter("ignore", IllPosedWarning)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from predsync.cli._common import resolve_steps
     from predsync.core.validation import MAX_STEPS, as_int
     from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run, record_set
+    from predsync.simulation.results import SETTLING_TOL, check_settle_tol
     from predsync.simulation.simulate import simulate
 
     source = args.scenario
     record = record_set(_record_default(args) if args.record is None else args.record)
-    if args.steps is not None:
+    if isinstance(args.steps, int):
         as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
     if args.learn_bounds and not args.out_scenario:
         raise PredsyncError(
@@ -425,6 +494,13 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.out_scenario and not args.learn_bounds:
         raise PredsyncError("--out-scenario: only used with --learn-bounds")
+    settle_tol = (
+        SETTLING_TOL
+        if args.settle_tol is None
+        else check_settle_tol(args.settle_tol, "--settle-tol")
+    )
+    if args.out is not None and not Path(args.out).suffix and not os.path.lexists(args.out):
+        args.out = f"{args.out}.nc"  # the help's FILE.nc: a new netCDF file is named .nc
     outs: dict[str, str | Path | None] = {
         "--out": args.out,
         "--csv": args.csv,
@@ -449,7 +525,9 @@ def run(args: argparse.Namespace) -> int:
         from predsync.scenario.mcap_in import parse_topic_map
 
         topic_map = parse_topic_map(args.topic_map)
-    K = sc.steps if args.steps is None else args.steps
+    steps = resolve_steps(args.steps, args.duration, sc.dt)
+    K = sc.steps if steps is None else steps
+    args.steps = K
     realization, receive = None, args.receive
     if args.replay_delays:
         from predsync.simulation.realization import load_realization, recorded_receive
@@ -458,6 +536,7 @@ def run(args: argparse.Namespace) -> int:
             raise PredsyncError("--replay-delays: method delay-free has no channel to replay")
         realization = load_realization(args.replay_delays, sc, K, topic_map)
         receive = receive or recorded_receive(args.replay_delays)
+    args.settle_tol_value = settle_tol
     if args.method == "all":
         if mcap is not None:
             raise PredsyncError(
@@ -489,6 +568,8 @@ def run(args: argparse.Namespace) -> int:
             max_memory=plan.limit,
             intersample=args.intersample,
             certify=True,
+            settle_tol=settle_tol,
+            strict=args.strict,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
@@ -573,6 +654,7 @@ def _run_all(
         comparison_rows,
         dataset_of,
         format_comparison,
+        format_network,
     )
     from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run
@@ -608,6 +690,8 @@ def _run_all(
             max_memory=max(pl.limit for pl in plans),
             intersample=args.intersample,
             certify=True,
+            settle_tol=args.settle_tol_value,
+            strict=args.strict,
         )
     rows = comparison_rows(results)
     files: list[Path] = []
@@ -645,7 +729,11 @@ def _run_all(
             f"N = {sc.N}, {len(sc.edges)} edges, beta = {first.design.beta:g} "
             f"(rho = {first.design.rho:.4g})"
         )
-        print(format_comparison(rows, sc.dt))
+        from predsync.simulation.results import settle_text
+
+        print(format_comparison(rows, sc.dt, settle_text(first.settle_tol)))
+        for line in format_network(results):
+            print(f"  {line}")
         for f in files:
             print(f"  wrote {f}")
     return 0

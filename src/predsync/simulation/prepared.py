@@ -37,6 +37,7 @@ from predsync.core.vocabulary import RECEIVE, SEND, check_choice
 from predsync.scenario.channels import EdgeChannel, clock_drifts, clock_offsets, edge_channels
 from predsync.scenario.model import Scenario
 from predsync.simulation.alignment import ClockTracks, clock_tracks
+from predsync.simulation.plants import Plants
 from predsync.simulation.realization import Realization, realize
 from predsync.simulation.selection import Selection, select
 from predsync.theory.analysis import NetworkAnalysis, scenario_analysis
@@ -200,6 +201,12 @@ class PreparedRun:
         """This run with ``design`` (designed elsewhere, e.g. with progress shown)."""
         self._design = design
         return self
+
+    @cached_property
+    def plants(self) -> Plants:
+        """The plants the agents really drive (:class:`predsync.simulation.plants.Plants`:
+        saturation, disturbance, noise, model mismatch), drawn once."""
+        return Plants(self.scenario, self.steps)
 
     @cached_property
     def channels_ideal(self) -> bool:
