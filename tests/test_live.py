@@ -96,7 +96,7 @@ def test_paper_example_live_five_processes(tmp_path):
     assert text.splitlines()[0].startswith("paper-example live: domain ")  # said at the start
     assert "5 processes over Cyclone DDS (loopback 127.0.0.1" in text
     assert "the same message used on every edge at every step" in text
-    assert "1 -0.500" in text and "(emulated error +0.5 s, +50 ppm)" in text
+    assert "(emulated error +0.5 s, +50 ppm)" in text and "clock alignment" in text
     ds = xr.open_dataset(out / "live.nc")
     assert ds.attrs["live_processes"] == 5 and ds.attrs["replay_usage_mismatches"] == 0
     assert ds.attrs["live_status"] == "completed"

@@ -187,9 +187,7 @@ def test_hosts_left_by_a_killed_process_are_swept():
         p.kill()
         p.wait()
     swept = sweep()  # (another test run's sweep may have been first)
-    assert ours(bridge[:-2]) == ([], []) and set(swept) <= {
-        n for n in swept if n.startswith("pst")
-    }
+    assert ours(bridge[:-2]) == ([], []) and set(swept) <= {n for n in swept if n.startswith("pst")}
 
 
 @needs_namespaces

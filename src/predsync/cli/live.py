@@ -112,8 +112,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=(
             "receive policy (docs/networks.md), over messages held until their stamp plus the "
             "nominal delay: playout (default: the message stamped k - tau_bar, else the "
-            "freshest older), freshest (the newest, read by its age), nominal (the latest "
-            "arrival read as tau old)"
+            "oldest newer one at least tau old, else the freshest older), freshest (the "
+            "newest, read by its age), nominal (the latest arrival read as tau old)"
         ),
     )
     p.add_argument(
@@ -365,6 +365,8 @@ def format_text(session, scenario) -> str:
         if values.size > 1:  # the network added jitter on this edge: its distribution
             dist = ", ".join(f"{v} x{c}" for v, c in zip(values, counts, strict=True))
             lines.append(f"  {j}->{i} realized delays (steps x messages): {dist}")
+    for n, text in enumerate(_learned_bounds(scenario, live.message_delay).values()):
+        lines.append(f"  {'bounds learned' if n == 0 else '':<20} {text}")
     lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
     if lat.size:
         p50, p99 = np.quantile(lat, [0.5, 0.99])
@@ -427,6 +429,17 @@ def verdict(session) -> str:
     return ""
 
 
+def _learned_bounds(scenario, message_delay) -> dict:
+    """Per edge outside its bound on the live realization: the sentence of the bound that
+    would have covered it (docs/networks.md#bounds-learned-from-a-run)."""
+    from predsync.scenario.channels import edge_channels
+    from predsync.simulation.realization import realization_from_delays
+    from predsync.simulation.selection import bound_suggestions
+
+    real = realization_from_delays(scenario, message_delay, source="live")
+    return {e: text for e, (_, _, text) in bound_suggestions(real, edge_channels(scenario)).items()}
+
+
 def summary(session) -> dict:
     """The JSON summary: ``SimulationResult.summary()`` plus a ``live`` section."""
     import numpy as np
@@ -434,6 +447,9 @@ def summary(session) -> dict:
     live = session.live
     s = live.result.summary()
     s.update(live.metrics())
+    learned = _learned_bounds(live.result.scenario, live.message_delay)
+    if learned:  # docs/networks.md#bounds-learned-from-a-run
+        s["bound_suggestions"] = list(learned.values())
     lat = live.arrival_latency[np.isfinite(live.arrival_latency)]
     opts = session.options
     s["live"] = {
@@ -554,6 +570,13 @@ def run(args: argparse.Namespace) -> int:
     from predsync.cli.run import load
 
     sc = load(args.scenario)
+    real = [i for i, ag in enumerate(sc.agents, 1) if ag.plant is not None]
+    if real and args.plant is None:  # live.plant takes them; its launcher does not yet
+        raise PredsyncError(
+            f"{args.scenario}: agents[{real[0]}].plant: the live runtime drives the design "
+            "models; expected a scenario without plant tables (predsync run simulates them, "
+            "docs/engine.md#plants), or a plant of your own (--plant MODULE:FACTORY)"
+        )
     quiet = args.json or args.quiet
 
     def announce(text: str) -> None:

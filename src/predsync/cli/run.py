@@ -19,14 +19,17 @@ CSV) and ``--delays-csv FILE`` (the realization written as CSV) choose and keep 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from predsync.cli._common import output_paths, print_json, with_source
+from predsync.cli._common import output_paths, print_json, with_source, write_atomic
 from predsync.core.errors import PredsyncError
 from predsync.core.vocabulary import (
+    CLOCKS,
     CONTROLLERS,
     ENGINE_CHOICES,
+    HORIZONS,
     METHOD_CHOICES,
     RECEIVE,
     RECOMPUTE,
@@ -39,7 +42,7 @@ BUILTIN = ("paper-example",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from predsync.cli._common import add_max_memory, positive_int
+    from predsync.cli._common import add_max_memory, positive_int, steps_or_time
 
     p = sub.add_parser(
         "run",
@@ -64,7 +67,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="state or output feedback (default: the scenario's protocol.controller)",
     )
     p.add_argument(
-        "--steps", type=positive_int("--steps"), default=None, help="K (default: the scenario's)"
+        "--steps",
+        type=steps_or_time("--steps"),
+        default=None,
+        help="K (default: the scenario's); or a time with its unit, 30s, 500ms (needs dt)",
+    )
+    p.add_argument(
+        "--duration",
+        default=None,
+        metavar="TIME",
+        help="the run's length in seconds instead of --steps: 30s, 500ms, 2min (needs dt; "
+        "K = duration / dt, rounded up)",
+    )
+    p.add_argument(
+        "--settle-tol",
+        default=None,
+        metavar="TOL",
+        help="the settling tolerance: |e| < TOL from k on (default 1e-3), or a percentage of "
+        "the peak |e| (2%%)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse an ill-posed problem (ill-conditioned regulator equations, a transmission "
+        "zero at an exosystem eigenvalue) instead of warning",
     )
     p.add_argument(
         "--engine",
@@ -114,6 +140,33 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--delays-csv", metavar="FILE", help="write the run's realization as CSV to FILE"
     )
     p.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default=None,
+        help="step counters: trusted as they are, or estimated from the stamps each agent "
+        "receives (docs/networks.md#aligned-step-counters); default: the scenario's "
+        "protocol.clock",
+    )
+    p.add_argument(
+        "--horizons",
+        choices=HORIZONS,
+        default=None,
+        help="design bounds: fixed, or adaptive (a receiver that sees ages beyond a bound "
+        "raises it and asks its sender for wider windows; reference engine); default: the "
+        "scenario's protocol.horizons",
+    )
+    p.add_argument(
+        "--learn-bounds",
+        action="store_true",
+        help="write the scenario with every edge's bound raised to what covered this run "
+        "(docs/networks.md#bounds-learned-from-a-run) to --out-scenario",
+    )
+    p.add_argument(
+        "--out-scenario",
+        metavar="FILE",
+        help="with --learn-bounds: the scenario file to write (never the input)",
+    )
+    p.add_argument(
         "--mcap",
         metavar="FILE",
         help="write the run as MCAP with ROS 2 schemas: windows on /predsync/edge_j_i "
@@ -127,7 +180,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "publish_time/log_time are the edges' send and arrival",
     )
     p.add_argument(
-        "--out", metavar="FILE", help="write the run as netCDF (FILE.nc) and a CSV beside it"
+        "--out",
+        metavar="FILE",
+        help="write the run as netCDF to FILE (.nc added to a new FILE without a suffix) and the "
+        "outputs as CSV beside it (FILE with .csv)",
     )
     p.add_argument("--csv", metavar="FILE", help="write the outputs as CSV to FILE")
     p.add_argument(
@@ -167,10 +223,11 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
         if s["method"] == "exact":
             return ["  certificate          not computed (predictions not recorded)"]
         return []
-    T = s["T"]
+    T = s.get("T_claim") or s["T"]
     lines = []
     n = c["edges"]
-    head = f"  exact by T_i         {c['exact_by_T']} of {n} agent edges (Lemma 1)"
+    claim = "T'_i, counters aligned" if "T_claim" in s else "Lemma 1"
+    head = f"  exact by T_i         {c['exact_by_T']} of {n} agent edges ({claim})"
     if c["worst_edge"] is not None:
         i = c["worst_edge"].split("->")[0]
         k0 = s["prediction_exact_from"][c["worst_edge"]]
@@ -179,6 +236,20 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
             f"(slack {c['worst_margin']})"
         )
     lines.append(head)
+    if not s.get("within_bound", True):
+        lines.append(
+            "  (beyond the bound)   'exact by T_i' counts what this run did: Lemma 1 promises "
+            "it only within the bound"
+        )
+    few = c.get("not_enough_samples_edges") or []
+    if few:
+        ex = s["prediction_exact_from"]
+        shown = ", ".join(f"{e} (from k = {ex[e]})" for e in few[:3])
+        lines.append(
+            f"  not enough samples   {len(few)} edge{'s' if len(few) > 1 else ''}: {shown}"
+            f"{', ...' if len(few) > 3 else ''}: exact on fewer than {c['min_samples']} "
+            "comparable steps before the run ends, counted neither exact nor late"
+        )
     if c["late"] and s.get("within_bound", True):
         late = c["late"]
         lines.append(f"  LATE                 {late} edges exact only after T_i: Lemma 1 fails")
@@ -205,18 +276,38 @@ def _certificate_lines(s: dict, verbose: bool) -> list[str]:
             i = edge.split("->")[0]
             k0 = table.get(edge, "-") if i != "0" else "-"
             k0 = "never" if k0 is None else k0
+            if edge in few:
+                k0 = f"{k0}*"
             age = s["max_age"][edge]
             tb = s["bounds"].get(edge, tau[edge])
+            raised = (s.get("horizons") or {}).get("bounds", {}).get(edge)
+            if raised is not None and raised != tb:
+                tb = f"{tb}->{raised}"
             lines.append(
                 f"  {edge:<6} {k0!s:>10}   {T.get(i, 0)!s:>3}  {tb:>7}  "
                 f"{'-' if age is None else age!s:>7}  {s['fill_steps'][edge]:>5}"
+                + _labels_of(s, edge)
             )
     else:
         lines.append("  edge   exact from   T_i")
         for edge, k0 in table.items():
             i = edge.split("->")[0]
-            lines.append(f"  {edge:<6} {('never' if k0 is None else k0)!s:>10}   {T[i]!s:>3}")
+            k0 = "never" if k0 is None else k0
+            if edge in few:
+                k0 = f"{k0}*"
+            lines.append(f"  {edge:<6} {k0!s:>10}   {T[i]!s:>3}" + _labels_of(s, edge))
+    if few and (verbose or len(table) <= SMALL_NETWORK_EDGES):
+        lines.append(f"  * not enough samples (fewer than {c['min_samples']} comparable steps)")
     return lines
+
+
+def _labels_of(s: dict, edge: str) -> str:
+    """``  (a -> c)``: the labels of an edge ``"1->3"`` when the scenario has any."""
+    names = s.get("labels")
+    if not names:
+        return ""
+    j, i = edge.split("->")
+    return f"  ({names.get(j, j)} -> {names.get(i, i)})"
 
 
 def _network_lines(s: dict) -> list[str]:
@@ -230,9 +321,73 @@ def _network_lines(s: dict) -> list[str]:
         f"  network              receive {s['receive']}, send {s['send']}; {what}"
         + (f", {lost:,} messages lost" if lost else "")
     ]
-    if real != "ideal" or s["bounds"] or not s["within_bound"]:
+    if real != "ideal" or s["bounds"] or not s["within_bound"] or "clock" in s:
         lines.append(f"  guarantee            {s['guarantee']}")
+    lines.extend(_clock_lines(s))
+    lines.extend(_horizon_lines(s))
+    for n, text in enumerate(s.get("bound_suggestions", [])):
+        lines.append(f"  {'bounds learned' if n == 0 else '':<20} {text}")
     return lines
+
+
+def _clock_lines(s: dict) -> list[str]:
+    """The counters: the offsets estimated, from when, and the re-alignments."""
+    c = s.get("clock")
+    if c is None:
+        return []
+    agents = sorted(c["offset"], key=int)
+    if c["mode"] == "estimate":
+        offs = ", ".join("-" if c["offset"][a] is None else f"{c['offset'][a]:+d}" for a in agents)
+        since = ", ".join("never" if c["aligned_from"][a] is None else str(c["aligned_from"][a])
+                          for a in agents)  # fmt: skip
+        head = f"  clock                estimated offsets {offs}; aligned from k = {since}"
+    else:
+        head = "  clock                trusted counters"
+    drift = c.get("drift_ppm")
+    if drift:
+        head += "; drift " + ", ".join(f"{a}: {p:+g} ppm" for a, p in drift.items())
+    out = [head]
+    re = c["realignments"]
+    if re:
+        by: dict[int, list[str]] = {}
+        for ev in re:
+            by.setdefault(ev["agent"], []).append(
+                f"k = {ev['k']} ({ev['old']:+d} -> {ev['new']:+d})"
+            )
+        text = "; ".join(f"agent {a} at {', '.join(v[:4])}{', ...' if len(v) > 4 else ''}"
+                         for a, v in by.items())  # fmt: skip
+        out.append(f"  re-alignments        {len(re)}: {text}")
+    elif c["mode"] == "estimate":
+        out.append("  re-alignments        none")
+    return out
+
+
+def _horizon_lines(s: dict) -> list[str]:
+    """The horizons re-planned online: per edge, when its bound or window changed."""
+    h = s.get("horizons")
+    if h is None:
+        return []
+    if not h["changes"]:
+        return ["  horizons             adaptive: no bound changed"]
+    out = []
+    for n, (edge, c) in enumerate(h["changes"].items()):
+        what = []
+        for r in c["raised"]:
+            what.append(f"tau_bar {r['bound'][0]} -> {r['bound'][1]} at k = {r['k']} "
+                        f"(ages up to {max(r['ages'])})")  # fmt: skip
+        for w in c["widened"]:
+            what.append(f"window h <= {w['bound'][0] + w['window'][0]} -> "
+                        f"{w['bound'][1] + w['window'][1]} sent from k = {w['k']}")  # fmt: skip
+        again = c["exact_again_from"]
+        what.append("not exact again" if again is None else f"exact_again_from k = {again}")
+        if c.get("exact_again_by") is not None:
+            i = edge.split("->")[1]
+            what[-1] += (
+                f" (claim: no fill from t_R + tau_bar' = {c['fills_stop_by']}, exact by "
+                f"t_R + T'_{i} = {c['exact_again_by']})"
+            )
+        out.append(f"  {'horizons' if n == 0 else '':<20} {edge}: {'; '.join(what)}")
+    return out
 
 
 def format_text(
@@ -244,11 +399,25 @@ def format_text(
     with ``verbose``). ``chosen_record``: the user chose what to record (``--record``), so a
     partial record is named.
     """
+    from predsync.simulation.results import settle_text
+
     settle = s["settling_step"]
     dt = s.get("dt")
     when = "never" if settle is None else str(settle)
     if settle is not None and dt is not None:
         when += f" (t = {settle * dt:.4g} s)"
+    fine = s.get("intersample")
+    if fine and settle is not None and s.get("settled_between_samples") is False:
+        when += (
+            f", at the samples only: between them max |e(t)| = "
+            f"{fine['steady_abs_e_between']:.3g} over the last period"
+        )
+    elif settle is not None and s.get("warnings") and not fine:
+        when += " at the samples (--intersample M: between them)"
+    spec = s.get("settle_tol_spec", 1e-3)
+    tol = settle_text(spec) if not isinstance(spec, str) else f"{s['settle_tol']:.3g}"
+    label = f"|e| < {tol}" + (f" ({spec} of peak)" if isinstance(spec, str) else "") + " from k ="
+    ise_s = "" if s.get("ise_s") is None else f"  ({s['ise_s']:.6g} s: dt * ISE)"
     span = f"K = {s['steps']}" + (
         "" if dt is None else f" (dt = {dt:g} s, {s['steps'] * dt:.4g} s)"
     )
@@ -256,14 +425,13 @@ def format_text(
         f"{s['scenario']}: method {s['method']}, {s['controller']} feedback, {span}, "
         f"N = {s['N']}, {s['edges']} edges, beta = {s['beta']:g} (rho = {s['rho']:.4g}), "
         f"engine {s['engine']}",
-        f"  ISE                  {s['ise']:.6g}",
+        f"  ISE                  {s['ise']:.6g}{ise_s}",
         f"  peak |e|             {s['peak_abs_e']:.4g}",
         f"  final |e|            {s['final_abs_e']:.3g}",
-        f"  |e| < 1e-3 from k =  {when}",
+        f"  {label:<20} {when}",
         f"  final |xi - v|       {s['observer_error_final']:.3g}",
     ]
-    fine = s.get("intersample")
-    if fine:
+    if fine and fine.get("agents"):
         lines.append(
             f"  between samples      M = {fine['M']} sub-steps, {fine['agents']} continuous "
             f"agent{'s' if fine['agents'] != 1 else ''}: peak |e(t)| "
@@ -272,6 +440,13 @@ def format_text(
             f"samples| {fine['max_deviation']:.3g} (t = {fine['at_time']:.4g} s); rebuilt "
             f"states meet the samples to {fine['sample_mismatch']:.1g}"
         )
+        lines.append(
+            f"  steady, between      max |e(t)| over the last period (t >= "
+            f"{fine['steady_from']:.4g} s): {fine['steady_abs_e_between']:.3g} between the "
+            f"samples, {fine['steady_abs_e_samples']:.3g} at them"
+        )
+    for w in s.get("warnings", []):
+        lines.append(f"  WARNING              {w}")
     if chosen_record and sorted(s["recorded"]) != ["observers", "outputs", "predictions", "states"]:
         lines.append(f"  recorded             {', '.join(s['recorded'])}")
     lines.extend(_network_lines(s))
@@ -291,19 +466,46 @@ def _record_default(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import warnings
+
+    from predsync.theory.wellposed import IllPosedWarning
+
+    with warnings.catch_warnings():  # the summary prints them (WARNING lines, "warnings")
+        warnings.simplefilter("ignore", IllPosedWarning)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from predsync.cli._common import resolve_steps
     from predsync.core.validation import MAX_STEPS, as_int
     from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run, record_set
+    from predsync.simulation.results import SETTLING_TOL, check_settle_tol
     from predsync.simulation.simulate import simulate
 
     source = args.scenario
     record = record_set(_record_default(args) if args.record is None else args.record)
-    if args.steps is not None:
+    if isinstance(args.steps, int):
         as_int(args.steps, "--steps", minimum=1, maximum=MAX_STEPS)
+    if args.learn_bounds and not args.out_scenario:
+        raise PredsyncError(
+            "--learn-bounds: expected --out-scenario FILE (the scenario with the learned bounds "
+            "is written there, never over the input)"
+        )
+    if args.out_scenario and not args.learn_bounds:
+        raise PredsyncError("--out-scenario: only used with --learn-bounds")
+    settle_tol = (
+        SETTLING_TOL
+        if args.settle_tol is None
+        else check_settle_tol(args.settle_tol, "--settle-tol")
+    )
+    if args.out is not None and not Path(args.out).suffix and not os.path.lexists(args.out):
+        args.out = f"{args.out}.nc"  # the help's FILE.nc: a new netCDF file is named .nc
     outs: dict[str, str | Path | None] = {
         "--out": args.out,
         "--csv": args.csv,
         "--delays-csv": args.delays_csv,
+        "--out-scenario": args.out_scenario,
         "--mcap": args.mcap,
     }
     if args.out and not args.csv:
@@ -314,15 +516,18 @@ def run(args: argparse.Namespace) -> int:
         "--replay-delays": args.replay_delays,
     }
     paths = output_paths(outs, inputs)
-    sc = load(source)
+    sc = _with_protocol_options(load(source), args, source)
     delays_csv = paths.pop("--delays-csv", None)
+    out_scenario = paths.pop("--out-scenario", None)
     mcap = paths.pop("--mcap", None)
     topic_map = None
     if args.topic_map:
         from predsync.scenario.mcap_in import parse_topic_map
 
         topic_map = parse_topic_map(args.topic_map)
-    K = sc.steps if args.steps is None else args.steps
+    steps = resolve_steps(args.steps, args.duration, sc.dt)
+    K = sc.steps if steps is None else steps
+    args.steps = K
     realization, receive = None, args.receive
     if args.replay_delays:
         from predsync.simulation.realization import load_realization, recorded_receive
@@ -331,12 +536,15 @@ def run(args: argparse.Namespace) -> int:
             raise PredsyncError("--replay-delays: method delay-free has no channel to replay")
         realization = load_realization(args.replay_delays, sc, K, topic_map)
         receive = receive or recorded_receive(args.replay_delays)
+    args.settle_tol_value = settle_tol
     if args.method == "all":
         if mcap is not None:
             raise PredsyncError(
                 "--mcap: records one method's run; expected --method other than all"
             )
-        return _run_all(args, sc, source, record, paths, realization, receive, delays_csv)
+        return _run_all(
+            args, sc, source, record, paths, realization, receive, delays_csv, out_scenario
+        )
     with with_source(source):
         controller = args.controller or sc.protocol.controller
         # the scenario resolved once (a cycle, a bad bound: one line), planned with the
@@ -360,6 +568,8 @@ def run(args: argparse.Namespace) -> int:
             max_memory=plan.limit,
             intersample=args.intersample,
             certify=True,
+            settle_tol=settle_tol,
+            strict=args.strict,
         )
     files: list[Path] = []
     for opt, path in paths.items():  # a write that fails (a full disk) names its option
@@ -370,6 +580,8 @@ def run(args: argparse.Namespace) -> int:
 
         with with_source("--delays-csv"):
             files.append(write_realization_csv(run.realization, delays_csv))
+    if out_scenario is not None:
+        files.append(_write_learned(sc, res, source, out_scenario))
     if mcap is not None:
         from predsync.simulation.mcap import write_mcap
 
@@ -386,9 +598,52 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _with_protocol_options(sc, args: argparse.Namespace, source: str):
+    """The scenario with ``--clock`` and ``--horizons`` applied (checked as a file would be)."""
+    changes = {k: getattr(args, k) for k in ("clock", "horizons") if getattr(args, k)}
+    if not changes:
+        return sc
+    from predsync.scenario.checks import validate
+
+    with with_source(source):
+        return validate(sc.with_protocol(**changes))
+
+
+def _write_learned(sc, res, source: str, path: Path) -> Path:
+    """``--learn-bounds``: the scenario with every edge's bound raised to what covered the
+    run (docs/networks.md#bounds-learned-from-a-run), written atomically to ``path``."""
+    from dataclasses import replace
+
+    from predsync.scenario.channels import Channel
+    from predsync.scenario.files import dump_scenario
+
+    net = res.network
+    learned = {} if net is None else net.suggested_bounds()
+    K = res.steps
+    raised = {e: b for e, (_, b) in learned.items() if b <= K}
+    edges = []
+    for e in sc.edges:
+        b = raised.get((e.source, e.target))
+        if b is not None:
+            e = replace(e, channel=replace(e.channel or Channel(), bound=b))
+        edges.append(e)
+    lines = [f"{j}->{i}: bound {b}" for (j, i), b in raised.items()] or [
+        "none: every edge within its bound"
+    ]
+    real = "ideal network" if net is None else net.realization.source
+    note = (
+        f"{source} with the bounds learned from a run (predsync run --learn-bounds; "
+        f"realization {real}, receive {res.network.receive if net else '-'}, K = {K}):\n  "
+        + "\n  ".join(lines)
+    )
+    with with_source("--out-scenario"):
+        write_atomic(path, dump_scenario(replace(sc, edges=tuple(edges)), comment=note))
+    return Path(path)
+
+
 def _run_all(
     args: argparse.Namespace, sc, source: str, record, paths: dict, realization, receive,
-    delays_csv,
+    delays_csv, out_scenario=None,
 ) -> int:  # fmt: skip
     """``--method all``: the four observer protocols, one design, one table (and one file),
     over the same prepared run: one realization of the network (given or drawn)."""
@@ -399,6 +654,7 @@ def _run_all(
         comparison_rows,
         dataset_of,
         format_comparison,
+        format_network,
     )
     from predsync.simulation.prepared import prepare
     from predsync.simulation.resources import plan_run
@@ -434,6 +690,8 @@ def _run_all(
             max_memory=max(pl.limit for pl in plans),
             intersample=args.intersample,
             certify=True,
+            settle_tol=args.settle_tol_value,
+            strict=args.strict,
         )
     rows = comparison_rows(results)
     files: list[Path] = []
@@ -453,6 +711,8 @@ def _run_all(
 
         with with_source("--delays-csv"):
             files.append(write_realization_csv(run.realization, delays_csv))
+    if out_scenario is not None:
+        files.append(_write_learned(sc, results["exact"], source, out_scenario))
     if args.json:
         out = {"scenario": sc.name, "dt": sc.dt, "observers": rows}
         out["summaries"] = {m: r.summary() for m, r in results.items()}
@@ -469,7 +729,11 @@ def _run_all(
             f"N = {sc.N}, {len(sc.edges)} edges, beta = {first.design.beta:g} "
             f"(rho = {first.design.rho:.4g})"
         )
-        print(format_comparison(rows, sc.dt))
+        from predsync.simulation.results import settle_text
+
+        print(format_comparison(rows, sc.dt, settle_text(first.settle_tol)))
+        for line in format_network(results):
+            print(f"  {line}")
         for f in files:
             print(f"  wrote {f}")
     return 0

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from predsync.core import validation
-from predsync.core.vocabulary import CONTROLLERS, GAIN_METHODS, RECEIVE, SEND
-from predsync.scenario import channels, timebase
+from predsync.core.vocabulary import CLOCKS, CONTROLLERS, GAIN_METHODS, HORIZONS, RECEIVE, SEND
+from predsync.scenario import channels, specs, timebase
 from predsync.scenario.convert import (
     MAX_ABS,
     as_matrix,
@@ -37,7 +37,7 @@ from predsync.scenario.convert import (
 from predsync.scenario.graph import acyclic_subgraph, cycle_message, find_cycle
 from predsync.scenario.model import Agent, Edge, Exosystem, Protocol, Scenario
 
-__all__ = ["validate", "build_scenario", "make_acyclic"]
+__all__ = ["validate", "build_scenario", "make_acyclic", "edge_text"]
 
 
 def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) -> Agent:
@@ -99,6 +99,22 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) 
             raise fail(f"{where}.{key}: expected {plural(size, 'entry')} ({why}), got {v.shape[0]}")
         vecs[key] = v
     F_i = _reference_map(ag.F, where, p, q)
+    gains = specs.check_gain_spec(getattr(ag, "gains", None), where, n=n, m=m, p=p, dt=dt)
+    if gains is not None:  # a given gain is not designed: its design keys would do nothing
+        designs = (
+            ("K", K, ("Q", "R", "poles", "poles_c")),
+            ("L", L, ("Q_obs", "R_obs", "observer_poles", "observer_poles_c")),
+        )
+        for gain, given, keys in designs:
+            used = [k for k in keys if getattr(gains, k) is not None]
+            if given is not None and used:
+                raise fail(
+                    f"{where}.{used[0]}: {gain} is given, so it is not designed; expected "
+                    f"{gain} or {used[0]}, not both"
+                )
+    plant = specs.check_plant_spec(
+        getattr(ag, "plant", None), f"{where}.plant", n=n, m=m, continuous=ag.A_c is not None
+    )
     return Agent(
         A=A,
         B=B,
@@ -109,6 +125,8 @@ def _validate_agent(i: int, ag: Agent, q: int, p: int, dt: float | None = None) 
         F=F_i,
         A_c=ag.A_c,
         B_c=ag.B_c,
+        gains=gains,
+        plant=plant,
         **vecs,
         **_agent_network(ag, where),
     )
@@ -118,7 +136,9 @@ def _edge_label(e: Edge) -> str:
     return f"{e.source} -> {e.target}"
 
 
-def _validate_edges(edges: Sequence[Edge], N: int, dt: float | None = None) -> tuple[Edge, ...]:
+def _validate_edges(
+    edges: Sequence[Edge], N: int, dt: float | None = None, labels: dict[int, str] | None = None
+) -> tuple[Edge, ...]:
     out: list[Edge] = []
     seen: dict[tuple[int, int], int] = {}
     for k, e in enumerate(edges):
@@ -137,6 +157,9 @@ def _validate_edges(edges: Sequence[Edge], N: int, dt: float | None = None) -> t
                     f"{describe(node)}"
                 )
         label = f"{where} ({j} -> {i})"
+        ctx = f"edge {j} -> {i}"
+        if labels and (j in labels or i in labels):
+            ctx += f", {labels.get(j, j)} -> {labels.get(i, i)}"
         for node, key in ((j, "from"), (i, "to")):
             if not 0 <= node <= N:
                 raise fail(
@@ -159,10 +182,10 @@ def _validate_edges(edges: Sequence[Edge], N: int, dt: float | None = None) -> t
             minimum=1,
             maximum=validation.MAX_DELAY,
             what=" (time steps)",
-            context=f"edge {j} -> {i}",
+            context=ctx,
         )
-        weight = finite(e.weight, f"{where}.weight", positive=True, context=f"edge {j} -> {i}")
-        ch = _edge_channel(e, where, f"edge {j} -> {i}")
+        weight = finite(e.weight, f"{where}.weight", positive=True, context=ctx)
+        ch = _edge_channel(e, where, ctx)
         out.append(Edge(j, i, delay, weight, ch, _delay_s(e, where, dt, delay)))
     return tuple(out)
 
@@ -264,7 +287,7 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     if not isinstance(sc.edges, tuple | list) or len(sc.edges) == 0:
         raise fail("edges: expected at least one edge ([[edges]] table)")
     N = len(agents)
-    edges = _validate_edges(sc.edges, N, dt)
+    edges = _validate_edges(sc.edges, N, dt, _labels(exo, agents))
     receivers = {e.target for e in edges}
     for i in range(1, N + 1):
         if i not in receivers:
@@ -292,11 +315,11 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     if not allow_cycles:
         cyc = find_cycle({(e.source, e.target): e.delay for e in edges})
         if cyc is not None:
-            raise fail(cycle_message(cyc))
+            raise fail(cycle_message(cyc, _labels(exo, agents)))
     out_sc = Scenario(
         name=sc.name,
         steps=steps,
-        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c),
+        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c, name=_exosystem_name(exo)),
         agents=agents,
         edges=edges,
         protocol=protocol,
@@ -307,14 +330,35 @@ def validate(sc: Scenario, *, allow_cycles: bool = False) -> Scenario:
     return out_sc
 
 
+def _exosystem_name(exo: Exosystem) -> str | None:
+    name = getattr(exo, "name", None)
+    if name is not None and not isinstance(name, str):
+        raise fail(f"exosystem.name: expected a string, got {describe(name)}")
+    return name
+
+
+def _labels(exo: Exosystem, agents: Sequence[Agent]) -> dict[int, str]:
+    """``{node: label}`` of the labelled nodes (:meth:`Scenario.labels` before it exists)."""
+    out = {} if getattr(exo, "name", None) is None else {0: str(exo.name)}
+    out.update({i: str(a.name) for i, a in enumerate(agents, 1) if a.name is not None})
+    return out
+
+
+def edge_text(sc: Scenario, j: int, i: int) -> str:
+    """``j -> i`` with the nodes' labels when they have any (:meth:`Scenario.edge_text`)."""
+    return sc.edge_text(j, i)
+
+
 # --------------------------------------------------------------------------- network keys
 
 
 def _agent_network(ag: Agent, where: str) -> dict[str, Any]:
-    """``clock_offset`` of an agent, checked (``None``: 0)."""
+    """``clock_offset`` and ``clock_drift`` of an agent, checked (``None``: 0)."""
     c = getattr(ag, "clock_offset", 0)
+    d = getattr(ag, "clock_drift", 0.0)
     return {
-        "clock_offset": 0 if c is None else channels.check_clock_offset(c, f"{where}.clock_offset")
+        "clock_offset": 0 if c is None else channels.check_clock_offset(c, f"{where}.clock_offset"),
+        "clock_drift": 0.0 if d is None else channels.check_clock_drift(d, f"{where}.clock_drift"),
     }
 
 
@@ -345,10 +389,25 @@ def _delay_s(e: Edge, where: str, dt: float | None, delay: int) -> float | None:
 
 
 def _protocol_network(pr: Protocol) -> dict[str, Any]:
-    """``protocol.receive`` and ``protocol.send``, checked."""
+    """``protocol.receive``, ``send``, ``clock``, ``clock_window``, ``horizons`` and
+    ``adapt_after``, checked."""
     return {
         "receive": choice(pr.receive, RECEIVE, "protocol.receive"),
         "send": choice(pr.send, SEND, "protocol.send"),
+        "clock": choice(getattr(pr, "clock", "trusted"), CLOCKS, "protocol.clock"),
+        "clock_window": integer(
+            getattr(pr, "clock_window", 64),
+            "protocol.clock_window",
+            minimum=1,
+            maximum=validation.MAX_STEPS,
+        ),  # fmt: skip
+        "horizons": choice(getattr(pr, "horizons", "fixed"), HORIZONS, "protocol.horizons"),
+        "adapt_after": integer(
+            getattr(pr, "adapt_after", 3),
+            "protocol.adapt_after",
+            minimum=0,
+            maximum=validation.MAX_STEPS,
+        ),  # fmt: skip
     }
 
 
@@ -360,6 +419,31 @@ def _validate_network_use(sc: Scenario) -> None:
             'protocol.send: "shift" rebuilds windows by stamp, which receive = "nominal" '
             'does not read; expected send = "full" with nominal, or receive = "freshest" '
             'or "playout"'
+        )
+    _validate_clock_and_horizons(sc.protocol)
+
+
+def _validate_clock_and_horizons(pr: Protocol) -> None:
+    """``clock = "estimate"`` with ``horizons = "adaptive"`` is refused: with one-way stamps a
+    lasting change of delay and a step of the clock look the same
+    (docs/networks.md#what-breaks-it); adaptive horizons rebuild no shift-register window, and
+    an estimated counter may repeat the stamps the shift register rebuilds windows from.
+    (With ``receive = "nominal"`` neither has an effect: it reads no stamps.)"""
+    if pr.clock == "estimate" and pr.horizons == "adaptive":
+        raise fail(
+            'protocol.horizons: "adaptive" needs clock = "trusted": with one-way stamps a '
+            "lasting change of delay and a step of the clock look the same "
+            "(docs/networks.md#what-breaks-it)"
+        )
+    if pr.horizons == "adaptive" and pr.send == "shift":
+        raise fail(
+            'protocol.horizons: "adaptive" widens windows during the run, which send = "shift" '
+            'does not; expected send = "full"'
+        )
+    if pr.clock == "estimate" and pr.send == "shift":
+        raise fail(
+            'protocol.clock: "estimate" may repeat a stamp when it re-aligns, and send = "shift" '
+            'rebuilds windows from consecutive stamps; expected send = "full"'
         )
 
 
@@ -442,15 +526,17 @@ def _reference_map(F_i: Any, where: str, p: int, q: int) -> np.ndarray | None:
 
 def build_scenario(
     S, F, v0, agents: Sequence[Agent], edges: Sequence[Edge], *, steps, beta, controller,
-    q_weight, r_weight, gain_method, name, allow_cycles, dt=None, S_c=None,
+    q_weight, r_weight, gain_method, name, allow_cycles, dt=None, S_c=None, network=None,
+    exo_name=None,
 ) -> Scenario:  # fmt: skip
     sc = Scenario(
         name=name,
         steps=steps,
         dt=dt,
-        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c),
+        exosystem=Exosystem(S=S, F=F, v0=v0, S_c=S_c, name=exo_name),
         agents=tuple(agents),
         edges=tuple(edges),
+        network=network,
         protocol=Protocol(
             beta=beta,
             controller=controller,
@@ -491,7 +577,7 @@ def make_acyclic(sc: Scenario) -> tuple[Scenario, list[tuple[tuple[int, int], st
     (2, 1)
     """
     sc = validate(sc, allow_cycles=True)
-    kept, dropped = acyclic_subgraph(sc.delays(), range(sc.N + 1))
+    kept, dropped = acyclic_subgraph(sc.delays(), range(sc.N + 1), sc.labels())
     if not dropped:
         return sc, []
     edges = [e for e in sc.edges if (e.source, e.target) in kept]

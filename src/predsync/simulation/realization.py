@@ -125,7 +125,8 @@ def realize(
     with a channel has its own random stream, numpy's PCG64 seeded with ``(seed, j, i)``,
     from which message ``s`` takes three uniforms ``(u_loss, u_jitter, u_burst)`` in turn.
     The message is lost if the Gilbert--Elliott chain is in its bad state or
-    ``u_loss < loss``; otherwise its delay is ``(true_delay or delay) + floor(u_jitter (J+1))``;
+    ``u_loss < loss``; otherwise its delay is ``(true_delay or delay) + floor(u_jitter (J+1))``
+    (after a route change of ``changes``, the new delay in place of ``true_delay or delay``);
     the chain (bad with probability ``p_good_to_bad`` after a good message, good again
     with ``p_bad_to_good``) steps on ``u_burst``. A channel drawn in seconds
     (docs/time.md#physical-channels) draws its latency ``L`` from ``u_jitter`` instead --
@@ -164,6 +165,8 @@ def realize(
     out = np.empty((len(chans), K + 1), dtype=np.int32)
     for n, ch in enumerate(chans):
         out[n] = ch.base
+        for step, base in ch.changes:  # route changes: from the message sent at step on
+            out[n, step:] = base
     bursty = {n: b for n in noisy if (b := chans[n].burst) is not None}
     rows = max(1, _ELEMENTS // (K + 1))  # bursty edges whose chains are stepped together
     ub = np.empty((min(rows, len(bursty)), K + 1))
@@ -199,6 +202,9 @@ def realize(
             assert latency is not None
             latency[n] = lat.draw(u[:, 1])
             row[:] = lat.steps(latency[n])
+            for step, base in ch.changes:  # a route change in steps on a channel in seconds
+                row[step:] = np.maximum(1, row[step:] + (base - ch.base))
+                latency[n, step:] += (base - ch.base) * lat.dt
         elif ch.jitter:
             row += np.minimum((u[:, 1] * (ch.jitter + 1)).astype(np.int32), ch.jitter)
         if ch.loss:
@@ -383,6 +389,8 @@ def load_realization(
     scenario: Scenario,
     steps: int | None = None,
     topic_map: Mapping[str, tuple[Any, Any]] | None = None,
+    *,
+    option: str = "--replay-delays",
 ) -> Realization:
     """The realization stored in a result file (netCDF), a CSV of the same table or an MCAP
     recording (:func:`realization_from_mcap`, ``topic_map`` for another tool's file).
@@ -391,12 +399,13 @@ def load_realization(
     dims ``(edge, k)`` and coordinates ``edge_from``, ``edge_to``; a CSV has the columns
     ``edge_from, edge_to, k, message_delay`` (any order, one row per message; others are
     ignored). Its edges must be the scenario's in file order, and its steps ``k = 0..K``
-    with ``K = steps`` if given. Bad files are one line naming the file and the field.
+    with ``K = steps`` if given. Bad files are one line naming the file and the field
+    (``option``: the command-line option that named the file).
     """
     p = Path(path)
     where = str(path)
     if not p.is_file():
-        raise ScenarioError(f"{where}: no such file (--replay-delays)")
+        raise ScenarioError(f"{where}: no such file ({option})")
     if p.suffix.lower() == ".mcap":
         return realization_from_mcap(p, scenario, steps, topic_map)
     if p.suffix.lower() == ".csv":

@@ -25,6 +25,8 @@ from predsync.theory.design import Design
 __all__ = [
     "EXACT_RTOL",
     "SETTLING_TOL",
+    "check_settle_tol",
+    "settle_threshold",
     "SMALL_NETWORK_EDGES",
     "SimulationResult",
     "nonfinite_error",
@@ -32,7 +34,8 @@ __all__ = [
     "regulated_output",
 ]
 
-#: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays
+#: ``settling_step``: first k after which ``max_i |e_i| < SETTLING_TOL`` stays (the default of
+#: ``settle_tol``)
 SETTLING_TOL = 1e-3
 #: ``predsync run`` prints the per-edge certificate for networks of at most this many edges
 SMALL_NETWORK_EDGES = 20
@@ -65,6 +68,69 @@ def regulated_output(scenario: Scenario, y: Array, v: Array) -> Array:
         Fi = np.asarray(scenario.agents[i].F, dtype=float)
         e[:, i, :] = y[:, i, :] + v @ Fi.T
     return e
+
+
+def check_settle_tol(value: Any, where: str = "settle_tol") -> float | str:
+    """A settling tolerance: an absolute bound on ``max_i |e_i|`` (a number > 0), or a
+    fraction of the run's peak ``|e|`` written as a percentage (``"2%"``).
+
+    Examples
+    --------
+    >>> check_settle_tol(0.01), check_settle_tol("2%"), check_settle_tol("0.05")
+    (0.01, '2%', 0.05)
+    >>> check_settle_tol(0)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    predsync.core.errors.PredsyncError: settle_tol: expected a number > 0 (absolute) or a ...
+    """
+    from predsync.core.errors import PredsyncError
+    from predsync.core.validation import is_number
+
+    expected = (
+        f"{where}: expected a number > 0 (absolute) or a percentage of the peak |e| such as 2%, "
+        f"got {value!r}"
+    )
+    if isinstance(value, str):
+        text = value.strip()
+        try:
+            num = float(text[:-1] if text.endswith("%") else text)
+        except ValueError:
+            raise PredsyncError(expected) from None
+        if not (np.isfinite(num) and num > 0 and (num < 100 or not text.endswith("%"))):
+            raise PredsyncError(expected)
+        return f"{num:g}%" if text.endswith("%") else num
+    if not is_number(value) or not (np.isfinite(float(value)) and float(value) > 0):
+        raise PredsyncError(expected)
+    return float(value)
+
+
+def settle_threshold(settle_tol: float | str, peak: float) -> float:
+    """The absolute threshold of ``settle_tol`` (:func:`check_settle_tol`) for a run whose
+    peak ``|e|`` is ``peak``.
+
+    Examples
+    --------
+    >>> settle_threshold(1e-3, 5.0), settle_threshold("2%", 5.0)
+    (0.001, 0.1)
+    """
+    if isinstance(settle_tol, str):
+        return float(settle_tol.rstrip("%")) / 100.0 * float(peak)
+    return float(settle_tol)
+
+
+def settle_text(settle_tol: float | str) -> str:
+    """``settle_tol`` as the summaries print it: ``1e-3``, ``2% of the peak``.
+
+    Examples
+    --------
+    >>> settle_text(1e-3), settle_text(0.05), settle_text("2%")
+    ('1e-3', '0.05', '2% of peak')
+    """
+    if isinstance(settle_tol, str):
+        return f"{settle_tol} of peak"
+    if 0 < settle_tol < 1e-2:
+        return np.format_float_scientific(settle_tol, trim="-", exp_digits=1)
+    return f"{settle_tol:g}"
 
 
 def _time_attrs(dt: float | None, fine: bool = False) -> dict[str, str]:
@@ -109,6 +175,18 @@ def _edge_coords(sc: Scenario) -> dict[str, Any]:
             np.array([e.delay * sc.dt for e in sc.edges]),
             {"long_name": "delay tau_{j,i} dt", "units": "s"},
         )
+    labels = sc.labels()
+    if labels:  # the graph's labels of sender and receiver, beside their numbers
+        for key, attr, what in (("edge_from_label", "source", "sender"), ("edge_to_label",
+                                "target", "receiver")):  # fmt: skip
+            out[key] = (
+                "edge",
+                np.array(
+                    [labels.get(getattr(e, attr), str(getattr(e, attr))) for e in sc.edges],
+                    dtype=object,
+                ),  # fmt: skip
+                {"long_name": f"{what}'s label (its number where it has none)"},
+            )
     return out
 
 
@@ -243,6 +321,13 @@ class SimulationResult:
     network: NetworkRecord | None = None
     intersample: Any = None
     exact_from: dict[tuple[int, int], int | None] | None = None
+    #: the settling tolerance of :meth:`metrics` (:func:`check_settle_tol`)
+    settle_tol: float | str = SETTLING_TOL
+    #: the inputs the plants received, ``sat(u) + w`` (``states`` recorded and a plant that
+    #: saturates or is disturbed, :mod:`predsync.simulation.plants`; else ``None``: ``u``)
+    u_applied: list[Array] | None = None
+    #: the run's plants (:class:`predsync.simulation.plants.Plants`; ``None``: the models)
+    plants: Any = None
 
     # -- checks --------------------------------------------------------------------------
     def check_finite(self) -> None:
@@ -274,6 +359,12 @@ class SimulationResult:
         return np.linalg.norm(self.e, axis=2)
 
     @property
+    def reference(self) -> Array:
+        """The reference output ``r_i(k) = -F_i v(k)`` each agent tracks, ``(K+1, N, p)``:
+        ``e_i = y_i - r_i`` (``F_i`` the agent's reference map)."""
+        return 0.0 - regulated_output(self.scenario, np.zeros_like(self.y), self.v)  # no -0.0
+
+    @property
     def observer_error(self) -> Array:
         """``|xi_i(k) - v(k)|``, shape ``(K+1, N)`` (``observers`` recorded)."""
         if self.xi is None:
@@ -288,8 +379,12 @@ class SimulationResult:
         dict
             ``ise`` = ``sum_{k=0..K} sum_i |e_i(k)|^2``; ``final_abs_e`` = ``max_i |e_i(K)|``;
             ``peak_abs_e`` = ``max_{k,i} |e_i(k)|``; ``settling_step`` = first ``k`` from
-            which ``max_i |e_i| < 1e-3`` for good (``None`` if never);
-            ``observer_error_final`` = ``max_i |xi_i(K) - v(K)|``.
+            which ``max_i |e_i| < settle_tol`` for good (``None`` if never; ``settle_tol``
+            the result's, default ``1e-3``, or a percentage of the peak) and ``settle_tol``
+            (the absolute threshold used); ``observer_error_final`` =
+            ``max_i |xi_i(K) - v(K)|``; with ``dt``, ``ise_s`` = ``dt * ise``, the integral
+            ``int |e(t)|^2 dt`` of the sampled error by the rectangle rule over
+            ``[0, (K + 1) dt)`` (seconds times the square of the output's unit).
         """
         rows = self.steps + 1
         worst = np.zeros(rows)
@@ -302,7 +397,8 @@ class SimulationResult:
                 if ae.shape[1]:
                     worst[k0 : k0 + block] = ae.max(axis=1)
             # a NaN never settles: compare "not below" rather than ">="
-            bad = np.nonzero(~(worst < SETTLING_TOL))[0]
+            tol = settle_threshold(self.settle_tol, float(worst.max()) if rows else 0.0)
+            bad = np.nonzero(~(worst < tol))[0]
             if bad.size == 0:
                 settling: int | None = 0
             elif bad[-1] >= self.steps:
@@ -314,13 +410,17 @@ class SimulationResult:
                 oe_final = 0.0
             else:
                 oe_final = float(np.linalg.norm(xi_K - self.v[-1][None, :], axis=1).max())
-            return {
+            out = {
                 "ise": ise,
                 "final_abs_e": float(worst[-1]),
                 "peak_abs_e": float(worst.max()),
                 "settling_step": settling,
                 "observer_error_final": oe_final,
+                "settle_tol": tol,
             }
+            if self.scenario.dt is not None:
+                out["ise_s"] = ise * float(self.scenario.dt)
+            return out
 
     # -- exactness (Lemma 1) -------------------------------------------------------------
     def _horizon_of(self) -> dict[tuple[int, int], int]:
@@ -347,8 +447,11 @@ class SimulationResult:
         horizon = np.array([tau[key] for key in keys], dtype=np.int64)
         return keys, horizon, np.array([i for i, _ in keys], dtype=np.int64)
 
-    def exactness(self) -> dict[tuple[int, int], int | None]:
+    def exactness(self, labels: bool = False) -> dict[tuple[Any, Any], int | None]:
         """``prediction_exact_from`` on every agent edge ``(i, r)`` (docs/theory.md#exactness-test).
+
+        ``labels=True`` keys the edges by the agents' labels (``("a", "c")``; a node without a
+        label keeps its number) instead of their numbers.
 
         The smallest ``k0`` such that
         ``|Xi_{i,r}(k) - xi_i(k + tau_{i,r})| <= 1e-9 (1 + |xi_i(k + tau_{i,r})|)`` for every
@@ -358,6 +461,13 @@ class SimulationResult:
         tested during the run (``exact_from``). Under design bounds ``tau_bar`` takes the place of
         ``tau`` (docs/networks.md, "The certificate, extended").
         """
+        out = self._exactness()
+        if not labels:
+            return out
+        names = self.scenario.labels()
+        return {(names.get(i, i), names.get(r, r)): k0 for (i, r), k0 in out.items()}
+
+    def _exactness(self) -> dict[tuple[Any, Any], int | None]:
         if self.exact_from is not None:
             return dict(self.exact_from)
         if self.xi is None or not self.predictions:
@@ -404,19 +514,35 @@ class SimulationResult:
             "predictions" in self.recorded and self.xi is not None
         )
 
+    def _claim_T(self) -> dict[int, int]:
+        """The exactness time the claim gives each agent: ``T_i`` (Lemma 1, under the
+        bounds), or with counters aligned from the traffic ``T'_i`` (docs/networks.md)."""
+        T = self.analysis.T
+        net = self.network
+        if net is None or not net.estimating:
+            return T
+        claim = net.claim_T()
+        return {i: claim.get(i, t) for i, t in T.items()}
+
     def _certificate_of(self, ex: dict[tuple[int, int], int | None]) -> dict[str, Any]:
         """:meth:`certificate` from :meth:`exactness`'s ``ex``."""
-        T = self.analysis.T
+        from predsync.theory.certificate import MIN_SAMPLES, comparable_samples
+
+        T = self._claim_T()
         tau = self._horizon_of()
         by_T = late = never = short = 0
         worst: tuple[int, str] | None = None
         kmax = None
+        few: list[str] = []
         for (i, r), k0 in ex.items():
             Ti = T.get(i)
             if k0 is None:
                 never += 1
                 if Ti is None or self.steps < Ti + tau[(i, r)]:
                     short += 1
+                continue
+            if comparable_samples(k0, tau[(i, r)], self.steps) < MIN_SAMPLES:
+                few.append(f"{i}->{r}")  # exact on too few steps to tell: not counted as exact
                 continue
             kmax = k0 if kmax is None else max(kmax, k0)
             margin = (Ti if Ti is not None else -1) - k0
@@ -432,6 +558,9 @@ class SimulationResult:
             "late": late,
             "never": never,
             "short": short,
+            "not_enough_samples": len(few),
+            "not_enough_samples_edges": few,
+            "min_samples": MIN_SAMPLES,
             "worst_edge": None if worst is None else worst[1],
             "worst_margin": None if worst is None else worst[0],
             "max_exact_from": kmax,
@@ -468,18 +597,32 @@ class SimulationResult:
             "recorded": sorted(self.recorded),
         }
         out.update(self.metrics())
+        out["settle_tol_spec"] = self.settle_tol
         if self._certified():
             ex = self.exactness()
             out["certificate"] = self._certificate_of(ex)
             out["prediction_exact_from"] = {f"{i}->{r}": k0 for (i, r), k0 in ex.items()}
         out["T"] = {str(i): an.T.get(i) for i in agents}
+        if self.network is not None and self.network.estimating:
+            claim = self._claim_T()
+            out["T_claim"] = {str(i): claim.get(i) for i in agents}
         out["w"] = {str(i): an.w.get(i) for i in agents}
+        names = self.scenario.labels()
+        if names:  # the graph's labels of the nodes the keys "j->i" number
+            out["labels"] = {str(n): lab for n, lab in sorted(names.items())}
         if self.scenario.dt is not None:
             out["dt"] = float(self.scenario.dt)
             settle = out["settling_step"]
             out["settling_time"] = None if settle is None else settle * self.scenario.dt
         if self.intersample is not None:
-            out["intersample"] = self.intersample.summary()
+            fine = self.intersample.summary()
+            out["intersample"] = fine
+            if fine.get("agents"):
+                out["settled_between_samples"] = bool(
+                    fine["steady_abs_e_between"] < out["settle_tol"]
+                )
+        if self.design.warnings:
+            out["warnings"] = list(self.design.warnings)
         out.update(self.network_summary())
         return out
 
@@ -500,9 +643,19 @@ class SimulationResult:
         net = self.network
         if net is None:
             return None
+        from predsync.theory.certificate import GUARANTEE as holds
+
+        ad = net.adaptive
+        if ad is not None and ad.changed() and not net.within_bound():
+            return _replanned(net, net.why_not())
         if net.within_bound():
+            if not net.estimating:
+                return f"within the bound: {holds}"
+            if self._claim_T() == self.analysis.T:
+                return f"within the bound, counters aligned from the traffic: {holds}"
             return (
-                "within the bound: exact from T_i(tau_bar) with no fill (Lemma 1, docs/networks.md)"
+                "within the bound, counters aligned from the traffic: exact from "
+                "T'_i = max(T_i(tau_bar), alignment) with no fill (docs/networks.md)"
             )
         return "beyond the bound, no guarantee: " + "; ".join(net.why_not())
 
@@ -542,6 +695,7 @@ class SimulationResult:
                 for lb, ch in zip(labels, net.channels, strict=True)
                 if ch.bound != ch.delay
             },
+            **_learned_and_replanned(net),
         }
 
     # -- time ----------------------------------------------------------------------------
@@ -621,6 +775,16 @@ class SimulationResult:
                 {"long_name": "regulated output e_i = C_i x_i + F_i v", **one},
             ),
             "abs_e": (("k", "agent"), self.abs_e, {"long_name": "|e_i(k)| (Euclidean)", **one}),
+            "reference": (
+                ("k", "agent", "output"),
+                self.reference,
+                {"long_name": "reference output r_i = -F_i v (e_i = y_i - r_i)", **one},
+            ),
+            "F": (
+                ("agent", "output", "exo_state"),
+                np.stack([np.asarray(sc.reference_map(i), float) for i in range(1, N + 1)]),
+                {"long_name": "reference map F_i of agent i (e_i = C_i x_i + F_i v)", **one},
+            ),
         }
         if self.xi is not None:
             data["xi"] = (
@@ -633,11 +797,12 @@ class SimulationResult:
                 self.observer_error,
                 {"long_name": "|xi_i(k) - v(k)|", **one},
             )
-        pads = {"x": "state", "xhat": "state", "u": "input"}
+        pads = {"x": "state", "xhat": "state", "u": "input", "u_applied": "input"}
         names = {
             "x": "agent state x_i(k) (padded with nan beyond n_i)",
             "xhat": "Luenberger observer xhat_i(k) (padded with nan beyond n_i)",
             "u": "input u_i(k), held over [k dt, (k+1) dt) (padded with nan beyond m_i)",
+            "u_applied": "input the plant received, sat(u_i) + w_i (padded with nan beyond m_i)",
         }
         for key, dim in pads.items():
             rows = getattr(self, key)
@@ -735,6 +900,7 @@ class SimulationResult:
             "peak_abs_e": m["peak_abs_e"],
             "observer_error_final": m["observer_error_final"],
             "settling_step": -1 if m["settling_step"] is None else int(m["settling_step"]),
+            "settle_tol": float(m["settle_tol"]),
             "T": np.array([self.analysis.T.get(i, -1) for i in range(1, N + 1)], dtype=np.int32),
             "w": np.array([self.analysis.w.get(i, -1) for i in range(1, N + 1)], dtype=np.int32),
             "S": np.asarray(sc.exosystem.S, float).ravel(),
@@ -749,6 +915,7 @@ class SimulationResult:
         }
         if dt is not None:
             attrs["dt"] = float(dt)
+            attrs["ise_s"] = float(m["ise_s"])
             attrs["settling_time"] = (
                 -1.0 if m["settling_step"] is None else float(m["settling_step"] * dt)
             )
@@ -833,6 +1000,8 @@ class SimulationResult:
             "peak": m["peak_abs_e"],
             "final": m["final_abs_e"],
             "settled": when,
+            "settle_tol": settle_text(self.settle_tol),
+            "ise_s": m.get("ise_s"),
             "recorded": ", ".join(sorted(self.recorded)),
             "intersample": None if self.intersample is None else int(self.intersample.M),
         }
@@ -842,7 +1011,8 @@ class SimulationResult:
         extra = "" if h["intersample"] is None else f"; intersample M = {h['intersample']}"
         return (
             f"<{h['title']}; {h['span']}; ISE {h['ise']:.6g}, peak |e| {h['peak']:.4g}, "
-            f"|e| < 1e-3 from {h['settled']}; recorded {h['recorded']}{extra}>"
+            f"|e| < {settle_text(self.settle_tol)} from {h['settled']}; recorded "
+            f"{h['recorded']}{extra}>"
         )
 
     def _repr_html_(self) -> str:
@@ -850,6 +1020,13 @@ class SimulationResult:
 
         template = environment("predsync.simulation").get_template("result.html.j2")
         return template.render(h=self._headline())
+
+    def plot(self, agents=None, k_max: int | None = None):
+        """The run at a glance (outputs and references, ``|e|``, ``|xi - v|``) as a matplotlib
+        Figure (:func:`predsync.simulation.plotting.plot_result`; docs/results.md)."""
+        from predsync.simulation.plotting import plot_result
+
+        return plot_result(self, agents=agents, k_max=k_max)
 
     def to_netcdf(self, path: str | Path) -> Path:
         """Write the run as netCDF (opens with plain ``xarray.open_dataset``), atomically.
@@ -874,10 +1051,13 @@ class SimulationResult:
         return path
 
     def outputs_frame(self):
-        """Outputs as a long ``pandas.DataFrame``: ``k, agent, y, e, v_1..v_q`` (and ``time``
-        in seconds after ``k`` when the scenario has ``dt``).
+        """Outputs as a long ``pandas.DataFrame``: ``k, agent, y, e, reference, v_1..v_q`` (and
+        ``time`` in seconds after ``k`` when the scenario has ``dt``).
 
-        With ``p > 1`` outputs the columns are ``y_1..y_p`` and ``e_1..e_p``.
+        ``agent`` holds the agents' labels when every agent has a distinct one (as the
+        Dataset's ``agent`` coordinate; ``agent_number`` then holds ``1..N``), else ``1..N``.
+        ``reference`` is ``-F_i v`` (``e = y - reference``). With ``p > 1`` outputs the
+        columns are ``y_1..y_p``, ``e_1..e_p`` and ``reference_1..reference_p``.
         """
         import pandas as pd
 
@@ -886,8 +1066,11 @@ class SimulationResult:
         cols: dict[str, Any] = {"k": kk}
         if self.scenario.dt is not None:
             cols["time"] = kk * self.scenario.dt
-        cols["agent"] = np.tile(np.arange(1, N + 1), K + 1)
-        for name, arr in (("y", self.y), ("e", self.e)):
+        agent = _agent_coordinate(self.scenario)
+        cols["agent"] = np.tile(agent, K + 1)
+        if agent.dtype == object:
+            cols["agent_number"] = np.tile(np.arange(1, N + 1), K + 1)
+        for name, arr in (("y", self.y), ("e", self.e), ("reference", self.reference)):
             flat = arr.reshape((K + 1) * N, p)
             if p == 1:
                 cols[name] = flat[:, 0]
@@ -906,3 +1089,41 @@ class SimulationResult:
         with atomic_path(path) as tmp:
             self.outputs_frame().to_csv(tmp, index=False, float_format="%.17g", chunksize=100_000)
         return Path(path)
+
+
+def _learned_and_replanned(net: NetworkRecord) -> dict[str, Any]:
+    """The summary keys of the counters (``clock``), the re-planned horizons
+    (``horizons``) and the bounds learned (``suggested_bound``, ``bound_suggestions``),
+    where there are any (docs/networks.md)."""
+    out: dict[str, Any] = {}
+    clock = net.clock_summary()
+    if clock is not None:
+        out["clock"] = clock
+    horizons = net.adaptive_summary()
+    if horizons is not None:
+        out["horizons"] = horizons
+    learned = net.suggested_bounds()
+    if learned:
+        out["suggested_bound"] = {f"{j}->{i}": b for (j, i), (_, b) in learned.items()}
+        out["bound_suggestions"] = net.suggestion_lines()
+    return out
+
+
+def _replanned(net: NetworkRecord, why: list[str]) -> str:
+    """The guarantee line of a run whose horizons were re-planned online."""
+    ad = net.adaptive
+    assert ad is not None
+    parts = []
+    for edge in ad.raises:
+        k, c = ad.raises[edge][0]
+        again = net.exact_again_from(edge)
+        when = "not exact again by the end" if again is None else f"exact again from k = {again}"
+        parts.append(f"{edge[0]}->{edge[1]} tau_bar {c.old_bound} -> "
+                     f"{ad.raises[edge][-1][1].new_bound} at k = {k}, {when}")  # fmt: skip
+    return (
+        "beyond the bound ("
+        + "; ".join(why)
+        + "); horizons re-planned: "
+        + "; ".join(parts)
+        + " (docs/networks.md#horizons-re-planned-online)"
+    )
