@@ -70,3 +70,32 @@ class LiveRuns:
 @pytest.fixture
 def live_runs() -> LiveRuns:
     return LiveRuns()
+
+
+# ------------------------------------------------------------------ two workers (pytest-xdist)
+#
+# `make test` runs the suite on two workers (`-n 2 --dist loadgroup`). Two kinds of tests keep
+# to one worker each: the examples of one document run in order in one namespace (a block may
+# use what an earlier block defined), so each document is a group; and the runs of the live
+# runtime (node processes over DDS, network namespaces) form one group, so that two of them
+# never share the cores and their step deadlines at once.
+
+LIVE_GROUP = "live-runtime"
+
+
+def _group(item: pytest.Item) -> str | None:
+    module = Path(str(item.fspath)).name
+    if module.startswith("test_live") or item.get_closest_marker("live") is not None:
+        return LIVE_GROUP
+    callspec = getattr(item, "callspec", None)
+    if module == "test_docs.py" and callspec is not None and "key" in callspec.params:
+        document = callspec.params["key"][0]
+        return LIVE_GROUP if document == "docs/live.md" else f"docs:{document}"
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        group = _group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))

@@ -104,6 +104,15 @@ def test_bench_estimate_covers_what_a_run_holds():
     assert est["total"] < 20 * (rec + mem["history_bytes"] + mem["window_bytes_peak"])
 
 
+#: run argv[1:], print its exit code and peak resident size (KiB)
+_PEAK_OF_CHILD = """
+import os, subprocess, sys
+child = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+_, status, usage = os.wait4(child.pid, 0)
+print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)
+"""
+
+
 @pytest.mark.parametrize(
     "argv",
     [
@@ -117,22 +126,24 @@ def test_bench_estimate_covers_what_a_run_holds():
     ],
 )
 def test_absurd_sizes_are_refused_in_one_line_before_allocating(argv, tmp_path):
-    import os
     import subprocess
     import sys
 
+    # Linux keeps a process's peak resident size across exec, so a child forked from this
+    # (large) test process would start at this process's size: a small launcher starts it
     with open(tmp_path / "err", "w+") as err:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "predsync", *argv], cwd=tmp_path, stderr=err,
-            stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+        launched = subprocess.run(
+            [sys.executable, "-c", _PEAK_OF_CHILD, sys.executable, "-m", "predsync", *argv],
+            cwd=tmp_path, stderr=err, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
+            text=True, check=True,
         )  # fmt: skip
-        _, status, usage = os.wait4(proc.pid, 0)
         err.seek(0)
         text = err.read()
-    assert os.waitstatus_to_exitcode(status) == 2, text
+    code, peak_kib = map(int, launched.stdout.split())
+    assert code == 2, text
     assert len(text.strip().splitlines()) == 1 and "Traceback" not in text
     assert not (tmp_path / "x.toml").exists()
-    assert usage.ru_maxrss < 400 * 1024  # KiB: refused before the scenario is built
+    assert peak_kib < 400 * 1024  # KiB: refused before the scenario is built
 
 
 # --------------------------------------------------------------------------- from a file, peer

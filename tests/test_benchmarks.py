@@ -104,6 +104,7 @@ def test_predsync_bench_network_runs_at_smoke_sizes(tmp_path):
     assert r["T_max"] <= r["all_shift_from"] <= r["steps"]
 
 
+@pytest.mark.live
 def test_live_bench_runs_at_smoke_sizes(tmp_path):
     argv = ["live", "--bench", "--agents", "2", "--steps", "10", "--json", "--quiet"]
     r = json.loads(_run([*PREDSYNC, *argv], tmp_path))

@@ -23,6 +23,7 @@ import predsync
 from predsync.core.errors import PredsyncError, ScenarioError
 from predsync.scenario.builtin import paper_example
 from predsync.scenario.files import loads_scenario
+from predsync.theory.wellposed import IllPosedWarning
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,7 +85,8 @@ def test_duration_in_files_the_api_and_the_cli(tmp_path):
     no_dt = paper_example().to_toml().replace("steps = 300", "duration = 3.0")
     with pytest.raises(ScenarioError, match="duration: a duration in seconds needs the sampling"):
         loads_scenario(no_dt)
-    assert predsync.simulate(sc, duration="1s").steps == 20
+    with pytest.warns(IllPosedWarning, match="transmission zero at s = 2j"):
+        assert predsync.simulate(sc, duration="1s").steps == 20
     path = tmp_path / "tz.toml"
     path.write_text(text)
     for args in (["--steps", "1.5s"], ["--duration", "1500ms"]):

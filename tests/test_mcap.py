@@ -185,6 +185,7 @@ def test_cli_run_mcap_and_replay(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.live
 def test_a_live_runs_mcap_lists_ros2_schemas_and_replays_to_1e12(tmp_path):
     """The done criterion: `predsync live ... --mcap run.mcap`, listed by the mcap reader
     with ROS 2 schema names and both timestamps; `predsync run --replay-delays run.mcap`

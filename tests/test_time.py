@@ -25,6 +25,7 @@ from predsync.core.errors import PredsyncError, ScenarioError
 from predsync.scenario.files import loads_scenario, scenario_diff
 from predsync.scenario.timebase import delay_steps, discretize_exosystem, zoh
 from predsync.simulation.intersample import intersample
+from predsync.theory.wellposed import IllPosedWarning
 
 # --------------------------------------------------------------------------- delays in seconds
 
@@ -287,7 +288,8 @@ def test_from_control_labels_attributes_seconds_and_weights():
     assert sc.delays() == {(0, 1): 5, (0, 2): 7, (1, 2): 10}
     assert sc.weights() == {(0, 1): 2.0, (0, 2): 1.0, (1, 2): 0.5}
     assert [ag.name for ag in sc.agents] == ["a", "b"] and sc.agent(2).continuous
-    ds = predsync.simulate(sc.with_steps(20)).to_dataset()
+    with pytest.warns(IllPosedWarning, match=r"the regulator equations \(4\) are ill-conditioned"):
+        ds = predsync.simulate(sc.with_steps(20)).to_dataset()
     assert list(ds.agent.values) == ["a", "b"] and ds.time.attrs["units"] == "s"
     assert float(ds.time[-1]) == pytest.approx(0.2)
     assert ds.e.sel(agent="b").shape == (21, 1)

@@ -9,7 +9,8 @@ it had from the module that holds it now. Names exported by ``predsync`` itself
 
 Examples
 --------
->>> import warnings
+>>> import sys, warnings
+>>> _ = sys.modules.pop("predsync.network", None)  # as in a fresh process
 >>> with warnings.catch_warnings(record=True) as caught:
 ...     warnings.simplefilter("always")
 ...     from predsync.network import Channel, realize
