@@ -10,6 +10,7 @@ half), whatever the offset and (once it is estimated) the drift.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -198,3 +199,20 @@ def test_deadlines_follow_the_exosystems_clock():
     for k in (0, 100, 1000):
         due = clock.deadline(k)  # a monotonic instant
         assert abs(exo.local(due) - (t0 + k * 20_000_000)) < 20_000
+
+
+def test_the_simulators_clock_and_horizon_models_are_named_as_not_live():
+    """`predsync live` says in a note that step-counter offsets, `clock = "estimate"` and
+    adaptive horizons are the simulator's; the paper example gets no note."""
+    from predsync.cli.live import _simulator_only
+    from predsync.scenario.files import load_scenario
+
+    scenarios = Path(__file__).resolve().parents[1] / "scenarios"
+    assert _simulator_only(load_scenario(scenarios / "paper_example.toml")) == []
+    (clock,) = _simulator_only(load_scenario(scenarios / "paper_example_clock.toml"))
+    assert clock.startswith("agents[1].clock_offset/clock_drift model step counters")
+    assert "--clock-error NODE:OFFSET[:PPM]" in clock
+    (drift,) = _simulator_only(load_scenario(scenarios / "paper_example_drift.toml"))
+    assert "clock_offset/clock_drift" in drift
+    (route,) = _simulator_only(load_scenario(scenarios / "paper_example_route_change.toml"))
+    assert route.startswith('protocol.horizons = "adaptive"')

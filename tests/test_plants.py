@@ -315,15 +315,49 @@ def test_plant_tables_round_trip_and_bad_ones_are_one_line():
         predsync.simulate(noisy)
 
 
-def test_the_live_runtime_refuses_plant_tables_it_would_not_drive(tmp_path):
+@pytest.mark.live
+def test_the_live_runtime_drives_the_plant_tables_as_the_simulator_does(tmp_path):
+    """The quadrotors' plant tables (saturation, a 10 % model error, disturbance and noise) on
+    the live runtime: each agent process simulates its true plant; `predsync run` over the
+    live realization (the simulator's Plants, drawn in another process) gives the same states
+    and commands to 1e-12, and they are not the design model's."""
     import subprocess
     import sys
 
-    out = subprocess.run(
-        [sys.executable, "-m", "predsync", "live", str(QUADS), "--steps", "5", "--out",
-         str(tmp_path / "live")],
-        capture_output=True, text=True, timeout=120,
+    import xarray as xr
+
+    out, rep = tmp_path / "live", tmp_path / "replayed.nc"
+    predsync_cli = [sys.executable, "-m", "predsync"]
+    live = subprocess.run(
+        [*predsync_cli, "live", str(QUADS), "--steps", "60", "--out", str(out)],
+        capture_output=True, text=True, timeout=180,
     )  # fmt: skip
-    assert out.returncode == 2 and out.stderr.count("\n") == 1
-    assert "agents[3].plant: the live runtime drives the design models" in out.stderr
-    assert not (tmp_path / "live").exists()
+    assert live.returncode in (0, 3), live.stderr  # 3: this machine missed > 1 % (busy)
+    ran = subprocess.run(
+        [*predsync_cli, "run", str(QUADS), "--steps", "60", "--replay-delays",
+         str(out / "live.nc"), "--out", str(rep), "--quiet"],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    ds, rs = xr.open_dataset(out / "live.nc"), xr.open_dataset(rep)
+    assert np.max(np.abs(ds.x.values - rs.x.values)) <= 1e-12
+    assert np.max(np.abs(ds.u.values - rs.u.values)) <= 1e-12
+    # the plants were not the models: q3 saturates, and the states are not the ideal run's
+    assert np.abs(rs.u_applied.sel(agent="q3").values).max() <= 1.0 + 1e-12
+    assert np.abs(rs.u.sel(agent="q3").values).max() > 1.0
+    ideal = predsync.simulate(
+        replace(
+            sc := loads_scenario(QUADS.read_text()),
+            agents=tuple(replace(ag, plant=None) for ag in sc.agents),
+        ).with_steps(60)
+    )
+    assert np.max(np.abs(ds.x.values - ideal.to_dataset().x.values)) > 1e-3
+    with pytest.raises(subprocess.CalledProcessError) as refused:
+        subprocess.run(
+            [*predsync_cli, "live", str(QUADS), "--plant", "predsync.live.plant:LinearPlant",
+             "--steps", "5", "--out", str(tmp_path / "both")],
+            capture_output=True, text=True, timeout=120, check=True,
+        )  # fmt: skip
+    assert refused.value.returncode == 2 and refused.value.stderr.count("\n") == 1
+    assert "expected either the tables or a plant of your own" in refused.value.stderr
+    assert not (tmp_path / "both").exists()

@@ -541,6 +541,25 @@ def _test_hosts_command(args) -> int:
     return 0
 
 
+def _simulator_only(sc) -> list[str]:
+    """What of the scenario models the simulator's world and not a live run's, said once."""
+    notes = []
+    off = [i for i, ag in enumerate(sc.agents, 1) if ag.clock_offset or ag.clock_drift]
+    if off or sc.protocol.clock != "trusted":
+        what = f"agents[{off[0]}].clock_offset/clock_drift" if off else "protocol.clock"
+        notes.append(
+            f"{what} model step counters in the simulator; live, every node steps on its own "
+            "clock aligned to the exosystem's by the time transfer (docs/live.md#aligned-"
+            "clocks-without-ptp); --clock-error NODE:OFFSET[:PPM] makes a node's clock wrong"
+        )
+    if sc.protocol.horizons != "fixed":
+        notes.append(
+            'protocol.horizons = "adaptive" is re-planned by the simulator\'s reference engine '
+            "(docs/networks.md#horizons-re-planned-online); live runs the design's fixed horizons"
+        )
+    return notes
+
+
 def run(args: argparse.Namespace) -> int:
     hosts_only = args.make_test_hosts and args.scenario is None and not args.bench
     if args.remove_test_hosts or hosts_only:
@@ -571,13 +590,17 @@ def run(args: argparse.Namespace) -> int:
 
     sc = load(args.scenario)
     real = [i for i, ag in enumerate(sc.agents, 1) if ag.plant is not None]
-    if real and args.plant is None:  # live.plant takes them; its launcher does not yet
+    if real and args.plant is not None:  # the tables simulate a plant; --plant is a real one
         raise PredsyncError(
-            f"{args.scenario}: agents[{real[0]}].plant: the live runtime drives the design "
-            "models; expected a scenario without plant tables (predsync run simulates them, "
-            "docs/engine.md#plants), or a plant of your own (--plant MODULE:FACTORY)"
+            f"--plant: {args.scenario} describes agents[{real[0]}]'s plant (its plant table, "
+            "simulated by each agent's process, docs/engine.md#plants); expected either the "
+            "tables or a plant of your own"
         )
     quiet = args.json or args.quiet
+    for note in _simulator_only(sc):
+        import sys
+
+        print(f"{args.scenario}: note: {note}", file=sys.stderr if quiet else sys.stdout)
 
     def announce(text: str) -> None:
         import sys

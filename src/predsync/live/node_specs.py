@@ -38,9 +38,28 @@ def _out(oe: OutEdge, r: int) -> list:
     return [r, oe.delay, oe.window, oe.tau_bar, oe.shift_from]
 
 
+def _plant(run: PreparedRun, i: int, controller: str) -> dict | None:
+    """Agent ``i``'s plant when it is not the design model (``[agents.plant]``,
+    docs/engine.md#plants): the true ``(A, B)``, the saturation, ``w(k)`` and ``n(k)``, drawn
+    by :class:`predsync.simulation.plants.Plants` as the simulator draws them."""
+    plants = run.plants
+    if plants.specs[i - 1] is None:
+        return None
+    A, B, _, _ = plants.models[i - 1]
+    return {
+        "A": _list(A),
+        "B": _list(B),
+        "u_max": _list(plants.u_max[i - 1]),
+        "disturbance": _list(plants.disturbance[i - 1]),
+        "noise": _list(plants.noise(i, controller)),
+    }
+
+
 def node_specs(run: PreparedRun, method: str, controller: str) -> dict[int, dict]:
     """``{node: spec}`` for the exosystem (0) and every agent ``1..N`` of the prepared run
-    (:func:`predsync.simulation.prepared.prepare`: its design and receive policy)."""
+    (:func:`predsync.simulation.prepared.prepare`: its design and receive policy). An agent
+    whose plant is not its design model carries that plant too (``"plant"``), which the
+    agent process simulates in place of ``x(k+1) = A x(k) + B u(k)``."""
     net = ReferenceNetwork(run, method, controller)
     exo = net.exosystem
     specs: dict[int, dict] = {
@@ -77,5 +96,6 @@ def node_specs(run: PreparedRun, method: str, controller: str) -> dict[int, dict
                 for j, e in ag.in_edges.items()
             ],
             "out_edges": [_out(oe, r) for r, oe in ag.out_edges.items()],
+            "plant": _plant(run, i, controller),
         }
     return specs

@@ -70,12 +70,19 @@ def in_bounds(spec: dict) -> dict[int, tuple[int, int]]:
 
 
 def build_plant(spec: dict, factory: Callable[..., Plant] | None = None) -> Plant:
-    """The agent's plant: ``factory(agent, A, B, C, x0, controller)`` (default linear)."""
+    """The agent's plant: ``factory(agent, A, B, C, x0, controller)`` (a user's plant, given
+    the design model), or by default the simulated linear plant: the design model, or the
+    spec's ``"plant"`` (true ``A``, ``B``, saturation, disturbance, noise) where the scenario
+    says the plant is not the model."""
     from predsync.live.plant import LinearPlant
 
     A, B, C, x0 = (np.array(spec[k]) for k in ("A", "B", "C", "x0"))
     if factory is None or factory is LinearPlant:
-        return LinearPlant(A, B, C, x0, spec["controller"])
+        true = spec.get("plant") or {}
+        return LinearPlant(
+            np.array(true.get("A", A)), np.array(true.get("B", B)), C, x0, spec["controller"],
+            u_max=true.get("u_max"), disturbance=true.get("disturbance"), noise=true.get("noise"),
+        )  # fmt: skip
     return factory(spec["id"], A, B, C, x0, spec["controller"])
 
 
