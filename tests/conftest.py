@@ -72,6 +72,34 @@ def live_runs() -> LiveRuns:
     return LiveRuns()
 
 
+#: one agent behind the exosystem: two processes, the quickest live run
+TINY = """
+name = "tiny"
+steps = 40
+[exosystem]
+S = [[1.0]]
+F = [[-1.0]]
+v0 = [1.0]
+[[agents]]
+A = [[0.5]]
+B = [[1.0]]
+C = [[1.0]]
+K = [[0.0]]
+[[edges]]
+from = 0
+to = 1
+delay = 2
+"""
+
+
+@pytest.fixture
+def tiny(tmp_path: Path) -> Path:
+    """The tiny scenario's file (:data:`TINY`)."""
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
 # ------------------------------------------------------------------ two workers (pytest-xdist)
 #
 # `make test` runs the suite on two workers (`-n 2 --dist loadgroup`). Two kinds of tests keep

@@ -26,25 +26,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper_example.toml"
 PREDSYNC = [sys.executable, "-m", "predsync"]
 
-#: one agent behind the exosystem: two processes, the quickest live run
-TINY = """
-name = "tiny"
-steps = 40
-[exosystem]
-S = [[1.0]]
-F = [[-1.0]]
-v0 = [1.0]
-[[agents]]
-A = [[0.5]]
-B = [[1.0]]
-C = [[1.0]]
-K = [[0.0]]
-[[edges]]
-from = 0
-to = 1
-delay = 2
-"""
-
 
 def processes_under(path: Path) -> list[int]:
     """PIDs of live node processes of the run whose folder is under ``path``."""
@@ -154,13 +135,6 @@ def _paper(steps):
     from predsync.scenario.builtin import paper_example
 
     return paper_example(steps=steps)
-
-
-@pytest.fixture
-def tiny(tmp_path) -> Path:
-    p = tmp_path / "tiny.toml"
-    p.write_text(TINY)
-    return p
 
 
 def test_emulated_channels_are_the_realization_predsync_run_draws(tmp_path):

@@ -43,21 +43,6 @@ def ours(tag: str) -> tuple[list[str], list[str]]:
     )
 
 
-def live_nodes(out: Path) -> list[int]:
-    """PIDs of node processes of the run writing to ``out``."""
-    found = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"predsync.live.agent" in cmd and f"run={out}/logs".encode() in cmd:
-            found.append(int(d.name))
-    return found
-
-
 # -- hosts files -----------------------------------------------------------------------
 GOOD = {
     "hosts": [
@@ -209,7 +194,7 @@ def test_kept_test_hosts_are_made_and_removed_by_the_cli(tmp_path, capsys):
 
 # -- the paper example on three hosts ----------------------------------------------------
 @needs_namespaces
-def test_the_paper_example_on_three_namespace_hosts(tmp_path):
+def test_the_paper_example_on_three_namespace_hosts(tmp_path, live_runs):
     """The exosystem on h1, agents 1, 3 on h2 and 2, 4 on h3: the result is written, the
     run replays to 1e-12 in the simulator's own engines, the result records each node's host,
     and no process or namespace is left."""
@@ -248,27 +233,27 @@ def test_the_paper_example_on_three_namespace_hosts(tmp_path):
     assert rep.returncode == 0, rep.stderr
     rs = xr.open_dataset(run_nc)
     assert np.max(np.abs(ds.xi.values - rs.xi.values)) <= 1e-12
-    assert live_nodes(out) == []
+    assert not live_runs.nodes(out)
     tag = f"pst{proc.pid}"  # the launcher's pid names its hosts
     assert ours(tag) == ([], [])
 
 
 @needs_namespaces
 @pytest.mark.slow
-def test_a_sigkilled_launcher_leaves_no_process_and_its_hosts_are_swept(tmp_path):
+def test_a_sigkilled_launcher_leaves_no_process_and_its_hosts_are_swept(tmp_path, live_runs):
     out = tmp_path / "D"
     cmd = [*PREDSYNC, "live", str(PAPER), "--make-test-hosts", "3", "--steps", "3000"]
     proc = subprocess.Popen([*cmd, "--out", str(out)], stdout=subprocess.PIPE, text=True)
     end = time.monotonic() + 120
     while not (out / "logs" / "node_0.npz").exists() and time.monotonic() < end:
         time.sleep(0.1)
-    assert len(live_nodes(out)) == 5
+    assert len(live_runs.nodes(out)) == 5
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     end = time.monotonic() + 5
-    while live_nodes(out) and time.monotonic() < end:
+    while live_runs.nodes(out) and time.monotonic() < end:
         time.sleep(0.05)
-    assert live_nodes(out) == []  # PR_SET_PDEATHSIG through ip netns exec
+    assert not live_runs.nodes(out)  # PR_SET_PDEATHSIG through ip netns exec
     tag = f"pst{proc.pid}"
     assert ours(tag)[0]  # a SIGKILL cannot be caught: the hosts stay until swept
     sweep()
@@ -278,7 +263,7 @@ def test_a_sigkilled_launcher_leaves_no_process_and_its_hosts_are_swept(tmp_path
 
 @needs_namespaces
 @pytest.mark.slow
-def test_a_discovery_time_out_names_the_nodes_and_what_they_said(tmp_path):
+def test_a_discovery_time_out_names_the_nodes_and_what_they_said(tmp_path, live_runs):
     """Host h3 cut off the bridge: the nodes there (2 and 4) never match, nor do the edges to
     them; the time-out names every node not ready with the edges it still lacked."""
     from predsync.live.session import run_live
@@ -293,29 +278,10 @@ def test_a_discovery_time_out_names_the_nodes_and_what_they_said(tmp_path):
     assert msg.startswith("DDS discovery: node(s) 0 (unmatched 0->2")
     assert "; 2 (unmatched 0->2,1->2,clock 0->2,clock 2->0); 3 (unmatched 3->4)" in msg
     assert "clock requests of 2 agent(s)" in msg and "not ready within 8 s" in msg
-    assert live_nodes(tmp_path / "D") == []
+    assert not live_runs.nodes(tmp_path / "D")
 
 
-TINY = """
-name = "tiny"
-steps = 60
-[exosystem]
-S = [[1.0]]
-F = [[-1.0]]
-v0 = [1.0]
-[[agents]]
-A = [[0.5]]
-B = [[1.0]]
-C = [[1.0]]
-K = [[0.0]]
-[[edges]]
-from = 0
-to = 1
-delay = 2
-"""
-
-
-def test_a_host_command_that_wraps_the_node_carries_the_protocol(tmp_path):
+def test_a_host_command_that_wraps_the_node_carries_the_protocol(tmp_path, live_runs, tiny):
     """The agent's host starts it through a shell that does not exec it (as `ssh` does not):
     the node is the shell's child, not the launcher's, and the run goes through its stdin and
     stdout alike; the result names both hosts."""
@@ -323,8 +289,7 @@ def test_a_host_command_that_wraps_the_node_carries_the_protocol(tmp_path):
 
     import xarray as xr
 
-    sc = tmp_path / "tiny.toml"
-    sc.write_text(TINY)
+    sc = tiny
     hosts = tmp_path / "H.toml"
     hosts.write_text(
         hosts_toml(
@@ -333,10 +298,10 @@ def test_a_host_command_that_wraps_the_node_carries_the_protocol(tmp_path):
         )
     )
     out = tmp_path / "D"
-    code = main(["live", str(sc), "--hosts", str(hosts), "--period", "10ms", "--out", str(out),
-                 "--quiet"])  # fmt: skip
+    code = main(["live", str(sc), "--hosts", str(hosts), "--period", "10ms", "--steps", "60",
+                 "--out", str(out), "--quiet"])  # fmt: skip
     assert code == 0
     ds = xr.open_dataset(out / "live.nc")
     assert json.loads(ds.attrs["live_hosts"])["1"] == {"host": "wrapped", "address": "127.0.0.1"}
     assert ds.attrs["replay_max_abs_difference"] <= 1e-12
-    assert live_nodes(out) == []
+    assert not live_runs.nodes(out)
