@@ -90,7 +90,8 @@ def _fuzz_bounds(request):
 # a field path as the messages give it: "agents[2].B", "edges[0] (0 -> 1)", "protocol.beta",
 # "top level", "malformed TOML", ...
 FIELD = re.compile(
-    r"^(?P<src>[^:]+): (top level|version|name|steps|exosystem(\.(S|F|v0))?"
+    r"^(?P<src>[^:]+): (top level|version|name|steps|dt|rounding|duration|exosystem(\.(S|F|v0))?"
+    r"|network(\.\w+)?"
     r"|agents(\[\d+\](\.\w+)?)?|edges(\[\d+\]( \(-?\d+ -> -?\d+\))?(\.\w+)?)?"
     r"|protocol(\.\w+)?|malformed TOML|expected UTF-8|[\w.\[\]]+: nested \d+ levels deep"
     r"|simulation|memory|windows)\b"

@@ -74,6 +74,38 @@ def test_the_command_carries_the_node_command_as_words_or_quoted():
     sh = plan.hosts[2].argv(cmd)
     assert sh[:2] == ["sh", "-c"] and sh[2] == "'/opt/py thon' -m predsync.live.agent -"
     assert Host("here", "127.0.0.1").argv(cmd) == cmd and Host("here", "127.0.0.1").local
+    # {cmd} as a word of its own inside a quoted shell line: the line, shell-quoted, in place
+    remote = Host("far", "10.231.0.9", "ssh far 'cd /opt && {cmd} 2>/tmp/e'").argv(cmd)
+    assert remote == ["ssh", "far", "cd /opt && '/opt/py thon' -m predsync.live.agent - 2>/tmp/e"]
+    # only a command that execs the node makes the launcher its parent
+    execs = {h.name: h.execs_node for h in plan.hosts}
+    assert execs == {"rsu": True, "car1": False, "car2": False}
+    assert Host("h", "10.231.0.1").execs_node
+    assert not Host("h", "10.231.0.1", "ip netns exec h sh -c '{cmd}; true'").execs_node
+    assert not Host("h", "10.231.0.1", "ip netns exec h sudo -u u {cmd}").execs_node
+
+
+def test_a_host_command_that_is_not_there_is_one_line(tmp_path, capsys):
+    hosts = tmp_path / "H.toml"
+    hosts.write_text(
+        hosts_toml([Host("gone", "127.0.0.1", f"{tmp_path}/no-such-ssh gone {{cmd}}")], {})
+    )
+    out = tmp_path / "D"
+    code = main(["live", str(ROOT / "scenarios" / "paper_example.toml"), "--hosts", str(hosts),
+                 "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert "host gone: node 0 could not be started with" in err and "no-such-ssh" in err
+    assert "Traceback" not in err
+
+
+def test_merge_of_a_folder_whose_run_file_is_not_the_launchers_is_one_line(tmp_path, capsys):
+    for text in ('{"scenario": "x"}', "[1, 2]"):
+        (tmp_path / "D" / "logs").mkdir(parents=True, exist_ok=True)
+        (tmp_path / "D" / "logs" / "run.json").write_text(text)
+        assert main(["live", "--merge", str(tmp_path / "D")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "expected the launcher's table with steps" in err, err
 
 
 @pytest.mark.parametrize(
@@ -305,3 +337,12 @@ def test_a_host_command_that_wraps_the_node_carries_the_protocol(tmp_path, live_
     assert json.loads(ds.attrs["live_hosts"])["1"] == {"host": "wrapped", "address": "127.0.0.1"}
     assert ds.attrs["replay_max_abs_difference"] <= 1e-12
     assert not live_runs.nodes(out)
+
+
+def test_removing_test_hosts_without_the_right_to_is_refused_not_claimed(monkeypatch):
+    import predsync.live.testhosts as testhosts
+
+    monkeypatch.setattr(testhosts, "namespaces_unavailable", lambda: "network namespaces need root")
+    record = {"test_hosts": {"namespaces": ["psk1h1", "psk1h2"], "bridge": "psk1br"}}
+    with pytest.raises(PredsyncError, match="H.toml: cannot remove its test hosts: .* need root"):
+        testhosts.remove_test_hosts(record, "H.toml")

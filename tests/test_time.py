@@ -525,7 +525,9 @@ def test_reproduce_platoon(tmp_path):
         assert all(r["smallest_gap"] > 7.9 for r in net["rows"]), net["key"]
         exact = next(r for r in net["rows"] if r["method"] == "exact")
         assert exact["exact_from"] <= exact["T_max"]
-        assert exact["within_bound"] == (net["key"] in ("v2v10", "v2v20"))
+        # within on the shipped realizations: the illustrative V2V ones and the measured DDS
+        # ones (a freshest receiver holds a newer message within the bound, docs/platoon.md)
+        assert exact["within_bound"] == (net["key"] in ("v2v10", "v2v20", "dds10", "dds20"))
         assert (exact["fill_steps"] == 0) == exact["within_bound"]
 
 

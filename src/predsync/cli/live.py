@@ -83,8 +83,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "run --out` plus message_delay, latencies, deadline misses, step times and clock "
             "offsets) however the run ends, replays the measured realization in one process "
             "and prints the exactness certificate next to T. Exit status: 0 completed, 2 a "
-            "node failed, 3 more than 1% of the messages due were missed, 130/143 "
-            "interrupted. See docs/live.md."
+            "node failed, 3 more than 1% of the messages due were missed, 130/143/129 "
+            "interrupted (SIGINT/SIGTERM/SIGHUP). See docs/live.md."
         ),
     )
     p.add_argument("scenario", metavar="SCENARIO", nargs="?", help="scenario TOML file")
@@ -120,7 +120,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out",
         metavar="DIR",
         help="output directory (live.nc, logs/, index.html); without it, a temporary folder "
-        "removed after a completed run (kept, and named, when a run did not complete)",
+        "removed after a run that exits 0 (kept, and named, otherwise)",
     )
     p.add_argument(
         "--domain", type=int, default=None, help="DDS domain id (default: a free one, 1..232)"
@@ -129,7 +129,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--dds-config",
         metavar="FILE",
         default=None,
-        help="a Cyclone DDS XML configuration instead of the shipped loopback one",
+        help="a Cyclone DDS XML configuration instead of the one written per host (its "
+        "address, every host a unicast peer, multicast off; docs/live.md#hosts)",
     )
     p.add_argument(
         "--plant",
@@ -471,10 +472,12 @@ def summary(session) -> dict:
         "deadline_misses_beyond_channel": session.real_misses,
         "messages_due": session.messages_due,
         "metrics_over_agents": live.ran,
-        "clock_offset_start_s": {
+        "clock_offset_start_s": {}
+        if live.clock_offset is None
+        else {
             str(n): float(live.clock_offset[n, 0])
             for n in range(live.clock_offset.shape[0])
-            if live.clock_offset is not None and np.isfinite(live.clock_offset[n, 0])
+            if np.isfinite(live.clock_offset[n, 0])
         },
         "stalls": session.stalls,
         "replay_max_abs_difference": session.replay_difference,
@@ -519,7 +522,7 @@ def _test_hosts_command(args) -> int:
     from predsync.live.testhosts import TestHosts, remove_test_hosts
 
     if args.remove_test_hosts:
-        data = read_hosts_file(args.remove_test_hosts)
+        data = read_hosts_file(args.remove_test_hosts, "--remove-test-hosts")
         gone = remove_test_hosts(data, args.remove_test_hosts)
         print(f"removed {len(gone)} test hosts ({', '.join(gone) or 'none left'})")
         return 0

@@ -102,6 +102,8 @@ def bench_one(
     total1, idle1 = _cpu_times()
     live = session.live
     row: dict[str, Any] = {"agents": N, "processes": N + 1, "edges": len(sc.edges)}
+    if session.status == "interrupted":  # Ctrl-C or SIGTERM stops the whole benchmark
+        raise KeyboardInterrupt
     if live is None or session.status != "completed" or session.run is None:
         what = "; ".join(c["text"] for c in session.crashes) or session.status
         return row | {
@@ -176,7 +178,9 @@ def bench_live(
                 )  # fmt: skip
                 rows.append(row)
                 report(_format_row(row))
-            failed = failed + 1 if not row["miss_rate_outside_stalls"] < MISS_TARGET else 0
+                if not emu:  # the count holds or not on the real network's row
+                    real = row
+            failed = failed + 1 if not real["miss_rate_outside_stalls"] < MISS_TARGET else 0
             if failed == 2:
                 break
     held = [r for r in rows if r["miss_rate"] < MISS_TARGET and not r.get("emulate")]

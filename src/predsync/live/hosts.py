@@ -66,6 +66,7 @@ __all__ = ["Host", "HostPlan", "this_host", "load_hosts", "parse_hosts", "hosts_
 
 HOST_KEYS = ("name", "address", "command", "python")
 _MARK = "\x00cmd\x00"
+_WORDS = "\x00words\x00"
 TOP_KEYS = ("hosts", "placement", "test_hosts")
 
 
@@ -84,19 +85,29 @@ class Host:
         ``{cmd}`` as an unquoted word of its own stands for the words of ``cmd``; anywhere
         else (``sh -c '{cmd}'``) for ``cmd`` joined into one shell-quoted line.
         """
-        if re.search(r"(^|\s)\{cmd\}(\s|$)", self.command):
-            words = shlex.split(self.command.replace("{cmd}", _MARK))
-            out: list[str] = []
-            for word in words:
-                out += cmd if word == _MARK else [word]
-            return out
         line = shlex.join(cmd)
-        return [w.replace(_MARK, line) for w in shlex.split(self.command.replace("{cmd}", _MARK))]
+        # an unquoted {cmd} between spaces may become a word of its own; any other is text
+        text = re.sub(r"(?<!\S)\{cmd\}(?!\S)", _WORDS, self.command).replace("{cmd}", _MARK)
+        out: list[str] = []
+        for word in shlex.split(text):
+            if word == _WORDS:
+                out += cmd
+            else:
+                out.append(word.replace(_WORDS, line).replace(_MARK, line))
+        return out
 
     @property
     def local(self) -> bool:
         """The process runs on this host, directly (``command = "{cmd}"``)."""
         return self.command.strip() == "{cmd}"
+
+    @property
+    def execs_node(self) -> bool:
+        """The host's command execs the node (its pid and parent are a direct child's):
+        ``{cmd}`` alone, or ``ip netns exec NAME {cmd}``."""
+        words = self.command.split()
+        netns = words[:3] == ["ip", "netns", "exec"] and words[4:] == ["{cmd}"]
+        return words == ["{cmd}"] or netns
 
     @property
     def on_this_machine(self) -> bool:
@@ -191,7 +202,9 @@ def parse_hosts(data: Mapping[str, Any], where: str, nodes: int) -> HostPlan:
     """The :class:`HostPlan` of a parsed hosts file ``where`` for nodes ``0..nodes``."""
     for key in data:
         if key not in TOP_KEYS:
-            raise PredsyncError(f"{where}: unknown key {key!r} (expected hosts, placement)")
+            raise PredsyncError(
+                f"{where}: unknown key {key!r} (expected hosts, placement, test_hosts)"
+            )
     raw = data.get("hosts")
     if not isinstance(raw, list) or not raw or not all(isinstance(h, Mapping) for h in raw):
         raise PredsyncError(f"{where}: expected [[hosts]] tables (name, address, command)")
@@ -264,13 +277,13 @@ def parse_hosts(data: Mapping[str, Any], where: str, nodes: int) -> HostPlan:
     )
 
 
-def read_hosts_file(path: str | Path) -> dict[str, Any]:
-    """The parsed TOML of a hosts file (one-line errors)."""
+def read_hosts_file(path: str | Path, option: str = "--hosts") -> dict[str, Any]:
+    """The parsed TOML of a hosts file given as ``option`` (one-line errors)."""
     import tomllib
 
     p = Path(path)
     if not p.is_file():
-        raise PredsyncError(f"--hosts: {path} is not a file")
+        raise PredsyncError(f"{option}: {path} is not a file")
     try:
         return tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

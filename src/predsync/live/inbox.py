@@ -13,7 +13,7 @@ edge's delay ``tau_{j,i}`` (a message *arrives* in the channel's sense once it i
 old, as in the simulator's ideal network), or, with ``--emulate``, the delay the scenario's
 channel drew for that message (:func:`predsync.simulation.realization.realize`, ``-1``: the
 message is dropped). The delay realized is then the drawn one wherever the real network was
-on time (docs/live.md#emulated-channels).
+on time (docs/live.md#emulated-channels---emulate).
 
 Examples
 --------

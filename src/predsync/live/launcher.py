@@ -281,18 +281,26 @@ class LiveRun:
             host = self.hosts.host_of(n)
             # the launcher is the node's parent only when the host's command execs the node
             # (here, ip netns exec): then a node whose parent is another has lost it
-            direct = host.on_this_machine
-            p = subprocess.Popen(
-                self.hosts.argv(n, agent_command(host.python, f"node={n} run={c.log_dir}")),
-                stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE,
-                stderr=err,
-                env=env
-                if direct
-                else {k: v for k, v in env.items() if k != "PREDSYNC_LIVE_PARENT"},
-                process_group=0,
-                close_fds=True,
-            )
+            direct = host.execs_node
+            argv = self.hosts.argv(n, agent_command(host.python, f"node={n} run={c.log_dir}"))
+            try:
+                p = subprocess.Popen(
+                    argv,
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE,
+                    stderr=err,
+                    env=env
+                    if direct
+                    else {k: v for k, v in env.items() if k != "PREDSYNC_LIVE_PARENT"},
+                    process_group=0,
+                    close_fds=True,
+                )
+            except OSError as exc:  # the host's command is not there (no ssh, a wrong path)
+                raise PredsyncError(
+                    f"host {host.name}: node {n} could not be started with {argv[0]!r} "
+                    f'({exc.strerror or exc}); expected a command = "... {{cmd}}" that '
+                    "runs on this machine"
+                ) from None
             self.procs[n] = p
             assert p.stdout is not None  # opened with PIPE
             self._readers[n] = _Reader(p.stdout)

@@ -33,7 +33,7 @@ name                shape          meaning
 
 In ``rx``, *arrival* is the step during which the message came off the network, and
 ``rx_delivered`` the step it was handed to the node (held until its stamp plus the
-channel's delay; ``-1``: dropped by the emulated channel, docs/live.md#emulated-channels).
+channel's delay; ``-1``: dropped by the emulated channel, docs/live.md#emulated-channels---emulate).
 Received messages are also appended, as they are streamed, to ``node_<i>.rx`` (raw
 ``int64`` records of the six columns :data:`RX_COLUMNS`): the realization of a node's
 in-edges survives the launcher's own death.

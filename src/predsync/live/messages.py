@@ -109,7 +109,8 @@ def edge_qos(bound: int, stall: int = 0) -> Qos:
     A node stalled for ``D`` periods (a stopped process, a starved CPU, a network outage)
     loses none of its messages if writer and reader keep ``D + 1``: a stall of ``D`` periods
     spans ``D + 1`` writes, and keep-last overwrites the oldest without telling anyone. The
-    depth covers a stall of ``max(tau_bar + 1, stall)`` periods (docs/live.md#faults); the
+    depth covers a stall of ``max(tau_bar + 1, stall)`` periods
+    (docs/live.md#faults-every-ending-writes-the-result); the
     writer never blocks on it (keep-last), so one stalled node delays no other.
     """
     return Qos(

@@ -3,7 +3,8 @@
 scenario -> design -> node specs -> processes on their hosts over DDS (launcher) -> logs ->
 merged result + measured realization -> in-process replay (the proof) -> ``DIR/live.nc``.
 
-Every way a run can end writes ``DIR/live.nc`` (docs/live.md#faults): completed
+Every way a run can end writes ``DIR/live.nc``
+(docs/live.md#faults-every-ending-writes-the-result): completed
 (``live_status = "completed"``); stopped by ``SIGINT``/``SIGTERM`` of the launcher
 (``"interrupted"``, up to the last step every node completed); a node that failed
 (``"node-failed"``: which, after which step, by which signal). The launcher writes
@@ -651,6 +652,12 @@ def merge_dir(out: str | Path) -> LiveSession:
         options = json.loads(spec.read_text())
     except (OSError, ValueError) as exc:
         raise PredsyncError(f"--merge: {spec} is not readable ({exc})") from None
+    need = ("steps", "receive", "domain", "method", "controller", "period_ns")
+    if not isinstance(options, dict) or any(k not in options for k in need):
+        raise PredsyncError(
+            f"--merge: {spec}: expected the launcher's table with {', '.join(need)} (the "
+            "file of a live run's logs), got something else"
+        )
     lock = OutLock(out, "--merge")
     try:
         sc = load_scenario(out / "logs" / options.get("scenario_file", "scenario.toml"))

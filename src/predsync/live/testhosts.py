@@ -332,6 +332,9 @@ def remove_test_hosts(data: dict[str, Any], where: str) -> list[str]:
     for n in [*names, bridge]:
         if not re.fullmatch(r"ps[kt]\d+(h\d+|br)", n):
             raise PredsyncError(f"{where}: test_hosts names {n!r}, not a predsync test host")
+    why = namespaces_unavailable()
+    if why is not None:
+        raise PredsyncError(f"{where}: cannot remove its test hosts: {why}")
     present = set(_namespaces())
     ports = re.findall(
         rf"\d+: ({re.escape(bridge[:-2])}p\d+)[:@]", _ip(["-o", "link"], check=False)
@@ -340,4 +343,7 @@ def remove_test_hosts(data: dict[str, Any], where: str) -> list[str]:
     cmds += [f"netns del {n}" for n in names if n in present] + [f"link del {bridge}"]
     with _held_signals():
         _ip(["-force", "-batch", "-"], "\n".join(cmds) + "\n", check=False)
+    left = [n for n in names if n in set(_namespaces())]
+    if left:
+        raise PredsyncError(f"{where}: test hosts {', '.join(left)} could not be removed")
     return [n for n in names if n in present]

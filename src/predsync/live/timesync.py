@@ -21,7 +21,7 @@ least squares (weights ``1 / delta``): ``b`` is the drift of the node's clock ag
 exosystem's. Before that ``b = 0`` and ``a`` is the median of the exchanges of the last
 :data:`RECENT_NS`: a drift of 100 ppm cannot be told from a noise of 0.3 ms in less than
 a few seconds, but the offset it accumulates is followed by re-estimating through the run
-(docs/live.md#aligned-clocks).
+(docs/live.md#aligned-clocks-without-ptp).
 
 A node's step ``k`` is then due when its own clock reads ``L`` with
 ``L + theta(L) = t0 + k * period`` (:meth:`OffsetEstimator.local_of`), ``t0`` being on the
