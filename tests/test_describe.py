@@ -190,6 +190,11 @@ def test_the_small_things(tmp_path):
     assert out.returncode == 0, out.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.csv", "x.nc"]
     assert xr.open_dataset(tmp_path / "x.nc").attrs["steps"] == 20
+    # --out FILE.csv would put netCDF in a .csv: refused in one line, pointing at --csv
+    out = _cli("run", "paper-example", "--steps", "20", "--out", "y.csv", cwd=tmp_path)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "expected a netCDF file (FILE.nc" in out.stderr and "--csv y.csv" in out.stderr
+    assert not (tmp_path / "y.csv").exists()
     # a top-level key after [network] is named as one
     text = paper_example().to_toml() + "\n[network]\nseed = 1\nsteps = 60\n"
     with pytest.raises(ScenarioError) as exc:

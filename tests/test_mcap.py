@@ -133,6 +133,31 @@ def test_a_recording_replays_to_its_realization(tmp_path_factory, edge0, seed, d
     assert np.max(np.abs(again.xi - res.xi)) <= 1e-12
 
 
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 2**31), st.sampled_from(["0.1", "0.0"]))
+def test_a_recordings_trace_counts_lost_what_was_lost_not_what_was_in_flight(
+    tmp_path_factory, seed, loss
+):
+    """Read back as a trace, a run's recording has a lost message for every stamp the
+    realization lost, except those sent so late that they could not have arrived before the
+    recording ended (an edge's largest delivered delay after the send): those are in flight,
+    not lost, and left out; a network that loses nothing shows no loss."""
+    from predsync.scenario.trace import read_trace_mcap
+
+    text = two_agents(f"delay = 2\njitter = 3\nloss = {loss}", dt="0.02")
+    sc = loads_scenario(text.replace("seed = 4", f"seed = {seed}"))
+    res = simulate(sc, method="exact", engine="reference")
+    tr = read_trace_mcap(write_mcap(res, tmp_path_factory.mktemp("m") / "run.mcap"))
+    md, K = res.network.realization.message_delay, sc.steps
+    for e, edge in enumerate(sc.edges):
+        d_max = md[e][md[e] >= 0].max()
+        kept = np.arange(K + 1) + d_max <= K
+        lost = int(np.isnan(tr.edges[(edge.source, edge.target)].recv_time).sum())
+        assert lost == int(((md[e] == -1) & kept).sum())
+        if loss == "0.0":
+            assert lost == 0
+
+
 def test_another_tools_recording_with_a_topic_map(tmp_path):
     from mcap_ros2.writer import Writer
 

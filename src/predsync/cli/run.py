@@ -501,6 +501,11 @@ def _run(args: argparse.Namespace) -> int:
     )
     if args.out is not None and not Path(args.out).suffix and not os.path.lexists(args.out):
         args.out = f"{args.out}.nc"  # the help's FILE.nc: a new netCDF file is named .nc
+    if args.out is not None and Path(args.out).suffix.lower() == ".csv":
+        raise PredsyncError(
+            f"--out {args.out}: expected a netCDF file (FILE.nc; the CSV is written beside "
+            f"it); for the outputs as CSV alone give --csv {args.out}"
+        )
     outs: dict[str, str | Path | None] = {
         "--out": args.out,
         "--csv": args.csv,

@@ -661,7 +661,10 @@ def read_trace_mcap(path: str | Path, topic_map: Mapping[str, Edge] | None = Non
 
     ``send_time`` is ``publish_time``, ``recv_time`` is ``log_time``. In predsync's own
     recordings every stamp ``0..K`` an edge did not deliver is a lost message, sent at its
-    sender's step instant; another tool's file holds only the messages that arrived.
+    sender's step instant, unless the recording ended before it could have arrived (sent
+    later than the recording's last instant minus the edge's largest latency: a message in
+    flight at the end is not observed, so it is left out rather than counted as lost);
+    another tool's file holds only the messages that arrived.
 
     Examples
     --------
@@ -687,6 +690,9 @@ def read_trace_mcap(path: str | Path, topic_map: Mapping[str, Edge] | None = Non
     origin = int(rec.metadata.get("t0_ns", min(starts) if starts else 0))
     edges: dict[Edge, EdgeTrace] = {}
     steps = int(rec.metadata["steps"]) if "steps" in rec.metadata else None
+    ends = [w[1].max() for w in rec.windows.values() if w[1].size]
+    ends += [a.max() for a in rec.instants.values() if a.size]
+    end = max(ends) if ends else 0
     for edge, (pub, log, stamp) in rec.windows.items():
         if not rec.predsync or steps is None:
             edges[edge] = EdgeTrace((pub - origin) / _NS, (log - origin) / _NS)
@@ -696,7 +702,9 @@ def read_trace_mcap(path: str | Path, topic_map: Mapping[str, Edge] | None = Non
         ok = (stamp >= 0) & (stamp <= steps)
         recv[stamp[ok]] = (log[ok] - origin) / _NS
         send[stamp[ok]] = pub[ok]
-        edges[edge] = EdgeTrace((send - origin) / _NS, recv)
+        longest = float((log[ok] - pub[ok]).max()) if ok.any() else 0.0
+        seen = ~(np.isnan(recv) & (send + longest > end))  # in flight when the file ends
+        edges[edge] = EdgeTrace((send[seen] - origin) / _NS, recv[seen])
     return Trace(edges, str(path))
 
 
