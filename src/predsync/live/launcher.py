@@ -43,6 +43,7 @@ import selectors
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -221,6 +222,9 @@ class LiveRun:
         self._readers: dict[int, _Reader] = {}
         self._sel: selectors.BaseSelector | None = None
         self._err: dict[int, IO[bytes]] = {}
+        #: the threads writing each node's SPEC line (a spec can exceed a pipe's buffer, and
+        #: a host's command may never read it: the main thread must not block on the write)
+        self._spec_writers: dict[int, threading.Thread] = {}
         self._interrupted: str | None = None
         #: nodes the launcher itself asked to stop (their end is no failure), and when
         self.signaled: dict[int, float] = {}
@@ -305,7 +309,11 @@ class LiveRun:
             assert p.stdout is not None  # opened with PIPE
             self._readers[n] = _Reader(p.stdout)
             self._sel.register(p.stdout, selectors.EVENT_READ, n)
-            self._send(n, "SPEC " + text)
+            writer = threading.Thread(
+                target=self._send, args=(n, "SPEC " + text), name=f"spec-{n}", daemon=True
+            )
+            writer.start()
+            self._spec_writers[n] = writer
 
     def _handle_signal(self, signum, frame) -> None:
         self._interrupted = signal.Signals(signum).name
@@ -504,6 +512,8 @@ class LiveRun:
         t_start = time.monotonic()
         self._wait_all("IMPORTED", nodes, 120.0 + 2.0 * len(nodes), "start")
         import_s = time.monotonic() - t_start
+        for writer in self._spec_writers.values():  # each node has read its spec: done
+            writer.join(timeout=5.0)
         for n in nodes:
             self._send(n, "JOIN")
         t_join = time.monotonic()
