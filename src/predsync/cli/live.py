@@ -241,13 +241,6 @@ def _ms(seconds: float) -> str:
     return f"{seconds * 1e3:.3g} ms"
 
 
-def _realized(row: dict) -> str:
-    """``5``, ``4..7``, ``4..7, 12 lost``: the realized delays of a certificate row."""
-    lo, hi, lost = row["delay_min"], row["delay_max"], row["not_arrived"]
-    text = "-" if lo is None else (f"{lo}" if lo == hi else f"{lo}..{hi}")
-    return f"{text}, {lost} lost" if lost else text
-
-
 def clock_lines(live, options: dict) -> list[str]:
     """The clock alignment of a run: each agent's estimated offset and drift, and how far
     its step deadlines were from the exosystem's (on this host's wall clock)."""
@@ -297,6 +290,8 @@ def clock_lines(live, options: dict) -> list[str]:
 def format_text(session, scenario) -> str:
     """The text summary of a live run."""
     import numpy as np
+
+    from predsync.live.report import realized_text
 
     live = session.live
     res = live.result
@@ -355,7 +350,7 @@ def format_text(session, scenario) -> str:
         k0 = row["prediction_exact_from"]
         k0s = "-" if row["edge"].startswith("0->") else ("never" if k0 is None else str(k0))
         lines.append(
-            f"  {row['edge']:<6} {row['tau']:>3}  {_realized(row):>12}  "
+            f"  {row['edge']:<6} {row['tau']:>3}  {realized_text(row) or '-':>12}  "
             f"{row['deadline_misses']:>6}  {row['fill_steps']:>5}  "
             f"{row['max_age'] if row['max_age'] is not None else '-':>7}"
             f"  {k0s:>10}  {row['T']:>3}"

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_report", "delay_figure", "replay_figure", "misses_figure"]
+__all__ = ["write_report", "delay_figure", "replay_figure", "misses_figure", "realized_text"]
 
 
 def _ms(s: float) -> str:
@@ -106,6 +106,18 @@ def misses_figure(live):
     return fig
 
 
+def realized_text(row: dict) -> str | None:
+    """``5``, ``4..7``, ``4..7, 12 lost`` (``None``: nothing arrived, nothing lost): the
+    realized delays of a row of :meth:`predsync.live.merge.LiveResult.certificate`.
+
+    >>> realized_text({"delay_min": 4, "delay_max": 7, "not_arrived": 12})
+    '4..7, 12 lost'
+    """
+    lo, hi, lost = row["delay_min"], row["delay_max"], row["not_arrived"]
+    text = None if lo is None else (f"{lo}" if lo == hi else f"{lo}..{hi}")
+    return f"{text or '-'}, {lost} lost" if lost else text
+
+
 def write_report(session, out: str | Path) -> Path:
     """Write ``out/index.html`` (template ``live.html.j2``) and its figures; return the page."""
     from predsync.report.figures import save_figure
@@ -118,10 +130,7 @@ def write_report(session, out: str | Path) -> Path:
     save_figure(misses_figure(live), out / "live_misses.png")
     rows = []
     for r in live.certificate():
-        lo, hi = r["delay_min"], r["delay_max"]
-        r["realized"] = None if lo is None else (f"{lo}" if lo == hi else f"{lo}..{hi}")
-        if r["not_arrived"]:
-            r["realized"] = f"{r['realized'] or '-'}, {r['not_arrived']} lost"
+        r["realized"] = realized_text(r)
         k0 = r["prediction_exact_from"]
         r["exact"] = None if r["edge"].startswith("0->") else ("never" if k0 is None else k0)
         rows.append(r)
