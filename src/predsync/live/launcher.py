@@ -118,6 +118,8 @@ class LiveConfig:
 
     @property
     def discovery_s(self) -> float:
+        """The discovery time-out (s): the one given, else :func:`discovery_timeout_s` of
+        the run's processes."""
         n = len(self.hosts.placement) if self.hosts is not None else 2
         return self.discovery_timeout or discovery_timeout_s(n)
 
@@ -146,6 +148,7 @@ class Crash:
         return f"{who} died {when} ({how})"
 
     def as_dict(self) -> dict[str, Any]:
+        """JSON-able, as ``run.json``'s outcome keeps it."""
         return {
             "node": self.node,
             "step": self.step,

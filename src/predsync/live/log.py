@@ -203,6 +203,7 @@ class LogSink:
 
     @property
     def steps_done(self) -> int:
+        """The node's steps completed so far (rows streamed)."""
         return self.log.steps_done
 
     def _decode(self) -> None:

@@ -75,6 +75,7 @@ class OutLock:
         os.write(self.fd, f"{os.getpid()}\n".encode())
 
     def release(self) -> None:
+        """Give the folder back (idempotent; every exit path calls it)."""
         if self.fd is not None:
             with contextlib.suppress(OSError):
                 os.close(self.fd)
@@ -102,8 +103,19 @@ class LiveSession:
     processes : int
     status : str
         ``completed``, ``node-failed`` or ``interrupted``.
+    out : Path
+        The run's folder ``DIR``.
     options : dict
         ``DIR/logs/run.json``.
+    real_misses : int
+        Deadline misses the emulated channel does not explain (all of them without
+        ``--emulate``).
+    messages_due : int
+        Messages due at a receiver within the run (the denominator of the 1 % rule).
+    stalls : list of str
+        One line per node that stalled (steps begun late by more than a period).
+    run : PreparedRun or None
+        The prepared run the specs, the merge and the replay were made from.
     """
 
     outcome: LiveOutcome | None
