@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from predsync.core.errors import PredsyncError
@@ -135,13 +135,15 @@ def test_a_recording_replays_to_its_realization(tmp_path_factory, edge0, seed, d
 
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**31), st.sampled_from(["0.1", "0.0"]))
+@example(seed=106, loss="0.1")  # a loss 3 steps before the end, read after K: not in flight
 def test_a_recordings_trace_counts_lost_what_was_lost_not_what_was_in_flight(
     tmp_path_factory, seed, loss
 ):
     """Read back as a trace, a run's recording has a lost message for every stamp the
     realization lost, except those sent so late that they could not have arrived before the
-    recording ended (an edge's largest delivered delay after the send): those are in flight,
-    not lost, and left out; a network that loses nothing shows no loss."""
+    recording ended (its last instant: the last arrival or step ``K``) had they taken the
+    edge's largest delivered delay: those might be in flight, not lost, and are left out; a
+    network that loses nothing shows no loss."""
     from predsync.scenario.trace import read_trace_mcap
 
     text = two_agents(f"delay = 2\njitter = 3\nloss = {loss}", dt="0.02")
@@ -149,11 +151,14 @@ def test_a_recordings_trace_counts_lost_what_was_lost_not_what_was_in_flight(
     res = simulate(sc, method="exact", engine="reference")
     tr = read_trace_mcap(write_mcap(res, tmp_path_factory.mktemp("m") / "run.mcap"))
     md, K = res.network.realization.message_delay, sc.steps
+    s = np.arange(K + 1)
+    end = max(K, int(max((s + d)[d >= 0].max() for d in md)))  # in steps
     for e, edge in enumerate(sc.edges):
         d_max = md[e][md[e] >= 0].max()
-        kept = np.arange(K + 1) + d_max <= K
         lost = int(np.isnan(tr.edges[(edge.source, edge.target)].recv_time).sum())
-        assert lost == int(((md[e] == -1) & kept).sum())
+        # an arrival exactly at the end may be placed a nanosecond either side of it
+        surely, maybe = s + d_max < end, s + d_max <= end
+        assert ((md[e] == -1) & surely).sum() <= lost <= ((md[e] == -1) & maybe).sum()
         if loss == "0.0":
             assert lost == 0
 
