@@ -163,6 +163,14 @@ def test_the_report_page_of_a_run(tmp_path):
     text = format_text(session, SC)
     assert "1->3 realized delays (steps x messages): 11 x49, 13 x1" in text
     assert "1->3    11        11..13       1      1       12           4    4" in text
+    # an emulated channel is said on the page as in the summary, with the misses it leaves
+    run.attrs["live_emulated"] = "49 of 49 messages ... arrived at their drawn step"
+    session.options["emulate"] = True
+    session.real_misses = 0
+    page = write_report(session, tmp_path / "emulated").read_text()
+    assert "emulated channel: every receiver held or dropped each message" in page
+    assert "49 of 49 messages ... arrived at their drawn step" in page
+    assert "deadline misses the channel does not explain: 0" in page
 
 
 # -- the channel in front of the node (holding, emulation) and the log stream --------------

@@ -25,6 +25,23 @@ def _ms(s: float) -> str:
     return f"{s * 1e3:.3g} ms"
 
 
+def _delay_counts(d) -> str:
+    """The realized delays of an edge in steps, short enough for a panel's title:
+    ``delay 4 x93, 5 x98 steps`` (up to three), else ``delay 4..21 steps, 5 for 98 of 271``.
+
+    >>> _delay_counts(np.array([4, 5, 5, -1, 9, 6]))
+    'delay 4..9 steps, 5 for 2 of 5'
+    """
+    counts = Counter(int(x) for x in d[d >= 0])
+    if not counts:
+        return "no message arrived"
+    if len(counts) <= 3:
+        return "delay " + ", ".join(f"{v} x{c}" for v, c in sorted(counts.items())) + " steps"
+    mode = max(sorted(counts), key=lambda v: counts[v])
+    total = sum(counts.values())
+    return f"delay {min(counts)}..{max(counts)} steps, {mode} for {counts[mode]} of {total}"
+
+
 def delay_figure(live):
     """Per edge: histogram of the wall-clock latency, titled with the delay in steps."""
     from predsync.report.figures import new_figure
@@ -44,10 +61,10 @@ def delay_figure(live):
         ax.hist(lat, bins=bins, color="#3366aa")
         ax.set_xscale("log")
         d = live.message_delay[e]
-        counts = Counter(int(x) for x in d[d >= 0])
-        steps = ", ".join(f"{v} x{c}" for v, c in sorted(counts.items()))
-        ax.set_title(f"edge {j}->{i}: delay in steps {steps}", fontsize=8)
+        ax.set_title(f"edge {j}->{i}\n{_delay_counts(d)}", fontsize=8)
         ax.set_xlabel("latency (ms)")
+        if e % cols == 0:
+            ax.set_ylabel("messages")
     for e in range(E, rows * cols):
         axes[e // cols][e % cols].set_visible(False)
     return fig
@@ -164,6 +181,12 @@ def write_report(session, out: str | Path) -> Path:
         f"deadline misses {int(live.deadline_miss.sum())}, replay max |live - replay| = "
         f"{session.replay_difference:.3g}, {same}",
     ]
+    if session.options.get("emulate"):
+        headline.append(
+            "emulated channel: every receiver held or dropped each message as the scenario's "
+            f"channel drew it; {a.get('live_emulated', '')}; deadline misses the channel does "
+            f"not explain: {session.real_misses}"
+        )
     if crashes:
         headline.append(f"fault: {crashes}")
     return write_page(
