@@ -181,7 +181,7 @@ def test_emulated_channels_are_the_realization_predsync_run_draws(tmp_path):
         (["PAPER", "--kill-agent", "2:300"], "--kill-agent 2:300: step 300 is not within"),
         (["PAPER", "--clock-error", "7:+1s"], "--clock-error 7:...: no node 7"),
         (["PAPER", "--clock-error", "1:+1s", "--clock-error", "1:-1s"], "node 1 is given twice"),
-        (["PAPER", "--clock-error", "1:1"], "expected an offset with a sign and a unit"),
+        (["PAPER", "--clock-error", "1:1"], "expected an offset with a unit"),
         (["PAPER", "--time-scale", "0"], "expected a number > 0"),
     ],
 )

@@ -157,8 +157,8 @@ def test_clock_errors_parse(text, want):
     [
         ("2", "NODE:OFFSET[:PPM]"),
         ("x:+1s", "node number"),
-        ("2:+0.7", "offset with a sign and a unit"),
-        ("2:+2h", "offset with a sign and a unit"),
+        ("2:+0.7", "offset with a unit"),
+        ("2:+2h", "offset with a unit"),
         ("2:+1s:fast", "drift in ppm"),
         ("2:+1s:+900ppm", "within +-500 ppm"),
     ],

@@ -208,7 +208,7 @@ def parse_clock_error(text: str) -> ClockError:
         offset = _signed_duration_ns(parts[1])
     except ValueError:
         raise ValueError(
-            f"expected an offset with a sign and a unit such as +0.7s or -800ms, got {parts[1]!r}"
+            f"expected an offset with a unit such as +0.7s, 0.7s or -800ms, got {parts[1]!r}"
         ) from None
     if abs(offset) > MAX_ERROR_NS:
         raise ValueError(f"expected an offset within +-1 h, got {parts[1]!r}")
