@@ -40,7 +40,7 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from predsync.core.errors import PredsyncError
+from predsync.core.errors import PredsyncError, ScenarioError
 from predsync.scenario.files import load_scenario, loads_scenario
 from predsync.simulation.prepared import prepare
 
@@ -468,3 +468,18 @@ def test_mutated_files_through_the_cli_in_fresh_processes(tmp_path):
         outcome = "exit 0" if res.returncode == 0 else "exit 2 (one line)"
         COUNTS["mutated files through `predsync analyze` (3 GiB, 120 s)"][outcome] += 1
         assert elapsed < 120
+
+
+@pytest.mark.parametrize("key", ["agents", "edges"])
+def test_a_number_where_the_tables_go_is_named(key):
+    """The draw that once raised a TypeError: ``agents = 1`` (not ``[[agents]]`` tables)."""
+    import re
+
+    from predsync.scenario.builtin import paper_example
+    from predsync.scenario.files import loads_scenario
+
+    text = paper_example().to_toml()
+    following = {"agents": r"\[\[edges\]\]", "edges": r"\[protocol\]"}[key]
+    text = f"{key} = 1\n" + re.sub(rf"(?s)\[\[{key}\]\].*?(?={following})", "", text)
+    with pytest.raises(ScenarioError, match=rf"^<string>: {key}: expected an array of tables"):
+        loads_scenario(text)

@@ -306,7 +306,10 @@ def _scenario_from_dict(
     for key in ("exosystem", "protocol", "network"):
         _top_level_in(data.get(key), key)
     for key in ("agents", "edges"):
-        for k, t in enumerate(data.get(key) or []):
+        tables = data.get(key)
+        if not isinstance(tables, list):  # refused with its field below
+            continue
+        for k, t in enumerate(tables):
             if isinstance(t, Mapping):
                 _top_level_in(t, f"{key}[{k + 1 if key == 'agents' else k}]")
     if "exosystem" not in data:
