@@ -226,6 +226,11 @@ def _fuzz_well_formed(d: dict) -> None:
     _timed("well-formed scenarios (load, design, run)", lambda: _run_scenario(tomli_w.dumps(d)))
 
 
+#: a random model may have a transmission zero near an eigenvalue of S: warned, as it should be
+ILL_POSED_EXPECTED = "ignore::predsync.theory.wellposed.IllPosedWarning"
+
+
+@pytest.mark.filterwarnings(ILL_POSED_EXPECTED)
 @_settings(40)
 @given(scenario_dicts())
 def test_well_formed_scenarios_run_or_are_refused_in_one_line(d):
@@ -233,6 +238,7 @@ def test_well_formed_scenarios_run_or_are_refused_in_one_line(d):
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings(ILL_POSED_EXPECTED)
 @_settings(400, fixed=False)
 @given(scenario_dicts())
 def test_well_formed_scenarios_many(d):
