@@ -296,32 +296,35 @@ def fit_latency(latency_s: Array, levels: Array | None = None) -> LatencyFit | N
     )
 
 
-def _bernoulli_ll(k: int, m: int) -> tuple[float, float]:
-    p = k / m if m else 0.0
-    return p, _xlogy(k, p) + _xlogy(m - k, 1 - p)
+def _bernoulli_fit(k: int, n: int, k_cond: int, m: int) -> BernoulliFit:
+    """``p = k / n`` over ``n`` messages; ``loglik`` of the ``m`` messages after the first
+    (``k_cond`` of them lost) at their own MLE, and its BIC."""
+    p_cond = k_cond / m if m else 0.0
+    ll = _xlogy(k_cond, p_cond) + _xlogy(m - k_cond, 1 - p_cond)
+    return BernoulliFit(k / n if n else 0.0, ll, 1 * math.log(m) - 2 * ll if m else math.inf)
 
 
 def fit_bernoulli(lost: Array) -> BernoulliFit:
     """Bernoulli MLE ``p = lost / n``; ``loglik`` of messages ``2..n`` at their own MLE."""
     x = np.asarray(lost, dtype=bool)
-    n = x.size
-    m = max(n - 1, 0)
-    _, ll = _bernoulli_ll(int(x[1:].sum()), m)
-    p = float(x.sum() / n) if n else 0.0
-    return BernoulliFit(p, ll, 1 * math.log(m) - 2 * ll if m else math.inf)
+    return _bernoulli_fit(int(x.sum()), x.size, int(x[1:].sum()), max(x.size - 1, 0))
 
 
-def fit_gilbert(lost: Array) -> GilbertFit:
-    """predsync's Gilbert--Elliott chain (bad = lost): closed-form MLE from the transition
-    counts, ``loglik`` of messages ``2..n`` given the first."""
-    x = np.asarray(lost, dtype=bool)
+def _transitions(x: Array) -> tuple[int, int, int, int]:
+    """``(n_gg, n_gb, n_bg, n_bb)``: the chain's transitions in one loss sequence."""
     if x.size < 2:
-        return GilbertFit(None, None, 0.0, math.inf, (0, 0, 0, 0))
+        return (0, 0, 0, 0)
     a, b = x[:-1], x[1:]
     n_gb = int(np.count_nonzero(~a & b))
     n_bg = int(np.count_nonzero(a & ~b))
     n_bb = int(np.count_nonzero(a & b))
-    n_gg = int(a.size - n_gb - n_bg - n_bb)
+    return (int(a.size - n_gb - n_bg - n_bb), n_gb, n_bg, n_bb)
+
+
+def _gilbert_fit(counts: Sequence[int], m: int) -> GilbertFit:
+    """The chain's closed-form MLE and ``loglik`` from its transition counts, and the BIC
+    over ``m`` transitions."""
+    n_gg, n_gb, n_bg, n_bb = (int(c) for c in counts)
     pgb = n_gb / (n_gg + n_gb) if n_gg + n_gb else None
     pbg = n_bg / (n_bg + n_bb) if n_bg + n_bb else None
     ll = 0.0
@@ -329,17 +332,27 @@ def fit_gilbert(lost: Array) -> GilbertFit:
         ll += _xlogy(n_gb, pgb) + _xlogy(n_gg, 1 - pgb)
     if pbg is not None:
         ll += _xlogy(n_bg, pbg) + _xlogy(n_bb, 1 - pbg)
-    m = x.size - 1
-    return GilbertFit(pgb, pbg, ll, 2 * math.log(m) - 2 * ll, (n_gg, n_gb, n_bg, n_bb))
+    bic = 2 * math.log(m) - 2 * ll if m else math.inf
+    return GilbertFit(pgb, pbg, ll, bic, (n_gg, n_gb, n_bg, n_bb))
+
+
+def fit_gilbert(lost: Array) -> GilbertFit:
+    """predsync's Gilbert--Elliott chain (bad = lost): closed-form MLE from the transition
+    counts, ``loglik`` of messages ``2..n`` given the first."""
+    x = np.asarray(lost, dtype=bool)
+    return _gilbert_fit(_transitions(x), max(x.size - 1, 0))
+
+
+def _chosen(b: BernoulliFit, g: GilbertFit) -> str:
+    """The model of the smaller BIC (ties and an ineligible chain: Bernoulli)."""
+    return "gilbert_elliott" if g.eligible and g.bic < b.bic else "bernoulli"
 
 
 def fit_loss(lost: Array) -> LossFit:
     """Both loss models, the smaller BIC chosen (ties and an ineligible chain: Bernoulli)."""
     x = np.asarray(lost, dtype=bool)
-    b = fit_bernoulli(x)
-    g = fit_gilbert(x)
-    model = "gilbert_elliott" if g.eligible and g.bic < b.bic else "bernoulli"
-    return LossFit(model, int(x.size), int(x.sum()), b, g)
+    b, g = fit_bernoulli(x), fit_gilbert(x)
+    return LossFit(_chosen(b, g), int(x.size), int(x.sum()), b, g)
 
 
 def fit_loss_runs(runs: Sequence[Array]) -> LossFit:
@@ -354,25 +367,12 @@ def fit_loss_runs(runs: Sequence[Array]) -> LossFit:
     n = sum(s.size for s in seqs)
     k = sum(int(s.sum()) for s in seqs)
     m = sum(s.size - 1 for s in seqs)
-    k_cond = sum(int(s[1:].sum()) for s in seqs)
-    _, ll_b = _bernoulli_ll(k_cond, m)
-    b = BernoulliFit(k / n if n else 0.0, ll_b, math.log(m) - 2 * ll_b if m else math.inf)
+    b = _bernoulli_fit(k, n, sum(int(s[1:].sum()) for s in seqs), m)
     counts = np.zeros(4, dtype=np.int64)
     for s in seqs:
-        if s.size >= 2:
-            counts += np.array(fit_gilbert(s).counts)
-    n_gg, n_gb, n_bg, n_bb = (int(c) for c in counts)
-    pgb = n_gb / (n_gg + n_gb) if n_gg + n_gb else None
-    pbg = n_bg / (n_bg + n_bb) if n_bg + n_bb else None
-    ll = 0.0
-    if pgb is not None:
-        ll += _xlogy(n_gb, pgb) + _xlogy(n_gg, 1 - pgb)
-    if pbg is not None:
-        ll += _xlogy(n_bg, pbg) + _xlogy(n_bb, 1 - pbg)
-    g = GilbertFit(pgb, pbg, ll, 2 * math.log(m) - 2 * ll if m else math.inf,
-                   (n_gg, n_gb, n_bg, n_bb))  # fmt: skip
-    model = "gilbert_elliott" if g.eligible and g.bic < b.bic else "bernoulli"
-    return LossFit(model, n, k, b, g)
+        counts += np.array(_transitions(s))
+    g = _gilbert_fit(counts.tolist(), m)
+    return LossFit(_chosen(b, g), n, k, b, g)
 
 
 def fit_edge(edge: tuple[Any, Any], et: EdgeTrace, levels: Array | None = None) -> EdgeFit:
