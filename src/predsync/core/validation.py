@@ -66,6 +66,7 @@ __all__ = [
     "as_choice",
     "as_matrix",
     "as_vector",
+    "given_fields",
 ]
 
 Error = type[PredsyncError]
@@ -590,3 +591,22 @@ def as_vector(
         arr = np.array(arr, dtype=float)
     _finite_array(arr, where, error, max_abs)
     return arr
+
+
+def given_fields(spec: Any) -> dict[str, Any]:
+    """The fields of a dataclass ``spec`` that are set (not ``None``), in field order: what a
+    table of optional keys says.
+
+    >>> from dataclasses import dataclass
+    >>> @dataclass
+    ... class T:
+    ...     a: int | None = None
+    ...     b: int | None = None
+    >>> given_fields(T(b=2))
+    {'b': 2}
+    """
+    from dataclasses import fields
+
+    return {
+        f.name: getattr(spec, f.name) for f in fields(spec) if getattr(spec, f.name) is not None
+    }

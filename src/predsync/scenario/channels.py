@@ -209,9 +209,7 @@ class Channel:
 
     def given(self) -> dict[str, Any]:
         """The keys that are set."""
-        return {
-            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None
-        }
+        return validation.given_fields(self)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ PlantSpec(u_max=2.0, noise=0.01)
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -86,6 +86,16 @@ PLANT_KEYS: tuple[str, ...] = (
 )
 
 
+def _design_method(poles: Sequence[Any], weights: Sequence[Any], default: str) -> str:
+    """``"place"`` when some of ``poles`` are given, ``"lqr"`` when some of ``weights``
+    are, else ``default``."""
+    if any(x is not None for x in poles):
+        return "place"
+    if any(x is not None for x in weights):
+        return "lqr"
+    return default
+
+
 @dataclass(frozen=True, eq=False)
 class GainSpec:
     """How one agent's missing gains are designed (module docstring). ``None``: the
@@ -102,26 +112,17 @@ class GainSpec:
 
     def given(self) -> dict[str, Any]:
         """The keys that are set."""
-        return {
-            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None
-        }
+        return validation.given_fields(self)
 
     def method(self, default: str) -> str:
         """``"place"`` when poles are given for ``K``, ``"lqr"`` when weights are, else
         ``default``."""
-        if self.poles is not None or self.poles_c is not None:
-            return "place"
-        if self.Q is not None or self.R is not None:
-            return "lqr"
-        return default
+        return _design_method((self.poles, self.poles_c), (self.Q, self.R), default)
 
     def observer_method(self, default: str) -> str:
         """:meth:`method` of the observer gain ``L``."""
-        if self.observer_poles is not None or self.observer_poles_c is not None:
-            return "place"
-        if self.Q_obs is not None or self.R_obs is not None:
-            return "lqr"
-        return default
+        poles = (self.observer_poles, self.observer_poles_c)
+        return _design_method(poles, (self.Q_obs, self.R_obs), default)
 
     def discrete_poles(self, dt: float | None, observer: bool = False) -> np.ndarray | None:
         """The poles of ``A + B K`` (``observer``: of ``A - L C``) in the z-plane: as given,
@@ -150,9 +151,7 @@ class PlantSpec:
 
     def given(self) -> dict[str, Any]:
         """The keys that are set."""
-        return {
-            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None
-        }
+        return validation.given_fields(self)
 
     @property
     def mismatch(self) -> bool:
