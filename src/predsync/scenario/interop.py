@@ -318,18 +318,26 @@ def _edge_table(
     return table
 
 
-def _agent_labels(
-    agents: Any, nodes: list | None, edges: list, leader: Hashable
-) -> tuple[list[Hashable], list[Any], bool]:
-    """``(labels, objects, by_position)``: agent ``i`` is ``labels[i-1]``, ``objects[i-1]``."""
+def _split_agents(agents: Any) -> tuple[list[Hashable] | None, list[Any]]:
+    """``(labels, systems)`` of a dict ``{label: system}``; ``(None, systems)`` of a
+    sequence (labelled by position by the caller)."""
     if isinstance(agents, Mapping):
-        return list(agents.keys()), list(agents.values()), False
+        return list(agents.keys()), list(agents.values())
     if not isinstance(agents, Sequence) or isinstance(agents, str | bytes):
         raise _fail(
             "agents: expected a dict {label: system} or a sequence of systems, got "
             f"{type(agents).__name__}"
         )
-    objs = list(agents)
+    return None, list(agents)
+
+
+def _agent_labels(
+    agents: Any, nodes: list | None, edges: list, leader: Hashable
+) -> tuple[list[Hashable], list[Any], bool]:
+    """``(labels, objects, by_position)``: agent ``i`` is ``labels[i-1]``, ``objects[i-1]``."""
+    labels, objs = _split_agents(agents)
+    if labels is not None:
+        return labels, objs, False
     if nodes is None:
         nodes = list(dict.fromkeys(n for u, w, _ in edges for n in (u, w)))
     others = [n for n in nodes if n != leader]
@@ -618,14 +626,9 @@ def from_control(
 def _matrix_labels(agents: Any, leader: Hashable) -> tuple[list[Hashable], list[Any], bool]:
     """``(labels, objects, by_position)`` of the agents of ``adjacency=``/``delays=``: node
     ``i`` of the matrices is the ``i``-th agent."""
-    if isinstance(agents, Mapping):
-        return list(agents.keys()), list(agents.values()), False
-    if not isinstance(agents, Sequence) or isinstance(agents, str | bytes):
-        raise _fail(
-            "agents: expected a dict {label: system} or a sequence of systems, got "
-            f"{type(agents).__name__}"
-        )
-    objs = list(agents)
+    labels, objs = _split_agents(agents)
+    if labels is not None:
+        return labels, objs, False
     return list(range(1, len(objs) + 1)), objs, True
 
 
