@@ -246,3 +246,14 @@ def add_max_memory(parser: argparse.ArgumentParser) -> None:
         metavar="SIZE",
         help="refuse a run estimated to need more (e.g. 4G; default: the memory available)",
     )
+
+
+def add_strict(parser: argparse.ArgumentParser) -> None:
+    """The ``--strict`` option (``run``, ``analyze``): an ill-posed problem refused
+    (:mod:`predsync.theory.wellposed`) instead of warned."""
+    parser.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse an ill-posed problem (ill-conditioned regulator equations, a transmission "
+        "zero at an exosystem eigenvalue) instead of warning",
+    )

@@ -16,7 +16,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from predsync.cli._common import output_paths, print_json, with_source, write_atomic
+from predsync.cli._common import add_strict, output_paths, print_json, with_source, write_atomic
 from predsync.core.errors import PredsyncError
 
 __all__ = ["add_parser", "run"]
@@ -38,12 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "scenario", metavar="SCENARIO", help="scenario file (TOML, version 1), or 'paper-example'"
     )
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.add_argument(
-        "--strict",
-        action="store_true",
-        help="refuse an ill-posed problem (ill-conditioned regulator equations, a transmission "
-        "zero at an exosystem eigenvalue) instead of warning",
-    )
+    add_strict(p)
     p.add_argument(
         "--gain-convention",
         choices=GAIN_CONVENTIONS,

@@ -42,7 +42,7 @@ BUILTIN = ("paper-example",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from predsync.cli._common import add_max_memory, positive_int, steps_or_time
+    from predsync.cli._common import add_max_memory, add_strict, positive_int, steps_or_time
 
     p = sub.add_parser(
         "run",
@@ -86,12 +86,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the settling tolerance: |e| < TOL from k on (default 1e-3), or a percentage of "
         "the peak |e| (2%%)",
     )
-    p.add_argument(
-        "--strict",
-        action="store_true",
-        help="refuse an ill-posed problem (ill-conditioned regulator equations, a transmission "
-        "zero at an exosystem eigenvalue) instead of warning",
-    )
+    add_strict(p)
     p.add_argument(
         "--engine",
         choices=ENGINE_CHOICES,
