@@ -882,12 +882,11 @@ def _continuous_warning(chk: Any, ad: AgentDesign) -> str | None:
             f"continuous-time regulator problem has no solution; {tail}"
         )
     near = ""
-    if chk.zeros.size and chk.modes.size:
-        d = np.abs(chk.zeros[:, None] - chk.modes[None, :])
-        a, b = np.unravel_index(int(np.argmin(d)), d.shape)
+    pair = wp.nearest_zero(chk.zeros, chk.modes)
+    if pair is not None:
         near = (
-            f": its transmission zero s = {wp.format_complex(chk.zeros[a])} is near the "
-            f"exosystem's eigenvalue {wp.format_complex(chk.modes[b])}"
+            f": its transmission zero s = {wp.format_complex(pair[0])} is near the "
+            f"exosystem's eigenvalue {wp.format_complex(pair[1])}"
         )
     return (
         f"the continuous-time regulator problem is ill-conditioned (condition number "
@@ -898,15 +897,13 @@ def _continuous_warning(chk: Any, ad: AgentDesign) -> str | None:
 
 def _discrete_warning(ad: AgentDesign, A, B, C, S) -> str:
     """The one-line warning of ill-conditioned regulator equations (4)."""
-    zeros = wp.transmission_zeros(A, B, C)
-    lam = np.linalg.eigvals(S)
     near = ""
-    if zeros.size and lam.size:
-        d = np.abs(zeros[:, None] - lam[None, :])
-        a, b = np.unravel_index(int(np.argmin(d)), d.shape)
+    pair = wp.nearest_zero(wp.transmission_zeros(A, B, C), np.linalg.eigvals(S))
+    if pair is not None:
+        zero, lam, dist = pair
         near = (
-            f"; the transmission zero z = {wp.format_complex(zeros[a], 6)} of (A, B, C) is "
-            f"{d[a, b]:.2g} from the eigenvalue {wp.format_complex(lam[b], 6)} of S"
+            f"; the transmission zero z = {wp.format_complex(zero, 6)} of (A, B, C) is "
+            f"{dist:.2g} from the eigenvalue {wp.format_complex(lam, 6)} of S"
         )
     return (
         f"the regulator equations (4) are ill-conditioned (condition number "

@@ -56,6 +56,7 @@ __all__ = [
     "transmission_zeros",
     "rosenbrock_min_sv",
     "exosystem_modes",
+    "nearest_zero",
     "ContinuousCheck",
     "continuous_check",
     "format_complex",
@@ -198,6 +199,20 @@ def exosystem_modes(S: np.ndarray, S_c: np.ndarray | None, dt: float | None) -> 
     lam = np.linalg.eigvals(np.asarray(S, dtype=float)).astype(complex)
     lam = lam[np.abs(lam) > 0]  # a mode at 0 vanishes after one step: no continuous counterpart
     return np.log(lam) / dt
+
+
+def nearest_zero(zeros: np.ndarray, modes: np.ndarray) -> tuple[complex, complex, float] | None:
+    """The transmission zero closest to an eigenvalue of the exosystem: ``(zero, mode,
+    distance)``; ``None`` when either list is empty.
+
+    >>> nearest_zero(np.array([-1.0, 2.0j]), np.array([0.0, 2.1j]))
+    (2j, 2.1j, 0.10000000000000009)
+    """
+    if not (zeros.size and modes.size):
+        return None
+    d = np.abs(zeros[:, None] - modes[None, :])
+    a, b = np.unravel_index(int(np.argmin(d)), d.shape)
+    return complex(zeros[a]), complex(modes[b]), float(d[a, b])
 
 
 def format_complex(z: complex, digits: int = 4) -> str:
