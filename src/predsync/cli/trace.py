@@ -82,45 +82,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     f.set_defaults(handler=run)
 
 
-def _fit_table(rows: list[dict[str, Any]], dt: float | None) -> str:
-    """The per-edge table of fit dicts (``EdgeFit.to_dict``-shaped)."""
-    from predsync.scenario.timebase import latency_steps
-
-    head = (
-        f"  {'edge':<12} {'msgs':>8} {'lost':>6}  {'loss model':<15} {'p':>7} {'p_gb':>7} "
-        f"{'p_bg':>7} {'burst':>6}  {'min':>8} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8}"
-    )
-    if dt is not None:
-        head += f"  {'steps p50/p99/max':>17}"
-    lines = [head + "   (latency ms)"]
-
-    def f(x: float | None, w: int = 7, d: int = 4) -> str:
-        return f"{'-':>{w}}" if x is None else f"{x:>{w}.{d}f}"
-
-    for r in rows:
-        lo = r["loss"]
-        lat = r["latency_s"]
-        edge = f"{r['from']}->{r['to']}"
-        row = (
-            f"  {edge:<12} {r['messages']:>8} {r['lost']:>6}  {lo['model']:<15} {f(lo['p'])} "
-            f"{f(lo['p_good_to_bad'])} {f(lo['p_bad_to_good'])} {f(lo['mean_burst'], 6, 2)}"
-        )
-        if lat is None:
-            row += "  " + " ".join(f"{'-':>8}" for _ in range(5))
-        else:
-            row += "  " + " ".join(
-                f"{1e3 * lat[k]:>8.3f}" for k in ("min", "p50", "p90", "p99", "max")
-            )
-            if dt is not None:
-                st = latency_steps([lat["p50"], lat["p99"], lat["max"]], dt)
-                row += f"  {'/'.join(str(int(x)) for x in st):>17}"
-        lines.append(row)
-    return "\n".join(lines)
-
-
 def _measurement(args: argparse.Namespace) -> int:
     """``trace fit cyclonedds-mininet``: the shipped aggregates and their derived channels."""
     from predsync.scenario import measurement as m
+    from predsync.scenario.fit import format_rows
 
     chans = m.shipped_channels()
     rows = []
@@ -151,7 +116,7 @@ def _measurement(args: argparse.Namespace) -> int:
         "reliable, per-second aggregates of 10 runs x 15 s per loss level (docs/traces.md)"
     )
     short = [dict(r, **{"from": "pub", "to": f"sub@{r['emulated_loss_pct']}%"}) for r in rows]
-    print(_fit_table(short, args.dt))
+    print(format_rows(short, args.dt))
     print(
         "  loss: start-up losses before the subscriber matched left out (" + ", ".join(
             f"{r['startup_lost']} at {r['emulated_loss_pct']} %" for r in rows) + "); "
@@ -201,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     if args.dt is not None and not args.dt > 0:
         raise PredsyncError(f"--dt: expected a sampling period > 0 (seconds), got {args.dt}")
     from predsync.cli._common import output_paths
-    from predsync.scenario.fit import fit_trace, fits_toml
+    from predsync.scenario.fit import fit_trace, fits_toml, format_table
     from predsync.scenario.trace import load_trace, scenario_nodes
 
     output_paths({"--out": args.out}, {"TRACE": args.trace, "--scenario": args.scenario})
@@ -232,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
         print_json([f.to_dict(table=False) for f in fits])
         return 0
     print(f"{args.trace}: {tr.messages:,} messages on {len(tr.edges)} edges")
-    print(_fit_table([f.to_dict(table=False) for f in fits], dt))
+    print(format_table(fits, dt))
     if args.out:
         print(f"  wrote {args.out}")
     return 0

@@ -82,6 +82,7 @@ __all__ = [
     "fit_edge",
     "fit_trace",
     "format_table",
+    "format_rows",
     "fits_toml",
     "gilbert_chain",
     "synthetic_edge",
@@ -387,42 +388,48 @@ def fit_trace(trace: Trace, levels: Array | None = None) -> dict[tuple[Any, Any]
     return {e: fit_edge(e, et, levels) for e, et in trace.edges.items()}
 
 
-def format_table(fits: Sequence[EdgeFit], dt: float | None = None) -> str:
-    """A plain-text table: per edge messages, loss model and parameters, latency summary (ms)
-    and, with ``dt``, the p50/p99/max delays in steps (the physical rule,
+def format_rows(rows: Sequence[Mapping[str, Any]], dt: float | None = None) -> str:
+    """The per-edge table ``predsync trace fit`` prints, of fit dicts
+    (:meth:`EdgeFit.to_dict` with ``table=False``): messages, loss model and parameters,
+    latency summary (ms) and, with ``dt``, the p50/p99/max delays in steps (the physical rule,
     :func:`predsync.scenario.timebase.latency_steps`)."""
     from predsync.scenario.timebase import latency_steps
 
     head = (
-        f"{'edge':>9} {'msgs':>8} {'lost':>7} {'model':>15} {'p':>8} {'p_gb':>8} {'p_bg':>8} "
-        f"{'burst':>6} {'min ms':>8} {'p50 ms':>8} {'p90 ms':>8} {'p99 ms':>8} {'max ms':>8}"
+        f"  {'edge':<12} {'msgs':>8} {'lost':>6}  {'loss model':<15} {'p':>7} {'p_gb':>7} "
+        f"{'p_bg':>7} {'burst':>6}  {'min':>8} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8}"
     )
     if dt is not None:
-        head += f" {'steps p50/p99/max':>18}"
-    lines = [head]
+        head += f"  {'steps p50/p99/max':>17}"
+    lines = [head + "   (latency ms)"]
 
-    def f(x: float | None, w: int = 8, d: int = 4) -> str:
+    def f(x: float | None, w: int = 7, d: int = 4) -> str:
         return f"{'-':>{w}}" if x is None else f"{x:>{w}.{d}f}"
 
-    for ef in fits:
-        ld = ef.loss.to_dict()
-        lat = ef.latency
+    for r in rows:
+        lo = r["loss"]
+        lat = r["latency_s"]
+        edge = f"{r['from']}->{r['to']}"
         row = (
-            f"{str(ef.edge[0]) + '->' + str(ef.edge[1]):>9} {ef.messages:>8} {ef.lost:>7} "
-            f"{ld['model']:>15} {f(ld['p'])} {f(ld['p_good_to_bad'])} {f(ld['p_bad_to_good'])} "
-            f"{f(ld['mean_burst'], 6, 2)}"
+            f"  {edge:<12} {r['messages']:>8} {r['lost']:>6}  {lo['model']:<15} {f(lo['p'])} "
+            f"{f(lo['p_good_to_bad'])} {f(lo['p_bad_to_good'])} {f(lo['mean_burst'], 6, 2)}"
         )
         if lat is None:
-            row += " " + " ".join(f"{'-':>8}" for _ in range(5))
+            row += "  " + " ".join(f"{'-':>8}" for _ in range(5))
         else:
-            row += " " + " ".join(
-                f(1e3 * v, 8, 3) for v in (lat.min, lat.p50, lat.p90, lat.p99, lat.max)
+            row += "  " + " ".join(
+                f"{1e3 * lat[k]:>8.3f}" for k in ("min", "p50", "p90", "p99", "max")
             )
             if dt is not None:
-                st = latency_steps(np.array([lat.p50, lat.p99, lat.max]), dt)
-                row += f" {'/'.join(map(str, st.tolist())):>18}"
+                st = latency_steps([lat["p50"], lat["p99"], lat["max"]], dt)
+                row += f"  {'/'.join(str(int(x)) for x in st):>17}"
         lines.append(row)
     return "\n".join(lines)
+
+
+def format_table(fits: Sequence[EdgeFit], dt: float | None = None) -> str:
+    """:func:`format_rows` of the fits."""
+    return format_rows([ef.to_dict(table=False) for ef in fits], dt)
 
 
 def fits_toml(
