@@ -200,6 +200,30 @@ class OutEdge:
         return self.rows
 
 
+def _widen(
+    out_edges: dict[int, OutEdge],
+    changes: dict[int, list[BoundChange]],
+    k: int,
+    requests: Mapping[int, Sequence[WindowRequest]],
+) -> list[int]:
+    """Widen the out-edges the receivers' ``requests`` ask for (bound and window, never
+    narrower), record each change at step ``k`` in ``changes``; the receivers widened, once
+    per request that widened (``horizons = "adaptive"``)."""
+    widened = []
+    for r, reqs in requests.items():
+        for rq in reqs:
+            oe = out_edges[r]
+            if rq.bound <= oe.tau_bar and rq.window <= oe.window:
+                continue
+            new = OutEdge(oe.delay, max(oe.window, rq.window), max(oe.tau_bar, rq.bound))
+            changes.setdefault(r, []).append(
+                BoundChange(k, oe.tau_bar, new.tau_bar, oe.window, new.window)
+            )
+            out_edges[r] = new
+            widened.append(r)
+    return widened
+
+
 class ExosystemNode:
     """The leader node 0: ``v(k+1) = S v(k)`` (eq. (2)) and its predictors (17)-(18).
 
@@ -264,18 +288,9 @@ class ExosystemNode:
 
     def apply_requests(self, k: int, requests: Mapping[int, Sequence[WindowRequest]]) -> None:
         """Widen the windows the receivers asked for (``horizons = "adaptive"``)."""
-        for i, reqs in requests.items():
-            for rq in reqs:
-                oe = self.out_edges[i]
-                if rq.bound <= oe.tau_bar and rq.window <= oe.window:
-                    continue
-                new = OutEdge(oe.delay, max(oe.window, rq.window), max(oe.tau_bar, rq.bound))
-                self.window_changes.setdefault(i, []).append(
-                    BoundChange(k, oe.tau_bar, new.tau_bar, oe.window, new.window)
-                )
-                self.out_edges[i] = new
-                if self.method == "exact":
-                    self._set_powers(i)
+        for i in _widen(self.out_edges, self.window_changes, k, requests):
+            if self.method == "exact":
+                self._set_powers(i)
 
     def step(
         self, k: int, requests: Mapping[int, Sequence[WindowRequest]] | None = None
@@ -685,16 +700,7 @@ class AgentNode:
         """Widen the windows the receivers asked for; a larger ``w_i`` asks the in-neighbours
         for wider windows in turn (Definition 1; ``horizons = "adaptive"``)."""
         w_old = self.w
-        for r, reqs in requests.items():
-            for rq in reqs:
-                oe = self.out_edges[r]
-                if rq.bound <= oe.tau_bar and rq.window <= oe.window:
-                    continue
-                new = OutEdge(oe.delay, max(oe.window, rq.window), max(oe.tau_bar, rq.bound))
-                self.window_changes.setdefault(r, []).append(
-                    BoundChange(k, oe.tau_bar, new.tau_bar, oe.window, new.window)
-                )
-                self.out_edges[r] = new
+        _widen(self.out_edges, self.window_changes, k, requests)
         self.H = max((oe.tau_bar + oe.window for oe in self.out_edges.values()), default=0)
         if self.w > w_old:
             for j, rx in self._rx.items():
