@@ -237,14 +237,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=run)
 
 
-def _ms(seconds: float) -> str:
-    return f"{seconds * 1e3:.3g} ms"
-
-
 def clock_lines(live, options: dict) -> list[str]:
     """The clock alignment of a run: each agent's estimated offset and drift, and how far
     its step deadlines were from the exosystem's (on this host's wall clock)."""
     import numpy as np
+
+    from predsync.live.report import ms
 
     off, drift = live.clock_offset, live.clock_drift
     if off is None or drift is None or off.shape[0] < 2 or not np.isfinite(off[1:]).any():
@@ -281,8 +279,8 @@ def clock_lines(live, options: dict) -> list[str]:
         if skew.size:
             p50, p99 = np.quantile(skew, [0.5, 0.99])
             lines.append(
-                f"  step deadlines       |agent - exosystem| p50 {_ms(p50)}, p99 {_ms(p99)}, "
-                f"max {_ms(skew.max())} (this host's wall clock)"
+                f"  step deadlines       |agent - exosystem| p50 {ms(p50)}, p99 {ms(p99)}, "
+                f"max {ms(skew.max())} (this host's wall clock)"
             )
     return lines
 
@@ -291,7 +289,7 @@ def format_text(session, scenario) -> str:
     """The text summary of a live run."""
     import numpy as np
 
-    from predsync.live.report import realized_text
+    from predsync.live.report import ms, realized_text
 
     live = session.live
     res = live.result
@@ -367,7 +365,7 @@ def format_text(session, scenario) -> str:
     if lat.size:
         p50, p99 = np.quantile(lat, [0.5, 0.99])
         lines.append(
-            f"  message latency      p50 {_ms(p50)}, p99 {_ms(p99)}, max {_ms(lat.max())} "
+            f"  message latency      p50 {ms(p50)}, p99 {ms(p99)}, max {ms(lat.max())} "
             f"({lat.size} messages)"
         )
     ct = live.compute_time[np.isfinite(live.compute_time)]
@@ -381,8 +379,8 @@ def format_text(session, scenario) -> str:
     )
     if ct.size:
         lines.append(
-            f"  step time            p50 {_ms(np.median(ct))}, p99 {_ms(np.quantile(ct, 0.99))}, "
-            f"max {_ms(ct.max())}; steps begun a period late: {n_late}; deadline misses: "
+            f"  step time            p50 {ms(np.median(ct))}, p99 {ms(np.quantile(ct, 0.99))}, "
+            f"max {ms(ct.max())}; steps begun a period late: {n_late}; deadline misses: "
             f"{n_miss}{beyond}"
         )
     same = (

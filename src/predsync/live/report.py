@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_report", "delay_figure", "replay_figure", "misses_figure", "realized_text"]
+__all__ = ["write_report", "delay_figure", "replay_figure", "misses_figure", "realized_text", "ms"]
 
 
-def _ms(s: float) -> str:
-    return f"{s * 1e3:.3g} ms"
+def ms(seconds: float) -> str:
+    """A duration in seconds as milliseconds, 3 significant digits: ``0.464 ms``."""
+    return f"{seconds * 1e3:.3g} ms"
 
 
 def _delay_counts(d) -> str:
@@ -198,8 +199,8 @@ def write_report(session, out: str | Path) -> Path:
         headline=headline,
         certificate={"columns": columns, "rows": rows},
         latency=(
-            f"Message latency p50 {_ms(np.quantile(lat, 0.5))}, p99 {_ms(np.quantile(lat, 0.99))}"
-            f", max {_ms(lat.max())} over {lat.size} messages."
+            f"Message latency p50 {ms(np.quantile(lat, 0.5))}, p99 {ms(np.quantile(lat, 0.99))}"
+            f", max {ms(lat.max())} over {lat.size} messages."
             if lat.size
             else "No message arrived."
         ),
@@ -209,7 +210,7 @@ def write_report(session, out: str | Path) -> Path:
         ),
         misses=(
             f"{int(live.deadline_miss.sum())} deadline misses; {late} steps began a whole "
-            f"period late; step time p50 {_ms(np.median(ct))}, max {_ms(ct.max())}."
+            f"period late; step time p50 {ms(np.median(ct))}, max {ms(ct.max())}."
             + (f" Fault: {crashes}." if crashes else "")
         ),
         run=[
